@@ -1,0 +1,304 @@
+"""``covplan extract``: a mesh or a point cloud -> landmarks with outward unit normals.
+
+Clouds: voxel-grid centroids (Section VI), PCA normals over the k nearest neighbours
+(eq. 13-14), outward orientation (:func:`covplan.geometry.orient_outward`).
+Meshes: landmarks are voxel centroids of a dense, deterministic sampling of the surface;
+normals come from the faces, each face's sign checked by ray parity (so a mesh wound
+inwards or a triangle soup still gives outward normals), falling back to the exterior
+test of the cloud path where the mesh is not watertight.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from covplan import __version__, _o3d
+from covplan.errors import InputError
+from covplan.geometry import (
+    OrientationStats,
+    build_grid,
+    crop_mask,
+    exterior_score,
+    orient_outward,
+    orientation_cell,
+    pca_normals,
+    ray_escape_score,
+    voxel_centroids,
+    voxel_keys,
+)
+from covplan.landmarks import Landmarks
+from covplan.mission import ExtractOptions
+from covplan.ply import check_integrity, read_header, read_vertices
+
+MESH_EXT = {".obj", ".stl", ".off", ".gltf", ".glb"}
+CLOUD_EXT = {".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts"}
+FORMATS = "PLY, OBJ, STL, OFF, glTF/GLB meshes or PLY, PCD, XYZ, PTS clouds"
+SAMPLES_PER_VOXEL_FACE = 6.0
+MAX_SAMPLES = 4_000_000
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class RawStructure:
+    """What was read: ``points`` (N, 3) m and, for a mesh, ``triangles`` (F, 3) indices."""
+
+    kind: str  # "mesh" or "cloud"
+    points: np.ndarray
+    triangles: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class ExtractResult:
+    landmarks: Landmarks
+    kind: str
+    input_count: int  # points of a cloud, triangles of a mesh
+    orientation: OrientationStats
+    bbox_min: np.ndarray
+    bbox_max: np.ndarray
+    seconds: dict[str, float]
+    warnings: list[str] = field(default_factory=list)
+
+
+def read_structure(path: Path) -> RawStructure:
+    """Read a mesh or a cloud; tell them apart by content (faces present), not extension."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder; expected a mesh or point cloud file")
+    ext = path.suffix.lower()
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(5)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    if ext == ".ply" or magic.startswith(b"ply"):
+        header = read_header(path)
+        check_integrity(path, header)
+        face = header.element("face")
+        if face is not None and face.count > 0:
+            v, t = _o3d.read_mesh(str(path))
+            if len(t) == 0 or len(v) == 0:
+                raise InputError(f"{path}: corrupt PLY mesh (no triangles could be read)")
+            return RawStructure("mesh", v, t)
+        cols, _ = read_vertices(path)
+        if not {"x", "y", "z"} <= set(cols):
+            raise InputError(f"{path}: PLY vertices have no x y z properties")
+        return RawStructure("cloud", np.column_stack([cols["x"], cols["y"], cols["z"]]))
+    if ext in MESH_EXT:
+        v, t = _o3d.read_mesh(str(path))
+        if len(v) == 0:
+            raise InputError(f"{path}: unreadable or empty {ext[1:].upper()} file")
+        if len(t) == 0:
+            return RawStructure("cloud", v)
+        return RawStructure("mesh", v, t)
+    if ext in CLOUD_EXT:
+        pts = _o3d.read_cloud(str(path))
+        if len(pts) == 0 and ext in (".xyz", ".pts"):
+            pts = _read_text_cloud(path)
+        if len(pts) == 0:
+            raise InputError(f"{path}: empty or unreadable point cloud")
+        return RawStructure("cloud", pts)
+    raise InputError(f"{path}: unknown format '{ext or magic!r}'; expected {FORMATS}")
+
+
+def _read_text_cloud(path: Path) -> np.ndarray:
+    try:
+        return np.loadtxt(path, ndmin=2, usecols=(0, 1, 2), comments="#")
+    except (ValueError, IndexError):
+        return np.zeros((0, 3))
+
+
+def _validate_points(path: Path, pts: np.ndarray, what: str) -> None:
+    if len(pts) == 0:
+        raise InputError(f"{path}: empty {what} (no points)")
+    if not np.isfinite(pts).all():
+        bad = int(np.argmax(~np.isfinite(pts).all(axis=1)))
+        raise InputError(f"{path}: {what} has NaN or infinite coordinates (point {bad})")
+    centred = pts - pts.mean(axis=0)
+    sv = np.linalg.svd(centred[:: max(1, len(pts) // 200_000)], compute_uv=False)
+    if sv[0] < 1e-9:
+        raise InputError(f"{path}: all {len(pts)} points coincide; no surface normal exists")
+    if len(sv) < 2 or sv[1] < 1e-9 * sv[0]:
+        raise InputError(f"{path}: all points are collinear; no surface normal exists")
+
+
+def extract(path: Path, options: ExtractOptions, progress: Progress | None = None) -> ExtractResult:
+    """Run the whole extraction of ``path`` with ``options``; raises InputError on bad input."""
+    path = Path(path)
+    if not options.voxel > 0:
+        raise InputError(f"voxel: expected a size > 0 m, got {options.voxel}")
+    if options.k < 3:
+        raise InputError(f"k: expected at least 3 neighbours, got {options.k}")
+    seconds: dict[str, float] = {}
+    t0 = time.perf_counter()
+    if progress:
+        progress(f"reading {path.name}")
+    raw = read_structure(path)
+    _validate_points(path, raw.points, raw.kind)
+    seconds["read"] = time.perf_counter() - t0
+    if raw.kind == "mesh":
+        assert raw.triangles is not None
+        lm_pos, lm_nrm, stats, sec = _extract_mesh(path, raw.points, raw.triangles, options,
+                                                    progress)
+        count = len(raw.triangles)
+    else:
+        lm_pos, lm_nrm, stats, sec = _extract_cloud(path, raw.points, options, progress)
+        count = len(raw.points)
+    seconds.update(sec)
+
+    crop = options.crop
+    if not crop.is_empty():
+        lo = np.array([-np.inf if v is None else v for v in (crop.x_min, crop.y_min, crop.z_min)])
+        hi = np.array([np.inf if v is None else v for v in (crop.x_max, crop.y_max, crop.z_max)])
+        keep = crop_mask(lm_pos, lo, hi)
+        if not keep.any():
+            raise InputError(f"{path}: the crop leaves no landmarks (box {lo.tolist()} to "
+                             f"{hi.tolist()}, landmarks span {lm_pos.min(0).round(3).tolist()} to "
+                             f"{lm_pos.max(0).round(3).tolist()})")
+        lm_pos, lm_nrm = lm_pos[keep], lm_nrm[keep]
+    if options.max_landmarks is not None and len(lm_pos) > options.max_landmarks:
+        raise InputError(f"{path}: {len(lm_pos)} landmarks exceed max_landmarks="
+                         f"{options.max_landmarks}; use a coarser voxel")
+
+    warnings = []
+    extent = raw.points.max(axis=0) - raw.points.min(axis=0)
+    if extent.max() > 1000:
+        warnings.append(f"the structure spans {extent.max():.0f} units: are the coordinates in "
+                        "millimetres? covplan expects metres")
+    if len(lm_pos) < 10:
+        warnings.append(f"only {len(lm_pos)} landmarks: the voxel ({options.voxel} m) may be too "
+                        "coarse for this structure")
+    if len(lm_pos) > 1_000_000:
+        warnings.append(f"{len(lm_pos)} landmarks: planning will be slow; consider a coarser voxel")
+    if stats.undecided:
+        warnings.append(f"{stats.undecided} normals could not be oriented by any test")
+
+    comments = [
+        f"source {path.name}",
+        f"kind {raw.kind}",
+        f"voxel {options.voxel:g}",
+        f"k {options.k}",
+        f"covplan {__version__}",
+    ]
+    if not crop.is_empty():
+        comments.append("crop " + " ".join(
+            f"{k}={getattr(crop, k):g}" for k in ("x_min", "x_max", "y_min", "y_max", "z_min",
+                                                   "z_max") if getattr(crop, k) is not None))
+    lm = Landmarks(lm_pos, lm_nrm, tuple(comments))
+    seconds["total"] = time.perf_counter() - t0
+    return ExtractResult(lm, raw.kind, count, stats, raw.points.min(axis=0),
+                         raw.points.max(axis=0), seconds, warnings)
+
+
+def _extract_cloud(path: Path, pts: np.ndarray, options: ExtractOptions,
+                   progress: Progress | None):
+    sec: dict[str, float] = {}
+    t = time.perf_counter()
+    if progress:
+        progress(f"voxel grid ({options.voxel:g} m) over {len(pts)} points")
+    centroids, _ = voxel_centroids(pts, options.voxel)
+    sec["voxel"] = time.perf_counter() - t
+    if len(centroids) < options.k:
+        raise InputError(f"{path}: {len(centroids)} points after the voxel grid "
+                         f"({options.voxel:g} m) are fewer than k={options.k}")
+    t = time.perf_counter()
+    if progress:
+        progress(f"PCA normals over {options.k} neighbours of {len(centroids)} landmarks")
+    normals, _ = pca_normals(centroids, options.k)
+    sec["normals"] = time.perf_counter() - t
+    t = time.perf_counter()
+    if progress:
+        progress("orienting normals outwards")
+    grid = build_grid(pts, orientation_cell(pts, options.voxel))
+    normals, stats = orient_outward(centroids, normals, grid, progress)
+    sec["orient"] = time.perf_counter() - t
+    return centroids, normals, stats, sec
+
+
+def sample_mesh(vertices: np.ndarray, triangles: np.ndarray, n: int,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Stratified, area-weighted samples of a mesh surface: (n, 3) points and their face ids."""
+    a, b, c = (vertices[triangles[:, i]] for i in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    cum = np.cumsum(area)
+    rng = np.random.default_rng(seed)
+    u = (np.arange(n) + rng.random(n)) / n * cum[-1]
+    face = np.minimum(np.searchsorted(cum, u, side="right"), len(area) - 1)
+    r1 = np.sqrt(rng.random(n))
+    r2 = rng.random(n)
+    w0, w1, w2 = 1 - r1, r1 * (1 - r2), r1 * r2
+    pts = a[face] * w0[:, None] + b[face] * w1[:, None] + c[face] * w2[:, None]
+    return pts, face
+
+
+def _extract_mesh(path: Path, verts: np.ndarray, tris: np.ndarray, options: ExtractOptions,
+                  progress: Progress | None):
+    sec: dict[str, float] = {}
+    t = time.perf_counter()
+    if tris.min() < 0 or tris.max() >= len(verts):
+        raise InputError(f"{path}: corrupt mesh (triangle refers to a missing vertex)")
+    a, b, c = (verts[tris[:, i]] for i in range(3))
+    cross = np.cross(b - a, c - a)
+    area2 = np.linalg.norm(cross, axis=1)
+    good = area2 > 1e-12 * max(1.0, float(area2.max()))
+    if not good.any():
+        raise InputError(f"{path}: every triangle is degenerate (zero area)")
+    tris, cross, area2 = tris[good], cross[good], area2[good]
+    fn = cross / area2[:, None]
+    centres = verts[tris].mean(axis=1)
+    total_area = 0.5 * float(area2.sum())
+    n = int(min(MAX_SAMPLES, max(20_000, SAMPLES_PER_VOXEL_FACE * total_area / options.voxel**2)))
+    if progress:
+        progress(f"sampling {n} points on {len(tris)} triangles")
+    samples, face = sample_mesh(verts, tris, n)
+    sec["sample"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    if progress:
+        progress("orienting face normals (ray parity)")
+    diag = float(np.linalg.norm(verts.max(0) - verts.min(0)))
+    eps = min(0.25 * options.voxel, 1e-2 * diag)
+    occ = _o3d.mesh_occupancy(verts, tris, np.concatenate([centres + eps * fn, centres - eps * fn]))
+    score = occ[len(tris):] - occ[: len(tris)]  # inside behind, outside in front: +1
+    fn[score < 0] *= -1
+    amb = np.flatnonzero(np.abs(score) < 0.5)
+    by_rays = by_nb = undecided = 0
+    cell = orientation_cell(samples, options.voxel)
+    if len(amb):
+        # Not watertight here: use the exterior tests of the cloud path on the face centres.
+        grid = build_grid(samples, cell)
+        ext = exterior_score(grid, centres[amb], fn[amb])
+        fn[amb[ext < 0]] *= -1
+        rest = amb[ext == 0]
+        if len(rest):
+            rs = ray_escape_score(grid, centres[rest], fn[rest])
+            fn[rest[rs < 0]] *= -1
+            by_rays = int((np.abs(rs) >= 0.1).sum())
+            undecided = int((np.abs(rs) < 0.1).sum())
+    stats = OrientationStats(len(tris), len(amb), by_rays, by_nb, undecided, cell)
+    sec["orient"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    if progress:
+        progress(f"voxel grid ({options.voxel:g} m) over {n} samples")
+    centroids, mean_n = voxel_centroids(samples, options.voxel, fn[face])
+    assert mean_n is not None
+    norm = np.linalg.norm(mean_n, axis=1)
+    thin = norm < 0.05  # both sides of a sheet thinner than a voxel: keep one face's normal
+    if thin.any():
+        keys = voxel_keys(samples, options.voxel)
+        _, first = np.unique(keys, return_index=True)
+        mean_n[thin] = fn[face[first[thin]]]
+        norm[thin] = 1.0
+    sec["voxel"] = time.perf_counter() - t
+    if len(centroids) < 1:
+        raise InputError(f"{path}: the mesh gives no landmarks at voxel {options.voxel:g} m")
+    return centroids, mean_n / norm[:, None], stats, sec
+

@@ -1,0 +1,606 @@
+"""Mission files: a structure, a fleet and the settings of every stage, validated.
+
+``load_mission(path)`` parses a YAML mission into frozen dataclasses. Every error is one line
+that names the file, the key path and what was expected, e.g.
+``missions/x.yaml: agents[2].position: expected 3 numbers, got 2``.
+Paths inside a mission are relative to the mission file.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from covplan.errors import InputError
+
+PARTNER_POLICIES = ("round-robin", "random", "nearest")
+INITIAL_ASSIGNMENTS = ("best", "nearest", "first")
+SAFE_ACTIONS = ("hold", "land", "rtl")
+MIN_START_SEPARATION = 0.01  # m: closer starts make the collision term infinite
+
+
+@dataclass(frozen=True)
+class Crop:
+    """Axis-aligned keep box for landmarks, m, ENU; ``None`` leaves that side open."""
+
+    x_min: float | None = None
+    x_max: float | None = None
+    y_min: float | None = None
+    y_max: float | None = None
+    z_min: float | None = None
+    z_max: float | None = None
+
+    def is_empty(self) -> bool:
+        return all(getattr(self, k) is None for k in _CROP_KEYS)
+
+
+_CROP_KEYS = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
+
+
+@dataclass(frozen=True)
+class ExtractOptions:
+    """Settings of ``covplan extract``.
+
+    voxel: m, edge of the voxel grid (level of detail; one landmark per occupied voxel).
+    k: neighbours for the PCA normal of each landmark (eq. 13-14).
+    crop: optional keep box applied after extraction.
+    max_landmarks: refuse to write more landmarks than this (a guard); None = no guard.
+    """
+
+    voxel: float = 0.1
+    k: int = 10
+    crop: Crop = field(default_factory=Crop)
+    max_landmarks: int | None = None
+
+
+@dataclass(frozen=True)
+class Structure:
+    """What extract reads: ``path`` (mesh or cloud) and its extraction settings."""
+
+    path: Path
+    options: ExtractOptions
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """Camera footprint of eq. (15): f <= 0, closer to 0 is better.
+
+    D: m, optimal viewing distance (> 0). alpha, beta: shape, alpha > beta >= 0.
+    gamma: weight of the normal-alignment term (>= 0).
+    """
+
+    D: float = 2.5
+    alpha: float = 0.515
+    beta: float = 0.485
+    gamma: float = 1.0
+
+
+@dataclass(frozen=True)
+class Collision:
+    """Collision avoidance of eq. (9): rho, m, radius of influence (0 disables it);
+    structure: the landmarks are bodies to avoid too."""
+
+    rho: float = 0.5
+    structure: bool = False
+
+
+@dataclass(frozen=True)
+class Agent:
+    """One camera drone: name, start position (3,) m ENU, unit view direction (3,)."""
+
+    name: str
+    position: tuple[float, float, float]
+    direction: tuple[float, float, float]
+    footprint: Footprint
+
+
+@dataclass(frozen=True)
+class Exchange:
+    """When and with whom agents exchange landmarks (Algorithm 1).
+
+    speed_below: m/s, an agent slower than this may open an exchange.
+    min_interval: s, least time between two exchanges opened by the same agent.
+    max_interval: s, an agent opens one at the latest after this (Assumption 1).
+    partner: round-robin | random (seeded) | nearest.
+    range: m, only agents within this distance can talk; None = unlimited.
+    """
+
+    speed_below: float = 0.05
+    min_interval: float = 1.0
+    max_interval: float = 5.0
+    partner: str = "round-robin"
+    range: float | None = None
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Keep-in box for agent positions, m, ENU."""
+
+    min: tuple[float, float, float]
+    max: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Planner:
+    """Settings of ``covplan plan``.
+
+    duration: s, simulated time limit. dt: s, integration step.
+    max_speed: m/s, saturation of the linear velocity (7).
+    max_turn_rate: rad/s, saturation of the angular velocity (8).
+    gain_v: 1/s, k_v of (7) applied to the gradient divided by the landmark count.
+    gain_w: 1/(m s), k_w of (8), same normalisation.
+    turn_below: rad/s, an agent turning slower than this counts as still.
+    seed: seed of every random choice (random partner policy).
+    initial_assignment: best | nearest | first.
+    bounds: optional keep-in box.
+    """
+
+    duration: float = 100.0
+    dt: float = 0.01
+    max_speed: float = 0.5
+    max_turn_rate: float = 1.0
+    gain_v: float = 1.0
+    gain_w: float = 1.0
+    turn_below: float = 0.05
+    seed: int = 0
+    initial_assignment: str = "best"
+    bounds: Bounds | None = None
+    exchange: Exchange = field(default_factory=Exchange)
+
+
+@dataclass(frozen=True)
+class Event:
+    """A team change at time t (s): ``leave`` names an agent, or ``join`` brings a new one."""
+
+    t: float
+    leave: str | None = None
+    join: Agent | None = None
+
+
+@dataclass(frozen=True)
+class Smooth:
+    """Settings of ``covplan smooth``: speed m/s (norm bound), accel m/s^2, yaw_rate rad/s,
+    rate Hz (sampling of the references)."""
+
+    speed: float = 0.5
+    accel: float = 1.0
+    yaw_rate: float = 1.0
+    rate: float = 200.0
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A vehicle's MAVLink connection string and the origin of its local frame (m, ENU)."""
+
+    connection: str
+    origin: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Fly:
+    """Settings of ``covplan fly``: stream_rate Hz, takeoff_altitude m, link_timeout s,
+    max_error m, hold s, on_abort/on_finish hold|land|rtl, vehicles by agent name."""
+
+    stream_rate: float = 50.0
+    takeoff_altitude: float = 1.0
+    link_timeout: float = 2.0
+    max_error: float = 1.0
+    hold: float = 5.0
+    on_abort: str = "hold"
+    on_finish: str = "land"
+    vehicles: dict[str, Vehicle] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Camera model for audits: fov_deg, full field of view in degrees; range [min, max] m
+    (None = [0.5 D, 1.5 D])."""
+
+    fov_deg: float = 90.0
+    range: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A whole mission. ``source`` is the mission file; all paths are resolved against it.
+
+    obstacles: (K, 3) m, ENU, fixed points agents keep rho away from.
+    """
+
+    name: str
+    source: Path
+    structure: Structure | None
+    landmarks: Path | None
+    footprint: Footprint
+    collision: Collision
+    agents: tuple[Agent, ...]
+    planner: Planner
+    smooth: Smooth
+    fly: Fly
+    camera: Camera
+    events: tuple[Event, ...]
+    obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+
+# --------------------------------------------------------------------------- validation
+
+
+class _V:
+    """Validation context: the file being read, for messages."""
+
+    def __init__(self, source: Path) -> None:
+        self.source = source
+
+    def fail(self, key: str, msg: str) -> InputError:
+        return InputError(f"{self.source}: {key}: {msg}" if key else f"{self.source}: {msg}")
+
+    def mapping(self, value: Any, key: str, allowed: tuple[str, ...],
+                required: tuple[str, ...] = ()) -> dict[str, Any]:
+        if value is None:
+            value = {}
+        if not isinstance(value, dict):
+            raise self.fail(key, f"expected a mapping, got {_kind(value)}")
+        for k in value:
+            if not isinstance(k, str) or k not in allowed:
+                near = difflib.get_close_matches(str(k), allowed, n=1)
+                hint = f" (did you mean '{near[0]}'?)" if near else ""
+                where = f"{key}.{k}" if key else str(k)
+                raise self.fail(where, f"unknown key{hint}; expected one of {', '.join(allowed)}")
+        for k in required:
+            if k not in value:
+                raise self.fail(_join(key, k), "missing required key")
+        return value
+
+    def number(self, d: dict[str, Any], key: str, path: str, default: float | None, *,
+               lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+               integer: bool = False, optional: bool = False) -> Any:
+        where = _join(path, key)
+        if key not in d or (d[key] is None and optional):
+            if default is None and not optional:
+                raise self.fail(where, "missing required key")
+            return default
+        v = d[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.fail(where, f"expected a number, got {_kind(v)}")
+        if integer and (not float(v).is_integer()):
+            raise self.fail(where, f"expected a whole number, got {v}")
+        if not math.isfinite(v):
+            raise self.fail(where, f"expected a finite number, got {v}")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            raise self.fail(where, f"expected a number {'>' if lo_open else '>='} {lo:g}, got {v}")
+        if hi is not None and v > hi:
+            raise self.fail(where, f"expected a number <= {hi:g}, got {v}")
+        return int(v) if integer else float(v)
+
+    def vector(self, v: Any, where: str, n: int = 3) -> tuple[float, ...]:
+        if not isinstance(v, (list, tuple)):
+            raise self.fail(where, f"expected {n} numbers, got {_kind(v)}")
+        if len(v) != n:
+            raise self.fail(where, f"expected {n} numbers, got {len(v)}")
+        out = []
+        for i, x in enumerate(v):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise self.fail(f"{where}[{i}]", f"expected a number, got {_kind(x)}")
+            if not math.isfinite(x):
+                raise self.fail(f"{where}[{i}]", f"expected a finite number, got {x}")
+            out.append(float(x))
+        return tuple(out)
+
+    def choice(self, d: dict[str, Any], key: str, path: str, default: str,
+               options: tuple[str, ...]) -> str:
+        v = d.get(key, default)
+        if v not in options:
+            near = difflib.get_close_matches(str(v), options, n=1)
+            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            raise self.fail(_join(path, key), f"expected one of {', '.join(options)}, got {v!r}{hint}")
+        return str(v)
+
+    def boolean(self, d: dict[str, Any], key: str, path: str, default: bool) -> bool:
+        v = d.get(key, default)
+        if not isinstance(v, bool):
+            raise self.fail(_join(path, key), f"expected true or false, got {_kind(v)}")
+        return v
+
+    def string(self, d: dict[str, Any], key: str, path: str, default: str | None = None) -> str:
+        if key not in d:
+            if default is None:
+                raise self.fail(_join(path, key), "missing required key")
+            return default
+        v = d[key]
+        if not isinstance(v, str) or not v:
+            raise self.fail(_join(path, key), f"expected a non-empty string, got {_kind(v)}")
+        return v
+
+    def path(self, v: Any, where: str) -> Path:
+        if not isinstance(v, str) or not v:
+            raise self.fail(where, f"expected a file path, got {_kind(v)}")
+        p = Path(v)
+        return p if p.is_absolute() else (self.source.parent / p)
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _kind(v: Any) -> str:
+    if v is None:
+        return "nothing"
+    if isinstance(v, bool):
+        return f"a boolean ({v})"
+    if isinstance(v, (int, float)):
+        return f"a number ({v})"
+    if isinstance(v, str):
+        return f"a string ({v!r})"
+    if isinstance(v, (list, tuple)):
+        return f"a list of {len(v)}"
+    if isinstance(v, dict):
+        return "a mapping"
+    return type(v).__name__
+
+
+_TOP = ("name", "structure", "landmarks", "footprint", "collision", "agents", "planner",
+        "smooth", "fly", "camera", "events", "obstacles")
+
+
+def parse_footprint(v: _V, raw: Any, where: str, base: Footprint) -> Footprint:
+    d = v.mapping(raw, where, ("D", "alpha", "beta", "gamma"))
+    D = v.number(d, "D", where, base.D, lo=0.0, lo_open=True)
+    alpha = v.number(d, "alpha", where, base.alpha, lo=0.0, lo_open=True)
+    beta = v.number(d, "beta", where, base.beta, lo=0.0)
+    gamma = v.number(d, "gamma", where, base.gamma, lo=0.0)
+    if not alpha > beta:
+        raise v.fail(_join(where, "beta"),
+                     f"expected alpha > beta >= 0 so that (15) stays bounded, got alpha={alpha:g}, "
+                     f"beta={beta:g}")
+    return Footprint(D, alpha, beta, gamma)
+
+
+def parse_extract_options(v: _V, d: dict[str, Any], where: str) -> ExtractOptions:
+    voxel = v.number(d, "voxel", where, 0.1, lo=0.0, lo_open=True)
+    k = v.number(d, "k", where, 10, lo=3, integer=True)
+    cd = v.mapping(d.get("crop"), _join(where, "crop"), _CROP_KEYS)
+    crop = Crop(**{c: v.number(cd, c, _join(where, "crop"), None, optional=True) for c in _CROP_KEYS})
+    for axis in "xyz":
+        lo, hi = getattr(crop, f"{axis}_min"), getattr(crop, f"{axis}_max")
+        if lo is not None and hi is not None and lo >= hi:
+            raise v.fail(_join(where, f"crop.{axis}_max"),
+                         f"expected {axis}_max > {axis}_min, got {hi:g} <= {lo:g}")
+    max_lm = v.number(d, "max_landmarks", where, None, lo=1, integer=True, optional=True)
+    return ExtractOptions(voxel, k, crop, max_lm)
+
+
+def _parse_agent(v: _V, raw: Any, where: str, fp: Footprint) -> Agent:
+    d = v.mapping(raw, where, ("name", "position", "direction", "footprint"),
+                  required=("name", "position"))
+    name = v.string(d, "name", where)
+    pos = v.vector(d["position"], _join(where, "position"))
+    dirv = np.array(v.vector(d.get("direction", [1, 0, 0]), _join(where, "direction")))
+    nrm = float(np.linalg.norm(dirv))
+    if nrm < 1e-9:
+        raise v.fail(_join(where, "direction"), "expected a non-zero direction vector")
+    dirv = dirv / nrm
+    afp = parse_footprint(v, d.get("footprint"), _join(where, "footprint"), fp)
+    return Agent(name, pos, (float(dirv[0]), float(dirv[1]), float(dirv[2])), afp)  # type: ignore[arg-type]
+
+
+def _check_separation(v: _V, agents: list[Agent], where: str) -> None:
+    if len(agents) < 2:
+        return
+    P = np.array([a.position for a in agents])
+    dist = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=2)
+    np.fill_diagonal(dist, np.inf)
+    i, j = np.unravel_index(np.argmin(dist), dist.shape)
+    if dist[i, j] < MIN_START_SEPARATION:
+        a, b = sorted((int(i), int(j)))
+        raise v.fail(f"{where}[{b}].position",
+                     f"agents '{agents[a].name}' and '{agents[b].name}' start {dist[i, j]:.3g} m "
+                     f"apart; expected at least {MIN_START_SEPARATION} m (the collision term would be "
+                     "infinite)")
+
+
+def load_mission(path: Path | str) -> Mission:
+    """Load and validate a mission YAML file."""
+    src = Path(path)
+    if not src.exists():
+        raise InputError(f"{src}: no such mission file")
+    try:
+        raw = yaml.safe_load(src.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise InputError(f"{src}: not valid YAML{where}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{src}: cannot read mission file ({exc})") from None
+    return parse_mission(raw, src)
+
+
+def parse_mission(raw: Any, src: Path) -> Mission:
+    v = _V(src)
+    top = v.mapping(raw, "", _TOP, required=("agents",))
+    name = v.string(top, "name", "", src.stem)
+
+    structure = None
+    if top.get("structure") is not None:
+        sd = v.mapping(top["structure"], "structure",
+                       ("path", "voxel", "k", "crop", "max_landmarks"), required=("path",))
+        structure = Structure(v.path(sd["path"], "structure.path"),
+                              parse_extract_options(v, sd, "structure"))
+    landmarks = v.path(top["landmarks"], "landmarks") if top.get("landmarks") is not None else None
+
+    fp = parse_footprint(v, top.get("footprint"), "footprint", Footprint())
+    cd = v.mapping(top.get("collision"), "collision", ("rho", "structure"))
+    collision = Collision(v.number(cd, "rho", "collision", 0.5, lo=0.0),
+                          v.boolean(cd, "structure", "collision", False))
+
+    araw = top["agents"]
+    if not isinstance(araw, list):
+        raise v.fail("agents", f"expected a list of agents, got {_kind(araw)}")
+    if len(araw) < 1:
+        raise v.fail("agents", "expected at least one agent, got 0")
+    agents = [_parse_agent(v, a, f"agents[{i}]", fp) for i, a in enumerate(araw)]
+    seen: dict[str, int] = {}
+    for i, a in enumerate(agents):
+        if a.name in seen:
+            raise v.fail(f"agents[{i}].name",
+                         f"duplicate agent name '{a.name}' (also agents[{seen[a.name]}])")
+        seen[a.name] = i
+    _check_separation(v, agents, "agents")
+
+    planner = _parse_planner(v, top.get("planner"))
+    events = _parse_events(v, top.get("events"), fp, [a.name for a in agents], planner)
+
+    sm = v.mapping(top.get("smooth"), "smooth", ("speed", "accel", "yaw_rate", "rate"))
+    smooth = Smooth(v.number(sm, "speed", "smooth", 0.5, lo=0.0, lo_open=True),
+                    v.number(sm, "accel", "smooth", 1.0, lo=0.0, lo_open=True),
+                    v.number(sm, "yaw_rate", "smooth", 1.0, lo=0.0, lo_open=True),
+                    v.number(sm, "rate", "smooth", 200.0, lo=0.0, lo_open=True))
+
+    fly = _parse_fly(v, top.get("fly"), {a.name for a in agents} | {
+        e.join.name for e in events if e.join is not None})
+
+    cam = v.mapping(top.get("camera"), "camera", ("fov_deg", "range"))
+    crange = None
+    if cam.get("range") is not None:
+        r = v.vector(cam["range"], "camera.range", 2)
+        if not 0 <= r[0] < r[1]:
+            raise v.fail("camera.range", f"expected 0 <= min < max, got {list(r)}")
+        crange = (r[0], r[1])
+    camera = Camera(v.number(cam, "fov_deg", "camera", 90.0, lo=0.0, lo_open=True, hi=180.0), crange)
+
+    obstacles = _parse_obstacles(v, top.get("obstacles"))
+    return Mission(name, src, structure, landmarks, fp, collision, tuple(agents), planner, smooth,
+                   fly, camera, tuple(events), obstacles)
+
+
+def _parse_planner(v: _V, raw: Any) -> Planner:
+    w = "planner"
+    d = v.mapping(raw, w, ("duration", "dt", "max_speed", "max_turn_rate", "gain_v", "gain_w",
+                           "turn_below", "seed", "initial_assignment", "bounds", "exchange"))
+    ed = v.mapping(d.get("exchange"), "planner.exchange",
+                   ("speed_below", "min_interval", "max_interval", "partner", "range"))
+    we = "planner.exchange"
+    min_iv = v.number(ed, "min_interval", we, 1.0, lo=0.0)
+    max_iv = v.number(ed, "max_interval", we, max(5.0, min_iv), lo=0.0, lo_open=True)
+    if max_iv < min_iv:
+        raise v.fail(f"{we}.max_interval",
+                     f"expected max_interval >= min_interval ({min_iv:g}), got {max_iv:g}")
+    exchange = Exchange(
+        v.number(ed, "speed_below", we, 0.05, lo=0.0, lo_open=True), min_iv, max_iv,
+        v.choice(ed, "partner", we, "round-robin", PARTNER_POLICIES),
+        v.number(ed, "range", we, None, lo=0.0, lo_open=True, optional=True))
+    bounds = None
+    if d.get("bounds") is not None:
+        bd = v.mapping(d["bounds"], "planner.bounds", ("min", "max"), required=("min", "max"))
+        lo = v.vector(bd["min"], "planner.bounds.min")
+        hi = v.vector(bd["max"], "planner.bounds.max")
+        if not all(a < b for a, b in zip(lo, hi)):
+            raise v.fail("planner.bounds", f"expected min < max on every axis, got {list(lo)} and "
+                         f"{list(hi)}")
+        bounds = Bounds(lo, hi)  # type: ignore[arg-type]
+    duration = v.number(d, "duration", w, 100.0, lo=0.0, lo_open=True)
+    dt = v.number(d, "dt", w, 0.01, lo=0.0, lo_open=True)
+    if dt > duration:
+        raise v.fail("planner.dt", f"expected dt <= duration ({duration:g}), got {dt:g}")
+    return Planner(
+        duration, dt,
+        v.number(d, "max_speed", w, 0.5, lo=0.0, lo_open=True),
+        v.number(d, "max_turn_rate", w, 1.0, lo=0.0, lo_open=True),
+        v.number(d, "gain_v", w, 1.0, lo=0.0, lo_open=True),
+        v.number(d, "gain_w", w, 1.0, lo=0.0, lo_open=True),
+        v.number(d, "turn_below", w, 0.05, lo=0.0, lo_open=True),
+        v.number(d, "seed", w, 0, lo=0, integer=True),
+        v.choice(d, "initial_assignment", w, "best", INITIAL_ASSIGNMENTS),
+        bounds, exchange)
+
+
+def _parse_events(v: _V, raw: Any, fp: Footprint, names: list[str], planner: Planner
+                  ) -> list[Event]:
+    if raw is None:
+        return []
+    if not isinstance(raw, list):
+        raise v.fail("events", f"expected a list of events, got {_kind(raw)}")
+    present = set(names)
+    known = set(names)
+    out: list[Event] = []
+    last_t = -math.inf
+    for i, e in enumerate(raw):
+        w = f"events[{i}]"
+        d = v.mapping(e, w, ("t", "leave", "join"), required=("t",))
+        t = v.number(d, "t", w, None, lo=0.0)
+        if t < last_t:
+            raise v.fail(f"{w}.t", f"expected events in time order, got {t:g} after {last_t:g}")
+        last_t = t
+        if ("leave" in d) == ("join" in d):
+            raise v.fail(w, "expected exactly one of 'leave' or 'join'")
+        if "leave" in d:
+            who = v.string(d, "leave", w)
+            if who not in present:
+                raise v.fail(f"{w}.leave", f"no agent '{who}' is present at t={t:g}")
+            present.discard(who)
+            if not present:
+                raise v.fail(f"{w}.leave", "the last agent cannot leave")
+            out.append(Event(t, leave=who))
+        else:
+            agent = _parse_agent(v, d["join"], f"{w}.join", fp)
+            if agent.name in known:
+                raise v.fail(f"{w}.join.name", f"duplicate agent name '{agent.name}'")
+            known.add(agent.name)
+            present.add(agent.name)
+            out.append(Event(t, join=agent))
+    return out
+
+
+def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
+    w = "fly"
+    d = v.mapping(raw, w, ("stream_rate", "takeoff_altitude", "link_timeout", "max_error", "hold",
+                           "on_abort", "on_finish", "vehicles"))
+    vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
+    vehicles = {}
+    for nm, spec in vd.items():
+        sw = f"fly.vehicles.{nm}"
+        sd = v.mapping(spec, sw, ("connection", "origin"), required=("connection",))
+        origin = v.vector(sd["origin"], f"{sw}.origin") if sd.get("origin") is not None else None
+        vehicles[nm] = Vehicle(v.string(sd, "connection", sw), origin)  # type: ignore[arg-type]
+    return Fly(
+        v.number(d, "stream_rate", w, 50.0, lo=0.0, lo_open=True),
+        v.number(d, "takeoff_altitude", w, 1.0, lo=0.0, lo_open=True),
+        v.number(d, "link_timeout", w, 2.0, lo=0.0, lo_open=True),
+        v.number(d, "max_error", w, 1.0, lo=0.0, lo_open=True),
+        v.number(d, "hold", w, 5.0, lo=0.0),
+        v.choice(d, "on_abort", w, "hold", SAFE_ACTIONS),
+        v.choice(d, "on_finish", w, "land", SAFE_ACTIONS),
+        vehicles)
+
+
+def _parse_obstacles(v: _V, raw: Any) -> np.ndarray:
+    if raw is None:
+        return np.zeros((0, 3))
+    if isinstance(raw, str):
+        p = v.path(raw, "obstacles")
+        if not p.exists():
+            raise v.fail("obstacles", f"no such point file {p}")
+        if p.suffix.lower() == ".ply":
+            from covplan.ply import read_vertices
+
+            cols, _ = read_vertices(p)
+            if not {"x", "y", "z"} <= set(cols):
+                raise v.fail("obstacles", f"{p} has no x y z properties")
+            pts = np.column_stack([cols["x"], cols["y"], cols["z"]])
+        else:
+            try:
+                pts = np.loadtxt(p, ndmin=2, usecols=(0, 1, 2))
+            except ValueError as exc:
+                raise v.fail("obstacles", f"cannot read points from {p} ({exc})") from None
+        if not np.isfinite(pts).all():
+            raise v.fail("obstacles", f"{p} has NaN or infinite coordinates")
+        return pts.astype(np.float64)
+    if not isinstance(raw, list):
+        raise v.fail("obstacles", f"expected a list of [x, y, z] or a point file, got {_kind(raw)}")
+    pts = [v.vector(p, f"obstacles[{i}]") for i, p in enumerate(raw)]
+    return np.array(pts, dtype=np.float64).reshape(-1, 3)

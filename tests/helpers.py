@@ -1,0 +1,51 @@
+"""Shared test helpers: ground truth for orientation tests, small structure builders."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "examples"))
+
+
+from covplan import _o3d  # noqa: E402
+
+
+def true_normals(verts: np.ndarray, tris: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Outward normal of the face closest to each point (meshes are wound outwards)."""
+    o = _o3d.o3d()
+    scene = o.t.geometry.RaycastingScene()
+    scene.add_triangles(o.core.Tensor(verts.astype(np.float32)),
+                        o.core.Tensor(tris.astype(np.uint32)))
+    ans = scene.compute_closest_points(o.core.Tensor(pts.astype(np.float32)))
+    return ans["primitive_normals"].numpy().astype(np.float64)
+
+
+def crease_distance(verts: np.ndarray, tris: np.ndarray, pts: np.ndarray,
+                    angle_deg: float = 30.0) -> np.ndarray:
+    """Distance from each point to the nearest sharp edge of the mesh."""
+    from scipy.spatial import cKDTree
+
+    fn = np.cross(verts[tris[:, 1]] - verts[tris[:, 0]], verts[tris[:, 2]] - verts[tris[:, 0]])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+    edges: dict[tuple[int, int], list[int]] = {}
+    for f, t in enumerate(tris):
+        for a, b in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0])):
+            edges.setdefault((min(a, b), max(a, b)), []).append(f)
+    samples = []
+    cos = np.cos(np.radians(angle_deg))
+    for (a, b), faces in edges.items():
+        if len(faces) == 2 and fn[faces[0]] @ fn[faces[1]] > cos:
+            continue
+        s = np.linspace(0, 1, max(2, int(np.linalg.norm(verts[b] - verts[a]) / 0.02)))
+        samples.append(verts[a] + s[:, None] * (verts[b] - verts[a]))
+    d, _ = cKDTree(np.vstack(samples)).query(pts)
+    return d
+
+
+def angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    c = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
