@@ -8,7 +8,6 @@ importing open3d, so the dynamic linker finds it already resident and no root/ap
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 from functools import lru_cache
 from typing import Any
 
@@ -16,8 +15,8 @@ from covplan.errors import DependencyError
 
 
 def _preload_libusb() -> None:
-    if ctypes.util.find_library("usb-1.0"):
-        return
+    # Always the wheel's copy when present: then the import does not depend on what the
+    # system has, and behaves the same on every machine.
     try:
         import libusb_package
     except ImportError:  # pragma: no cover - dependency declared in pyproject

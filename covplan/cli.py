@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -61,11 +62,16 @@ def stages(title: str) -> Iterator[callable]:  # type: ignore[valid-type]
 
 
 def check_output_file(path: Path) -> None:
+    """Fail early, before any work, if ``path`` cannot be written."""
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise InputError(f"{path}: output folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise InputError(f"{path}: output folder {folder} is not writable")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".covplan-probe-", dir=folder)
+    except OSError:
+        raise InputError(f"{path}: output folder {folder} is not writable") from None
+    os.close(fd)
+    os.unlink(tmp)
 
 
 def version_callback(value: bool) -> None:

@@ -93,6 +93,8 @@ def read_structure(path: Path) -> RawStructure:
         return RawStructure("cloud", np.column_stack([cols["x"], cols["y"], cols["z"]]))
     if ext in MESH_EXT:
         v, t = _o3d.read_mesh(str(path))
+        if len(v) == 0 and ext == ".obj":
+            v, t = _read_obj_vertices(path), np.zeros((0, 3), dtype=np.int64)
         if len(v) == 0:
             raise InputError(f"{path}: unreadable or empty {ext[1:].upper()} file")
         if len(t) == 0:
@@ -106,6 +108,19 @@ def read_structure(path: Path) -> RawStructure:
             raise InputError(f"{path}: empty or unreadable point cloud")
         return RawStructure("cloud", pts)
     raise InputError(f"{path}: unknown format '{ext or magic!r}'; expected {FORMATS}")
+
+
+def _read_obj_vertices(path: Path) -> np.ndarray:
+    """The ``v`` lines of an OBJ without faces (a point cloud saved as OBJ)."""
+    rows = []
+    with open(path, errors="replace") as fh:
+        for line in fh:
+            if line.startswith("v "):
+                try:
+                    rows.append([float(x) for x in line.split()[1:4]])
+                except ValueError:
+                    raise InputError(f"{path}: corrupt OBJ vertex line {line.strip()!r}") from None
+    return np.array(rows, dtype=np.float64).reshape(-1, 3)
 
 
 def _read_text_cloud(path: Path) -> np.ndarray:
@@ -125,7 +140,7 @@ def _validate_points(path: Path, pts: np.ndarray, what: str) -> None:
     sv = np.linalg.svd(centred[:: max(1, len(pts) // 200_000)], compute_uv=False)
     if sv[0] < 1e-9:
         raise InputError(f"{path}: all {len(pts)} points coincide; no surface normal exists")
-    if len(sv) < 2 or sv[1] < 1e-9 * sv[0]:
+    if len(sv) < 2 or sv[1] < 1e-6 * sv[0]:  # float32 files carry ~1e-7 noise
         raise InputError(f"{path}: all points are collinear; no surface normal exists")
 
 

@@ -53,27 +53,88 @@ def voxel_centroids(points: np.ndarray, voxel: float,
     return out, mean_vals
 
 
-def pca_normals(points: np.ndarray, k: int, tree: cKDTree | None = None,
-                chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals by PCA over each point's k nearest neighbours (itself included).
+@njit(parallel=True, cache=True)
+def _pca_kernel(points, idx):  # pragma: no cover - compiled
+    n, k = idx.shape
+    normals = np.empty((n, 3))
+    variation = np.empty(n)
+    for i in prange(n):
+        mx = 0.0
+        my = 0.0
+        mz = 0.0
+        for j in range(k):
+            q = idx[i, j]
+            mx += points[q, 0]
+            my += points[q, 1]
+            mz += points[q, 2]
+        mx /= k
+        my /= k
+        mz /= k
+        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+        for j in range(k):
+            q = idx[i, j]
+            dx = points[q, 0] - mx
+            dy = points[q, 1] - my
+            dz = points[q, 2] - mz
+            a00 += dx * dx
+            a01 += dx * dy
+            a02 += dx * dz
+            a11 += dy * dy
+            a12 += dy * dz
+            a22 += dz * dz
+        # Eigenvalues of the symmetric 3x3 (trigonometric method), smallest first.
+        tr = a00 + a11 + a22
+        q3 = tr / 3.0
+        p1 = a01 * a01 + a02 * a02 + a12 * a12
+        b00, b11, b22 = a00 - q3, a11 - q3, a22 - q3
+        p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
+        if p2 <= 1e-300:
+            normals[i, 0], normals[i, 1], normals[i, 2] = 0.0, 0.0, 1.0
+            variation[i] = 1.0 / 3.0
+            continue
+        pp = np.sqrt(p2 / 6.0)
+        det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+               + a02 * (a01 * a12 - b11 * a02))
+        r = det / (2.0 * pp * pp * pp)
+        r = min(1.0, max(-1.0, r))
+        phi = np.arccos(r) / 3.0
+        lam = q3 + 2.0 * pp * np.cos(phi + 2.0 * np.pi / 3.0)  # the smallest
+        # Eigenvector: the longest cross product of two rows of (A - lam I).
+        r0x, r0y, r0z = a00 - lam, a01, a02
+        r1x, r1y, r1z = a01, a11 - lam, a12
+        r2x, r2y, r2z = a02, a12, a22 - lam
+        c0x, c0y, c0z = r0y * r1z - r0z * r1y, r0z * r1x - r0x * r1z, r0x * r1y - r0y * r1x
+        c1x, c1y, c1z = r0y * r2z - r0z * r2y, r0z * r2x - r0x * r2z, r0x * r2y - r0y * r2x
+        c2x, c2y, c2z = r1y * r2z - r1z * r2y, r1z * r2x - r1x * r2z, r1x * r2y - r1y * r2x
+        d0 = c0x * c0x + c0y * c0y + c0z * c0z
+        d1 = c1x * c1x + c1y * c1y + c1z * c1z
+        d2 = c2x * c2x + c2y * c2y + c2z * c2z
+        if d0 >= d1 and d0 >= d2:
+            vx, vy, vz, dd = c0x, c0y, c0z, d0
+        elif d1 >= d2:
+            vx, vy, vz, dd = c1x, c1y, c1z, d1
+        else:
+            vx, vy, vz, dd = c2x, c2y, c2z, d2
+        if dd <= 1e-300:  # two smallest eigenvalues equal: no preferred normal
+            normals[i, 0], normals[i, 1], normals[i, 2] = 0.0, 0.0, 1.0
+        else:
+            inv = 1.0 / np.sqrt(dd)
+            normals[i, 0], normals[i, 1], normals[i, 2] = vx * inv, vy * inv, vz * inv
+        variation[i] = max(lam, 0.0) / tr
+    return normals, variation
 
-    Returns normals (N, 3) with an arbitrary sign, and the surface variation
+
+def pca_normals(points: np.ndarray, k: int, tree: cKDTree | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals by PCA over each point's k nearest neighbours (itself included), eq. (13).
+
+    Returns normals (N, 3) with an arbitrary sign (the eigenvector of the smallest eigenvalue
+    of the neighbourhood covariance, eq. 14), and the surface variation
     lambda_min / (lambda_1 + lambda_2 + lambda_3), (N,), which is 0 on a perfect plane.
     """
     tree = tree or cKDTree(points)
-    n = len(points)
-    normals = np.empty((n, 3))
-    variation = np.empty(n)
-    for s in range(0, n, chunk):
-        e = min(n, s + chunk)
-        _, idx = tree.query(points[s:e], k=k, workers=-1)
-        nb_pts = points[idx]  # (c, k, 3)
-        centred = nb_pts - nb_pts.mean(axis=1, keepdims=True)
-        cov = np.einsum("nki,nkj->nij", centred, centred) / k
-        w, vec = np.linalg.eigh(cov)  # ascending eigenvalues
-        normals[s:e] = vec[:, :, 0]
-        variation[s:e] = w[:, 0] / np.maximum(w.sum(axis=1), 1e-300)
-    return normals, variation
+    _, idx = tree.query(points, k=k, workers=-1)
+    return _pca_kernel(np.ascontiguousarray(points, dtype=np.float64), idx.astype(np.int64))
 
 
 @dataclass(frozen=True)
@@ -123,24 +184,34 @@ def build_grid(points: np.ndarray, cell: float, pad: int = 3) -> OccupancyGrid:
     return OccupancyGrid(lo, cell, occ, outside)
 
 
-def _grid_lookup(grid: OccupancyGrid, pts: np.ndarray) -> np.ndarray:
-    """1 where a probe point lies in the exterior (or off the grid), 0 elsewhere."""
+OCCUPIED, EXTERIOR, ENCLOSED = 0, 1, 2
+
+
+def _grid_state(grid: OccupancyGrid, pts: np.ndarray) -> np.ndarray:
+    """(N,) OCCUPIED, EXTERIOR or ENCLOSED (free space not connected to the exterior) for
+    each probe point; off the grid is exterior."""
     idx = np.floor((pts - grid.origin) / grid.cell).astype(np.int64)
     dims = np.array(grid.outside.shape)
-    inside_grid = ((idx >= 0) & (idx < dims)).all(axis=1)
-    out = np.ones(len(pts), dtype=np.int64)
-    ii = idx[inside_grid]
-    out[inside_grid] = grid.outside[ii[:, 0], ii[:, 1], ii[:, 2]]
+    on = ((idx >= 0) & (idx < dims)).all(axis=1)
+    out = np.full(len(pts), EXTERIOR, dtype=np.int64)
+    ii = idx[on]
+    occ = grid.occupied[ii[:, 0], ii[:, 1], ii[:, 2]]
+    ext = grid.outside[ii[:, 0], ii[:, 1], ii[:, 2]]
+    out[on] = np.where(occ, OCCUPIED, np.where(ext, EXTERIOR, ENCLOSED))
     return out
 
 
 def exterior_score(grid: OccupancyGrid, points: np.ndarray, normals: np.ndarray,
                    steps: tuple[float, ...] = (2.0, 3.0, 4.0, 6.0)) -> np.ndarray:
-    """(N,) int: exterior probes on the +normal side minus those on the -normal side."""
+    """(N,) int evidence that +normal points outwards: at each probe distance, +1 when the
+    +n probe is exterior and the -n probe enclosed, -1 for the reverse, 0 otherwise (an
+    occupied probe, or free space on both sides, tells nothing)."""
     score = np.zeros(len(points), dtype=np.int64)
     for s in steps:
         off = normals * (s * grid.cell)
-        score += _grid_lookup(grid, points + off) - _grid_lookup(grid, points - off)
+        plus, minus = _grid_state(grid, points + off), _grid_state(grid, points - off)
+        score += ((plus == EXTERIOR) & (minus == ENCLOSED)).astype(np.int64)
+        score -= ((plus == ENCLOSED) & (minus == EXTERIOR)).astype(np.int64)
     return score
 
 

@@ -59,8 +59,8 @@ def write_landmarks(path: Path, lm: Landmarks, comments: list[str] | None = None
     }
     try:
         atomic_write_bytes(path, encode_vertices(cols, head, ascii))
-    except PermissionError:
-        raise InputError(f"{path}: output folder {path.parent} is not writable") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None
 
 
 def read_landmarks(path: Path) -> Landmarks:

@@ -248,8 +248,8 @@ class _V:
             raise self.fail(key, f"expected a mapping, got {_kind(value)}")
         for k in value:
             if not isinstance(k, str) or k not in allowed:
-                near = difflib.get_close_matches(str(k), allowed, n=1)
-                hint = f" (did you mean '{near[0]}'?)" if near else ""
+                near = _nearest(str(k), allowed)
+                hint = f" (did you mean '{near}'?)" if near else ""
                 where = f"{key}.{k}" if key else str(k)
                 raise self.fail(where, f"unknown key{hint}; expected one of {', '.join(allowed)}")
         for k in required:
@@ -296,8 +296,8 @@ class _V:
                options: tuple[str, ...]) -> str:
         v = d.get(key, default)
         if v not in options:
-            near = difflib.get_close_matches(str(v), options, n=1)
-            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            near = _nearest(str(v), options)
+            hint = f" (did you mean '{near}'?)" if near else ""
             raise self.fail(_join(path, key), f"expected one of {', '.join(options)}, got {v!r}{hint}")
         return str(v)
 
@@ -322,6 +322,15 @@ class _V:
             raise self.fail(where, f"expected a file path, got {_kind(v)}")
         p = Path(v)
         return p if p.is_absolute() else (self.source.parent / p)
+
+
+def _nearest(word: str, options: tuple[str, ...]) -> str | None:
+    """The option closest to ``word`` (case-insensitive), or None."""
+    lower = {o.lower(): o for o in options}
+    near = difflib.get_close_matches(word.lower(), list(lower), n=1, cutoff=0.5)
+    if not near:
+        near = [o for o in lower if o[0] == word.lower()[:1]][:1]
+    return lower[near[0]] if near else None
 
 
 def _join(path: str, key: str) -> str:
@@ -499,7 +508,7 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
         bd = v.mapping(d["bounds"], "planner.bounds", ("min", "max"), required=("min", "max"))
         lo = v.vector(bd["min"], "planner.bounds.min")
         hi = v.vector(bd["max"], "planner.bounds.max")
-        if not all(a < b for a, b in zip(lo, hi)):
+        if not all(a < b for a, b in zip(lo, hi, strict=True)):
             raise v.fail("planner.bounds", f"expected min < max on every axis, got {list(lo)} and "
                          f"{list(hi)}")
         bounds = Bounds(lo, hi)  # type: ignore[arg-type]

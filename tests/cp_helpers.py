@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
-import sys
+import importlib.util
 from pathlib import Path
 
 import numpy as np
 
+from covplan import _o3d
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "examples"))
-
-
-from covplan import _o3d  # noqa: E402
+_spec = importlib.util.spec_from_file_location("make_examples", ROOT / "examples" / "make_examples.py")
+assert _spec is not None and _spec.loader is not None
+make_examples = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(make_examples)
 
 
 def true_normals(verts: np.ndarray, tris: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -49,3 +51,35 @@ def crease_distance(verts: np.ndarray, tris: np.ndarray, pts: np.ndarray,
 def angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     c = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
     return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+GOLDEN = ROOT / "tests" / "golden"
+
+
+def golden_table(name: str, header: list[str], rows: np.ndarray, update: bool,
+                 atol: float, decimals: int = 5) -> None:
+    """Compare a numeric table against tests/golden/<name> (CSV, rounded); rewrite it only
+    when ``update`` (pytest --update-golden)."""
+    path = GOLDEN / name
+    text = ",".join(header) + "\n" + "".join(
+        ",".join(f"{v:.{decimals}f}" for v in row) + "\n" for row in np.round(rows, decimals))
+    if update:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        return
+    assert path.exists(), f"{path} missing: run pytest --update-golden and review the diff"
+    lines = path.read_text().splitlines()
+    assert lines[0].split(",") == header, f"{name}: columns changed"
+    want = np.loadtxt(lines[1:], delimiter=",", ndmin=2) if len(lines) > 1 else np.zeros((0, len(header)))
+    assert want.shape == rows.shape, f"{name}: shape {rows.shape} != golden {want.shape}"
+    np.testing.assert_allclose(rows, want, atol=atol, err_msg=name)
+
+
+def golden_text(name: str, text: str, update: bool) -> str:
+    """Golden file of text; returns the golden content (for tolerant comparisons)."""
+    path = GOLDEN / name
+    if update:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    assert path.exists(), f"{path} missing: run pytest --update-golden and review the diff"
+    return path.read_text()

@@ -1,0 +1,31 @@
+# Sec. VII of the paper: 4 simulated camera drones around a cylinder.
+# The paper's printed starts repeat one point (coincident agents make the collision term
+# infinite), so the four starts here are distinct, at the heights the paper uses.
+name: paper-sim
+structure:
+  path: ../examples/sim_cylinder.ply   # r 0.5 m, h 2 m
+  voxel: 0.1
+  k: 10
+landmarks: null
+footprint: {D: 2.5, alpha: 0.515, beta: 0.485, gamma: 1.0}
+collision: {rho: 0.5, structure: false}   # B_i = the other agents
+agents:
+  - {name: uav1, position: [-1.5, -1.5, 0.0], direction: [1, 0, 0]}
+  - {name: uav2, position: [-1.5, 1.5, 1.0], direction: [1, 0, 0]}
+  - {name: uav3, position: [1.5, 1.5, 0.5], direction: [-1, 0, 0]}
+  - {name: uav4, position: [1.5, -1.5, 1.5], direction: [-1, 0, 0]}
+planner:
+  duration: 100.0
+  dt: 0.01
+  max_speed: 0.5
+  max_turn_rate: 1.0
+  seed: 0
+  exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin}
+smooth: {speed: 0.5, accel: 1.0, yaw_rate: 1.0, rate: 200}
+fly:
+  stream_rate: 50
+  vehicles:
+    uav1: {connection: "udpin:127.0.0.1:14540"}
+    uav2: {connection: "udpin:127.0.0.1:14541"}
+    uav3: {connection: "udpin:127.0.0.1:14542"}
+    uav4: {connection: "udpin:127.0.0.1:14543"}

@@ -1,0 +1,127 @@
+"""Mission files: the bundled ones load; every kind of bad value is a one-line error."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+import yaml
+from cp_helpers import ROOT
+
+from covplan.errors import InputError
+from covplan.mission import load_mission
+
+MISSIONS = sorted((ROOT / "missions").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", MISSIONS, ids=[p.stem for p in MISSIONS])
+def test_bundled_missions_load(path):
+    m = load_mission(path)
+    assert m.agents
+    assert m.structure is not None and m.structure.path.exists()
+
+
+def test_paper_sim_matches_section_vii():
+    m = load_mission(ROOT / "missions/paper_sim.yaml")
+    assert len(m.agents) == 4
+    fp = m.footprint
+    assert (fp.D, fp.alpha, fp.beta, fp.gamma) == (2.5, 0.515, 0.485, 1.0)
+    assert m.planner.duration == 100.0 and m.planner.exchange.min_interval == 1.0
+
+
+def test_frost_lab_matches_section_viii():
+    m = load_mission(ROOT / "missions/frost_lab.yaml")
+    assert len(m.agents) == 2 and m.footprint.D == 1.3 and m.footprint.gamma == 0.5
+    crop = m.structure.options.crop
+    assert (crop.z_min, crop.z_max) == (0.5, 1.1)
+
+
+BASE = {
+    "name": "t",
+    "footprint": {"D": 2.5, "alpha": 0.515, "beta": 0.485, "gamma": 1.0},
+    "agents": [{"name": "a", "position": [0, 0, 0]}, {"name": "b", "position": [3, 0, 0]},
+               {"name": "c", "position": [0, 3, 0]}],
+}
+
+
+def _set(d, path, value):
+    keys = path.split(".")
+    for k in keys[:-1]:
+        d = d[int(k)] if isinstance(d, list) else d.setdefault(k, {})
+    if value is _DEL:
+        del d[keys[-1]]
+    elif isinstance(d, list):
+        d[int(keys[-1])] = value
+    else:
+        d[keys[-1]] = value
+
+
+_DEL = object()
+
+CASES = [
+    ("agents.2.position", [1, 2], "agents[2].position: expected 3 numbers, got 2"),
+    ("agents.0.name", _DEL, "agents[0].name: missing required key"),
+    ("agents.1.name", "a", "agents[1].name: duplicate agent name 'a'"),
+    ("agents.1.position", [0, 0, 0.005], "agents[1].position: agents 'a' and 'b' start"),
+    ("agents.0.direction", [0, 0, 0], "agents[0].direction: expected a non-zero direction"),
+    ("agents", [], "agents: expected at least one agent"),
+    ("footprint.D", 0, "footprint.D: expected a number > 0"),
+    ("footprint.D", "far", "footprint.D: expected a number, got a string"),
+    ("footprint.alpha", 0.4, "footprint.beta: expected alpha > beta"),
+    ("footprint.gamma", -1, "footprint.gamma: expected a number >= 0"),
+    ("footprint.beta", float("nan"), "footprint.beta: expected a finite number"),
+    ("footprint.dee", 1, "footprint.dee: unknown key (did you mean 'D'?)"),
+    ("colision", {"rho": 1}, "colision: unknown key (did you mean 'collision'?)"),
+    ("collision.rho", -0.1, "collision.rho: expected a number >= 0"),
+    ("planner.exchange.partner", "closest", "planner.exchange.partner: expected one of"),
+    ("planner.dt", float("inf"), "planner.dt: expected a finite number"),
+    ("agents.0.footprint", {"D": -2}, "agents[0].footprint.D: expected a number > 0"),
+    ("events", [{"t": 5, "leave": "zz"}], "events[0].leave: no agent 'zz'"),
+    ("smooth.speed", 0, "smooth.speed: expected a number > 0"),
+    ("fly.vehicles", {"q": {"connection": "udp:x"}}, "fly.vehicles.q: unknown key"),
+]
+
+
+@pytest.mark.parametrize("path,value,message", CASES, ids=[c[2].split(":")[0] + str(i)
+                                                              for i, c in enumerate(CASES)])
+def test_bad_mission_names_file_key_and_expectation(tmp_path, path, value, message):
+    raw = copy.deepcopy(BASE)
+    _set(raw, path, value)
+    f = tmp_path / "x.yaml"
+    f.write_text(yaml.safe_dump(raw))
+    with pytest.raises(InputError) as exc:
+        load_mission(f)
+    text = str(exc.value)
+    assert text.startswith(f"{f}: "), text
+    assert message in text, text
+    assert "\n" not in text
+
+
+def test_not_yaml_and_missing(tmp_path):
+    f = tmp_path / "bad.yaml"
+    f.write_text("agents: [\n")
+    with pytest.raises(InputError, match="not valid YAML"):
+        load_mission(f)
+    with pytest.raises(InputError, match="no such mission file"):
+        load_mission(tmp_path / "none.yaml")
+
+
+def test_paths_are_relative_to_the_mission(tmp_path):
+    raw = copy.deepcopy(BASE)
+    raw["structure"] = {"path": "../data/s.ply"}
+    sub = tmp_path / "m"
+    sub.mkdir()
+    (sub / "x.yaml").write_text(yaml.safe_dump(raw))
+    m = load_mission(sub / "x.yaml")
+    assert m.structure.path == sub / "../data/s.ply"
+    assert isinstance(m.structure.path, Path)
+
+
+def test_agent_footprint_overrides_only_given_keys(tmp_path):
+    raw = copy.deepcopy(BASE)
+    raw["agents"][1]["footprint"] = {"D": 2.0}
+    (tmp_path / "x.yaml").write_text(yaml.safe_dump(raw))
+    m = load_mission(tmp_path / "x.yaml")
+    assert m.agents[1].footprint.D == 2.0 and m.agents[1].footprint.alpha == 0.515
+    assert m.agents[0].footprint.D == 2.5
