@@ -20,6 +20,9 @@ planner:
   max_speed: 0.5
   max_turn_rate: 1.0
   seed: 0
+  # Not in the paper: the ground. Without it one agent settles below z = 0 to see the
+  # cylinder's base; a plan that is to be flown must stay above ground.
+  bounds: {min: [-10.0, -10.0, 0.0], max: [10.0, 10.0, 10.0]}
   exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin}
 smooth: {speed: 0.5, accel: 1.0, yaw_rate: 1.0, rate: 200}
 fly:

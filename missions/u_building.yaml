@@ -6,7 +6,7 @@ structure:
   voxel: 0.5
   k: 10
 footprint: {D: 5.0, alpha: 0.515, beta: 0.485, gamma: 1.0}
-collision: {rho: 2.0, structure: true}
+collision: {rho: 1.0, structure: true}
 agents:
   - {name: a1, position: [-20.0, -15.0, 3.0], direction: [1, 1, 0]}
   - {name: a2, position: [0.0, -16.0, 5.0], direction: [0, 1, 0]}
@@ -15,11 +15,11 @@ agents:
   - {name: a5, position: [0.0, 16.0, 12.0], direction: [0, -1, -0.3]}
   - {name: a6, position: [-20.0, 15.0, 6.0], direction: [1, -1, 0]}
 planner:
-  duration: 200.0
+  duration: 400.0
   dt: 0.02
   max_speed: 2.0
   max_turn_rate: 1.0
-  gain_v: 0.5
+  gain_v: 1.0
   bounds: {min: [-40, -40, 2.0], max: [40, 40, 30]}
-  exchange: {speed_below: 0.1, min_interval: 2.0, max_interval: 10.0, partner: nearest}
+  exchange: {speed_below: 0.1, min_interval: 2.0, max_interval: 10.0, partner: round-robin}
 smooth: {speed: 2.0, accel: 1.0, yaw_rate: 0.5, rate: 200}

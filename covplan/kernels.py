@@ -1,0 +1,379 @@
+"""Compiled kernels of the planner (numba). Pure numerics; tested against covplan.model.
+
+Landmarks are held grouped by owner and cut into fixed blocks (agent, start, end) of at
+most BLOCK landmarks. Every sum is taken block by block in a fixed order, so results do not
+depend on the number of threads.
+
+Agent state arrays: P (N, 3) m ENU, U (N, 3) unit, FP (N, 4) = D, alpha, beta, gamma.
+Landmarks: LP (M, 3) m, LV (M, 3) view directions (-normals), both stored in owner order
+(contiguous per agent, so that the block loops vectorise).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from covplan._numba import njit, prange
+
+BLOCK = 1024
+PARALLEL_MIN_LANDMARKS = 4096  # below this, starting threads costs more than it saves
+# Reassociation lets the compiler vectorise the block sums; results stay deterministic
+# for a given machine and thread count does not enter (blocks are fixed).
+FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
+STOP_DONE, STOP_TRIGGER, STOP_BUFFER = 0, 1, 2
+
+
+@njit(cache=True, inline="always")
+def _bracket(zx, zy, zz, ux, uy, uz, a, b):  # pragma: no cover - compiled
+    nz = np.sqrt(zx * zx + zy * zy + zz * zz)
+    d = ux * zx + uy * zy + uz * zz
+    val = a * nz * nz + b * nz * d
+    if nz > 0.0:
+        c = d / nz
+        gx = 2.0 * a * zx + b * (c * zx + nz * ux)
+        gy = 2.0 * a * zy + b * (c * zy + nz * uy)
+        gz = 2.0 * a * zz + b * (c * zz + nz * uz)
+    else:
+        gx = 0.0
+        gy = 0.0
+        gz = 0.0
+    return val, gx, gy, gz, nz
+
+
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pragma: no cover
+    """Block k: sum of f, df/dp (3), df/du (3) over its landmarks, into out[k]."""
+    if True:
+        i = blk_agent[k]
+        px, py, pz = P[i, 0], P[i, 1], P[i, 2]
+        ux, uy, uz = U[i, 0], U[i, 1], U[i, 2]
+        D, a, b, g = FP[i, 0], FP[i, 1], FP[i, 2], FP[i, 3]
+        f = 0.0
+        g0 = g1 = g2 = 0.0
+        h0 = h1 = h2 = 0.0
+        for j in range(blk_start[k], blk_end[k]):
+            lx, ly, lz = LP[j, 0], LP[j, 1], LP[j, 2]
+            vx, vy, vz = LV[j, 0], LV[j, 1], LV[j, 2]
+            zx = px + D * ux - lx
+            zy = py + D * uy - ly
+            zz = pz + D * uz - lz
+            v1, a0, a1, a2, nz = _bracket(zx, zy, zz, ux, uy, uz, a, b)
+            wx = px + D * vx - lx
+            wy = py + D * vy - ly
+            wz = pz + D * vz - lz
+            v2, b0, b1, b2, _ = _bracket(wx, wy, wz, vx, vy, vz, a, b)
+            f -= v1 + g * v2
+            g0 -= a0 + g * b0
+            g1 -= a1 + g * b1
+            g2 -= a2 + g * b2
+            h0 -= D * a0 + b * nz * zx
+            h1 -= D * a1 + b * nz * zy
+            h2 -= D * a2 + b * nz * zz
+        out[k, 0] = f
+        out[k, 1] = g0
+        out[k, 2] = g1
+        out[k, 3] = g2
+        out[k, 4] = h0
+        out[k, 5] = h1
+        out[k, 6] = h2
+
+
+
+
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
+def eval_blocks_parallel(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active):  # pragma: no cover
+    """Per block (N_blocks, 7): sum of f, df/dp, df/du over its landmarks, active agents."""
+    out = np.zeros((blk_agent.shape[0], 7))
+    for k in prange(blk_agent.shape[0]):
+        if active[blk_agent[k]]:
+            _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
+    return out
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def eval_blocks_serial(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active):  # pragma: no cover
+    """As eval_blocks_parallel on one thread: cheaper for small landmark sets."""
+    out = np.zeros((blk_agent.shape[0], 7))
+    for k in range(blk_agent.shape[0]):
+        if active[blk_agent[k]]:
+            _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
+    return out
+
+
+@njit(cache=True)
+def eval_blocks(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active):  # pragma: no cover
+    """Dispatch: threads only pay off over several blocks."""
+    work = 0
+    for k in range(blk_agent.shape[0]):
+        if active[blk_agent[k]]:
+            work += blk_end[k] - blk_start[k]
+    if work >= PARALLEL_MIN_LANDMARKS and blk_agent.shape[0] > 1:
+        return eval_blocks_parallel(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active)
+    return eval_blocks_serial(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active)
+
+
+@njit(cache=True)
+def reduce_blocks(out, blk_agent, n_agents):  # pragma: no cover - compiled
+    acc = np.zeros((n_agents, 7))
+    for k in range(out.shape[0]):
+        i = blk_agent[k]
+        for c in range(7):
+            acc[i, c] += out[k, c]
+    return acc
+
+
+@njit(cache=True)
+def collision_agents(i, p, P, present, rho):  # pragma: no cover - compiled
+    """sum over the other present agents of phi(p, p_j), and its gradient."""
+    if rho <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    r2 = rho * rho
+    inv_r2 = 1.0 / r2
+    val = 0.0
+    g0 = g1 = g2 = 0.0
+    for j in range(P.shape[0]):
+        if j == i or not present[j]:
+            continue
+        dx, dy, dz = p[0] - P[j, 0], p[1] - P[j, 1], p[2] - P[j, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 <= r2:
+            if d2 == 0.0:
+                return -np.inf, 0.0, 0.0, 0.0
+            val += inv_r2 - 1.0 / d2
+            c = 2.0 / (d2 * d2)
+            g0 += c * dx
+            g1 += c * dy
+            g2 += c * dz
+    return val, g0, g1, g2
+
+
+@njit(cache=True)
+def collision_static(p, rho, SB, s_origin, s_dims, s_keys, s_start, s_end, s_order):  # pragma: no cover
+    """sum over static bodies within rho of phi(p, b), and its gradient."""
+    r2 = rho * rho
+    inv_r2 = 1.0 / r2 if rho > 0.0 else 0.0
+    val = 0.0
+    g0 = g1 = g2 = 0.0
+    if rho > 0.0 and s_keys.shape[0] > 0:
+        cx = int(np.floor((p[0] - s_origin[0]) / rho))
+        cy = int(np.floor((p[1] - s_origin[1]) / rho))
+        cz = int(np.floor((p[2] - s_origin[2]) / rho))
+        for ox in range(-1, 2):
+            x = cx + ox
+            if x < 0 or x >= s_dims[0]:
+                continue
+            for oy in range(-1, 2):
+                y = cy + oy
+                if y < 0 or y >= s_dims[1]:
+                    continue
+                for oz in range(-1, 2):
+                    z = cz + oz
+                    if z < 0 or z >= s_dims[2]:
+                        continue
+                    key = (x * s_dims[1] + y) * s_dims[2] + z
+                    pos = np.searchsorted(s_keys, key)
+                    if pos >= s_keys.shape[0] or s_keys[pos] != key:
+                        continue
+                    for q in range(s_start[pos], s_end[pos]):
+                        b = s_order[q]
+                        dx = p[0] - SB[b, 0]
+                        dy = p[1] - SB[b, 1]
+                        dz = p[2] - SB[b, 2]
+                        d2 = dx * dx + dy * dy + dz * dz
+                        if d2 <= r2:
+                            if d2 == 0.0:
+                                return -np.inf, 0.0, 0.0, 0.0
+                            val += inv_r2 - 1.0 / d2
+                            c = 2.0 / (d2 * d2)
+                            g0 += c * dx
+                            g1 += c * dy
+                            g2 += c * dz
+    return val, g0, g1, g2
+
+
+@njit(cache=True)
+def _clamp_box(p, lo, hi, has_bounds):  # pragma: no cover - compiled
+    if has_bounds:
+        for c in range(3):
+            if p[c] < lo[c]:
+                p[c] = lo[c]
+            elif p[c] > hi[c]:
+                p[c] = hi[c]
+
+
+@njit(cache=True)
+def projected_gradient(p, gp, lo, hi, has_bounds):  # pragma: no cover - compiled
+    """The position gradient with components that push out of the keep-in box removed."""
+    g = gp.copy()
+    if has_bounds:
+        for c in range(3):
+            if p[c] <= lo[c] + 1e-9 and g[c] < 0.0 or p[c] >= hi[c] - 1e-9 and g[c] > 0.0:
+                g[c] = 0.0
+    return g
+
+
+@njit(cache=True)
+def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
+            rho, SB, s_origin, s_dims, s_keys, s_start, s_end, s_order,
+            vmax, wmax, kv, kw, dt, lo, hi, has_bounds,
+            step0, max_steps, last_ex, min_iv_steps, max_iv_steps, speed_below,
+            cache, cache_valid, speed, turn,
+            rec_every, rec_step, rec_P, rec_U, rec_cov, max_halvings):  # pragma: no cover
+    """Integrate the saturated gradient ascent of every agent for up to ``max_steps``.
+
+    Each agent's step is accepted only if its own cov does not decrease (others at their
+    current positions, updated in index order); otherwise the step is halved, up to
+    ``max_halvings`` times, after which the agent holds. Stops early when an agent's
+    exchange is due (STOP_TRIGGER; ``trig`` says whose) or the record buffer is full.
+
+    Returns (steps done, stop reason, trig (N,) bool, records written).
+    """
+    n = P.shape[0]
+    trig = np.zeros(n, dtype=np.bool_)
+    n_rec = 0
+    cap = rec_step.shape[0]
+    vel = np.zeros((n, 3))
+    dU = np.zeros((n, 3))
+    Pc = P.copy()
+    Uc = U.copy()
+    scale = np.ones(n)
+    pending = np.zeros(n, dtype=np.bool_)
+    movable = np.zeros(n, dtype=np.bool_)
+    stat = np.zeros((n, 4))  # static-body collision part at the current position
+    stat_c = np.zeros((n, 4))
+    for i in range(n):
+        movable[i] = present[i] and count[i] > 0
+        if present[i]:
+            r = collision_static(P[i], rho, SB, s_origin, s_dims, s_keys, s_start, s_end, s_order)
+            stat[i, 0], stat[i, 1], stat[i, 2], stat[i, 3] = r
+    steps = 0
+    while steps < max_steps:
+        k = step0 + steps
+        # landmark part at the current pose where not cached (after an exchange)
+        need = np.zeros(n, dtype=np.bool_)
+        any_need = False
+        for i in range(n):
+            if movable[i] and not cache_valid[i]:
+                need[i] = True
+                any_need = True
+        if any_need:
+            acc = reduce_blocks(eval_blocks(P, U, FP, LP, LV, blk_agent, blk_start,
+                                            blk_end, need), blk_agent, n)
+            for i in range(n):
+                if need[i]:
+                    cache[i, :] = acc[i, :]
+                    cache_valid[i] = True
+        # ascent directions (7), (8): gradient per landmark, saturated
+        for i in range(n):
+            pending[i] = False
+            vel[i, :] = 0.0
+            dU[i, :] = 0.0
+            if not movable[i]:
+                continue
+            c = float(count[i])
+            ph, q0, q1, q2 = collision_agents(i, P[i], P, present, rho)
+            q0 += stat[i, 1]
+            q1 += stat[i, 2]
+            q2 += stat[i, 3]
+            vx = kv * (cache[i, 1] + c * q0) / c
+            vy = kv * (cache[i, 2] + c * q1) / c
+            vz = kv * (cache[i, 3] + c * q2) / c
+            sp = np.sqrt(vx * vx + vy * vy + vz * vz)
+            if sp > vmax:
+                vx, vy, vz = vx * vmax / sp, vy * vmax / sp, vz * vmax / sp
+            gu0, gu1, gu2 = cache[i, 4], cache[i, 5], cache[i, 6]
+            dot = gu0 * U[i, 0] + gu1 * U[i, 1] + gu2 * U[i, 2]
+            wx = kw * (gu0 - dot * U[i, 0]) / c
+            wy = kw * (gu1 - dot * U[i, 1]) / c
+            wz = kw * (gu2 - dot * U[i, 2]) / c
+            w = np.sqrt(wx * wx + wy * wy + wz * wz)
+            if w > wmax:
+                wx, wy, wz = wx * wmax / w, wy * wmax / w, wz * wmax / w
+            vel[i, 0], vel[i, 1], vel[i, 2] = vx, vy, vz
+            dU[i, 0], dU[i, 1], dU[i, 2] = wx, wy, wz
+            if sp > 1e-15 or w > 1e-15:
+                pending[i] = True
+                scale[i] = 1.0
+        oldP = P.copy()
+        oldU = U.copy()
+        for _attempt in range(max_halvings + 1):
+            any_p = False
+            for i in range(n):
+                if not pending[i]:
+                    continue
+                any_p = True
+                s = scale[i] * dt
+                for c3 in range(3):
+                    Pc[i, c3] = P[i, c3] + s * vel[i, c3]
+                _clamp_box(Pc[i], lo, hi, has_bounds)
+                w = np.sqrt(dU[i, 0] ** 2 + dU[i, 1] ** 2 + dU[i, 2] ** 2)
+                if w > 0.0:
+                    th = w * s
+                    ct, st = np.cos(th), np.sin(th)
+                    for c3 in range(3):
+                        Uc[i, c3] = ct * U[i, c3] + st * dU[i, c3] / w
+                    nu = np.sqrt(Uc[i, 0] ** 2 + Uc[i, 1] ** 2 + Uc[i, 2] ** 2)
+                    for c3 in range(3):
+                        Uc[i, c3] /= nu
+                else:
+                    for c3 in range(3):
+                        Uc[i, c3] = U[i, c3]
+            if not any_p:
+                break
+            cand = reduce_blocks(eval_blocks(Pc, Uc, FP, LP, LV, blk_agent, blk_start,
+                                             blk_end, pending), blk_agent, n)
+            for i in range(n):  # Gauss-Seidel acceptance in index order
+                if not pending[i]:
+                    continue
+                c = float(count[i])
+                ph_old = collision_agents(i, P[i], P, present, rho)[0] + stat[i, 0]
+                r = collision_static(Pc[i], rho, SB, s_origin, s_dims, s_keys, s_start, s_end,
+                                     s_order)
+                stat_c[i, 0], stat_c[i, 1], stat_c[i, 2], stat_c[i, 3] = r
+                ph_new = collision_agents(i, Pc[i], P, present, rho)[0] + stat_c[i, 0]
+                old = cache[i, 0] + c * ph_old
+                new = cand[i, 0] + c * ph_new
+                if new >= old:
+                    P[i, :] = Pc[i, :]
+                    U[i, :] = Uc[i, :]
+                    cache[i, :] = cand[i, :]
+                    stat[i, :] = stat_c[i, :]
+                    pending[i] = False
+                else:
+                    scale[i] *= 0.5
+        for i in range(n):
+            dx = P[i, 0] - oldP[i, 0]
+            dy = P[i, 1] - oldP[i, 1]
+            dz = P[i, 2] - oldP[i, 2]
+            speed[i] = np.sqrt(dx * dx + dy * dy + dz * dz) / dt
+            cu = oldU[i, 0] * U[i, 0] + oldU[i, 1] * U[i, 1] + oldU[i, 2] * U[i, 2]
+            turn[i] = np.arccos(min(1.0, max(-1.0, cu))) / dt
+        steps += 1
+        k += 1
+        if rec_every > 0 and k % rec_every == 0:
+            rec_step[n_rec] = k
+            for i in range(n):
+                rec_P[n_rec, i, :] = P[i, :]
+                rec_U[n_rec, i, :] = U[i, :]
+                if present[i]:
+                    c = float(count[i])
+                    ph = 0.0
+                    if count[i] > 0:
+                        ph = collision_agents(i, P[i], P, present, rho)[0] + stat[i, 0]
+                    rec_cov[n_rec, i] = (cache[i, 0] if count[i] > 0 else 0.0) + c * ph
+                else:
+                    rec_cov[n_rec, i] = np.nan
+            n_rec += 1
+        fired = False
+        for i in range(n):
+            if not present[i]:
+                continue
+            since = k - last_ex[i]
+            if (since >= min_iv_steps and speed[i] < speed_below) or since >= max_iv_steps:
+                trig[i] = True
+                fired = True
+        if fired:
+            return steps, STOP_TRIGGER, trig, n_rec
+        if n_rec >= cap:
+            return steps, STOP_BUFFER, trig, n_rec
+    return steps, STOP_DONE, trig, n_rec

@@ -1,0 +1,508 @@
+"""``covplan plan``: the paper's distributed coverage algorithm (Algorithm 2), run offline.
+
+Each agent climbs the saturated gradient of its own cov (eq. 7-8, ascent per MODEL-NOTES),
+with step control so that its cov never decreases along its motion; at its own
+communication instants it offers its landmarks to one partner (Algorithm 1), and a landmark
+moves only on a strict improvement of its visibility. The run stops at a certified Voronoi
+tessellation (Definition 4) or at the time limit.
+
+Numerics in :mod:`covplan.kernels` (compiled) and :mod:`covplan.model` (reference); this
+module holds the state machine: exchanges, partner policies, join/leave events, stopping.
+No file, CLI or plotting imports.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from covplan import kernels
+from covplan.errors import InputError
+from covplan.landmarks import Landmarks
+from covplan.mission import Agent, Mission
+from covplan.model import FootprintParams, agent_cov, vis
+
+Progress = Callable[[float, float, float], None]  # (t, duration, total cov)
+
+MOVE_MARGIN = 1e-12  # relative: a landmark moves only if vis improves by more than this
+GRAD_TOL = 1e-2  # per-landmark gradient norm (m, and m^2 for u) under which an agent is still
+MAX_HALVINGS = 6
+REC_CAP = 4096
+
+
+@dataclass(frozen=True)
+class ExchangeRecord:
+    t: float
+    initiator: str
+    partner: str
+    moved: int
+
+
+@dataclass
+class PlanResult:
+    """Everything `covplan plan` writes. Positions m ENU; directions unit; t s."""
+
+    names: list[str]
+    positions: np.ndarray  # (N, 3) final
+    directions: np.ndarray  # (N, 3) final
+    present: np.ndarray  # (N,) bool at the end
+    owner: np.ndarray  # (M,) agent index per landmark
+    covs: np.ndarray  # (N,) final cov_i
+    total: float
+    converged: bool
+    reason: str
+    steps: int
+    t_end: float
+    exchanges: list[ExchangeRecord]
+    path_t: np.ndarray  # (R,)
+    path_P: np.ndarray  # (R, N, 3)
+    path_U: np.ndarray  # (R, N, 3)
+    path_present: np.ndarray  # (R, N) bool
+    cov_t: np.ndarray  # (C,)
+    cov_agents: np.ndarray  # (C, N), NaN where absent
+    max_vis_gap: float
+    gradients: np.ndarray  # (N, 2): per-landmark |dcov/dp| (projected on bounds), |tangent dcov/du|
+    held: np.ndarray  # (N,) bool: no small ascent step raises cov (a kink or box maximum)
+    min_separation: float  # m, smallest distance between two present agents along the run
+    min_separation_pair: tuple[str, str] | None
+    min_separation_t: float
+    min_structure_distance: float  # m, smallest agent-landmark distance along the run
+    params: dict = field(default_factory=dict)
+
+
+class _State:
+    """Mutable planner state (arrays shaped for every agent that ever takes part)."""
+
+    def __init__(self, mission: Mission, lm: Landmarks, seed: int) -> None:
+        joins = [e.join for e in mission.events if e.join is not None]
+        self.specs: list[Agent] = list(mission.agents) + joins  # type: ignore[arg-type]
+        n = len(self.specs)
+        self.names = [a.name for a in self.specs]
+        self.P = np.array([a.position for a in self.specs], dtype=np.float64)
+        self.U = np.array([a.direction for a in self.specs], dtype=np.float64)
+        self.FP = np.array([[a.footprint.D, a.footprint.alpha, a.footprint.beta,
+                             a.footprint.gamma] for a in self.specs], dtype=np.float64)
+        self.fps = [FootprintParams(*row) for row in self.FP]
+        self.present = np.zeros(n, dtype=np.bool_)
+        self.present[: len(mission.agents)] = True
+        self.LP = np.ascontiguousarray(lm.positions)
+        self.LV = np.ascontiguousarray(lm.view_directions)
+        self.rho = mission.collision.rho
+        pts = [mission.obstacles.reshape(-1, 3)]
+        if mission.collision.structure:
+            pts.append(self.LP)
+        self.static = np.ascontiguousarray(np.vstack(pts))
+        self.static_tree = cKDTree(self.static) if len(self.static) else None
+        self.lp_tree = cKDTree(self.LP)
+        self.index = _body_index(self.static, self.rho)
+        self.rng = np.random.default_rng(seed)
+        self.last_ex = np.zeros(n, dtype=np.int64)
+        self.rr_next = np.zeros(n, dtype=np.int64)
+        self.quiet = np.zeros((n, n), dtype=np.bool_)
+        self.cycle: list[set[int]] = [set() for _ in range(n)]  # partners met this cycle
+        self.owner = np.zeros(len(lm), dtype=np.int64)
+        self.cache = np.zeros((n, 7))
+        self.cache_valid = np.zeros(n, dtype=np.bool_)
+        self.speed = np.full(n, np.inf)
+        self.turn = np.full(n, np.inf)
+        self.regroup()
+
+    # -- bodies and visibility (reference model, for exchanges and certificates)
+    def bodies(self, i: int) -> np.ndarray:
+        others = self.P[self.present & (np.arange(len(self.P)) != i)]
+        if self.static_tree is None or self.rho <= 0:
+            return others
+        near = self.static_tree.query_ball_point(self.P[i], self.rho)
+        return np.vstack([others, self.static[sorted(near)]]) if near else others
+
+    def vis_of(self, i: int, idx: np.ndarray) -> np.ndarray:
+        return vis(self.P[i], self.U[i], self.fps[i], self.LP[idx], self.LV[idx], self.bodies(i),
+                   self.rho)
+
+    def agent_cov(self, i: int) -> float:
+        idx = np.flatnonzero(self.owner == i)
+        return float(self.vis_of(i, idx).sum()) if len(idx) else 0.0
+
+    def regroup(self) -> None:
+        n = len(self.P)
+        self.order = np.argsort(self.owner, kind="stable").astype(np.int64)
+        self.LPs = np.ascontiguousarray(self.LP[self.order])  # landmarks in owner order
+        self.LVs = np.ascontiguousarray(self.LV[self.order])
+        self.count = np.bincount(self.owner, minlength=n).astype(np.int64)
+        starts = np.concatenate([[0], np.cumsum(self.count)[:-1]])
+        ba, bs, be = [], [], []
+        for i in range(n):
+            for s in range(int(starts[i]), int(starts[i] + self.count[i]), kernels.BLOCK):
+                ba.append(i)
+                bs.append(s)
+                be.append(min(s + kernels.BLOCK, int(starts[i] + self.count[i])))
+        self.blk_agent = np.array(ba, dtype=np.int64)
+        self.blk_start = np.array(bs, dtype=np.int64)
+        self.blk_end = np.array(be, dtype=np.int64)
+        self.cache_valid[:] = False
+
+    def reachable(self, i: int, rng_limit: float | None) -> list[int]:
+        out = []
+        for j in np.flatnonzero(self.present):
+            if j == i:
+                continue
+            if rng_limit is not None and np.linalg.norm(self.P[j] - self.P[i]) > rng_limit:
+                continue
+            out.append(int(j))
+        return out
+
+
+def _body_index(points: np.ndarray, rho: float):
+    """Hash of static bodies on a grid of cell rho: origin, dims, sorted keys, runs, order."""
+    if rho <= 0 or len(points) == 0:
+        z = np.zeros(0, dtype=np.int64)
+        return np.zeros(3), np.ones(3, dtype=np.int64), z, z, z, z
+    origin = points.min(axis=0) - rho
+    idx = np.floor((points - origin) / rho).astype(np.int64)
+    dims = idx.max(axis=0) + 2
+    key = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+    order = np.argsort(key, kind="stable").astype(np.int64)
+    keys, start = np.unique(key[order], return_index=True)
+    end = np.concatenate([start[1:], [len(key)]])
+    return origin, dims.astype(np.int64), keys.astype(np.int64), start.astype(np.int64), \
+        end.astype(np.int64), order
+
+
+def _initial_assignment(st: _State, how: str) -> None:
+    ids = np.flatnonzero(st.present)
+    allidx = np.arange(len(st.LP))
+    if how == "first":
+        st.owner[:] = ids[0]
+    elif how == "nearest":
+        d = np.stack([np.linalg.norm(st.LP - st.P[i], axis=1) for i in ids])
+        st.owner[:] = ids[np.argmin(d, axis=0)]
+    else:
+        V = np.stack([st.vis_of(i, allidx) for i in ids])
+        st.owner[:] = ids[np.argmax(V, axis=0)]
+    st.regroup()
+
+
+def _validate(mission: Mission, lm: Landmarks) -> None:
+    if len(lm) == 0:
+        raise InputError("landmarks: the landmark set is empty; nothing to cover")
+    rho = mission.collision.rho
+    if rho <= 0:
+        return
+    pts = [mission.obstacles.reshape(-1, 3)]
+    if mission.collision.structure:
+        pts.append(lm.positions)
+    static = np.vstack(pts)
+    if len(static) == 0:
+        return
+    tree = cKDTree(static)
+    starts = [(f"agents[{k}]", a) for k, a in enumerate(mission.agents)]
+    starts += [(f"events[{k}].join", e.join) for k, e in enumerate(mission.events) if e.join]
+    for where, a in starts:
+        d, j = tree.query(a.position)
+        if d <= rho:
+            what = "the structure" if mission.collision.structure and j >= len(mission.obstacles) \
+                else "an obstacle"
+            raise InputError(f"{mission.source}: {where}.position: agent '{a.name}' starts {d:.3g} m "
+                             f"from {what}, inside the collision radius rho={rho:g} m; expected "
+                             f"a start farther than rho")
+
+
+def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
+         duration: float | None = None, record_every: int = 1,
+         progress: Progress | None = None) -> PlanResult:
+    """Run Algorithm 2 on ``landmarks`` for ``mission``; see the module docstring."""
+    _validate(mission, landmarks)
+    pl = mission.planner
+    ex = pl.exchange
+    seed = pl.seed if seed is None else seed
+    duration = pl.duration if duration is None else duration
+    dt = pl.dt
+    st = _State(mission, landmarks, seed)
+    _initial_assignment(st, pl.initial_assignment)
+    n = len(st.P)
+    n_steps_total = int(round(duration / dt))
+    min_iv = max(1, int(round(ex.min_interval / dt)))
+    max_iv = max(min_iv, int(round(ex.max_interval / dt)))
+    lo = np.array(pl.bounds.min if pl.bounds else (0.0, 0.0, 0.0), dtype=np.float64)
+    hi = np.array(pl.bounds.max if pl.bounds else (0.0, 0.0, 0.0), dtype=np.float64)
+    has_bounds = pl.bounds is not None
+    if has_bounds:
+        for i in np.flatnonzero(st.present):
+            if not ((st.P[i] >= lo).all() and (st.P[i] <= hi).all()):
+                raise InputError(f"{mission.source}: agents[{i}].position: agent '{st.names[i]}' "
+                                 f"starts outside planner.bounds")
+    events = sorted([(int(round(e.t / dt)), k, e) for k, e in enumerate(mission.events)],
+                    key=lambda x: (x[0], x[1]))
+    ev_ptr = 0
+
+    rec_step = np.zeros(REC_CAP, dtype=np.int64)
+    rec_P = np.zeros((REC_CAP, n, 3))
+    rec_U = np.zeros((REC_CAP, n, 3))
+    rec_cov = np.zeros((REC_CAP, n))
+    # Records are kept in chunks: (t (R,), P (R, N, 3), U (R, N, 3), present (R, N), cov (R, N)).
+    chunks: list[tuple[np.ndarray, ...]] = []
+    exchanges: list[ExchangeRecord] = []
+
+    def covs_now() -> np.ndarray:
+        return np.array([st.agent_cov(i) if st.present[i] else np.nan for i in range(n)])
+
+    def snapshot(step: int) -> None:
+        chunks.append((np.array([step * dt]), st.P[None].copy(), st.U[None].copy(),
+                       st.present[None].copy(), covs_now()[None]))
+
+    step = 0
+    snapshot(0)
+    converged = False
+    reason = ""
+    S = st.index
+    while True:
+        next_ev = events[ev_ptr][0] if ev_ptr < len(events) else None
+        stop_at = n_steps_total if next_ev is None else min(n_steps_total, next_ev)
+        while step < stop_at:
+            done, why, trig, n_rec = kernels.advance(
+                st.P, st.U, st.FP, st.LPs, st.LVs, st.blk_agent, st.blk_start,
+                st.blk_end, st.count, st.present, st.rho, st.static, S[0], S[1], S[2], S[3],
+                S[4], S[5], pl.max_speed, pl.max_turn_rate, pl.gain_v, pl.gain_w, dt, lo, hi,
+                has_bounds, step, stop_at - step, st.last_ex, min_iv, max_iv, ex.speed_below,
+                st.cache, st.cache_valid, st.speed, st.turn, record_every, rec_step, rec_P,
+                rec_U, rec_cov, MAX_HALVINGS)
+            if n_rec:
+                chunks.append((rec_step[:n_rec] * dt, rec_P[:n_rec].copy(), rec_U[:n_rec].copy(),
+                               np.repeat(st.present[None], n_rec, axis=0), rec_cov[:n_rec].copy()))
+            step += done
+            if progress is not None:
+                progress(step * dt, duration, float(np.nansum(chunks[-1][4][-1])))
+            if why == kernels.STOP_TRIGGER:
+                moved_any = False
+                for i in np.flatnonzero(trig):
+                    moved_any |= _exchange(st, int(i), step, dt, ex.partner, ex.range, exchanges)
+                    st.last_ex[i] = step
+                if moved_any:
+                    st.quiet[:] = False
+                    st.regroup()
+                if step % record_every != 0 or moved_any:
+                    snapshot(step)
+                if _still(st, pl) and _quiet_round(st, ex.range):
+                    gap, grads, held = certificate(st, lo, hi, has_bounds)
+                    if gap <= 0.0 and _stationary(grads, held)[st.present].all():
+                        converged = True
+                        break
+                    st.quiet[:] = False  # a quiet round that is no tessellation: go on
+        if converged and ev_ptr < len(events):
+            # The team is settled but a team change is scheduled: hold until it.
+            converged = False
+            step = min(events[ev_ptr][0], n_steps_total)
+            snapshot(step)
+        if step >= n_steps_total or (converged and ev_ptr >= len(events)):
+            break
+        if ev_ptr < len(events) and step >= events[ev_ptr][0]:
+            while ev_ptr < len(events) and events[ev_ptr][0] <= step:
+                _apply_event(st, events[ev_ptr][2], step, min_iv)
+                ev_ptr += 1
+            snapshot(step)
+        if converged:
+            break
+
+    if chunks[-1][0][-1] != step * dt:
+        snapshot(step)
+    path_t, path_P, path_U, path_pr, cov_agents = (np.concatenate(c) for c in zip(*chunks,
+                                                                                  strict=True))
+    sep, sep_pair, sep_t = _min_separation(path_t, path_P, path_pr, st.names)
+    struct_d = float(st.lp_tree.query(path_P[path_pr])[0].min())
+    gap, grads, held = certificate(st, lo, hi, has_bounds)
+    covs = covs_now()
+    if converged:
+        reason = (f"Voronoi tessellation at t={step * dt:.2f} s: every agent still and a full "
+                  "round of exchanges moved no landmark")
+    else:
+        worst = int(np.nanargmax(np.where(st.present & ~held, grads.max(axis=1), -1.0)))
+        reason = (f"time limit {duration:g} s reached: max vis gap {gap:.3g}, largest gradient "
+                  f"{grads[worst].max():.3g} ({st.names[worst]})")
+    params = _effective_params(mission, seed, duration)
+    return PlanResult(
+        names=st.names, positions=st.P.copy(), directions=st.U.copy(), present=st.present.copy(),
+        owner=st.owner.copy(), covs=covs, total=float(np.nansum(covs)), converged=converged,
+        reason=reason, steps=step, t_end=step * dt, exchanges=exchanges,
+        path_t=path_t, path_P=path_P, path_U=path_U, path_present=path_pr, cov_t=path_t,
+        cov_agents=cov_agents, max_vis_gap=gap, gradients=grads, held=held, min_separation=sep,
+        min_separation_pair=sep_pair, min_separation_t=sep_t, min_structure_distance=struct_d,
+        params=params)
+
+
+def _min_separation(t: np.ndarray, P: np.ndarray, present: np.ndarray, names: list[str]
+                    ) -> tuple[float, tuple[str, str] | None, float]:
+    """Smallest distance between two present agents over the records, the pair and time."""
+    n = P.shape[1]
+    best, pair, when = np.inf, None, 0.0
+    for a in range(n):
+        for b in range(a + 1, n):
+            both = present[:, a] & present[:, b]
+            if not both.any():
+                continue
+            d = np.linalg.norm(P[both, a] - P[both, b], axis=1)
+            k = int(np.argmin(d))
+            if d[k] < best:
+                best, pair, when = float(d[k]), (names[a], names[b]), float(t[both][k])
+    return best, pair, when
+
+
+def _stationary(grads: np.ndarray, held: np.ndarray) -> np.ndarray:
+    """(N,) bool: at a local maximum by gradient (smooth) or by the probe test (kink)."""
+    return (grads <= GRAD_TOL).all(axis=1) | held
+
+
+def _still(st: _State, pl) -> bool:  # type: ignore[no-untyped-def]
+    ids = st.present
+    return bool((st.speed[ids] < pl.exchange.speed_below).all()
+                and (st.turn[ids] < pl.turn_below).all())
+
+
+def _quiet_round(st: _State, rng_limit: float | None) -> bool:
+    for i in np.flatnonzero(st.present):
+        for j in st.reachable(int(i), rng_limit):
+            if not st.quiet[i, j]:
+                return False
+    return True
+
+
+def _pick_partner(st: _State, i: int, policy: str, rng_limit: float | None) -> int | None:
+    """The next partner of agent i. Every policy cycles through all reachable partners, so
+    each is contacted within a bounded interval (Assumption 1); within a cycle, round-robin
+    goes by index, random by a seeded shuffle, nearest by distance."""
+    cands = st.reachable(i, rng_limit)
+    if not cands:
+        return None
+    if policy == "round-robin":
+        n = len(st.P)
+        for off in range(1, n + 1):
+            j = (int(st.rr_next[i]) + off) % n
+            if j in cands:
+                st.rr_next[i] = j
+                return j
+        return None
+    left = [j for j in cands if j not in st.cycle[i]]
+    if not left:
+        st.cycle[i] = set()
+        left = cands
+    if policy == "random":
+        j = int(left[int(st.rng.integers(len(left)))])
+    else:
+        d = [float(np.linalg.norm(st.P[k] - st.P[i])) for k in left]
+        j = int(left[int(np.argmin(d))])
+    st.cycle[i].add(j)
+    return j
+
+
+def _exchange(st: _State, i: int, step: int, dt: float, policy: str, rng_limit: float | None,
+              log: list[ExchangeRecord]) -> bool:
+    """Algorithm 1: agent i passes to its partner every landmark the partner sees strictly
+    better. Returns whether any landmark moved."""
+    j = _pick_partner(st, i, policy, rng_limit)
+    if j is None:
+        return False
+    idx = np.flatnonzero(st.owner == i)
+    moved = 0
+    if len(idx):
+        vi = st.vis_of(i, idx)
+        vj = st.vis_of(j, idx)
+        better = vj > vi + MOVE_MARGIN * (np.abs(vi) + 1.0)
+        moved = int(better.sum())
+        if moved:
+            st.owner[idx[better]] = j
+    st.quiet[i, j] = moved == 0
+    log.append(ExchangeRecord(step * dt, st.names[i], st.names[j], moved))
+    return moved > 0
+
+
+def _apply_event(st: _State, e, step: int, min_iv: int) -> None:  # type: ignore[no-untyped-def]
+    if e.leave is not None:
+        i = st.names.index(e.leave)
+        st.present[i] = False
+        idx = np.flatnonzero(st.owner == i)
+        ids = np.flatnonzero(st.present)
+        if len(idx):
+            V = np.stack([st.vis_of(k, idx) for k in ids])
+            st.owner[idx] = ids[np.argmax(V, axis=0)]
+    else:
+        i = st.names.index(e.join.name)
+        st.present[i] = True
+        st.last_ex[i] = step
+    st.quiet[:] = False
+    st.speed[st.present] = np.inf
+    st.regroup()
+
+
+PROBES = (1e-2, 1e-3, 1e-4)  # m (and rad): probe steps of the local-maximum test
+
+
+def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool
+                ) -> tuple[float, np.ndarray, np.ndarray]:
+    """Definition 4 (Section V with collisions) checked on the current state.
+
+    Returns:
+    - the max over landmarks of (best vis by any present agent - owner's vis): 0 at a
+      tessellation;
+    - per agent the per-landmark gradient norms (N, 2): the position gradient projected on
+      the keep-in box and the tangent part of the direction gradient;
+    - per agent (N,) whether it is held at a local maximum: no probe step of PROBES along
+      its ascent directions raises its cov. This is how an agent resting on the edge of a
+      collision radius (where phi has a kink) or on the keep-in box is certified.
+    """
+    ids = np.flatnonzero(st.present)
+    allidx = np.arange(len(st.LP))
+    V = np.stack([st.vis_of(i, allidx) for i in ids])
+    own = V[np.searchsorted(ids, st.owner), allidx]
+    gap = float(max(0.0, (V.max(axis=0) - own).max()))
+    grads = np.zeros((len(st.P), 2))
+    held = np.zeros(len(st.P), dtype=bool)
+    for i in ids:
+        idx = np.flatnonzero(st.owner == i)
+        if not len(idx):
+            held[i] = True
+            continue
+        P, W = st.LP[idx], st.LV[idx]
+        b = st.bodies(i)
+        c0, gp, gu = agent_cov(st.P[i], st.U[i], st.fps[i], P, W, b, st.rho)
+        g = kernels.projected_gradient(st.P[i], gp, lo, hi, has_bounds)
+        h = gu - (gu @ st.U[i]) * st.U[i]
+        grads[i] = [np.linalg.norm(g) / len(idx), np.linalg.norm(h) / len(idx)]
+        ok = True
+        for step in PROBES:
+            if np.linalg.norm(g) > 0:
+                p2 = st.P[i] + step * g / np.linalg.norm(g)
+                if has_bounds:
+                    p2 = np.clip(p2, lo, hi)
+                if agent_cov(p2, st.U[i], st.fps[i], P, W, b, st.rho)[0] > c0:
+                    ok = False
+            if np.linalg.norm(h) > 0:
+                e = h / np.linalg.norm(h)
+                u2 = np.cos(step) * st.U[i] + np.sin(step) * e
+                if agent_cov(st.P[i], u2, st.fps[i], P, W, b, st.rho)[0] > c0:
+                    ok = False
+        held[i] = ok
+    return gap, grads, held
+
+
+def _effective_params(m: Mission, seed: int, duration: float) -> dict:
+    pl = m.planner
+    return {
+        "footprint": {"D": m.footprint.D, "alpha": m.footprint.alpha, "beta": m.footprint.beta,
+                      "gamma": m.footprint.gamma},
+        "collision": {"rho": m.collision.rho, "structure": m.collision.structure,
+                      "obstacles": int(len(m.obstacles))},
+        "planner": {"duration": duration, "dt": pl.dt, "max_speed": pl.max_speed,
+                    "max_turn_rate": pl.max_turn_rate, "gain_v": pl.gain_v, "gain_w": pl.gain_w,
+                    "turn_below": pl.turn_below, "seed": seed,
+                    "initial_assignment": pl.initial_assignment,
+                    "grad_tol": GRAD_TOL, "step_halvings": MAX_HALVINGS,
+                    "bounds": None if pl.bounds is None else {"min": list(pl.bounds.min),
+                                                             "max": list(pl.bounds.max)},
+                    "exchange": {"speed_below": pl.exchange.speed_below,
+                                 "min_interval": pl.exchange.min_interval,
+                                 "max_interval": pl.exchange.max_interval,
+                                 "partner": pl.exchange.partner, "range": pl.exchange.range}},
+    }
+
