@@ -100,26 +100,48 @@ def eval_blocks_serial(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active):
     return out
 
 
-@njit(cache=True)
-def eval_blocks(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active):  # pragma: no cover
-    """Dispatch: threads only pay off over several blocks."""
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _eval_inline(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active, out):  # pragma: no cover
+    """Block sums, inlined into a parallel caller: threads only over enough work.
+
+    (A cached serial function must not call a parallel one: numba #8578 segfaults when such
+    a caller is loaded from the cache. Inlining puts the prange in the parallel caller.)
+    """
+    nb = blk_agent.shape[0]
     work = 0
-    for k in range(blk_agent.shape[0]):
+    for k in range(nb):
+        for c in range(7):
+            out[k, c] = 0.0
         if active[blk_agent[k]]:
             work += blk_end[k] - blk_start[k]
-    if work >= PARALLEL_MIN_LANDMARKS and blk_agent.shape[0] > 1:
-        return eval_blocks_parallel(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active)
-    return eval_blocks_serial(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active)
+    if work >= PARALLEL_MIN_LANDMARKS and nb > 1:
+        for k in prange(nb):
+            if active[blk_agent[k]]:
+                _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
+    else:
+        for k in range(nb):
+            if active[blk_agent[k]]:
+                _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
+    return out
 
 
 @njit(cache=True)
 def reduce_blocks(out, blk_agent, n_agents):  # pragma: no cover - compiled
     acc = np.zeros((n_agents, 7))
+    reduce_into(out, blk_agent, acc)
+    return acc
+
+
+@njit(cache=True)
+def reduce_into(out, blk_agent, acc):  # pragma: no cover - compiled
+    """acc (N, 7) = per-agent sums of the block sums, in block order."""
+    for i in range(acc.shape[0]):
+        for c in range(7):
+            acc[i, c] = 0.0
     for k in range(out.shape[0]):
         i = blk_agent[k]
         for c in range(7):
             acc[i, c] += out[k, c]
-    return acc
 
 
 @njit(cache=True)
@@ -212,7 +234,7 @@ def projected_gradient(p, gp, lo, hi, has_bounds):  # pragma: no cover - compile
     return g
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             rho, SB, s_origin, s_dims, s_keys, s_start, s_end, s_order,
             vmax, wmax, kv, kw, dt, lo, hi, has_bounds,
@@ -228,7 +250,16 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
 
     Returns (steps done, stop reason, trig (N,) bool, records written).
     """
+    # Every buffer is allocated once: in a parallel function numba turns array expressions
+    # into thread-pool launches, which would cost more than a small step itself.
     n = P.shape[0]
+    nb = blk_agent.shape[0]
+    blk = np.empty((nb, 7))
+    acc = np.empty((n, 7))
+    cand = np.empty((n, 7))
+    need = np.empty(n, dtype=np.bool_)
+    oldP = np.empty((n, 3))
+    oldU = np.empty((n, 3))
     trig = np.zeros(n, dtype=np.bool_)
     n_rec = 0
     cap = rec_step.shape[0]
@@ -250,24 +281,26 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     while steps < max_steps:
         k = step0 + steps
         # landmark part at the current pose where not cached (after an exchange)
-        need = np.zeros(n, dtype=np.bool_)
         any_need = False
         for i in range(n):
+            need[i] = False
             if movable[i] and not cache_valid[i]:
                 need[i] = True
                 any_need = True
         if any_need:
-            acc = reduce_blocks(eval_blocks(P, U, FP, LP, LV, blk_agent, blk_start,
-                                            blk_end, need), blk_agent, n)
+            _eval_inline(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, need, blk)
+            reduce_into(blk, blk_agent, acc)
             for i in range(n):
                 if need[i]:
-                    cache[i, :] = acc[i, :]
+                    for c7 in range(7):
+                        cache[i, c7] = acc[i, c7]
                     cache_valid[i] = True
         # ascent directions (7), (8): gradient per landmark, saturated
         for i in range(n):
             pending[i] = False
-            vel[i, :] = 0.0
-            dU[i, :] = 0.0
+            for c3 in range(3):
+                vel[i, c3] = 0.0
+                dU[i, c3] = 0.0
             if not movable[i]:
                 continue
             c = float(count[i])
@@ -294,8 +327,10 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             if sp > 1e-15 or w > 1e-15:
                 pending[i] = True
                 scale[i] = 1.0
-        oldP = P.copy()
-        oldU = U.copy()
+        for i in range(n):
+            for c3 in range(3):
+                oldP[i, c3] = P[i, c3]
+                oldU[i, c3] = U[i, c3]
         for _attempt in range(max_halvings + 1):
             any_p = False
             for i in range(n):
@@ -320,8 +355,8 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                         Uc[i, c3] = U[i, c3]
             if not any_p:
                 break
-            cand = reduce_blocks(eval_blocks(Pc, Uc, FP, LP, LV, blk_agent, blk_start,
-                                             blk_end, pending), blk_agent, n)
+            _eval_inline(Pc, Uc, FP, LP, LV, blk_agent, blk_start, blk_end, pending, blk)
+            reduce_into(blk, blk_agent, cand)
             for i in range(n):  # Gauss-Seidel acceptance in index order
                 if not pending[i]:
                     continue
@@ -334,10 +369,13 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                 old = cache[i, 0] + c * ph_old
                 new = cand[i, 0] + c * ph_new
                 if new >= old:
-                    P[i, :] = Pc[i, :]
-                    U[i, :] = Uc[i, :]
-                    cache[i, :] = cand[i, :]
-                    stat[i, :] = stat_c[i, :]
+                    for c3 in range(3):
+                        P[i, c3] = Pc[i, c3]
+                        U[i, c3] = Uc[i, c3]
+                    for c7 in range(7):
+                        cache[i, c7] = cand[i, c7]
+                    for c4 in range(4):
+                        stat[i, c4] = stat_c[i, c4]
                     pending[i] = False
                 else:
                     scale[i] *= 0.5
@@ -353,8 +391,9 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
         if rec_every > 0 and k % rec_every == 0:
             rec_step[n_rec] = k
             for i in range(n):
-                rec_P[n_rec, i, :] = P[i, :]
-                rec_U[n_rec, i, :] = U[i, :]
+                for c3 in range(3):
+                    rec_P[n_rec, i, c3] = P[i, c3]
+                    rec_U[n_rec, i, c3] = U[i, c3]
                 if present[i]:
                     c = float(count[i])
                     ph = 0.0
@@ -377,3 +416,88 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
         if n_rec >= cap:
             return steps, STOP_BUFFER, trig, n_rec
     return steps, STOP_DONE, trig, n_rec
+
+
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _f_one(px, py, pz, ux, uy, uz, D, a, b, g, lx, ly, lz, vx, vy, vz):  # pragma: no cover
+    """f of (15) for one sensor and one landmark (value only)."""
+    zx = px + D * ux - lx
+    zy = py + D * uy - ly
+    zz = pz + D * uz - lz
+    nz = np.sqrt(zx * zx + zy * zy + zz * zz)
+    wx = px + D * vx - lx
+    wy = py + D * vy - ly
+    wz = pz + D * vz - lz
+    nw = np.sqrt(wx * wx + wy * wy + wz * wz)
+    v1 = a * nz * nz + b * nz * (ux * zx + uy * zy + uz * zz)
+    v2 = a * nw * nw + b * nw * (vx * wx + vy * wy + vz * wz)
+    return -v1 - g * v2
+
+
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
+def best_visibility(P, U, FP, phi_agent, present, LP, LV):  # pragma: no cover - compiled
+    """For each landmark the best vis over present agents (f + the agent's collision sum
+    phi_agent[i]) and that agent (first on ties): (M,), (M,) int."""
+    m = LP.shape[0]
+    best = np.full(m, -np.inf)
+    arg = np.full(m, -1, dtype=np.int64)
+    for j in prange(m):
+        for i in range(P.shape[0]):
+            if not present[i]:
+                continue
+            v = _f_one(P[i, 0], P[i, 1], P[i, 2], U[i, 0], U[i, 1], U[i, 2], FP[i, 0], FP[i, 1],
+                       FP[i, 2], FP[i, 3], LP[j, 0], LP[j, 1], LP[j, 2], LV[j, 0], LV[j, 1],
+                       LV[j, 2]) + phi_agent[i]
+            if v > best[j]:
+                best[j] = v
+                arg[j] = i
+    return best, arg
+
+
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
+def owner_visibility(P, U, FP, phi_agent, owner, LP, LV):  # pragma: no cover - compiled
+    """vis of each landmark by its owner: (M,)."""
+    m = LP.shape[0]
+    out = np.empty(m)
+    for j in prange(m):
+        i = owner[j]
+        out[j] = _f_one(P[i, 0], P[i, 1], P[i, 2], U[i, 0], U[i, 1], U[i, 2], FP[i, 0], FP[i, 1],
+                        FP[i, 2], FP[i, 3], LP[j, 0], LP[j, 1], LP[j, 2], LV[j, 0], LV[j, 1],
+                        LV[j, 2]) + phi_agent[i]
+    return out
+
+
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
+def agent_sum(p, u, fp, LP, LV):  # pragma: no cover - compiled
+    """sum over landmarks of f and its gradients for one pose: value, (3,), (3,)."""
+    m = LP.shape[0]
+    nblk = (m + BLOCK - 1) // BLOCK
+    out = np.zeros((nblk, 7))
+    P = p.reshape(1, 3)
+    U = u.reshape(1, 3)
+    FP = fp.reshape(1, 4)
+    ba = np.zeros(nblk, dtype=np.int64)
+    bs = np.empty(nblk, dtype=np.int64)
+    be = np.empty(nblk, dtype=np.int64)
+    for k in range(nblk):
+        bs[k] = k * BLOCK
+        be[k] = min(m, (k + 1) * BLOCK)
+    for k in prange(nblk):
+        _eval_block(k, P, U, FP, LP, LV, ba, bs, be, out)
+    tot = np.zeros(7)
+    for k in range(nblk):
+        for c in range(7):
+            tot[c] += out[k, c]
+    return tot[0], tot[1:4].copy(), tot[4:7].copy()
+
+
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
+def footprint_values(p, u, fp, LP, LV, idx):  # pragma: no cover - compiled
+    """f of (15) of one pose for the landmarks idx: (len(idx),)."""
+    m = idx.shape[0]
+    out = np.empty(m)
+    for q in prange(m):
+        j = idx[q]
+        out[q] = _f_one(p[0], p[1], p[2], u[0], u[1], u[2], fp[0], fp[1], fp[2], fp[3],
+                        LP[j, 0], LP[j, 1], LP[j, 2], LV[j, 0], LV[j, 1], LV[j, 2])
+    return out

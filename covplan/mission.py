@@ -136,6 +136,8 @@ class Planner:
     gain_v: 1/s, k_v of (7) applied to the gradient divided by the landmark count.
     gain_w: 1/(m s), k_w of (8), same normalisation.
     turn_below: rad/s, an agent turning slower than this counts as still.
+    grad_tol: per-landmark gradient norm (m for p, m^2 for u) under which an agent counts
+        as at a local maximum in the Voronoi certificate.
     seed: seed of every random choice (random partner policy).
     initial_assignment: best | nearest | first.
     bounds: optional keep-in box.
@@ -148,6 +150,7 @@ class Planner:
     gain_v: float = 1.0
     gain_w: float = 1.0
     turn_below: float = 0.05
+    grad_tol: float = 0.01
     seed: int = 0
     initial_assignment: str = "best"
     bounds: Bounds | None = None
@@ -490,7 +493,8 @@ def parse_mission(raw: Any, src: Path) -> Mission:
 def _parse_planner(v: _V, raw: Any) -> Planner:
     w = "planner"
     d = v.mapping(raw, w, ("duration", "dt", "max_speed", "max_turn_rate", "gain_v", "gain_w",
-                           "turn_below", "seed", "initial_assignment", "bounds", "exchange"))
+                           "turn_below", "grad_tol", "seed", "initial_assignment", "bounds",
+                           "exchange"))
     ed = v.mapping(d.get("exchange"), "planner.exchange",
                    ("speed_below", "min_interval", "max_interval", "partner", "range"))
     we = "planner.exchange"
@@ -523,6 +527,7 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
         v.number(d, "gain_v", w, 1.0, lo=0.0, lo_open=True),
         v.number(d, "gain_w", w, 1.0, lo=0.0, lo_open=True),
         v.number(d, "turn_below", w, 0.05, lo=0.0, lo_open=True),
+        v.number(d, "grad_tol", w, 0.01, lo=0.0, lo_open=True),
         v.number(d, "seed", w, 0, lo=0, integer=True),
         v.choice(d, "initial_assignment", w, "best", INITIAL_ASSIGNMENTS),
         bounds, exchange)

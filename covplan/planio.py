@@ -27,7 +27,7 @@ import yaml
 from covplan import __version__
 from covplan.errors import InputError
 from covplan.landmarks import Landmarks, read_landmarks, write_landmarks
-from covplan.planner import GRAD_TOL, PlanResult
+from covplan.planner import PlanResult
 
 
 def sig(x: float, digits: int = 9) -> float | None:
@@ -110,6 +110,7 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
     moved = [e for e in result.exchanges if e.moved > 0]
     present = result.present
     grad_max = float(result.gradients[present].max()) if present.any() else 0.0
+    tol = float(result.params["planner"]["grad_tol"])
 
     doc = {
         "covplan": __version__,
@@ -126,9 +127,9 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
         "voronoi": {
             "max_vis_gap": sig(result.max_vis_gap, 4),
             "max_gradient": sig(grad_max, 4),
-            "gradient_tol": GRAD_TOL,
+            "gradient_tol": tol,
             "passed": bool(result.max_vis_gap <= 0.0 and all(
-                a["held"] or max(a["gradient_p"], a["gradient_u"]) <= GRAD_TOL
+                a["held"] or max(a["gradient_p"], a["gradient_u"]) <= tol
                 for a in agents if a["present"])),
         },
         "exchanges": {

@@ -13,6 +13,7 @@ No file, CLI or plotting imports.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -23,12 +24,11 @@ from covplan import kernels
 from covplan.errors import InputError
 from covplan.landmarks import Landmarks
 from covplan.mission import Agent, Mission
-from covplan.model import FootprintParams, agent_cov, vis
+from covplan.model import FootprintParams, phi, phi_grad
 
 Progress = Callable[[float, float, float], None]  # (t, duration, total cov)
 
 MOVE_MARGIN = 1e-12  # relative: a landmark moves only if vis improves by more than this
-GRAD_TOL = 1e-2  # per-landmark gradient norm (m, and m^2 for u) under which an agent is still
 MAX_HALVINGS = 6
 REC_CAP = 4096
 
@@ -71,6 +71,7 @@ class PlanResult:
     min_separation_t: float
     min_structure_distance: float  # m, smallest agent-landmark distance along the run
     params: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)  # wall time: setup, integrate, exchanges, certificate
 
 
 class _State:
@@ -119,12 +120,30 @@ class _State:
         return np.vstack([others, self.static[sorted(near)]]) if near else others
 
     def vis_of(self, i: int, idx: np.ndarray) -> np.ndarray:
-        return vis(self.P[i], self.U[i], self.fps[i], self.LP[idx], self.LV[idx], self.bodies(i),
-                   self.rho)
+        """vis (Definition 5) of landmarks idx by agent i (compiled; equals model.vis)."""
+        f = kernels.footprint_values(self.P[i], self.U[i], self.FP[i], self.LP, self.LV,
+                                     np.asarray(idx, dtype=np.int64))
+        return f + self.phi_sum(i)
 
-    def agent_cov(self, i: int) -> float:
-        idx = np.flatnonzero(self.owner == i)
-        return float(self.vis_of(i, idx).sum()) if len(idx) else 0.0
+    def phi_sum(self, i: int) -> float:
+        """sum over B_i of phi(p_i, b): the collision part of every vis of agent i."""
+        return float(phi(self.P[i], self.bodies(i), self.rho).sum())
+
+    def phi_all(self) -> np.ndarray:
+        return np.array([self.phi_sum(i) if self.present[i] else 0.0 for i in range(len(self.P))])
+
+    def best(self, idx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Best vis over present agents and the agent, for landmarks idx (default all)."""
+        LP = self.LP if idx is None else np.ascontiguousarray(self.LP[idx])
+        LV = self.LV if idx is None else np.ascontiguousarray(self.LV[idx])
+        return kernels.best_visibility(self.P, self.U, self.FP, self.phi_all(), self.present, LP, LV)
+
+    def covs(self) -> np.ndarray:
+        """(N,) cov_i of every agent (NaN where absent), in one pass over the landmarks."""
+        own = kernels.owner_visibility(self.P, self.U, self.FP, self.phi_all(), self.owner,
+                                       self.LP, self.LV)
+        out = np.bincount(self.owner, weights=own, minlength=len(self.P))
+        return np.where(self.present, out, np.nan)
 
     def regroup(self) -> None:
         n = len(self.P)
@@ -133,15 +152,13 @@ class _State:
         self.LVs = np.ascontiguousarray(self.LV[self.order])
         self.count = np.bincount(self.owner, minlength=n).astype(np.int64)
         starts = np.concatenate([[0], np.cumsum(self.count)[:-1]])
-        ba, bs, be = [], [], []
-        for i in range(n):
-            for s in range(int(starts[i]), int(starts[i] + self.count[i]), kernels.BLOCK):
-                ba.append(i)
-                bs.append(s)
-                be.append(min(s + kernels.BLOCK, int(starts[i] + self.count[i])))
-        self.blk_agent = np.array(ba, dtype=np.int64)
-        self.blk_start = np.array(bs, dtype=np.int64)
-        self.blk_end = np.array(be, dtype=np.int64)
+        nblk = -(-self.count // kernels.BLOCK)  # blocks per agent (ceil)
+        self.blk_agent = np.repeat(np.arange(n, dtype=np.int64), nblk)
+        first = np.repeat(np.cumsum(nblk) - nblk, nblk)
+        k = np.arange(len(self.blk_agent)) - first  # block number within its agent
+        self.blk_start = (starts[self.blk_agent] + k * kernels.BLOCK).astype(np.int64)
+        self.blk_end = np.minimum(self.blk_start + kernels.BLOCK,
+                                  (starts + self.count)[self.blk_agent]).astype(np.int64)
         self.cache_valid[:] = False
 
     def reachable(self, i: int, rng_limit: float | None) -> list[int]:
@@ -173,15 +190,13 @@ def _body_index(points: np.ndarray, rho: float):
 
 def _initial_assignment(st: _State, how: str) -> None:
     ids = np.flatnonzero(st.present)
-    allidx = np.arange(len(st.LP))
     if how == "first":
         st.owner[:] = ids[0]
     elif how == "nearest":
         d = np.stack([np.linalg.norm(st.LP - st.P[i], axis=1) for i in ids])
         st.owner[:] = ids[np.argmin(d, axis=0)]
     else:
-        V = np.stack([st.vis_of(i, allidx) for i in ids])
-        st.owner[:] = ids[np.argmax(V, axis=0)]
+        st.owner[:] = st.best()[1]
     st.regroup()
 
 
@@ -214,6 +229,8 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
          duration: float | None = None, record_every: int = 1,
          progress: Progress | None = None) -> PlanResult:
     """Run Algorithm 2 on ``landmarks`` for ``mission``; see the module docstring."""
+    clock = {"setup": 0.0, "integrate": 0.0, "exchanges": 0.0, "certificate": 0.0}
+    t_mark = time.perf_counter()
     _validate(mission, landmarks)
     pl = mission.planner
     ex = pl.exchange
@@ -246,15 +263,13 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
     chunks: list[tuple[np.ndarray, ...]] = []
     exchanges: list[ExchangeRecord] = []
 
-    def covs_now() -> np.ndarray:
-        return np.array([st.agent_cov(i) if st.present[i] else np.nan for i in range(n)])
-
     def snapshot(step: int) -> None:
         chunks.append((np.array([step * dt]), st.P[None].copy(), st.U[None].copy(),
-                       st.present[None].copy(), covs_now()[None]))
+                       st.present[None].copy(), st.covs()[None]))
 
     step = 0
     snapshot(0)
+    clock["setup"] = time.perf_counter() - t_mark
     converged = False
     reason = ""
     S = st.index
@@ -262,6 +277,7 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
         next_ev = events[ev_ptr][0] if ev_ptr < len(events) else None
         stop_at = n_steps_total if next_ev is None else min(n_steps_total, next_ev)
         while step < stop_at:
+            t_mark = time.perf_counter()
             done, why, trig, n_rec = kernels.advance(
                 st.P, st.U, st.FP, st.LPs, st.LVs, st.blk_agent, st.blk_start,
                 st.blk_end, st.count, st.present, st.rho, st.static, S[0], S[1], S[2], S[3],
@@ -269,6 +285,8 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
                 has_bounds, step, stop_at - step, st.last_ex, min_iv, max_iv, ex.speed_below,
                 st.cache, st.cache_valid, st.speed, st.turn, record_every, rec_step, rec_P,
                 rec_U, rec_cov, MAX_HALVINGS)
+            clock["integrate"] += time.perf_counter() - t_mark
+            t_mark = time.perf_counter()
             if n_rec:
                 chunks.append((rec_step[:n_rec] * dt, rec_P[:n_rec].copy(), rec_U[:n_rec].copy(),
                                np.repeat(st.present[None], n_rec, axis=0), rec_cov[:n_rec].copy()))
@@ -285,9 +303,12 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
                     st.regroup()
                 if step % record_every != 0 or moved_any:
                     snapshot(step)
+                clock["exchanges"] += time.perf_counter() - t_mark
                 if _still(st, pl) and _quiet_round(st, ex.range):
+                    t_mark = time.perf_counter()
                     gap, grads, held = certificate(st, lo, hi, has_bounds)
-                    if gap <= 0.0 and _stationary(grads, held)[st.present].all():
+                    clock["certificate"] += time.perf_counter() - t_mark
+                    if gap <= 0.0 and _stationary(grads, held, pl.grad_tol)[st.present].all():
                         converged = True
                         break
                     st.quiet[:] = False  # a quiet round that is no tessellation: go on
@@ -312,8 +333,10 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
                                                                                   strict=True))
     sep, sep_pair, sep_t = _min_separation(path_t, path_P, path_pr, st.names)
     struct_d = float(st.lp_tree.query(path_P[path_pr])[0].min())
+    t_mark = time.perf_counter()
     gap, grads, held = certificate(st, lo, hi, has_bounds)
-    covs = covs_now()
+    covs = st.covs()
+    clock["certificate"] += time.perf_counter() - t_mark
     if converged:
         reason = (f"Voronoi tessellation at t={step * dt:.2f} s: every agent still and a full "
                   "round of exchanges moved no landmark")
@@ -329,7 +352,7 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
         path_t=path_t, path_P=path_P, path_U=path_U, path_present=path_pr, cov_t=path_t,
         cov_agents=cov_agents, max_vis_gap=gap, gradients=grads, held=held, min_separation=sep,
         min_separation_pair=sep_pair, min_separation_t=sep_t, min_structure_distance=struct_d,
-        params=params)
+        params=params, seconds=clock)
 
 
 def _min_separation(t: np.ndarray, P: np.ndarray, present: np.ndarray, names: list[str]
@@ -349,9 +372,9 @@ def _min_separation(t: np.ndarray, P: np.ndarray, present: np.ndarray, names: li
     return best, pair, when
 
 
-def _stationary(grads: np.ndarray, held: np.ndarray) -> np.ndarray:
+def _stationary(grads: np.ndarray, held: np.ndarray, tol: float) -> np.ndarray:
     """(N,) bool: at a local maximum by gradient (smooth) or by the probe test (kink)."""
-    return (grads <= GRAD_TOL).all(axis=1) | held
+    return (grads <= tol).all(axis=1) | held
 
 
 def _still(st: _State, pl) -> bool:  # type: ignore[no-untyped-def]
@@ -422,10 +445,8 @@ def _apply_event(st: _State, e, step: int, min_iv: int) -> None:  # type: ignore
         i = st.names.index(e.leave)
         st.present[i] = False
         idx = np.flatnonzero(st.owner == i)
-        ids = np.flatnonzero(st.present)
         if len(idx):
-            V = np.stack([st.vis_of(k, idx) for k in ids])
-            st.owner[idx] = ids[np.argmax(V, axis=0)]
+            st.owner[idx] = st.best(idx)[1]
     else:
         i = st.names.index(e.join.name)
         st.present[i] = True
@@ -452,10 +473,10 @@ def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool
       collision radius (where phi has a kink) or on the keep-in box is certified.
     """
     ids = np.flatnonzero(st.present)
-    allidx = np.arange(len(st.LP))
-    V = np.stack([st.vis_of(i, allidx) for i in ids])
-    own = V[np.searchsorted(ids, st.owner), allidx]
-    gap = float(max(0.0, (V.max(axis=0) - own).max()))
+    phis = st.phi_all()
+    best, _ = kernels.best_visibility(st.P, st.U, st.FP, phis, st.present, st.LP, st.LV)
+    own = kernels.owner_visibility(st.P, st.U, st.FP, phis, st.owner, st.LP, st.LV)
+    gap = float(max(0.0, (best - own).max()))
     grads = np.zeros((len(st.P), 2))
     held = np.zeros(len(st.P), dtype=bool)
     for i in ids:
@@ -463,27 +484,39 @@ def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool
         if not len(idx):
             held[i] = True
             continue
-        P, W = st.LP[idx], st.LV[idx]
-        b = st.bodies(i)
-        c0, gp, gu = agent_cov(st.P[i], st.U[i], st.fps[i], P, W, b, st.rho)
-        g = kernels.projected_gradient(st.P[i], gp, lo, hi, has_bounds)
-        h = gu - (gu @ st.U[i]) * st.U[i]
-        grads[i] = [np.linalg.norm(g) / len(idx), np.linalg.norm(h) / len(idx)]
-        ok = True
-        for step in PROBES:
-            if np.linalg.norm(g) > 0:
-                p2 = st.P[i] + step * g / np.linalg.norm(g)
-                if has_bounds:
-                    p2 = np.clip(p2, lo, hi)
-                if agent_cov(p2, st.U[i], st.fps[i], P, W, b, st.rho)[0] > c0:
-                    ok = False
-            if np.linalg.norm(h) > 0:
-                e = h / np.linalg.norm(h)
-                u2 = np.cos(step) * st.U[i] + np.sin(step) * e
-                if agent_cov(st.P[i], u2, st.fps[i], P, W, b, st.rho)[0] > c0:
-                    ok = False
-        held[i] = ok
+        gp_n, gu_n, held[i] = _agent_certificate(st, int(i), idx, lo, hi, has_bounds)
+        grads[i] = [gp_n, gu_n]
     return gap, grads, held
+
+
+def _agent_certificate(st: _State, i: int, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                       has_bounds: bool) -> tuple[float, float, bool]:
+    """Per-landmark gradient norms of agent i (position projected on the box, tangent
+    direction) and whether no probe step along them raises its cov."""
+    P, W = np.ascontiguousarray(st.LP[idx]), np.ascontiguousarray(st.LV[idx])
+    b = st.bodies(i)
+    fp = st.FP[i]
+    m = len(idx)
+
+    def cov_at(p: np.ndarray, u: np.ndarray) -> float:
+        return kernels.agent_sum(p, u, fp, P, W)[0] + m * float(phi(p, b, st.rho).sum())
+
+    f0, gp, gu = kernels.agent_sum(st.P[i], st.U[i], fp, P, W)
+    c0 = f0 + m * float(phi(st.P[i], b, st.rho).sum())
+    g = kernels.projected_gradient(st.P[i], gp + m * phi_grad(st.P[i], b, st.rho), lo, hi,
+                                   has_bounds)
+    h = gu - (gu @ st.U[i]) * st.U[i]
+    ok = True
+    for step in PROBES:
+        if np.linalg.norm(g) > 0:
+            p2 = st.P[i] + step * g / np.linalg.norm(g)
+            if has_bounds:
+                p2 = np.clip(p2, lo, hi)
+            ok &= cov_at(p2, st.U[i]) <= c0
+        if np.linalg.norm(h) > 0:
+            u2 = np.cos(step) * st.U[i] + np.sin(step) * h / np.linalg.norm(h)
+            ok &= cov_at(st.P[i], u2) <= c0
+    return float(np.linalg.norm(g) / m), float(np.linalg.norm(h) / m), bool(ok)
 
 
 def _effective_params(m: Mission, seed: int, duration: float) -> dict:
@@ -497,7 +530,7 @@ def _effective_params(m: Mission, seed: int, duration: float) -> dict:
                     "max_turn_rate": pl.max_turn_rate, "gain_v": pl.gain_v, "gain_w": pl.gain_w,
                     "turn_below": pl.turn_below, "seed": seed,
                     "initial_assignment": pl.initial_assignment,
-                    "grad_tol": GRAD_TOL, "step_halvings": MAX_HALVINGS,
+                    "grad_tol": pl.grad_tol, "step_halvings": MAX_HALVINGS,
                     "bounds": None if pl.bounds is None else {"min": list(pl.bounds.min),
                                                              "max": list(pl.bounds.max)},
                     "exchange": {"speed_below": pl.exchange.speed_below,

@@ -1,0 +1,195 @@
+"""Algorithm 2: convergence, monotone coverage, exchanges, collisions, team changes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from covplan.errors import InputError
+from covplan.landmarks import Landmarks
+from covplan.mission import parse_mission
+from covplan.model import FootprintParams, total_cov, vis
+from covplan.planner import _exchange, _State, plan
+
+
+def mission(agents, *, rho=0.0, structure=False, planner=None, events=None, footprint=None):
+    raw = {"name": "t", "footprint": footprint or {"D": 2.0, "alpha": 0.515, "beta": 0.485,
+                                                   "gamma": 1.0},
+           "collision": {"rho": rho, "structure": structure},
+           "agents": [{"name": f"a{i}", "position": list(map(float, p)),
+                       "direction": list(map(float, d))} for i, (p, d) in enumerate(agents)],
+           "planner": planner or {}}
+    if events:
+        raw["events"] = events
+    return parse_mission(raw, Path("/virtual/t.yaml"))
+
+
+def sphere_landmarks(n, r=1.0, seed=0):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return Landmarks(v * r, v)
+
+
+def test_single_landmark_single_agent_converges_to_the_optimum():
+    n = np.array([0.0, 0.6, 0.8])
+    pl = np.array([1.0, -2.0, 0.5])
+    lm = Landmarks(pl[None], n[None])
+    # alpha - beta = 0.03 makes (15) flat along the normal (curvature 0.12): a larger gain
+    # keeps the run short.
+    m = mission([((4.0, 1.0, 3.0), (1, 0, 0))],
+                planner={"duration": 60, "turn_below": 1e-3, "grad_tol": 1e-4, "gain_v": 10,
+                         "gain_w": 10, "exchange": {"speed_below": 1e-3}})
+    r = plan(m, lm)
+    assert r.converged, r.reason
+    np.testing.assert_allclose(r.positions[0], pl + 2.0 * n, atol=2e-3)
+    np.testing.assert_allclose(r.directions[0], -n, atol=2e-3)
+
+
+def _check_tessellation(m, lm, r):
+    """Recompute Definition 4 from the final poses with the reference model."""
+    fps = [FootprintParams(a.footprint.D, a.footprint.alpha, a.footprint.beta, a.footprint.gamma)
+           for a in m.agents]
+    ids = np.flatnonzero(r.present)
+    bodies = [r.positions[[j for j in ids if j != i]] for i in range(len(r.names))]
+    V = np.stack([vis(r.positions[i], r.directions[i], fps[i], lm.positions, lm.view_directions,
+                      bodies[i], m.collision.rho) for i in ids])
+    own = V[np.searchsorted(ids, r.owner), np.arange(len(lm))]
+    assert (V.max(axis=0) - own <= 1e-9).all(), "a landmark is better seen by a non-owner"
+    total, covs = total_cov(r.positions, r.directions, fps, lm.positions, lm.view_directions,
+                            r.owner, bodies, m.collision.rho)
+    np.testing.assert_allclose(total, r.total, rtol=1e-9)
+    still = (r.gradients[ids] <= m.planner.grad_tol).all(axis=1) | r.held[ids]
+    assert still.all()
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(2, 4), st.sampled_from(["round-robin", "random",
+                                                                       "nearest"]))
+def test_total_coverage_never_decreases_without_collisions(seed, n_agents, partner):
+    rng = np.random.default_rng(seed)
+    lm = sphere_landmarks(int(rng.integers(20, 200)), r=float(rng.uniform(0.5, 2)), seed=seed)
+    starts = []
+    while len(starts) < n_agents:
+        p = rng.uniform(-5, 5, size=3)
+        if np.linalg.norm(p) > 2.5 and all(np.linalg.norm(p - q) > 0.5 for q, _ in starts):
+            starts.append((p, rng.normal(size=3)))
+    m = mission(starts, rho=0.0, planner={"duration": 15, "seed": int(seed % 1000),
+                                          "exchange": {"partner": partner, "min_interval": 0.5}})
+    r = plan(m, lm)
+    total = np.nansum(r.cov_agents, axis=1)
+    assert (np.diff(total) >= -1e-9 * np.abs(total[:-1])).all()
+    # every landmark has exactly one present owner
+    assert r.present[r.owner].all() and r.owner.shape == (len(lm),)
+    if r.converged:
+        _check_tessellation(m, lm, r)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_an_exchange_never_lowers_cov_and_moves_only_on_strict_improvement(seed):
+    rng = np.random.default_rng(seed)
+    lm = sphere_landmarks(150, seed=seed)
+    agents = [(rng.uniform(-4, 4, 3) + [0, 0, 6 * k], rng.normal(size=3)) for k in range(3)]
+    m = mission(agents, rho=1.0)
+    st_ = _State(m, lm, 0)
+    st_.owner[:] = rng.integers(0, 3, size=len(lm))
+    st_.regroup()
+    before_owner = st_.owner.copy()
+    cov0 = sum(st_.covs()[i] for i in range(3))
+    idx = np.flatnonzero(before_owner == 0)
+    vi, vj = st_.vis_of(0, idx), st_.vis_of(1, idx)
+    st_.rr_next[0] = 0  # next round-robin partner: agent 1
+    _exchange(st_, 0, 0, 0.01, "round-robin", None, [])
+    cov1 = sum(st_.covs()[i] for i in range(3))
+    moved = idx[st_.owner[idx] == 1]
+    assert cov1 >= cov0 - 1e-9 * abs(cov0)
+    assert set(moved) == set(idx[vj > vi + 1e-12 * (np.abs(vi) + 1)])
+    # the gain is exactly the sum of the visibility improvements
+    gain = (vj - vi)[np.isin(idx, moved)].sum()
+    np.testing.assert_allclose(cov1 - cov0, gain, rtol=1e-7, atol=1e-9)
+
+
+def _head_on(rho):
+    """Two agents that both want the same spot: a landmark patch they are pulled towards."""
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([np.zeros(40), rng.uniform(-0.05, 0.05, 40), rng.uniform(-0.05, 0.05, 40)])
+    lm = Landmarks(pts, np.tile([1.0, 0, 0], (40, 1)))
+    m = mission([((2.0, -1.0, 0.0), (-1, 0, 0)), ((2.0, 1.0, 0.0), (-1, 0, 0))], rho=rho,
+                planner={"duration": 20, "initial_assignment": "nearest",
+                         "exchange": {"min_interval": 100, "max_interval": 100}})
+    return m, lm, plan(m, lm)
+
+
+def test_collision_avoidance_keeps_the_stated_bound():
+    _, _, free = _head_on(0.0)
+    assert free.min_separation < 0.1  # without the collision term they (nearly) meet
+    m, lm, r = _head_on(0.5)
+    # Stated bound: an accepted move never lowers the mover's cov, and f <= 0, so after it
+    # phi(d) >= cov_k / |L_k| >= c, the lowest per-landmark cov seen: d >= (1/rho^2 - c)^-1/2.
+    counts = np.bincount(r.owner, minlength=2)
+    c = np.nanmin(r.cov_agents / np.maximum(counts, 1))
+    bound = (1 / 0.5**2 - c) ** -0.5
+    assert r.min_separation >= bound * (1 - 1e-6)
+    assert r.min_separation > 0.3
+
+
+def test_join_and_leave_keep_every_landmark_owned_by_one_present_agent():
+    lm = sphere_landmarks(300, seed=4)
+    m = mission([((-4, 0, 0), (1, 0, 0)), ((4, 0, 0), (-1, 0, 0)), ((0, 4, 0), (0, -1, 0))],
+                rho=0.5, planner={"duration": 40},
+                events=[{"t": 5.0, "leave": "a2"},
+                        {"t": 10.0, "join": {"name": "a3", "position": [0, -4, 1],
+                                             "direction": [0, 1, 0]}}])
+    r = plan(m, lm)
+    names = r.names
+    assert names == ["a0", "a1", "a2", "a3"]
+    assert not r.present[2] and r.present[3]
+    assert r.present[r.owner].all()
+    assert (r.owner == 3).sum() > 0  # the newcomer gained landmarks through exchanges
+    # the records: a2 is absent after t=5, a3 before t=10
+    t = r.path_t
+    assert not r.path_present[t > 5.0 + 1e-9, 2].any()
+    assert not r.path_present[t < 10.0 - 1e-9, 3].any()
+
+
+def test_bounds_keep_agents_inside():
+    lm = sphere_landmarks(200, seed=2)
+    m = mission([((-3, 0, 1.5), (1, 0, 0)), ((3, 0, 1.5), (-1, 0, 0))],
+                planner={"duration": 20, "bounds": {"min": [-10, -10, 1.0], "max": [10, 10, 2.0]}})
+    r = plan(m, lm)
+    z = r.path_P[:, :, 2]
+    assert z.min() >= 1.0 - 1e-12 and z.max() <= 2.0 + 1e-12
+
+
+def test_deterministic_for_a_seed():
+    lm = sphere_landmarks(200, seed=5)
+    m = mission([((-3, 0, 0), (1, 0, 0)), ((3, 0, 0), (-1, 0, 0)), ((0, 3, 0), (0, -1, 0))],
+                rho=0.5, planner={"duration": 10, "exchange": {"partner": "random"}})
+    a, b = plan(m, lm), plan(m, lm)
+    assert np.array_equal(a.path_P, b.path_P) and np.array_equal(a.owner, b.owner)
+    c = plan(m, lm, seed=99)
+    assert [e.partner for e in c.exchanges] != [e.partner for e in a.exchanges]
+
+
+def test_range_limits_partners():
+    lm = sphere_landmarks(100, seed=6)
+    m = mission([((-4, 0, 0), (1, 0, 0)), ((4, 0, 0), (-1, 0, 0))],
+                planner={"duration": 5, "exchange": {"range": 1.0}})
+    r = plan(m, lm)
+    assert r.exchanges == []
+
+
+def test_start_inside_the_structures_collision_radius_is_rejected():
+    lm = sphere_landmarks(2000)
+    m = mission([((1.2, 0, 0), (1, 0, 0)), ((5, 0, 0), (1, 0, 0))], rho=0.5, structure=True)
+    with pytest.raises(InputError, match=r"agents\[0\].position: agent 'a0' starts .* inside the "
+                                         r"collision radius rho=0.5 m"):
+        plan(m, lm)
+    # the same start is fine when the structure is no body
+    plan(mission([((1.2, 0, 0), (1, 0, 0)), ((5, 0, 0), (1, 0, 0))], rho=0.5,
+                 planner={"duration": 0.1}), lm)
