@@ -252,6 +252,81 @@ def plan_cmd(
                                     f"was written to {output}")
 
 
+@app.command("smooth")
+def smooth_cmd(
+    plan_dir: Annotated[Path, typer.Argument(help="Plan folder from `covplan plan`.",
+                                             show_default=False)],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Trajectory folder to write.")]
+    = Path("traj"),
+    mission: Annotated[Path | None, typer.Option(
+        "--mission", "-m", help="Mission YAML whose `smooth` settings to use.")] = None,
+    speed: Annotated[float | None, typer.Option(help="Speed-norm bound, m/s [0.5].")] = None,
+    accel: Annotated[float | None, typer.Option(help="Acceleration-norm bound, m/s^2 [1.0].")]
+    = None,
+    yaw_rate: Annotated[float | None, typer.Option(help="Yaw-rate bound, rad/s [1.0].")] = None,
+    rate: Annotated[float | None, typer.Option(help="Sampling rate of the references, Hz [200].")]
+    = None,
+) -> None:
+    """Time-parameterize the plan's paths with TOPPRA into position-velocity-yaw references.
+
+    The speed bound holds on the norm; acceleration and yaw rate are bounded; every agent
+    starts and ends at rest; all agents share one mission clock on which they are kept at
+    least rho apart (departures are delayed where needed).
+
+    Example:  covplan smooth out/plan -o out/traj --mission missions/paper_sim.yaml
+    """
+    from covplan.mission import load_mission
+    from covplan.planio import read_plan, write_folder
+    from covplan.smooth import SmoothOptions, smooth
+    from covplan.trajio import traj_files
+
+    with errors():
+        opt = SmoothOptions()
+        if mission is not None:
+            sm = load_mission(mission).smooth
+            opt = dataclasses.replace(opt, speed=sm.speed, accel=sm.accel, yaw_rate=sm.yaw_rate,
+                                      rate=sm.rate)
+        for key, val in (("speed", speed), ("accel", accel), ("yaw_rate", yaw_rate),
+                         ("rate", rate)):
+            if val is not None:
+                if not val > 0:
+                    raise InputError(f"--{key.replace('_', '-')}: expected a value > 0, got {val:g}")
+                opt = dataclasses.replace(opt, **{key: val})
+        check_output_folder(output)
+        plan = read_plan(plan_dir)
+        rho = float(plan.doc.get("parameters", {}).get("collision", {}).get("rho", 0.0))
+        sep = plan.doc.get("separation", {}).get("min_between_agents")
+        leavers = {a["name"] for a in plan.doc["agents"] if a.get("present") is False}
+        with stages("smooth") as progress:
+            res = smooth(plan.names, plan.paths, leavers, rho,
+                         float("inf") if sep is None else float(sep), opt, progress)
+            write_folder(output, traj_files(res, opt, plan_dir, leavers))
+        print_smooth_summary(res, output)
+
+
+def print_smooth_summary(res, output: Path) -> None:  # type: ignore[no-untyped-def]
+    import numpy as np
+
+    t = Table(title=f"covplan smooth -> {output}", title_justify="left")
+    for col in ("agent", "depart (s)", "duration (s)", "length (m)", "waypoints", "max speed",
+                "max accel", "max yaw rate", "max deviation"):
+        t.add_column(col, justify="left" if col == "agent" else "right")
+    for a in res.agents:
+        t.add_row(a.name, f"{a.start + a.delay:.2f}", f"{a.duration:.2f}", f"{a.length:.2f}",
+                  "hold" if a.hold else str(a.waypoints),
+                  f"{np.linalg.norm(a.velocity, axis=1).max():.3f}",
+                  f"{np.linalg.norm(a.acceleration, axis=1).max():.3f}",
+                  f"{np.abs(a.yaw_rate).max():.3f}", f"{a.max_deviation * 100:.1f} cm")
+    out.print(t)
+    if res.min_pair:
+        out.print(f"closest pair on the mission clock: {res.min_pair[0]}-{res.min_pair[1]} "
+                  f"{res.min_separation:.3f} m at t={res.min_t:.2f} s (required "
+                  f"{res.required_separation:.3g} m)")
+    for note in res.resolutions:
+        err.print(f"[yellow]note:[/] {note}")
+    out.print(f"smoothed in {res.seconds:.2f} s")
+
+
 def check_output_folder(path: Path) -> None:
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():

@@ -139,7 +139,7 @@ def _zero_landmarks(tmp_path):
 BAD = [
     ("landmarks without normals", {}, _no_normals, "has no normals"),
     ("zero landmarks", {}, _zero_landmarks, "no landmarks"),
-    ("agents on top of each other", {"agents.1.position": [-1.5, -1.5, 0.001]}, None,
+    ("agents on top of each other", {"agents.1.position": [-1.5, -1.5, 0.501]}, None,
      "start 0.001 m apart"),
     ("start inside the structure's radius", {"collision.structure": True,
                                              "agents.0.position": [0.6, 0.0, 1.0]}, None,

@@ -17,95 +17,88 @@ parameters:
     grad_tol: 0.01
     step_halvings: 6
     bounds:
-      min: [-10.0, -10.0, 0.0]
+      min: [-10.0, -10.0, 0.5]
       max: [10.0, 10.0, 10.0]
     exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null}
 converged: true
-reason: 'Voronoi tessellation at t=49.79 s: every agent still and a full round of exchanges moved no landmark'
-t_end: 49.79
-steps: 4979
-total_cov: -2442.65238
+reason: 'Voronoi tessellation at t=34.08 s: every agent still and a full round of exchanges moved no landmark'
+t_end: 34.08
+steps: 3408
+total_cov: -2553.4357
 agents:
 - name: uav1
   present: true
-  position: [-0.350061925, -2.60294364, 0.0]
-  direction: [0.12699155, 0.943267888, 0.306787935]
-  landmarks: 257
-  cov: -1341.98663
-  gradient_p: 0.0005657
-  gradient_u: 0.0002676
-  held: false
+  position: [-0.973389879, -2.70450125, 0.5]
+  direction: [0.331263038, 0.932144031, 0.146192699]
+  landmarks: 223
+  cov: -924.597446
+  gradient_p: 6.444e-05
+  gradient_u: 2.8e-05
+  held: true
 - name: uav2
   present: true
-  position: [-2.38247864, 1.96977359, 0.918649736]
-  direction: [0.770578523, -0.636558768, 0.0316492469]
-  landmarks: 213
-  cov: -605.785355
-  gradient_p: 0.001254
-  gradient_u: 0.0005019
-  held: false
+  position: [-2.21548185, 2.27441079, 0.931501748]
+  direction: [0.697784252, -0.715749405, 0.0282829856]
+  landmarks: 194
+  cov: -462.272439
+  gradient_p: 5.271e-06
+  gradient_u: 1.828e-06
+  held: true
 - name: uav3
   present: true
-  position: [2.96584552, 1.03784767, 0.890934895]
-  direction: [-0.943078367, -0.330446492, 0.0375274535]
-  landmarks: 189
-  cov: -485.39442
-  gradient_p: 5.386e-07
-  gradient_u: 2.129e-07
+  position: [2.71373108, 0.626069052, 0.5]
+  direction: [-0.965287273, -0.219958349, 0.140850294]
+  landmarks: 242
+  cov: -1157.0776
+  gradient_p: 9.072e-05
+  gradient_u: 4.23e-05
   held: true
 - name: uav4
   present: true
-  position: [0.032587204, -0.00654069139, 4.85508212]
-  direction: [-0.000378882929, 8.39753942e-05, -0.999999925]
+  position: [0.0338294693, -0.00815075925, 4.84471281]
+  direction: [-0.000874983487, 0.000715420818, -0.999999361]
   landmarks: 112
-  cov: -9.48597277
-  gradient_p: 5.558e-05
-  gradient_u: 1.626e-07
+  cov: -9.48821142
+  gradient_p: 0.003764
+  gradient_u: 0.0005224
   held: false
-voronoi: {max_vis_gap: 0.0, max_gradient: 0.001254, gradient_tol: 0.01, passed: true}
+voronoi: {max_vis_gap: 0.0, max_gradient: 0.003764, gradient_tol: 0.01, passed: true}
 exchanges:
-  count: 168
-  landmarks_moved: 220
+  count: 104
+  landmarks_moved: 211
   with_moves:
-  - [3.52, uav3, uav2, 1]
-  - [3.67, uav2, uav3, 1]
-  - [5.52, uav3, uav1, 1]
-  - [5.6, uav4, uav3, 15]
-  - [5.67, uav2, uav1, 3]
-  - [6.97, uav4, uav1, 17]
+  - [3.77, uav2, uav3, 1]
+  - [4.05, uav1, uav3, 8]
+  - [4.95, uav3, uav1, 6]
+  - [5.62, uav4, uav3, 15]
+  - [6.98, uav4, uav1, 16]
+  - [8.58, uav1, uav3, 1]
   - [9.28, uav4, uav3, 11]
-  - [10.34, uav4, uav1, 13]
-  - [11.84, uav1, uav2, 5]
-  - [12.55, uav4, uav3, 6]
-  - [13.55, uav4, uav1, 9]
-  - [15.55, uav4, uav3, 7]
-  - [15.8, uav1, uav2, 7]
-  - [16.55, uav4, uav1, 12]
-  - [18.87, uav4, uav3, 7]
-  - [19.87, uav4, uav1, 17]
-  - [20.75, uav3, uav2, 1]
-  - [21.56, uav1, uav2, 4]
-  - [22.65, uav4, uav3, 13]
-  - [23.99, uav3, uav1, 1]
-  - [24.39, uav4, uav1, 16]
-  - [24.99, uav3, uav2, 14]
-  - [25.79, uav1, uav2, 3]
-  - [27.79, uav4, uav3, 8]
-  - [28.79, uav1, uav2, 2]
-  - [28.83, uav3, uav2, 5]
-  - [30.02, uav4, uav1, 2]
-  - [30.83, uav3, uav1, 1]
-  - [31.79, uav1, uav2, 1]
-  - [33.83, uav3, uav1, 1]
-  - [34.79, uav1, uav2, 2]
-  - [36.83, uav3, uav1, 2]
-  - [37.79, uav1, uav2, 3]
-  - [39.83, uav3, uav1, 1]
-  - [40.79, uav1, uav2, 3]
-  - [43.79, uav1, uav2, 4]
-  - [46.79, uav1, uav2, 1]
+  - [10.33, uav4, uav1, 10]
+  - [10.62, uav3, uav2, 1]
+  - [11.53, uav1, uav2, 1]
+  - [12.38, uav4, uav3, 8]
+  - [13.38, uav4, uav1, 11]
+  - [14.4, uav3, uav2, 6]
+  - [15.53, uav1, uav2, 2]
+  - [15.57, uav4, uav3, 11]
+  - [16.78, uav4, uav1, 10]
+  - [18.01, uav3, uav2, 13]
+  - [18.91, uav1, uav2, 4]
+  - [19.04, uav4, uav3, 17]
+  - [20.81, uav4, uav1, 14]
+  - [23.13, uav3, uav2, 1]
+  - [23.14, uav1, uav2, 12]
+  - [23.69, uav4, uav3, 16]
+  - [24.44, uav1, uav3, 2]
+  - [26.11, uav4, uav1, 8]
+  - [26.38, uav3, uav1, 1]
+  - [27.08, uav1, uav2, 1]
+  - [27.38, uav3, uav2, 1]
+  - [28.08, uav1, uav3, 2]
+  - [31.08, uav1, uav3, 1]
 separation:
-  min_between_agents: 3.04138
-  pair: [uav2, uav3]
-  t: 0.0
-  min_to_structure: 1.62399
+  min_between_agents: 3.01507
+  pair: [uav1, uav2]
+  t: 0.21
+  min_to_structure: 1.62366

@@ -1,0 +1,123 @@
+"""The one place covplan imports toppra: time-optimal parameterization of a geometric path.
+
+The path is q(s) = (x, y, z, yaw, pitch) through waypoints with chord-length knots. TOPPRA
+(Pham & Pham, 2018) finds the fastest s(t) under:
+
+- the speed NORM, |p'(s)| s' <= v: a first-order constraint on x = s'^2,
+  x <= v^2 / |p'(s)|^2 (a per-axis box would let a diagonal reach v sqrt(3));
+- the yaw rate, |yaw'(s)| s' <= w, likewise on x;
+- the acceleration norm, p'(s) s'' + p''(s) s'^2 in a polyhedron inscribed in the ball of
+  radius a (so |acceleration| <= a at the gridpoints).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import toppra
+import toppra.algorithm as algo
+import toppra.constraint as constraint
+
+from covplan.errors import CovplanError
+
+toppra.setup_logging("ERROR")
+
+
+class ParameterizationError(CovplanError):
+    """TOPPRA found no feasible parameterization (it returned None)."""
+
+
+def _polyhedron(n_dirs: int = 26) -> tuple[np.ndarray, float]:
+    """Facet normals (k, 3) of a polyhedron around the unit ball, and the factor c such that
+    {a : n.a <= c} lies inside the unit ball."""
+    dirs = []
+    for x in (-1, 0, 1):
+        for y in (-1, 0, 1):
+            for z in (-1, 0, 1):
+                if (x, y, z) != (0, 0, 0):
+                    dirs.append((x, y, z))
+    normals = np.array(dirs, dtype=float)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    # worst case: the polyhedron {n.a <= 1} reaches out to 1/c_min; sample the sphere finely
+    rng = np.random.default_rng(0)
+    probe = rng.normal(size=(200_000, 3))
+    probe /= np.linalg.norm(probe, axis=1, keepdims=True)
+    c = float((probe @ normals.T).max(axis=1).min())  # min over directions of best alignment
+    return normals, c
+
+
+_NORMALS, _INSCRIBE = _polyhedron()
+
+
+class SpeedYawConstraint(constraint.LinearConstraint):
+    """x = s'^2 <= min(v^2 / |p'(s)|^2, w^2 / |yaw'(s)|^2) at every gridpoint."""
+
+    def __init__(self, speed: float, yaw_rate: float) -> None:
+        super().__init__()
+        self.speed = speed
+        self.yaw_rate = yaw_rate
+        self.dof = 5
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):  # type: ignore[no-untyped-def]
+        qs = path(gridpoints, 1)
+        dp2 = np.sum(qs[:, :3] ** 2, axis=1)
+        dy2 = qs[:, 3] ** 2
+        with np.errstate(divide="ignore"):
+            x = np.minimum(np.where(dp2 > 1e-18, self.speed**2 / dp2, np.inf),
+                           np.where(dy2 > 1e-18, self.yaw_rate**2 / dy2, np.inf))
+        x = np.minimum(x, 1e12)
+        xbound = np.column_stack([np.zeros(len(gridpoints)), x])
+        return None, None, None, None, None, None, xbound
+
+
+class AccelNormConstraint(constraint.LinearConstraint):
+    """p'(s) u + p''(s) x = acceleration, inside an inscribed polyhedron of radius a."""
+
+    def __init__(self, accel: float) -> None:
+        super().__init__()
+        self.accel = accel
+        self.dof = 5
+        self.identical = True
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):  # type: ignore[no-untyped-def]
+        a = path(gridpoints, 1)[:, :3]
+        b = path(gridpoints, 2)[:, :3]
+        c = np.zeros_like(a)
+        F = _NORMALS
+        g = np.full(len(_NORMALS), self.accel * _INSCRIBE)
+        return a, b, c, F, g, None, None
+
+
+@dataclass(frozen=True)
+class Parameterized:
+    """A time-parameterized path: ``sample(t)`` gives q (T, 5), q' (T, 5), q'' (T, 5)."""
+
+    duration: float
+    traj: object
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.clip(t, 0.0, self.duration)
+        return self.traj(t), self.traj(t, 1), self.traj(t, 2)  # type: ignore[operator]
+
+
+def parameterize(knots: np.ndarray, waypoints: np.ndarray, speed: float, accel: float,
+                 yaw_rate: float, grid_step: float = 0.01) -> Parameterized:
+    """Fastest s(t) along the cubic spline through waypoints (K, 5) at knots (K,), at rest
+    at both ends. Raises ParameterizationError if TOPPRA finds none."""
+    path = toppra.SplineInterpolator(knots, waypoints, bc_type="not-a-knot")
+    length = float(knots[-1])
+    n = int(np.clip(length / grid_step, 100, 4000))
+    # The knots are gridpoints too, each knot interval split in eight: p'' of a
+    # cubic is linear between knots, so its peaks (the turns) fall on gridpoints, where the
+    # constraints are enforced.
+    sub = np.linspace(knots[:-1], knots[1:], 8, endpoint=False, axis=1).ravel()
+    grid = np.unique(np.concatenate([np.linspace(0.0, length, n + 1), sub, knots]))
+    grid = grid[np.concatenate([[True], np.diff(grid) > 1e-9 * max(length, 1.0)])]
+    inst = algo.TOPPRA([SpeedYawConstraint(speed, yaw_rate), AccelNormConstraint(accel)], path,
+                       gridpoints=grid, solver_wrapper="seidel",
+                       parametrizer="ParametrizeConstAccel")
+    traj = inst.compute_trajectory(0.0, 0.0)
+    if traj is None:
+        raise ParameterizationError("TOPPRA found no feasible time-parameterization")
+    return Parameterized(float(traj.duration), traj)

@@ -1,0 +1,318 @@
+"""``covplan smooth``: converged plan paths -> flyable references on one mission clock.
+
+Per agent: thin the planner's dense flow into waypoints (keep the start and the final pose
+exactly), heading yaw = atan2(u_y, u_x) unwrapped (held while the camera looks straight up
+or down), camera pitch = asin(u_z); time-parameterize with TOPPRA (speed norm, acceleration
+norm and yaw rate bounded, at rest at both ends); sample at ``rate`` Hz.
+
+Then every agent is put on one mission clock (an agent departs at its planner start time,
+0 or its join time), the distance between every pair is checked along it, and a pair that
+comes closer than rho is resolved by delaying a departure; if no delay up to
+``max_delay`` resolves it, the error names the pair and the time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from covplan._toppra import ParameterizationError, parameterize
+from covplan.errors import InputError
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class SmoothOptions:
+    """speed: m/s, bound on the speed norm. accel: m/s^2, bound on the acceleration norm.
+    yaw_rate: rad/s. rate: Hz, sampling of the references. thin: m, drop planner samples
+    closer than this to the last kept one. thin_angle: rad, but keep one whenever yaw or
+    pitch turned this much. corner_passes: smoothing passes that round the planner's sharp
+    turns (see round_corners). max_delay: s, the longest departure delay tried to keep the fleet
+    apart. delay_step: s, the delay increment."""
+
+    speed: float = 0.5
+    accel: float = 1.0
+    yaw_rate: float = 1.0
+    rate: float = 200.0
+    thin: float = 0.03
+    thin_angle: float = 0.05
+    max_delay: float = 120.0
+    delay_step: float = 0.5
+    corner_passes: int = 2
+
+
+@dataclass
+class AgentTrajectory:
+    """One agent's references, sampled on its own clock from 0 to ``duration`` (s).
+
+    t (T,), position (T, 3) m ENU, velocity (T, 3) m/s, acceleration (T, 3) m/s^2,
+    yaw (T,) rad (ENU, from +x towards +y, unwrapped), yaw_rate (T,) rad/s, pitch (T,) rad.
+    """
+
+    name: str
+    start: float  # s, departure on the mission clock (planner start + delay)
+    delay: float  # s, added to resolve a conflict
+    duration: float
+    length: float  # m, path length of the references
+    waypoints: int
+    t: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    yaw: np.ndarray
+    yaw_rate: np.ndarray
+    pitch: np.ndarray
+    max_deviation: float = 0.0
+    hold: bool = False  # never moves: a hold, no TOPPRA call
+
+
+@dataclass
+class SmoothResult:
+    agents: list[AgentTrajectory]
+    rate: float
+    rho: float
+    required_separation: float
+    min_separation: float
+    min_pair: tuple[str, str] | None
+    min_t: float
+    resolutions: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def yaw_pitch(U: np.ndarray, hold_below: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Heading yaw (unwrapped) and pitch of unit view directions U (R, 3).
+
+    Where the camera looks (almost) straight up or down (|u_xy| < hold_below) the heading is
+    undefined: the last defined one is held (the first defined one before it; 0 if none)."""
+    horiz = np.hypot(U[:, 0], U[:, 1])
+    yaw = np.arctan2(U[:, 1], U[:, 0])
+    ok = horiz >= hold_below
+    if not ok.any():
+        yaw = np.zeros(len(U))
+    else:
+        idx = np.where(ok, np.arange(len(U)), -1)
+        idx = np.maximum.accumulate(idx)
+        first = int(np.argmax(ok))
+        idx[idx < 0] = first
+        yaw = yaw[idx]
+    return np.unwrap(yaw), np.arcsin(np.clip(U[:, 2], -1.0, 1.0))
+
+
+def thin_path(P: np.ndarray, yaw: np.ndarray, pitch: np.ndarray, thin: float,
+              thin_angle: float) -> np.ndarray:
+    """Indices of kept samples: the first, every sample at least ``thin`` from the last
+    kept one (or turned by ``thin_angle``), and the last (replacing a too-close neighbour)."""
+    keep = [0]
+    for k in range(1, len(P)):
+        j = keep[-1]
+        if (np.linalg.norm(P[k] - P[j]) >= thin or abs(yaw[k] - yaw[j]) >= thin_angle
+                or abs(pitch[k] - pitch[j]) >= thin_angle):
+            keep.append(k)
+    last = len(P) - 1
+    if len(keep) == 1 and (np.linalg.norm(P[last] - P[0]) <= 1e-3 and abs(yaw[last] - yaw[0])
+                           <= 1e-3 and abs(pitch[last] - pitch[0]) <= 1e-3):
+        return np.array([0], dtype=np.int64)  # never moved (within 1 mm, 1 mrad): a hold
+    if keep[-1] != last:
+        j = keep[-1]
+        if (len(keep) > 1 and np.linalg.norm(P[last] - P[j]) < 0.5 * thin
+                and abs(yaw[last] - yaw[j]) < 0.5 * thin_angle):
+            keep[-1] = last
+        else:
+            keep.append(last)
+    return np.array(keep, dtype=np.int64)
+
+
+def round_corners(W: np.ndarray, passes: int) -> np.ndarray:
+    """Binomial [1, 2, 1]/4 smoothing of the interior waypoints (ends kept exactly).
+
+    The planner's flow turns sharply where an exchange changes an agent's goal or where it
+    meets the keep-in box; a spline through such a corner has a radius of millimetres, and
+    the vehicle would have to stop there. Each pass moves a corner by about a quarter of the
+    waypoint spacing (under 1 cm at the default 3 cm thinning)."""
+    W = W.copy()
+    for _ in range(passes):
+        if len(W) < 3:
+            break
+        W[1:-1] = 0.25 * W[:-2] + 0.5 * W[1:-1] + 0.25 * W[2:]
+    return W
+
+
+def _deviation(ref: np.ndarray, planned: np.ndarray) -> float:
+    """Largest distance from a reference sample to the planned polyline."""
+    from scipy.spatial import cKDTree
+
+    if len(planned) == 1:
+        return float(np.linalg.norm(ref - planned[0], axis=1).max())
+    tree = cKDTree(planned)
+    _, k = tree.query(ref)
+    best = np.full(len(ref), np.inf)
+    for lo in (k - 1, k):
+        a = planned[np.clip(lo, 0, len(planned) - 2)]
+        b = planned[np.clip(lo, 0, len(planned) - 2) + 1]
+        ab = b - a
+        w = np.clip(np.einsum("ij,ij->i", ref - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab),
+                                                                     1e-300), 0, 1)
+        d = np.linalg.norm(a + w[:, None] * ab - ref, axis=1)
+        best = np.minimum(best, d)
+    return float(best.max())
+
+
+def smooth_agent(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray,
+                 opt: SmoothOptions) -> AgentTrajectory:
+    """Time-parameterize one agent's planner path (t (R,), P (R, 3), U (R, 3))."""
+    yaw, pitch = yaw_pitch(U)
+    keep = thin_path(P, yaw, pitch, opt.thin, opt.thin_angle)
+    W = np.column_stack([P[keep], yaw[keep], pitch[keep]])
+    W[:, :3] = round_corners(W[:, :3], opt.corner_passes)
+    dt = 1.0 / opt.rate
+    if len(keep) < 2:
+        # never moved (nor turned): a hold at the start pose, no TOPPRA call
+        z3 = np.zeros((1, 3))
+        return AgentTrajectory(name, float(t[0]), 0.0, 0.0, 0.0, 1, np.zeros(1), P[:1].copy(), z3,
+                               z3.copy(), yaw[:1].copy(), np.zeros(1), pitch[:1].copy(), 0.0, True)
+    # chord-length knots over position, with turns counted at 0.1 m/rad so that a turn on
+    # the spot still advances the path parameter (and duplicate knots cannot occur)
+    seg = np.sqrt(np.sum(np.diff(W[:, :3], axis=0) ** 2, axis=1)
+                  + (0.1 * np.diff(W[:, 3])) ** 2 + (0.1 * np.diff(W[:, 4])) ** 2)
+    seg = np.maximum(seg, 1e-6)
+    knots = np.concatenate([[0.0], np.cumsum(seg)])
+    try:
+        par = parameterize(knots, W, opt.speed, opt.accel, opt.yaw_rate)
+    except ParameterizationError:
+        raise InputError(f"agent '{name}': TOPPRA found no time-parameterization of its path "
+                         f"({len(keep)} waypoints) under speed {opt.speed:g} m/s, accel "
+                         f"{opt.accel:g} m/s^2, yaw rate {opt.yaw_rate:g} rad/s") from None
+    n = int(np.ceil(par.duration * opt.rate - 1e-9)) + 1
+    ts = np.arange(n) * dt
+    q, qd, qdd = par.sample(ts)
+    q[-1], qd[-1], qdd[-1] = W[-1], 0.0, 0.0  # the final pose, exactly, at rest
+    q[0], qd[0] = W[0], 0.0
+    # Safety net: between TOPPRA's gridpoints the references may exceed a bound by a hair;
+    # a uniform time-scale by the worst ratio, repeated until it holds, makes every bound
+    # hold at every sample (slowing down by the same factor on the whole path).
+    ratio = 1.0
+    for _ in range(8):
+        worst = max(float(np.linalg.norm(qd[:, :3], axis=1).max() / opt.speed),
+                    float(np.abs(qd[:, 3]).max() / opt.yaw_rate),
+                    float(np.sqrt(np.linalg.norm(qdd[:, :3], axis=1).max() / opt.accel)))
+        if worst <= 1.0:
+            break
+        ratio *= worst * (1 + 1e-6)
+        n = int(np.ceil(par.duration * ratio * opt.rate - 1e-9)) + 1
+        ts = np.arange(n) * dt
+        q, qd, qdd = par.sample(ts / ratio)
+        qd, qdd = qd / ratio, qdd / ratio**2
+        q[-1], qd[-1], qdd[-1] = W[-1], 0.0, 0.0
+        q[0], qd[0] = W[0], 0.0
+    length = float(np.sum(np.linalg.norm(np.diff(q[:, :3], axis=0), axis=1)))
+    return AgentTrajectory(
+        name, float(t[0]), 0.0, float(ts[-1]), length, len(keep), ts, q[:, :3].copy(),
+        qd[:, :3].copy(), qdd[:, :3].copy(), q[:, 3].copy(), qd[:, 3].copy(), q[:, 4].copy(),
+        _deviation(q[:, :3], P), False)
+
+
+def mission_clock(agents: list[AgentTrajectory], rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sample times (T,) of the common clock and positions (T, N, 3): each agent holds its
+    start pose before departure and its final pose after arrival."""
+    end = max(a.start + a.delay + a.duration for a in agents)
+    n = int(round(end * rate)) + 1
+    tc = np.arange(n) / rate
+    pos = np.empty((n, len(agents), 3))
+    for i, a in enumerate(agents):
+        k = np.round((tc - a.start - a.delay) * rate).astype(np.int64)
+        pos[:, i] = a.position[np.clip(k, 0, len(a.t) - 1)]
+    return tc, pos
+
+
+def closest_pair(tc: np.ndarray, pos: np.ndarray, names: list[str], active: np.ndarray
+                 ) -> tuple[float, tuple[str, str] | None, float, tuple[int, int] | None]:
+    """The smallest distance between two agents on the common clock: d, names, t, indices.
+    ``active`` (T, N) says when an agent is in the air (present in the plan)."""
+    best, pair, when, idx = np.inf, None, 0.0, None
+    n = pos.shape[1]
+    for a in range(n):
+        for b in range(a + 1, n):
+            both = active[:, a] & active[:, b]
+            if not both.any():
+                continue
+            d = np.linalg.norm(pos[both, a] - pos[both, b], axis=1)
+            k = int(np.argmin(d))
+            if d[k] < best:
+                best, pair, when, idx = float(d[k]), (names[a], names[b]), float(tc[both][k]), (a, b)
+    return best, pair, when, idx
+
+
+def _pair_min(pos: np.ndarray, active: np.ndarray, a: int, b: int) -> float:
+    both = active[:, a] & active[:, b]
+    if not both.any():
+        return np.inf
+    return float(np.linalg.norm(pos[both, a] - pos[both, b], axis=1).min())
+
+
+def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+           leavers: set[str], rho: float, plan_min_separation: float,
+           opt: SmoothOptions, progress: Progress | None = None) -> SmoothResult:
+    """Smooth every agent's path and keep the fleet apart on one clock (see module doc).
+
+    names: agents in plan order; paths: planner flow per agent (t, P, U); leavers: agents
+    that leave mid-mission (in the air only until their trajectory ends); a joining agent
+    (path starting after 0) is in the air from its departure.
+    """
+    t0 = time.perf_counter()
+    agents = []
+    for name in names:
+        if name not in paths:
+            continue
+        if progress:
+            progress(f"TOPPRA for {name}")
+        t, P, U = paths[name]
+        agents.append(smooth_agent(name, t, P, U, opt))
+    required = rho
+    notes = []
+    if plan_min_separation < rho:
+        required = plan_min_separation * (1 - 1e-6)
+        notes.append(f"the plan itself brings agents {plan_min_separation:.3f} m apart, under "
+                     f"rho={rho:g} m: the smoothed fleet is held to that instead")
+    anames = [a.name for a in agents]
+
+    def active_mask(tc: np.ndarray) -> np.ndarray:
+        act = np.ones((len(tc), len(agents)), dtype=bool)
+        for i, a in enumerate(agents):
+            act[:, i] &= tc >= a.start + a.delay - 1e-9 if a.start > 0 else True
+            if a.name in leavers:
+                act[:, i] &= tc <= a.start + a.delay + a.duration + 1e-9
+        return act
+
+    tc, pos = mission_clock(agents, opt.rate)
+    d, pair, when, idx = closest_pair(tc, pos, anames, active_mask(tc))
+    tried = 0
+    while idx is not None and d < required and required > 0:
+        if progress:
+            progress(f"resolving {pair[0]}-{pair[1]} ({d:.2f} m at t={when:.1f} s)")
+        best = None
+        for who in (idx[1], idx[0]):  # delay the later-listed agent first, then the other
+            base = agents[who].delay
+            for k in range(1, int(opt.max_delay / opt.delay_step) + 1):
+                agents[who].delay = base + k * opt.delay_step
+                tc2, pos2 = mission_clock(agents, opt.rate)
+                if _pair_min(pos2, active_mask(tc2), *idx) >= required:
+                    best = (who, agents[who].delay)
+                    break
+            if best is not None:
+                break
+            agents[who].delay = base
+        tried += 1
+        if best is None or tried > 4 * len(agents):
+            raise InputError(f"agents '{pair[0]}' and '{pair[1]}' come {d:.3f} m apart at "
+                             f"t={when:.2f} s on the mission clock, under {required:.3g} m, and "
+                             f"no departure delay up to {opt.max_delay:g} s keeps them apart")
+        notes.append(f"delayed {agents[best[0]].name} by {best[1]:g} s: {pair[0]} and {pair[1]} "
+                     f"came {d:.3f} m apart at t={when:.2f} s")
+        tc, pos = mission_clock(agents, opt.rate)
+        d, pair, when, idx = closest_pair(tc, pos, anames, active_mask(tc))
+    return SmoothResult(agents, opt.rate, rho, required, d, pair, when, notes,
+                        time.perf_counter() - t0)
