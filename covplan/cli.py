@@ -327,6 +327,316 @@ def print_smooth_summary(res, output: Path) -> None:  # type: ignore[no-untyped-
     out.print(f"smoothed in {res.seconds:.2f} s")
 
 
+def fly_options(mission, accel_ff: bool = False):  # type: ignore[no-untyped-def]
+    from covplan.fly import FlyOptions
+
+    f = mission.fly
+    return FlyOptions(stream_rate=f.stream_rate, takeoff_altitude=f.takeoff_altitude,
+                      link_timeout=f.link_timeout, max_error=f.max_error, hold=f.hold,
+                      on_abort=f.on_abort, on_finish=f.on_finish, accel_ff=accel_ff)
+
+
+def parse_vehicle_overrides(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        name, sep, conn = item.partition("=")
+        if not sep or not name or not conn:
+            raise InputError(f"--vehicle: expected NAME=CONNECTION, got {item!r}")
+        out[name] = conn
+    return out
+
+
+def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
+               dry_run: bool, accel_ff: bool = False) -> None:
+    """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort."""
+    import numpy as np
+
+    from covplan.flightio import flight_files
+    from covplan.fly import Flight, FlightError
+    from covplan.mission import load_mission
+    from covplan.planio import write_folder
+    from covplan.trajio import read_trajectories
+
+    m = load_mission(mission_path)
+    traj = read_trajectories(traj_dir)
+    conns = {n: v.connection for n, v in m.fly.vehicles.items()}
+    conns.update(overrides)
+    unknown = sorted(set(overrides) - set(traj.names))
+    if unknown:
+        raise InputError(f"--vehicle: no agent named {', '.join(unknown)} in {traj_dir} "
+                         f"(agents: {', '.join(traj.names)})")
+    origins = {n: np.array(v.origin) for n, v in m.fly.vehicles.items() if v.origin is not None}
+    opt = fly_options(m, accel_ff)
+    if output is not None and not dry_run:
+        check_output_folder(output)
+    live = LiveTable()
+    flight = Flight(traj, conns, origins, opt, on_status=live.update)
+    if dry_run:
+        res = flight.dry_run()
+        t = Table(title="covplan fly --dry-run (nothing armed)", title_justify="left")
+        for col in ("vehicle", "connection", "autopilot", "mode", "armed", "position (m)",
+                    "start distance", "reachable"):
+            t.add_column(col)
+        for r in res.report:
+            pos = "" if r["position"] is None else " ".join(f"{x:.2f}" for x in r["position"])
+            d = "" if r["distance_to_start"] is None else f"{r['distance_to_start']:.2f} m"
+            t.add_row(r["name"], r["connection"], r["autopilot"], r["mode"], str(r["armed"]), pos,
+                      d, "yes" if r["reachable"] else "[red]no[/]")
+        out.print(t)
+        return
+    with live:
+        res = flight.run()
+    if output is not None:
+        write_folder(output, flight_files(res, opt, traj_dir.name))
+    t = Table(title=f"covplan fly -> {output}", title_justify="left")
+    for col in ("vehicle", "autopilot", "status", "max error", "mean error", "final error",
+                "reason"):
+        t.add_column(col)
+    for run in res.vehicles:
+        e = np.array(run.errors)
+        t.add_row(run.name, run.link.autopilot, run.status,
+                  f"{e.max():.3f} m" if len(e) else "", f"{e.mean():.3f} m" if len(e) else "",
+                  f"{run.final_error:.3f} m" if np.isfinite(run.final_error) else "",
+                  run.reason)
+    out.print(t)
+    for run in res.vehicles:
+        for text in run.link.statustexts:
+            err.print(f"[dim]{run.name}: {text}[/]")
+    if not res.completed:
+        code = 130 if "interrupted" in res.reason else 4
+        raise FlightError(f"flight aborted: {res.reason}; every vehicle was sent on_abort "
+                          f"({opt.on_abort}); the log is in {output}", code)
+
+
+class LiveTable:
+    """The live rich table of a flight: vehicle, autopilot, mode, armed, phase, error, link."""
+
+    def __init__(self) -> None:
+        from rich.live import Live
+
+        self.live = Live(Table(), console=err, refresh_per_second=4, transient=False)
+
+    def __enter__(self) -> LiveTable:
+        self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.live.__exit__(None, None, None)
+
+    def update(self, runs) -> None:  # type: ignore[no-untyped-def]
+        import math
+
+        t = Table(title="covplan fly", title_justify="left")
+        for col in ("vehicle", "autopilot", "mode", "armed", "phase", "error", "link age"):
+            t.add_column(col)
+        for r in runs:
+            age = r.link.heartbeat_age()
+            t.add_row(r.name, r.link.autopilot, r.link.mode, "yes" if r.link.armed else "no",
+                      r.phase, "" if math.isnan(r.error) else f"{r.error:.2f} m",
+                      "" if math.isinf(age) else f"{age:.1f} s")
+        self.live.update(t)
+
+
+@app.command("fly")
+def fly_cmd(
+    traj_dir: Annotated[Path, typer.Argument(help="Trajectory folder from `covplan smooth`.",
+                                             show_default=False)],
+    mission: Annotated[Path, typer.Option("--mission", "-m", help="Mission YAML (fly settings, "
+                                          "vehicles).", show_default=False)],
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Flight folder to write.")]
+    = None,
+    vehicle: Annotated[list[str] | None, typer.Option(
+        "--vehicle", help="NAME=CONNECTION, overriding the mission (repeatable).")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Connect and report; arm nothing.")]
+    = False,
+    accel_ff: Annotated[bool, typer.Option("--accel-ff", help="Send acceleration feed-forward "
+                                           "(type_mask 2048).")] = False,
+) -> None:
+    """Stream the references to every vehicle over MAVLink (PX4 offboard, ArduPilot guided).
+
+    Arms, takes off, flies each vehicle to its start, streams the references on one clock,
+    holds the final poses, then lands. A lost link, a tracking error, a mode taken away or
+    Ctrl-C sends every vehicle to fly.on_abort; the log is kept.
+
+    Example:  covplan fly out/traj -m missions/paper_sim.yaml -o out/flight
+    """
+    with errors():
+        if output is None and not dry_run:
+            raise InputError("fly: give -o FLIGHT_DIR (or --dry-run)")
+        fly_folder(traj_dir, mission, output, parse_vehicle_overrides(vehicle or []), dry_run,
+                   accel_ff)
+
+
+def free_udp_ports(n: int) -> list[int]:
+    """n distinct free UDP ports on 127.0.0.1, chosen by the OS."""
+    import socket
+
+    socks, ports = [], []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+        ports.append(s.getsockname()[1])
+    for s in socks:
+        s.close()
+    return ports
+
+
+def sim_vehicles(names: list[str], starts: dict[str, tuple], ports: list[int],
+                 origins: dict[str, tuple]):  # type: ignore[no-untyped-def]
+    """(name, sysid, target, spawn local NED) for SimFleet: each spawns on the ground under
+    its planned start."""
+    import numpy as np
+
+    from covplan.frames import enu_to_ned
+
+    out = []
+    for k, name in enumerate(names):
+        x, y, _ = starts.get(name, (2.0 * k, 0.0, 0.0))
+        origin = np.array(origins.get(name) or (0.0, 0.0, 0.0))
+        spawn = enu_to_ned(np.array([x, y, 0.0]) - origin)
+        spawn[2] = 0.0
+        out.append((name, k + 1, f"127.0.0.1:{ports[k]}", spawn))
+    return out
+
+
+@app.command("sim")
+def sim_cmd(
+    mission: Annotated[Path | None, typer.Option("--mission", "-m", help="Spawn the mission's "
+                                                 "agents under their starts.")] = None,
+    vehicles: Annotated[int | None, typer.Option("--vehicles", help="Or this many vehicles.",
+                                                 min=1)] = None,
+    base_port: Annotated[int, typer.Option(help="Vehicle k sends to 127.0.0.1:base_port+k "
+                                           "(unless the mission gives its port).")] = 14540,
+    autopilot: Annotated[str, typer.Option(help="px4 | ardupilot")] = "px4",
+    ready_delay: Annotated[float, typer.Option(help="Seconds before arming is accepted.")] = 3.0,
+) -> None:
+    """Run a simulated fleet speaking MAVLink over UDP on 127.0.0.1 until stopped.
+
+    Each vehicle has its own system id and behaves as PX4 or ArduPilot does where it
+    matters (modes, arming checks, offboard/guided rules, ACKs, STATUSTEXT).
+
+    Example:  covplan sim --mission missions/paper_sim.yaml --autopilot ardupilot
+    """
+    import signal
+    import threading
+
+    from covplan.mission import load_mission
+    from covplan.sim import SimFleet, SimOptions
+
+    with errors():
+        if autopilot not in ("px4", "ardupilot"):
+            raise InputError(f"--autopilot: expected px4 or ardupilot, got {autopilot!r}")
+        if (mission is None) == (vehicles is None):
+            raise InputError("sim: give exactly one of --mission or --vehicles")
+        if mission is not None:
+            m = load_mission(mission)
+            names = [a.name for a in m.agents] + [e.join.name for e in m.events if e.join]
+            starts = {a.name: a.position for a in m.agents}
+            starts.update({e.join.name: e.join.position for e in m.events if e.join})
+            ports = []
+            for k, n in enumerate(names):
+                conn = m.fly.vehicles[n].connection if n in m.fly.vehicles else ""
+                tail = conn.rsplit(":", 1)[-1]
+                ports.append(int(tail) if conn.startswith(("udpin:", "udp:")) and tail.isdigit()
+                             else base_port + k)
+            origins = {n: v.origin for n, v in m.fly.vehicles.items()}
+        else:
+            names = [f"uav{k + 1}" for k in range(vehicles or 0)]
+            starts, ports, origins = {}, [base_port + k for k in range(len(names))], {}
+        fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
+                         SimOptions(autopilot=autopilot, ready_delay=ready_delay))
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        fleet.start()
+        for (name, sysid, target, _), port in zip(sim_vehicles(names, starts, ports, origins), ports,
+                                                  strict=True):
+            out.print(f"{name}: sysid {sysid}, {autopilot}, sending to {target} (connect with "
+                      f"udpin:127.0.0.1:{port})")
+        try:
+            while not stop.is_set():
+                stop.wait(0.2)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            fleet.stop()
+        for v in fleet.vehicles.values():
+            out.print(f"{v.name}: " + "; ".join(text for _, text in v.log[-8:]))
+
+
+@app.command("run")
+def run_cmd(
+    mission: Annotated[Path, typer.Argument(help="Mission YAML.", show_default=False)],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output folder.")] = Path("out"),
+    sim: Annotated[bool, typer.Option("--sim", help="Fly a simulated fleet started here.")]
+    = False,
+    autopilot: Annotated[str, typer.Option(help="Simulated autopilot: px4 | ardupilot.")]
+    = "px4",
+) -> None:
+    """The whole pipeline: extract -> plan -> smooth -> fly, into OUT/{landmarks.ply, plan/,
+    traj/, flight/}.
+
+    Example:  covplan run missions/paper_sim.yaml -o out --sim
+    """
+    from covplan.extract import extract
+    from covplan.landmarks import read_landmarks, write_landmarks
+    from covplan.mission import load_mission
+    from covplan.planio import plan_files, read_plan, write_folder
+    from covplan.planner import plan
+    from covplan.sim import SimFleet, SimOptions
+    from covplan.smooth import SmoothOptions, smooth
+    from covplan.trajio import traj_files
+
+    with errors():
+        if autopilot not in ("px4", "ardupilot"):
+            raise InputError(f"--autopilot: expected px4 or ardupilot, got {autopilot!r}")
+        m = load_mission(mission)
+        output.mkdir(parents=True, exist_ok=True)
+        lm_path = output / "landmarks.ply"
+        with stages("extract") as progress:
+            if m.landmarks is not None:
+                lm = read_landmarks(m.landmarks)
+                source = str(m.landmarks)
+            elif m.structure is not None:
+                lm = extract(m.structure.path, m.structure.options, progress).landmarks
+                source = f"extracted from {m.structure.path.name}"
+            else:
+                raise InputError(f"{mission}: the mission has neither 'landmarks' nor 'structure'")
+            write_landmarks(lm_path, lm)
+        out.print(f"extract: {len(lm)} landmarks -> {lm_path}")
+        with stages("plan"):
+            result = plan(m, lm)
+            write_folder(output / "plan", plan_files(result, lm, m.name, m.source, source))
+        out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
+                  f" -> {output / 'plan'}")
+        sm = m.smooth
+        opt = SmoothOptions(speed=sm.speed, accel=sm.accel, yaw_rate=sm.yaw_rate, rate=sm.rate)
+        with stages("smooth") as progress:
+            p = read_plan(output / "plan")
+            leavers = {a["name"] for a in p.doc["agents"] if a.get("present") is False}
+            res = smooth(p.names, p.paths, leavers, m.collision.rho, result.min_separation, opt,
+                         progress)
+            write_folder(output / "traj", traj_files(res, opt, output / "plan", leavers))
+        out.print(f"smooth: {len(res.agents)} agents, closest pair {res.min_separation:.2f} m -> "
+                  f"{output / 'traj'}")
+        overrides: dict[str, str] = {}
+        fleet = None
+        if sim:
+            names = [a.name for a in res.agents]
+            ports = free_udp_ports(len(names))
+            starts = {a.name: tuple(a.position[0]) for a in res.agents}
+            origins = {n: v.origin for n, v in m.fly.vehicles.items()}
+            fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
+                             SimOptions(autopilot=autopilot, ready_delay=1.0)).start()
+            overrides = {n: f"udpin:127.0.0.1:{port}" for n, port in zip(names, ports,
+                                                                        strict=True)}
+        try:
+            fly_folder(output / "traj", mission, output / "flight", overrides, False)
+        finally:
+            if fleet is not None:
+                fleet.stop()
+
+
 def check_output_folder(path: Path) -> None:
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():

@@ -1,0 +1,49 @@
+"""The flight folder: what `covplan fly` writes, also after an abort.
+
+    flight.csv   agent,t,x_ref,y_ref,z_ref,yaw_ref,x,y,z,yaw   (mission clock s; ENU m, rad)
+    flight.yaml  per vehicle: completed or aborted and why, autopilot, max and mean tracking
+                 error, final error, STATUSTEXTs; the flight's outcome
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import yaml
+
+from covplan import __version__
+from covplan.fly import FlightResult, FlyOptions
+from covplan.planio import fmt, sig
+
+
+def flight_files(res: FlightResult, opt: FlyOptions, traj_name: str) -> dict[str, str]:
+    lines = ["agent,t,x_ref,y_ref,z_ref,yaw_ref,x,y,z,yaw"]
+    vehicles = []
+    for run in res.vehicles:
+        for row in run.rows:
+            lines.append(",".join([run.name, f"{row[0]:.4f}", *(fmt(x) for x in row[1:])]))
+        err = np.array(run.errors)
+        vehicles.append({
+            "name": run.name,
+            "connection": run.link.conn_str,
+            "autopilot": run.link.autopilot or None,
+            "status": run.status,
+            "reason": run.reason or None,
+            "max_error": sig(err.max(), 4) if len(err) else None,
+            "mean_error": sig(err.mean(), 4) if len(err) else None,
+            "final_error": sig(run.final_error, 4) if np.isfinite(run.final_error) else None,
+            "statustexts": list(run.link.statustexts),
+        })
+    doc = {
+        "covplan": __version__,
+        "trajectories": traj_name,
+        "outcome": "completed" if res.completed else "aborted",
+        "reason": res.reason,
+        "options": {"stream_rate": opt.stream_rate, "takeoff_altitude": opt.takeoff_altitude,
+                    "link_timeout": opt.link_timeout, "max_error": opt.max_error,
+                    "hold": opt.hold, "on_abort": opt.on_abort, "on_finish": opt.on_finish,
+                    "accel_ff": opt.accel_ff},
+        "vehicles": vehicles,
+    }
+    return {"flight.csv": "\n".join(lines) + "\n",
+            "flight.yaml": yaml.safe_dump(doc, sort_keys=False, default_flow_style=None,
+                                          width=100)}
