@@ -1,0 +1,240 @@
+"""`covplan fly` against the simulated fleet over real UDP on loopback, faults included.
+
+Every test picks free ports from the OS, and stops every fleet and process it starts.
+"""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from cp_helpers import ROOT
+from typer.testing import CliRunner
+
+from covplan.cli import app, free_udp_ports, sim_vehicles
+from covplan.fly import Flight, FlightError, FlyOptions
+from covplan.planio import write_folder
+from covplan.sim import SimFleet, SimOptions
+from covplan.smooth import SmoothOptions, smooth
+from covplan.trajio import read_trajectories, traj_files
+
+runner = CliRunner()
+
+
+def make_traj(folder: Path, n: int, length: float = 1.0) -> dict[str, tuple]:
+    """A trajectory folder of n agents, each flying `length` m in x at 1.5 m height, 3 m
+    apart; returns the starts."""
+    paths, starts = {}, {}
+    for k in range(n):
+        t = np.linspace(0, 4, 201)
+        x = np.linspace(0, length, 201)
+        P = np.column_stack([x, np.full(201, 3.0 * k), np.full(201, 1.5)])
+        yaw = np.linspace(0, 0.5, 201)
+        U = np.column_stack([np.cos(yaw), np.sin(yaw), np.zeros(201)])
+        paths[f"v{k}"] = (t, P, U)
+        starts[f"v{k}"] = tuple(float(x) for x in P[0])
+    opt = SmoothOptions(speed=0.5, accel=1.0, yaw_rate=1.0, rate=50)
+    res = smooth(list(paths), paths, set(), 0.5, np.inf, opt)
+    write_folder(folder, traj_files(res, opt, folder.parent / "plan", set()))
+    return starts
+
+
+def make_mission(path: Path, starts: dict, ports: dict[str, int], **fly) -> Path:
+    raw = {"name": "t", "agents": [{"name": n, "position": list(p)} for n, p in starts.items()],
+           "fly": {"hold": 1.0, "link_timeout": 2.0, **fly,
+                   "vehicles": {n: {"connection": f"udpin:127.0.0.1:{ports[n]}"} for n in starts}}}
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+@contextmanager
+def fleet(starts: dict, ports: dict[str, int], **opt):
+    names = list(starts)
+    f = SimFleet(sim_vehicles(names, starts, [ports[n] for n in names], {}), SimOptions(**opt))
+    f.start()
+    try:
+        yield f
+    finally:
+        f.stop()
+
+
+def setup(tmp_path, n, **fly):
+    starts = make_traj(tmp_path / "traj", n)
+    ports = dict(zip(starts, free_udp_ports(n), strict=True))
+    return starts, ports, make_mission(tmp_path / "m.yaml", starts, ports, **fly)
+
+
+def check_completed(tmp_path, n):
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "completed"
+    assert len(doc["vehicles"]) == n
+    for v in doc["vehicles"]:
+        assert v["status"] == "completed" and v["final_error"] < 0.1, v
+    rows = (tmp_path / "flight" / "flight.csv").read_text().splitlines()
+    assert rows[0] == "agent,t,x_ref,y_ref,z_ref,yaw_ref,x,y,z,yaw" and len(rows) > 50 * n
+    return doc
+
+
+@pytest.mark.parametrize("autopilot,n", [("px4", 4), ("ardupilot", 2)])
+def test_fly_completes_against_the_simulated_fleet(tmp_path, autopilot, n):
+    starts, ports, mission = setup(tmp_path, n)
+    with fleet(starts, ports, autopilot=autopilot, ready_delay=0.5) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 0, r.output
+        for v in f.vehicles.values():
+            texts = [t for _, t in v.log]
+            assert "armed" in texts and "landed and disarmed" in texts, texts
+            if autopilot == "ardupilot":
+                assert any(t.startswith("takeoff to") for t in texts)
+    doc = check_completed(tmp_path, n)
+    assert {v["autopilot"] for v in doc["vehicles"]} == {autopilot}
+
+
+def test_dry_run_arms_nothing(tmp_path):
+    starts, ports, mission = setup(tmp_path, 2)
+    with fleet(starts, ports) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"],
+                          env={"COLUMNS": "200"})
+        assert r.exit_code == 0, r.output
+        assert "reachable" in r.output and "px4" in r.output and "yes" in r.output
+        assert not any(v.armed for v in f.vehicles.values())
+        assert all("armed" not in [t for _, t in v.log] for v in f.vehicles.values())
+
+
+def test_arming_refused_for_a_while_then_accepted(tmp_path):
+    starts, ports, mission = setup(tmp_path, 1)
+    with fleet(starts, ports, autopilot="ardupilot", ready_delay=3.0):
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 0, r.output
+    doc = check_completed(tmp_path, 1)
+    assert any("PreArm" in t for t in doc["vehicles"][0]["statustexts"])
+    assert "PreArm" in r.output  # the autopilot's reasons are shown
+
+
+def test_a_vehicle_that_never_answers(tmp_path):
+    starts, ports, mission = setup(tmp_path, 2)
+    traj = read_trajectories(tmp_path / "traj")
+    dead = free_udp_ports(1)[0]
+    with fleet({"v0": starts["v0"]}, ports) as f:
+        conns = {"v0": f"udpin:127.0.0.1:{ports['v0']}", "v1": f"udpin:127.0.0.1:{dead}"}
+        flight = Flight(traj, conns, {}, FlyOptions(connect_timeout=1.5))
+        with pytest.raises(FlightError, match=rf"vehicle 'v1': no heartbeat on 'udpin:127.0.0.1:"
+                                              rf"{dead}' within"):
+            flight.run()
+        flight.close()
+        time.sleep(0.3)
+        assert not f.vehicles["v0"].armed
+        assert "arm requested" not in [t for _, t in f.vehicles["v0"].log]
+
+
+def _when(cond, timeout=30.0):
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError("condition not reached")
+        time.sleep(0.05)
+
+
+def test_heartbeat_lost_mid_flight_sends_everybody_to_on_abort(tmp_path):
+    starts, ports, mission = setup(tmp_path, 3)
+    with fleet(starts, ports, ready_delay=0.2) as f:
+        def kill():
+            _when(lambda: all(v.mode == "OFFBOARD" and v.p[2] < -1.0 and
+                              abs(v.v[1]) > 0.05 for v in f.vehicles.values()))
+            f.vehicles["v1"].muted = True
+
+        threading.Thread(target=kill, daemon=True).start()
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v1' lost" in r.output
+        time.sleep(0.3)
+        for name in ("v0", "v2"):
+            assert f.vehicles[name].mode == "LOITER"  # on_abort: hold
+            assert "mode LOITER" in [t for _, t in f.vehicles[name].log]
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "aborted" and "v1" in doc["reason"]
+    assert {v["status"] for v in doc["vehicles"]} == {"aborted"}
+    assert len((tmp_path / "flight" / "flight.csv").read_text().splitlines()) > 1
+
+
+def test_arm_denied_is_a_clear_error(tmp_path):
+    starts, ports, mission = setup(tmp_path, 2)
+    with fleet(starts, ports, deny_arm=True):
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+    assert r.exit_code == 4, r.output
+    assert "arming DENIED" in r.output and "safety switch" in r.output
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "aborted"
+
+
+def test_sigint_during_streaming(tmp_path):
+    starts, ports, mission = setup(tmp_path, 2)
+    with fleet(starts, ports, ready_delay=0.2) as f:
+        proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "fly",
+                                 str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                 str(tmp_path / "flight")], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            _when(lambda: all(v.mode == "OFFBOARD" and abs(v.v[1]) > 0.05
+                              for v in f.vehicles.values()))
+            proc.send_signal(signal.SIGINT)
+            _, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 130, stderr
+        assert "interrupted" in stderr
+        time.sleep(0.3)
+        for v in f.vehicles.values():
+            assert v.mode == "LOITER", v.log
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "aborted"
+
+
+MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
+
+
+def test_through_a_mavlink_router(tmp_path):
+    """sim -> MAVProxy (one router per vehicle) -> covplan, all on loopback."""
+    assert Path(MAVPROXY).exists(), "MAVProxy is a test dependency (pip install MAVProxy)"
+    starts = make_traj(tmp_path / "traj", 2)
+    p = free_udp_ports(4)
+    sim_ports = {"v0": p[0], "v1": p[1]}  # the routers' masters: the sim sends here
+    gcs_ports = {"v0": p[2], "v1": p[3]}  # covplan listens here
+    mission = make_mission(tmp_path / "m.yaml", starts, gcs_ports)
+    procs = []
+    try:
+        for n in starts:
+            procs.append(subprocess.Popen(
+                [sys.executable, MAVPROXY, f"--master=udpin:127.0.0.1:{sim_ports[n]}",
+                 f"--out=udpout:127.0.0.1:{gcs_ports[n]}", "--daemon", "--non-interactive",
+                 "--nowait", f"--state-basedir={tmp_path}"],
+                cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        with fleet(starts, sim_ports, autopilot="px4", ready_delay=0.5):
+            r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                    str(tmp_path / "flight")])
+            assert r.exit_code == 0, r.output
+        check_completed(tmp_path, 2)
+    finally:
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
