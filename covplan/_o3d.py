@@ -67,3 +67,28 @@ def mesh_occupancy(vertices: Any, triangles: Any, queries: Any, nsamples: int = 
                         o.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32)))
     q = o.core.Tensor(np.ascontiguousarray(queries, dtype=np.float32))
     return scene.compute_occupancy(q, nsamples=nsamples).numpy().astype(np.float64)
+
+
+def first_hits(vertices: Any, triangles: Any, origins: Any, directions: Any) -> Any:
+    """(R,) distance along each unit ray to the first triangle it hits (inf: none)."""
+    import numpy as np
+
+    o = o3d()
+    scene = o.t.geometry.RaycastingScene()
+    scene.add_triangles(o.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
+                        o.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32)))
+    rays = np.hstack([origins, directions]).astype(np.float32)
+    ans = scene.cast_rays(o.core.Tensor(rays))
+    return ans["t_hit"].numpy().astype(np.float64)
+
+
+def reconstruct_surface(points: Any, normals: Any, spacing: float) -> tuple[Any, Any]:
+    """A triangle surface through oriented points (ball pivoting at 1.5 and 3 x spacing)."""
+    import numpy as np
+
+    o = o3d()
+    pc = o.geometry.PointCloud(o.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    pc.normals = o.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
+    radii = o.utility.DoubleVector([1.5 * spacing, 3.0 * spacing, 6.0 * spacing])
+    mesh = o.geometry.TriangleMesh.create_from_point_cloud_ball_pivoting(pc, radii)
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.triangles, dtype=np.int64)

@@ -4,6 +4,7 @@
     paths.csv        agent,t,x,y,z,ux,uy,uz         (ENU, m, s; rows by agent, then t)
     coverage.csv     t,total,<one column per agent>  (empty where an agent is absent)
     exchanges.csv    t,from,to,moved
+    changes.csv      t,landmark,from,to                 (every landmark that changed hands)
     assignment.csv   landmark,agent                  (landmark = row in landmarks.ply)
     landmarks.ply    the landmark set planned on (so the folder stands alone)
 
@@ -161,10 +162,12 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
     coverage = _csv_text(["t", "total", *result.names], cov_rows)
     exchanges = _csv_text(["t", "from", "to", "moved"],
                           [[fmt(e.t, 4), e.initiator, e.partner, e.moved] for e in result.exchanges])
+    changes = _csv_text(["t", "landmark", "from", "to"],
+                        [[fmt(c.t, 4), c.landmark, c.before, c.after] for c in result.changes])
     assignment = _csv_text(["landmark", "agent"],
                            [[k, result.names[a]] for k, a in enumerate(result.owner)])
     return {"plan.yaml": plan_yaml, "paths.csv": paths, "coverage.csv": coverage,
-            "exchanges.csv": exchanges, "assignment.csv": assignment,
+            "exchanges.csv": exchanges, "changes.csv": changes, "assignment.csv": assignment,
             "landmarks.ply": landmarks}
 
 

@@ -41,6 +41,16 @@ class ExchangeRecord:
     moved: int
 
 
+@dataclass(frozen=True)
+class OwnerChange:
+    """A landmark that changed hands at time t (an exchange, or an agent leaving)."""
+
+    t: float
+    landmark: int
+    before: str
+    after: str
+
+
 @dataclass
 class PlanResult:
     """Everything `covplan plan` writes. Positions m ENU; directions unit; t s."""
@@ -57,6 +67,7 @@ class PlanResult:
     steps: int
     t_end: float
     exchanges: list[ExchangeRecord]
+    changes: list[OwnerChange]
     path_t: np.ndarray  # (R,)
     path_P: np.ndarray  # (R, N, 3)
     path_U: np.ndarray  # (R, N, 3)
@@ -104,6 +115,7 @@ class _State:
         self.rr_next = np.zeros(n, dtype=np.int64)
         self.quiet = np.zeros((n, n), dtype=np.bool_)
         self.cycle: list[set[int]] = [set() for _ in range(n)]  # partners met this cycle
+        self.changes: list[OwnerChange] = []
         self.owner = np.zeros(len(lm), dtype=np.int64)
         self.cache = np.zeros((n, 7))
         self.cache_valid = np.zeros(n, dtype=np.bool_)
@@ -321,7 +333,7 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
             break
         if ev_ptr < len(events) and step >= events[ev_ptr][0]:
             while ev_ptr < len(events) and events[ev_ptr][0] <= step:
-                _apply_event(st, events[ev_ptr][2], step, min_iv)
+                _apply_event(st, events[ev_ptr][2], step, dt)
                 ev_ptr += 1
             snapshot(step)
         if converged:
@@ -348,7 +360,7 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
     return PlanResult(
         names=st.names, positions=st.P.copy(), directions=st.U.copy(), present=st.present.copy(),
         owner=st.owner.copy(), covs=covs, total=float(np.nansum(covs)), converged=converged,
-        reason=reason, steps=step, t_end=step * dt, exchanges=exchanges,
+        reason=reason, steps=step, t_end=step * dt, exchanges=exchanges, changes=st.changes,
         path_t=path_t, path_P=path_P, path_U=path_U, path_present=path_pr, cov_t=path_t,
         cov_agents=cov_agents, max_vis_gap=gap, gradients=grads, held=held, min_separation=sep,
         min_separation_pair=sep_pair, min_separation_t=sep_t, min_structure_distance=struct_d,
@@ -435,18 +447,22 @@ def _exchange(st: _State, i: int, step: int, dt: float, policy: str, rng_limit: 
         moved = int(better.sum())
         if moved:
             st.owner[idx[better]] = j
+            st.changes += [OwnerChange(step * dt, int(k), st.names[i], st.names[j])
+                           for k in idx[better]]
     st.quiet[i, j] = moved == 0
     log.append(ExchangeRecord(step * dt, st.names[i], st.names[j], moved))
     return moved > 0
 
 
-def _apply_event(st: _State, e, step: int, min_iv: int) -> None:  # type: ignore[no-untyped-def]
+def _apply_event(st: _State, e, step: int, dt: float) -> None:  # type: ignore[no-untyped-def]
     if e.leave is not None:
         i = st.names.index(e.leave)
         st.present[i] = False
         idx = np.flatnonzero(st.owner == i)
         if len(idx):
             st.owner[idx] = st.best(idx)[1]
+            st.changes += [OwnerChange(step * dt, int(k), e.leave, st.names[int(st.owner[k])])
+                           for k in idx]
     else:
         i = st.names.index(e.join.name)
         st.present[i] = True

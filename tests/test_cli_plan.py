@@ -16,8 +16,8 @@ from covplan.landmarks import Landmarks, read_landmarks, write_landmarks
 from covplan.model import FootprintParams, total_cov
 
 runner = CliRunner()
-FILES = ["plan.yaml", "paths.csv", "coverage.csv", "exchanges.csv", "assignment.csv",
-         "landmarks.ply"]
+FILES = ["plan.yaml", "paths.csv", "coverage.csv", "exchanges.csv", "changes.csv",
+         "assignment.csv", "landmarks.ply"]
 
 
 @pytest.fixture(scope="module")

@@ -193,3 +193,22 @@ def test_start_inside_the_structures_collision_radius_is_rejected():
     # the same start is fine when the structure is no body
     plan(mission([((1.2, 0, 0), (1, 0, 0)), ((5, 0, 0), (1, 0, 0))], rho=0.5,
                  planner={"duration": 0.1}), lm)
+
+
+def test_changes_replay_to_the_initial_assignment():
+    lm = sphere_landmarks(300, seed=8)
+    m = mission([((-4, 0, 0), (1, 0, 0)), ((4, 0, 0), (-1, 0, 0)), ((0, 4, 0), (0, -1, 0))],
+                rho=0.5, planner={"duration": 20},
+                events=[{"t": 8.0, "leave": "a2"}])
+    r = plan(m, lm)
+    assert len(r.changes) == sum(e.moved for e in r.exchanges) + sum(
+        1 for c in r.changes if c.before == "a2" and c.t == 8.0)
+    owner = r.owner.copy()
+    for c in reversed(r.changes):
+        assert r.names[owner[c.landmark]] == c.after
+        owner[c.landmark] = r.names.index(c.before)
+    st_ = _State(m, lm, 0)
+    from covplan.planner import _initial_assignment
+
+    _initial_assignment(st_, "best")
+    assert np.array_equal(owner, st_.owner)

@@ -1,0 +1,600 @@
+"""``covplan report``: the paper's figures for any mission, and a coverage audit.
+
+Reads a plan folder (required), and the trajectory and flight folders beside it when there
+are any: PATH may be a plan, trajectory or flight folder, or the output folder of
+`covplan run` (holding plan/, traj/, flight/). Figures are drawn headless (matplotlib Agg):
+
+    footprint   Fig. 1: each distinct footprint (15) in the plane through the sensor axis
+    snapshots   Fig. 2: landmarks by owner and the agents' poses at six instants
+    coverage    Fig. 3: coverage per agent and total, exchanges marked; landmarks held
+    trajectories Fig. 7: planned, smoothed and flown paths; speed against its bound
+    flight_coverage Fig. 8: coverage attained along the flown (or smoothed) paths
+    report.html one self-contained interactive page (plotly inlined)
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
+
+from covplan import __version__  # noqa: E402
+from covplan.audit import (  # noqa: E402
+    Camera,
+    Surface,
+    angles_to_inward,
+    closest_approach,
+    directions_from_yaw_pitch,
+    seen_mask,
+)
+from covplan.errors import InputError  # noqa: E402
+from covplan.landmarks import Landmarks  # noqa: E402
+from covplan.mission import Mission  # noqa: E402
+from covplan.model import FootprintParams, footprint  # noqa: E402
+from covplan.planio import PlanData, read_plan, sig  # noqa: E402
+from covplan.trajio import Trajectories, read_trajectories  # noqa: E402
+
+FIGURES = ("footprint", "snapshots", "coverage", "trajectories", "flight_coverage")
+DPI = 110
+
+
+@dataclass
+class Inputs:
+    """What a report can draw on. Flight columns per agent: t, ref (T, 3), pos (T, 3), yaw."""
+
+    plan: PlanData
+    traj: Trajectories | None = None
+    flight: dict[str, dict[str, np.ndarray]] | None = None
+    flight_doc: dict | None = None
+    coverage: dict[str, np.ndarray] = field(default_factory=dict)
+    changes: list[tuple[float, int, str, str]] = field(default_factory=list)
+    found: list[str] = field(default_factory=list)
+
+
+def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        raise InputError(f"{path}: empty file")
+    return rows[0], rows[1:]
+
+
+def load_inputs(path: Path) -> Inputs:
+    """Find the plan, trajectory and flight folders that ``path`` names or stands beside."""
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError(f"{path}: no such folder (expected a plan, trajectory or flight folder)")
+    plan_dir = traj_dir = flight_dir = None
+    if (path / "plan.yaml").exists():
+        plan_dir = path
+    elif (path / "smooth.yaml").exists():
+        traj_dir = path
+    elif (path / "flight.yaml").exists():
+        flight_dir = path
+    elif (path / "plan").is_dir():
+        plan_dir = path / "plan"
+    else:
+        raise InputError(f"{path}: not a plan, trajectory or flight folder (no plan.yaml, "
+                         "smooth.yaml or flight.yaml, and no plan/ inside)")
+    parent = path.parent if plan_dir != path / "plan" else path
+    if flight_dir is not None:
+        doc = yaml.safe_load((flight_dir / "flight.yaml").read_text()) or {}
+        traj_dir = flight_dir.parent / str(doc.get("trajectories", "traj"))
+        if not (traj_dir / "smooth.yaml").exists():
+            raise InputError(f"{flight_dir}: its trajectory folder {traj_dir} is missing "
+                             "(needed to find the plan)")
+    if traj_dir is not None and plan_dir is None:
+        doc = yaml.safe_load((traj_dir / "smooth.yaml").read_text()) or {}
+        plan_dir = traj_dir.parent / str(doc.get("plan", "plan"))
+        if not (plan_dir / "plan.yaml").exists():
+            raise InputError(f"{traj_dir}: its plan folder {plan_dir} is missing (the report "
+                             "needs the plan's landmarks and assignment)")
+    assert plan_dir is not None
+    if traj_dir is None and (parent / "traj" / "smooth.yaml").exists():
+        traj_dir = parent / "traj"
+    if flight_dir is None and traj_dir is not None and (traj_dir.parent / "flight" /
+                                                          "flight.yaml").exists():
+        flight_dir = traj_dir.parent / "flight"
+    plan = read_plan(plan_dir)
+    inp = Inputs(plan, found=[f"plan {plan_dir}"])
+    cov = plan_dir / "coverage.csv"
+    if not cov.exists():
+        raise InputError(f"{plan_dir}: coverage.csv is missing (needed for the coverage figure)")
+    head, rows = _read_csv(cov)
+    arr = np.array([[float(x) if x else np.nan for x in r] for r in rows])
+    inp.coverage = {h: arr[:, k] for k, h in enumerate(head)}
+    ch = plan_dir / "changes.csv"
+    if not ch.exists():
+        raise InputError(f"{plan_dir}: changes.csv is missing (needed for the owner snapshots)")
+    _, rows = _read_csv(ch)
+    inp.changes = [(float(r[0]), int(r[1]), r[2], r[3]) for r in rows]
+    if traj_dir is not None:
+        inp.traj = read_trajectories(traj_dir)
+        inp.found.append(f"trajectories {traj_dir}")
+    if flight_dir is not None:
+        head, rows = _read_csv(flight_dir / "flight.csv")
+        per: dict[str, list[list[float]]] = {}
+        for r in rows:
+            per.setdefault(r[0], []).append([float(x) for x in r[1:]])
+        inp.flight = {}
+        for name, rr in per.items():
+            a = np.array(rr)
+            inp.flight[name] = {"t": a[:, 0], "ref": a[:, 1:4], "yaw_ref": a[:, 4],
+                                "pos": a[:, 5:8], "yaw": a[:, 8]}
+        inp.flight_doc = yaml.safe_load((flight_dir / "flight.yaml").read_text())
+        inp.found.append(f"flight {flight_dir}")
+    return inp
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def colors(n: int) -> list:
+    cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
+    return [cmap(i % cmap.N) for i in range(n)]
+
+
+def owners_at(inp: Inputs, t: float) -> np.ndarray:
+    """The owner (agent index) of every landmark at time t: the final assignment with the
+    changes after t undone."""
+    owner = inp.plan.owner.copy()
+    names = inp.plan.names
+    for tc, k, before, _after in reversed(inp.changes):
+        if tc <= t:
+            break
+        owner[k] = names.index(before)
+    return owner
+
+
+def pose_at(inp: Inputs, name: str, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+    if name not in inp.plan.paths:
+        return None
+    tt, P, U = inp.plan.paths[name]
+    if t < tt[0] - 1e-9:
+        return None
+    k = int(np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 1))
+    return P[k], U[k]
+
+
+def footprints(inp: Inputs, mission: Mission | None) -> dict[str, FootprintParams]:
+    base = inp.plan.doc.get("parameters", {}).get("footprint", {})
+    fp = FootprintParams(float(base.get("D", 2.5)), float(base.get("alpha", 0.515)),
+                         float(base.get("beta", 0.485)), float(base.get("gamma", 1.0)))
+    out = {n: fp for n in inp.plan.names}
+    if mission is not None:
+        specs = list(mission.agents) + [e.join for e in mission.events if e.join is not None]
+        for a in specs:
+            if a.name in out:
+                f = a.footprint
+                out[a.name] = FootprintParams(f.D, f.alpha, f.beta, f.gamma)
+    return out
+
+
+def set_equal_3d(ax, pts: np.ndarray) -> None:  # type: ignore[no-untyped-def]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    ctr, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3)
+    ax.set_xlim(ctr[0] - half, ctr[0] + half)
+    ax.set_ylim(ctr[1] - half, ctr[1] + half)
+    ax.set_zlim(ctr[2] - half, ctr[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+
+
+def save(fig, folder: Path, name: str, fmt: str) -> Path:  # type: ignore[no-untyped-def]
+    path = folder / f"{name}.{fmt}"
+    meta = {"Software": None} if fmt == "png" else {"Date": None, "Creator": None}
+    fig.savefig(path, dpi=DPI, metadata=meta)
+    plt.close(fig)
+    return path
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def fig_footprint(inp: Inputs, mission: Mission | None):  # type: ignore[no-untyped-def]
+    """Fig. 1: sensor at the origin looking along +x; landmark at (x, y, 0) with its normal
+    facing the sensor (view direction +x)."""
+    fps = footprints(inp, mission)
+    distinct: dict[FootprintParams, list[str]] = {}
+    for name, fp in fps.items():
+        distinct.setdefault(fp, []).append(name)
+    n = len(distinct)
+    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4.5), squeeze=False)
+    for ax, (fp, names) in zip(axes[0], distinct.items(), strict=True):
+        x = np.linspace(-0.5 * fp.D, 2.5 * fp.D, 241)
+        y = np.linspace(-1.5 * fp.D, 1.5 * fp.D, 241)
+        X, Y = np.meshgrid(x, y)
+        pts = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+        V = np.tile([1.0, 0, 0], (len(pts), 1))
+        F = footprint(np.zeros(3), np.array([1.0, 0, 0]), pts, V, fp).reshape(X.shape)
+        cs = ax.contourf(X, Y, F, levels=20, cmap="viridis")
+        ax.contour(X, Y, F, levels=10, colors="k", linewidths=0.4)
+        fig.colorbar(cs, ax=ax, label="f (15)")
+        ax.plot([0], [0], "r^", ms=9, label="sensor")
+        ax.annotate("", xy=(0.6 * fp.D, 0), xytext=(0, 0), arrowprops={"arrowstyle": "->",
+                                                                         "color": "r"})
+        ax.plot([fp.D], [0], "w*", ms=12, label="best landmark spot (D)")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_title(f"D={fp.D:g}, α={fp.alpha:g}, β={fp.beta:g}, γ={fp.gamma:g}\n"
+                     f"({', '.join(names[:4])}{'…' if len(names) > 4 else ''})", fontsize=9)
+        ax.legend(loc="lower right", fontsize=7)
+    fig.suptitle("Footprint (Fig. 1): landmark normal facing the sensor")
+    fig.tight_layout()
+    return fig
+
+
+def snapshot_times(inp: Inputs) -> list[float]:
+    t_end = float(inp.coverage["t"][-1])
+    moves = np.array([c[0] for c in inp.changes])
+    if len(moves) >= 4:
+        qs = [moves[0], *np.quantile(moves, [1 / 3, 2 / 3]), moves[-1]]
+    else:
+        qs = list(np.linspace(0, t_end, 6)[1:-1])
+    times = sorted({round(float(t), 2) for t in (0.0, *qs, t_end)})
+    while len(times) < 6:  # split the largest gap until there are six distinct instants
+        k = int(np.argmax(np.diff(times)))
+        times.insert(k + 1, round((times[k] + times[k + 1]) / 2, 2))
+    return times[:6] if len(times) == 6 else [times[0], *times[1:-1][:4], times[-1]]
+
+
+def fig_snapshots(inp: Inputs):  # type: ignore[no-untyped-def]
+    names = inp.plan.names
+    col = colors(len(names))
+    LP = inp.plan.landmarks.positions
+    times = snapshot_times(inp)
+    fig = plt.figure(figsize=(15, 9.5))
+    allp = [LP] + [p[1] for p in inp.plan.paths.values()]
+    allpts = np.vstack(allp)
+    D = float(inp.plan.doc.get("parameters", {}).get("footprint", {}).get("D", 1.0))
+    for k, t in enumerate(times):
+        ax = fig.add_subplot(2, 3, k + 1, projection="3d")
+        owner = owners_at(inp, t)
+        ax.scatter(*LP.T, c=[col[o] for o in owner], s=3, depthshade=False)
+        for i, name in enumerate(names):
+            pose = pose_at(inp, name, t)
+            if pose is None:
+                continue
+            p, u = pose
+            ax.quiver(*p, *(u * 0.4 * D), color=col[i], linewidth=2, arrow_length_ratio=0.3)
+            ax.scatter(*p, color=col[i], s=25, label=name if k == 0 else None)
+        set_equal_3d(ax, allpts)
+        ax.set_title(f"t = {t:.1f} s", fontsize=10)
+        ax.view_init(elev=25, azim=-60)
+    fig.legend(loc="upper right", fontsize=8)
+    fig.suptitle("Landmarks by owner and agents' poses (Fig. 2)")
+    fig.tight_layout()
+    return fig
+
+
+def fig_coverage(inp: Inputs):  # type: ignore[no-untyped-def]
+    names = inp.plan.names
+    col = colors(len(names))
+    cov = inp.coverage
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True,
+                                 gridspec_kw={"height_ratios": [2, 1]})
+    for i, name in enumerate(names):
+        a1.plot(cov["t"], cov[name], color=col[i], lw=1.2, label=name)
+    a1.plot(cov["t"], cov["total"], color="k", lw=2, label="total")
+    moved_t = sorted({c[0] for c in inp.changes})
+    for t in moved_t:
+        a1.axvline(t, color="0.8", lw=0.6, zorder=0)
+        a2.axvline(t, color="0.8", lw=0.6, zorder=0)
+    a1.set_ylabel("coverage")
+    a1.set_title("Coverage per agent and total (Fig. 3); grey: exchanges that moved landmarks")
+    a1.legend(fontsize=8, ncol=min(6, len(names) + 1))
+    t_end = float(cov["t"][-1])
+    grid = np.array(sorted({0.0, t_end, *moved_t}))
+    counts = np.array([np.bincount(owners_at(inp, t), minlength=len(names)) for t in grid])
+    for i, name in enumerate(names):
+        a2.step(grid, counts[:, i], where="post", color=col[i], label=name)
+    a2.set_ylabel("landmarks held")
+    a2.set_xlabel("t (s)")
+    fig.tight_layout()
+    return fig
+
+
+def fig_trajectories(inp: Inputs):  # type: ignore[no-untyped-def]
+    names = inp.plan.names
+    col = colors(len(names))
+    LP = inp.plan.landmarks.positions
+    fig = plt.figure(figsize=(15, 6.5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax.scatter(*LP.T, c="0.6", s=2, depthshade=False)
+    pts = [LP]
+    for i, name in enumerate(names):
+        if name in inp.plan.paths:
+            P = inp.plan.paths[name][1]
+            ax.plot(*P.T, color=col[i], lw=0.8, ls="--", label=f"{name} planned")
+            pts.append(P)
+        if inp.traj is not None and name in inp.traj.agents:
+            R = inp.traj.agents[name]["pos"]
+            ax.plot(*R.T, color=col[i], lw=1.8, label=f"{name} smoothed")
+        if inp.flight is not None and name in inp.flight:
+            F = inp.flight[name]["pos"]
+            ax.plot(*F[::5].T, color=col[i], lw=0, marker=".", ms=2, label=f"{name} flown")
+    set_equal_3d(ax, np.vstack(pts))
+    ax.set_title("Paths (Fig. 7): planned --, smoothed —, flown ·")
+    ax.legend(fontsize=6, ncol=2)
+    a2 = fig.add_subplot(1, 2, 2)
+    if inp.traj is not None:
+        bound = float(inp.traj.doc["parameters"]["speed"])
+        for i, name in enumerate(names):
+            a = inp.traj.agents.get(name)
+            if a is None:
+                continue
+            a2.plot(a["t"], np.linalg.norm(a["vel"], axis=1), color=col[i], label=name)
+            if inp.flight is not None and name in inp.flight:
+                f = inp.flight[name]
+                v = np.linalg.norm(np.diff(f["pos"], axis=0), axis=1) / np.maximum(
+                    np.diff(f["t"]), 1e-6)
+                a2.plot(f["t"][1:], v, color=col[i], lw=0.5, alpha=0.5)
+        a2.axhline(bound, color="r", ls="--", label=f"bound {bound:g} m/s")
+        a2.set_title("Speed of the references (thin: flown) against the bound")
+    else:
+        for i, name in enumerate(names):
+            t, P, _ = inp.plan.paths[name]
+            v = np.linalg.norm(np.diff(P, axis=0), axis=1) / np.maximum(np.diff(t), 1e-9)
+            a2.plot(t[1:], v, color=col[i], label=name)
+        bound = float(inp.plan.doc["parameters"]["planner"]["max_speed"])
+        a2.axhline(bound, color="r", ls="--", label=f"max_speed {bound:g} m/s")
+        a2.set_title("Planner speed (no trajectory folder)")
+    a2.set_xlabel("t (s)")
+    a2.set_ylabel("speed (m/s)")
+    a2.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def coverage_along(inp: Inputs, mission: Mission | None
+                   ) -> tuple[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Coverage (sum of (15) over each agent's final landmarks) along the flown, else the
+    smoothed, else the planned path: (which, {agent: (t, cov)})."""
+    fps = footprints(inp, mission)
+    lm = inp.plan.landmarks
+    out = {}
+    which = "flown" if inp.flight else ("smoothed" if inp.traj else "planned")
+    for i, name in enumerate(inp.plan.names):
+        sel = inp.plan.owner == i
+        if not sel.any():
+            continue
+        if inp.flight and name in inp.flight:
+            f = inp.flight[name]
+            t, P = f["t"], f["pos"]
+            pitch = np.zeros(len(t))
+            if inp.traj is not None and name in inp.traj.agents:
+                a = inp.traj.agents[name]
+                pitch = np.interp(t, a["t"], a["pitch"])
+            U = directions_from_yaw_pitch(f["yaw"], pitch)
+        elif inp.traj is not None and name in inp.traj.agents:
+            a = inp.traj.agents[name]
+            t, P, U = a["t"], a["pos"], directions_from_yaw_pitch(a["yaw"], a["pitch"])
+        else:
+            t, P, U = inp.plan.paths[name]
+        step = max(1, len(t) // 300)
+        t, P, U = t[::step], P[::step], U[::step]
+        c = np.array([footprint(P[k], U[k], lm.positions[sel], lm.view_directions[sel],
+                                fps[name]).sum() for k in range(len(t))])
+        out[name] = (t, c)
+    return which, out
+
+
+def fig_flight_coverage(inp: Inputs, mission: Mission | None):  # type: ignore[no-untyped-def]
+    which, series = coverage_along(inp, mission)
+    names = inp.plan.names
+    col = colors(len(names))
+    fig, ax = plt.subplots(figsize=(10, 5))
+    grid = np.unique(np.concatenate([t for t, _ in series.values()]))
+    total = np.zeros(len(grid))
+    for i, name in enumerate(names):
+        if name not in series:
+            continue
+        t, c = series[name]
+        ax.plot(t, c, color=col[i], label=name)
+        total += np.interp(grid, t, c)
+    ax.plot(grid, total, color="k", lw=2, label="total")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("coverage of the final landmark sets")
+    ax.set_title(f"Coverage attained along the {which} paths (Fig. 8)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+# ----------------------------------------------------------------------------- audit
+
+
+def structure_surface(inp: Inputs, mission: Mission | None) -> Surface:
+    """The mission's structure mesh if it has one, else a surface through the landmarks."""
+    from covplan import _o3d
+    from covplan.extract import read_structure
+
+    if mission is not None and mission.structure is not None and mission.structure.path.exists():
+        raw = read_structure(mission.structure.path)
+        if raw.kind == "mesh" and raw.triangles is not None:
+            return Surface(raw.points, raw.triangles, "mesh")
+    lm = inp.plan.landmarks
+    d, _ = cKDTree(lm.positions).query(lm.positions, k=2)
+    spacing = float(np.median(d[:, 1]))
+    v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, spacing)
+    return Surface(v, f, "reconstructed")
+
+
+def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tuple[dict, np.ndarray]:
+    """The audit document and the (M,) mask of landmarks that no agent sees."""
+    lm: Landmarks = inp.plan.landmarks
+    names = inp.plan.names
+    agents_doc = {a["name"]: a for a in inp.plan.doc["agents"]}
+    fps = footprints(inp, mission)
+    fov = mission.camera.fov_deg if mission is not None else 90.0
+    rng = mission.camera.range if mission is not None else None
+    d, _ = cKDTree(lm.positions).query(lm.positions, k=2)
+    tol = max(0.05, 2.0 * float(np.median(d[:, 1])))
+    seen_any = np.zeros(len(lm), dtype=bool)
+    seen_owner = np.zeros(len(lm), dtype=bool)
+    per_agent = []
+    for i, name in enumerate(names):
+        a = agents_doc[name]
+        if not a.get("present", True):
+            continue
+        p, u = np.array(a["position"]), np.array(a["direction"])
+        D = fps[name].D
+        cam = Camera(fov, *(rng if rng is not None else (0.5 * D, 1.5 * D)))
+        seen, _ = seen_mask(p, u, lm.positions, lm.normals, cam, surface, tol)
+        seen_any |= seen
+        own = inp.plan.owner == i
+        seen_owner |= seen & own
+        dist = np.linalg.norm(lm.positions[own] - p, axis=1)
+        ang = angles_to_inward(u, lm.normals[own])
+        per_agent.append({
+            "name": name, "landmarks": int(own.sum()),
+            "standoff": {"D": D, "median": sig(np.median(dist), 4) if own.any() else None,
+                         "min": sig(dist.min(), 4) if own.any() else None,
+                         "max": sig(dist.max(), 4) if own.any() else None},
+            "view_angle_deg": {"median": sig(np.median(ang), 4) if own.any() else None,
+                               "p90": sig(np.percentile(ang, 90), 4) if own.any() else None},
+            "seen_by_owner": sig((seen & own).sum() / max(own.sum(), 1), 4),
+            "camera": {"fov_deg": cam.fov_deg, "range": [cam.range_min, cam.range_max]},
+        })
+    rho = float(inp.plan.doc.get("parameters", {}).get("collision", {}).get("rho", 0.0))
+    safety: dict = {"rho": rho}
+    tracks = {"planned": {n: (np.round(p[0], 4), p[1]) for n, p in inp.plan.paths.items()}}
+    if inp.traj is not None:
+        tracks["smoothed"] = {n: (a["t"], a["pos"]) for n, a in inp.traj.agents.items()}
+    if inp.flight:
+        tracks["flown"] = {n: (f["t"], f["pos"]) for n, f in inp.flight.items()}
+    ok = True
+    for kind, tr in tracks.items():
+        ca = closest_approach(tr, lm.positions)
+        ca = {k: (sig(v, 5) if isinstance(v, float) else v) for k, v in ca.items()}
+        if ca["between_agents"] is not None and kind != "planned":
+            ok &= ca["between_agents"] >= rho
+        safety[kind] = ca
+    safety["passed"] = bool(ok)
+    vor = inp.plan.doc.get("voronoi", {})
+    doc = {
+        "covplan": __version__,
+        "inputs": inp.found,
+        "surface": None if surface is None else surface.source,
+        "voronoi": {"max_vis_gap": vor.get("max_vis_gap"), "max_gradient": vor.get("max_gradient"),
+                    "passed": vor.get("passed")},
+        "agents": per_agent,
+        "coverage": {"landmarks": len(lm),
+                     "seen_by_owner": sig(seen_owner.mean(), 4),
+                     "seen_by_any": sig(seen_any.mean(), 4),
+                     "unseen": int((~seen_any).sum())},
+        "safety": safety,
+    }
+    return doc, ~seen_any
+
+
+# ----------------------------------------------------------------------------- html
+
+
+def html_page(inp: Inputs, audit_doc: dict, images: dict[str, Path]) -> str:
+    import plotly.graph_objects as go
+    import plotly.io as pio
+
+    names = inp.plan.names
+    col = colors(len(names))
+    lm = inp.plan.landmarks
+    fig = go.Figure()
+    for i, name in enumerate(names):
+        sel = inp.plan.owner == i
+        c = "rgb({},{},{})".format(*(int(255 * x) for x in col[i][:3]))
+        if sel.any():
+            fig.add_trace(go.Scatter3d(x=lm.positions[sel, 0], y=lm.positions[sel, 1],
+                                       z=lm.positions[sel, 2], mode="markers",
+                                       marker={"size": 2, "color": c},
+                                       name=f"{name} landmarks ({int(sel.sum())})"))
+        if name in inp.plan.paths:
+            P = inp.plan.paths[name][1][:: max(1, len(inp.plan.paths[name][1]) // 400)]
+            fig.add_trace(go.Scatter3d(x=P[:, 0], y=P[:, 1], z=P[:, 2], mode="lines",
+                                       line={"color": c, "width": 3}, name=f"{name} path"))
+        a = next(x for x in inp.plan.doc["agents"] if x["name"] == name)
+        p, u = a["position"], a["direction"]
+        fig.add_trace(go.Cone(x=[p[0]], y=[p[1]], z=[p[2]], u=[u[0]], v=[u[1]], w=[u[2]],
+                              sizemode="absolute", sizeref=0.5, anchor="tail",
+                              colorscale=[[0, c], [1, c]], showscale=False,
+                              name=f"{name} final pose"))
+    fig.update_layout(scene={"aspectmode": "data"}, height=700, margin={"l": 0, "r": 0, "t": 30,
+                                                                         "b": 0},
+                      title="Landmarks by owner, paths and final poses")
+    plot = pio.to_html(fig, full_html=False, include_plotlyjs=True,
+                       div_id="covplan-3d", config={"displaylogo": False})
+    imgs = []
+    for name, path in images.items():
+        data = base64.b64encode(path.read_bytes()).decode()
+        mime = "image/png" if path.suffix == ".png" else "image/svg+xml"
+        imgs.append(f'<h2>{name}</h2><img alt="{name}" src="data:{mime};base64,{data}" '
+                    'style="max-width:100%">')
+    cov = audit_doc["coverage"]
+    rows = "".join(
+        f"<tr><td>{a['name']}</td><td>{a['landmarks']}</td><td>{a['standoff']['median']}</td>"
+        f"<td>{a['standoff']['D']}</td><td>{a['view_angle_deg']['median']}</td>"
+        f"<td>{a['seen_by_owner']}</td></tr>" for a in audit_doc["agents"])
+    return (
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>covplan report</title>"
+        "<style>body{font-family:sans-serif;margin:2em}td,th{padding:4px 10px;"
+        "border-bottom:1px solid #ddd}</style></head><body>"
+        f"<h1>covplan report: {inp.plan.doc.get('mission', {}).get('name', '')}</h1>"
+        f"<p>converged: {inp.plan.doc.get('converged')} ({inp.plan.doc.get('reason', '')})</p>"
+        f"<p>landmarks {cov['landmarks']}: seen by their owner {cov['seen_by_owner']}, by any "
+        f"agent {cov['seen_by_any']}, unseen {cov['unseen']}</p>"
+        "<table><tr><th>agent</th><th>landmarks</th><th>stand-off median (m)</th><th>D</th>"
+        f"<th>view angle median (deg)</th><th>seen by owner</th></tr>{rows}</table>"
+        f"{plot}{''.join(imgs)}</body></html>")
+
+
+def make_report(path: Path, mission: Mission | None, out: Path, fmt: str = "png",
+                html: bool = True, progress=None) -> tuple[dict, list[Path]]:  # type: ignore[no-untyped-def]
+    """Draw every figure the inputs allow and the audit into ``out`` (which must exist)."""
+    if fmt not in ("png", "svg"):
+        raise InputError(f"--format: expected png or svg, got {fmt!r}")
+    plt.rcParams["svg.hashsalt"] = "covplan"
+    inp = load_inputs(path)
+    written = []
+    images = {}
+    makers = {"footprint": lambda: fig_footprint(inp, mission),
+              "snapshots": lambda: fig_snapshots(inp),
+              "coverage": lambda: fig_coverage(inp),
+              "trajectories": lambda: fig_trajectories(inp),
+              "flight_coverage": lambda: fig_flight_coverage(inp, mission)}
+    for name in FIGURES:
+        if progress:
+            progress(f"drawing {name}")
+        p = save(makers[name](), out, name, fmt)
+        written.append(p)
+        images[name] = p
+    if progress:
+        progress("audit: ray casting lines of sight")
+    surface = structure_surface(inp, mission)
+    doc, unseen = audit(inp, mission, surface)
+    (out / "audit.yaml").write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None,
+                                                   width=100))
+    written.append(out / "audit.yaml")
+    from covplan.landmarks import write_landmarks
+
+    lm = inp.plan.landmarks
+    write_landmarks(out / "unseen.ply", Landmarks(lm.positions[unseen], lm.normals[unseen]),
+                    comments=["landmarks no agent sees (covplan report)"])
+    written.append(out / "unseen.ply")
+    if html:
+        if progress:
+            progress("report.html")
+        (out / "report.html").write_text(html_page(inp, doc, images))
+        written.append(out / "report.html")
+    return doc, written
+

@@ -1,0 +1,154 @@
+"""`covplan report`: every figure drawn with content, the audit against hand-made cases."""
+
+from __future__ import annotations
+
+import shutil
+from html.parser import HTMLParser
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+import yaml
+from cp_helpers import ROOT
+from cp_helpers import make_examples as mx
+from typer.testing import CliRunner
+
+from covplan.audit import Camera, Surface, closest_approach, seen_mask
+from covplan.cli import app
+from covplan.landmarks import read_landmarks
+
+runner = CliRunner()
+FIGS = ["footprint", "snapshots", "coverage", "trajectories", "flight_coverage"]
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory):
+    """paper_sim planned and smoothed (no flight)."""
+    d = tmp_path_factory.mktemp("paper")
+    m = str(ROOT / "missions/paper_sim.yaml")
+    assert runner.invoke(app, ["plan", m, "-o", str(d / "plan")]).exit_code == 0
+    assert runner.invoke(app, ["smooth", str(d / "plan"), "-o", str(d / "traj"), "-m", m]
+                         ).exit_code == 0
+    return d
+
+
+@pytest.fixture(scope="module")
+def frost(tmp_path_factory):
+    """frost_lab through the whole pipeline, flown on the simulated fleet."""
+    d = tmp_path_factory.mktemp("frost") / "out"
+    r = runner.invoke(app, ["run", str(ROOT / "missions/frost_lab.yaml"), "-o", str(d), "--sim"])
+    assert r.exit_code == 0, r.output
+    return d
+
+
+def _check_image(path, min_side=300):
+    img = mpimg.imread(path)
+    assert img.shape[0] >= min_side and img.shape[1] >= min_side
+    rgb = img[..., :3]
+    non_white = (rgb < 0.95).any(axis=2).mean()
+    assert non_white > 0.02, f"{path.name} looks blank ({non_white:.3%} drawn)"
+    assert rgb.std() > 0.05
+
+
+class _Collect(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.tags, self.srcs = [], []
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append(tag)
+        a = dict(attrs)
+        if tag == "script" and a.get("src"):
+            self.srcs.append(a["src"])
+
+
+@pytest.mark.parametrize("which", ["paper", "frost"])
+def test_report_figures_audit_and_html(request, tmp_path, which):
+    src = request.getfixturevalue(which)
+    mission = ROOT / f"missions/{'paper_sim' if which == 'paper' else 'frost_lab'}.yaml"
+    path = src / "traj" if which == "paper" else src  # a traj folder; a run folder
+    out = tmp_path / "report"
+    r = runner.invoke(app, ["report", str(path), "-m", str(mission), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    for f in FIGS:
+        _check_image(out / f"{f}.png")
+    doc = yaml.safe_load((out / "audit.yaml").read_text())
+    assert doc["voronoi"]["passed"] is True
+    assert 0.5 < doc["coverage"]["seen_by_any"] <= 1.0
+    assert doc["coverage"]["seen_by_owner"] <= doc["coverage"]["seen_by_any"]
+    unseen = read_landmarks(out / "unseen.ply") if doc["coverage"]["unseen"] else None
+    assert (0 if unseen is None else len(unseen)) == doc["coverage"]["unseen"]
+    assert doc["safety"]["passed"] is True
+    assert ("flown" in doc["safety"]) == (which == "frost")
+    html = (out / "report.html").read_text()
+    p = _Collect()
+    p.feed(html)
+    assert "html" in p.tags and "img" in p.tags
+    assert p.srcs == [], "report.html must not load scripts from the network"
+    names = [a["name"] for a in doc["agents"]]
+    for name in names:
+        assert f"{name} landmarks" in html and f"{name} final pose" in html
+    assert "covplan-3d" in html
+
+
+def test_svg_and_no_html(paper, tmp_path):
+    out = tmp_path / "r"
+    r = runner.invoke(app, ["report", str(paper / "plan"), "-o", str(out), "--format", "svg",
+                            "--no-html"])
+    assert r.exit_code == 0, r.output
+    for f in FIGS:
+        assert (out / f"{f}.svg").read_text().lstrip().startswith(("<?xml", "<svg"))
+    assert not (out / "report.html").exists()
+
+
+def test_incomplete_folders_name_what_is_missing(paper, tmp_path):
+    lonely = tmp_path / "alone" / "traj"
+    shutil.copytree(paper / "traj", lonely)
+    r = runner.invoke(app, ["report", str(lonely), "-o", str(tmp_path / "r1")])
+    assert r.exit_code == 2 and "its plan folder" in r.output and "is missing" in r.output
+    broken = tmp_path / "broken"
+    shutil.copytree(paper / "plan", broken)
+    (broken / "coverage.csv").unlink()
+    r = runner.invoke(app, ["report", str(broken), "-o", str(tmp_path / "r2")])
+    assert r.exit_code == 2 and "coverage.csv is missing" in r.output
+    r = runner.invoke(app, ["report", str(tmp_path / "nothing"), "-o", str(tmp_path / "r3")])
+    assert r.exit_code == 2 and "no such folder" in r.output
+    assert not (tmp_path / "r1").exists() and not (tmp_path / "r2").exists()
+
+
+def _wall():
+    """A 2 m x 2 m x 0.2 m wall standing at x in [1.0, 1.2]."""
+    sq = np.array([[1.0, -1.0], [1.2, -1.0], [1.2, 1.0], [1.0, 1.0]])
+    v, f = mx.prism(sq, -1.0, 1.0)
+    return Surface(v, f, "mesh")
+
+
+def test_audit_visibility_hand_cases():
+    cam = Camera(90.0, 0.5, 5.0)
+    p, u = np.zeros(3), np.array([1.0, 0, 0])
+    LP = np.array([
+        [3.0, 0.0, 0.0],    # behind the wall: occluded
+        [0.9, 0.0, 0.5],    # in front of the wall, facing the camera: seen
+        [0.0, 2.0, 0.0],    # 90 degrees off the axis: outside the 90-degree field of view
+        [0.9, 0.2, -0.3],   # in front, but its surface faces away: not seen
+        [9.0, 0.0, 0.0],    # beyond the range
+    ])
+    LN = np.array([[-1.0, 0, 0], [-1.0, 0, 0], [0, -1.0, 0], [1.0, 0, 0], [-1.0, 0, 0]])
+    seen, why = seen_mask(p, u, LP, LN, cam, _wall(), tol=0.05)
+    assert seen.tolist() == [False, True, False, False, False]
+    assert not why["unoccluded"][0] and why["in_fov"][0] and why["facing"][0]
+    assert not why["in_fov"][2]
+    assert not why["facing"][3]
+    assert not why["in_range"][4]
+    seen_free, _ = seen_mask(p, u, LP, LN, cam, None, tol=0.05)  # no structure: not occluded
+    assert seen_free.tolist() == [True, True, False, False, False]
+
+
+def test_closest_approach_on_unaligned_clocks():
+    t1 = np.linspace(0, 10, 101)
+    t2 = np.linspace(0.033, 10.033, 77)
+    a = np.column_stack([t1 - 5, np.zeros(101), np.zeros(101)])
+    b = np.column_stack([np.zeros(77), 5 - t2, np.zeros(77)])
+    ca = closest_approach({"a": (t1, a), "b": (t2, b)}, np.array([[0.0, 0.0, 10.0]]))
+    assert ca["pair"] == ["a", "b"] and ca["between_agents"] < 0.1
+    assert abs(ca["t"] - 5.0) < 0.2 and abs(ca["to_structure"] - 10.0) < 1e-9
