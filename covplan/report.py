@@ -338,11 +338,15 @@ def fig_trajectories(inp: Inputs):  # type: ignore[no-untyped-def]
             a2.plot(a["t"], np.linalg.norm(a["vel"], axis=1), color=col[i], label=name)
             if inp.flight is not None and name in inp.flight:
                 f = inp.flight[name]
-                v = np.linalg.norm(np.diff(f["pos"], axis=0), axis=1) / np.maximum(
-                    np.diff(f["t"]), 1e-6)
-                a2.plot(f["t"][1:], v, color=col[i], lw=0.5, alpha=0.5)
+                # positions arrive at the autopilot's rate, rows at the stream rate: take
+                # differences over 0.25 s, not between neighbouring rows
+                tg = np.arange(f["t"][0], f["t"][-1], 0.25)
+                if len(tg) > 1:
+                    pg = np.column_stack([np.interp(tg, f["t"], f["pos"][:, c]) for c in range(3)])
+                    v = np.linalg.norm(np.diff(pg, axis=0), axis=1) / 0.25
+                    a2.plot(tg[1:] - 0.125, v, color=col[i], lw=0.8, alpha=0.6, ls=":")
         a2.axhline(bound, color="r", ls="--", label=f"bound {bound:g} m/s")
-        a2.set_title("Speed of the references (thin: flown) against the bound")
+        a2.set_title("Speed of the references (dotted: flown) against the bound")
     else:
         for i, name in enumerate(names):
             t, P, _ = inp.plan.paths[name]
