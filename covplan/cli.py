@@ -283,9 +283,7 @@ def smooth_cmd(
     with errors():
         opt = SmoothOptions()
         if mission is not None:
-            sm = load_mission(mission).smooth
-            opt = dataclasses.replace(opt, speed=sm.speed, accel=sm.accel, yaw_rate=sm.yaw_rate,
-                                      rate=sm.rate)
+            opt = SmoothOptions.from_mission(load_mission(mission).smooth)
         for key, val in (("speed", speed), ("accel", accel), ("yaw_rate", yaw_rate),
                          ("rate", rate)):
             if val is not None:
@@ -327,15 +325,6 @@ def print_smooth_summary(res, output: Path) -> None:  # type: ignore[no-untyped-
     out.print(f"smoothed in {res.seconds:.2f} s")
 
 
-def fly_options(mission, accel_ff: bool = False):  # type: ignore[no-untyped-def]
-    from covplan.fly import FlyOptions
-
-    f = mission.fly
-    return FlyOptions(stream_rate=f.stream_rate, takeoff_altitude=f.takeoff_altitude,
-                      link_timeout=f.link_timeout, max_error=f.max_error, hold=f.hold,
-                      on_abort=f.on_abort, on_finish=f.on_finish, accel_ff=accel_ff)
-
-
 def parse_vehicle_overrides(items: list[str]) -> dict[str, str]:
     out = {}
     for item in items:
@@ -352,7 +341,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     import numpy as np
 
     from covplan.flightio import flight_files
-    from covplan.fly import Flight, FlightError
+    from covplan.fly import Flight, FlightError, FlyOptions
     from covplan.mission import load_mission
     from covplan.planio import write_folder
     from covplan.trajio import read_trajectories
@@ -366,7 +355,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         raise InputError(f"--vehicle: no agent named {', '.join(unknown)} in {traj_dir} "
                          f"(agents: {', '.join(traj.names)})")
     origins = {n: np.array(v.origin) for n, v in m.fly.vehicles.items() if v.origin is not None}
-    opt = fly_options(m, accel_ff)
+    opt = FlyOptions.from_mission(m.fly, accel_ff=accel_ff)
     if output is not None and not dry_run:
         check_output_folder(output)
     live = LiveTable()
@@ -609,8 +598,7 @@ def run_cmd(
             write_folder(output / "plan", plan_files(result, lm, m.name, m.source, source))
         out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
                   f" -> {output / 'plan'}")
-        sm = m.smooth
-        opt = SmoothOptions(speed=sm.speed, accel=sm.accel, yaw_rate=sm.yaw_rate, rate=sm.rate)
+        opt = SmoothOptions.from_mission(m.smooth)
         with stages("smooth") as progress:
             p = read_plan(output / "plan")
             leavers = {a["name"] for a in p.doc["agents"] if a.get("present") is False}

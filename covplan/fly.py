@@ -18,6 +18,7 @@ Ctrl-C. The log is kept in every case.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import threading
 import time
 from collections.abc import Callable
@@ -28,6 +29,7 @@ import numpy as np
 from covplan import _mavlink as mv
 from covplan.errors import CovplanError
 from covplan.frames import enu_to_ned, ned_to_enu, wrap_pi, yaw_enu_to_ned, yaw_ned_to_enu
+from covplan.mission import Fly
 from covplan.trajio import Trajectories
 
 MAV = mv.MAV
@@ -59,13 +61,13 @@ class FlyOptions:
     (type_mask 2048) instead of position-velocity-yaw (2496); gcs_sysid: our system id;
     max_transit m: a start farther than this from the vehicle is "not reachable" (dry run)."""
 
-    stream_rate: float = 50.0
-    takeoff_altitude: float = 1.0
-    link_timeout: float = 2.0
-    max_error: float = 1.0
-    hold: float = 5.0
-    on_abort: str = "hold"
-    on_finish: str = "land"
+    stream_rate: float = Fly.stream_rate  # the mission's fly section holds the defaults
+    takeoff_altitude: float = Fly.takeoff_altitude
+    link_timeout: float = Fly.link_timeout
+    max_error: float = Fly.max_error
+    hold: float = Fly.hold
+    on_abort: str = Fly.on_abort
+    on_finish: str = Fly.on_finish
     connect_timeout: float = 10.0
     arm_timeout: float = 60.0
     ack_timeout: float = 1.0
@@ -75,6 +77,13 @@ class FlyOptions:
     accel_ff: bool = False
     gcs_sysid: int = 255
     max_transit: float = 100.0
+
+    @classmethod
+    def from_mission(cls, fly: Fly, **overrides: object) -> FlyOptions:
+        """The options of a mission's fly section (and the fields it does not set)."""
+        shared = {f.name: getattr(fly, f.name) for f in dataclasses.fields(cls)
+                  if hasattr(fly, f.name)}
+        return cls(**{**shared, **overrides})  # type: ignore[arg-type]
 
 
 class VehicleLink:

@@ -144,6 +144,18 @@ def reduce_into(out, blk_agent, acc):  # pragma: no cover - compiled
             acc[i, c] += out[k, c]
 
 
+@njit(cache=True, inline="always")
+def _phi_term(dx, dy, dz, r2, inv_r2):  # pragma: no cover - compiled
+    """phi (9) of one body at offset (dx, dy, dz) and its gradient; inf marks contact."""
+    d2 = dx * dx + dy * dy + dz * dz
+    if d2 > r2:
+        return 0.0, 0.0, 0.0, 0.0
+    if d2 == 0.0:
+        return -np.inf, 0.0, 0.0, 0.0
+    c = 2.0 / (d2 * d2)
+    return inv_r2 - 1.0 / d2, c * dx, c * dy, c * dz
+
+
 @njit(cache=True)
 def collision_agents(i, p, P, present, rho):  # pragma: no cover - compiled
     """sum over the other present agents of phi(p, p_j), and its gradient."""
@@ -156,16 +168,13 @@ def collision_agents(i, p, P, present, rho):  # pragma: no cover - compiled
     for j in range(P.shape[0]):
         if j == i or not present[j]:
             continue
-        dx, dy, dz = p[0] - P[j, 0], p[1] - P[j, 1], p[2] - P[j, 2]
-        d2 = dx * dx + dy * dy + dz * dz
-        if d2 <= r2:
-            if d2 == 0.0:
-                return -np.inf, 0.0, 0.0, 0.0
-            val += inv_r2 - 1.0 / d2
-            c = 2.0 / (d2 * d2)
-            g0 += c * dx
-            g1 += c * dy
-            g2 += c * dz
+        v, a0, a1, a2 = _phi_term(p[0] - P[j, 0], p[1] - P[j, 1], p[2] - P[j, 2], r2, inv_r2)
+        if v == -np.inf:
+            return -np.inf, 0.0, 0.0, 0.0
+        val += v
+        g0 += a0
+        g1 += a1
+        g2 += a2
     return val, g0, g1, g2
 
 
@@ -198,18 +207,14 @@ def collision_static(p, rho, SB, s_origin, s_dims, s_keys, s_start, s_end, s_ord
                         continue
                     for q in range(s_start[pos], s_end[pos]):
                         b = s_order[q]
-                        dx = p[0] - SB[b, 0]
-                        dy = p[1] - SB[b, 1]
-                        dz = p[2] - SB[b, 2]
-                        d2 = dx * dx + dy * dy + dz * dz
-                        if d2 <= r2:
-                            if d2 == 0.0:
-                                return -np.inf, 0.0, 0.0, 0.0
-                            val += inv_r2 - 1.0 / d2
-                            c = 2.0 / (d2 * d2)
-                            g0 += c * dx
-                            g1 += c * dy
-                            g2 += c * dz
+                        v, a0, a1, a2 = _phi_term(p[0] - SB[b, 0], p[1] - SB[b, 1],
+                                                  p[2] - SB[b, 2], r2, inv_r2)
+                        if v == -np.inf:
+                            return -np.inf, 0.0, 0.0, 0.0
+                        val += v
+                        g0 += a0
+                        g1 += a1
+                        g2 += a2
     return val, g0, g1, g2
 
 

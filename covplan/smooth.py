@@ -21,6 +21,7 @@ import numpy as np
 
 from covplan._toppra import ParameterizationError, parameterize
 from covplan.errors import InputError
+from covplan.mission import Smooth
 
 Progress = Callable[[str], None]
 
@@ -34,15 +35,20 @@ class SmoothOptions:
     turns (see round_corners). max_delay: s, the longest departure delay tried to keep the fleet
     apart. delay_step: s, the delay increment."""
 
-    speed: float = 0.5
-    accel: float = 1.0
-    yaw_rate: float = 1.0
-    rate: float = 200.0
+    speed: float = Smooth.speed  # the mission's smooth section holds the defaults
+    accel: float = Smooth.accel
+    yaw_rate: float = Smooth.yaw_rate
+    rate: float = Smooth.rate
     thin: float = 0.03
     thin_angle: float = 0.05
     max_delay: float = 120.0
     delay_step: float = 0.5
     corner_passes: int = 2
+
+    @classmethod
+    def from_mission(cls, sm: Smooth, **overrides: object) -> SmoothOptions:
+        return cls(**{"speed": sm.speed, "accel": sm.accel, "yaw_rate": sm.yaw_rate,
+                      "rate": sm.rate, **overrides})  # type: ignore[arg-type]
 
 
 @dataclass
