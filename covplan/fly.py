@@ -7,7 +7,9 @@ rejects while it is not ready (its STATUSTEXTs are kept); climb to at least
 ``takeoff_altitude``, fly to the trajectory's start; when every vehicle is there, stream the
 references on one common clock as SET_POSITION_TARGET_LOCAL_NED (position, velocity, yaw,
 optionally acceleration) in each vehicle's local NED frame; hold the final poses for
-``hold`` seconds, then ``on_finish``.
+``hold`` seconds, then ``on_finish``. A vehicle whose references end before the others' (an
+agent that leaves mid-mission) goes to ``on_finish`` when they end; one that joins later
+waits at its start, in the air, until its references begin.
 
 A watchdog ends the flight for everybody (``on_abort`` to every vehicle) on a lost vehicle
 (no heartbeat for ``link_timeout``), a tracking error over ``max_error``, a mode taken away
@@ -414,12 +416,14 @@ class Flight:
                 raise Abort()
             time.sleep(0.01)
         run.phase = "stream"
-        while time.monotonic() - self.t0 < self.end:
+        own_end = float(run.ref["t"][-1])
+        leaves = own_end < self.end - 1e-6  # its references end early: it leaves mid-mission
+        while time.monotonic() - self.t0 < (own_end if leaves else self.end):
             if self.abort.is_set():
                 raise Abort()
             time.sleep(0.01)
         run.phase = "hold"
-        while time.monotonic() - self.t0 < self.end + o.hold:
+        while not leaves and time.monotonic() - self.t0 < self.end + o.hold:
             if self.abort.is_set():
                 raise Abort()
             time.sleep(0.01)

@@ -238,3 +238,23 @@ def test_through_a_mavlink_router(tmp_path):
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+
+
+def test_a_leaving_agent_lands_when_its_references_end(tmp_path):
+    """Agent v1's references end 2 s early (it leaves): it lands while v0 still flies."""
+    starts = make_traj(tmp_path / "traj", 2)
+    csv_path = tmp_path / "traj" / "trajectories.csv"
+    lines = csv_path.read_text().splitlines()
+    rows_v1 = [ln for ln in lines[1:] if ln.startswith("v1,")]
+    keep_v1 = set(rows_v1[: len(rows_v1) - 100])  # 2 s at 50 Hz
+    csv_path.write_text("\n".join([lines[0]] + [ln for ln in lines[1:] if not ln.startswith("v1,")
+                                                or ln in keep_v1]) + "\n")
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
+    with fleet(starts, ports, ready_delay=0.2) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 0, r.output
+        t_land = {n: next(t for t, text in v.log if text == "mode LAND")
+                  for n, v in f.vehicles.items()}
+    assert t_land["v0"] - t_land["v1"] > 2.0  # v1 landed on its own end, v0 after its hold
