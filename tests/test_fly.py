@@ -258,3 +258,34 @@ def test_a_leaving_agent_lands_when_its_references_end(tmp_path):
         t_land = {n: next(t for t, text in v.log if text == "mode LAND")
                   for n, v in f.vehicles.items()}
     assert t_land["v0"] - t_land["v1"] > 2.0  # v1 landed on its own end, v0 after its hold
+
+
+def test_sim_command_runs_until_stopped(tmp_path):
+    """`covplan sim` speaks MAVLink on loopback with one system id per vehicle, ArduPilot's
+    fields when asked, and stops cleanly on SIGTERM."""
+    from covplan import _mavlink as mv
+
+    base = free_udp_ports(1)[0]
+    listeners = [mv.connect(f"udpin:127.0.0.1:{base + k}", 255, 190) for k in range(2)]
+    proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "sim", "--vehicles", "2",
+                             "--base-port", str(base), "--autopilot", "ardupilot"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = {}
+        for link in listeners:
+            hb = link.recv_match(type="HEARTBEAT", blocking=True, timeout=20)
+            assert hb is not None, "no heartbeat from the simulated fleet"
+            seen[hb.get_srcSystem()] = hb.autopilot
+        assert seen == {1: mv.AUTOPILOT_ARDUPILOT, 2: mv.AUTOPILOT_ARDUPILOT}
+        pos = listeners[0].recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+        assert pos is not None and abs(pos.z) < 1e-6  # on the ground
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for link in listeners:
+            link.close()
+    assert proc.returncode == 0
+    assert "uav1: sysid 1, ardupilot" in out and "uav2" in out
