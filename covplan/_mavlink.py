@@ -70,6 +70,3 @@ def connect(conn: str, source_system: int, source_component: int) -> Any:
     return mavutil.mavlink_connection(conn, source_system=source_system,
                                       source_component=source_component, autoreconnect=True)
 
-
-def message_dict(msg: Any) -> dict:
-    return msg.to_dict()

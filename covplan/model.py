@@ -116,9 +116,3 @@ def total_cov(positions: np.ndarray, directions: np.ndarray, fps: list[Footprint
                                 rho)[0]
     return float(covs.sum()), covs
 
-
-def vis_matrix(positions: np.ndarray, directions: np.ndarray, fps: list[FootprintParams],
-               P: np.ndarray, V: np.ndarray, bodies: list[np.ndarray], rho: float) -> np.ndarray:
-    """(N, M): vis of every landmark by every agent, collision terms included."""
-    return np.stack([vis(positions[i], directions[i], fps[i], P, V, bodies[i], rho)
-                     for i in range(len(positions))])
