@@ -107,7 +107,7 @@ def parameterize(knots: np.ndarray, waypoints: np.ndarray, speed: float, accel: 
     at both ends. Raises ParameterizationError if TOPPRA finds none."""
     path = toppra.SplineInterpolator(knots, waypoints, bc_type="not-a-knot")
     length = float(knots[-1])
-    n = int(np.clip(length / grid_step, 100, 4000))
+    n = int(np.clip(length / grid_step, 100, 20000))
     # The knots are gridpoints too, each knot interval split in eight: p'' of a
     # cubic is linear between knots, so its peaks (the turns) fall on gridpoints, where the
     # constraints are enforced.

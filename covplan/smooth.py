@@ -167,6 +167,16 @@ def _deviation(ref: np.ndarray, planned: np.ndarray) -> float:
     return float(best.max())
 
 
+GRID_STEPS = (0.01, 0.002)  # path-parameter spacing of TOPPRA's grid, first try and refinement
+
+
+def _worst_ratio(qd: np.ndarray, qdd: np.ndarray, opt: SmoothOptions) -> float:
+    """The time-scale that would bring every sample within its bounds (<= 1: all hold)."""
+    return max(float(np.linalg.norm(qd[:, :3], axis=1).max() / opt.speed),
+               float(np.abs(qd[:, 3]).max() / opt.yaw_rate),
+               float(np.sqrt(np.linalg.norm(qdd[:, :3], axis=1).max() / opt.accel)))
+
+
 def smooth_agent(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray,
                  opt: SmoothOptions) -> AgentTrajectory:
     """Time-parameterize one agent's planner path (t (R,), P (R, 3), U (R, 3))."""
@@ -186,15 +196,20 @@ def smooth_agent(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray,
                   + (0.1 * np.diff(W[:, 3])) ** 2 + (0.1 * np.diff(W[:, 4])) ** 2)
     seg = np.maximum(seg, 1e-6)
     knots = np.concatenate([[0.0], np.cumsum(seg)])
-    try:
-        par = parameterize(knots, W, opt.speed, opt.accel, opt.yaw_rate)
-    except ParameterizationError:
-        raise InputError(f"agent '{name}': TOPPRA found no time-parameterization of its path "
-                         f"({len(keep)} waypoints) under speed {opt.speed:g} m/s, accel "
-                         f"{opt.accel:g} m/s^2, yaw rate {opt.yaw_rate:g} rad/s") from None
-    n = int(np.ceil(par.duration * opt.rate - 1e-9)) + 1
-    ts = np.arange(n) * dt
-    q, qd, qdd = par.sample(ts)
+    for grid_step in GRID_STEPS:
+        # TOPPRA enforces the bounds at its gridpoints; where the samples between them still
+        # overshoot by more than 2 %, a finer grid (not a slower agent) is the first remedy.
+        try:
+            par = parameterize(knots, W, opt.speed, opt.accel, opt.yaw_rate, grid_step)
+        except ParameterizationError:
+            raise InputError(f"agent '{name}': TOPPRA found no time-parameterization of its path "
+                             f"({len(keep)} waypoints) under speed {opt.speed:g} m/s, accel "
+                             f"{opt.accel:g} m/s^2, yaw rate {opt.yaw_rate:g} rad/s") from None
+        n = int(np.ceil(par.duration * opt.rate - 1e-9)) + 1
+        ts = np.arange(n) * dt
+        q, qd, qdd = par.sample(ts)
+        if _worst_ratio(qd, qdd, opt) <= 1.02:
+            break
     q[-1], qd[-1], qdd[-1] = W[-1], 0.0, 0.0  # the final pose, exactly, at rest
     q[0], qd[0] = W[0], 0.0
     # Safety net: between TOPPRA's gridpoints the references may exceed a bound by a hair;
@@ -202,9 +217,7 @@ def smooth_agent(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray,
     # hold at every sample (slowing down by the same factor on the whole path).
     ratio = 1.0
     for _ in range(8):
-        worst = max(float(np.linalg.norm(qd[:, :3], axis=1).max() / opt.speed),
-                    float(np.abs(qd[:, 3]).max() / opt.yaw_rate),
-                    float(np.sqrt(np.linalg.norm(qdd[:, :3], axis=1).max() / opt.accel)))
+        worst = _worst_ratio(qd, qdd, opt)
         if worst <= 1.0:
             break
         ratio *= worst * (1 + 1e-6)

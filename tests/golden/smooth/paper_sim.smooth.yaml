@@ -6,14 +6,14 @@ agents:
 - name: uav1
   start: 0.0
   delay: 0.0
-  duration: 5.93
+  duration: 5.725
   path_length: 2.1538
   waypoints: 73
   hold: false
-  max_speed: 0.453069
-  max_acceleration: 0.977498
-  max_yaw_rate: 0.90339
-  max_deviation: 0.00966613
+  max_speed: 0.469392
+  max_acceleration: 0.926546
+  max_yaw_rate: 0.935591
+  max_deviation: 0.00964242
   final:
     position: [-0.97339, -2.704501, 0.5]
     yaw: 1.22933892
@@ -36,14 +36,14 @@ agents:
 - name: uav3
   start: 0.0
   delay: 0.0
-  duration: 7.735
+  duration: 7.165
   path_length: 2.3225
   waypoints: 79
   hold: false
-  max_speed: 0.37818
-  max_acceleration: 0.977053
-  max_yaw_rate: 0.756351
-  max_deviation: 0.00777885
+  max_speed: 0.409828
+  max_acceleration: 0.961691
+  max_yaw_rate: 0.819655
+  max_deviation: 0.00778781
   final:
     position: [2.713731, 0.626069, 0.5]
     yaw: 3.3656352
@@ -64,9 +64,9 @@ agents:
     yaw: 2.23831339
     pitch: -1.56938211
 separation:
-  min: 3.01864
+  min: 3.01788
   pair: [uav1, uav2]
-  t: 0.5
+  t: 0.495
   rho: 0.5
   required: 0.5
 resolutions: []
