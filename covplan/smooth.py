@@ -89,11 +89,17 @@ class SmoothResult:
     seconds: float = 0.0
 
 
-def yaw_pitch(U: np.ndarray, hold_below: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+YAW_HOLD = float(np.sin(np.radians(10.0)))  # |u_xy| under which the heading is held
+
+
+def yaw_pitch(U: np.ndarray, hold_below: float = YAW_HOLD) -> tuple[np.ndarray, np.ndarray]:
     """Heading yaw (unwrapped) and pitch of unit view directions U (R, 3).
 
-    Where the camera looks (almost) straight up or down (|u_xy| < hold_below) the heading is
-    undefined: the last defined one is held (the first defined one before it; 0 if none)."""
+    Where the camera looks within 10 degrees of straight up or down (|u_xy| < hold_below)
+    the heading is ill-defined: the planner's direction precesses round the vertical and its
+    atan2 swings through whole turns (58 rad of yaw for the roof drone of u_building). The
+    last well-defined heading is held instead (the first one before it; 0 if none); the
+    look direction is then off by at most those 10 degrees."""
     horiz = np.hypot(U[:, 0], U[:, 1])
     yaw = np.arctan2(U[:, 1], U[:, 0])
     ok = horiz >= hold_below

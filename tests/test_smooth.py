@@ -135,7 +135,7 @@ def test_degenerate_paths():
 
 
 def test_yaw_is_held_while_looking_straight_down():
-    U = np.array([[1.0, 0, 0], [0.7, 0.7, 0.0], [1e-4, -1e-4, -1.0], [0, 0, -1.0]])
+    U = np.array([[1.0, 0, 0], [0.7, 0.7, 0.0], [0.1, -0.1, -1.0], [0, 0, -1.0]])
     U /= np.linalg.norm(U, axis=1, keepdims=True)
     yaw, pitch = yaw_pitch(U)
     np.testing.assert_allclose(yaw, [0, np.pi / 4, np.pi / 4, np.pi / 4])

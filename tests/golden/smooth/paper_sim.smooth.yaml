@@ -55,13 +55,13 @@ agents:
   path_length: 4.7167
   waypoints: 152
   hold: false
-  max_speed: 0.491274
-  max_acceleration: 0.991252
-  max_yaw_rate: 0.97862
-  max_deviation: 0.0158944
+  max_speed: 0.49129
+  max_acceleration: 0.992368
+  max_yaw_rate: 0.97865
+  max_deviation: 0.0159142
   final:
     position: [0.033829, -0.008151, 4.844713]
-    yaw: 2.23831339
+    yaw: 2.25579241
     pitch: -1.56938211
 separation:
   min: 3.01788
