@@ -192,8 +192,8 @@ def load_landmarks_for(mission, landmarks: Path | None, progress=None):  # type:
     if src is not None:
         return read_landmarks(src), str(src)
     if mission.structure is None:
-        raise InputError(f"{mission.source}: the mission has neither 'landmarks' nor 'structure'; "
-                         "give --landmarks")
+        raise InputError(f"{mission.source}: the mission has neither 'landmarks' nor 'structure' "
+                         "to take landmarks from")
     res = extract(mission.structure.path, mission.structure.options, progress)
     return res.landmarks, f"extracted from {mission.structure.path.name}"
 
@@ -276,9 +276,7 @@ def smooth_cmd(
     Example:  covplan smooth out/plan -o out/traj --mission missions/paper_sim.yaml
     """
     from covplan.mission import load_mission
-    from covplan.planio import read_plan, write_folder
-    from covplan.smooth import SmoothOptions, smooth
-    from covplan.trajio import traj_files
+    from covplan.smooth import SmoothOptions
 
     with errors():
         opt = SmoothOptions()
@@ -291,15 +289,26 @@ def smooth_cmd(
                     raise InputError(f"--{key.replace('_', '-')}: expected a value > 0, got {val:g}")
                 opt = dataclasses.replace(opt, **{key: val})
         check_output_folder(output)
-        plan = read_plan(plan_dir)
-        rho = float(plan.doc.get("parameters", {}).get("collision", {}).get("rho", 0.0))
-        sep = plan.doc.get("separation", {}).get("min_between_agents")
-        leavers = {a["name"] for a in plan.doc["agents"] if a.get("present") is False}
-        with stages("smooth") as progress:
-            res = smooth(plan.names, plan.paths, leavers, rho,
-                         float("inf") if sep is None else float(sep), opt, progress)
-            write_folder(output, traj_files(res, opt, plan_dir, leavers))
-        print_smooth_summary(res, output)
+        print_smooth_summary(smooth_folder(plan_dir, output, opt), output)
+
+
+def smooth_folder(plan_dir: Path, output: Path, opt):  # type: ignore[no-untyped-def]
+    """Read a plan folder, smooth it, write the trajectory folder; the SmoothResult.
+
+    rho, the plan's own closest approach and the agents that left come from plan.yaml."""
+    from covplan.planio import read_plan, write_folder
+    from covplan.smooth import smooth
+    from covplan.trajio import traj_files
+
+    plan = read_plan(plan_dir)
+    rho = float(plan.doc.get("parameters", {}).get("collision", {}).get("rho", 0.0))
+    sep = plan.doc.get("separation", {}).get("min_between_agents")
+    leavers = {a["name"] for a in plan.doc["agents"] if a.get("present") is False}
+    with stages("smooth") as progress:
+        res = smooth(plan.names, plan.paths, leavers, rho,
+                     float("inf") if sep is None else float(sep), opt, progress)
+        write_folder(output, traj_files(res, opt, plan_dir, leavers))
+    return res
 
 
 def print_smooth_summary(res, output: Path) -> None:  # type: ignore[no-untyped-def]
@@ -567,14 +576,12 @@ def run_cmd(
 
     Example:  covplan run missions/paper_sim.yaml -o out --sim
     """
-    from covplan.extract import extract
-    from covplan.landmarks import read_landmarks, write_landmarks
+    from covplan.landmarks import write_landmarks
     from covplan.mission import load_mission
-    from covplan.planio import plan_files, read_plan, write_folder
+    from covplan.planio import plan_files, write_folder
     from covplan.planner import plan
     from covplan.sim import SimFleet, SimOptions
-    from covplan.smooth import SmoothOptions, smooth
-    from covplan.trajio import traj_files
+    from covplan.smooth import SmoothOptions
 
     with errors():
         if autopilot not in ("px4", "ardupilot"):
@@ -583,14 +590,7 @@ def run_cmd(
         output.mkdir(parents=True, exist_ok=True)
         lm_path = output / "landmarks.ply"
         with stages("extract") as progress:
-            if m.landmarks is not None:
-                lm = read_landmarks(m.landmarks)
-                source = str(m.landmarks)
-            elif m.structure is not None:
-                lm = extract(m.structure.path, m.structure.options, progress).landmarks
-                source = f"extracted from {m.structure.path.name}"
-            else:
-                raise InputError(f"{mission}: the mission has neither 'landmarks' nor 'structure'")
+            lm, source = load_landmarks_for(m, None, progress)
             write_landmarks(lm_path, lm)
         out.print(f"extract: {len(lm)} landmarks -> {lm_path}")
         with stages("plan"):
@@ -598,13 +598,7 @@ def run_cmd(
             write_folder(output / "plan", plan_files(result, lm, m.name, m.source, source))
         out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
                   f" -> {output / 'plan'}")
-        opt = SmoothOptions.from_mission(m.smooth)
-        with stages("smooth") as progress:
-            p = read_plan(output / "plan")
-            leavers = {a["name"] for a in p.doc["agents"] if a.get("present") is False}
-            res = smooth(p.names, p.paths, leavers, m.collision.rho, result.min_separation, opt,
-                         progress)
-            write_folder(output / "traj", traj_files(res, opt, output / "plan", leavers))
+        res = smooth_folder(output / "plan", output / "traj", SmoothOptions.from_mission(m.smooth))
         out.print(f"smooth: {len(res.agents)} agents, closest pair {res.min_separation:.2f} m -> "
                   f"{output / 'traj'}")
         overrides: dict[str, str] = {}
@@ -644,26 +638,15 @@ def report_cmd(
 
     Example:  covplan report out -m missions/paper_sim.yaml -o out/report
     """
-    import shutil
-
     from covplan.mission import load_mission
+    from covplan.planio import atomic_folder
     from covplan.report import make_report
 
     with errors():
         m = load_mission(mission) if mission is not None else None
         check_output_folder(output)
-        parent = output.parent if str(output.parent) else Path(".")
-        tmp = Path(tempfile.mkdtemp(prefix=f".{output.name}.", dir=parent))
-        try:
-            with stages("report") as progress:
-                doc, files = make_report(path, m, tmp, fmt, html, progress)
-            os.chmod(tmp, 0o755)
-            if output.exists():
-                shutil.rmtree(output)
-            os.replace(tmp, output)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+        with atomic_folder(output) as tmp, stages("report") as progress:
+            doc, files = make_report(path, m, tmp, fmt, html, progress)
         print_audit(doc, output, [output / f.name for f in files])
 
 

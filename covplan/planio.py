@@ -13,11 +13,13 @@ Folders are written whole into a temporary sibling and renamed into place.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +31,7 @@ from covplan import __version__
 from covplan.errors import InputError
 from covplan.landmarks import Landmarks, read_landmarks, write_landmarks
 from covplan.planner import PlanResult
+from covplan.ply import _umask
 
 
 def sig(x: float, digits: int = 9) -> float | None:
@@ -55,8 +58,10 @@ def fmt(x: float, decimals: int = 6) -> str:
     return "" if not np.isfinite(x) else f"{x:.{decimals}f}"
 
 
-def write_folder(target: Path, files: dict[str, bytes | str | Landmarks]) -> None:
-    """Write ``files`` into ``target`` atomically: a temporary sibling folder, renamed."""
+@contextlib.contextmanager
+def atomic_folder(target: Path) -> Iterator[Path]:
+    """Yield a temporary sibling of ``target`` to fill; on success it replaces ``target``
+    whole, on failure it is removed and ``target`` is left as it was."""
     target = Path(target)
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
@@ -68,15 +73,7 @@ def write_folder(target: Path, files: dict[str, bytes | str | Landmarks]) -> Non
     except OSError:
         raise InputError(f"{target}: parent folder {parent} is not writable") from None
     try:
-        for name, content in files.items():
-            if isinstance(content, Landmarks):
-                write_landmarks(tmp / name, content)
-            elif isinstance(content, bytes):
-                (tmp / name).write_bytes(content)
-            else:
-                (tmp / name).write_text(content)
-        from covplan.ply import _umask
-
+        yield tmp
         os.chmod(tmp, 0o777 & ~_umask())
         old = None
         if target.exists():
@@ -88,6 +85,18 @@ def write_folder(target: Path, files: dict[str, bytes | str | Landmarks]) -> Non
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def write_folder(target: Path, files: dict[str, bytes | str | Landmarks]) -> None:
+    """Write ``files`` into ``target`` atomically (see atomic_folder)."""
+    with atomic_folder(target) as tmp:
+        for name, content in files.items():
+            if isinstance(content, Landmarks):
+                write_landmarks(tmp / name, content)
+            elif isinstance(content, bytes):
+                (tmp / name).write_bytes(content)
+            else:
+                (tmp / name).write_text(content)
 
 
 def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, mission_file: Path,
