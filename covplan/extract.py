@@ -4,8 +4,8 @@ Clouds: voxel-grid centroids (Section VI), PCA normals over the k nearest neighb
 (eq. 13-14), outward orientation (:func:`covplan.geometry.orient_outward`).
 Meshes: landmarks are voxel centroids of a dense, deterministic sampling of the surface;
 normals come from the faces, each face's sign checked by ray parity (so a mesh wound
-inwards or a triangle soup still gives outward normals), falling back to the exterior
-test of the cloud path where the mesh is not watertight.
+inwards or a triangle soup still gives outward normals) when the mesh is watertight; an
+open mesh, or a face parity cannot settle, goes to the cloud path's orientation.
 """
 
 from __future__ import annotations
@@ -23,11 +23,9 @@ from covplan.geometry import (
     OrientationStats,
     build_grid,
     crop_mask,
-    exterior_score,
     orient_outward,
     orientation_cell,
     pca_normals,
-    ray_escape_score,
     voxel_centroids,
     voxel_keys,
 )
@@ -253,6 +251,18 @@ def sample_mesh(vertices: np.ndarray, triangles: np.ndarray, n: int,
     return pts, face
 
 
+def is_watertight(vertices: np.ndarray, triangles: np.ndarray) -> bool:
+    """Every edge shared by exactly two triangles, vertices merged by position (so an STL
+    triangle soup of a closed solid counts as closed)."""
+    scale = max(float(np.ptp(vertices, axis=0).max()), 1e-12)
+    key = np.round(vertices / (1e-7 * scale)).astype(np.int64)
+    _, vid = np.unique(key, axis=0, return_inverse=True)
+    t = vid.ravel()[triangles]
+    edges = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return bool((counts == 2).all())
+
+
 def _extract_mesh(path: Path, verts: np.ndarray, tris: np.ndarray, options: ExtractOptions,
                   progress: Progress | None):
     sec: dict[str, float] = {}
@@ -276,6 +286,24 @@ def _extract_mesh(path: Path, verts: np.ndarray, tris: np.ndarray, options: Extr
     sec["sample"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    cell = orientation_cell(samples, options.voxel)
+    if not is_watertight(verts, tris):
+        # Ray parity presumes a closed surface: on an open mesh it answers, and wrongly. The
+        # faces then only give sign-less normals, like PCA: voxel landmarks whose normals are
+        # aligned within each voxel, oriented by the cloud path's tests.
+        if progress:
+            progress("open mesh: orienting landmarks by the exterior tests")
+        keys = voxel_keys(samples, options.voxel)
+        _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+        sn = fn[face]
+        ref = sn[first][inverse.ravel()]
+        sn = sn * np.where(np.einsum("ij,ij->i", sn, ref) < 0, -1.0, 1.0)[:, None]
+        centroids, mean_n = voxel_centroids(samples, options.voxel, sn)
+        assert mean_n is not None
+        mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1), 1e-12)[:, None]
+        normals, stats = orient_outward(centroids, mean_n, build_grid(samples, cell), progress)
+        sec["orient"] = time.perf_counter() - t
+        return centroids, normals, stats, sec
     if progress:
         progress("orienting face normals (ray parity)")
     diag = float(np.linalg.norm(verts.max(0) - verts.min(0)))
@@ -285,18 +313,10 @@ def _extract_mesh(path: Path, verts: np.ndarray, tris: np.ndarray, options: Extr
     fn[score < 0] *= -1
     amb = np.flatnonzero(np.abs(score) < 0.5)
     by_rays = by_nb = undecided = 0
-    cell = orientation_cell(samples, options.voxel)
     if len(amb):
-        # Not watertight here: use the exterior tests of the cloud path on the face centres.
-        grid = build_grid(samples, cell)
-        ext = exterior_score(grid, centres[amb], fn[amb])
-        fn[amb[ext < 0]] *= -1
-        rest = amb[ext == 0]
-        if len(rest):
-            rs = ray_escape_score(grid, centres[rest], fn[rest])
-            fn[rest[rs < 0]] *= -1
-            by_rays = int((np.abs(rs) >= 0.1).sum())
-            undecided = int((np.abs(rs) < 0.1).sum())
+        # faces parity cannot settle: the cloud path's orientation, on their centres
+        fn[amb], sub = orient_outward(centres[amb], fn[amb], build_grid(samples, cell), progress)
+        by_rays, by_nb, undecided = sub.by_rays, sub.by_neighbours, sub.undecided
     stats = OrientationStats(len(tris), len(amb), by_rays, by_nb, undecided, cell)
     sec["orient"] = time.perf_counter() - t
 
@@ -313,7 +333,5 @@ def _extract_mesh(path: Path, verts: np.ndarray, tris: np.ndarray, options: Extr
         mean_n[thin] = fn[face[first[thin]]]
         norm[thin] = 1.0
     sec["voxel"] = time.perf_counter() - t
-    if len(centroids) < 1:
-        raise InputError(f"{path}: the mesh gives no landmarks at voxel {options.voxel:g} m")
     return centroids, mean_n / norm[:, None], stats, sec
 

@@ -73,6 +73,15 @@ def test_stl_obj_and_text_cloud_formats(tmp_path):
         _check_outward(v, f, r.landmarks, 0.5)
 
 
+def test_watertightness():
+    from covplan.extract import is_watertight
+
+    v, f = mx.tower()
+    assert is_watertight(v, f)
+    assert is_watertight(v[f].reshape(-1, 3), np.arange(3 * len(f)).reshape(-1, 3))  # a soup
+    assert not is_watertight(v, f[1:])
+
+
 def test_mesh_vs_cloud_told_by_content(tmp_path):
     """A PLY with faces is a mesh; the same vertices without faces are a cloud."""
     v, f = mx.tower()
@@ -105,3 +114,20 @@ def test_millimetre_warning(tmp_path):
     mx.write_ply_mesh(tmp_path / "mm.ply", v * 1000, f)
     r = extract(tmp_path / "mm.ply", ExtractOptions(voxel=500))
     assert any("millimetres" in w for w in r.warnings)
+
+
+def test_open_mesh_falls_back_to_the_exterior_tests(tmp_path):
+    """A U building meshed without its floor and with holes in its walls, as a scan gives
+    it: ray parity presumes a closed surface (here it got 94 % of the signs right); the
+    cloud path's orientation, closed by the ground, settles every landmark."""
+    v, f = mx.prism(mx.u_shape(), 0, 10, levels=4)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    keep = fn[:, 2] > -1e-9  # no floor
+    keep[np.flatnonzero(np.abs(fn[:, 2]) < 1e-9)[::3]] = False  # a third of the wall faces
+    open_f = f[keep]
+    path = tmp_path / "open.ply"
+    mx.write_ply_mesh(path, v, open_f)
+    r = extract(path, ExtractOptions(voxel=0.4, k=10))
+    assert r.orientation.total == len(r.landmarks)  # landmarks oriented, not faces by parity
+    tn = true_normals(v, open_f, r.landmarks.positions)
+    assert (np.einsum("ij,ij->i", r.landmarks.normals, tn) > 0).mean() >= 0.995
