@@ -80,26 +80,6 @@ def _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pra
 
 
 
-@njit(parallel=True, cache=True, fastmath=FASTMATH)
-def eval_blocks_parallel(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active):  # pragma: no cover
-    """Per block (N_blocks, 7): sum of f, df/dp, df/du over its landmarks, active agents."""
-    out = np.zeros((blk_agent.shape[0], 7))
-    for k in prange(blk_agent.shape[0]):
-        if active[blk_agent[k]]:
-            _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
-    return out
-
-
-@njit(cache=True, fastmath=FASTMATH)
-def eval_blocks_serial(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active):  # pragma: no cover
-    """As eval_blocks_parallel on one thread: cheaper for small landmark sets."""
-    out = np.zeros((blk_agent.shape[0], 7))
-    for k in range(blk_agent.shape[0]):
-        if active[blk_agent[k]]:
-            _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
-    return out
-
-
 @njit(cache=True, inline="always", fastmath=FASTMATH)
 def _eval_inline(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active, out):  # pragma: no cover
     """Block sums, inlined into a parallel caller: threads only over enough work.
@@ -122,6 +102,15 @@ def _eval_inline(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active, out): 
         for k in range(nb):
             if active[blk_agent[k]]:
                 _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
+    return out
+
+
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
+def eval_blocks(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active):  # pragma: no cover
+    """Per block (N_blocks, 7): sum of f, df/dp, df/du over its landmarks, active agents;
+    the same code advance runs (threads only over PARALLEL_MIN_LANDMARKS)."""
+    out = np.empty((blk_agent.shape[0], 7))
+    _eval_inline(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active, out)
     return out
 
 

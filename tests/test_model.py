@@ -73,10 +73,11 @@ def test_single_landmark_optimum(seed, fp):
 
 
 @settings(max_examples=25, deadline=None)
-@given(st.integers(0, 2**31 - 1))
-def test_kernel_sums_equal_the_reference(seed):
+@given(st.integers(0, 2**31 - 1), st.sampled_from([3000, 3 * kernels.PARALLEL_MIN_LANDMARKS]))
+def test_kernel_sums_equal_the_reference(seed, m):
+    """Below and above the size from which the block sums run on threads."""
     rng = np.random.default_rng(seed)
-    n_agents, m = 3, 3000
+    n_agents = 3
     LP = rng.normal(size=(m, 3)) * 3
     LV = np.array([unit(v) for v in rng.normal(size=(m, 3))])
     owner = np.sort(rng.integers(0, n_agents, size=m))
@@ -92,14 +93,13 @@ def test_kernel_sums_equal_the_reference(seed):
             bs.append(s)
             be.append(min(s + kernels.BLOCK, idx[-1] + 1))
     args = (P, U, FP, LP, LV, np.array(ba), np.array(bs), np.array(be), np.ones(n_agents, bool))
-    for ev in (kernels.eval_blocks_serial, kernels.eval_blocks_parallel):
-        acc = kernels.reduce_blocks(ev(*args), np.array(ba), n_agents)
-        for i in range(n_agents):
-            sel = owner == i
-            val, gp, gu = agent_cov(P[i], U[i], fps[i], LP[sel], LV[sel], np.zeros((0, 3)), 0.0)
-            np.testing.assert_allclose(acc[i, 0], val, rtol=1e-10)
-            np.testing.assert_allclose(acc[i, 1:4], gp, rtol=1e-9, atol=1e-8)
-            np.testing.assert_allclose(acc[i, 4:7], gu, rtol=1e-9, atol=1e-8)
+    acc = kernels.reduce_blocks(kernels.eval_blocks(*args), np.array(ba), n_agents)
+    for i in range(n_agents):
+        sel = owner == i
+        val, gp, gu = agent_cov(P[i], U[i], fps[i], LP[sel], LV[sel], np.zeros((0, 3)), 0.0)
+        np.testing.assert_allclose(acc[i, 0], val, rtol=1e-10)
+        np.testing.assert_allclose(acc[i, 1:4], gp, rtol=1e-9, atol=1e-8)
+        np.testing.assert_allclose(acc[i, 4:7], gu, rtol=1e-9, atol=1e-8)
 
 
 def test_static_collision_index_matches_brute_force():
