@@ -367,9 +367,10 @@ class Flight:
         yaw0 = link.yaw_ned
         start_enu, _, start_yaw, _, _ = self.reference(run, float(run.ref["t"][0]))
         start_ned = enu_to_ned(start_enu - run.origin)
-        climb_z = min(here[2] - 0.0, -o.takeoff_altitude, start_ned[2]) if start_ned[2] < 0 else \
+        # NED z is down: climb to the highest of here, takeoff_altitude and the start
+        climb_z = min(here[2], -o.takeoff_altitude, start_ned[2]) if start_ned[2] < 0 else \
             -o.takeoff_altitude
-        climb = np.array([here[0], here[1], min(climb_z, -o.takeoff_altitude)])
+        climb = np.array([here[0], here[1], climb_z])
         deadline = time.monotonic() + o.arm_timeout
         run.phase = "arming"
         if link.autopilot == "px4":

@@ -313,8 +313,7 @@ class SimVehicle:
     def send_landed_state(self) -> None:
         if self.muted:
             return
-        st = MAV.MAV_LANDED_STATE_ON_GROUND if self.landed and not self.armed or self.landed \
-            else MAV.MAV_LANDED_STATE_IN_AIR
+        st = MAV.MAV_LANDED_STATE_ON_GROUND if self.landed else MAV.MAV_LANDED_STATE_IN_AIR
         self.conn.mav.extended_sys_state_send(0, st)
 
     def poll(self) -> None:
