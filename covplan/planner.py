@@ -329,15 +329,13 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
             converged = False
             step = min(events[ev_ptr][0], n_steps_total)
             snapshot(step)
-        if step >= n_steps_total or (converged and ev_ptr >= len(events)):
+        if step >= n_steps_total or converged:  # converged here: no team change is left
             break
         if ev_ptr < len(events) and step >= events[ev_ptr][0]:
             while ev_ptr < len(events) and events[ev_ptr][0] <= step:
                 _apply_event(st, events[ev_ptr][2], step, dt)
                 ev_ptr += 1
             snapshot(step)
-        if converged:
-            break
 
     if chunks[-1][0][-1] != step * dt:
         snapshot(step)
@@ -346,7 +344,8 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
     sep, sep_pair, sep_t = _min_separation(path_t, path_P, path_pr, st.names)
     struct_d = float(st.lp_tree.query(path_P[path_pr])[0].min())
     t_mark = time.perf_counter()
-    gap, grads, held = certificate(st, lo, hi, has_bounds)
+    if not converged:  # a converged run broke out right after certifying this very state
+        gap, grads, held = certificate(st, lo, hi, has_bounds)
     covs = st.covs()
     clock["certificate"] += time.perf_counter() - t_mark
     if converged:
