@@ -85,7 +85,7 @@ def read_structure(path: Path) -> RawStructure:
             if len(t) == 0 or len(v) == 0:
                 raise InputError(f"{path}: corrupt PLY mesh (no triangles could be read)")
             return RawStructure("mesh", v, t)
-        cols, _ = read_vertices(path)
+        cols, _ = read_vertices(path, header)
         if not {"x", "y", "z"} <= set(cols):
             raise InputError(f"{path}: PLY vertices have no x y z properties")
         return RawStructure("cloud", np.column_stack([cols["x"], cols["y"], cols["z"]]))

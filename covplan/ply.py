@@ -113,10 +113,13 @@ def check_integrity(path: Path, header: PlyHeader) -> None:
         )
 
 
-def read_vertices(path: Path) -> tuple[dict[str, np.ndarray], PlyHeader]:
-    """Read the ``vertex`` element of a PLY (which must come first) as named columns."""
-    header = read_header(path)
-    check_integrity(path, header)
+def read_vertices(path: Path, header: PlyHeader | None = None
+                  ) -> tuple[dict[str, np.ndarray], PlyHeader]:
+    """Read the ``vertex`` element of a PLY (which must come first) as named columns.
+    ``header``: one already read and checked (else it is read and checked here)."""
+    if header is None:
+        header = read_header(path)
+        check_integrity(path, header)
     if not header.elements or header.elements[0].name != "vertex":
         raise InputError(f"{path}: PLY has no leading 'vertex' element")
     vert = header.elements[0]

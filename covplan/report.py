@@ -420,6 +420,12 @@ def fig_flight_coverage(inp: Inputs, mission: Mission | None):  # type: ignore[n
 # ----------------------------------------------------------------------------- audit
 
 
+def landmark_spacing(lm: Landmarks) -> float:
+    """Median distance from a landmark to its nearest neighbour, m."""
+    d, _ = cKDTree(lm.positions).query(lm.positions, k=2)
+    return float(np.median(d[:, 1]))
+
+
 def structure_surface(inp: Inputs, mission: Mission | None) -> Surface:
     """The mission's structure mesh if it has one, else a surface through the landmarks."""
     from covplan import _o3d
@@ -430,9 +436,7 @@ def structure_surface(inp: Inputs, mission: Mission | None) -> Surface:
         if raw.kind == "mesh" and raw.triangles is not None:
             return Surface(raw.points, raw.triangles, "mesh")
     lm = inp.plan.landmarks
-    d, _ = cKDTree(lm.positions).query(lm.positions, k=2)
-    spacing = float(np.median(d[:, 1]))
-    v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, spacing)
+    v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, landmark_spacing(lm))
     return Surface(v, f, "reconstructed")
 
 
@@ -444,8 +448,7 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
     fps = footprints(inp, mission)
     fov = mission.camera.fov_deg if mission is not None else 90.0
     rng = mission.camera.range if mission is not None else None
-    d, _ = cKDTree(lm.positions).query(lm.positions, k=2)
-    tol = max(0.05, 2.0 * float(np.median(d[:, 1])))
+    tol = max(0.05, 2.0 * landmark_spacing(lm))
     seen_any = np.zeros(len(lm), dtype=bool)
     seen_owner = np.zeros(len(lm), dtype=bool)
     per_agent = []
