@@ -676,11 +676,10 @@ def print_audit(doc: dict, output: Path, files: list[Path]) -> None:
 
 
 def check_output_folder(path: Path) -> None:
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError(f"{path}: parent folder {parent} does not exist")
-    if path.exists() and not path.is_dir():
-        raise InputError(f"{path}: exists and is not a folder")
+    """Fail before any work if ``path`` cannot become a folder."""
+    from covplan.planio import check_folder_target
+
+    check_folder_target(Path(path))
 
 
 def print_plan_summary(result, output: Path, m: int, wall: float) -> None:  # type: ignore[no-untyped-def]

@@ -58,16 +58,22 @@ def fmt(x: float, decimals: int = 6) -> str:
     return "" if not np.isfinite(x) else f"{x:.{decimals}f}"
 
 
-@contextlib.contextmanager
-def atomic_folder(target: Path) -> Iterator[Path]:
-    """Yield a temporary sibling of ``target`` to fill; on success it replaces ``target``
-    whole, on failure it is removed and ``target`` is left as it was."""
-    target = Path(target)
+def check_folder_target(target: Path) -> Path:
+    """Raise InputError unless ``target`` can become a folder; return its parent."""
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise InputError(f"{target}: parent folder {parent} does not exist")
     if target.exists() and not target.is_dir():
         raise InputError(f"{target}: exists and is not a folder")
+    return parent
+
+
+@contextlib.contextmanager
+def atomic_folder(target: Path) -> Iterator[Path]:
+    """Yield a temporary sibling of ``target`` to fill; on success it replaces ``target``
+    whole, on failure it is removed and ``target`` is left as it was."""
+    target = Path(target)
+    parent = check_folder_target(target)
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=parent))
     except OSError:
