@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from covplan import _o3d
+from covplan.io import _o3d
 
 
 @dataclass(frozen=True)

@@ -117,7 +117,7 @@ def extract_cmd(
     Example:  covplan extract examples/u_scan.ply -o u.ply --voxel 0.25 --k 12
     """
     from covplan.extract import extract
-    from covplan.landmarks import write_landmarks
+    from covplan.io.landmarks import write_landmarks
     from covplan.mission import Crop, ExtractOptions, load_mission
 
     with errors():
@@ -186,7 +186,7 @@ def load_landmarks_for(mission, landmarks: Path | None, progress=None):  # type:
     else extracted from the mission's structure with its settings. Returns (landmarks,
     description of the source)."""
     from covplan.extract import extract
-    from covplan.landmarks import read_landmarks
+    from covplan.io.landmarks import read_landmarks
 
     src = landmarks or mission.landmarks
     if src is not None:
@@ -576,7 +576,7 @@ def run_cmd(
 
     Example:  covplan run missions/paper_sim.yaml -o out --sim
     """
-    from covplan.landmarks import write_landmarks
+    from covplan.io.landmarks import write_landmarks
     from covplan.mission import load_mission
     from covplan.planio import plan_files, write_folder
     from covplan.planner import plan

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from covplan import __version__, _o3d
+from covplan import __version__
 from covplan.errors import InputError
 from covplan.geometry import (
     OrientationStats,
@@ -29,9 +29,10 @@ from covplan.geometry import (
     voxel_centroids,
     voxel_keys,
 )
-from covplan.landmarks import Landmarks
+from covplan.io import _o3d
+from covplan.io.landmarks import Landmarks
+from covplan.io.ply import check_integrity, read_header, read_vertices
 from covplan.mission import ExtractOptions
-from covplan.ply import check_integrity, read_header, read_vertices
 
 MESH_EXT = {".obj", ".stl", ".off", ".gltf", ".glb"}
 CLOUD_EXT = {".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts"}

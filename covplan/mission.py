@@ -600,7 +600,7 @@ def _parse_obstacles(v: _V, raw: Any) -> np.ndarray:
         if not p.exists():
             raise v.fail("obstacles", f"no such point file {p}")
         if p.suffix.lower() == ".ply":
-            from covplan.ply import read_vertices
+            from covplan.io.ply import read_vertices
 
             cols, _ = read_vertices(p)
             if not {"x", "y", "z"} <= set(cols):

@@ -29,9 +29,9 @@ import yaml
 
 from covplan import __version__
 from covplan.errors import InputError
-from covplan.landmarks import Landmarks, read_landmarks, write_landmarks
+from covplan.io.landmarks import Landmarks, read_landmarks, write_landmarks
+from covplan.io.ply import _umask
 from covplan.planner import PlanResult
-from covplan.ply import _umask
 
 
 def sig(x: float, digits: int = 9) -> float | None:

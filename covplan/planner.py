@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from covplan import kernels
 from covplan.errors import InputError
-from covplan.landmarks import Landmarks
+from covplan.io.landmarks import Landmarks
 from covplan.mission import Agent, Mission
 from covplan.model import FootprintParams, phi, phi_grad
 

@@ -37,7 +37,7 @@ from covplan.audit import (  # noqa: E402
     seen_mask,
 )
 from covplan.errors import InputError  # noqa: E402
-from covplan.landmarks import Landmarks  # noqa: E402
+from covplan.io.landmarks import Landmarks  # noqa: E402
 from covplan.mission import Mission  # noqa: E402
 from covplan.model import FootprintParams, footprint  # noqa: E402
 from covplan.planio import PlanData, read_plan, sig  # noqa: E402
@@ -428,8 +428,8 @@ def landmark_spacing(lm: Landmarks) -> float:
 
 def structure_surface(inp: Inputs, mission: Mission | None) -> Surface:
     """The mission's structure mesh if it has one, else a surface through the landmarks."""
-    from covplan import _o3d
     from covplan.extract import read_structure
+    from covplan.io import _o3d
 
     if mission is not None and mission.structure is not None and mission.structure.path.exists():
         raw = read_structure(mission.structure.path)
@@ -592,7 +592,7 @@ def make_report(path: Path, mission: Mission | None, out: Path, fmt: str = "png"
     (out / "audit.yaml").write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None,
                                                    width=100))
     written.append(out / "audit.yaml")
-    from covplan.landmarks import write_landmarks
+    from covplan.io.landmarks import write_landmarks
 
     lm = inp.plan.landmarks
     write_landmarks(out / "unseen.ply", Landmarks(lm.positions[unseen], lm.normals[unseen]),

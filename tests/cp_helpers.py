@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from covplan import _o3d
+from covplan.io import _o3d
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("make_examples", ROOT / "examples" / "make_examples.py")

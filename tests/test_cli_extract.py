@@ -11,7 +11,7 @@ from cp_helpers import make_examples as mx
 from typer.testing import CliRunner
 
 from covplan.cli import app
-from covplan.landmarks import read_landmarks
+from covplan.io.landmarks import read_landmarks
 
 runner = CliRunner()
 
@@ -31,7 +31,7 @@ def test_extract_writes_landmarks_and_summary(tmp_path):
     assert "comment source u_scan.ply" in text and "voxel 0.5" in text
     assert "format binary_little_endian" in text
     # the open3d reader agrees on the count and the normals
-    from covplan import _o3d
+    from covplan.io import _o3d
 
     pc = _o3d.o3d().io.read_point_cloud(str(out))
     assert len(pc.points) == len(lm) and pc.has_normals()

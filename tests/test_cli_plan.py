@@ -12,7 +12,7 @@ from cp_helpers import make_examples as mx
 from typer.testing import CliRunner
 
 from covplan.cli import app
-from covplan.landmarks import Landmarks, read_landmarks, write_landmarks
+from covplan.io.landmarks import Landmarks, read_landmarks, write_landmarks
 from covplan.model import FootprintParams, total_cov
 
 runner = CliRunner()

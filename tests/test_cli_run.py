@@ -7,7 +7,7 @@ from cp_helpers import ROOT
 from typer.testing import CliRunner
 
 from covplan.cli import app
-from covplan.landmarks import read_landmarks
+from covplan.io.landmarks import read_landmarks
 
 
 def test_run_paper_sim_end_to_end(tmp_path):

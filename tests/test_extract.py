@@ -9,9 +9,9 @@ import pytest
 from cp_helpers import angles_deg, crease_distance, true_normals
 from cp_helpers import make_examples as mx
 
-from covplan import _o3d
 from covplan.errors import InputError
 from covplan.extract import extract, read_structure
+from covplan.io import _o3d
 from covplan.mission import Crop, ExtractOptions
 
 SHAPES = {"L": lambda: mx.prism(mx.l_shape(), 0, 9), "U": lambda: mx.prism(mx.u_shape(), 0, 10)}

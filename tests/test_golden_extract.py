@@ -11,7 +11,7 @@ from cp_helpers import ROOT, golden_table
 from typer.testing import CliRunner
 
 from covplan.cli import app
-from covplan.landmarks import read_landmarks
+from covplan.io.landmarks import read_landmarks
 
 EXAMPLES = {
     "cylinder.ply": ["--voxel", "0.03"],

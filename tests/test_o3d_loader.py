@@ -16,8 +16,8 @@ import sys
 import pytest
 from cp_helpers import ROOT
 
-from covplan import _o3d
 from covplan.errors import DependencyError
+from covplan.io import _o3d
 
 SYSTEM_LIBS = sorted(set(glob.glob("/lib/*/libusb-1.0.so*") + glob.glob("/usr/lib/*/libusb-1.0.so*")))
 

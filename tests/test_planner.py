@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from covplan.errors import InputError
-from covplan.landmarks import Landmarks
+from covplan.io.landmarks import Landmarks
 from covplan.mission import parse_mission
 from covplan.model import FootprintParams, total_cov, vis
 from covplan.planner import _exchange, _State, plan

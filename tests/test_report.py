@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from covplan.audit import Camera, Surface, closest_approach, seen_mask
 from covplan.cli import app
-from covplan.landmarks import read_landmarks
+from covplan.io.landmarks import read_landmarks
 
 runner = CliRunner()
 FIGS = ["footprint", "snapshots", "coverage", "trajectories", "flight_coverage"]

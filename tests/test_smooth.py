@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from covplan.cli import app
-from covplan.landmarks import Landmarks, write_landmarks
+from covplan.io.landmarks import Landmarks, write_landmarks
 from covplan.smooth import SmoothOptions, smooth_agent, yaw_pitch
 from covplan.trajio import read_trajectories
 

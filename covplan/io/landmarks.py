@@ -13,7 +13,7 @@ import numpy as np
 
 from covplan import __version__
 from covplan.errors import InputError
-from covplan.ply import atomic_write_bytes, encode_vertices, read_vertices
+from covplan.io.ply import atomic_write_bytes, encode_vertices, read_vertices
 
 
 @dataclass(frozen=True)
