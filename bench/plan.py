@@ -27,8 +27,8 @@ sys.path.insert(0, str(ROOT))
 from covplan.extract import extract  # noqa: E402
 from covplan.io.landmarks import Landmarks  # noqa: E402
 from covplan.mission import load_mission, parse_mission  # noqa: E402
-from covplan.model import FootprintParams, agent_cov  # noqa: E402
-from covplan.planner import plan  # noqa: E402
+from covplan.plan.model import FootprintParams, agent_cov  # noqa: E402
+from covplan.plan.planner import plan  # noqa: E402
 
 
 def tower_landmarks(m: int, seed: int = 0) -> Landmarks:

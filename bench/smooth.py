@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT))
 
 from plan import ring_mission, tower_landmarks  # noqa: E402
 
-from covplan.planner import plan  # noqa: E402
+from covplan.plan.planner import plan  # noqa: E402
 from covplan.smooth import SmoothOptions, smooth  # noqa: E402
 
 

@@ -224,8 +224,8 @@ def plan_cmd(
     from rich.progress import BarColumn, TaskProgressColumn
 
     from covplan.mission import load_mission
-    from covplan.planio import plan_files, write_folder
-    from covplan.planner import plan
+    from covplan.plan.folder import plan_files, write_folder
+    from covplan.plan.planner import plan
 
     with errors():
         m = load_mission(mission)
@@ -296,7 +296,7 @@ def smooth_folder(plan_dir: Path, output: Path, opt):  # type: ignore[no-untyped
     """Read a plan folder, smooth it, write the trajectory folder; the SmoothResult.
 
     rho, the plan's own closest approach and the agents that left come from plan.yaml."""
-    from covplan.planio import read_plan, write_folder
+    from covplan.plan.folder import read_plan, write_folder
     from covplan.smooth import smooth
     from covplan.trajio import traj_files
 
@@ -352,7 +352,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     from covplan.flightio import flight_files
     from covplan.fly import Flight, FlightError, FlyOptions
     from covplan.mission import load_mission
-    from covplan.planio import write_folder
+    from covplan.plan.folder import write_folder
     from covplan.trajio import read_trajectories
 
     m = load_mission(mission_path)
@@ -578,8 +578,8 @@ def run_cmd(
     """
     from covplan.io.landmarks import write_landmarks
     from covplan.mission import load_mission
-    from covplan.planio import plan_files, write_folder
-    from covplan.planner import plan
+    from covplan.plan.folder import plan_files, write_folder
+    from covplan.plan.planner import plan
     from covplan.sim import SimFleet, SimOptions
     from covplan.smooth import SmoothOptions
 
@@ -639,7 +639,7 @@ def report_cmd(
     Example:  covplan report out -m missions/paper_sim.yaml -o out/report
     """
     from covplan.mission import load_mission
-    from covplan.planio import atomic_folder
+    from covplan.plan.folder import atomic_folder
     from covplan.report import make_report
 
     with errors():
@@ -677,7 +677,7 @@ def print_audit(doc: dict, output: Path, files: list[Path]) -> None:
 
 def check_output_folder(path: Path) -> None:
     """Fail before any work if ``path`` cannot become a folder."""
-    from covplan.planio import check_folder_target
+    from covplan.plan.folder import check_folder_target
 
     check_folder_target(Path(path))
 

@@ -18,7 +18,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from covplan._numba import njit, prange
+from covplan.plan._numba import njit, prange
 
 Progress = Callable[[str], None]
 

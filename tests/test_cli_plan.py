@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from covplan.cli import app
 from covplan.io.landmarks import Landmarks, read_landmarks, write_landmarks
-from covplan.model import FootprintParams, total_cov
+from covplan.plan.model import FootprintParams, total_cov
 
 runner = CliRunner()
 FILES = ["plan.yaml", "paths.csv", "coverage.csv", "exchanges.csv", "changes.csv",

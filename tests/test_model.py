@@ -6,8 +6,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from covplan import kernels
-from covplan.model import FootprintParams, agent_cov, footprint, footprint_grad, phi, phi_grad
+from covplan.plan import kernels
+from covplan.plan.model import FootprintParams, agent_cov, footprint, footprint_grad, phi, phi_grad
 
 FOOTPRINTS = [FootprintParams(2.5, 0.515, 0.485, 1.0), FootprintParams(1.3, 0.515, 0.485, 0.5),
               FootprintParams(5.0, 1.0, 0.0, 0.0), FootprintParams(0.7, 0.9, 0.6, 3.0)]
@@ -103,7 +103,7 @@ def test_kernel_sums_equal_the_reference(seed, m):
 
 
 def test_static_collision_index_matches_brute_force():
-    from covplan.planner import _body_index
+    from covplan.plan.planner import _body_index
 
     rng = np.random.default_rng(1)
     B = rng.uniform(-3, 3, size=(2000, 3))

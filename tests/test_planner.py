@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
 from covplan.mission import parse_mission
-from covplan.model import FootprintParams, total_cov, vis
-from covplan.planner import _exchange, _State, plan
+from covplan.plan.model import FootprintParams, total_cov, vis
+from covplan.plan.planner import _exchange, _State, plan
 
 
 def mission(agents, *, rho=0.0, structure=False, planner=None, events=None, footprint=None):
@@ -208,7 +208,7 @@ def test_changes_replay_to_the_initial_assignment():
         assert r.names[owner[c.landmark]] == c.after
         owner[c.landmark] = r.names.index(c.before)
     st_ = _State(m, lm, 0)
-    from covplan.planner import _initial_assignment
+    from covplan.plan.planner import _initial_assignment
 
     _initial_assignment(st_, "best")
     assert np.array_equal(owner, st_.owner)

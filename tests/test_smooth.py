@@ -37,7 +37,7 @@ def test_references_respect_every_bound(pipeline):
     opt = tr.doc["parameters"]
     plan = yaml.safe_load((d / "plan" / "plan.yaml").read_text())
     final = {a["name"]: a for a in plan["agents"]}
-    from covplan.planio import read_plan
+    from covplan.plan.folder import read_plan
 
     planned = read_plan(d / "plan").paths
     for name, a in tr.agents.items():

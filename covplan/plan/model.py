@@ -1,7 +1,7 @@
 """The coverage model of the paper (eq. 9-12, 15) with the conventions of MODEL-NOTES.md.
 
 Pure numpy, arrays in and out. These are the reference definitions: the planner's compiled
-kernels (:mod:`covplan.kernels`) are tested against them, and an outside checker that
+kernels (:mod:`covplan.plan.kernels`) are tested against them, and an outside checker that
 recomputes Cov from the final poses and assignment with these functions gets the plan's
 number.
 

@@ -1,4 +1,4 @@
-"""Compiled kernels of the planner (numba). Pure numerics; tested against covplan.model.
+"""Compiled kernels of the planner (numba). Pure numerics; tested against covplan.plan.model.
 
 Landmarks are held grouped by owner and cut into fixed blocks (agent, start, end) of at
 most BLOCK landmarks. Every sum is taken block by block in a fixed order, so results do not
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from covplan._numba import njit, prange
+from covplan.plan._numba import njit, prange
 
 BLOCK = 1024
 PARALLEL_MIN_LANDMARKS = 4096  # below this, starting threads costs more than it saves

@@ -31,7 +31,7 @@ from covplan import __version__
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks, read_landmarks, write_landmarks
 from covplan.io.ply import _umask
-from covplan.planner import PlanResult
+from covplan.plan.planner import PlanResult
 
 
 def sig(x: float, digits: int = 9) -> float | None:

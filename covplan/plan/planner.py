@@ -6,7 +6,7 @@ communication instants it offers its landmarks to one partner (Algorithm 1), and
 moves only on a strict improvement of its visibility. The run stops at a certified Voronoi
 tessellation (Definition 4) or at the time limit.
 
-Numerics in :mod:`covplan.kernels` (compiled) and :mod:`covplan.model` (reference); this
+Numerics in :mod:`covplan.plan.kernels` (compiled) and :mod:`covplan.plan.model` (reference); this
 module holds the state machine: exchanges, partner policies, join/leave events, stopping.
 No file, CLI or plotting imports.
 """
@@ -20,11 +20,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from covplan import kernels
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
 from covplan.mission import Agent, Mission
-from covplan.model import FootprintParams, phi, phi_grad
+from covplan.plan import kernels
+from covplan.plan.model import FootprintParams, phi, phi_grad
 
 Progress = Callable[[float, float, float], None]  # (t, duration, total cov)
 
