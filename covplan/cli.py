@@ -223,8 +223,9 @@ def plan_cmd(
     """
     from rich.progress import BarColumn, TaskProgressColumn
 
+    from covplan.io.folders import write_folder
     from covplan.mission import load_mission
-    from covplan.plan.folder import plan_files, write_folder
+    from covplan.plan.folder import plan_files
     from covplan.plan.planner import plan
 
     with errors():
@@ -296,7 +297,8 @@ def smooth_folder(plan_dir: Path, output: Path, opt):  # type: ignore[no-untyped
     """Read a plan folder, smooth it, write the trajectory folder; the SmoothResult.
 
     rho, the plan's own closest approach and the agents that left come from plan.yaml."""
-    from covplan.plan.folder import read_plan, write_folder
+    from covplan.io.folders import write_folder
+    from covplan.plan.folder import read_plan
     from covplan.smooth import smooth
     from covplan.trajio import traj_files
 
@@ -351,8 +353,8 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
 
     from covplan.flightio import flight_files
     from covplan.fly import Flight, FlightError, FlyOptions
+    from covplan.io.folders import write_folder
     from covplan.mission import load_mission
-    from covplan.plan.folder import write_folder
     from covplan.trajio import read_trajectories
 
     m = load_mission(mission_path)
@@ -576,9 +578,10 @@ def run_cmd(
 
     Example:  covplan run missions/paper_sim.yaml -o out --sim
     """
+    from covplan.io.folders import write_folder
     from covplan.io.landmarks import write_landmarks
     from covplan.mission import load_mission
-    from covplan.plan.folder import plan_files, write_folder
+    from covplan.plan.folder import plan_files
     from covplan.plan.planner import plan
     from covplan.sim import SimFleet, SimOptions
     from covplan.smooth import SmoothOptions
@@ -638,8 +641,8 @@ def report_cmd(
 
     Example:  covplan report out -m missions/paper_sim.yaml -o out/report
     """
+    from covplan.io.folders import atomic_folder
     from covplan.mission import load_mission
-    from covplan.plan.folder import atomic_folder
     from covplan.report import make_report
 
     with errors():
@@ -677,7 +680,7 @@ def print_audit(doc: dict, output: Path, files: list[Path]) -> None:
 
 def check_output_folder(path: Path) -> None:
     """Fail before any work if ``path`` cannot become a folder."""
-    from covplan.plan.folder import check_folder_target
+    from covplan.io.folders import check_folder_target
 
     check_folder_target(Path(path))
 

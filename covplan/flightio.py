@@ -12,7 +12,7 @@ import yaml
 
 from covplan import __version__
 from covplan.fly import FlightResult, FlyOptions
-from covplan.plan.folder import fmt, sig
+from covplan.io.folders import fmt, sig
 
 
 def flight_files(res: FlightResult, opt: FlyOptions, traj_name: str) -> dict[str, str]:

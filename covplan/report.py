@@ -37,9 +37,10 @@ from covplan.audit import (  # noqa: E402
     seen_mask,
 )
 from covplan.errors import InputError  # noqa: E402
+from covplan.io.folders import sig  # noqa: E402
 from covplan.io.landmarks import Landmarks  # noqa: E402
 from covplan.mission import Mission  # noqa: E402
-from covplan.plan.folder import PlanData, read_plan, sig  # noqa: E402
+from covplan.plan.folder import PlanData, read_plan  # noqa: E402
 from covplan.plan.model import FootprintParams, footprint  # noqa: E402
 from covplan.trajio import Trajectories, read_trajectories  # noqa: E402
 

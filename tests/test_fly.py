@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 
 from covplan.cli import app, free_udp_ports, sim_vehicles
 from covplan.fly import Flight, FlightError, FlyOptions
-from covplan.plan.folder import write_folder
+from covplan.io.folders import write_folder
 from covplan.sim import SimFleet, SimOptions
 from covplan.smooth import SmoothOptions, smooth
 from covplan.trajio import read_trajectories, traj_files

@@ -8,101 +8,23 @@
     assignment.csv   landmark,agent                  (landmark = row in landmarks.ply)
     landmarks.ply    the landmark set planned on (so the folder stands alone)
 
-Folders are written whole into a temporary sibling and renamed into place.
+Folders are written whole into a temporary sibling and renamed into place (covplan.io.folders).
 """
 
 from __future__ import annotations
 
-import contextlib
 import csv
-import io
-import os
-import shutil
-import tempfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import yaml
 
 from covplan import __version__
 from covplan.errors import InputError
-from covplan.io.landmarks import Landmarks, read_landmarks, write_landmarks
-from covplan.io.ply import _umask
+from covplan.io.folders import csv_text, fmt, sig, vec
+from covplan.io.landmarks import Landmarks, read_landmarks
 from covplan.plan.planner import PlanResult
-
-
-def sig(x: float, digits: int = 9) -> float | None:
-    """A float rounded to ``digits`` significant digits (stable YAML); None for NaN."""
-    x = float(x)
-    if not np.isfinite(x):
-        return None if np.isnan(x) else x
-    return float(f"{x:.{digits}g}")
-
-
-def vec(v: np.ndarray, digits: int = 9) -> list[float | None]:
-    return [sig(x, digits) for x in np.asarray(v).ravel()]
-
-
-def _csv_text(header: list[str], rows: list[list[Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    w.writerows(rows)
-    return buf.getvalue()
-
-
-def fmt(x: float, decimals: int = 6) -> str:
-    return "" if not np.isfinite(x) else f"{x:.{decimals}f}"
-
-
-def check_folder_target(target: Path) -> Path:
-    """Raise InputError unless ``target`` can become a folder; return its parent."""
-    parent = target.parent if str(target.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError(f"{target}: parent folder {parent} does not exist")
-    if target.exists() and not target.is_dir():
-        raise InputError(f"{target}: exists and is not a folder")
-    return parent
-
-
-@contextlib.contextmanager
-def atomic_folder(target: Path) -> Iterator[Path]:
-    """Yield a temporary sibling of ``target`` to fill; on success it replaces ``target``
-    whole, on failure it is removed and ``target`` is left as it was."""
-    target = Path(target)
-    parent = check_folder_target(target)
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=parent))
-    except OSError:
-        raise InputError(f"{target}: parent folder {parent} is not writable") from None
-    try:
-        yield tmp
-        os.chmod(tmp, 0o777 & ~_umask())
-        old = None
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=parent))
-            os.replace(target, old / "x")
-        os.replace(tmp, target)
-        if old is not None:
-            shutil.rmtree(old)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
-def write_folder(target: Path, files: dict[str, bytes | str | Landmarks]) -> None:
-    """Write ``files`` into ``target`` atomically (see atomic_folder)."""
-    with atomic_folder(target) as tmp:
-        for name, content in files.items():
-            if isinstance(content, Landmarks):
-                write_landmarks(tmp / name, content)
-            elif isinstance(content, bytes):
-                (tmp / name).write_bytes(content)
-            else:
-                (tmp / name).write_text(content)
 
 
 def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, mission_file: Path,
@@ -169,17 +91,17 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
         for t, p, u in zip(result.path_t[sel], result.path_P[sel, i], result.path_U[sel, i],
                            strict=True):
             rows.append([name, fmt(t, 4), *(fmt(x) for x in p), *(fmt(x) for x in u)])
-    paths = _csv_text(["agent", "t", "x", "y", "z", "ux", "uy", "uz"], rows)
+    paths = csv_text(["agent", "t", "x", "y", "z", "ux", "uy", "uz"], rows)
 
     cov_rows = []
     for t, row in zip(result.cov_t, result.cov_agents, strict=True):
         cov_rows.append([fmt(t, 4), fmt(float(np.nansum(row)), 6), *(fmt(x, 6) for x in row)])
-    coverage = _csv_text(["t", "total", *result.names], cov_rows)
-    exchanges = _csv_text(["t", "from", "to", "moved"],
+    coverage = csv_text(["t", "total", *result.names], cov_rows)
+    exchanges = csv_text(["t", "from", "to", "moved"],
                           [[fmt(e.t, 4), e.initiator, e.partner, e.moved] for e in result.exchanges])
-    changes = _csv_text(["t", "landmark", "from", "to"],
+    changes = csv_text(["t", "landmark", "from", "to"],
                         [[fmt(c.t, 4), c.landmark, c.before, c.after] for c in result.changes])
-    assignment = _csv_text(["landmark", "agent"],
+    assignment = csv_text(["landmark", "agent"],
                            [[k, result.names[a]] for k, a in enumerate(result.owner)])
     return {"plan.yaml": plan_yaml, "paths.csv": paths, "coverage.csv": coverage,
             "exchanges.csv": exchanges, "changes.csv": changes, "assignment.csv": assignment,
