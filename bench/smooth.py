@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 from plan import ring_mission, tower_landmarks  # noqa: E402
 
 from covplan.plan.planner import plan  # noqa: E402
-from covplan.smooth import SmoothOptions, smooth  # noqa: E402
+from covplan.smooth.smooth import SmoothOptions, smooth  # noqa: E402
 
 
 def main() -> None:

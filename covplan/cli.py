@@ -277,7 +277,7 @@ def smooth_cmd(
     Example:  covplan smooth out/plan -o out/traj --mission missions/paper_sim.yaml
     """
     from covplan.mission import load_mission
-    from covplan.smooth import SmoothOptions
+    from covplan.smooth.smooth import SmoothOptions
 
     with errors():
         opt = SmoothOptions()
@@ -299,8 +299,8 @@ def smooth_folder(plan_dir: Path, output: Path, opt):  # type: ignore[no-untyped
     rho, the plan's own closest approach and the agents that left come from plan.yaml."""
     from covplan.io.folders import write_folder
     from covplan.plan.folder import read_plan
-    from covplan.smooth import smooth
-    from covplan.trajio import traj_files
+    from covplan.smooth.folder import traj_files
+    from covplan.smooth.smooth import smooth
 
     plan = read_plan(plan_dir)
     rho = float(plan.doc.get("parameters", {}).get("collision", {}).get("rho", 0.0))
@@ -355,7 +355,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     from covplan.fly import Flight, FlightError, FlyOptions
     from covplan.io.folders import write_folder
     from covplan.mission import load_mission
-    from covplan.trajio import read_trajectories
+    from covplan.smooth.folder import read_trajectories
 
     m = load_mission(mission_path)
     traj = read_trajectories(traj_dir)
@@ -584,7 +584,7 @@ def run_cmd(
     from covplan.plan.folder import plan_files
     from covplan.plan.planner import plan
     from covplan.sim import SimFleet, SimOptions
-    from covplan.smooth import SmoothOptions
+    from covplan.smooth.smooth import SmoothOptions
 
     with errors():
         if autopilot not in ("px4", "ardupilot"):

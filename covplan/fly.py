@@ -32,7 +32,7 @@ from covplan import _mavlink as mv
 from covplan.errors import CovplanError
 from covplan.frames import enu_to_ned, ned_to_enu, wrap_pi, yaw_enu_to_ned, yaw_ned_to_enu
 from covplan.mission import Fly
-from covplan.trajio import Trajectories
+from covplan.smooth.folder import Trajectories
 
 MAV = mv.MAV
 RETRY_RESULTS = (MAV.MAV_RESULT_TEMPORARILY_REJECTED, MAV.MAV_RESULT_FAILED)

@@ -42,7 +42,7 @@ from covplan.io.landmarks import Landmarks  # noqa: E402
 from covplan.mission import Mission  # noqa: E402
 from covplan.plan.folder import PlanData, read_plan  # noqa: E402
 from covplan.plan.model import FootprintParams, footprint  # noqa: E402
-from covplan.trajio import Trajectories, read_trajectories  # noqa: E402
+from covplan.smooth.folder import Trajectories, read_trajectories  # noqa: E402
 
 FIGURES = ("footprint", "snapshots", "coverage", "trajectories", "flight_coverage")
 DPI = 110

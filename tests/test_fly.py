@@ -24,8 +24,8 @@ from covplan.cli import app, free_udp_ports, sim_vehicles
 from covplan.fly import Flight, FlightError, FlyOptions
 from covplan.io.folders import write_folder
 from covplan.sim import SimFleet, SimOptions
-from covplan.smooth import SmoothOptions, smooth
-from covplan.trajio import read_trajectories, traj_files
+from covplan.smooth.folder import read_trajectories, traj_files
+from covplan.smooth.smooth import SmoothOptions, smooth
 
 runner = CliRunner()
 

@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 
 from covplan.cli import app
 from covplan.io.landmarks import Landmarks, write_landmarks
-from covplan.smooth import SmoothOptions, smooth_agent, yaw_pitch
-from covplan.trajio import read_trajectories
+from covplan.smooth.folder import read_trajectories
+from covplan.smooth.smooth import SmoothOptions, smooth_agent, yaw_pitch
 
 runner = CliRunner()
 TOL = 1 + 1e-3

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from covplan._toppra import ParameterizationError, parameterize
 from covplan.errors import InputError
 from covplan.mission import Smooth
+from covplan.smooth._toppra import ParameterizationError, parameterize
 
 Progress = Callable[[str], None]
 

@@ -21,7 +21,7 @@ import yaml
 from covplan import __version__
 from covplan.errors import InputError
 from covplan.io.folders import fmt, sig
-from covplan.smooth import SmoothOptions, SmoothResult
+from covplan.smooth.smooth import SmoothOptions, SmoothResult
 
 COLUMNS = ["agent", "t", "x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az", "yaw", "yaw_rate",
            "pitch"]
