@@ -351,8 +351,8 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort."""
     import numpy as np
 
-    from covplan.flightio import flight_files
-    from covplan.fly import Flight, FlightError, FlyOptions
+    from covplan.fly.fly import Flight, FlightError, FlyOptions
+    from covplan.fly.folder import flight_files
     from covplan.io.folders import write_folder
     from covplan.mission import load_mission
     from covplan.smooth.folder import read_trajectories
@@ -488,7 +488,7 @@ def sim_vehicles(names: list[str], starts: dict[str, tuple], ports: list[int],
     its planned start."""
     import numpy as np
 
-    from covplan.frames import enu_to_ned
+    from covplan.fly.frames import enu_to_ned
 
     out = []
     for k, name in enumerate(names):
@@ -521,8 +521,8 @@ def sim_cmd(
     import signal
     import threading
 
+    from covplan.fly.sim import SimFleet, SimOptions
     from covplan.mission import load_mission
-    from covplan.sim import SimFleet, SimOptions
 
     with errors():
         if autopilot not in ("px4", "ardupilot"):
@@ -578,12 +578,12 @@ def run_cmd(
 
     Example:  covplan run missions/paper_sim.yaml -o out --sim
     """
+    from covplan.fly.sim import SimFleet, SimOptions
     from covplan.io.folders import write_folder
     from covplan.io.landmarks import write_landmarks
     from covplan.mission import load_mission
     from covplan.plan.folder import plan_files
     from covplan.plan.planner import plan
-    from covplan.sim import SimFleet, SimOptions
     from covplan.smooth.smooth import SmoothOptions
 
     with errors():

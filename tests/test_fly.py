@@ -21,9 +21,9 @@ from cp_helpers import ROOT
 from typer.testing import CliRunner
 
 from covplan.cli import app, free_udp_ports, sim_vehicles
-from covplan.fly import Flight, FlightError, FlyOptions
+from covplan.fly.fly import Flight, FlightError, FlyOptions
+from covplan.fly.sim import SimFleet, SimOptions
 from covplan.io.folders import write_folder
-from covplan.sim import SimFleet, SimOptions
 from covplan.smooth.folder import read_trajectories, traj_files
 from covplan.smooth.smooth import SmoothOptions, smooth
 
@@ -263,7 +263,7 @@ def test_a_leaving_agent_lands_when_its_references_end(tmp_path):
 def test_sim_command_runs_until_stopped(tmp_path):
     """`covplan sim` speaks MAVLink on loopback with one system id per vehicle, ArduPilot's
     fields when asked, and stops cleanly on SIGTERM."""
-    from covplan import _mavlink as mv
+    from covplan.fly import _mavlink as mv
 
     base = free_udp_ports(1)[0]
     listeners = [mv.connect(f"udpin:127.0.0.1:{base + k}", 255, 190) for k in range(2)]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from covplan.frames import (
+from covplan.fly.frames import (
     enu_to_ned,
     local_ned_to_world,
     ned_to_enu,

@@ -11,7 +11,7 @@ import numpy as np
 import yaml
 
 from covplan import __version__
-from covplan.fly import FlightResult, FlyOptions
+from covplan.fly.fly import FlightResult, FlyOptions
 from covplan.io.folders import fmt, sig
 
 

@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from covplan import _mavlink as mv
 from covplan.errors import CovplanError
-from covplan.frames import enu_to_ned, ned_to_enu, wrap_pi, yaw_enu_to_ned, yaw_ned_to_enu
+from covplan.fly import _mavlink as mv
+from covplan.fly.frames import enu_to_ned, ned_to_enu, wrap_pi, yaw_enu_to_ned, yaw_ned_to_enu
 from covplan.mission import Fly
 from covplan.smooth.folder import Trajectories
 

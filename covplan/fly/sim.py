@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from covplan import _mavlink as mv
-from covplan.frames import wrap_pi
+from covplan.fly import _mavlink as mv
+from covplan.fly.frames import wrap_pi
 
 MAV = mv.MAV
 
