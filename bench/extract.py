@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "examples"))
 import make_examples as mx  # noqa: E402
 
-from covplan.extract import extract  # noqa: E402
+from covplan.extract.extract import extract  # noqa: E402
 from covplan.io.landmarks import write_landmarks  # noqa: E402
 from covplan.mission import ExtractOptions  # noqa: E402
 

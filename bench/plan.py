@@ -24,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from covplan.extract import extract  # noqa: E402
+from covplan.extract.extract import extract  # noqa: E402
 from covplan.io.landmarks import Landmarks  # noqa: E402
 from covplan.mission import load_mission, parse_mission  # noqa: E402
 from covplan.plan.model import FootprintParams, agent_cov  # noqa: E402

@@ -116,7 +116,7 @@ def extract_cmd(
 
     Example:  covplan extract examples/u_scan.ply -o u.ply --voxel 0.25 --k 12
     """
-    from covplan.extract import extract
+    from covplan.extract.extract import extract
     from covplan.io.landmarks import write_landmarks
     from covplan.mission import Crop, ExtractOptions, load_mission
 
@@ -185,7 +185,7 @@ def load_landmarks_for(mission, landmarks: Path | None, progress=None):  # type:
     """The landmark set of a mission: a file given on the command line or in the mission,
     else extracted from the mission's structure with its settings. Returns (landmarks,
     description of the source)."""
-    from covplan.extract import extract
+    from covplan.extract.extract import extract
     from covplan.io.landmarks import read_landmarks
 
     src = landmarks or mission.landmarks

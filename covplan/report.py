@@ -429,7 +429,7 @@ def landmark_spacing(lm: Landmarks) -> float:
 
 def structure_surface(inp: Inputs, mission: Mission | None) -> Surface:
     """The mission's structure mesh if it has one, else a surface through the landmarks."""
-    from covplan.extract import read_structure
+    from covplan.extract.extract import read_structure
     from covplan.io import _o3d
 
     if mission is not None and mission.structure is not None and mission.structure.path.exists():

@@ -10,7 +10,7 @@ from cp_helpers import angles_deg, crease_distance, true_normals
 from cp_helpers import make_examples as mx
 
 from covplan.errors import InputError
-from covplan.extract import extract, read_structure
+from covplan.extract.extract import extract, read_structure
 from covplan.io import _o3d
 from covplan.mission import Crop, ExtractOptions
 
@@ -74,7 +74,7 @@ def test_stl_obj_and_text_cloud_formats(tmp_path):
 
 
 def test_watertightness():
-    from covplan.extract import is_watertight
+    from covplan.extract.extract import is_watertight
 
     v, f = mx.tower()
     assert is_watertight(v, f)

@@ -7,7 +7,7 @@ from cp_helpers import make_examples as mx
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from covplan import geometry as g
+from covplan.extract import geometry as g
 
 
 def test_voxel_centroid_is_mean_of_points_in_voxel():

@@ -19,7 +19,7 @@ import numpy as np
 
 from covplan import __version__
 from covplan.errors import InputError
-from covplan.geometry import (
+from covplan.extract.geometry import (
     OrientationStats,
     build_grid,
     crop_mask,
