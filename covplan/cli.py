@@ -643,7 +643,7 @@ def report_cmd(
     """
     from covplan.io.folders import atomic_folder
     from covplan.mission import load_mission
-    from covplan.report import make_report
+    from covplan.report.report import make_report
 
     with errors():
         m = load_mission(mission) if mission is not None else None

@@ -13,9 +13,9 @@ from cp_helpers import ROOT
 from cp_helpers import make_examples as mx
 from typer.testing import CliRunner
 
-from covplan.audit import Camera, Surface, closest_approach, seen_mask
 from covplan.cli import app
 from covplan.io.landmarks import read_landmarks
+from covplan.report.audit import Camera, Surface, closest_approach, seen_mask
 
 runner = CliRunner()
 FIGS = ["footprint", "snapshots", "coverage", "trajectories", "flight_coverage"]

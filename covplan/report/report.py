@@ -28,7 +28,13 @@ import yaml  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
 from covplan import __version__  # noqa: E402
-from covplan.audit import (  # noqa: E402
+from covplan.errors import InputError  # noqa: E402
+from covplan.io.folders import sig  # noqa: E402
+from covplan.io.landmarks import Landmarks  # noqa: E402
+from covplan.mission import Mission  # noqa: E402
+from covplan.plan.folder import PlanData, read_plan  # noqa: E402
+from covplan.plan.model import FootprintParams, footprint  # noqa: E402
+from covplan.report.audit import (  # noqa: E402
     Camera,
     Surface,
     angles_to_inward,
@@ -36,12 +42,6 @@ from covplan.audit import (  # noqa: E402
     directions_from_yaw_pitch,
     seen_mask,
 )
-from covplan.errors import InputError  # noqa: E402
-from covplan.io.folders import sig  # noqa: E402
-from covplan.io.landmarks import Landmarks  # noqa: E402
-from covplan.mission import Mission  # noqa: E402
-from covplan.plan.folder import PlanData, read_plan  # noqa: E402
-from covplan.plan.model import FootprintParams, footprint  # noqa: E402
 from covplan.smooth.folder import Trajectories, read_trajectories  # noqa: E402
 
 FIGURES = ("footprint", "snapshots", "coverage", "trajectories", "flight_coverage")
