@@ -20,7 +20,8 @@ import yaml
 from cp_helpers import ROOT
 from typer.testing import CliRunner
 
-from covplan.cli import app, free_udp_ports, sim_vehicles
+from covplan.cli import app
+from covplan.cli.sim import free_udp_ports, sim_vehicles
 from covplan.fly.fly import Flight, FlightError, FlyOptions
 from covplan.fly.sim import SimFleet, SimOptions
 from covplan.io.folders import write_folder

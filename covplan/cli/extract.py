@@ -1,0 +1,124 @@
+"""`covplan extract`: a mesh or a scan -> a landmark file."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from covplan.cli._app import app, check_output_file, err, errors, out, stages
+from covplan.errors import InputError
+
+
+@app.command("extract")
+def extract_cmd(
+    input: Annotated[Path | None, typer.Argument(
+        help="Mesh (PLY, OBJ, STL, OFF, glTF) or point cloud (PLY, PCD, XYZ, PTS). "
+        "Defaults to the mission's structure.path.", show_default=False)] = None,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Landmark PLY to write.")]
+    = Path("landmarks.ply"),
+    mission: Annotated[Path | None, typer.Option(
+        "--mission", "-m", help="Mission YAML whose structure settings to use.")] = None,
+    voxel: Annotated[float | None, typer.Option(
+        help="Voxel edge in m (level of detail).")] = None,
+    k: Annotated[int | None, typer.Option(help="Neighbours for PCA normals.")] = None,
+    z_min: Annotated[float | None, typer.Option(help="Keep landmarks at z >= this (m).")]
+    = None,
+    z_max: Annotated[float | None, typer.Option(help="Keep landmarks at z <= this (m).")]
+    = None,
+    max_landmarks: Annotated[int | None, typer.Option(
+        help="Refuse to write more landmarks than this.")] = None,
+    ascii: Annotated[bool, typer.Option("--ascii", help="Write a text PLY.")] = False,
+) -> None:
+    """Turn a mesh or a scan into landmarks: points with outward unit normals.
+
+    Voxel-grid level of detail, PCA normals from the k nearest neighbours, oriented outwards
+    (on non-convex structures too), optional crop.
+
+    Example:  covplan extract examples/u_scan.ply -o u.ply --voxel 0.25 --k 12
+    """
+    from covplan.extract.extract import extract
+    from covplan.io.landmarks import write_landmarks
+    from covplan.mission import Crop, ExtractOptions, load_mission
+
+    with errors():
+        options = ExtractOptions()
+        if mission is not None:
+            m = load_mission(mission)
+            if m.structure is not None:
+                options = m.structure.options
+                if input is None:
+                    input = m.structure.path
+        if input is None:
+            raise InputError("extract: give an INPUT file, or a --mission with structure.path")
+        changes: dict = {}
+        if voxel is not None:
+            changes["voxel"] = voxel
+        if k is not None:
+            changes["k"] = k
+        if max_landmarks is not None:
+            changes["max_landmarks"] = max_landmarks
+        if z_min is not None or z_max is not None:
+            crop = options.crop
+            changes["crop"] = dataclasses.replace(
+                crop, z_min=crop.z_min if z_min is None else z_min,
+                z_max=crop.z_max if z_max is None else z_max)
+            c = changes["crop"]
+            if c.z_min is not None and c.z_max is not None and c.z_min >= c.z_max:
+                raise InputError(f"--z-max: expected a value above z-min ({c.z_min:g}), got "
+                                 f"{c.z_max:g}")
+        options = dataclasses.replace(options, **changes)
+        assert isinstance(options.crop, Crop)
+        check_output_file(output)
+        with stages("extract") as progress:
+            result = extract(input, options, progress)
+            t = time.perf_counter()
+            progress(f"writing {output.name}")
+            write_landmarks(output, result.landmarks, ascii=ascii)
+            result.seconds["write"] = time.perf_counter() - t
+        print_extract_summary(input, output, options, result)
+
+
+def print_extract_summary(src: Path, dst: Path, options, result) -> None:  # type: ignore[no-untyped-def]
+    o = result.orientation
+    unit = "faces" if result.kind == "mesh" else "normals"
+    t = Table(title=f"covplan extract: {src.name} -> {dst}", show_header=False, title_justify="left")
+    t.add_column(style="bold")
+    t.add_column()
+    what = "triangles" if result.kind == "mesh" else "points"
+    t.add_row("input", f"{result.kind}, {result.input_count} {what}")
+    t.add_row("landmarks", str(len(result.landmarks)))
+    lo, hi = result.bbox_min, result.bbox_max
+    t.add_row("bounding box", f"[{lo[0]:.3f}, {lo[1]:.3f}, {lo[2]:.3f}] .. "
+              f"[{hi[0]:.3f}, {hi[1]:.3f}, {hi[2]:.3f}] m")
+    t.add_row("voxel / k", f"{options.voxel:g} m / {options.k}")
+    t.add_row("ambiguous normals",
+              f"{o.ambiguous} of {o.total} {unit} (by rays {o.by_rays}, by neighbours "
+              f"{o.by_neighbours}, undecided {o.undecided})")
+    t.add_row("seconds", f"{result.seconds['total']:.2f} (" + ", ".join(
+        f"{k} {v:.2f}" for k, v in result.seconds.items() if k != "total") + ")")
+    out.print(t)
+    for w in result.warnings:
+        err.print(f"[yellow]warning:[/] {w}")
+
+
+
+def load_landmarks_for(mission, landmarks: Path | None, progress=None):  # type: ignore[no-untyped-def]
+    """The landmark set of a mission: a file given on the command line or in the mission,
+    else extracted from the mission's structure with its settings. Returns (landmarks,
+    description of the source)."""
+    from covplan.extract.extract import extract
+    from covplan.io.landmarks import read_landmarks
+
+    src = landmarks or mission.landmarks
+    if src is not None:
+        return read_landmarks(src), str(src)
+    if mission.structure is None:
+        raise InputError(f"{mission.source}: the mission has neither 'landmarks' nor 'structure' "
+                         "to take landmarks from")
+    res = extract(mission.structure.path, mission.structure.options, progress)
+    return res.landmarks, f"extracted from {mission.structure.path.name}"

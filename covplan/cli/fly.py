@@ -1,0 +1,143 @@
+"""`covplan fly`: a trajectory folder -> a flight over MAVLink and its flight folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from covplan.cli._app import app, check_output_folder, err, errors, out
+from covplan.errors import InputError
+
+
+def parse_vehicle_overrides(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        name, sep, conn = item.partition("=")
+        if not sep or not name or not conn:
+            raise InputError(f"--vehicle: expected NAME=CONNECTION, got {item!r}")
+        out[name] = conn
+    return out
+
+
+def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
+               dry_run: bool, accel_ff: bool = False) -> None:
+    """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort."""
+    import numpy as np
+
+    from covplan.fly.fly import Flight, FlightError, FlyOptions
+    from covplan.fly.folder import flight_files
+    from covplan.io.folders import write_folder
+    from covplan.mission import load_mission
+    from covplan.smooth.folder import read_trajectories
+
+    m = load_mission(mission_path)
+    traj = read_trajectories(traj_dir)
+    conns = {n: v.connection for n, v in m.fly.vehicles.items()}
+    conns.update(overrides)
+    unknown = sorted(set(overrides) - set(traj.names))
+    if unknown:
+        raise InputError(f"--vehicle: no agent named {', '.join(unknown)} in {traj_dir} "
+                         f"(agents: {', '.join(traj.names)})")
+    origins = {n: np.array(v.origin) for n, v in m.fly.vehicles.items() if v.origin is not None}
+    opt = FlyOptions.from_mission(m.fly, accel_ff=accel_ff)
+    if output is not None and not dry_run:
+        check_output_folder(output)
+    live = LiveTable()
+    flight = Flight(traj, conns, origins, opt, on_status=live.update)
+    if dry_run:
+        res = flight.dry_run()
+        t = Table(title="covplan fly --dry-run (nothing armed)", title_justify="left")
+        for col in ("vehicle", "connection", "autopilot", "mode", "armed", "position (m)",
+                    "start distance", "reachable"):
+            t.add_column(col)
+        for r in res.report:
+            pos = "" if r["position"] is None else " ".join(f"{x:.2f}" for x in r["position"])
+            d = "" if r["distance_to_start"] is None else f"{r['distance_to_start']:.2f} m"
+            t.add_row(r["name"], r["connection"], r["autopilot"], r["mode"], str(r["armed"]), pos,
+                      d, "yes" if r["reachable"] else "[red]no[/]")
+        out.print(t)
+        return
+    with live:
+        res = flight.run()
+    if output is not None:
+        write_folder(output, flight_files(res, opt, traj_dir.name))
+    t = Table(title=f"covplan fly -> {output}", title_justify="left")
+    for col in ("vehicle", "autopilot", "status", "max error", "mean error", "final error",
+                "reason"):
+        t.add_column(col)
+    for run in res.vehicles:
+        e = np.array(run.errors)
+        t.add_row(run.name, run.link.autopilot, run.status,
+                  f"{e.max():.3f} m" if len(e) else "", f"{e.mean():.3f} m" if len(e) else "",
+                  f"{run.final_error:.3f} m" if np.isfinite(run.final_error) else "",
+                  run.reason)
+    out.print(t)
+    for run in res.vehicles:
+        for text in run.link.statustexts:
+            err.print(f"[dim]{run.name}: {text}[/]")
+    if not res.completed:
+        code = 130 if "interrupted" in res.reason else 4
+        raise FlightError(f"flight aborted: {res.reason}; every vehicle was sent on_abort "
+                          f"({opt.on_abort}); the log is in {output}", code)
+
+
+class LiveTable:
+    """The live rich table of a flight: vehicle, autopilot, mode, armed, phase, error, link."""
+
+    def __init__(self) -> None:
+        from rich.live import Live
+
+        self.live = Live(Table(), console=err, refresh_per_second=4, transient=False)
+
+    def __enter__(self) -> LiveTable:
+        self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.live.__exit__(None, None, None)
+
+    def update(self, runs) -> None:  # type: ignore[no-untyped-def]
+        import math
+
+        t = Table(title="covplan fly", title_justify="left")
+        for col in ("vehicle", "autopilot", "mode", "armed", "phase", "error", "link age"):
+            t.add_column(col)
+        for r in runs:
+            age = r.link.heartbeat_age()
+            t.add_row(r.name, r.link.autopilot, r.link.mode, "yes" if r.link.armed else "no",
+                      r.phase, "" if math.isnan(r.error) else f"{r.error:.2f} m",
+                      "" if math.isinf(age) else f"{age:.1f} s")
+        self.live.update(t)
+
+
+@app.command("fly")
+def fly_cmd(
+    traj_dir: Annotated[Path, typer.Argument(help="Trajectory folder from `covplan smooth`.",
+                                             show_default=False)],
+    mission: Annotated[Path, typer.Option("--mission", "-m", help="Mission YAML (fly settings, "
+                                          "vehicles).", show_default=False)],
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Flight folder to write.")]
+    = None,
+    vehicle: Annotated[list[str] | None, typer.Option(
+        "--vehicle", help="NAME=CONNECTION, overriding the mission (repeatable).")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Connect and report; arm nothing.")]
+    = False,
+    accel_ff: Annotated[bool, typer.Option("--accel-ff", help="Send acceleration feed-forward "
+                                           "(type_mask 2048).")] = False,
+) -> None:
+    """Stream the references to every vehicle over MAVLink (PX4 offboard, ArduPilot guided).
+
+    Arms, takes off, flies each vehicle to its start, streams the references on one clock,
+    holds the final poses, then lands. A lost link, a tracking error, a mode taken away or
+    Ctrl-C sends every vehicle to fly.on_abort; the log is kept.
+
+    Example:  covplan fly out/traj -m missions/paper_sim.yaml -o out/flight
+    """
+    with errors():
+        if output is None and not dry_run:
+            raise InputError("fly: give -o FLIGHT_DIR (or --dry-run)")
+        fly_folder(traj_dir, mission, output, parse_vehicle_overrides(vehicle or []), dry_run,
+                   accel_ff)

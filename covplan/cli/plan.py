@@ -1,0 +1,101 @@
+"""`covplan plan`: a mission + landmarks -> a plan folder."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from covplan.cli._app import app, check_output_folder, err, errors, out, stages
+from covplan.cli.extract import load_landmarks_for
+from covplan.errors import NotConvergedError
+
+
+@app.command("plan")
+def plan_cmd(
+    mission: Annotated[Path, typer.Argument(help="Mission YAML.", show_default=False)],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Plan folder to write.")]
+    = Path("plan"),
+    landmarks: Annotated[Path | None, typer.Option(
+        help="Landmark PLY to plan on (default: the mission's landmarks, else extract).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed (default: planner.seed).")] = None,
+    duration: Annotated[float | None, typer.Option(
+        help="Simulated time limit in s (default: planner.duration).")] = None,
+    record_every: Annotated[int, typer.Option(
+        help="Keep every N-th integration step in paths.csv.", min=1)] = 1,
+    strict: Annotated[bool, typer.Option("--strict", help="Exit 3 if the team does not "
+                                         "converge to a Voronoi tessellation.")] = False,
+) -> None:
+    """Run the paper's distributed coverage algorithm offline until a Voronoi tessellation.
+
+    Each agent climbs the gradient of its own coverage; agents exchange landmarks pairwise;
+    collision avoidance keeps them apart. Writes plan.yaml, paths.csv, coverage.csv,
+    exchanges.csv, assignment.csv and landmarks.ply into the plan folder.
+
+    Example:  covplan plan missions/paper_sim.yaml -o out/plan
+    """
+    from rich.progress import BarColumn, TaskProgressColumn
+
+    from covplan.io.folders import write_folder
+    from covplan.mission import load_mission
+    from covplan.plan.folder import plan_files
+    from covplan.plan.planner import plan
+
+    with errors():
+        m = load_mission(mission)
+        check_output_folder(output)
+        with stages("plan") as progress:
+            lm, source = load_landmarks_for(m, landmarks, progress)
+        total = m.planner.duration if duration is None else duration
+        t0 = time.perf_counter()
+        with Progress(SpinnerColumn(), TextColumn("[bold]plan"), BarColumn(), TaskProgressColumn(),
+                      TextColumn("t={task.completed:.1f}/{task.total:g} s  Cov {task.fields[cov]}"),
+                      TimeElapsedColumn(), console=err, transient=True) as bar:
+            task = bar.add_task("plan", total=total, cov="")
+
+            def tick(t: float, _dur: float, cov: float) -> None:
+                bar.update(task, completed=t, cov=f"{cov:.6g}")
+
+            result = plan(m, lm, seed=seed, duration=duration, record_every=record_every,
+                          progress=tick)
+        wall = time.perf_counter() - t0
+        write_folder(output, plan_files(result, lm, m.name, m.source, source))
+        print_plan_summary(result, output, len(lm), wall)
+        if strict and not result.converged:
+            raise NotConvergedError(f"{mission}: did not converge ({result.reason}); the plan "
+                                    f"was written to {output}")
+
+
+
+def print_plan_summary(result, output: Path, m: int, wall: float) -> None:  # type: ignore[no-untyped-def]
+    import numpy as np
+
+    counts = np.bincount(result.owner, minlength=len(result.names))
+    t = Table(title=f"covplan plan -> {output}", title_justify="left")
+    for col in ("agent", "position (m)", "direction", "landmarks", "cov", "gradient p/u", "held"):
+        t.add_column(col, justify="right" if col not in ("agent",) else "left")
+    for i, name in enumerate(result.names):
+        if not result.present[i]:
+            t.add_row(name, "(left)", "", "", "", "", "")
+            continue
+        p, u = result.positions[i], result.directions[i]
+        g = result.gradients[i]
+        t.add_row(name, f"{p[0]:.2f} {p[1]:.2f} {p[2]:.2f}", f"{u[0]:.2f} {u[1]:.2f} {u[2]:.2f}",
+                  str(counts[i]), f"{result.covs[i]:.5g}", f"{g[0]:.1e} / {g[1]:.1e}",
+                  "yes" if result.held[i] else "")
+    out.print(t)
+    status = "[green]converged[/]" if result.converged else "[yellow]not converged[/]"
+    moved = sum(e.moved for e in result.exchanges)
+    out.print(f"{status}: {result.reason}")
+    out.print(f"total Cov {result.total:.6g} over {m} landmarks; {len(result.exchanges)} exchanges "
+              f"moved {moved} landmarks; max vis gap {result.max_vis_gap:.3g}; "
+              f"{result.steps} steps in {wall:.2f} s")
+    if result.min_separation_pair:
+        a, b = result.min_separation_pair
+        out.print(f"closest agents: {a}-{b} {result.min_separation:.3f} m at "
+                  f"t={result.min_separation_t:.2f} s; closest to the structure "
+                  f"{result.min_structure_distance:.3f} m")

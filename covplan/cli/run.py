@@ -1,0 +1,73 @@
+"""`covplan run`: the whole pipeline into one folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from covplan.cli._app import app, errors, out, stages
+from covplan.cli.extract import load_landmarks_for
+from covplan.cli.fly import fly_folder
+from covplan.cli.sim import free_udp_ports, sim_vehicles
+from covplan.cli.smooth import smooth_folder
+from covplan.errors import InputError
+
+
+@app.command("run")
+def run_cmd(
+    mission: Annotated[Path, typer.Argument(help="Mission YAML.", show_default=False)],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output folder.")] = Path("out"),
+    sim: Annotated[bool, typer.Option("--sim", help="Fly a simulated fleet started here.")]
+    = False,
+    autopilot: Annotated[str, typer.Option(help="Simulated autopilot: px4 | ardupilot.")]
+    = "px4",
+) -> None:
+    """The whole pipeline: extract -> plan -> smooth -> fly, into OUT/{landmarks.ply, plan/,
+    traj/, flight/}.
+
+    Example:  covplan run missions/paper_sim.yaml -o out --sim
+    """
+    from covplan.fly.sim import SimFleet, SimOptions
+    from covplan.io.folders import write_folder
+    from covplan.io.landmarks import write_landmarks
+    from covplan.mission import load_mission
+    from covplan.plan.folder import plan_files
+    from covplan.plan.planner import plan
+    from covplan.smooth.smooth import SmoothOptions
+
+    with errors():
+        if autopilot not in ("px4", "ardupilot"):
+            raise InputError(f"--autopilot: expected px4 or ardupilot, got {autopilot!r}")
+        m = load_mission(mission)
+        output.mkdir(parents=True, exist_ok=True)
+        lm_path = output / "landmarks.ply"
+        with stages("extract") as progress:
+            lm, source = load_landmarks_for(m, None, progress)
+            write_landmarks(lm_path, lm)
+        out.print(f"extract: {len(lm)} landmarks -> {lm_path}")
+        with stages("plan"):
+            result = plan(m, lm)
+            write_folder(output / "plan", plan_files(result, lm, m.name, m.source, source))
+        out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
+                  f" -> {output / 'plan'}")
+        res = smooth_folder(output / "plan", output / "traj", SmoothOptions.from_mission(m.smooth))
+        out.print(f"smooth: {len(res.agents)} agents, closest pair {res.min_separation:.2f} m -> "
+                  f"{output / 'traj'}")
+        overrides: dict[str, str] = {}
+        fleet = None
+        if sim:
+            names = [a.name for a in res.agents]
+            ports = free_udp_ports(len(names))
+            starts = {a.name: tuple(a.position[0]) for a in res.agents}
+            origins = {n: v.origin for n, v in m.fly.vehicles.items()}
+            fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
+                             SimOptions(autopilot=autopilot, ready_delay=1.0)).start()
+            overrides = {n: f"udpin:127.0.0.1:{port}" for n, port in zip(names, ports,
+                                                                        strict=True)}
+        try:
+            fly_folder(output / "traj", mission, output / "flight", overrides, False)
+        finally:
+            if fleet is not None:
+                fleet.stop()
