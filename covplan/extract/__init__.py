@@ -1,1 +1,2 @@
-"""covplan.extract."""
+"""Stage 1, `covplan extract`: structure reading, voxel grid, PCA normals and their outward
+orientation."""

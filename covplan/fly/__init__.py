@@ -1,1 +1,2 @@
-"""covplan.fly."""
+"""Stage 4, `covplan fly`: MAVLink streaming to PX4 and ArduPilot, the simulated fleet, frames
+and the flight folder."""

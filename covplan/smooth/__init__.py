@@ -1,1 +1,2 @@
-"""covplan.smooth."""
+"""Stage 3, `covplan smooth`: TOPPRA time-parameterization of the plan's paths and the trajectory
+folder."""
