@@ -22,6 +22,7 @@ from covplan.errors import InputError
 PARTNER_POLICIES = ("round-robin", "random", "nearest")
 INITIAL_ASSIGNMENTS = ("best", "nearest", "first")
 SAFE_ACTIONS = ("hold", "land", "rtl")
+LAYOUTS = ("ring", "shell")
 MIN_START_SEPARATION = 0.01  # m: closer starts make the collision term infinite
 
 
@@ -98,6 +99,31 @@ class Agent:
     position: tuple[float, float, float]
     direction: tuple[float, float, float]
     footprint: Footprint
+
+
+@dataclass(frozen=True)
+class AgentLayout:
+    """Starts generated for a fleet of any size (``agents: {count: N, layout: ...}``).
+
+    The mission keeps only this spec: the positions depend on the structure, so they are made
+    from the landmarks by :func:`covplan.plan.layouts.generate_agents`.
+    count: number of agents (>= 1).
+    layout: ring (stacked horizontal rings round the structure) | shell (spread over the
+        surface offset by ``standoff`` along the landmarks' outward normals).
+    standoff: m, distance from the structure (None = footprint.D); must exceed collision.rho.
+    altitude: (min, max) m, the z range of the starts (None = the structure's z range, within
+        planner.bounds).
+    names: prefix of the agents' names: ``<names>1`` .. ``<names>N``.
+    """
+
+    count: int
+    layout: str = "ring"
+    standoff: float | None = None
+    altitude: tuple[float, float] | None = None
+    names: str = "uav"
+
+    def agent_names(self) -> list[str]:
+        return [f"{self.names}{k + 1}" for k in range(self.count)]
 
 
 @dataclass(frozen=True)
@@ -213,7 +239,9 @@ class Camera:
 class Mission:
     """A whole mission. ``source`` is the mission file; all paths are resolved against it.
 
+    agents: the starting team; empty while ``layout`` is set and not yet generated.
     obstacles: (K, 3) m, ENU, fixed points agents keep rho away from.
+    layout: the spec of generated starts (``agents:`` given as a mapping), else None.
     """
 
     name: str
@@ -229,6 +257,11 @@ class Mission:
     camera: Camera
     events: tuple[Event, ...]
     obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    layout: AgentLayout | None = None
+
+    def agent_names(self) -> list[str]:
+        """The names of the starting team (known before a layout is generated)."""
+        return self.layout.agent_names() if self.layout is not None else [a.name for a in self.agents]
 
 
 # --------------------------------------------------------------------------- validation
@@ -451,21 +484,29 @@ def parse_mission(raw: Any, src: Path) -> Mission:
                           v.boolean(cd, "structure", "collision", False))
 
     araw = top["agents"]
-    if not isinstance(araw, list):
-        raise v.fail("agents", f"expected a list of agents, got {_kind(araw)}")
-    if len(araw) < 1:
-        raise v.fail("agents", "expected at least one agent, got 0")
-    agents = [_parse_agent(v, a, f"agents[{i}]", fp) for i, a in enumerate(araw)]
-    seen: dict[str, int] = {}
-    for i, a in enumerate(agents):
-        if a.name in seen:
-            raise v.fail(f"agents[{i}].name",
-                         f"duplicate agent name '{a.name}' (also agents[{seen[a.name]}])")
-        seen[a.name] = i
-    _check_separation(v, agents, "agents")
+    layout = None
+    agents: list[Agent] = []
+    if isinstance(araw, dict):
+        layout = _parse_layout(v, araw, fp, collision)
+        names = layout.agent_names()
+    else:
+        if not isinstance(araw, list):
+            raise v.fail("agents", f"expected a list of agents or a layout mapping ({{count: N, "
+                         f"layout: ring}}), got {_kind(araw)}")
+        if len(araw) < 1:
+            raise v.fail("agents", "expected at least one agent, got 0")
+        agents = [_parse_agent(v, a, f"agents[{i}]", fp) for i, a in enumerate(araw)]
+        seen: dict[str, int] = {}
+        for i, a in enumerate(agents):
+            if a.name in seen:
+                raise v.fail(f"agents[{i}].name",
+                             f"duplicate agent name '{a.name}' (also agents[{seen[a.name]}])")
+            seen[a.name] = i
+        _check_separation(v, agents, "agents")
+        names = [a.name for a in agents]
 
     planner = _parse_planner(v, top.get("planner"))
-    events = _parse_events(v, top.get("events"), fp, [a.name for a in agents], planner)
+    events = _parse_events(v, top.get("events"), fp, names, planner)
 
     sm = v.mapping(top.get("smooth"), "smooth", ("speed", "accel", "yaw_rate", "rate"))
     smooth = Smooth(v.number(sm, "speed", "smooth", 0.5, lo=0.0, lo_open=True),
@@ -473,7 +514,7 @@ def parse_mission(raw: Any, src: Path) -> Mission:
                     v.number(sm, "yaw_rate", "smooth", 1.0, lo=0.0, lo_open=True),
                     v.number(sm, "rate", "smooth", 200.0, lo=0.0, lo_open=True))
 
-    fly = _parse_fly(v, top.get("fly"), {a.name for a in agents} | {
+    fly = _parse_fly(v, top.get("fly"), set(names) | {
         e.join.name for e in events if e.join is not None})
 
     cam = v.mapping(top.get("camera"), "camera", ("fov_deg", "range"))
@@ -486,8 +527,34 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     camera = Camera(v.number(cam, "fov_deg", "camera", 90.0, lo=0.0, lo_open=True, hi=180.0), crange)
 
     obstacles = _parse_obstacles(v, top.get("obstacles"))
+    if layout is not None and layout.altitude is not None and planner.bounds is not None:
+        lo, hi = planner.bounds.min[2], planner.bounds.max[2]
+        if layout.altitude[0] > hi or layout.altitude[1] < lo:
+            raise v.fail("agents.altitude", f"expected a range meeting planner.bounds in z "
+                         f"[{lo:g}, {hi:g}], got {list(layout.altitude)}")
     return Mission(name, src, structure, landmarks, fp, collision, tuple(agents), planner, smooth,
-                   fly, camera, tuple(events), obstacles)
+                   fly, camera, tuple(events), obstacles, layout)
+
+
+def _parse_layout(v: _V, raw: dict[str, Any], fp: Footprint, collision: Collision) -> AgentLayout:
+    w = "agents"
+    d = v.mapping(raw, w, ("count", "layout", "standoff", "altitude", "names"), required=("count",))
+    count = v.number(d, "count", w, None, lo=1, integer=True)
+    layout = v.choice(d, "layout", w, "ring", LAYOUTS)
+    standoff = v.number(d, "standoff", w, None, lo=0.0, lo_open=True, optional=True)
+    if (standoff if standoff is not None else fp.D) <= collision.rho:
+        what = f"agents.standoff ({standoff:g})" if standoff is not None else \
+            f"footprint.D ({fp.D:g}, the default stand-off)"
+        raise v.fail(_join(w, "standoff"), f"expected a stand-off above collision.rho "
+                     f"({collision.rho:g} m), got {what}")
+    altitude = None
+    if d.get("altitude") is not None:
+        a = v.vector(d["altitude"], _join(w, "altitude"), 2)
+        if not a[0] <= a[1]:
+            raise v.fail(_join(w, "altitude"), f"expected [min, max] with min <= max, got {list(a)}")
+        altitude = (a[0], a[1])
+    names = v.string(d, "names", w, "uav")
+    return AgentLayout(count, layout, standoff, altitude, names)
 
 
 def _parse_planner(v: _V, raw: Any) -> Planner:

@@ -80,6 +80,13 @@ CASES = [
     ("events", [{"t": 5, "leave": "zz"}], "events[0].leave: no agent 'zz'"),
     ("smooth.speed", 0, "smooth.speed: expected a number > 0"),
     ("fly.vehicles", {"q": {"connection": "udp:x"}}, "fly.vehicles.q: unknown key"),
+    ("agents", {"count": 0}, "agents.count: expected a number >= 1"),
+    ("agents", {"layout": "ring"}, "agents.count: missing required key"),
+    ("agents", {"count": 3, "layot": "ring"}, "agents.layot: unknown key (did you mean 'layout'?)"),
+    ("agents", {"count": 3, "layout": "grid"}, "agents.layout: expected one of ring, shell"),
+    ("agents", {"count": 3, "standoff": 0.3}, "agents.standoff: expected a stand-off above"),
+    ("agents", {"count": 3, "altitude": [5, 2]}, "agents.altitude: expected [min, max]"),
+    ("agents", "four", "agents: expected a list of agents or a layout mapping"),
 ]
 
 
@@ -125,3 +132,17 @@ def test_agent_footprint_overrides_only_given_keys(tmp_path):
     m = load_mission(tmp_path / "x.yaml")
     assert m.agents[1].footprint.D == 2.0 and m.agents[1].footprint.alpha == 0.515
     assert m.agents[0].footprint.D == 2.5
+
+
+def test_agents_as_a_layout_keep_the_spec(tmp_path):
+    raw = copy.deepcopy(BASE)
+    raw["agents"] = {"count": 5, "layout": "shell", "standoff": 4.0, "altitude": [1, 6],
+                     "names": "d"}
+    raw["fly"] = {"vehicles": {"d5": {"connection": "udpin:127.0.0.1:14545"}}}
+    raw["events"] = [{"t": 3, "leave": "d2"}]
+    (tmp_path / "x.yaml").write_text(yaml.safe_dump(raw))
+    m = load_mission(tmp_path / "x.yaml")
+    assert m.agents == () and m.layout is not None
+    assert (m.layout.count, m.layout.layout, m.layout.standoff, m.layout.altitude) == \
+        (5, "shell", 4.0, (1.0, 6.0))
+    assert m.agent_names() == ["d1", "d2", "d3", "d4", "d5"]

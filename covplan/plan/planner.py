@@ -24,6 +24,7 @@ from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
 from covplan.mission import Agent, Mission
 from covplan.plan import kernels
+from covplan.plan.layouts import resolve_agents
 from covplan.plan.model import FootprintParams, phi, phi_grad
 
 Progress = Callable[[float, float, float], None]  # (t, duration, total cov)
@@ -240,9 +241,11 @@ def _validate(mission: Mission, lm: Landmarks) -> None:
 def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
          duration: float | None = None, record_every: int = 1,
          progress: Progress | None = None) -> PlanResult:
-    """Run Algorithm 2 on ``landmarks`` for ``mission``; see the module docstring."""
+    """Run Algorithm 2 on ``landmarks`` for ``mission``; see the module docstring. A mission
+    whose agents are a layout gets its starts generated from the landmarks (seeded)."""
     clock = {"setup": 0.0, "integrate": 0.0, "exchanges": 0.0, "certificate": 0.0}
     t_mark = time.perf_counter()
+    mission = resolve_agents(mission, landmarks, seed)
     _validate(mission, landmarks)
     pl = mission.planner
     ex = pl.exchange
