@@ -29,6 +29,15 @@ def plan_cmd(
         help="Keep every N-th integration step in paths.csv.", min=1)] = 1,
     strict: Annotated[bool, typer.Option("--strict", help="Exit 3 if the team does not "
                                          "converge to a Voronoi tessellation.")] = False,
+    starts: Annotated[int, typer.Option(
+        help="Best of K runs: run 0 from the mission's starts, runs 1..K-1 from seeded "
+        "perturbations of them; keeps the highest total Cov (runs on Dask).", min=1)] = 1,
+    scheduler: Annotated[str | None, typer.Option(
+        help="With --starts: address of a running dask scheduler (default: an embedded "
+        "cluster).")] = None,
+    workers: Annotated[int | None, typer.Option(
+        help="With --starts: worker processes of the embedded cluster (default: one per "
+        "core).", min=1)] = None,
 ) -> None:
     """Run the paper's distributed coverage algorithm offline until a Voronoi tessellation.
 
@@ -36,7 +45,10 @@ def plan_cmd(
     collision avoidance keeps them apart. Writes plan.yaml, paths.csv, coverage.csv,
     exchanges.csv, assignment.csv and landmarks.ply into the plan folder.
 
-    Example:  covplan plan missions/paper_sim.yaml -o out/plan
+    With --starts K the plan is the best of K runs; plan.yaml's `starts` lists every run's
+    Cov and the one kept.
+
+    Example:  covplan plan missions/paper_sim.yaml -o out/plan --starts 8
     """
     from rich.progress import BarColumn, TaskProgressColumn
 
@@ -50,8 +62,15 @@ def plan_cmd(
         check_output_folder(output)
         with stages("plan") as progress:
             lm, source = load_landmarks_for(m, landmarks, progress)
-        total = m.planner.duration if duration is None else duration
         t0 = time.perf_counter()
+        if starts > 1:
+            result = best_of_k(m, lm, source, output, starts, seed, duration, record_every,
+                               scheduler, workers)
+            if strict and not result.converged:
+                raise NotConvergedError(f"{mission}: the best of {starts} starts did not converge "
+                                        f"({result.reason}); the plan was written to {output}")
+            return
+        total = m.planner.duration if duration is None else duration
         with Progress(SpinnerColumn(), TextColumn("[bold]plan"), BarColumn(), TaskProgressColumn(),
                       TextColumn("t={task.completed:.1f}/{task.total:g} s  Cov {task.fields[cov]}"),
                       TimeElapsedColumn(), console=err, transient=True) as bar:
@@ -69,6 +88,33 @@ def plan_cmd(
             raise NotConvergedError(f"{mission}: did not converge ({result.reason}); the plan "
                                     f"was written to {output}")
 
+
+def best_of_k(m, lm, source: str, output: Path, starts: int, seed: int | None,  # type: ignore[no-untyped-def]
+              duration: float | None, record_every: int, scheduler: str | None,
+              workers: int | None):  # type: ignore[no-untyped-def]
+    """`covplan plan --starts K`: K runs as Dask tasks, the best one written."""
+    from covplan.cli.sweep import run_progress
+    from covplan.io.folders import write_folder
+    from covplan.plan.folder import plan_files
+    from covplan.sweep.folder import starts_plan_yaml
+    from covplan.sweep.sweep import Cluster, best_of_starts
+
+    t0 = time.perf_counter()
+    bar, done = run_progress("plan --starts")
+    with bar:
+        res = best_of_starts(m, lm, starts, seed=seed, duration=duration,
+                             record_every=record_every, cluster=Cluster(scheduler, workers),
+                             done=done)
+    wall = time.perf_counter() - t0
+    best = res.best
+    files = plan_files(best.plan, lm, m.name, m.source, source)
+    files["plan.yaml"] = starts_plan_yaml(str(files["plan.yaml"]), res)
+    write_folder(output, files)
+    print_plan_summary(best.plan, output, len(lm), wall)
+    covs = ", ".join(f"{r.total_cov:.6g}" + ("*" if r.run.index == res.kept else "")
+                     for r in res.runs)
+    out.print(f"best of {starts} starts ({res.where}): kept run {res.kept}; Cov per run: {covs}")
+    return best.plan
 
 
 def print_plan_summary(result, output: Path, m: int, wall: float) -> None:  # type: ignore[no-untyped-def]

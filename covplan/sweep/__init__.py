@@ -1,0 +1,1 @@
+"""Fleet sizing and best-of-K planning on Dask: the sweep unit (layer 6)."""
