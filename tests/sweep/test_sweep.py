@@ -159,11 +159,19 @@ def dask_cluster(workers: int) -> Iterator[tuple[str, list[subprocess.Popen]]]:
                 p.wait()
 
 
-def test_the_same_sweep_on_a_real_scheduler_and_two_workers(local_sweep, mission_file, tmp_path):
+@pytest.fixture(scope="module")
+def external() -> Iterator[tuple[str, list[subprocess.Popen]]]:
+    """One scheduler + two workers for the next two tests (the second kills a worker)."""
+    with dask_cluster(2) as cluster:
+        yield cluster
+
+
+def test_the_same_sweep_on_a_real_scheduler_and_two_workers(local_sweep, mission_file, tmp_path,
+                                                             external):
     out = tmp_path / "sweep"
-    with dask_cluster(2) as (addr, _):
-        r = runner.invoke(app, ["sweep", str(mission_file), "-o", str(out), *SWEEP_ARGS,
-                                "--scheduler", addr, "--workers", "2"])
+    addr, _ = external
+    r = runner.invoke(app, ["sweep", str(mission_file), "-o", str(out), *SWEEP_ARGS,
+                            "--scheduler", addr, "--workers", "2"])
     assert r.exit_code == 0, r.output
     assert (out / "sweep.csv").read_bytes() == (local_sweep / "sweep.csv").read_bytes()
     assert (out / "sweep.yaml").read_bytes() == (local_sweep / "sweep.yaml").read_bytes()
@@ -172,7 +180,10 @@ def test_the_same_sweep_on_a_real_scheduler_and_two_workers(local_sweep, mission
 
 
 def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mission_file,
-                                                                  tmp_path):
+                                                                  external):
+    import psutil
+    from distributed import Client
+
     from covplan.cli.extract import load_landmarks_for
     from covplan.sweep.folder import sweep_csv
     from covplan.sweep.sweep import Cluster, SweepOptions, sweep
@@ -180,18 +191,31 @@ def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mi
     m = load_mission(mission_file)
     lm, _ = load_landmarks_for(m, None)
     options = SweepOptions((2, 3), 2, (2.0, 2.5), 0.9)
-    killed: list[int] = []
-    with dask_cluster(2) as (addr, workers):
+    addr, workers = external
+    nanny = psutil.Process(workers[1].pid)  # `dask worker` runs its worker as a child
+    ports = {c.laddr.port for q in [nanny, *nanny.children(recursive=True)]
+             for c in q.net_connections(kind="tcp") if c.status == psutil.CONN_LISTEN}
+    killed: list[tuple[int, int]] = []  # (runs left, runs the worker held) when it died
+    with Client(addr, timeout=10) as watch:  # what each worker holds, seen by the scheduler
+        victim = next(a for a in watch.scheduler_info()["workers"]
+                      if int(a.rsplit(":", 1)[1]) in ports)
+
         def done(finished: int, total: int) -> None:
-            if finished == 1 and not killed:
+            if killed or finished == 0 or finished >= total - 1:
+                return
+            held = len(watch.processing().get(victim, ()))
+            if held:
                 os.killpg(workers[1].pid, signal.SIGKILL)  # nanny and worker, no goodbye
                 workers[1].wait()
-                killed.append(total - finished)
+                killed.append((total - finished, held))
 
         res = sweep(m, lm, options, Cluster(addr, 2), done)
-    assert killed and killed[0] > 0, "the worker was to die with runs still to do"
+    assert killed, "the worker was to die while it held runs, with runs still to do"
     assert res.complete and not res.interrupted
     assert sweep_csv(res) == (local_sweep / "sweep.csv").read_text()
+    # every run finished after the death ran on the survivor
+    survivors = {r.worker for r in res.ordered()} - {victim}
+    assert len(survivors) == 1
 
 
 def test_ctrl_c_keeps_a_consistent_partial_sweep(mission_file, tmp_path):
