@@ -75,7 +75,8 @@ def sim_cmd(
             raise InputError("sim: give exactly one of --mission or --vehicles")
         if mission is not None:
             m = load_mission(mission)
-            names = [a.name for a in m.agents] + [e.join.name for e in m.events if e.join]
+            # a layout's starts need the landmarks: its vehicles spawn in a row instead
+            names = m.agent_names() + [e.join.name for e in m.events if e.join]
             starts = {a.name: a.position for a in m.agents}
             starts.update({e.join.name: e.join.position for e in m.events if e.join})
             ports = []
