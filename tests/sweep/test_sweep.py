@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import os
 import signal
 import socket
@@ -192,30 +193,48 @@ def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mi
     lm, _ = load_landmarks_for(m, None)
     options = SweepOptions((2, 3), 2, (2.0, 2.5), 0.9)
     addr, workers = external
-    nanny = psutil.Process(workers[1].pid)  # `dask worker` runs its worker as a child
-    ports = {c.laddr.port for q in [nanny, *nanny.children(recursive=True)]
-             for c in q.net_connections(kind="tcp") if c.status == psutil.CONN_LISTEN}
     killed: list[tuple[int, int]] = []  # (runs left, runs the worker held) when it died
+    victims: list[str] = []
+
+    def listening(p: subprocess.Popen) -> set[int]:
+        nanny = psutil.Process(p.pid)  # `dask worker` runs its worker as a child
+        return {c.laddr.port for q in [nanny, *nanny.children(recursive=True)]
+                for c in q.net_connections(kind="tcp") if c.status == psutil.CONN_LISTEN}
+
     with Client(addr, timeout=10) as watch:  # what each worker holds, seen by the scheduler
-        victim = next(a for a in watch.scheduler_info()["workers"]
-                      if int(a.rsplit(":", 1)[1]) in ports)
+        watch.wait_for_workers(2, timeout=120)
 
         def done(finished: int, total: int) -> None:
             if killed or finished == 0 or finished >= total - 1:
                 return
-            held = len(watch.processing().get(victim, ()))
-            if held:
-                os.killpg(workers[1].pid, signal.SIGKILL)  # nanny and worker, no goodbye
-                workers[1].wait()
-                killed.append((total - finished, held))
+            holding = {a: len(keys) for a, keys in watch.processing().items() if keys}
+            if not holding:
+                return
+            victim = max(holding, key=lambda a: holding[a])
+            proc = next(p for p in workers if int(victim.rsplit(":", 1)[1]) in listening(p))
+            os.killpg(proc.pid, signal.SIGKILL)  # nanny and worker, no goodbye
+            proc.wait()
+            victims.append(victim)
+            killed.append((total - finished, holding[victim]))
 
         res = sweep(m, lm, options, Cluster(addr, 2), done)
     assert killed, "the worker was to die while it held runs, with runs still to do"
     assert res.complete and not res.interrupted
     assert sweep_csv(res) == (local_sweep / "sweep.csv").read_text()
     # every run finished after the death ran on the survivor
-    survivors = {r.worker for r in res.ordered()} - {victim}
+    survivors = {r.worker for r in res.ordered()} - set(victims)
     assert len(survivors) == 1
+
+    # the same runs against a target none reaches: a clear statement, no fleet
+    from covplan.sweep.folder import sweep_doc
+    from covplan.sweep.sweep import SweepResult
+
+    strict = SweepResult(dataclasses.replace(options, target_seen=1.0), res.runs, res.results)
+    rec = sweep_doc(strict, m, len(lm))["recommendation"]
+    top = max(res.ordered(), key=lambda r: r.seen_by_any)
+    assert rec["agents"] is None
+    assert rec["statement"].startswith("no fleet of 2..3 agents at D = 2, 2.5 m reaches 100% ")
+    assert f"the most is {100 * top.seen_by_any:.1f}%" in rec["statement"]
 
 
 def test_ctrl_c_keeps_a_consistent_partial_sweep(mission_file, tmp_path):
