@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 
 from covplan.errors import InputError
+from covplan.io.geo import Geo
 
 PARTNER_POLICIES = ("round-robin", "random", "nearest")
 INITIAL_ASSIGNMENTS = ("best", "nearest", "first")
@@ -229,6 +230,7 @@ class Mission:
     camera: Camera
     events: tuple[Event, ...]
     obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    geo: Geo | None = None  # where the world frame is on Earth (outdoor fleets, export)
 
 
 # --------------------------------------------------------------------------- validation
@@ -357,7 +359,7 @@ def _kind(v: Any) -> str:
 
 
 _TOP = ("name", "structure", "landmarks", "footprint", "collision", "agents", "planner",
-        "smooth", "fly", "camera", "events", "obstacles")
+        "smooth", "fly", "camera", "events", "obstacles", "geo")
 
 
 def parse_footprint(v: _V, raw: Any, where: str, base: Footprint) -> Footprint:
@@ -486,8 +488,21 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     camera = Camera(v.number(cam, "fov_deg", "camera", 90.0, lo=0.0, lo_open=True, hi=180.0), crange)
 
     obstacles = _parse_obstacles(v, top.get("obstacles"))
+    geo = _parse_geo(v, top.get("geo"))
     return Mission(name, src, structure, landmarks, fp, collision, tuple(agents), planner, smooth,
-                   fly, camera, tuple(events), obstacles)
+                   fly, camera, tuple(events), obstacles, geo)
+
+
+def _parse_geo(v: _V, raw: Any) -> Geo | None:
+    if raw is None:
+        return None
+    d = v.mapping(raw, "geo", ("lat", "lon", "alt", "heading"), required=("lat", "lon"))
+    heading = v.number(d, "heading", "geo", 90.0)
+    if not 0.0 <= heading < 360.0:
+        raise v.fail("geo.heading", f"expected degrees in [0, 360), got {heading:g}")
+    return Geo(v.number(d, "lat", "geo", None, lo=-90.0, hi=90.0),
+               v.number(d, "lon", "geo", None, lo=-180.0, hi=180.0),
+               v.number(d, "alt", "geo", 0.0), heading)
 
 
 def _parse_planner(v: _V, raw: Any) -> Planner:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import re
 from pathlib import Path
 
 import pytest
@@ -125,3 +126,26 @@ def test_agent_footprint_overrides_only_given_keys(tmp_path):
     m = load_mission(tmp_path / "x.yaml")
     assert m.agents[1].footprint.D == 2.0 and m.agents[1].footprint.alpha == 0.515
     assert m.agents[0].footprint.D == 2.5
+
+
+def _geo_mission(tmp_path, geo_yaml: str):
+    p = tmp_path / "m.yaml"
+    p.write_text("agents:\n  - {name: a, position: [0, 0, 1], direction: [1, 0, 0]}\n" + geo_yaml)
+    return p
+
+
+def test_geo_is_parsed_with_defaults(tmp_path):
+    m = load_mission(_geo_mission(tmp_path, "geo: {lat: 47.5, lon: 8.5}\n"))
+    assert (m.geo.lat, m.geo.lon, m.geo.alt, m.geo.heading) == (47.5, 8.5, 0.0, 90.0)
+    assert load_mission(_geo_mission(tmp_path, "")).geo is None
+
+
+@pytest.mark.parametrize("geo, message", [
+    ("geo: {lat: 95, lon: 8}", "geo.lat: expected a number <= 90"),
+    ("geo: {lat: 47, lon: 8, heading: 360}", "geo.heading: expected degrees in [0, 360)"),
+    ("geo: {lat: 47}", "geo.lon: missing required key"),
+    ("geo: {lat: 47, lon: 8, hdg: 3}", "geo.hdg: unknown key (did you mean 'heading'?)"),
+])
+def test_geo_errors_name_the_key(tmp_path, geo, message):
+    with pytest.raises(InputError, match=re.escape(message)):
+        load_mission(_geo_mission(tmp_path, geo + "\n"))
