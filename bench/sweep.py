@@ -7,7 +7,8 @@ Prints, for a missions/u_building.yaml sweep of --agents x --seeds at the missio
 wall time of the whole sweep (the `sweep()` call: cluster start, scatter, every run, the
 audit) with an embedded LocalCluster of 1 worker and of 2 workers, median and spread of
 --repeat passes each, the speed-up (the issue's goal: >= 1.7x on 2 cores), the planning time
-summed over the runs, and the recommended fleet. Then for missions/paper_sim.yaml: the total
+summed over the runs and the runs in flight on average (that sum / the wall time), and the
+recommended fleet. Then for missions/paper_sim.yaml: the total
 Cov of the single run (the mission's starts) against the best of --starts starts, and the
 wall time of that best-of-K pass. Figures only: nothing is asserted. The defaults are the
 issue's full bench (52 runs of up to 400 s simulated time per pass).
@@ -66,9 +67,11 @@ def main() -> None:
                 res = sweep(m, lm, options, Cluster(workers=w))
                 walls[w].append(time.perf_counter() - t0)
                 plan_s = sum(r.wall for r in res.ordered())
+                # runs in flight on average: how well the cluster is kept busy, whatever else
+                # the machine is doing (a loaded machine slows each run, not this figure)
                 print(f"  pass {k + 1}, {w} worker{'s' if w > 1 else ''}: {walls[w][-1]:.1f} s "
-                      f"whole sweep, {plan_s:.1f} s of runs on the workers; load "
-                      f"{os.getloadavg()[0]:.2f}", flush=True)
+                      f"whole sweep, {plan_s:.1f} s of runs on the workers ({plan_s / walls[w][-1]:.2f} "
+                      f"runs in flight); load {os.getloadavg()[0]:.2f}", flush=True)
                 last = res
         m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
         print(f"  1 worker: median {m1:.1f} s (min {min(walls[1]):.1f}, max {max(walls[1]):.1f})")
