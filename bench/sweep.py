@@ -67,11 +67,13 @@ def main() -> None:
                 res = sweep(m, lm, options, Cluster(workers=w))
                 walls[w].append(time.perf_counter() - t0)
                 plan_s = sum(r.wall for r in res.ordered())
+                cpu_s = sum(r.cpu for r in res.ordered())
                 # runs in flight on average: how well the cluster is kept busy, whatever else
                 # the machine is doing (a loaded machine slows each run, not this figure)
                 print(f"  pass {k + 1}, {w} worker{'s' if w > 1 else ''}: {walls[w][-1]:.1f} s "
                       f"whole sweep, {plan_s:.1f} s of runs on the workers ({plan_s / walls[w][-1]:.2f} "
-                      f"runs in flight); load {os.getloadavg()[0]:.2f}", flush=True)
+                      f"runs in flight, {100 * cpu_s / plan_s:.0f}% of their wall time on a core); "
+                      f"load {os.getloadavg()[0]:.2f}", flush=True)
                 last = res
         m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
         print(f"  1 worker: median {m1:.1f} s (min {min(walls[1]):.1f}, max {max(walls[1]):.1f})")

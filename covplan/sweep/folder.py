@@ -2,7 +2,7 @@
 
     sweep.csv      one row per finished run, by agents, D, seed (never by completion):
                    run,agents,D,seed,seen_by_owner,seen_by_any,unseen,total_cov,converged,t_end,steps
-    timing.csv     run,wall_s,worker: where and how long each run took (the one file that
+    timing.csv     run,wall_s,cpu_s,worker: where and how long each run took (the one file that
                    differs between two sweeps of the same inputs)
     sweep.yaml     parameters, runs planned/finished, the best run per combination, the
                    recommendation, the best plan of each fleet size
@@ -46,8 +46,8 @@ def sweep_csv(res: SweepResult) -> str:
 
 
 def timing_csv(res: SweepResult) -> str:
-    return csv_text(["run", "wall_s", "worker"],
-                    [[r.run.index, fmt(r.wall, 3), r.worker] for r in res.ordered()])
+    return csv_text(["run", "wall_s", "cpu_s", "worker"],
+                    [[r.run.index, fmt(r.wall, 3), fmt(r.cpu, 3), r.worker] for r in res.ordered()])
 
 
 def _run_doc(r: RunResult) -> dict[str, Any]:

@@ -107,6 +107,7 @@ class RunResult:
     t_end: float
     steps: int
     wall: float  # s, on the worker
+    cpu: float  # s of CPU the worker process spent on the run (wall - cpu: waiting for a core)
     worker: str
     mission: Mission  # the team the run planned (generated or perturbed starts)
     plan: PlanResult
@@ -209,7 +210,7 @@ def _plan_seed(sh: Shared) -> int:
 
 def run_task(run: Run, sh: Shared) -> RunResult:
     """One task on a worker: plan ``run`` to convergence, then audit it (sweep runs)."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     m = run_mission(run, sh)
     seed = _plan_seed(sh) if run.kind == "start" else run.seed
     res = plan(m, sh.landmarks, seed=seed, duration=sh.duration, record_every=sh.record_every)
@@ -221,7 +222,8 @@ def run_task(run: Run, sh: Shared) -> RunResult:
         so = sa = float("nan")
         unseen = -1
     return RunResult(run, so, sa, unseen, float(res.total), bool(res.converged), float(res.t_end),
-                     int(res.steps), time.perf_counter() - t0, _dask.worker_name(), m, res)
+                     int(res.steps), time.perf_counter() - t0, time.process_time() - c0,
+                     _dask.worker_name(), m, res)
 
 
 def audit_tolerance(lm: Landmarks) -> float:
