@@ -110,7 +110,7 @@ class RunResult:
     cpu: float  # s of CPU the worker process spent on the run (wall - cpu: waiting for a core)
     worker: str
     mission: Mission  # the team the run planned (generated or perturbed starts)
-    plan: PlanResult
+    plan: PlanResult | None  # None once another run of the same fleet size is better
 
 
 @dataclass
@@ -157,6 +157,9 @@ class SweepResult:
 
 
 def _rank(r: RunResult) -> tuple[float, float, int]:
+    """Higher is better: a sweep run by seen share then Cov, a start by Cov; then lower seed."""
+    if r.run.kind == "start":
+        return (r.total_cov, 0.0, -r.run.seed)
     return (r.seen_by_any, r.total_cov, -r.run.seed)
 
 
@@ -285,11 +288,22 @@ def execute(runs: list[Run], shared: Shared, cluster: Cluster, options: SweepOpt
             with contextlib.closing(stream):  # leaving early cancels the pending runs
                 for k, r in stream:
                     out.results[k] = r
+                    _keep_best_plans(out, r)
                     if done is not None:
                         done(len(out.results), len(runs))
         except KeyboardInterrupt:
             out.interrupted = True
     return out
+
+
+def _keep_best_plans(out: SweepResult, new: RunResult) -> None:
+    """Hold a plan (its paths are megabytes) only while it is the best of its fleet size: the
+    folder writes no other, so a long sweep's memory stays flat."""
+    same = [r for r in out.results.values() if r.run.agents == new.run.agents and r.plan is not None]
+    best = max(same, key=lambda r: (_rank(r), -r.run.index))
+    for r in same:
+        if r is not best:
+            out.results[r.run.index] = dataclasses.replace(r, plan=None)
 
 
 def sweep(mission: Mission, landmarks: Landmarks, options: SweepOptions,
@@ -333,5 +347,5 @@ def best_of_starts(mission: Mission, landmarks: Landmarks, starts: int, *, seed:
     if res.interrupted:
         raise KeyboardInterrupt
     ordered = res.ordered()
-    kept = max(range(len(ordered)), key=lambda k: (ordered[k].total_cov, -k))
+    kept = max(range(len(ordered)), key=lambda k: _rank(ordered[k]))
     return StartsResult(ordered, kept, res.where)
