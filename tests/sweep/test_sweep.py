@@ -241,8 +241,11 @@ def test_ctrl_c_keeps_a_consistent_partial_sweep(mission_file, tmp_path):
     out = tmp_path / "sweep"
     args = [str(BIN / "covplan"), "sweep", str(mission_file), "-o", str(out), "--agents", "2:9",
             "--seeds", "3", "--D", "2,2.5", "--workers", "1", "--duration", "60"]
+    # the default SIGINT action even when pytest itself was started with SIGINT ignored (a
+    # background job of a non-interactive shell): Python then installs its KeyboardInterrupt
     p = subprocess.Popen(args, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, start_new_session=True)
+                         text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         assert p.stderr is not None
         head = ""
