@@ -149,8 +149,7 @@ class SweepResult:
 
     def recommendation(self) -> RunResult | None:
         """The best run of the smallest fleet whose best run reaches the target, or None."""
-        for n, r in sorted(self.best_per_fleet().items()):
-            del n
+        for _, r in sorted(self.best_per_fleet().items()):
             if r.seen_by_any >= self.options.target_seen:
                 return r
         return None
