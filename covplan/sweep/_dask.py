@@ -48,14 +48,15 @@ def client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
     dd = _distributed()
     import dask
 
-    # no dashboard: it needs bokeh and a port, and a CLI run does not look at it
+    # no dashboard (a CLI run does not look at it); its HTTP server takes any free port, so
+    # two sweeps on one machine do not fight over 8787
     with dask.config.set({"distributed.scheduler.dashboard.enabled": False,
                           "logging.distributed": "error"}):
         if scheduler is None:
             n = workers or os.cpu_count() or 1
             with contextlib.ExitStack() as stack:
                 cluster = stack.enter_context(dd.LocalCluster(
-                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                     env=WORKER_ENV, silence_logs=50))
                 c = stack.enter_context(dd.Client(cluster))
                 yield c
