@@ -180,16 +180,26 @@ class Smooth:
 
 @dataclass(frozen=True)
 class Vehicle:
-    """A vehicle's MAVLink connection string and the origin of its local frame (m, ENU)."""
+    """A vehicle's MAVLink connection string; the origin of its local frame (m, world; a
+    motion-capture frame: wins over geo and ground alignment); gimbal: auto | v2 | mount | none
+    (auto: gimbal manager v2 when the vehicle has one, else ArduPilot's mount); ground: auto |
+    none (auto: the world's z = 0 is the ground under the vehicle where it rests)."""
 
     connection: str
     origin: tuple[float, float, float] | None = None
+    gimbal: str = "auto"
+    ground: str = "auto"
 
 
 @dataclass(frozen=True)
 class Fly:
     """Settings of ``covplan fly``: stream_rate Hz, takeoff_altitude m, link_timeout s,
-    max_error m, hold s, on_abort/on_finish hold|land|rtl, vehicles by agent name."""
+    max_error m, hold s, on_abort/on_finish hold|land|rtl, vehicles by agent name;
+    ready_timeout s to wait for each vehicle's estimator (a local position); start_tolerance m:
+    the transit ends within this of the start, nearly still, for 1 s; start_timeout s beyond
+    the planned transit time; capture: trigger each camera once during the final hold;
+    ground_tolerance m: with geo, the largest disagreement between the EKF origin's altitude
+    and the rest height that passes without a warning."""
 
     stream_rate: float = 50.0
     takeoff_altitude: float = 1.0
@@ -199,6 +209,11 @@ class Fly:
     on_abort: str = "hold"
     on_finish: str = "land"
     vehicles: dict[str, Vehicle] = field(default_factory=dict)
+    ready_timeout: float = 120.0
+    start_tolerance: float = 0.1
+    start_timeout: float = 30.0
+    capture: bool = False
+    ground_tolerance: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -588,14 +603,18 @@ def _parse_events(v: _V, raw: Any, fp: Footprint, names: list[str], planner: Pla
 def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
     w = "fly"
     d = v.mapping(raw, w, ("stream_rate", "takeoff_altitude", "link_timeout", "max_error", "hold",
-                           "on_abort", "on_finish", "vehicles"))
+                           "on_abort", "on_finish", "vehicles", "ready_timeout",
+                           "start_tolerance", "start_timeout", "capture", "ground_tolerance"))
     vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
     vehicles = {}
     for nm, spec in vd.items():
         sw = f"fly.vehicles.{nm}"
-        sd = v.mapping(spec, sw, ("connection", "origin"), required=("connection",))
+        sd = v.mapping(spec, sw, ("connection", "origin", "gimbal", "ground"),
+                       required=("connection",))
         origin = v.vector(sd["origin"], f"{sw}.origin") if sd.get("origin") is not None else None
-        vehicles[nm] = Vehicle(v.string(sd, "connection", sw), origin)  # type: ignore[arg-type]
+        vehicles[nm] = Vehicle(v.string(sd, "connection", sw), origin,  # type: ignore[arg-type]
+                               v.choice(sd, "gimbal", sw, "auto", ("auto", "v2", "mount", "none")),
+                               v.choice(sd, "ground", sw, "auto", ("auto", "none")))
     return Fly(
         v.number(d, "stream_rate", w, 50.0, lo=0.0, lo_open=True),
         v.number(d, "takeoff_altitude", w, 1.0, lo=0.0, lo_open=True),
@@ -604,7 +623,12 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         v.number(d, "hold", w, 5.0, lo=0.0),
         v.choice(d, "on_abort", w, "hold", SAFE_ACTIONS),
         v.choice(d, "on_finish", w, "land", SAFE_ACTIONS),
-        vehicles)
+        vehicles,
+        v.number(d, "ready_timeout", w, 120.0, lo=0.0, lo_open=True),
+        v.number(d, "start_tolerance", w, 0.1, lo=0.0, lo_open=True),
+        v.number(d, "start_timeout", w, 30.0, lo=0.0, lo_open=True),
+        v.boolean(d, "capture", w, False),
+        v.number(d, "ground_tolerance", w, 0.5, lo=0.0, lo_open=True))
 
 
 def _parse_obstacles(v: _V, raw: Any) -> np.ndarray:

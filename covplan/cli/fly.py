@@ -22,8 +22,13 @@ def parse_vehicle_overrides(items: list[str]) -> dict[str, str]:
     return out
 
 
+def mission_agent_names(m) -> list[str]:  # type: ignore[no-untyped-def]
+    """Every agent a mission names: its agents and those that join later."""
+    return [a.name for a in m.agents] + [e.join.name for e in m.events if e.join]
+
+
 def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
-               dry_run: bool, accel_ff: bool = False) -> None:
+               dry_run: bool, accel_ff: bool = True) -> None:
     """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort."""
     import numpy as np
 
@@ -34,31 +39,42 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     from covplan.smooth.folder import read_trajectories
 
     m = load_mission(mission_path)
-    traj = read_trajectories(traj_dir)
+    traj = read_trajectories(traj_dir, mission_agent_names(m))
     conns = {n: v.connection for n, v in m.fly.vehicles.items()}
     conns.update(overrides)
     unknown = sorted(set(overrides) - set(traj.names))
     if unknown:
         raise InputError(f"--vehicle: no agent named {', '.join(unknown)} in {traj_dir} "
                          f"(agents: {', '.join(traj.names)})")
-    origins = {n: np.array(v.origin) for n, v in m.fly.vehicles.items() if v.origin is not None}
     opt = FlyOptions.from_mission(m.fly, accel_ff=accel_ff)
     if output is not None and not dry_run:
         check_output_folder(output)
     live = LiveTable()
-    flight = Flight(traj, conns, origins, opt, on_status=live.update)
+    flight = Flight(traj, conns, opt, m.fly.vehicles, m.geo, m.planner.bounds,
+                    on_status=live.update)
     if dry_run:
         res = flight.dry_run()
         t = Table(title="covplan fly --dry-run (nothing armed)", title_justify="left")
-        for col in ("vehicle", "connection", "autopilot", "mode", "armed", "position (m)",
-                    "start distance", "reachable"):
+        for col in ("vehicle", "connection", "autopilot", "mode", "armed", "waiting for",
+                    "position (m)", "start distance", "reachable", "gimbal", "frame"):
             t.add_column(col)
         for r in res.report:
             pos = "" if r["position"] is None else " ".join(f"{x:.2f}" for x in r["position"])
             d = "" if r["distance_to_start"] is None else f"{r['distance_to_start']:.2f} m"
-            t.add_row(r["name"], r["connection"], r["autopilot"], r["mode"], str(r["armed"]), pos,
-                      d, "yes" if r["reachable"] else "[red]no[/]")
+            wait = r["waiting_for"] or "nothing (ready)"
+            if r["waiting_for"] and r["autopilot_says"]:
+                wait += f" - autopilot says: {r['autopilot_says']}"
+            g = r["gimbal"]
+            if r["gimbal_limits_deg"]:
+                g += " [{:.0f}, {:.0f}] deg".format(*r["gimbal_limits_deg"])
+            fr = "" if r["frame"] is None else \
+                f"{r['frame']['source']} z{r['frame']['ground_offset']:+.2f}"
+            t.add_row(r["name"], r["connection"], r["autopilot"], r["mode"], str(r["armed"]),
+                      wait, pos, d, "yes" if r["reachable"] else "[red]no[/]", g, fr)
         out.print(t)
+        for r in res.report:
+            for w in r["warnings"]:
+                err.print(f"[yellow]warning:[/] {w}")
         return
     with live:
         res = flight.run()
@@ -76,6 +92,11 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
                   run.reason)
     out.print(t)
     for run in res.vehicles:
+        for w in run.warnings:
+            err.print(f"[yellow]warning:[/] {w}")
+        if run.clamped:
+            err.print(f"[yellow]warning:[/] vehicle '{run.name}': {run.clamped} gimbal pitch "
+                      "references were clamped to its limits")
         for text in run.link.statustexts:
             err.print(f"[dim]{run.name}: {text}[/]")
     if not res.completed:
@@ -103,13 +124,20 @@ class LiveTable:
         import math
 
         t = Table(title="covplan fly", title_justify="left")
-        for col in ("vehicle", "autopilot", "mode", "armed", "phase", "error", "link age"):
+        for col in ("vehicle", "autopilot", "mode", "armed", "phase", "error / to start",
+                    "link age", "autopilot says"):
             t.add_column(col)
         for r in runs:
             age = r.link.heartbeat_age()
+            if r.phase == "transit":
+                e = "" if math.isnan(r.start_distance) else f"{r.start_distance:.2f} m to start"
+            else:
+                e = "" if math.isnan(r.error) else f"{r.error:.2f} m"
+            phase = r.phase
+            if r.phase == "waiting for position" and r.waiting_for:
+                phase = f"waiting for {r.waiting_for}"
             t.add_row(r.name, r.link.autopilot, r.link.mode, "yes" if r.link.armed else "no",
-                      r.phase, "" if math.isnan(r.error) else f"{r.error:.2f} m",
-                      "" if math.isinf(age) else f"{age:.1f} s")
+                      phase, e, "" if math.isinf(age) else f"{age:.1f} s", r.last_text())
         self.live.update(t)
 
 
@@ -125,8 +153,9 @@ def fly_cmd(
         "--vehicle", help="NAME=CONNECTION, overriding the mission (repeatable).")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Connect and report; arm nothing.")]
     = False,
-    accel_ff: Annotated[bool, typer.Option("--accel-ff", help="Send acceleration feed-forward "
-                                           "(type_mask 2048).")] = False,
+    accel_ff: Annotated[bool, typer.Option("--accel-ff/--no-accel-ff", help="Send the "
+                                           "acceleration feed-forward (type_mask 0; without: "
+                                           "448).")] = True,
 ) -> None:
     """Stream the references to every vehicle over MAVLink (PX4 offboard, ArduPilot guided).
 

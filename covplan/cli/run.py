@@ -62,7 +62,7 @@ def run_cmd(
             ports = free_udp_ports(len(names))
             starts = {a.name: tuple(a.position[0]) for a in res.agents}
             origins = {n: v.origin for n, v in m.fly.vehicles.items()}
-            fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
+            fleet = SimFleet(sim_vehicles(names, starts, ports, origins, m.geo),
                              SimOptions(autopilot=autopilot, ready_delay=1.0)).start()
             overrides = {n: f"udpin:127.0.0.1:{port}" for n, port in zip(names, ports,
                                                                         strict=True)}

@@ -27,21 +27,58 @@ def free_udp_ports(n: int) -> list[int]:
 
 
 def sim_vehicles(names: list[str], starts: dict[str, tuple], ports: list[int],
-                 origins: dict[str, tuple]):  # type: ignore[no-untyped-def]
-    """(name, sysid, target, spawn local NED) for SimFleet: each spawns on the ground under
-    its planned start."""
+                 origins: dict[str, tuple | None], geo=None,  # type: ignore[no-untyped-def]
+                 spawns: dict[str, tuple[float, float, float]] | None = None,
+                 options: dict | None = None) -> list:
+    """SimSpawn for each vehicle, on the ground under its planned start.
+
+    With an explicit WGS84 spawn (``spawns``) or a geo-anchored mission, a vehicle boots at its
+    own point and its local frame's origin is there (as outdoors); otherwise every local frame
+    shares the world's origin (as under motion capture, minus the vehicle's ``origin``).
+    ``options``: per-vehicle SimOptions."""
     import numpy as np
 
     from covplan.fly.frames import enu_to_ned
+    from covplan.fly.sim import SimSpawn
+    from covplan.io.geo import world_to_lla
 
     out = []
     for k, name in enumerate(names):
         x, y, _ = starts.get(name, (2.0 * k, 0.0, 0.0))
-        origin = np.array(origins.get(name) or (0.0, 0.0, 0.0))
-        spawn = enu_to_ned(np.array([x, y, 0.0]) - origin)
-        spawn[2] = 0.0
-        out.append((name, k + 1, f"127.0.0.1:{ports[k]}", spawn))
+        origin = origins.get(name)
+        opt = (options or {}).get(name)
+        target = f"127.0.0.1:{ports[k]}"
+        if spawns and name in spawns:
+            out.append(SimSpawn(name, k + 1, target, (0.0, 0.0, 0.0), tuple(spawns[name]), opt))
+        elif geo is not None and origin is None:
+            lla = world_to_lla(np.array([[x, y, 0.0]]), geo)[0]
+            out.append(SimSpawn(name, k + 1, target, (0.0, 0.0, 0.0),
+                                (float(lla[0]), float(lla[1]), float(lla[2])), opt))
+        else:
+            spawn = enu_to_ned(np.array([x, y, 0.0]) - np.array(origin or (0.0, 0.0, 0.0)))
+            out.append(SimSpawn(name, k + 1, target, (float(spawn[0]), float(spawn[1]), 0.0),
+                                opt=opt))
     return out
+
+
+def parse_named(items: list[str], what: str, n: int) -> tuple[list[float], dict[str, list[float]]]:
+    """--OPTION VALUE | NAME=V1,V2,...: (the plain values, the named ones)."""
+    plain: list[float] = []
+    named: dict[str, list[float]] = {}
+    for item in items:
+        name, sep, rest = item.rpartition("=")
+        try:
+            vals = [float(x) for x in rest.split(",")]
+        except ValueError:
+            raise InputError(f"--{what}: expected numbers in {item!r}") from None
+        if len(vals) != n or (sep and not name):
+            raise InputError(f"--{what}: expected {'NAME=' if n > 1 else '[NAME=]'}"
+                             f"{','.join(['X'] * n)}, got {item!r}")
+        if sep:
+            named[name] = vals
+        else:
+            plain = vals
+    return plain, named
 
 
 @app.command("sim")
@@ -53,7 +90,12 @@ def sim_cmd(
     base_port: Annotated[int, typer.Option(help="Vehicle k sends to 127.0.0.1:base_port+k "
                                            "(unless the mission gives its port).")] = 14540,
     autopilot: Annotated[str, typer.Option(help="px4 | ardupilot")] = "px4",
-    ready_delay: Annotated[float, typer.Option(help="Seconds before arming is accepted.")] = 3.0,
+    ready_delay: Annotated[list[str] | None, typer.Option(
+        help="Seconds before the estimator gives a local position, for all or NAME=SECONDS "
+             "(repeatable; default 3).")] = None,
+    spawn: Annotated[list[str] | None, typer.Option(
+        help="NAME=LAT,LON,ALT: boot a vehicle there (deg, deg, m AMSL; repeatable). A geo "
+             "mission spawns each under its start by default.")] = None,
 ) -> None:
     """Run a simulated fleet speaking MAVLink over UDP on 127.0.0.1 until stopped.
 
@@ -62,6 +104,7 @@ def sim_cmd(
 
     Example:  covplan sim --mission missions/paper_sim.yaml --autopilot ardupilot
     """
+    import dataclasses
     import signal
     import threading
 
@@ -69,6 +112,10 @@ def sim_cmd(
     from covplan.mission import load_mission
 
     with errors():
+        delay, delays = parse_named(ready_delay or [], "ready-delay", 1)
+        _, spawns = parse_named(spawn or [], "spawn", 3)
+        base = SimOptions(autopilot=autopilot, ready_delay=delay[0] if delay else 3.0)
+        geo = None
         if autopilot not in ("px4", "ardupilot"):
             raise InputError(f"--autopilot: expected px4 or ardupilot, got {autopilot!r}")
         if (mission is None) == (vehicles is None):
@@ -85,18 +132,25 @@ def sim_cmd(
                 ports.append(int(tail) if conn.startswith(("udpin:", "udp:")) and tail.isdigit()
                              else base_port + k)
             origins = {n: v.origin for n, v in m.fly.vehicles.items()}
+            geo = m.geo
         else:
             names = [f"uav{k + 1}" for k in range(vehicles or 0)]
             starts, ports, origins = {}, [base_port + k for k in range(len(names))], {}
-        fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
-                         SimOptions(autopilot=autopilot, ready_delay=ready_delay))
+        unknown = sorted((set(delays) | set(spawns)) - set(names))
+        if unknown:
+            raise InputError(f"--ready-delay/--spawn: no vehicle named {', '.join(unknown)} "
+                             f"(vehicles: {', '.join(names)})")
+        options = {n: dataclasses.replace(base, ready_delay=d[0]) for n, d in delays.items()}
+        spawned = sim_vehicles(names, starts, ports, origins, geo,
+                               {n: (v[0], v[1], v[2]) for n, v in spawns.items()}, options)
+        fleet = SimFleet(spawned, base)
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
         fleet.start()
-        for (name, sysid, target, _), port in zip(sim_vehicles(names, starts, ports, origins), ports,
-                                                  strict=True):
-            out.print(f"{name}: sysid {sysid}, {autopilot}, sending to {target} (connect with "
-                      f"udpin:127.0.0.1:{port})")
+        for s, port in zip(spawned, ports, strict=True):
+            out.print(f"{s.name}: sysid {s.sysid}, {autopilot}, sending to {s.target} (connect "
+                      f"with udpin:127.0.0.1:{port}), boots at {s.lla[0]:.7f},{s.lla[1]:.7f},"
+                      f"{s.lla[2]:.2f}")
         try:
             while not stop.is_set():
                 stop.wait(0.2)

@@ -32,10 +32,50 @@ SAFE_MODE = {"px4": {"hold": "LOITER", "land": "LAND", "rtl": "RTL"},
 RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                 4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 
-# SET_POSITION_TARGET_LOCAL_NED type masks: position + velocity + yaw (ignore acceleration
-# and yaw rate), and the same with acceleration feed-forward.
-TYPE_MASK_PVY = 2496
-TYPE_MASK_PVAY = 2048
+# SET_POSITION_TARGET_LOCAL_NED type masks: position + velocity + yaw + yaw rate (ignore
+# acceleration), and the same with acceleration feed-forward (nothing ignored). PX4 passes every
+# field that is not ignored to its position controller as a feed-forward (mavlink_receiver.cpp,
+# handle_message_set_position_target_local_ned); its yaw controller adds the yaw rate as one.
+TYPE_MASK_PVY = 448
+TYPE_MASK_PVAY = 0
+
+# What `covplan fly` reads, by message id: asked for with MAV_CMD_SET_MESSAGE_INTERVAL after the
+# first heartbeat (ArduPilot sends none of them unasked; PX4's default rates on a GCS link are
+# too low, e.g. LOCAL_POSITION_NED at 1 Hz).
+MSG_LOCAL_POSITION_NED = MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_ATTITUDE = MAV.MAVLINK_MSG_ID_ATTITUDE
+MSG_EXTENDED_SYS_STATE = MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+MSG_HOME_POSITION = MAV.MAVLINK_MSG_ID_HOME_POSITION
+MSG_GPS_GLOBAL_ORIGIN = MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+MSG_GIMBAL_DEVICE_ATTITUDE_STATUS = MAV.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS
+MSG_GIMBAL_MANAGER_INFORMATION = MAV.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION
+MSG_MOUNT_STATUS = MAV.MAVLINK_MSG_ID_MOUNT_STATUS
+MSG_NAMES = {MSG_LOCAL_POSITION_NED: "LOCAL_POSITION_NED", MSG_ATTITUDE: "ATTITUDE",
+             MSG_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE", MSG_HOME_POSITION: "HOME_POSITION",
+             MSG_GPS_GLOBAL_ORIGIN: "GPS_GLOBAL_ORIGIN",
+             MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: "GIMBAL_DEVICE_ATTITUDE_STATUS",
+             MSG_MOUNT_STATUS: "MOUNT_STATUS"}
+# REQUEST_DATA_STREAM groups (ArduPilot, GCS_MAVLink_Parameters.cpp): the group that carries a
+# message, for vehicles that answer SET_MESSAGE_INTERVAL UNSUPPORTED or not at all.
+DATA_STREAM_OF = {MSG_LOCAL_POSITION_NED: MAV.MAV_DATA_STREAM_POSITION,
+                  MSG_ATTITUDE: MAV.MAV_DATA_STREAM_EXTRA1,
+                  MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: MAV.MAV_DATA_STREAM_EXTRA3,
+                  MSG_MOUNT_STATUS: MAV.MAV_DATA_STREAM_EXTRA3}
+
+# The limits of each autopilot's position control that a trajectory must respect, by name:
+# (parameter, meaning, scale to SI). PX4 in offboard: MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN bound
+# the velocity setpoint (PositionControl::_positionControl), MPC_TILTMAX_AIR bounds the
+# horizontal acceleration (g tan(tilt)), MC_YAWRATE_MAX the yaw rate. ArduPilot: AC_WPNav's
+# WPNAV_SPEED*, WPNAV_ACCEL* (cm/s, cm/s^2).
+LIMIT_PARAMS = {
+    "px4": {"speed_xy": ("MPC_XY_VEL_MAX", 1.0), "speed_up": ("MPC_Z_VEL_MAX_UP", 1.0),
+            "speed_down": ("MPC_Z_VEL_MAX_DN", 1.0), "tilt": ("MPC_TILTMAX_AIR", 1.0),
+            "yaw_rate": ("MC_YAWRATE_MAX", 1.0)},
+    "ardupilot": {"speed_xy": ("WPNAV_SPEED", 0.01), "speed_up": ("WPNAV_SPEED_UP", 0.01),
+                  "speed_down": ("WPNAV_SPEED_DN", 0.01), "accel_xy": ("WPNAV_ACCEL", 0.01),
+                  "accel_z": ("WPNAV_ACCEL_Z", 0.01)},
+}
+MOUNT_PITCH_PARAMS = ("MNT1_PITCH_MIN", "MNT1_PITCH_MAX")  # deg, ArduPilot's mount
 
 
 def px4_custom_mode(name: str) -> int:

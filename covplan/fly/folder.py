@@ -1,22 +1,30 @@
 """The flight folder: what `covplan fly` writes, also after an abort.
 
-    flight.csv   agent,t,x_ref,y_ref,z_ref,yaw_ref,x,y,z,yaw   (mission clock s; ENU m, rad)
+    flight.csv   agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch
+                 (mission clock s; world frame m, rad; pitch: the gimbal's measured pitch,
+                 empty when unknown)
     flight.yaml  per vehicle: completed or aborted and why, autopilot, max and mean tracking
-                 error, final error, STATUSTEXTs; the flight's outcome
+                 error, final error, the frame used (origin, yaw, ground offset and where
+                 they came from), gimbal, clamped references, warnings, STATUSTEXTs; the
+                 flight's outcome
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import yaml
 
 from covplan import __version__
-from covplan.fly.fly import FlightResult, FlyOptions
+from covplan.fly.fly import FlightResult, FlyOptions, frame_doc
 from covplan.io.folders import fmt, sig
+
+HEADER = "agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"
 
 
 def flight_files(res: FlightResult, opt: FlyOptions, traj_name: str) -> dict[str, str]:
-    lines = ["agent,t,x_ref,y_ref,z_ref,yaw_ref,x,y,z,yaw"]
+    lines = [HEADER]
     vehicles = []
     for run in res.vehicles:
         for row in run.rows:
@@ -31,6 +39,18 @@ def flight_files(res: FlightResult, opt: FlyOptions, traj_name: str) -> dict[str
             "max_error": sig(err.max(), 4) if len(err) else None,
             "mean_error": sig(err.mean(), 4) if len(err) else None,
             "final_error": sig(run.final_error, 4) if np.isfinite(run.final_error) else None,
+            "frame": None if run.frame_choice is None else frame_doc(run.frame_choice),
+            "rest_local_ned": None if run.rest_ned is None else [sig(x, 4) for x in run.rest_ned],
+            "gimbal": run.gimbal,
+            "gimbal_limits_deg": None if run.gimbal_limits is None else
+            [sig(math.degrees(x), 4) for x in run.gimbal_limits],
+            "gimbal_clamped": run.clamped,
+            "final_pitch_error_deg": sig(math.degrees(run.final_pitch_error), 4)
+            if np.isfinite(run.final_pitch_error) else None,
+            "captures": list(run.captures),
+            "fallback_streams": list(run.fallback),
+            "stream_rerequests": run.rerequests,
+            "warnings": list(run.warnings),
             "statustexts": list(run.link.statustexts),
         })
     doc = {
@@ -41,7 +61,8 @@ def flight_files(res: FlightResult, opt: FlyOptions, traj_name: str) -> dict[str
         "options": {"stream_rate": opt.stream_rate, "takeoff_altitude": opt.takeoff_altitude,
                     "link_timeout": opt.link_timeout, "max_error": opt.max_error,
                     "hold": opt.hold, "on_abort": opt.on_abort, "on_finish": opt.on_finish,
-                    "accel_ff": opt.accel_ff},
+                    "accel_ff": opt.accel_ff, "ready_timeout": opt.ready_timeout,
+                    "start_tolerance": opt.start_tolerance, "capture": opt.capture},
         "vehicles": vehicles,
     }
     return {"flight.csv": "\n".join(lines) + "\n",

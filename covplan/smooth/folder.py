@@ -95,7 +95,9 @@ class Trajectories:
         return float(self.doc["parameters"]["rate"])
 
 
-def read_trajectories(folder: Path) -> Trajectories:
+def read_trajectories(folder: Path, agents: list[str] | None = None) -> Trajectories:
+    """Read a trajectory folder; every value must be finite and, given ``agents`` (the names
+    a mission flies), every one of them present (InputError naming file, line and column)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: no such trajectory folder")
@@ -118,11 +120,20 @@ def read_trajectories(folder: Path) -> Trajectories:
             if len(row) != len(COLUMNS):
                 raise InputError(f"{path}: line {ln}: expected {len(COLUMNS)} fields")
             try:
-                per.setdefault(row[0], []).append([float(x) for x in row[1:]])
+                vals = [float(x) for x in row[1:]]
             except ValueError:
                 raise InputError(f"{path}: line {ln}: expected numbers") from None
+            bad = [c for c, x in zip(COLUMNS[1:], vals, strict=True) if not np.isfinite(x)]
+            if bad:
+                raise InputError(f"{path}: line {ln}, column {bad[0]}: expected a finite number, "
+                                 f"got {row[COLUMNS.index(bad[0])]!r}")
+            per.setdefault(row[0], []).append(vals)
     if not per:
         raise InputError(f"{path}: no rows")
+    absent = [n for n in agents or [] if n not in per]
+    if absent:
+        raise InputError(f"{path}: no rows for agent(s) {', '.join(absent)} that the mission "
+                         f"names (agents here: {', '.join(per)})")
     agents = {}
     for name, rows in per.items():
         a = np.array(rows)

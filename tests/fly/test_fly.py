@@ -81,7 +81,8 @@ def check_completed(tmp_path, n):
     for v in doc["vehicles"]:
         assert v["status"] == "completed" and v["final_error"] < 0.1, v
     rows = (tmp_path / "flight" / "flight.csv").read_text().splitlines()
-    assert rows[0] == "agent,t,x_ref,y_ref,z_ref,yaw_ref,x,y,z,yaw" and len(rows) > 50 * n
+    assert rows[0] == "agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"
+    assert len(rows) > 50 * n
     return doc
 
 
@@ -129,7 +130,7 @@ def test_a_vehicle_that_never_answers(tmp_path):
     dead = free_udp_ports(1)[0]
     with fleet({"v0": starts["v0"]}, ports) as f:
         conns = {"v0": f"udpin:127.0.0.1:{ports['v0']}", "v1": f"udpin:127.0.0.1:{dead}"}
-        flight = Flight(traj, conns, {}, FlyOptions(connect_timeout=1.5))
+        flight = Flight(traj, conns, FlyOptions(connect_timeout=1.5))
         with pytest.raises(FlightError, match=rf"vehicle 'v1': no heartbeat on 'udpin:127.0.0.1:"
                                               rf"{dead}' within"):
             flight.run()
@@ -278,8 +279,25 @@ def test_sim_command_runs_until_stopped(tmp_path):
             assert hb is not None, "no heartbeat from the simulated fleet"
             seen[hb.get_srcSystem()] = hb.autopilot
         assert seen == {1: mv.AUTOPILOT_ARDUPILOT, 2: mv.AUTOPILOT_ARDUPILOT}
-        pos = listeners[0].recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
-        assert pos is not None and abs(pos.z) < 1e-6  # on the ground
+        # nothing but HEARTBEAT and STATUSTEXT until asked, as ArduPilot
+        kinds = set()
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            m = listeners[0].recv_match(blocking=True, timeout=0.2)
+            if m is not None:
+                kinds.add(m.get_type())
+        assert kinds <= {"HEARTBEAT", "STATUSTEXT"}, kinds
+        link = listeners[0]
+        link.mav.command_long_send(1, 1, mv.MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                   mv.MSG_LOCAL_POSITION_NED, 50000, 0, 0, 0, 0, 0)
+        ack = link.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack is not None and ack.result == mv.MAV.MAV_RESULT_ACCEPTED
+        link.mav.command_long_send(1, 1, mv.MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 99999, 50000,
+                                   0, 0, 0, 0, 0)  # no such message: ArduPilot DENIES
+        ack = link.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack is not None and ack.result == mv.MAV.MAV_RESULT_DENIED
+        pos = link.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=10)
+        assert pos is not None and abs(pos.z) < 1e-6  # on the ground (after its ready delay)
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=20)
     finally:
