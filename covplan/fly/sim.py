@@ -152,6 +152,7 @@ class SimVehicle:
     mode: str = ""
     log: list = field(default_factory=list)
     muted: bool = False  # stop sending (a vehicle whose link dies)
+    corrupt: bool = False  # report a NaN position (a failing estimator)
 
     def __post_init__(self) -> None:
         o = self.opt
@@ -190,6 +191,7 @@ class SimVehicle:
         self.ready = False
         self.home_set = False
         self.captures = 0
+        self.at_mode: dict[str, tuple[float, float, float, float]] = {}
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -421,6 +423,8 @@ class SimVehicle:
     def enter(self, name: str) -> None:
         if name != self.mode:
             self.note(f"mode {name}")
+            # the true pose when a mode was first entered: local NED x, y, z (m), yaw (rad)
+            self.at_mode.setdefault(name, (*self.local, self.yaw))
         self.mode = name
         self.hold_at = self.p.copy()
         self.rtl_stage = 0
@@ -489,7 +493,8 @@ class SimVehicle:
         ms = int(self.now() * 1000) & 0xFFFFFFFF
         m = self.conn.mav
         if mid == mv.MSG_LOCAL_POSITION_NED:
-            m.local_position_ned_send(ms, *self.local, *self.v)
+            p = np.full(3, np.nan) if self.corrupt else self.local
+            m.local_position_ned_send(ms, *p, *self.v)
         elif mid == mv.MSG_ATTITUDE:
             m.attitude_send(ms, 0.0, 0.0, self.yaw, 0.0, 0.0, self.yaw_speed)
         elif mid == mv.MSG_EXTENDED_SYS_STATE:

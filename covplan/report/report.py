@@ -124,13 +124,16 @@ def load_inputs(path: Path) -> Inputs:
     if flight_dir is not None:
         head, rows = _read_csv(flight_dir / "flight.csv")
         per: dict[str, list[list[float]]] = {}
-        for r in rows:
-            per.setdefault(r[0], []).append([float(x) for x in r[1:]])
+        for r in rows:  # empty fields (a measurement not known) read as NaN
+            per.setdefault(r[0], []).append([float(x) if x else np.nan for x in r[1:]])
+        col = {h: k - 1 for k, h in enumerate(head)}
         inp.flight = {}
         for name, rr in per.items():
             a = np.array(rr)
-            inp.flight[name] = {"t": a[:, 0], "ref": a[:, 1:4], "yaw_ref": a[:, 4],
-                                "pos": a[:, 5:8], "yaw": a[:, 8]}
+            inp.flight[name] = {
+                "t": a[:, col["t"]], "ref": a[:, [col["x_ref"], col["y_ref"], col["z_ref"]]],
+                "yaw_ref": a[:, col["yaw_ref"]], "pos": a[:, [col["x"], col["y"], col["z"]]],
+                "yaw": a[:, col["yaw"]]}
         inp.flight_doc = yaml.safe_load((flight_dir / "flight.yaml").read_text())
         inp.found.append(f"flight {flight_dir}")
     return inp

@@ -5,6 +5,8 @@ Every test picks free ports from the OS, and stops every fleet and process it st
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import shutil
 import signal
 import subprocess
@@ -31,16 +33,18 @@ from covplan.smooth.smooth import SmoothOptions, smooth
 runner = CliRunner()
 
 
-def make_traj(folder: Path, n: int, length: float = 1.0) -> dict[str, tuple]:
-    """A trajectory folder of n agents, each flying `length` m in x at 1.5 m height, 3 m
-    apart; returns the starts."""
+def make_traj(folder: Path, n: int, length: float = 1.0, spacing: float = 3.0,
+              pitch: float = -0.4) -> dict[str, tuple]:
+    """A trajectory folder of n agents, each flying `length` m in x at 1.5 m height,
+    `spacing` m apart, the camera pitching from level to `pitch` rad; returns the starts."""
     paths, starts = {}, {}
     for k in range(n):
         t = np.linspace(0, 4, 201)
         x = np.linspace(0, length, 201)
-        P = np.column_stack([x, np.full(201, 3.0 * k), np.full(201, 1.5)])
+        P = np.column_stack([x, np.full(201, spacing * k), np.full(201, 1.5)])
         yaw = np.linspace(0, 0.5, 201)
-        U = np.column_stack([np.cos(yaw), np.sin(yaw), np.zeros(201)])
+        pt = np.linspace(0, pitch, 201)
+        U = np.column_stack([np.cos(yaw) * np.cos(pt), np.sin(yaw) * np.cos(pt), np.sin(pt)])
         paths[f"v{k}"] = (t, P, U)
         starts[f"v{k}"] = tuple(float(x) for x in P[0])
     opt = SmoothOptions(speed=0.5, accel=1.0, yaw_rate=1.0, rate=50)
@@ -58,9 +62,14 @@ def make_mission(path: Path, starts: dict, ports: dict[str, int], **fly) -> Path
 
 
 @contextmanager
-def fleet(starts: dict, ports: dict[str, int], **opt):
+def fleet(starts: dict, ports: dict[str, int], per: dict[str, dict] | None = None, geo=None,
+          **opt):
+    """A simulated fleet under the starts; per: per-vehicle SimOptions changes."""
     names = list(starts)
-    f = SimFleet(sim_vehicles(names, starts, [ports[n] for n in names], {}), SimOptions(**opt))
+    base = SimOptions(**opt)
+    options = {n: dataclasses.replace(base, **ch) for n, ch in (per or {}).items()}
+    f = SimFleet(sim_vehicles(names, starts, [ports[n] for n in names], {}, geo, None, options),
+                 base)
     f.start()
     try:
         yield f
@@ -86,20 +95,114 @@ def check_completed(tmp_path, n):
     return doc
 
 
-@pytest.mark.parametrize("autopilot,n", [("px4", 4), ("ardupilot", 2)])
-def test_fly_completes_against_the_simulated_fleet(tmp_path, autopilot, n):
-    starts, ports, mission = setup(tmp_path, n)
-    with fleet(starts, ports, autopilot=autopilot, ready_delay=0.5) as f:
+def final_pitch_ok(f, tmp_path, tol_deg=2.0):
+    """Every simulated gimbal ends within tol_deg of its planned final pitch."""
+    traj = read_trajectories(tmp_path / "traj")
+    for name, v in f.vehicles.items():
+        want = float(traj.agents[name]["pitch"][-1])
+        assert abs(math.degrees(v.gimbal.pitch - want)) < tol_deg, (name, v.gimbal.pitch, want)
+
+
+def test_four_px4_vehicles_ask_for_telemetry_and_fly(tmp_path):
+    """4 PX4-flavoured vehicles that stream nothing unasked, several seconds of estimator
+    delay, their first arming refused for the heading; the camera pitch is flown; one vehicle
+    forgets its streams mid-flight (as after a restart of its MAVLink stack) and is asked
+    again."""
+    starts, ports, mission = setup(tmp_path, 4)
+    with fleet(starts, ports, autopilot="px4", ready_delay=3.0) as f:
+        def forget():
+            _when(lambda: f.vehicles["v2"].mode == "OFFBOARD" and abs(f.vehicles["v2"].v[1]) > 0.05)
+            f.vehicles["v2"].intervals.clear()
+
+        threading.Thread(target=forget, daemon=True).start()
         r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
                                 str(tmp_path / "flight")])
         assert r.exit_code == 0, r.output
         for v in f.vehicles.values():
             texts = [t for _, t in v.log]
             assert "armed" in texts and "landed and disarmed" in texts, texts
-            if autopilot == "ardupilot":
-                assert any(t.startswith("takeoff to") for t in texts)
-    doc = check_completed(tmp_path, n)
-    assert {v["autopilot"] for v in doc["vehicles"]} == {autopilot}
+            assert "interval LOCAL_POSITION_NED 50 Hz" in texts
+        assert [t for _, t in f.vehicles["v2"].log].count("interval LOCAL_POSITION_NED 50 Hz") >= 2
+        final_pitch_ok(f, tmp_path)
+    doc = check_completed(tmp_path, 4)
+    for v in doc["vehicles"]:
+        assert v["autopilot"] == "px4" and v["gimbal"] == "v2"
+        assert "Preflight Fail: heading estimate not stable" in v["statustexts"]
+        assert v["frame"]["source"] == "ground" and abs(v["frame"]["ground_offset"] + 0.42) < 0.01
+        assert v["final_pitch_error_deg"] < 2.0
+    assert {v["name"]: v["stream_rerequests"] for v in doc["vehicles"]}["v2"] >= 1
+    rows = (tmp_path / "flight" / "flight.csv").read_text().splitlines()
+    assert all(r.split(",")[-1] != "" for r in rows[-20:])  # the gimbal's measured pitch
+
+
+def test_two_ardupilot_vehicles_after_a_40_s_estimator(tmp_path):
+    """2 ArduPilot-flavoured vehicles whose local position starts after 40 s; one is an old
+    firmware (SET_MESSAGE_INTERVAL UNSUPPORTED: REQUEST_DATA_STREAM) with a mount instead of a
+    gimbal manager. Both fly, point their cameras and trigger them during the hold."""
+    starts, ports, mission = setup(tmp_path, 2, capture=True, ready_timeout=60)
+    per = {"v1": {"intervals": False, "gimbal": "mount"}}
+    with fleet(starts, ports, per, autopilot="ardupilot", ready_delay=40.0) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 0, r.output
+        for v in f.vehicles.values():
+            texts = [t for _, t in v.log]
+            assert any(t.startswith("takeoff to") for t in texts)
+            assert v.captures == 1, texts
+            t_armed = next(t for t, text in v.log if text == "armed")
+            assert t_armed >= 40.0
+        assert any(t.startswith("data stream") for _, t in f.vehicles["v1"].log)
+        final_pitch_ok(f, tmp_path)
+    doc = check_completed(tmp_path, 2)
+    by = {v["name"]: v for v in doc["vehicles"]}
+    assert by["v0"]["gimbal"] == "v2" and by["v1"]["gimbal"] == "mount"
+    assert "LOCAL_POSITION_NED" in by["v1"]["fallback_streams"] and not by["v0"]["fallback_streams"]
+    assert by["v1"]["gimbal_limits_deg"] == [-90.0, 30.0]
+    assert all(v["captures"] == ["DO_DIGICAM_CONTROL ACCEPTED"] for v in doc["vehicles"])
+    assert any(t.startswith("PreArm") for t in by["v0"]["statustexts"])
+    assert "EKF3 IMU0 is using GPS" in by["v0"]["statustexts"]
+
+
+def test_geo_anchored_mission_with_vehicles_booted_apart(tmp_path):
+    """A geo mission (+x at heading 60 deg) flown by a PX4 and an ArduPilot vehicle that
+    booted 12 m apart, each with its own EKF origin: every final pose, taken from the
+    simulator's truth and converted to the world frame independently, is the plan's."""
+    import pymap3d
+
+    from covplan.io.geo import Geo, lla_to_world
+
+    geo = Geo(47.3977, 8.5456, 500.0, 60.0)
+    starts = make_traj(tmp_path / "traj", 2, spacing=12.0)
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
+    raw = yaml.safe_load(mission.read_text())
+    raw["geo"] = {"lat": geo.lat, "lon": geo.lon, "alt": geo.alt, "heading": geo.heading}
+    mission.write_text(yaml.safe_dump(raw))
+    per = {"v1": {"autopilot": "ardupilot"}}
+    with fleet(starts, ports, per, geo=geo, autopilot="px4", ready_delay=3.0) as f:
+        v0, v1 = f.vehicles["v0"], f.vehicles["v1"]
+        assert v0.lla != v1.lla and np.all(v0.p == 0) and np.all(v1.p == 0)
+        d = np.linalg.norm(pymap3d.geodetic2enu(*v1.lla, *v0.lla))
+        assert d >= 10.0
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 0, r.output
+        traj = read_trajectories(tmp_path / "traj")
+        for name, v in f.vehicles.items():
+            # the vehicle's true position (local NED -> WGS84 -> world), at the end of the hold
+            final = v.at_mode["LAND"]
+            e, n, u = final[1], final[0], -final[2]
+            lla = pymap3d.enu2geodetic(e, n, u, *v.origin_lla())
+            world = lla_to_world(np.array([lla]), geo)[0]
+            want = traj.agents[name]["pos"][-1]
+            assert np.linalg.norm(world - want) < 0.1, (name, world, want)
+            yaw_world = math.pi / 2 - final[3] + math.radians(geo.heading - 90.0)
+            dyaw = (yaw_world - traj.agents[name]["yaw"][-1] + math.pi) % (2 * math.pi) - math.pi
+            assert abs(dyaw) < 0.05, (name, yaw_world)
+    doc = check_completed(tmp_path, 2)
+    for v in doc["vehicles"]:
+        assert v["frame"]["source"] == "geo" and abs(v["frame"]["yaw_deg"] + 30.0) < 1e-6
+        assert not v["warnings"]
 
 
 def test_dry_run_arms_nothing(tmp_path):
@@ -279,14 +382,15 @@ def test_sim_command_runs_until_stopped(tmp_path):
             assert hb is not None, "no heartbeat from the simulated fleet"
             seen[hb.get_srcSystem()] = hb.autopilot
         assert seen == {1: mv.AUTOPILOT_ARDUPILOT, 2: mv.AUTOPILOT_ARDUPILOT}
-        # nothing but HEARTBEAT and STATUSTEXT until asked, as ArduPilot
+        # nothing but HEARTBEAT and STATUSTEXT until asked, as ArduPilot (and its EKF origin
+        # and home once, when set)
         kinds = set()
         end = time.monotonic() + 2.0
         while time.monotonic() < end:
             m = listeners[0].recv_match(blocking=True, timeout=0.2)
             if m is not None:
                 kinds.add(m.get_type())
-        assert kinds <= {"HEARTBEAT", "STATUSTEXT"}, kinds
+        assert kinds <= {"HEARTBEAT", "STATUSTEXT", "GPS_GLOBAL_ORIGIN", "HOME_POSITION"}, kinds
         link = listeners[0]
         link.mav.command_long_send(1, 1, mv.MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                    mv.MSG_LOCAL_POSITION_NED, 50000, 0, 0, 0, 0, 0)
