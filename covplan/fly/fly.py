@@ -11,7 +11,8 @@ Per vehicle, in parallel:
    STATUSTEXT;
 3. read where it rests and place its local frame in the world (:func:`vehicle_frame`: a
    mocap ``origin`` wins; else ``geo`` + its EKF origin; else the world's z = 0 is the ground
-   under it), read its position controller's limits and find its gimbal;
+   under it), read its position controller's limits and find its gimbal; nobody arms until
+   every vehicle has come this far;
 4. arm and take off (PX4: stream setpoints > 1 s, OFFBOARD, arm, climb by setpoints;
    ArduPilot: GUIDED, arm, MAV_CMD_NAV_TAKEOFF), retrying what the autopilot rejects while it
    is not ready (its "PreArm: ..." / "Preflight Fail: ..." texts are kept);
@@ -436,6 +437,7 @@ class VehicleRun:
     violations: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     captures: list[str] = field(default_factory=list)
+    prepared: bool = False  # telemetry, estimator, frame, limits and gimbal done
 
     def position_enu(self) -> np.ndarray | None:
         p = self.link.pos_ned
@@ -777,6 +779,12 @@ class Flight:
         o = self.opt
         link = run.link
         self._prepare(run, o.ready_timeout)
+        run.prepared = True
+        run.phase = "waiting for the fleet"  # nobody arms before every vehicle has a position
+        while not all(r.prepared for r in self.runs):
+            if self.abort.is_set():
+                raise Abort()
+            time.sleep(0.02)
         here = link.pos_ned.copy()
         yaw0 = link.yaw_ned
         start_enu, _, start_yaw, _, _, start_pitch = self.reference(run, float(run.ref["t"][0]))

@@ -17,8 +17,9 @@ listed in the README, "Simulated fleet"):
   "PreArm: Need Position Estimate").
 - PX4 flavour: the local frame's z at rest is ``rest_z`` (-0.42 m, as PX4 SITL reads), the first
   ``heading_refusals`` arming attempts after the estimator is ready are refused with "Preflight
-  Fail: heading estimate not stable" (ArduPilot: "PreArm: AHRS: waiting for home"), and the position controller is PX4's cascade (position P,
-  velocity PID with feed-forwards, velocity limited by MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_UP/DN,
+  Fail: heading estimate not stable" (ArduPilot: "PreArm: AHRS: waiting for home"), and the
+  position controller is PX4's cascade (position P, velocity PID with feed-forwards, velocity
+  limited by MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_UP/DN,
   acceleration by the tilt limit MPC_TILTMAX_AIR, yaw P with MC_YAWRATE_MAX, first-order lag
   of the attitude loop). OFFBOARD is refused without a setpoint stream and left (to LOITER)
   when it stops for COM_OF_LOSS_T = 1 s. ArduPilot flavour: position targets are ignored

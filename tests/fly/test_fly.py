@@ -412,3 +412,171 @@ def test_sim_command_runs_until_stopped(tmp_path):
             link.close()
     assert proc.returncode == 0
     assert "uav1: sysid 1, ardupilot" in out and "uav2" in out
+
+
+def test_bad_references_are_refused_before_anything_flies(tmp_path):
+    """A NaN in trajectories.csv, an agent the mission names but the folder lacks, and a
+    reference outside planner.bounds: exit 2 naming the file, line and column or the value."""
+    starts = make_traj(tmp_path / "traj", 2)
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
+    csv_path = tmp_path / "traj" / "trajectories.csv"
+    good = csv_path.read_text()
+    lines = good.splitlines()
+    cells = lines[5].split(",")
+    cells[3] = "nan"  # y of line 6
+    csv_path.write_text("\n".join(lines[:5] + [",".join(cells)] + lines[6:]) + "\n")
+    r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                            str(tmp_path / "flight")])
+    assert r.exit_code == 2, r.output
+    assert "trajectories.csv: line 6, column y: expected a finite number" in r.output
+    csv_path.write_text("\n".join([lines[0]] + [ln for ln in lines[1:] if ln.startswith("v0,")])
+                        + "\n")
+    r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"])
+    assert r.exit_code == 2 and "no rows for agent(s) v1" in r.output, r.output
+    csv_path.write_text(good)
+    raw = yaml.safe_load(mission.read_text())
+    raw["planner"] = {"bounds": {"min": [-1.0, -1.0, 0.3], "max": [0.5, 10.0, 3.0]}}
+    mission.write_text(yaml.safe_dump(raw))
+    r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                            str(tmp_path / "flight")])
+    assert r.exit_code == 2 and "outside planner.bounds" in r.output, r.output
+    assert not (tmp_path / "flight").exists()
+
+
+def test_a_vehicle_that_never_gets_a_position(tmp_path):
+    """An estimator that never converges: the dry run says what it waits for, the flight
+    stops cleanly after fly.ready_timeout, nothing armed."""
+    starts, ports, mission = setup(tmp_path, 2, ready_timeout=3.0)
+    per = {"v1": {"ready_delay": 1e6}}
+    with fleet(starts, ports, per, ready_delay=0.5) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"],
+                          env={"COLUMNS": "250"})
+        assert r.exit_code == 0, r.output
+        assert "waiting for position" in r.output.replace("\n", " ") or "position (estimator" in \
+            r.output, r.output
+        assert "nothing (ready)" in r.output  # v0
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v1': no usable position" in r.output and "ready_timeout" in r.output
+        assert not any(v.armed for v in f.vehicles.values())
+        assert "arm requested" not in [t for _, t in f.vehicles["v1"].log]
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "aborted"
+
+
+def test_a_position_that_is_not_a_number_is_a_lost_vehicle(tmp_path):
+    starts, ports, mission = setup(tmp_path, 2)
+    with fleet(starts, ports, ready_delay=0.5) as f:
+        def corrupt():
+            _when(lambda: all(v.mode == "OFFBOARD" and abs(v.v[1]) > 0.05
+                              for v in f.vehicles.values()))
+            f.vehicles["v0"].corrupt = True
+
+        threading.Thread(target=corrupt, daemon=True).start()
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v0' lost (its local position is not a number" in r.output
+        time.sleep(0.3)
+        assert f.vehicles["v1"].mode == "LOITER"
+
+
+def test_px4_resting_off_zero_flies_frost_lab_to_its_final_poses(tmp_path):
+    """frost_lab, planned and smoothed, on two PX4-flavoured vehicles whose local z reads
+    -0.42 m at rest (and -0.2 m): the world's z = 0 is put at the ground under each, and every
+    true final pose is the plan's within 0.1 m; tracking stays within 0.3 m."""
+    frost = ROOT / "missions" / "frost_lab.yaml"
+    traj_dir = tmp_path / "traj"
+    r = runner.invoke(app, ["plan", str(frost), "-o", str(tmp_path / "plan")])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["smooth", str(tmp_path / "plan"), "-o", str(traj_dir), "--mission",
+                            str(frost)])
+    assert r.exit_code == 0, r.output
+    traj = read_trajectories(traj_dir)
+    starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
+    per = {"neo2": {"rest_z": -0.2}}
+    with fleet(starts, ports, per, autopilot="px4", ready_delay=2.0) as f:
+        r = runner.invoke(app, ["fly", str(traj_dir), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 0, r.output
+        for name, v in f.vehicles.items():
+            x, y, z, yaw = v.at_mode["LAND"]
+            world = np.array([y, x, -(z - v.rest_z)])  # NED, ground at local rest_z -> world
+            want = traj.agents[name]["pos"][-1]
+            assert np.linalg.norm(world - want) < 0.1, (name, world, want)
+    doc = check_completed(tmp_path, 2)
+    by = {v["name"]: v for v in doc["vehicles"]}
+    assert abs(by["neo1"]["frame"]["ground_offset"] + 0.42) < 0.01
+    assert abs(by["neo2"]["frame"]["ground_offset"] + 0.2) < 0.01
+    for v in doc["vehicles"]:
+        assert v["max_error"] < 0.3, v
+        assert "Preflight Fail: heading estimate not stable" in v["statustexts"]
+
+
+def test_a_start_that_cannot_be_reached_is_a_clear_error(tmp_path):
+    """A vehicle booted 4 m from its start whose PX4 allows 0.05 m/s: the transit gives up
+    after the planned time + fly.start_timeout, naming the vehicle, its distance and the time."""
+    from covplan.fly.sim import SimSpawn
+
+    starts, ports, mission = setup(tmp_path, 1, start_timeout=2.0)
+    slow = SimOptions(ready_delay=0.5, params=(("MPC_XY_VEL_MAX", 0.05),))
+    x, y, _ = starts["v0"]
+    f = SimFleet([SimSpawn("v0", 1, f"127.0.0.1:{ports['v0']}", (y + 4.0, x, 0.0))], slow).start()
+    try:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+    finally:
+        f.stop()
+    assert r.exit_code == 4, r.output
+    out = " ".join(r.output.split())
+    assert "vehicle 'v0': did not reach its start:" in out and "m away" in out, out
+    assert "fly.start_timeout 2 s" in out
+
+
+def test_dry_run_reports_a_trajectory_faster_than_the_vehicle(tmp_path):
+    starts, ports, mission = setup(tmp_path, 2)
+    per = {"v1": {"params": (("MPC_XY_VEL_MAX", 0.1), ("MC_YAWRATE_MAX", 5.0))}}
+    with fleet(starts, ports, per) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"],
+                          env={"COLUMNS": "250"})
+        assert r.exit_code == 0, r.output
+        out = " ".join(r.output.split())
+        assert "vehicle 'v1': the trajectory asks more than its position controller allows" in out
+        assert "> MPC_XY_VEL_MAX 0.1" in out and "> MC_YAWRATE_MAX 5 deg/s" in out
+        assert "vehicle 'v0': the trajectory asks" not in out
+        assert not any(v.armed for v in f.vehicles.values())
+
+
+def test_vehicle_frames_and_limits():
+    """The pure helpers: a mocap origin wins, geo rotates and aligns the ground (warning on a
+    disagreement), otherwise the ground under the vehicle is z = 0; limits in SI."""
+    from covplan.fly.fly import limit_violations, vehicle_frame
+    from covplan.io.geo import Geo, world_to_lla
+    from covplan.mission import Vehicle
+
+    rest = np.array([1.0, 2.0, -0.42])
+    fc = vehicle_frame("a", rest, Vehicle("x", (5.0, 0.0, 1.0)), None, None, False, 0.5)
+    assert fc.source == "origin" and fc.frame.origin == (5.0, 0.0, 1.0)
+    fc = vehicle_frame("a", rest, None, None, None, False, 0.5)
+    assert fc.source == "ground" and fc.frame.to_world(np.array([2.0, 1.0, 0.42]))[2] == 0.0
+    assert vehicle_frame("a", rest, Vehicle("x", ground="none"), None, None, False,
+                         0.5).ground_offset == 0.0
+    geo = Geo(47.0, 8.0, 400.0, 0.0)  # +x north
+    lla = world_to_lla(np.array([[10.0, 0.0, 3.0]]), geo)[0]  # EKF origin 3 m above the ground
+    fc = vehicle_frame("a", np.array([0.0, 0.0, 0.0]), None, geo, tuple(lla), False, 0.5)
+    assert fc.source == "geo" and abs(fc.ground_offset + 3.0) < 1e-6 and "a" in fc.warning
+    w = fc.frame.to_world(np.array([0.0, 1.0, 0.0]))  # 1 m north of the origin: world +x
+    assert np.allclose(w, [11.0, 0.0, 0.0], atol=1e-6)
+    fc = vehicle_frame("a", np.array([0.0, 0.0, 3.0]), None, geo, tuple(lla), False, 0.5)
+    assert not fc.warning and abs(fc.ground_offset) < 1e-6
+    demands = {"speed_xy": 2.0, "speed_up": 0.5, "speed_down": 0.5, "accel_xy": 12.0,
+               "accel_z": 1.0, "yaw_rate": 0.1}
+    v = limit_violations("px4", {"MPC_XY_VEL_MAX": 1.5, "MPC_TILTMAX_AIR": 45.0}, demands)
+    assert len(v) == 2 and v[0].startswith("horizontal speed 2.00 m/s > MPC_XY_VEL_MAX 1.5")
+    assert "9.81 m/s^2" in v[1]
+    v = limit_violations("ardupilot", {"WPNAV_SPEED": 150.0, "WPNAV_SPEED_UP": 100.0}, demands)
+    assert v == ["horizontal speed 2.00 m/s > WPNAV_SPEED 150"]
