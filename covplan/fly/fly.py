@@ -751,6 +751,10 @@ class Flight:
             lo, hi = (link.params.get(n) for n in mv.MOUNT_PITCH_PARAMS)
             if lo is not None and hi is not None:
                 run.gimbal_limits = (math.radians(lo), math.radians(hi))
+            if mv.MSG_MOUNT_STATUS not in run.requested and \
+                    link.request_interval(mv.MSG_MOUNT_STATUS, 10.0, self.opt.ack_timeout) == \
+                    MAV.MAV_RESULT_ACCEPTED:  # an older mount reports MOUNT_STATUS instead
+                run.requested[mv.MSG_MOUNT_STATUS] = 10.0
 
     def _prepare(self, run: VehicleRun, ready_timeout: float, fail: bool = True) -> None:
         self._telemetry(run)
