@@ -21,8 +21,9 @@ listed in the README, "Simulated fleet"):
   position controller is PX4's cascade (position P, velocity PID with feed-forwards, velocity
   limited by MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_UP/DN,
   acceleration by the tilt limit MPC_TILTMAX_AIR, yaw P with MC_YAWRATE_MAX, first-order lag
-  of the attitude loop). OFFBOARD is refused without a setpoint stream and left (to LOITER)
-  when it stops for COM_OF_LOSS_T = 1 s. ArduPilot flavour: position targets are ignored
+  of the attitude loop). OFFBOARD is taken without a setpoint stream only while disarmed (and
+  arming in it is then refused), and left (to RTL, as PX4 SITL without RC does) when the
+  stream stops for COM_OF_LOSS_T = 1 s. ArduPilot flavour: position targets are ignored
   outside GUIDED and while landed (take off with MAV_CMD_NAV_TAKEOFF); with no target for 3 s
   the vehicle holds; its controller is a stiff PD with bounded acceleration and speed.
 - A gimbal (``gimbal``: v2 | mount | none) with pitch limits and a rate limit:
@@ -350,6 +351,11 @@ class SimVehicle:
         if self.opt.deny_arm:
             self.statustext("Arming denied: safety switch engaged")
             self.ack(cmd, MAV.MAV_RESULT_DENIED)
+        elif self.px4 and self.mode == "OFFBOARD" and \
+                self.now() - self.sp_time > self.params["COM_OF_LOSS_T"]:
+            # PX4 takes OFFBOARD while disarmed without a stream, but will not arm in it
+            self.statustext("Arming denied: offboard signal lost")
+            self.ack(cmd, refused)
         elif not self.ready:
             self.statustext("Preflight Fail: ekf2 missing data" if self.px4 else
                             "PreArm: Need Position Estimate")
@@ -411,7 +417,8 @@ class SimVehicle:
                 self.ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED if self.px4 else
                          MAV.MAV_RESULT_FAILED)
             return
-        if self.px4 and name == "OFFBOARD" and self.now() - self.sp_time > 0.5:
+        if self.px4 and name == "OFFBOARD" and self.armed and \
+                self.now() - self.sp_time > self.params["COM_OF_LOSS_T"]:
             self.statustext("Switching to Offboard rejected: no offboard signal")
             self.note("offboard refused: no setpoint stream")
             if ack:
@@ -531,9 +538,10 @@ class SimVehicle:
         mode = self.mode
         if self.px4 and mode == "OFFBOARD":
             if t - self.sp_time > self.params["COM_OF_LOSS_T"]:
-                self.statustext("Offboard signal lost, switching to hold")
-                self.enter("LOITER")
-                return self.hold_at, zero, zero, None, 0.0
+                # COM_OBL_RC_ACT 0 (position mode) needs RC; without it PX4 SITL returns
+                self.statustext("Failsafe activated: offboard signal lost, returning")
+                self.enter("RTL")
+                return self.goal()
             with self.lock:
                 return (self.sp_pos, self.sp_vel.copy(), self.sp_acc.copy(), self.sp_yaw,
                         self.sp_yaw_rate)
