@@ -146,6 +146,7 @@ class VehicleLink:
         self.autopilot = ""
         self.custom_mode = 0
         self.armed = False
+        self.system_status = 0  # HEARTBEAT.system_status (MAV_STATE)
         self.last_hb = -1.0
         self.pos_ned: np.ndarray | None = None
         self.vel_ned = np.zeros(3)
@@ -192,6 +193,7 @@ class VehicleLink:
                 self.autopilot = mv.AUTOPILOT_NAMES.get(msg.autopilot, f"autopilot{msg.autopilot}")
                 self.custom_mode = int(msg.custom_mode)
                 self.armed = bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.system_status = int(msg.system_status)
                 self.last_hb = time.monotonic()
                 continue
             if self.sysid is None or src != self.sysid:
@@ -667,6 +669,10 @@ class Flight:
             return "heartbeat"
         if link.pos_ned is None:
             return "position (estimator: no LOCAL_POSITION_NED yet)"
+        if link.autopilot == "px4" and link.system_status < MAV.MAV_STATE_STANDBY:
+            # PX4 streams its local position before the estimator is usable; its heartbeat
+            # says STANDBY once the preflight checks pass (commander)
+            return "position (estimator not ready: PX4 heartbeat not yet STANDBY)"
         if self.geo is not None and (run.spec is None or run.spec.origin is None) and \
                 link.origin_lla is None and link.home_lla is None:
             return "EKF origin (GPS_GLOBAL_ORIGIN / HOME_POSITION)"
@@ -964,10 +970,19 @@ class Flight:
             self.close()
 
     def _dry_prepare(self, run: VehicleRun) -> None:
+        done = threading.Event()
+
+        def beat() -> None:  # PX4 sends STATUSTEXT only to a link that heard a GCS heartbeat
+            while not done.wait(1.0):
+                run.link.gcs_heartbeat()
+
+        threading.Thread(target=beat, daemon=True).start()
         try:
             self._prepare(run, self.opt.dry_wait, fail=False)
         except BaseException as exc:  # reported by dry_run
             run.failure = exc
+        finally:
+            done.set()
 
     def run(self) -> FlightResult:
         self.connect()

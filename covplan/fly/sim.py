@@ -15,7 +15,12 @@ listed in the README, "Simulated fleet"):
   ``ready_delay`` s the local position starts (no LOCAL_POSITION_NED before, arming and
   OFFBOARD / GUIDED refused with the autopilots' texts: "Preflight Fail: ekf2 missing data",
   "PreArm: Need Position Estimate").
-- PX4 flavour: the local frame's z at rest is ``rest_z`` (-0.42 m, as PX4 SITL reads), the first
+- PX4 flavour: its LOCAL_POSITION_NED starts with the EKF origin, before the estimator is
+  usable (its height still 0.3 m off), and its heartbeat says UNINIT until then, STANDBY after
+  (commander's preflight checks); STATUSTEXT goes only to a link that sent a GCS heartbeat in
+  the last 3 s; without a v2 gimbal, gimbal commands get no ACK at all and
+  REQUEST_MESSAGE(GIMBAL_MANAGER_INFORMATION) is DENIED. The local frame's z at rest is
+  ``rest_z`` (-0.42 m, as PX4 SITL reads), the first
   ``heading_refusals`` arming attempts after the estimator is ready are refused with "Preflight
   Fail: heading estimate not stable" (ArduPilot: "PreArm: AHRS: waiting for home"), and the
   position controller is PX4's cascade (position P, velocity PID with feed-forwards, velocity
@@ -193,6 +198,8 @@ class SimVehicle:
         self.ready = False
         self.home_set = False
         self.captures = 0
+        self.gcs_seen = -1e9
+        self.settling = 0.3 if self.px4 else 0.0
         self.at_mode: dict[str, tuple[float, float, float, float]] = {}
 
     # ------------------------------------------------------------------ helpers
@@ -202,8 +209,11 @@ class SimVehicle:
 
     @property
     def local(self) -> np.ndarray:
-        """Position in the vehicle's local NED frame (what LOCAL_POSITION_NED reports)."""
-        return self.p + np.array([0.0, 0.0, self.rest_z])
+        """Position in the vehicle's local NED frame (what LOCAL_POSITION_NED reports). The PX4
+        flavour reports it before its estimator is ready, its height still off by
+        ``settling`` m (PX4 SITL sends LOCAL_POSITION_NED from 1.6 s, usable from ~5.5 s)."""
+        off = 0.0 if self.ready else self.settling
+        return self.p + np.array([0.0, 0.0, self.rest_z + off])
 
     def now(self) -> float:
         return time.monotonic() - self.booted
@@ -212,6 +222,8 @@ class SimVehicle:
         self.log.append((round(self.now(), 3), text))
 
     def statustext(self, text: str, severity: int = 4) -> None:
+        if self.px4 and self.now() - self.gcs_seen > 3.0:
+            return  # PX4 sends STATUSTEXT only to a link that heard a GCS heartbeat in 3 s
         if not self.muted:
             self.conn.mav.statustext_send(severity, text.encode()[:50])
 
@@ -249,6 +261,9 @@ class SimVehicle:
     # ------------------------------------------------------------------ inbound
     def handle(self, msg) -> None:  # type: ignore[no-untyped-def]
         kind = msg.get_type()
+        if kind == "HEARTBEAT" and msg.type == MAV.MAV_TYPE_GCS:
+            self.gcs_seen = self.now()
+            return
         target = getattr(msg, "target_system", None)
         if target not in (self.sysid, 0):
             return
@@ -327,7 +342,8 @@ class SimVehicle:
             mid = int(msg.param1)
             ok = self.available(mid) or (mid == mv.MSG_GIMBAL_MANAGER_INFORMATION
                                          and self.gimbal is not None and self.gimbal.kind == "v2")
-            self.ack(cmd, MAV.MAV_RESULT_ACCEPTED if ok else MAV.MAV_RESULT_FAILED)
+            self.ack(cmd, MAV.MAV_RESULT_ACCEPTED if ok else
+                     MAV.MAV_RESULT_DENIED if self.px4 else MAV.MAV_RESULT_FAILED)
             if ok:
                 self.send_message(mid)
         elif cmd in (MAV.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, MAV.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
@@ -374,7 +390,9 @@ class SimVehicle:
 
     def gimbal_command(self, cmd: int, msg, src: tuple[int, int]) -> None:  # type: ignore[no-untyped-def]
         g = self.gimbal
-        none = MAV.MAV_RESULT_UNSUPPORTED if self.px4 else MAV.MAV_RESULT_FAILED
+        if self.px4 and (g is None or g.kind != "v2"):
+            return  # no gimbal module running: PX4 forwards these and nobody ACKs them
+        none = MAV.MAV_RESULT_FAILED  # ArduPilot without that mount backend
         if cmd == MAV.MAV_CMD_DO_MOUNT_CONTROL:
             if g is None or g.kind != "mount" or self.px4:
                 self.ack(cmd, none)
@@ -445,7 +463,7 @@ class SimVehicle:
         if mid in (mv.MSG_ATTITUDE, mv.MSG_EXTENDED_SYS_STATE):
             return True
         if mid == mv.MSG_LOCAL_POSITION_NED:
-            return self.ready
+            return self.ready or (self.px4 and self.origin_set)
         if mid == mv.MSG_GPS_GLOBAL_ORIGIN:
             return self.origin_set
         if mid == mv.MSG_HOME_POSITION:
@@ -672,7 +690,9 @@ class SimVehicle:
         if self.armed:
             base |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
         ap = mv.AUTOPILOT_PX4 if self.px4 else mv.AUTOPILOT_ARDUPILOT
-        state = MAV.MAV_STATE_ACTIVE if self.armed else MAV.MAV_STATE_STANDBY
+        # PX4: UNINIT until the preflight checks pass (commander); ArduPilot: STANDBY on the ground
+        state = MAV.MAV_STATE_ACTIVE if self.armed else (
+            MAV.MAV_STATE_STANDBY if self.ready or not self.px4 else MAV.MAV_STATE_UNINIT)
         self.conn.mav.heartbeat_send(MAV.MAV_TYPE_QUADROTOR, ap, base, self.custom_mode(), state)
 
     def poll(self) -> None:
