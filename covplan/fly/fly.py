@@ -160,6 +160,8 @@ class VehicleLink:
         self.params: dict[str, float] = {}
         self.gimbal_limits: tuple[float, float] | None = None  # rad, GIMBAL_MANAGER_INFORMATION
         self.gimbal_pitch = float("nan")  # rad, measured
+        self.ekf_flags: int | None = None  # ESTIMATOR_STATUS / EKF_STATUS_REPORT flags
+        self.ekf_good_since: float | None = None  # monotonic s since the flags were usable
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name=f"mav-{name}", daemon=True)
         self._thread.start()
@@ -219,6 +221,14 @@ class VehicleLink:
             elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
                 w, x, y, z = (float(c) for c in msg.q)
                 self.gimbal_pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+            elif kind in ("ESTIMATOR_STATUS", "EKF_STATUS_REPORT"):
+                self.ekf_flags = int(msg.flags)
+                good = (self.ekf_flags & mv.EKF_USABLE) == mv.EKF_USABLE and \
+                    not self.ekf_flags & mv.EKF_BAD
+                if not good:
+                    self.ekf_good_since = None
+                elif self.ekf_good_since is None:
+                    self.ekf_good_since = time.monotonic()
             elif kind == "MOUNT_STATUS":
                 self.gimbal_pitch = math.radians(msg.pointing_a / 100.0)
             elif kind == "STATUSTEXT":
@@ -640,7 +650,9 @@ class Flight:
         fast = min(o.telemetry_rate, max(o.stream_rate, 10.0))
         wanted = {mv.MSG_LOCAL_POSITION_NED: fast, mv.MSG_ATTITUDE: fast,
                   mv.MSG_EXTENDED_SYS_STATE: 2.0, mv.MSG_HOME_POSITION: 1.0,
-                  mv.MSG_GPS_GLOBAL_ORIGIN: 1.0, mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: 10.0}
+                  mv.MSG_GPS_GLOBAL_ORIGIN: 1.0, mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: 10.0,
+                  (mv.MSG_ESTIMATOR_STATUS if link.autopilot == "px4" else
+                   mv.MSG_EKF_STATUS_REPORT): 2.0}
         spec = run.spec
         if link.autopilot == "ardupilot" and spec is not None and spec.gimbal == "mount":
             wanted[mv.MSG_MOUNT_STATUS] = wanted.pop(mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS)
@@ -669,10 +681,13 @@ class Flight:
             return "heartbeat"
         if link.pos_ned is None:
             return "position (estimator: no LOCAL_POSITION_NED yet)"
-        if link.autopilot == "px4" and link.system_status < MAV.MAV_STATE_STANDBY:
-            # PX4 streams its local position before the estimator is usable; its heartbeat
-            # says STANDBY once the preflight checks pass (commander)
-            return "position (estimator not ready: PX4 heartbeat not yet STANDBY)"
+        if link.autopilot == "px4" and link.system_status < MAV.MAV_STATE_STANDBY and not (
+                link.ekf_good_since is not None and time.monotonic() - link.ekf_good_since > 2.0):
+            # PX4 streams its local position before the estimator is usable: wait for its
+            # heartbeat's STANDBY (commander's preflight checks pass) or for 2 s of usable
+            # ESTIMATOR_STATUS flags (a vehicle left in OFFBOARD without a stream stays UNINIT)
+            return "position (estimator not ready: PX4 heartbeat not STANDBY, ESTIMATOR_STATUS " \
+                "flags not usable for 2 s)"
         if self.geo is not None and (run.spec is None or run.spec.origin is None) and \
                 link.origin_lla is None and link.home_lla is None:
             return "EKF origin (GPS_GLOBAL_ORIGIN / HOME_POSITION)"

@@ -466,6 +466,8 @@ class SimVehicle:
             return self.ready or (self.px4 and self.origin_set)
         if mid == mv.MSG_GPS_GLOBAL_ORIGIN:
             return self.origin_set
+        if mid == (mv.MSG_ESTIMATOR_STATUS if self.px4 else mv.MSG_EKF_STATUS_REPORT):
+            return True
         if mid == mv.MSG_HOME_POSITION:
             return self.home_set
         if mid == mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS:
@@ -526,6 +528,12 @@ class SimVehicle:
         elif mid == mv.MSG_EXTENDED_SYS_STATE:
             st = MAV.MAV_LANDED_STATE_ON_GROUND if self.landed else MAV.MAV_LANDED_STATE_IN_AIR
             m.extended_sys_state_send(0, st)
+        elif mid in (mv.MSG_ESTIMATOR_STATUS, mv.MSG_EKF_STATUS_REPORT):
+            flags = mv.EKF_USABLE | 16 if self.ready else (1 if self.origin_set else 1024)
+            if mid == mv.MSG_ESTIMATOR_STATUS:
+                m.estimator_status_send(ms * 1000, flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0, 0.5, 0.5)
+            else:
+                m.ekf_status_report_send(flags, 0.1, 0.1, 0.1, 0.1, 0.0)
         elif mid == mv.MSG_GPS_GLOBAL_ORIGIN:
             lat, lon, alt = self.origin_lla()
             m.gps_global_origin_send(int(round(lat * 1e7)), int(round(lon * 1e7)),
