@@ -199,7 +199,8 @@ class Fly:
     the transit ends within this of the start, nearly still, for 1 s; start_timeout s beyond
     the planned transit time; capture: trigger each camera once during the final hold;
     ground_tolerance m: with geo, the largest disagreement between the EKF origin's altitude
-    and the rest height that passes without a warning."""
+    and the rest height that passes without a warning; still_speed m/s: "nearly still" at the
+    start (a GPS-estimated vehicle hovers with 0.1-0.3 m/s of estimator wander)."""
 
     stream_rate: float = 50.0
     takeoff_altitude: float = 1.0
@@ -214,6 +215,7 @@ class Fly:
     start_timeout: float = 30.0
     capture: bool = False
     ground_tolerance: float = 0.5
+    still_speed: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -604,7 +606,8 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
     w = "fly"
     d = v.mapping(raw, w, ("stream_rate", "takeoff_altitude", "link_timeout", "max_error", "hold",
                            "on_abort", "on_finish", "vehicles", "ready_timeout",
-                           "start_tolerance", "start_timeout", "capture", "ground_tolerance"))
+                           "start_tolerance", "start_timeout", "capture", "ground_tolerance",
+                           "still_speed"))
     vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
     vehicles = {}
     for nm, spec in vd.items():
@@ -628,7 +631,8 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         v.number(d, "start_tolerance", w, 0.1, lo=0.0, lo_open=True),
         v.number(d, "start_timeout", w, 30.0, lo=0.0, lo_open=True),
         v.boolean(d, "capture", w, False),
-        v.number(d, "ground_tolerance", w, 0.5, lo=0.0, lo_open=True))
+        v.number(d, "ground_tolerance", w, 0.5, lo=0.0, lo_open=True),
+        v.number(d, "still_speed", w, 0.1, lo=0.0, lo_open=True))
 
 
 def _parse_obstacles(v: _V, raw: Any) -> np.ndarray:

@@ -102,11 +102,11 @@ class FlyOptions:
     start_timeout: float = Fly.start_timeout
     capture: bool = Fly.capture
     ground_tolerance: float = Fly.ground_tolerance
+    still_speed: float = Fly.still_speed
     connect_timeout: float = 10.0
     arm_timeout: float = 60.0
     ack_timeout: float = 1.0
     transit_speed: float = 1.0
-    still_speed: float = 0.1
     still_time: float = 1.0
     finish_timeout: float = 30.0
     accel_ff: bool = True
