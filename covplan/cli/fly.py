@@ -93,7 +93,8 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     out.print(t)
     for run in res.vehicles:
         for w in run.warnings:
-            err.print(f"[yellow]warning:[/] {w}")
+            if w not in live.shown:
+                err.print(f"[yellow]warning:[/] {w}")
         if run.clamped:
             err.print(f"[yellow]warning:[/] vehicle '{run.name}': {run.clamped} gimbal pitch "
                       "references were clamped to its limits")
@@ -112,6 +113,7 @@ class LiveTable:
         from rich.live import Live
 
         self.live = Live(Table(), console=err, refresh_per_second=4, transient=False)
+        self.shown: set[str] = set()  # warnings printed as they came (before arming)
 
     def __enter__(self) -> LiveTable:
         self.live.__enter__()
@@ -123,6 +125,11 @@ class LiveTable:
     def update(self, runs) -> None:  # type: ignore[no-untyped-def]
         import math
 
+        for r in runs:
+            for w in r.warnings:
+                if w not in self.shown:
+                    self.shown.add(w)
+                    self.live.console.print(f"[yellow]warning:[/] {w}")
         t = Table(title="covplan fly", title_justify="left")
         for col in ("vehicle", "autopilot", "mode", "armed", "phase", "error / to start",
                     "link age", "autopilot says"):

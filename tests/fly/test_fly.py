@@ -107,9 +107,10 @@ def test_four_px4_vehicles_ask_for_telemetry_and_fly(tmp_path):
     """4 PX4-flavoured vehicles that stream nothing unasked, several seconds of estimator
     delay, their first arming refused for the heading; the camera pitch is flown; one vehicle
     forgets its streams mid-flight (as after a restart of its MAVLink stack) and is asked
-    again."""
+    again. One allows a lower yaw rate than the trajectory asks: a warning before arming."""
     starts, ports, mission = setup(tmp_path, 4)
-    with fleet(starts, ports, autopilot="px4", ready_delay=3.0) as f:
+    per = {"v3": {"params": (("MC_YAWRATE_MAX", 5.0),)}}
+    with fleet(starts, ports, per, autopilot="px4", ready_delay=3.0) as f:
         def forget():
             _when(lambda: f.vehicles["v2"].mode == "OFFBOARD" and abs(f.vehicles["v2"].v[1]) > 0.05)
             f.vehicles["v2"].intervals.clear()
@@ -130,7 +131,11 @@ def test_four_px4_vehicles_ask_for_telemetry_and_fly(tmp_path):
         assert "Preflight Fail: heading estimate not stable" in v["statustexts"]
         assert v["frame"]["source"] == "ground" and abs(v["frame"]["ground_offset"] + 0.42) < 0.01
         assert v["final_pitch_error_deg"] < 2.0
-    assert {v["name"]: v["stream_rerequests"] for v in doc["vehicles"]}["v2"] >= 1
+    by = {v["name"]: v for v in doc["vehicles"]}
+    assert by["v2"]["stream_rerequests"] >= 1
+    assert any("MC_YAWRATE_MAX 5 deg/s" in w for w in by["v3"]["warnings"])
+    assert not by["v0"]["warnings"]
+    assert "MC_YAWRATE_MAX 5 deg/s" in " ".join(r.output.split())
     rows = (tmp_path / "flight" / "flight.csv").read_text().splitlines()
     assert all(r.split(",")[-1] != "" for r in rows[-20:])  # the gimbal's measured pitch
 
