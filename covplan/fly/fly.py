@@ -688,6 +688,9 @@ class Flight:
             # ESTIMATOR_STATUS flags (a vehicle left in OFFBOARD without a stream stays UNINIT)
             return "position (estimator not ready: PX4 heartbeat not STANDBY, ESTIMATOR_STATUS " \
                 "flags not usable for 2 s)"
+        if link.autopilot == "ardupilot" and link.ekf_flags is not None and \
+                link.ekf_good_since is None:
+            return f"position (EKF_STATUS_REPORT flags {link.ekf_flags:#x} not usable yet)"
         if self.geo is not None and (run.spec is None or run.spec.origin is None) and \
                 link.origin_lla is None and link.home_lla is None:
             return "EKF origin (GPS_GLOBAL_ORIGIN / HOME_POSITION)"
