@@ -1,7 +1,7 @@
 """Tracking errors of `covplan fly` on a trajectory folder, several runs, figures only.
 
     python bench/fly_tracking.py TRAJ_DIR -m MISSION [--runs 3] [--sim px4|ardupilot]
-        [--no-accel-ff] [--vehicle NAME=CONNECTION ...]
+        [--no-accel-ff] [--vehicle NAME=CONNECTION ...] [--start-tolerance M] [--still-speed V]
 
 With --sim it starts the built-in fleet (one PX4- or ArduPilot-flavoured vehicle per agent,
 under its start) for every run; without, it flies the vehicles the mission (or --vehicle)
@@ -40,6 +40,8 @@ def main() -> None:
     ap.add_argument("--no-accel-ff", action="store_true")
     ap.add_argument("--vehicle", action="append", default=[])
     ap.add_argument("--pause", type=float, default=5.0, help="s between real-vehicle runs")
+    ap.add_argument("--start-tolerance", type=float, help="m (fly.start_tolerance)")
+    ap.add_argument("--still-speed", type=float, help="m/s (fly.still_speed)")
     a = ap.parse_args()
     m = load_mission(a.mission)
     traj = read_trajectories(a.traj)
@@ -57,7 +59,9 @@ def main() -> None:
         out = Path(tempfile.mkdtemp(prefix="covplan-bench-fly-")) / "flight"
         t0 = time.monotonic()
         try:
-            fly_folder(a.traj, a.mission, out, overrides, False, not a.no_accel_ff)
+            opts = {k: v for k, v in (("start_tolerance", a.start_tolerance),
+                                      ("still_speed", a.still_speed)) if v is not None}
+            fly_folder(a.traj, a.mission, out, overrides, False, not a.no_accel_ff, opts)
         except CovplanError as exc:
             print(f"run {k + 1}: {exc}")
         finally:

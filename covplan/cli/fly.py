@@ -28,8 +28,10 @@ def mission_agent_names(m) -> list[str]:  # type: ignore[no-untyped-def]
 
 
 def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
-               dry_run: bool, accel_ff: bool = True) -> None:
-    """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort."""
+               dry_run: bool, accel_ff: bool = True,
+               options: dict[str, object] | None = None) -> None:
+    """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort.
+    ``options``: FlyOptions fields overriding the mission's (benchmarks)."""
     import numpy as np
 
     from covplan.fly.fly import Flight, FlightError, FlyOptions
@@ -46,7 +48,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     if unknown:
         raise InputError(f"--vehicle: no agent named {', '.join(unknown)} in {traj_dir} "
                          f"(agents: {', '.join(traj.names)})")
-    opt = FlyOptions.from_mission(m.fly, accel_ff=accel_ff)
+    opt = FlyOptions.from_mission(m.fly, accel_ff=accel_ff, **(options or {}))
     if output is not None and not dry_run:
         check_output_folder(output)
     live = LiveTable()
