@@ -52,12 +52,22 @@ class ExtractOptions:
     k: neighbours for the PCA normal of each landmark (eq. 13-14).
     crop: optional keep box applied after extraction.
     max_landmarks: refuse to write more landmarks than this (a guard); None = no guard.
+    offset: (3,) m, the local origin subtracted from the input's coordinates (in float64,
+      before anything is cast to float32); None = auto: the bounding-box minimum, each axis
+      rounded towards zero to 100 m (a scan near the origin keeps its coordinates).
+    classes: keep only points of these ASPRS classes (LAS/LAZ; 6 = building); None = all.
+    drop_underside: drop landmarks whose outward normal points more than 60 deg below the
+      horizon and that lie within one voxel of the structure's lowest point (its ground face,
+      which no drone sees).
     """
 
     voxel: float = 0.1
     k: int = 10
     crop: Crop = field(default_factory=Crop)
     max_landmarks: int | None = None
+    offset: tuple[float, float, float] | None = None
+    classes: tuple[int, ...] | None = None
+    drop_underside: bool = True
 
 
 @dataclass(frozen=True)
@@ -231,6 +241,9 @@ class Mission:
     events: tuple[Event, ...]
     obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     geo: Geo | None = None  # where the world frame is on Earth (outdoor fleets, export)
+    # ``geo: from-structure``: the anchor is the structure's recorded CRS and offset; resolved
+    # once the landmarks are known (covplan.extract.extract.resolve_geo), then set in ``geo``
+    geo_from_structure: bool = False
 
 
 # --------------------------------------------------------------------------- validation
@@ -386,7 +399,25 @@ def parse_extract_options(v: _V, d: dict[str, Any], where: str) -> ExtractOption
             raise v.fail(_join(where, f"crop.{axis}_max"),
                          f"expected {axis}_max > {axis}_min, got {hi:g} <= {lo:g}")
     max_lm = v.number(d, "max_landmarks", where, None, lo=1, integer=True, optional=True)
-    return ExtractOptions(voxel, k, crop, max_lm)
+    offset = None
+    raw_off = d.get("offset", "auto")
+    if raw_off != "auto":
+        if isinstance(raw_off, str):
+            raise v.fail(_join(where, "offset"), f"expected auto or 3 numbers, got {raw_off!r}")
+        offset = v.vector(raw_off, _join(where, "offset"))
+    classes = None
+    if d.get("classes") is not None:
+        raw_cls = d["classes"]
+        if not isinstance(raw_cls, list) or not raw_cls:
+            raise v.fail(_join(where, "classes"),
+                         f"expected a non-empty list of ASPRS class numbers, got {_kind(raw_cls)}")
+        for i, c in enumerate(raw_cls):
+            if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= 255:
+                raise v.fail(f"{_join(where, 'classes')}[{i}]",
+                             f"expected an ASPRS class number 0-255, got {_kind(c)}")
+        classes = tuple(sorted(set(raw_cls)))
+    drop = v.boolean(d, "drop_underside", where, True)
+    return ExtractOptions(voxel, k, crop, max_lm, offset, classes, drop)
 
 
 def _parse_agent(v: _V, raw: Any, where: str, fp: Footprint) -> Agent:
@@ -442,7 +473,8 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     structure = None
     if top.get("structure") is not None:
         sd = v.mapping(top["structure"], "structure",
-                       ("path", "voxel", "k", "crop", "max_landmarks"), required=("path",))
+                       ("path", "voxel", "k", "crop", "max_landmarks", "offset", "classes",
+                        "drop_underside"), required=("path",))
         structure = Structure(v.path(sd["path"], "structure.path"),
                               parse_extract_options(v, sd, "structure"))
     landmarks = v.path(top["landmarks"], "landmarks") if top.get("landmarks") is not None else None
@@ -488,14 +520,21 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     camera = Camera(v.number(cam, "fov_deg", "camera", 90.0, lo=0.0, lo_open=True, hi=180.0), crange)
 
     obstacles = _parse_obstacles(v, top.get("obstacles"))
-    geo = _parse_geo(v, top.get("geo"))
+    geo_from_structure = top.get("geo") == "from-structure"
+    if geo_from_structure and structure is None and landmarks is None:
+        raise v.fail("geo", "from-structure needs a structure or a landmark file to take the "
+                     "anchor from")
+    geo = None if geo_from_structure else _parse_geo(v, top.get("geo"))
     return Mission(name, src, structure, landmarks, fp, collision, tuple(agents), planner, smooth,
-                   fly, camera, tuple(events), obstacles, geo)
+                   fly, camera, tuple(events), obstacles, geo, geo_from_structure)
 
 
 def _parse_geo(v: _V, raw: Any) -> Geo | None:
     if raw is None:
         return None
+    if isinstance(raw, str):
+        raise v.fail("geo", f"expected a mapping (lat, lon, alt, heading) or from-structure, got "
+                     f"{raw!r}")
     d = v.mapping(raw, "geo", ("lat", "lon", "alt", "heading"), required=("lat", "lon"))
     heading = v.number(d, "heading", "geo", 90.0)
     if not 0.0 <= heading < 360.0:
