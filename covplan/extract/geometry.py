@@ -3,6 +3,8 @@
 - :func:`voxel_centroids`: the voxel-grid filter of Section VI (centroid per voxel).
 - :func:`pca_normals`: eq. (13)-(14), the eigenvector of the smallest eigenvalue of the
   covariance of the k nearest neighbours.
+- :func:`edge_aware_normals`: PCA, refit where a neighbourhood straddles an edge so that a
+  point next to an edge gets its own face's normal, not a blend of two faces.
 - :func:`orient_outward`: gives PCA's sign-less normals their outward sign, on non-convex
   structures too (courtyards, inner corners) and on noisy scans. See its docstring.
 
@@ -21,6 +23,28 @@ from scipy.spatial import cKDTree
 from covplan.plan._numba import njit, prange
 
 Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class EdgeRefit:
+    """Settings of the edge-aware normal refit (:func:`edge_aware_normals`).
+
+    variation: surface variation (dimensionless, lambda_min / trace) above which a
+      neighbourhood may straddle an edge; a plane with survey-grade noise stays below it.
+    noise_factor: the threshold is at least this x the cloud's median variation, so a cloud
+      whose noise is comparable to its spacing (where no plane fit can tell an edge from
+      noise) is left to PCA.
+    tau: half-width of a plane's inlier band, x the mean distance to the nearest
+      ``candidates`` neighbours (dimensionless).
+    neighbours: neighbours the candidate planes are scored on (2k when that is more).
+    candidates: candidate planes are spanned by triples of this many nearest neighbours.
+    """
+
+    variation: float = 0.01
+    noise_factor: float = 3.0
+    tau: float = 0.15
+    neighbours: int = 24
+    candidates: int = 10
 
 
 def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -135,6 +159,198 @@ def pca_normals(points: np.ndarray, k: int, tree: cKDTree | None = None
     tree = tree or cKDTree(points)
     _, idx = tree.query(points, k=k, workers=-1)
     return _pca_kernel(np.ascontiguousarray(points, dtype=np.float64), idx.astype(np.int64))
+
+
+@njit(cache=True)
+def _smallest_eigvec(a00, a01, a02, a11, a12, a22):  # pragma: no cover - compiled
+    """Unit eigenvector of the smallest eigenvalue of a symmetric 3x3, and that eigenvalue
+    (the trigonometric method and the longest cross product of two rows, as _pca_kernel)."""
+    tr = a00 + a11 + a22
+    q3 = tr / 3.0
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    b00, b11, b22 = a00 - q3, a11 - q3, a22 - q3
+    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
+    if p2 <= 1e-300:
+        return 0.0, 0.0, 1.0, 0.0
+    pp = np.sqrt(p2 / 6.0)
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+           + a02 * (a01 * a12 - b11 * a02))
+    r = min(1.0, max(-1.0, det / (2.0 * pp * pp * pp)))
+    lam = q3 + 2.0 * pp * np.cos(np.arccos(r) / 3.0 + 2.0 * np.pi / 3.0)
+    r0x, r0y, r0z = a00 - lam, a01, a02
+    r1x, r1y, r1z = a01, a11 - lam, a12
+    r2x, r2y, r2z = a02, a12, a22 - lam
+    c0x, c0y, c0z = r0y * r1z - r0z * r1y, r0z * r1x - r0x * r1z, r0x * r1y - r0y * r1x
+    c1x, c1y, c1z = r0y * r2z - r0z * r2y, r0z * r2x - r0x * r2z, r0x * r2y - r0y * r2x
+    c2x, c2y, c2z = r1y * r2z - r1z * r2y, r1z * r2x - r1x * r2z, r1x * r2y - r1y * r2x
+    d0 = c0x * c0x + c0y * c0y + c0z * c0z
+    d1 = c1x * c1x + c1y * c1y + c1z * c1z
+    d2 = c2x * c2x + c2y * c2y + c2z * c2z
+    if d0 >= d1 and d0 >= d2:
+        vx, vy, vz, dd = c0x, c0y, c0z, d0
+    elif d1 >= d2:
+        vx, vy, vz, dd = c1x, c1y, c1z, d1
+    else:
+        vx, vy, vz, dd = c2x, c2y, c2z, d2
+    if dd <= 1e-300:
+        return 0.0, 0.0, 1.0, max(lam, 0.0)
+    inv = 1.0 / np.sqrt(dd)
+    return vx * inv, vy * inv, vz * inv, max(lam, 0.0)
+
+
+@njit(cache=True)
+def _best_plane(points, nb, use, m, tau2):  # pragma: no cover - compiled
+    """The plane through three of the first ``m`` used neighbours ``nb[use]`` with the least
+    truncated squared residual (MSAC) over all used ones, refined by PCA over its inliers.
+    Returns (nx, ny, nz, cx, cy, cz, ok): unit normal, a point on it, found."""
+    k = nb.shape[0]
+    best = np.inf
+    bx = by = bz = 0.0
+    for a in range(m):
+        if not use[a]:
+            continue
+        pa = nb[a]
+        for b in range(a + 1, m):
+            if not use[b]:
+                continue
+            ux, uy, uz = points[nb[b], 0] - points[pa, 0], points[nb[b], 1] - points[pa, 1], \
+                points[nb[b], 2] - points[pa, 2]
+            for c in range(b + 1, m):
+                if not use[c]:
+                    continue
+                vx, vy, vz = points[nb[c], 0] - points[pa, 0], points[nb[c], 1] - points[pa, 1], \
+                    points[nb[c], 2] - points[pa, 2]
+                cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+                cn2 = cx * cx + cy * cy + cz * cz
+                lu = ux * ux + uy * uy + uz * uz
+                lv = vx * vx + vy * vy + vz * vz
+                if cn2 < 0.04 * lu * lv:  # sides closer than ~11 deg: no stable plane
+                    continue
+                inv = 1.0 / np.sqrt(cn2)
+                cx, cy, cz = cx * inv, cy * inv, cz * inv
+                cost = 0.0
+                for j in range(k):
+                    if not use[j]:
+                        continue
+                    q = nb[j]
+                    r = ((points[q, 0] - points[pa, 0]) * cx + (points[q, 1] - points[pa, 1]) * cy
+                         + (points[q, 2] - points[pa, 2]) * cz)
+                    cost += min(r * r, tau2)
+                    if cost >= best:
+                        break
+                if cost < best:
+                    best = cost
+                    bx, by, bz = cx, cy, cz
+                    ox, oy, oz = points[pa, 0], points[pa, 1], points[pa, 2]
+    if best == np.inf:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
+    mx = my = mz = 0.0
+    cnt = 0
+    for j in range(k):
+        q = nb[j]
+        r = (points[q, 0] - ox) * bx + (points[q, 1] - oy) * by + (points[q, 2] - oz) * bz
+        if use[j] and r * r < tau2:
+            mx += points[q, 0]
+            my += points[q, 1]
+            mz += points[q, 2]
+            cnt += 1
+    mx, my, mz = mx / cnt, my / cnt, mz / cnt
+    if cnt < 4:
+        return bx, by, bz, mx, my, mz, True
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    for j in range(k):
+        q = nb[j]
+        r = (points[q, 0] - ox) * bx + (points[q, 1] - oy) * by + (points[q, 2] - oz) * bz
+        if use[j] and r * r < tau2:
+            dx, dy, dz = points[q, 0] - mx, points[q, 1] - my, points[q, 2] - mz
+            a00 += dx * dx
+            a01 += dx * dy
+            a02 += dx * dz
+            a11 += dy * dy
+            a12 += dy * dz
+            a22 += dz * dz
+    ex, ey, ez, _ = _smallest_eigvec(a00, a01, a02, a11, a12, a22)
+    if abs(ex * bx + ey * by + ez * bz) > 0.9:  # the refit stays on the chosen face
+        bx, by, bz = ex, ey, ez
+    return bx, by, bz, mx, my, mz, True
+
+
+@njit(parallel=True, cache=True)
+def _edge_kernel(points, which, idx, normals, tau_frac, m):  # pragma: no cover - compiled
+    n, k = idx.shape
+    out = normals.copy()
+    refit = np.zeros(n, dtype=np.bool_)
+    for i in prange(n):
+        nb = idx[i]
+        w = which[i]
+        px, py, pz = points[w, 0], points[w, 1], points[w, 2]
+        scale = 0.0
+        for j in range(1, m):
+            q = nb[j]
+            scale += np.sqrt((points[q, 0] - px) ** 2 + (points[q, 1] - py) ** 2
+                             + (points[q, 2] - pz) ** 2)
+        tau2 = (tau_frac * scale / (m - 1)) ** 2
+        use = np.ones(k, dtype=np.bool_)
+        # The face that explains most of the neighbourhood ...
+        ax, ay, az, acx, acy, acz, ok = _best_plane(points, nb, use, m, tau2)
+        if not ok:
+            continue
+        rest = 0
+        for j in range(k):
+            q = nb[j]
+            r = (points[q, 0] - acx) * ax + (points[q, 1] - acy) * ay + (points[q, 2] - acz) * az
+            use[j] = r * r >= tau2
+            rest += use[j]
+        bx, by, bz = ax, ay, az
+        if rest >= 3:
+            # ... and the one that explains most of the rest: the other side of the edge. The
+            # landmark belongs to the face it lies nearer to.
+            cx, cy, cz, ccx, ccy, ccz, ok2 = _best_plane(points, nb, use, k, tau2)
+            if ok2:
+                da = abs((px - acx) * ax + (py - acy) * ay + (pz - acz) * az)
+                db = abs((px - ccx) * cx + (py - ccy) * cy + (pz - ccz) * cz)
+                if db < da:
+                    bx, by, bz = cx, cy, cz
+        if bx * normals[i, 0] + by * normals[i, 1] + bz * normals[i, 2] < 0:
+            bx, by, bz = -bx, -by, -bz
+        out[i, 0], out[i, 1], out[i, 2] = bx, by, bz
+        refit[i] = True
+    return out, refit
+
+
+def edge_aware_normals(points: np.ndarray, k: int, params: EdgeRefit | None = None,
+                       tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (N, 3), sign arbitrary, from the part of each neighbourhood that lies on
+    one plane with the point, and (N,) bool: which were refit.
+
+    PCA over k neighbours (eq. 13-14) blends two faces where the neighbourhood straddles an
+    edge. Where PCA's surface variation exceeds ``max_variation`` (a plane with noise stays
+    below it), the neighbourhood is split into faces instead: the plane through three
+    neighbours that leaves the least truncated squared residual over a wider neighbourhood
+    (MSAC; every triple tried, so deterministic without a seed) is one face, refined by PCA
+    over its inliers; the best plane of what it leaves out is the other side of the edge;
+    the point takes the normal of the face it lies nearer to. Scoring on more neighbours
+    than k keeps a chamfer plane (two rows of points, one from each face) from winning over
+    a face.
+    """
+    prm = params or EdgeRefit()
+    tree = tree or cKDTree(points)
+    _, idx = tree.query(points, k=k, workers=-1)
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    idx = idx.astype(np.int64)
+    normals, variation = _pca_kernel(pts, idx)
+    threshold = max(prm.variation, prm.noise_factor * float(np.median(variation)))
+    cand = np.flatnonzero(variation > threshold)
+    refit = np.zeros(len(points), dtype=bool)
+    if len(cand) == 0:
+        return normals, refit
+    ke = min(max(2 * k, prm.neighbours), len(points))
+    _, idx_e = tree.query(pts[cand], k=ke, workers=-1)
+    sub, ok = _edge_kernel(pts, cand, idx_e.astype(np.int64), normals[cand], prm.tau,
+                           min(ke, prm.candidates))
+    normals[cand] = sub
+    refit[cand] = ok
+    return normals, refit
 
 
 @dataclass(frozen=True)

@@ -109,3 +109,67 @@ def test_crop_mask_is_closed_box():
     pts = np.array([[0, 0, 0.5], [0, 0, 1.1], [0, 0, 1.2]])
     m = g.crop_mask(pts, np.array([-np.inf, -np.inf, 0.5]), np.array([np.inf, np.inf, 1.1]))
     assert m.tolist() == [True, True, False]
+
+
+def _dihedral(angle_deg: float, rot: np.ndarray, spacing: float = 0.1) -> tuple[np.ndarray, ...]:
+    """Grid points on two half-planes meeting at an edge (the x axis) at ``angle_deg``
+    (interior angle), rotated by ``rot``; returns points and each point's face normal."""
+    s = np.arange(-1.0, 1.0 + 1e-9, spacing)
+    t = np.arange(spacing / 2, 1.0, spacing)  # staggered off the edge itself
+    X, T = np.meshgrid(s, t)
+    a = np.radians(angle_deg)
+    face_a = np.column_stack([X.ravel(), T.ravel(), np.zeros(X.size)])  # the y >= 0 half of z=0
+    d = np.array([0.0, np.cos(a), np.sin(a)])  # the other face's in-plane direction
+    face_b = np.column_stack([X.ravel(), T.ravel() * d[1], T.ravel() * d[2]])
+    n_a = np.array([0.0, 0.0, 1.0])
+    n_b = np.cross(d, [1.0, 0.0, 0.0])
+    pts = np.vstack([face_a, face_b]) @ rot.T
+    nrm = np.vstack([np.tile(n_a, (len(face_a), 1)), np.tile(n_b, (len(face_b), 1))]) @ rot.T
+    return pts, nrm
+
+
+def _rotation(seed: int) -> np.ndarray:
+    q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    return q * np.sign(np.diag(r))
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([60.0, 90.0, 120.0]))
+def test_edge_aware_normals_take_their_own_face_at_an_edge(seed, angle):
+    """Next to an edge PCA blends the faces; the refit gives each point its face's normal
+    (any orientation of the edge, any dihedral angle a building has)."""
+    pts, truth = _dihedral(angle, _rotation(seed))
+    pca, _ = g.pca_normals(pts, 10)
+    edge, refit = g.edge_aware_normals(pts, 10)
+    cos_pca = np.abs(np.einsum("ij,ij->i", pca, truth))
+    cos_edge = np.abs(np.einsum("ij,ij->i", edge, truth))
+    assert (cos_pca < np.cos(np.radians(10))).sum() > 20  # PCA does blend here
+    assert (cos_edge > np.cos(np.radians(5))).mean() >= 0.99
+    assert refit.any()
+    np.testing.assert_allclose(np.linalg.norm(edge, axis=1), 1.0, atol=1e-9)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_edge_aware_normals_leave_a_noisy_plane_to_pca(seed):
+    """On one plane (with survey-grade noise) nothing straddles an edge: the refit leaves
+    PCA's normals as they are."""
+    rng = np.random.default_rng(seed)
+    rot = _rotation(seed)
+    pts = np.column_stack([rng.uniform(-2, 2, 2000), rng.uniform(-2, 2, 2000),
+                           rng.normal(0, 0.002, 2000)]) @ rot.T
+    pca, _ = g.pca_normals(pts, 10)
+    edge, refit = g.edge_aware_normals(pts, 10)
+    assert not refit.any()
+    assert np.array_equal(edge, pca)
+
+
+def test_edge_aware_normals_leave_noise_dominated_clouds_to_pca():
+    """Noise comparable to the spacing: every neighbourhood looks rough and none is an edge;
+    the threshold follows the cloud's median roughness, so only its tail is refit (the cost
+    stays that of PCA: the 1M-point bench cloud is such a cloud)."""
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-1, 1, 5000), rng.uniform(-1, 1, 5000),
+                           rng.normal(0, 0.01, 5000)])
+    _, refit = g.edge_aware_normals(pts, 10)
+    assert refit.mean() < 0.05
