@@ -1,21 +1,32 @@
 """``covplan extract``: a mesh or a point cloud -> landmarks with outward unit normals.
 
+Inputs are told apart by content: LAS/LAZ ("LASF") and E57 ("ASTM-E57") survey clouds, PLY
+meshes or clouds (faces present or not), and the formats open3d reads. Coordinates are float64
+until the local origin (``ExtractOptions.offset``) is subtracted.
+
 Clouds: voxel-grid centroids (Section VI), PCA normals over the k nearest neighbours
-(eq. 13-14), outward orientation (:func:`covplan.geometry.orient_outward`).
+(eq. 13-14) refit where the neighbourhood straddles an edge
+(:func:`covplan.extract.geometry.edge_aware_normals`), outward orientation
+(:func:`covplan.extract.geometry.orient_outward`).
 Meshes: landmarks are voxel centroids of a dense, deterministic sampling of the surface;
 normals come from the faces, each face's sign checked by ray parity (so a mesh wound
 inwards or a triangle soup still gives outward normals) when the mesh is watertight; an
 open mesh, or a face parity cannot settle, goes to the cloud path's orientation.
+
+Then the ground face goes (``drop_underside``): landmarks that face more than 60 deg below the
+horizon within one voxel of the structure's lowest point; no drone sees them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from covplan import __version__
 from covplan.errors import InputError
@@ -23,20 +34,22 @@ from covplan.extract.geometry import (
     OrientationStats,
     build_grid,
     crop_mask,
+    edge_aware_normals,
     orient_outward,
     orientation_cell,
-    pca_normals,
     voxel_centroids,
     voxel_keys,
 )
-from covplan.io import _o3d
+from covplan.io import _o3d, survey
+from covplan.io.geo import Geo
 from covplan.io.landmarks import Landmarks
 from covplan.io.ply import check_integrity, read_header, read_vertices
-from covplan.mission import ExtractOptions
+from covplan.mission import ExtractOptions, Mission
 
 MESH_EXT = {".obj", ".stl", ".off", ".gltf", ".glb"}
 CLOUD_EXT = {".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts"}
-FORMATS = "PLY, OBJ, STL, OFF, glTF/GLB meshes or PLY, PCD, XYZ, PTS clouds"
+FORMATS = "PLY, OBJ, STL, OFF, glTF/GLB meshes or PLY, LAS, LAZ, E57, PCD, XYZ, PTS clouds"
+UNDERSIDE_SIN = float(np.sin(np.radians(60.0)))  # a normal this far below the horizon faces down
 SAMPLES_PER_VOXEL_FACE = 6.0
 MAX_SAMPLES = 4_000_000
 
@@ -45,11 +58,15 @@ Progress = Callable[[str], None]
 
 @dataclass(frozen=True)
 class RawStructure:
-    """What was read: ``points`` (N, 3) m and, for a mesh, ``triangles`` (F, 3) indices."""
+    """What was read: ``points`` (N, 3) float64 m in the file's frame (no offset yet) and, for a
+    mesh, ``triangles`` (F, 3) indices; for a survey cloud its ``crs`` (WKT or ``AUTH:CODE``,
+    None when unknown) and ``classes`` (N,) ASPRS class per point (LAS/LAZ only)."""
 
     kind: str  # "mesh" or "cloud"
     points: np.ndarray
     triangles: np.ndarray | None = None
+    crs: str | None = None
+    classes: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -62,6 +79,12 @@ class ExtractResult:
     bbox_max: np.ndarray
     seconds: dict[str, float]
     warnings: list[str] = field(default_factory=list)
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) m subtracted
+    crs: str | None = None
+    dropped_class: int = 0  # input points left out by ``classes``
+    dropped_underside: int = 0  # landmarks of the ground face (``drop_underside``)
+    edge_refits: int = 0  # cloud landmarks whose normal the edge-aware refit set
+    spacing: float = 0.0  # m, median distance from a landmark to its nearest neighbour
 
 
 def read_structure(path: Path) -> RawStructure:
@@ -77,6 +100,13 @@ def read_structure(path: Path) -> RawStructure:
             magic = fh.read(5)
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    kind = survey.sniff(path)
+    if kind is not None:
+        sc = survey.read_las(path) if kind == "las" else survey.read_e57(path)
+        return RawStructure("cloud", sc.points, crs=sc.crs, classes=sc.classes)
+    if ext in (".las", ".laz", ".e57"):
+        raise InputError(f"{path}: not a {ext[1:].upper()} file (no "
+                         f"{'ASTM-E57' if ext == '.e57' else 'LASF'} signature)")
     if ext == ".ply" or magic.startswith(b"ply"):
         header = read_header(path)
         check_integrity(path, header)
@@ -155,17 +185,32 @@ def extract(path: Path, options: ExtractOptions, progress: Progress | None = Non
     if progress:
         progress(f"reading {path.name}")
     raw = read_structure(path)
+    raw, dropped_class = _keep_classes(path, raw, options.classes)
     _validate_points(path, raw.points, raw.kind)
+    offset = (np.array(options.offset, dtype=np.float64) if options.offset is not None
+              else survey.auto_offset(raw.points))
+    if offset.any():  # in float64, before anything is cast to float32
+        raw = dataclasses.replace(raw, points=raw.points - offset)
     seconds["read"] = time.perf_counter() - t0
     if raw.kind == "mesh":
         assert raw.triangles is not None
         lm_pos, lm_nrm, stats, sec = _extract_mesh(path, raw.points, raw.triangles, options,
                                                     progress)
         count = len(raw.triangles)
+        refits = 0
     else:
-        lm_pos, lm_nrm, stats, sec = _extract_cloud(path, raw.points, options, progress)
+        lm_pos, lm_nrm, stats, sec, refits = _extract_cloud(path, raw.points, options, progress)
         count = len(raw.points)
     seconds.update(sec)
+
+    dropped_under = 0
+    if options.drop_underside:
+        under = underside_mask(lm_pos, lm_nrm, float(raw.points[:, 2].min()), options.voxel)
+        if under.all():
+            raise InputError(f"{path}: every landmark faces the ground; is the structure upside "
+                             "down (z should point up)? (or set structure.drop_underside: false)")
+        dropped_under = int(under.sum())
+        lm_pos, lm_nrm = lm_pos[~under], lm_nrm[~under]
 
     crop = options.crop
     if not crop.is_empty():
@@ -200,15 +245,64 @@ def extract(path: Path, options: ExtractOptions, progress: Progress | None = Non
         f"voxel {options.voxel:g}",
         f"k {options.k}",
         f"covplan {__version__}",
+        *survey.georef_comments(offset, raw.crs),
     ]
+    if options.classes is not None:
+        comments.append("classes " + " ".join(str(c) for c in options.classes))
+    if dropped_under:
+        comments.append(f"dropped_underside {dropped_under}")
     if not crop.is_empty():
         comments.append("crop " + " ".join(
             f"{k}={getattr(crop, k):g}" for k in ("x_min", "x_max", "y_min", "y_max", "z_min",
                                                    "z_max") if getattr(crop, k) is not None))
     lm = Landmarks(lm_pos, lm_nrm, tuple(comments))
+    spacing = 0.0
+    if len(lm_pos) >= 2:
+        d, _ = cKDTree(lm_pos).query(lm_pos, k=2, workers=-1)
+        spacing = float(np.median(d[:, 1]))
     seconds["total"] = time.perf_counter() - t0
     return ExtractResult(lm, raw.kind, count, stats, raw.points.min(axis=0),
-                         raw.points.max(axis=0), seconds, warnings)
+                         raw.points.max(axis=0), seconds, warnings, offset, raw.crs,
+                         dropped_class, dropped_under, refits, spacing)
+
+
+def _keep_classes(path: Path, raw: RawStructure, classes: tuple[int, ...] | None
+                  ) -> tuple[RawStructure, int]:
+    """Only the points of the given ASPRS classes; and how many were left out."""
+    if classes is None:
+        return raw, 0
+    if raw.classes is None:
+        raise InputError(f"{path}: structure.classes: this file has no per-point classification "
+                         "(only LAS/LAZ files have one); remove the key")
+    keep = np.isin(raw.classes, np.array(classes, dtype=np.int64))
+    if not keep.any():
+        found = np.unique(raw.classes)
+        raise InputError(f"{path}: structure.classes: no point of class "
+                         f"{', '.join(str(c) for c in classes)}; the file has classes "
+                         f"{', '.join(str(int(c)) for c in found[:20])}")
+    dropped = int((~keep).sum())
+    return dataclasses.replace(raw, points=raw.points[keep], classes=raw.classes[keep]), dropped
+
+
+def underside_mask(positions: np.ndarray, normals: np.ndarray, z_lowest: float,
+                   voxel: float) -> np.ndarray:
+    """(M,) bool: landmarks of the ground face. Their outward normal points more than 60 deg
+    below the horizon and they lie within one ``voxel`` (m) of ``z_lowest``, the structure's
+    lowest point (m). Undersides higher up (overhangs, a bridge deck) are kept."""
+    return (normals[:, 2] < -UNDERSIDE_SIN) & (positions[:, 2] <= z_lowest + voxel)
+
+
+def resolve_geo(mission: Mission, landmarks: Landmarks, where: str) -> Mission:
+    """The mission with ``geo: from-structure`` resolved from the landmarks' recorded offset
+    and CRS (``where`` names the landmark source in errors); other missions unchanged."""
+    if not mission.geo_from_structure:
+        return mission
+    ref = survey.georef_from_comments(landmarks.comments)
+    if ref is None:
+        raise InputError(f"{where}: geo: from-structure: the landmark file records no offset; "
+                         "extract it again with this covplan")
+    geo: Geo = survey.geo_from_georef(ref, where)
+    return dataclasses.replace(mission, geo=geo)
 
 
 def _extract_cloud(path: Path, pts: np.ndarray, options: ExtractOptions,
@@ -225,7 +319,7 @@ def _extract_cloud(path: Path, pts: np.ndarray, options: ExtractOptions,
     t = time.perf_counter()
     if progress:
         progress(f"PCA normals over {options.k} neighbours of {len(centroids)} landmarks")
-    normals, _ = pca_normals(centroids, options.k)
+    normals, refit = edge_aware_normals(centroids, options.k)
     sec["normals"] = time.perf_counter() - t
     t = time.perf_counter()
     if progress:
@@ -233,7 +327,7 @@ def _extract_cloud(path: Path, pts: np.ndarray, options: ExtractOptions,
     grid = build_grid(pts, orientation_cell(pts, options.voxel))
     normals, stats = orient_outward(centroids, normals, grid, progress)
     sec["orient"] = time.perf_counter() - t
-    return centroids, normals, stats, sec
+    return centroids, normals, stats, sec, int(refit.sum())
 
 
 def sample_mesh(vertices: np.ndarray, triangles: np.ndarray, n: int,

@@ -1,6 +1,6 @@
 covplan: 0.1.0
 mission: {name: paper-sim, file: paper_sim.yaml}
-landmarks: {file: landmarks.ply, source: extracted from sim_cylinder.ply, count: 771}
+landmarks: {file: landmarks.ply, source: extracted from sim_cylinder.ply, count: 711}
 parameters:
   footprint: {D: 2.5, alpha: 0.515, beta: 0.485, gamma: 1.0}
   collision: {rho: 0.5, structure: false, obstacles: 0}
@@ -21,84 +21,78 @@ parameters:
       max: [10.0, 10.0, 10.0]
     exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null}
 converged: true
-reason: 'Voronoi tessellation at t=34.08 s: every agent still and a full round of exchanges moved no landmark'
-t_end: 34.08
-steps: 3408
-total_cov: -2553.4357
+reason: 'Voronoi tessellation at t=36.39 s: every agent still and a full round of exchanges moved no landmark'
+t_end: 36.39
+steps: 3639
+total_cov: -1616.54985
 agents:
 - name: uav1
   present: true
-  position: [-0.973389879, -2.70450125, 0.5]
-  direction: [0.331263038, 0.932144031, 0.146192699]
-  landmarks: 223
-  cov: -924.597446
-  gradient_p: 6.444e-05
-  gradient_u: 2.8e-05
+  position: [-1.04107161, -2.96453065, 0.912337791]
+  direction: [0.331512152, 0.942903786, 0.0321269979]
+  landmarks: 196
+  cov: -501.629245
+  gradient_p: 3.955e-05
+  gradient_u: 1.636e-05
   held: true
 - name: uav2
   present: true
-  position: [-2.21548185, 2.27441079, 0.931501748]
-  direction: [0.697784252, -0.715749405, 0.0282829856]
-  landmarks: 194
-  cov: -462.272439
-  gradient_p: 5.271e-06
-  gradient_u: 1.828e-06
+  position: [-2.21962947, 2.2620625, 0.907018481]
+  direction: [0.700082055, -0.713199787, 0.035088162]
+  landmarks: 195
+  cov: -473.895189
+  gradient_p: 1.935e-05
+  gradient_u: 8.156e-06
   held: true
 - name: uav3
   present: true
-  position: [2.71373108, 0.626069052, 0.5]
-  direction: [-0.965287273, -0.219958349, 0.140850294]
-  landmarks: 242
-  cov: -1157.0776
-  gradient_p: 9.072e-05
-  gradient_u: 4.23e-05
+  position: [2.97943373, 0.677332858, 0.888893196]
+  direction: [-0.974318338, -0.221995667, 0.0377054305]
+  landmarks: 208
+  cov: -631.53635
+  gradient_p: 5.61e-06
+  gradient_u: 2.292e-06
   held: true
 - name: uav4
   present: true
-  position: [0.0338294693, -0.00815075925, 4.84471281]
-  direction: [-0.000874983487, 0.000715420818, -0.999999361]
+  position: [0.0339431195, -0.00825903659, 4.8428066]
+  direction: [-0.000921732317, 0.000758808448, -0.999999287]
   landmarks: 112
-  cov: -9.48821142
-  gradient_p: 0.003764
-  gradient_u: 0.0005224
+  cov: -9.48906058
+  gradient_p: 0.004412
+  gradient_u: 0.0005637
   held: false
-voronoi: {max_vis_gap: 0.0, max_gradient: 0.003764, gradient_tol: 0.01, passed: true}
+voronoi: {max_vis_gap: 0.0, max_gradient: 0.004412, gradient_tol: 0.01, passed: true}
 exchanges:
-  count: 104
-  landmarks_moved: 211
+  count: 116
+  landmarks_moved: 192
   with_moves:
-  - [3.77, uav2, uav3, 1]
-  - [4.05, uav1, uav3, 8]
-  - [4.95, uav3, uav1, 6]
-  - [5.62, uav4, uav3, 15]
-  - [6.98, uav4, uav1, 16]
-  - [8.58, uav1, uav3, 1]
-  - [9.28, uav4, uav3, 11]
-  - [10.33, uav4, uav1, 10]
-  - [10.62, uav3, uav2, 1]
-  - [11.53, uav1, uav2, 1]
-  - [12.38, uav4, uav3, 8]
-  - [13.38, uav4, uav1, 11]
-  - [14.4, uav3, uav2, 6]
-  - [15.53, uav1, uav2, 2]
-  - [15.57, uav4, uav3, 11]
-  - [16.78, uav4, uav1, 10]
-  - [18.01, uav3, uav2, 13]
-  - [18.91, uav1, uav2, 4]
-  - [19.04, uav4, uav3, 17]
-  - [20.81, uav4, uav1, 14]
-  - [23.13, uav3, uav2, 1]
-  - [23.14, uav1, uav2, 12]
-  - [23.69, uav4, uav3, 16]
-  - [24.44, uav1, uav3, 2]
-  - [26.11, uav4, uav1, 8]
-  - [26.38, uav3, uav1, 1]
-  - [27.08, uav1, uav2, 1]
-  - [27.38, uav3, uav2, 1]
-  - [28.08, uav1, uav3, 2]
-  - [31.08, uav1, uav3, 1]
+  - [3.62, uav3, uav2, 1]
+  - [3.67, uav1, uav2, 1]
+  - [4.03, uav2, uav3, 1]
+  - [5.62, uav4, uav3, 14]
+  - [6.93, uav4, uav1, 15]
+  - [9.16, uav4, uav3, 9]
+  - [10.16, uav4, uav1, 10]
+  - [12.18, uav4, uav3, 7]
+  - [13.18, uav4, uav1, 8]
+  - [14.12, uav3, uav2, 1]
+  - [15.18, uav4, uav3, 8]
+  - [16.18, uav4, uav1, 9]
+  - [17.21, uav3, uav2, 15]
+  - [18.29, uav4, uav3, 12]
+  - [19.64, uav4, uav1, 9]
+  - [21.84, uav3, uav2, 4]
+  - [21.9, uav4, uav3, 19]
+  - [23.94, uav4, uav1, 13]
+  - [25.25, uav1, uav2, 8]
+  - [25.74, uav3, uav2, 1]
+  - [26.37, uav1, uav3, 1]
+  - [27.01, uav4, uav3, 11]
+  - [28.37, uav1, uav2, 12]
+  - [29.4, uav4, uav1, 3]
 separation:
-  min_between_agents: 3.01507
+  min_between_agents: 3.02682
   pair: [uav1, uav2]
-  t: 0.21
+  t: 0.16
   min_to_structure: 1.62366

@@ -1,72 +1,72 @@
 covplan: 0.1.0
 plan: plan
 parameters: {speed: 0.5, accel: 1.0, yaw_rate: 1.0, rate: 200.0, thin: 0.03}
-duration: 11.805
+duration: 11.885
 agents:
 - name: uav1
   start: 0.0
   delay: 0.0
-  duration: 5.725
-  path_length: 2.1538
-  waypoints: 73
+  duration: 6.32
+  path_length: 2.73038
+  waypoints: 89
   hold: false
-  max_speed: 0.469392
-  max_acceleration: 0.926546
-  max_yaw_rate: 0.935591
-  max_deviation: 0.00964242
+  max_speed: 0.497012
+  max_acceleration: 0.996138
+  max_yaw_rate: 0.977261
+  max_deviation: 0.0136592
   final:
-    position: [-0.97339, -2.704501, 0.5]
-    yaw: 1.22933892
-    pitch: 0.146718822
+    position: [-1.041072, -2.964531, 0.912338]
+    yaw: 1.23270914
+    pitch: 0.0321325292
 - name: uav2
   start: 0.0
   delay: 0.0
-  duration: 4.95
-  path_length: 1.69623
-  waypoints: 56
+  duration: 5.625
+  path_length: 1.90609
+  waypoints: 63
   hold: false
-  max_speed: 0.489722
-  max_acceleration: 0.990185
-  max_yaw_rate: 0.979512
-  max_deviation: 0.0165496
+  max_speed: 0.47954
+  max_acceleration: 0.977057
+  max_yaw_rate: 0.959098
+  max_deviation: 0.011719
   final:
-    position: [-2.215482, 2.274411, 0.931502]
-    yaw: -0.798106769
-    pitch: 0.0282867721
+    position: [-2.219629, 2.262063, 0.907018]
+    yaw: -0.794679838
+    pitch: 0.0350952039
 - name: uav3
   start: 0.0
   delay: 0.0
-  duration: 7.165
-  path_length: 2.3225
-  waypoints: 79
+  duration: 6.98
+  path_length: 2.99978
+  waypoints: 98
   hold: false
-  max_speed: 0.409828
-  max_acceleration: 0.961691
-  max_yaw_rate: 0.819655
-  max_deviation: 0.00778781
+  max_speed: 0.498396
+  max_acceleration: 0.994533
+  max_yaw_rate: 0.97883
+  max_deviation: 0.0165988
   final:
-    position: [2.713731, 0.626069, 0.5]
-    yaw: 3.3656352
-    pitch: 0.141319921
+    position: [2.979434, 0.677333, 0.888893]
+    yaw: 3.36561581
+    pitch: 0.0377139397
 - name: uav4
   start: 0.0
   delay: 0.0
-  duration: 11.805
-  path_length: 4.7167
+  duration: 11.885
+  path_length: 4.71172
   waypoints: 152
   hold: false
-  max_speed: 0.49129
-  max_acceleration: 0.992368
-  max_yaw_rate: 0.97865
-  max_deviation: 0.0159142
+  max_speed: 0.491571
+  max_acceleration: 0.995896
+  max_yaw_rate: 0.979195
+  max_deviation: 0.014986
   final:
-    position: [0.033829, -0.008151, 4.844713]
-    yaw: 2.25579241
+    position: [0.033943, -0.008259, 4.842807]
+    yaw: 2.33128988
     pitch: -1.56938211
 separation:
-  min: 3.01788
+  min: 3.0287
   pair: [uav1, uav2]
-  t: 0.495
+  t: 0.43
   rho: 0.5
   required: 0.5
 resolutions: []
