@@ -1,4 +1,4 @@
-"""Build the bundled example structures (deterministic; numpy only).
+"""Build the bundled example structures (deterministic; numpy, and laspy for the LAZ scans).
 
     python examples/make_examples.py            # writes into examples/
 
@@ -9,6 +9,16 @@
 - u_building.obj    a U-shaped building round a courtyard, 24 x 18 m, 10 m tall; OBJ mesh.
 - tower.stl         a tapering square tower, 6 m base, 30 m tall; binary STL (triangle soup).
 - u_scan.ply        a noisy scan of the U building (no normals, no floor, 2 cm noise).
+Four non-convex structures as a survey delivers them, each a PLY mesh NAME.ply and a noisy
+scan NAME_scan.laz (LAS 1.4, point format 6, 1 mm scale, 5 mm noise, about 80 points per
+m^2, no floor, class 6 = building):
+- l_block           the L building's footprint, 9 m tall (an inner corner).
+- courtyard         24 x 24 m round a 10 x 10 m courtyard, 10 m tall.
+- turbine           a tapering tower, 4 m -> 2 m over 24 m, with a 3 x 7 x 3 m nacelle.
+- pier              a bridge pier: a 2.5 x 4 m column, 8 m, under a 3 x 12 x 1.6 m
+                    hammerhead. Its scan is geo-referenced: ETRS89 / UTM zone 32N (EPSG:25832),
+                    the pier's foot at easting 500300 m, northing 5400200 m, with a ground
+                    ring round it (class 2) for structure.classes: [6] to leave out.
 All meshes are watertight and wound outwards (counter-clockwise seen from outside).
 """
 
@@ -107,6 +117,83 @@ def tower():
     return loft(rings)
 
 
+def ring_prism(outer: np.ndarray, inner: np.ndarray, z0: float, z1: float):
+    """A watertight block round a courtyard: ``outer`` and ``inner`` CCW polygons (K, 2) with
+    corresponding vertices (vertex i of one faces vertex i of the other), z0..z1 m."""
+    k = len(outer)
+    verts = np.vstack([np.column_stack([outer, np.full(k, z0)]),
+                       np.column_stack([outer, np.full(k, z1)]),
+                       np.column_stack([inner, np.full(k, z0)]),
+                       np.column_stack([inner, np.full(k, z1)])])
+    ob, ot, ib, it = 0, k, 2 * k, 3 * k
+    faces = []
+    for i in range(k):
+        j = (i + 1) % k
+        faces += [(ob + i, ob + j, ot + j), (ob + i, ot + j, ot + i)]  # outer walls, out
+        faces += [(ib + j, ib + i, it + i), (ib + j, it + i, it + j)]  # courtyard walls, in
+        faces += [(ot + i, ot + j, it + j), (ot + i, it + j, it + i)]  # roof, up
+        faces += [(ob + j, ob + i, ib + i), (ob + j, ib + i, ib + j)]  # floor, down
+    return verts, np.array(faces, dtype=np.int64)
+
+
+def capped_loft(rings: list[tuple[np.ndarray, float]], cap: np.ndarray, cap_height: float):
+    """A watertight solid: a loft through ``rings`` (quadrilaterals, CCW, z rising) carrying a
+    box whose footprint ``cap`` (a CCW quadrilateral, vertex i beside the top ring's vertex i)
+    overhangs the top ring; the overhang's underside faces down. (A wind-turbine-like tower
+    with its nacelle, a bridge pier with its hammerhead.)"""
+    k = len(rings[0][0])
+    lv = np.vstack([np.column_stack([poly, np.full(k, z)]) for poly, z in rings])
+    faces = []
+    for r in range(len(rings) - 1):
+        lo, hi = r * k, (r + 1) * k
+        for i in range(k):
+            j = (i + 1) % k
+            faces += [(lo + i, lo + j, hi + j), (lo + i, hi + j, hi + i)]
+    faces += [(c, b, a) for a, b, c in ear_clip(rings[0][0])]  # the ground face
+    top, ztop = (len(rings) - 1) * k, rings[-1][1]
+    cb = len(lv)
+    ct = cb + k
+    verts = np.vstack([lv, np.column_stack([cap, np.full(k, ztop)]),
+                       np.column_stack([cap, np.full(k, ztop + cap_height)])])
+    for i in range(k):
+        j = (i + 1) % k
+        faces += [(cb + j, cb + i, top + i), (cb + j, top + i, top + j)]  # overhang, down
+        faces += [(cb + i, cb + j, ct + j), (cb + i, ct + j, ct + i)]  # cap walls
+    faces += [(ct + a, ct + b, ct + c) for a, b, c in ear_clip(cap)]  # cap top
+    return verts, np.array(faces, dtype=np.int64)
+
+
+def _rect(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+
+
+def courtyard():
+    """A courtyard building: 24 x 24 m, a 10 x 10 m courtyard, 10 m tall."""
+    return ring_prism(_rect(-12, -12, 12, 12), _rect(-5, -5, 5, 5), 0.0, 10.0)
+
+
+def turbine():
+    """A tapering tower (4 m base, 2 m top, 24 m tall) with a 3 x 7 x 3 m nacelle on top."""
+    return capped_loft([(_rect(-2, -2, 2, 2), 0.0), (_rect(-1, -1, 1, 1), 24.0)],
+                       _rect(-1.5, -2.5, 1.5, 4.5), 3.0)
+
+
+def pier():
+    """A bridge pier: a 2.5 x 4 m column, 8 m tall, under a 3 x 12 x 1.6 m hammerhead."""
+    return capped_loft([(_rect(-1.25, -2, 1.25, 2), 0.0), (_rect(-1.25, -2, 1.25, 2), 8.0)],
+                       _rect(-1.5, -6, 1.5, 6), 1.6)
+
+
+def l_block():
+    return prism(l_shape(), 0.0, 9.0)
+
+
+# name -> mesh builder of the four survey examples (mesh + noisy LAZ scan of each)
+SURVEY = {"l_block": l_block, "courtyard": courtyard, "turbine": turbine, "pier": pier}
+SURVEY_NOISE = 0.005  # m
+SURVEY_DENSITY = 80.0  # points per square metre
+
+
 def write_ply_mesh(path: Path, v: np.ndarray, f: np.ndarray) -> None:
     head = (f"ply\nformat binary_little_endian 1.0\ncomment covplan example {path.stem}\n"
             f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
@@ -143,13 +230,25 @@ def write_ply_cloud(path: Path, pts: np.ndarray, comment: str) -> None:
     path.write_bytes(head.encode() + pts.astype("<f4").tobytes())
 
 
+def surface_area(v: np.ndarray, f: np.ndarray, floor: bool = True) -> float:
+    tri = v[f]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(nrm, axis=1)
+    if not floor:
+        area[_floor_faces(tri, nrm, area)] = 0
+    return float(area.sum())
+
+
+def _floor_faces(tri: np.ndarray, nrm: np.ndarray, area: np.ndarray) -> np.ndarray:
+    return (nrm[:, 2] / np.maximum(2 * area, 1e-12) < -0.99) & (tri[:, :, 2].max(axis=1) < 1e-6)
+
+
 def scan(v: np.ndarray, f: np.ndarray, n: int, noise: float, seed: int) -> np.ndarray:
     """Noisy samples of a mesh surface without its floor (what an aerial scan sees)."""
     tri = v[f]
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area = 0.5 * np.linalg.norm(nrm, axis=1)
-    floor = (nrm[:, 2] / np.maximum(2 * area, 1e-12) < -0.99) & (tri[:, :, 2].max(axis=1) < 1e-6)
-    area[floor] = 0
+    area[_floor_faces(tri, nrm, area)] = 0
     rng = np.random.default_rng(seed)
     face = rng.choice(len(f), size=n, p=area / area.sum())
     r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
@@ -157,6 +256,53 @@ def scan(v: np.ndarray, f: np.ndarray, n: int, noise: float, seed: int) -> np.nd
     pts = (t[:, 0] * (1 - r1)[:, None] + t[:, 1] * (r1 * (1 - r2))[:, None]
            + t[:, 2] * (r1 * r2)[:, None])
     return pts + rng.normal(0, noise, size=pts.shape)
+
+
+PIER_UTM = (500300.0, 5400200.0, 0.0)  # m, where the pier scan's local origin is (EPSG:25832)
+PIER_CRS = "EPSG:25832"
+
+
+def write_las(path: Path, pts: np.ndarray, classes: np.ndarray, crs: str | None = None,
+              scale: float = 0.001) -> None:
+    """A LAS 1.4 (LAZ when the name ends in .laz) cloud, point format 6, ``scale`` m steps;
+    the header carries nothing time-dependent (fixed creation date), so output is
+    reproducible."""
+    import datetime
+
+    import laspy
+
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.scales = np.array([scale, scale, scale])
+    header.offsets = np.floor(pts.min(axis=0))
+    header.generating_software = "covplan make_examples"
+    header.system_identifier = "covplan"
+    header.creation_date = datetime.date(2026, 1, 1)
+    if crs is not None:
+        import pyproj
+
+        header.add_crs(pyproj.CRS.from_user_input(crs))
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = pts[:, 0], pts[:, 1], pts[:, 2]
+    las.classification = classes.astype(np.uint8)
+    las.write(str(path))
+
+
+def survey_scan(name: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The noisy scan of survey structure ``name``: points (N, 3) m local, classes (N,)."""
+    v, f = SURVEY[name]()
+    n = int(round(surface_area(v, f, floor=False) * SURVEY_DENSITY))
+    pts = scan(v, f, n, SURVEY_NOISE, seed)
+    cls = np.full(len(pts), 6)
+    if name == "pier":  # the terrain round the pier's foot, 1.5 m wide
+        rng = np.random.default_rng(seed + 1)
+        lo, hi = v[:, :2].min(axis=0) - 1.5, v[:, :2].max(axis=0) + 1.5
+        g = rng.uniform(lo, hi, size=(int((hi - lo).prod() * SURVEY_DENSITY), 2))
+        col_lo, col_hi = np.array([-1.25, -2.0]), np.array([1.25, 2.0])
+        g = g[~((g > col_lo) & (g < col_hi)).all(axis=1)]  # not under the column
+        ground = np.column_stack([g, rng.normal(-0.02, SURVEY_NOISE, len(g))])
+        pts = np.vstack([pts, ground])
+        cls = np.concatenate([cls, np.full(len(ground), 2)])
+    return pts, cls
 
 
 def build(out: Path) -> None:
@@ -169,6 +315,13 @@ def build(out: Path) -> None:
     write_stl(out / "tower.stl", *tower())
     write_ply_cloud(out / "u_scan.ply", scan(uv, uf, 120_000, 0.02, seed=7),
                     "covplan example: noisy scan of u_building.obj, 2 cm noise, no floor")
+    for seed, (name, mesh) in enumerate(SURVEY.items(), start=21):
+        write_ply_mesh(out / f"{name}.ply", *mesh())
+        pts, cls = survey_scan(name, seed)
+        if name == "pier":
+            write_las(out / f"{name}_scan.laz", pts + np.array(PIER_UTM), cls, PIER_CRS)
+        else:
+            write_las(out / f"{name}_scan.laz", pts, cls)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,96 @@
+"""Normal accuracy at edges on the four bundled survey structures (examples/*_scan.laz).
+
+    python bench/extract_edges.py [--voxel 0.4] [--k 10]
+
+For each structure (L block, courtyard building, tapering tower with nacelle, bridge pier):
+the share of wall and roof landmarks (true normal less than 60 deg below the horizon) whose
+normal is within 30 deg of the true one (the outward normal of the nearest mesh face), and the
+share pointing inwards (more than 120 deg off: a landmark right on an edge that takes the
+other face's normal is 90 deg off, and that one points outwards), for
+- covplan on the noisy scan (5 mm noise, ~80 points/m^2, building class only),
+- covplan on the mesh,
+- Open3D's kNN PCA on covplan's voxel grid of the scan (sign-less, so its angle is folded to
+  at most 90 deg: an upper bound of what orienting it could give).
+The scan is handed to extract as a float32 PLY in local coordinates, so the same script
+measures an older covplan that reads no LAZ. Prints seconds per extraction (whole process of
+extract(), integration of the stages). Figures only: nothing here is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "examples"))
+sys.path.insert(0, str(ROOT / "tests"))
+import make_examples as mx  # noqa: E402
+from cp_helpers import angles_deg, true_normals  # noqa: E402
+
+from covplan.extract.extract import extract  # noqa: E402
+from covplan.extract.geometry import voxel_centroids  # noqa: E402
+from covplan.io import _o3d  # noqa: E402
+from covplan.mission import ExtractOptions  # noqa: E402
+
+
+def scan_points(name: str) -> np.ndarray:
+    """The building-class points of examples/NAME_scan.laz in the mesh's local frame."""
+    import laspy
+
+    las = laspy.read(str(ROOT / "examples" / f"{name}_scan.laz"))
+    pts = np.column_stack([las.x, las.y, las.z])[np.asarray(las.classification) == 6]
+    return pts - (np.array(mx.PIER_UTM) if name == "pier" else 0.0)
+
+
+def shares(v: np.ndarray, f: np.ndarray, pos: np.ndarray, nrm: np.ndarray,
+           signless: bool = False) -> tuple[float, float]:
+    tn = true_normals(v, f, pos)
+    wr = tn[:, 2] > -np.sin(np.radians(60))
+    ang = angles_deg(nrm, tn)[wr]
+    if signless:
+        ang = np.minimum(ang, 180 - ang)
+    return float((ang < 30).mean()), float((ang > 120).mean())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--voxel", type=float, default=0.4)
+    ap.add_argument("--k", type=int, default=10)
+    args = ap.parse_args()
+    opts = ExtractOptions(voxel=args.voxel, k=args.k)
+    tmp = Path(tempfile.mkdtemp(prefix="covplan-edges-"))
+    o3d = _o3d.o3d()
+    warm = tmp / "warm.ply"
+    mx.write_ply_cloud(warm, scan_points("pier"), "bench")
+    extract(warm, opts)  # load numba's compiled kernels
+    print(f"voxel {args.voxel} m, k {args.k}; share of wall+roof landmarks within 30 deg "
+          "(share inwards)")
+    print(f"{'structure':<10} {'scan':>16} {'mesh':>16} {'open3d PCA':>11} {'scan s':>7} "
+          f"{'points':>7} {'landmarks':>9}")
+    for name, build in mx.SURVEY.items():
+        v, f = build()
+        pts = scan_points(name)
+        ply = tmp / f"{name}.ply"
+        mx.write_ply_cloud(ply, pts, "bench")
+        t = time.perf_counter()
+        r = extract(ply, opts)
+        sec = time.perf_counter() - t
+        s_in, s_out = shares(v, f, r.landmarks.positions, r.landmarks.normals)
+        mx.write_ply_mesh(tmp / f"{name}_m.ply", v, f)
+        rm = extract(tmp / f"{name}_m.ply", opts)
+        m_in, m_out = shares(v, f, rm.landmarks.positions, rm.landmarks.normals)
+        cen, _ = voxel_centroids(pts, args.voxel)
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cen))
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(args.k))
+        o_in, _ = shares(v, f, cen, np.asarray(pc.normals), signless=True)
+        print(f"{name:<10} {s_in:8.4f} ({s_out:.4f}) {m_in:8.4f} ({m_out:.4f}) {o_in:11.4f} "
+              f"{sec:7.2f} {len(pts):7d} {len(r.landmarks):9d}")
+
+
+if __name__ == "__main__":
+    main()
