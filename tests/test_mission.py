@@ -11,7 +11,7 @@ import yaml
 from cp_helpers import ROOT
 
 from covplan.errors import InputError
-from covplan.mission import load_mission
+from covplan.mission import load_mission, parse_mission
 
 MISSIONS = sorted((ROOT / "missions").glob("*.yaml"))
 
@@ -81,6 +81,18 @@ CASES = [
     ("events", [{"t": 5, "leave": "zz"}], "events[0].leave: no agent 'zz'"),
     ("smooth.speed", 0, "smooth.speed: expected a number > 0"),
     ("fly.vehicles", {"q": {"connection": "udp:x"}}, "fly.vehicles.q: unknown key"),
+    ("structure", {"path": "s.laz", "offset": "origin"},
+     "structure.offset: expected auto or 3 numbers, got 'origin'"),
+    ("structure", {"path": "s.laz", "offset": [1, 2]}, "structure.offset: expected 3 numbers"),
+    ("structure", {"path": "s.laz", "classes": 6},
+     "structure.classes: expected a non-empty list of ASPRS class numbers"),
+    ("structure", {"path": "s.laz", "classes": [6, 300]},
+     "structure.classes[1]: expected an ASPRS class number 0-255"),
+    ("structure", {"path": "s.laz", "drop_underside": "yes"},
+     "structure.drop_underside: expected true or false"),
+    ("structure", {"path": "s.laz", "clases": [6]},
+     "structure.clases: unknown key (did you mean 'classes'?)"),
+    ("geo", "from-structure", "geo: from-structure needs a structure or a landmark file"),
 ]
 
 
@@ -132,6 +144,19 @@ def _geo_mission(tmp_path, geo_yaml: str):
     p = tmp_path / "m.yaml"
     p.write_text("agents:\n  - {name: a, position: [0, 0, 1], direction: [1, 0, 0]}\n" + geo_yaml)
     return p
+
+
+def test_structure_survey_keys(tmp_path):
+    raw = copy.deepcopy(BASE)
+    raw["structure"] = {"path": "s.laz"}
+    o = parse_mission(raw, tmp_path / "m.yaml").structure.options
+    assert (o.offset, o.classes, o.drop_underside) == (None, None, True)
+    raw["structure"] = {"path": "s.laz", "offset": [500000, 5400000.5, 0], "classes": [6, 2, 6],
+                        "drop_underside": False}
+    o = parse_mission(raw, tmp_path / "m.yaml").structure.options
+    assert (o.offset, o.classes, o.drop_underside) == ((500000.0, 5400000.5, 0.0), (2, 6), False)
+    raw["structure"]["offset"] = "auto"
+    assert parse_mission(raw, tmp_path / "m.yaml").structure.options.offset is None
 
 
 def test_geo_is_parsed_with_defaults(tmp_path):

@@ -33,11 +33,16 @@ def extract_cmd(
     max_landmarks: Annotated[int | None, typer.Option(
         help="Refuse to write more landmarks than this.")] = None,
     ascii: Annotated[bool, typer.Option("--ascii", help="Write a text PLY.")] = False,
+    stats: Annotated[bool, typer.Option(
+        "--stats", help="Print landmark statistics: count, spacing, ambiguous normals and how "
+        "each was settled, edge refits, dropped points and landmarks.")] = False,
 ) -> None:
     """Turn a mesh or a scan into landmarks: points with outward unit normals.
 
-    Voxel-grid level of detail, PCA normals from the k nearest neighbours, oriented outwards
-    (on non-convex structures too), optional crop.
+    Survey clouds (LAS/LAZ, E57) are read in float64 and shifted by the mission's
+    structure.offset (auto: to 100 m). Voxel-grid level of detail, PCA normals from the k
+    nearest neighbours (refit at edges), oriented outwards (on non-convex structures too),
+    the ground face dropped, optional crop.
 
     Example:  covplan extract examples/u_scan.ply -o u.ply --voxel 0.25 --k 12
     """
@@ -81,6 +86,8 @@ def extract_cmd(
             write_landmarks(output, result.landmarks, ascii=ascii)
             result.seconds["write"] = time.perf_counter() - t
         print_extract_summary(input, output, options, result)
+        if stats:
+            print_extract_stats(result)
 
 
 def print_extract_summary(src: Path, dst: Path, options, result) -> None:  # type: ignore[no-untyped-def]
@@ -95,7 +102,17 @@ def print_extract_summary(src: Path, dst: Path, options, result) -> None:  # typ
     lo, hi = result.bbox_min, result.bbox_max
     t.add_row("bounding box", f"[{lo[0]:.3f}, {lo[1]:.3f}, {lo[2]:.3f}] .. "
               f"[{hi[0]:.3f}, {hi[1]:.3f}, {hi[2]:.3f}] m")
+    if result.offset.any() or result.crs:
+        off = ", ".join(f"{x:.3f}" for x in result.offset)
+        t.add_row("offset", f"[{off}] m subtracted" + (f" (crs {_short(result.crs)})"
+                                                      if result.crs else ""))
     t.add_row("voxel / k", f"{options.voxel:g} m / {options.k}")
+    if result.dropped_class:
+        t.add_row("classes", f"{', '.join(map(str, options.classes))}: {result.dropped_class} "
+                  "points of other classes left out")
+    if options.drop_underside:
+        t.add_row("ground face", f"{result.dropped_underside} landmarks dropped (facing down "
+                  "within one voxel of the lowest point)")
     t.add_row("ambiguous normals",
               f"{o.ambiguous} of {o.total} {unit} (by rays {o.by_rays}, by neighbours "
               f"{o.by_neighbours}, undecided {o.undecided})")
@@ -104,6 +121,44 @@ def print_extract_summary(src: Path, dst: Path, options, result) -> None:  # typ
     out.print(t)
     for w in result.warnings:
         err.print(f"[yellow]warning:[/] {w}")
+
+
+def _short(text: str | None, n: int = 60) -> str:
+    text = text or ""
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def print_extract_stats(result) -> None:  # type: ignore[no-untyped-def]
+    """``--stats``: one row per figure, with its share where one applies."""
+    o = result.orientation
+    n = len(result.landmarks)
+    unit = "faces" if result.kind == "mesh" else "landmarks"
+    t = Table(title="landmark statistics", title_justify="left")
+    t.add_column("figure", style="bold")
+    t.add_column("count", justify="right")
+    t.add_column("share", justify="right")
+    t.add_column("note")
+
+    def share(a: int, b: int) -> str:
+        return f"{a / b:.1%}" if b else "-"
+
+    t.add_row("landmarks", str(n), "", f"median spacing {result.spacing:.3f} m")
+    t.add_row("ambiguous normals", str(o.ambiguous), share(o.ambiguous, o.total),
+              f"of {o.total} {unit} the exterior test could not settle")
+    t.add_row("  settled by ray escape", str(o.by_rays), share(o.by_rays, o.ambiguous), "")
+    t.add_row("  settled by neighbours", str(o.by_neighbours), share(o.by_neighbours, o.ambiguous),
+              "")
+    t.add_row("  undecided", str(o.undecided), share(o.undecided, o.ambiguous),
+              "kept a default sign")
+    if result.kind == "cloud":
+        t.add_row("edge refits", str(result.edge_refits), share(result.edge_refits, n),
+                  "normals taken from their own face next to an edge")
+    t.add_row("dropped: ground face", str(result.dropped_underside),
+              share(result.dropped_underside, n + result.dropped_underside), "of the landmarks")
+    t.add_row("dropped: other classes", str(result.dropped_class),
+              share(result.dropped_class, result.input_count + result.dropped_class),
+              "of the input points")
+    out.print(t)
 
 
 
@@ -122,3 +177,11 @@ def load_landmarks_for(mission, landmarks: Path | None, progress=None):  # type:
                          "to take landmarks from")
     res = extract(mission.structure.path, mission.structure.options, progress)
     return res.landmarks, f"extracted from {mission.structure.path.name}"
+
+
+def mission_with_geo(mission, lm, source: str):  # type: ignore[no-untyped-def]
+    """The mission with ``geo: from-structure`` resolved from the landmarks' recorded offset
+    and CRS (unchanged otherwise)."""
+    from covplan.extract.extract import resolve_geo
+
+    return resolve_geo(mission, lm, source)

@@ -11,7 +11,7 @@ from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from covplan.cli._app import app, check_output_folder, err, errors, out, stages
-from covplan.cli.extract import load_landmarks_for
+from covplan.cli.extract import load_landmarks_for, mission_with_geo
 from covplan.errors import NotConvergedError
 
 
@@ -50,6 +50,7 @@ def plan_cmd(
         check_output_folder(output)
         with stages("plan") as progress:
             lm, source = load_landmarks_for(m, landmarks, progress)
+            m = mission_with_geo(m, lm, source)
         total = m.planner.duration if duration is None else duration
         t0 = time.perf_counter()
         with Progress(SpinnerColumn(), TextColumn("[bold]plan"), BarColumn(), TaskProgressColumn(),

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from covplan.cli._app import app, errors, out, stages
-from covplan.cli.extract import load_landmarks_for
+from covplan.cli.extract import load_landmarks_for, mission_with_geo
 from covplan.cli.fly import fly_folder
 from covplan.cli.sim import free_udp_ports, sim_vehicles
 from covplan.cli.smooth import smooth_folder
@@ -45,6 +45,7 @@ def run_cmd(
         lm_path = output / "landmarks.ply"
         with stages("extract") as progress:
             lm, source = load_landmarks_for(m, None, progress)
+            m = mission_with_geo(m, lm, source)
             write_landmarks(lm_path, lm)
         out.print(f"extract: {len(lm)} landmarks -> {lm_path}")
         with stages("plan"):

@@ -105,7 +105,7 @@ def read_structure(path: Path) -> RawStructure:
         sc = survey.read_las(path) if kind == "las" else survey.read_e57(path)
         return RawStructure("cloud", sc.points, crs=sc.crs, classes=sc.classes)
     if ext in (".las", ".laz", ".e57"):
-        raise InputError(f"{path}: not a {ext[1:].upper()} file (no "
+        raise InputError(f"{path}: not {'an' if ext == '.e57' else 'a'} {ext[1:].upper()} file (no "
                          f"{'ASTM-E57' if ext == '.e57' else 'LASF'} signature)")
     if ext == ".ply" or magic.startswith(b"ply"):
         header = read_header(path)

@@ -53,10 +53,40 @@ def sniff(path: Path) -> str | None:
     return None
 
 
+def check_las_header(path: Path) -> None:
+    """Check the LAS public header block's sizes against the file before laspy reads it:
+    laspy trusts the header's counts and loops for minutes on garbage after "LASF"."""
+    import struct
+
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as fh:
+            head = fh.read(227)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    if len(head) < 227:
+        raise InputError(f"{path}: corrupt LAS file (header is {len(head)} bytes, expected 227+)")
+    major, minor = head[24], head[25]
+    header_size, offset, n_vlr = struct.unpack_from("<HII", head, 94)
+    fmt, rec_len = head[104], struct.unpack_from("<H", head, 105)[0]
+    if major != 1 or minor > 4:
+        raise InputError(f"{path}: corrupt LAS file (version {major}.{minor}, expected 1.0-1.4)")
+    if not 227 <= header_size <= offset <= size:
+        raise InputError(f"{path}: corrupt or truncated LAS file (header size {header_size}, "
+                         f"points at byte {offset}, file {size} bytes)")
+    if n_vlr * 54 > offset - header_size:
+        raise InputError(f"{path}: corrupt LAS file ({n_vlr} variable-length records do not fit "
+                         f"in {offset - header_size} bytes)")
+    if (fmt & 0x3F) > 10 or rec_len < 20:
+        raise InputError(f"{path}: corrupt LAS file (point format {fmt & 0x3F}, record "
+                         f"{rec_len} bytes)")
+
+
 def read_las(path: Path) -> SurveyCloud:
     """Read a LAS or LAZ file (any version laspy reads; LAZ through lazrs)."""
     import laspy
 
+    check_las_header(path)
     try:
         las = laspy.read(str(path))
         pts = np.column_stack([np.asarray(las.x, dtype=np.float64),

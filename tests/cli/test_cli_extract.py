@@ -86,6 +86,11 @@ BAD = [
     ("voxel <= 0", lambda t: ROOT / "examples/u_scan.ply", ["--voxel", "0"], "voxel"),
     ("crop leaves nothing", lambda t: ROOT / "examples/cylinder.ply", ["--z-min", "50"],
      "crop leaves no landmarks"),
+    ("truncated laz", lambda t: _write(t, "cut.laz", (ROOT / "examples/pier_scan.laz")
+                                       .read_bytes()[:60_000]), [], "corrupt or unreadable LAS"),
+    ("garbage las", lambda t: _write(t, "g.las", b"LASF" + bytes(range(256)) * 8), [],
+     "corrupt LAS file"),
+    ("not an e57", lambda t: _write(t, "x.e57", "hello"), [], "not an E57 file"),
 ]
 
 
@@ -118,3 +123,49 @@ def test_help_has_example():
         r = run(*args)
         assert r.exit_code == 0
     assert "Example" in run("extract", "-h").output
+
+
+def test_survey_scan_with_mission_keys_and_stats(tmp_path):
+    """The pier's LAZ scan (UTM 32N) with the building class, the auto offset and --stats."""
+    mission = tmp_path / "m.yaml"
+    mission.write_text(f"structure: {{path: {ROOT / 'examples/pier_scan.laz'}, voxel: 0.4, "
+                       "classes: [6]}\nagents: [{name: a, position: [0, -10, 4]}]\n")
+    out = tmp_path / "lm.ply"
+    r = run("extract", "--mission", str(mission), "-o", str(out), "--stats")
+    assert r.exit_code == 0, r.output
+    text = " ".join(r.output.split())
+    assert "[500200.000, 5400100.000, 0.000] m subtracted" in text and "EPSG:25832" in text
+    assert "points of other classes left out" in text
+    for row in ("landmark statistics", "median spacing", "settled by ray escape",
+                "settled by neighbours", "edge refits", "dropped: ground face",
+                "dropped: other classes"):
+        assert row in text, row
+    head = out.read_bytes()[:600].decode("ascii", "replace")
+    assert "comment offset 500200 5400100 0" in head and "comment crs EPSG:25832" in head
+    p = read_landmarks(out).positions
+    assert 94 < p[:, 0].min() < 100 and 90 < p[:, 1].min() < 100  # local metres, not UTM
+
+
+def test_mesh_summary_says_how_many_ground_landmarks_went(tmp_path):
+    r = run("extract", str(ROOT / "examples/tower.stl"), "-o", str(tmp_path / "lm.ply"),
+            "--voxel", "1.0", "--stats")
+    assert r.exit_code == 0, r.output
+    assert "16 landmarks dropped" in " ".join(r.output.split())
+
+
+def test_geo_from_structure_in_a_plan(tmp_path):
+    """A mission anchored by its structure: plan resolves the anchor from the scan's CRS;
+    a structure without a CRS is one line naming what is missing."""
+    base = ("planner: {duration: 0.2, dt: 0.1}\ngeo: from-structure\n"
+            "agents: [{name: a, position: [95, 90, 4]}]\n")
+    good = tmp_path / "good.yaml"
+    good.write_text(f"structure: {{path: {ROOT / 'examples/pier_scan.laz'}, voxel: 0.8, "
+                    f"classes: [6]}}\n{base}")
+    r = run("plan", str(good), "-o", str(tmp_path / "p1"))
+    assert r.exit_code == 0, r.output
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"structure: {{path: {ROOT / 'examples/tower.stl'}, voxel: 2.0}}\n{base}")
+    r = run("plan", str(bad), "-o", str(tmp_path / "p2"))
+    assert r.exit_code == 2, r.output
+    assert "from-structure" in r.output and "records none" in r.output
+    assert len(r.output.strip().splitlines()) == 1, r.output
