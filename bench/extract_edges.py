@@ -12,13 +12,17 @@ other face's normal is 90 deg off, and that one points outwards), for
 - Open3D's kNN PCA on covplan's voxel grid of the scan (sign-less, so its angle is folded to
   at most 90 deg: an upper bound of what orienting it could give).
 The scan is handed to extract as a float32 PLY in local coordinates, so the same script
-measures an older covplan that reads no LAZ. Prints seconds per extraction (whole process of
-extract(), integration of the stages). Figures only: nothing here is asserted.
+measures an older covplan that reads no LAZ. Prints the seconds of each extract() call (the
+whole extraction, in this process), and, when Debian's pcl-tools is installed, the seconds of
+pcl_voxel_grid + pcl_normal_estimation on the same scan (two processes, unoriented normals)
+and the ratio. Figures only: nothing here is asserted.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -36,6 +40,23 @@ from covplan.extract.extract import extract  # noqa: E402
 from covplan.extract.geometry import voxel_centroids  # noqa: E402
 from covplan.io import _o3d  # noqa: E402
 from covplan.mission import ExtractOptions  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "bench"))
+from extract import write_pcd  # noqa: E402
+
+
+def pcl_seconds(tmp: Path, pts: np.ndarray, voxel: float, k: int) -> float | None:
+    """Seconds of PCL's voxel grid + kNN normal estimation on ``pts``; None without PCL."""
+    if not (shutil.which("pcl_voxel_grid") and shutil.which("pcl_normal_estimation")):
+        return None
+    pcd = tmp / "pcl_in.pcd"
+    write_pcd(pcd, pts)
+    t = time.perf_counter()
+    subprocess.run(["pcl_voxel_grid", str(pcd), str(tmp / "vg.pcd"), "-leaf",
+                    f"{voxel},{voxel},{voxel}"], check=True, capture_output=True)
+    subprocess.run(["pcl_normal_estimation", str(tmp / "vg.pcd"), str(tmp / "n.pcd"), "-k",
+                    str(k)], check=True, capture_output=True)
+    return time.perf_counter() - t
 
 
 def scan_points(name: str) -> np.ndarray:
@@ -71,7 +92,7 @@ def main() -> None:
     print(f"voxel {args.voxel} m, k {args.k}; share of wall+roof landmarks within 30 deg "
           "(share inwards)")
     print(f"{'structure':<10} {'scan':>16} {'mesh':>16} {'open3d PCA':>11} {'scan s':>7} "
-          f"{'points':>7} {'landmarks':>9}")
+          f"{'PCL s':>6} {'ratio':>5} {'points':>7} {'landmarks':>9}")
     for name, build in mx.SURVEY.items():
         v, f = build()
         pts = scan_points(name)
@@ -88,8 +109,12 @@ def main() -> None:
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cen))
         pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(args.k))
         o_in, _ = shares(v, f, cen, np.asarray(pc.normals), signless=True)
+        pcl = pcl_seconds(tmp, pts, args.voxel, args.k)
+        ratio = f"{sec / pcl:5.2f}" if pcl else "    -"
         print(f"{name:<10} {s_in:8.4f} ({s_out:.4f}) {m_in:8.4f} ({m_out:.4f}) {o_in:11.4f} "
-              f"{sec:7.2f} {len(pts):7d} {len(r.landmarks):9d}")
+              f"{sec:7.2f} {pcl or float('nan'):6.2f} {ratio} {len(pts):7d} "
+              f"{len(r.landmarks):9d}")
+    shutil.rmtree(tmp)
 
 
 if __name__ == "__main__":
