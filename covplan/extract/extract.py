@@ -184,13 +184,7 @@ def extract(path: Path, options: ExtractOptions, progress: Progress | None = Non
     t0 = time.perf_counter()
     if progress:
         progress(f"reading {path.name}")
-    raw = read_structure(path)
-    raw, dropped_class = _keep_classes(path, raw, options.classes)
-    _validate_points(path, raw.points, raw.kind)
-    offset = (np.array(options.offset, dtype=np.float64) if options.offset is not None
-              else survey.auto_offset(raw.points))
-    if offset.any():  # in float64, before anything is cast to float32
-        raw = dataclasses.replace(raw, points=raw.points - offset)
+    raw, offset, dropped_class = local_structure(path, options)
     seconds["read"] = time.perf_counter() - t0
     if raw.kind == "mesh":
         assert raw.triangles is not None
@@ -264,6 +258,21 @@ def extract(path: Path, options: ExtractOptions, progress: Progress | None = Non
     return ExtractResult(lm, raw.kind, count, stats, raw.points.min(axis=0),
                          raw.points.max(axis=0), seconds, warnings, offset, raw.crs,
                          dropped_class, dropped_under, refits, spacing)
+
+
+def local_structure(path: Path, options: ExtractOptions
+                    ) -> tuple[RawStructure, np.ndarray, int]:
+    """Read ``path`` as extract sees it: only ``options.classes``, validated, and shifted by
+    the local origin (``options.offset`` or auto), in float64. Returns the structure, the
+    (3,) m offset subtracted, and how many points the class filter left out."""
+    raw = read_structure(path)
+    raw, dropped_class = _keep_classes(path, raw, options.classes)
+    _validate_points(path, raw.points, raw.kind)
+    offset = (np.array(options.offset, dtype=np.float64) if options.offset is not None
+              else survey.auto_offset(raw.points))
+    if offset.any():  # in float64, before anything is cast to float32
+        raw = dataclasses.replace(raw, points=raw.points - offset)
+    return raw, offset, dropped_class
 
 
 def _keep_classes(path: Path, raw: RawStructure, classes: tuple[int, ...] | None

@@ -429,11 +429,11 @@ def landmark_spacing(lm: Landmarks) -> float:
 
 def structure_surface(inp: Inputs, mission: Mission | None) -> Surface:
     """The mission's structure mesh if it has one, else a surface through the landmarks."""
-    from covplan.extract.extract import read_structure
+    from covplan.extract.extract import local_structure
     from covplan.io import _o3d
 
     if mission is not None and mission.structure is not None and mission.structure.path.exists():
-        raw = read_structure(mission.structure.path)
+        raw = local_structure(mission.structure.path, mission.structure.options)[0]
         if raw.kind == "mesh" and raw.triangles is not None:
             return Surface(raw.points, raw.triangles, "mesh")
     lm = inp.plan.landmarks

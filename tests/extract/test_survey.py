@@ -235,3 +235,28 @@ def test_edge_accuracy_on_the_bundled_scans(name):
     assert (ang[wall_roof] < 30).mean() >= SURVEY_GOAL, (ang[wall_roof] < 30).mean()
     assert (ang[wall_roof] > 120).sum() == 0
     assert r.edge_refits > 0.1 * len(lm)
+
+
+def test_a_mesh_in_utm_is_shifted_like_its_landmarks(tmp_path):
+    """An OBJ in UTM coordinates: landmarks and the structure the report draws
+    (local_structure) share one local frame, and the landmarks lie on its surface."""
+    from covplan.extract.extract import local_structure
+
+    v, f = mx.pier()
+    path = tmp_path / "pier.obj"
+    mx.write_obj(path, v + UTM, f)
+    opts = ExtractOptions(voxel=0.4)
+    r = extract(path, opts)
+    raw, offset, _ = local_structure(path, opts)
+    np.testing.assert_array_equal(offset, r.offset)
+    want = v + UTM - offset  # open3d reorders the vertices and reads them as float32
+    np.testing.assert_allclose(raw.points.min(0), want.min(0), atol=1e-4)
+    np.testing.assert_allclose(raw.points.max(0), want.max(0), atol=1e-4)
+    from covplan.io import _o3d
+
+    o = _o3d.o3d()
+    scene = o.t.geometry.RaycastingScene()
+    scene.add_triangles(o.core.Tensor(raw.points.astype(np.float32)),
+                        o.core.Tensor(raw.triangles.astype(np.uint32)))
+    d = scene.compute_distance(o.core.Tensor(r.landmarks.positions.astype(np.float32))).numpy()
+    assert np.median(d) < 0.01
