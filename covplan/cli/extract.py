@@ -17,7 +17,7 @@ from covplan.errors import InputError
 @app.command("extract")
 def extract_cmd(
     input: Annotated[Path | None, typer.Argument(
-        help="Mesh (PLY, OBJ, STL, OFF, glTF) or point cloud (PLY, PCD, XYZ, PTS). "
+        help="Mesh (PLY, OBJ, STL, OFF, glTF) or point cloud (PLY, LAS, LAZ, E57, PCD, XYZ, PTS). "
         "Defaults to the mission's structure.path.", show_default=False)] = None,
     output: Annotated[Path, typer.Option("-o", "--output", help="Landmark PLY to write.")]
     = Path("landmarks.ply"),
