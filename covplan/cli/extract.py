@@ -130,6 +130,8 @@ def _short(text: str | None, n: int = 60) -> str:
 
 def print_extract_stats(result) -> None:  # type: ignore[no-untyped-def]
     """``--stats``: one row per figure, with its share where one applies."""
+    from covplan.extract.extract import landmark_spacing
+
     o = result.orientation
     n = len(result.landmarks)
     unit = "faces" if result.kind == "mesh" else "landmarks"
@@ -142,7 +144,7 @@ def print_extract_stats(result) -> None:  # type: ignore[no-untyped-def]
     def share(a: int, b: int) -> str:
         return f"{a / b:.1%}" if b else "-"
 
-    t.add_row("landmarks", str(n), "", f"median spacing {result.spacing:.3f} m")
+    t.add_row("landmarks", str(n), "", f"median spacing {landmark_spacing(result.landmarks.positions):.3f} m")
     t.add_row("ambiguous normals", str(o.ambiguous), share(o.ambiguous, o.total),
               f"of {o.total} {unit} the exterior test could not settle")
     t.add_row("  settled by ray escape", str(o.by_rays), share(o.by_rays, o.ambiguous), "")

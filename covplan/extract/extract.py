@@ -84,7 +84,6 @@ class ExtractResult:
     dropped_class: int = 0  # input points left out by ``classes``
     dropped_underside: int = 0  # landmarks of the ground face (``drop_underside``)
     edge_refits: int = 0  # cloud landmarks whose normal the edge-aware refit set
-    spacing: float = 0.0  # m, median distance from a landmark to its nearest neighbour
 
 
 def read_structure(path: Path) -> RawStructure:
@@ -250,14 +249,18 @@ def extract(path: Path, options: ExtractOptions, progress: Progress | None = Non
             f"{k}={getattr(crop, k):g}" for k in ("x_min", "x_max", "y_min", "y_max", "z_min",
                                                    "z_max") if getattr(crop, k) is not None))
     lm = Landmarks(lm_pos, lm_nrm, tuple(comments))
-    spacing = 0.0
-    if len(lm_pos) >= 2:
-        d, _ = cKDTree(lm_pos).query(lm_pos, k=2, workers=-1)
-        spacing = float(np.median(d[:, 1]))
     seconds["total"] = time.perf_counter() - t0
     return ExtractResult(lm, raw.kind, count, stats, raw.points.min(axis=0),
                          raw.points.max(axis=0), seconds, warnings, offset, raw.crs,
-                         dropped_class, dropped_under, refits, spacing)
+                         dropped_class, dropped_under, refits)
+
+
+def landmark_spacing(positions: np.ndarray) -> float:
+    """m: the median distance from a landmark (positions (M, 3) m) to its nearest neighbour."""
+    if len(positions) < 2:
+        return 0.0
+    d, _ = cKDTree(positions).query(positions, k=2, workers=-1)
+    return float(np.median(d[:, 1]))
 
 
 def local_structure(path: Path, options: ExtractOptions
