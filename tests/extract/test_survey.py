@@ -13,6 +13,8 @@ import pyproj
 import pytest
 from cp_helpers import ROOT, angles_deg, true_normals
 from cp_helpers import make_examples as mx
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from covplan.errors import InputError
 from covplan.extract.extract import extract, read_structure, resolve_geo
@@ -181,6 +183,27 @@ def test_ground_face_dropped_overhang_kept(tmp_path):
     assert r.dropped_underside == foot.sum() == len(keep) - len(r.landmarks)
     assert (r.landmarks.normals[:, 2] < -0.9).sum() == (down & ~foot).sum()
     assert r.landmarks.positions[r.landmarks.normals[:, 2] < -0.9, 2].min() > 7.9
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.floats(1.0, 6.0), st.floats(0.5, 2.0), st.sampled_from([0.25, 0.4]))
+def test_only_the_ground_face_goes(tmp_path_factory, column, cap, voxel):
+    """Any hammerhead higher than a voxel keeps its underside; the foot always goes; and a
+    dropped landmark both faces down and sits within a voxel of the lowest point."""
+    v, f = mx.capped_loft([(mx._rect(-1, -1, 1, 1), 0.0), (mx._rect(-1, -1, 1, 1), column)],
+                          mx._rect(-1.5, -3, 1.5, 3), cap)
+    path = tmp_path_factory.mktemp("u") / "m.ply"
+    mx.write_ply_mesh(path, v, f)
+    every = extract(path, ExtractOptions(voxel=voxel, drop_underside=False)).landmarks
+    kept = extract(path, ExtractOptions(voxel=voxel)).landmarks
+    left = {tuple(p) for p in kept.positions}
+    gone = np.array([tuple(p) not in left for p in every.positions])
+    assert gone.any()
+    assert (every.normals[gone, 2] < -np.sin(np.radians(60))).all()
+    assert (every.positions[gone, 2] <= voxel).all()
+    overhang = (kept.normals[:, 2] < -0.9) & (kept.positions[:, 2] > column - voxel)
+    assert overhang.sum() >= 0.5 * (3 * 6 - 2 * 2) / voxel**2  # half the overhang's area
+    assert len(every) - len(kept) == gone.sum()
 
 
 def test_geo_from_structure(tmp_path):
