@@ -42,6 +42,8 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
 
     m = load_mission(mission_path)
     traj = read_trajectories(traj_dir, mission_agent_names(m))
+    if m.geo_from_structure:
+        m = _geo_from_plan(m, mission_path, traj_dir, traj.doc)
     conns = {n: v.connection for n, v in m.fly.vehicles.items()}
     conns.update(overrides)
     unknown = sorted(set(overrides) - set(traj.names))
@@ -106,6 +108,20 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         code = 130 if "interrupted" in res.reason else 4
         raise FlightError(f"flight aborted: {res.reason}; every vehicle was sent on_abort "
                           f"({opt.on_abort}); the log is in {output}", code)
+
+
+def _geo_from_plan(m, mission_path: Path, traj_dir: Path, doc: dict):  # type: ignore[no-untyped-def]
+    """``geo: from-structure`` resolved from the landmarks of the plan the trajectories came
+    from (the folder beside them that smooth.yaml names, as `covplan run` writes them)."""
+    from covplan.cli.extract import mission_with_geo
+    from covplan.plan.folder import read_plan
+
+    plan_dir = traj_dir.parent / str(doc.get("plan", ""))
+    if not (plan_dir / "plan.yaml").exists():
+        raise InputError(f"{mission_path}: geo: from-structure: fly takes the anchor from the "
+                         f"plan's landmarks, but {plan_dir} (beside {traj_dir}, named in its "
+                         "smooth.yaml) is not a plan folder")
+    return mission_with_geo(m, read_plan(plan_dir).landmarks, str(plan_dir))
 
 
 class LiveTable:
