@@ -53,12 +53,22 @@ class ExtractOptions:
     k: neighbours for the PCA normal of each landmark (eq. 13-14).
     crop: optional keep box applied after extraction.
     max_landmarks: refuse to write more landmarks than this (a guard); None = no guard.
+    offset: (3,) m, the local origin subtracted from the input's coordinates (in float64,
+      before anything is cast to float32); None = auto: the bounding-box minimum, each axis
+      rounded towards zero to 100 m (a scan near the origin keeps its coordinates).
+    classes: keep only points of these ASPRS classes (LAS/LAZ; 6 = building); None = all.
+    drop_underside: drop landmarks whose outward normal points more than 60 deg below the
+      horizon and that lie within one voxel of the structure's lowest point (its ground face,
+      which no drone sees).
     """
 
     voxel: float = 0.1
     k: int = 10
     crop: Crop = field(default_factory=Crop)
     max_landmarks: int | None = None
+    offset: tuple[float, float, float] | None = None
+    classes: tuple[int, ...] | None = None
+    drop_underside: bool = True
 
 
 @dataclass(frozen=True)
@@ -206,16 +216,27 @@ class Smooth:
 
 @dataclass(frozen=True)
 class Vehicle:
-    """A vehicle's MAVLink connection string and the origin of its local frame (m, ENU)."""
+    """A vehicle's MAVLink connection string; the origin of its local frame (m, world; a
+    motion-capture frame: wins over geo and ground alignment); gimbal: auto | v2 | mount | none
+    (auto: gimbal manager v2 when the vehicle has one, else ArduPilot's mount); ground: auto |
+    none (auto: the world's z = 0 is the ground under the vehicle where it rests)."""
 
     connection: str
     origin: tuple[float, float, float] | None = None
+    gimbal: str = "auto"
+    ground: str = "auto"
 
 
 @dataclass(frozen=True)
 class Fly:
     """Settings of ``covplan fly``: stream_rate Hz, takeoff_altitude m, link_timeout s,
-    max_error m, hold s, on_abort/on_finish hold|land|rtl, vehicles by agent name."""
+    max_error m, hold s, on_abort/on_finish hold|land|rtl, vehicles by agent name;
+    ready_timeout s to wait for each vehicle's estimator (a local position); start_tolerance m:
+    the transit ends within this of the start, nearly still, for 1 s; start_timeout s beyond
+    the planned transit time; capture: trigger each camera once during the final hold;
+    ground_tolerance m: with geo, the largest disagreement between the EKF origin's altitude
+    and the rest height that passes without a warning; still_speed m/s: "nearly still" at the
+    start (a GPS-estimated vehicle hovers with 0.1-0.3 m/s of estimator wander)."""
 
     stream_rate: float = 50.0
     takeoff_altitude: float = 1.0
@@ -225,6 +246,12 @@ class Fly:
     on_abort: str = "hold"
     on_finish: str = "land"
     vehicles: dict[str, Vehicle] = field(default_factory=dict)
+    ready_timeout: float = 120.0
+    start_tolerance: float = 0.1
+    start_timeout: float = 30.0
+    capture: bool = False
+    ground_tolerance: float = 0.5
+    still_speed: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -259,6 +286,9 @@ class Mission:
     events: tuple[Event, ...]
     obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     geo: Geo | None = None  # where the world frame is on Earth (outdoor fleets, export)
+    # ``geo: from-structure``: the anchor is the structure's recorded CRS and offset; resolved
+    # once the landmarks are known (covplan.extract.extract.resolve_geo), then set in ``geo``
+    geo_from_structure: bool = False
     layout: AgentLayout | None = None
 
     def agent_names(self) -> list[str]:
@@ -419,7 +449,25 @@ def parse_extract_options(v: _V, d: dict[str, Any], where: str) -> ExtractOption
             raise v.fail(_join(where, f"crop.{axis}_max"),
                          f"expected {axis}_max > {axis}_min, got {hi:g} <= {lo:g}")
     max_lm = v.number(d, "max_landmarks", where, None, lo=1, integer=True, optional=True)
-    return ExtractOptions(voxel, k, crop, max_lm)
+    offset = None
+    raw_off = d.get("offset", "auto")
+    if raw_off != "auto":
+        if isinstance(raw_off, str):
+            raise v.fail(_join(where, "offset"), f"expected auto or 3 numbers, got {raw_off!r}")
+        offset = v.vector(raw_off, _join(where, "offset"))
+    classes = None
+    if d.get("classes") is not None:
+        raw_cls = d["classes"]
+        if not isinstance(raw_cls, list) or not raw_cls:
+            raise v.fail(_join(where, "classes"),
+                         f"expected a non-empty list of ASPRS class numbers, got {_kind(raw_cls)}")
+        for i, c in enumerate(raw_cls):
+            if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= 255:
+                raise v.fail(f"{_join(where, 'classes')}[{i}]",
+                             f"expected an ASPRS class number 0-255, got {_kind(c)}")
+        classes = tuple(sorted(set(raw_cls)))
+    drop = v.boolean(d, "drop_underside", where, True)
+    return ExtractOptions(voxel, k, crop, max_lm, offset, classes, drop)
 
 
 def _parse_agent(v: _V, raw: Any, where: str, fp: Footprint) -> Agent:
@@ -475,7 +523,8 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     structure = None
     if top.get("structure") is not None:
         sd = v.mapping(top["structure"], "structure",
-                       ("path", "voxel", "k", "crop", "max_landmarks"), required=("path",))
+                       ("path", "voxel", "k", "crop", "max_landmarks", "offset", "classes",
+                        "drop_underside"), required=("path",))
         structure = Structure(v.path(sd["path"], "structure.path"),
                               parse_extract_options(v, sd, "structure"))
     landmarks = v.path(top["landmarks"], "landmarks") if top.get("landmarks") is not None else None
@@ -529,14 +578,18 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     camera = Camera(v.number(cam, "fov_deg", "camera", 90.0, lo=0.0, lo_open=True, hi=180.0), crange)
 
     obstacles = _parse_obstacles(v, top.get("obstacles"))
-    geo = _parse_geo(v, top.get("geo"))
+    geo_from_structure = top.get("geo") == "from-structure"
+    if geo_from_structure and structure is None and landmarks is None:
+        raise v.fail("geo", "from-structure needs a structure or a landmark file to take the "
+                     "anchor from")
+    geo = None if geo_from_structure else _parse_geo(v, top.get("geo"))
     if layout is not None and layout.altitude is not None and planner.bounds is not None:
         lo, hi = planner.bounds.min[2], planner.bounds.max[2]
         if layout.altitude[0] > hi or layout.altitude[1] < lo:
             raise v.fail("agents.altitude", f"expected a range meeting planner.bounds in z "
                          f"[{lo:g}, {hi:g}], got {list(layout.altitude)}")
     return Mission(name, src, structure, landmarks, fp, collision, tuple(agents), planner, smooth,
-                   fly, camera, tuple(events), obstacles, geo=geo, layout=layout)
+                   fly, camera, tuple(events), obstacles, geo, geo_from_structure, layout)
 
 
 def _parse_layout(v: _V, raw: dict[str, Any], fp: Footprint, collision: Collision) -> AgentLayout:
@@ -563,6 +616,9 @@ def _parse_layout(v: _V, raw: dict[str, Any], fp: Footprint, collision: Collisio
 def _parse_geo(v: _V, raw: Any) -> Geo | None:
     if raw is None:
         return None
+    if isinstance(raw, str):
+        raise v.fail("geo", f"expected a mapping (lat, lon, alt, heading) or from-structure, got "
+                     f"{raw!r}")
     d = v.mapping(raw, "geo", ("lat", "lon", "alt", "heading"), required=("lat", "lon"))
     heading = v.number(d, "heading", "geo", 90.0)
     if not 0.0 <= heading < 360.0:
@@ -655,14 +711,19 @@ def _parse_events(v: _V, raw: Any, fp: Footprint, names: list[str], planner: Pla
 def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
     w = "fly"
     d = v.mapping(raw, w, ("stream_rate", "takeoff_altitude", "link_timeout", "max_error", "hold",
-                           "on_abort", "on_finish", "vehicles"))
+                           "on_abort", "on_finish", "vehicles", "ready_timeout",
+                           "start_tolerance", "start_timeout", "capture", "ground_tolerance",
+                           "still_speed"))
     vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
     vehicles = {}
     for nm, spec in vd.items():
         sw = f"fly.vehicles.{nm}"
-        sd = v.mapping(spec, sw, ("connection", "origin"), required=("connection",))
+        sd = v.mapping(spec, sw, ("connection", "origin", "gimbal", "ground"),
+                       required=("connection",))
         origin = v.vector(sd["origin"], f"{sw}.origin") if sd.get("origin") is not None else None
-        vehicles[nm] = Vehicle(v.string(sd, "connection", sw), origin)  # type: ignore[arg-type]
+        vehicles[nm] = Vehicle(v.string(sd, "connection", sw), origin,  # type: ignore[arg-type]
+                               v.choice(sd, "gimbal", sw, "auto", ("auto", "v2", "mount", "none")),
+                               v.choice(sd, "ground", sw, "auto", ("auto", "none")))
     return Fly(
         v.number(d, "stream_rate", w, 50.0, lo=0.0, lo_open=True),
         v.number(d, "takeoff_altitude", w, 1.0, lo=0.0, lo_open=True),
@@ -671,7 +732,13 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         v.number(d, "hold", w, 5.0, lo=0.0),
         v.choice(d, "on_abort", w, "hold", SAFE_ACTIONS),
         v.choice(d, "on_finish", w, "land", SAFE_ACTIONS),
-        vehicles)
+        vehicles,
+        v.number(d, "ready_timeout", w, 120.0, lo=0.0, lo_open=True),
+        v.number(d, "start_tolerance", w, 0.1, lo=0.0, lo_open=True),
+        v.number(d, "start_timeout", w, 30.0, lo=0.0, lo_open=True),
+        v.boolean(d, "capture", w, False),
+        v.number(d, "ground_tolerance", w, 0.5, lo=0.0, lo_open=True),
+        v.number(d, "still_speed", w, 0.1, lo=0.0, lo_open=True))
 
 
 def _parse_obstacles(v: _V, raw: Any) -> np.ndarray:

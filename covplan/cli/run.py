@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from covplan.cli._app import app, errors, out, stages
-from covplan.cli.extract import load_landmarks_for
+from covplan.cli.extract import load_landmarks_for, mission_with_geo
 from covplan.cli.fly import fly_folder
 from covplan.cli.sim import free_udp_ports, sim_vehicles
 from covplan.cli.smooth import smooth_folder
@@ -45,6 +45,7 @@ def run_cmd(
         lm_path = output / "landmarks.ply"
         with stages("extract") as progress:
             lm, source = load_landmarks_for(m, None, progress)
+            m = mission_with_geo(m, lm, source)
             write_landmarks(lm_path, lm)
         out.print(f"extract: {len(lm)} landmarks -> {lm_path}")
         with stages("plan"):
@@ -62,7 +63,7 @@ def run_cmd(
             ports = free_udp_ports(len(names))
             starts = {a.name: tuple(a.position[0]) for a in res.agents}
             origins = {n: v.origin for n, v in m.fly.vehicles.items()}
-            fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
+            fleet = SimFleet(sim_vehicles(names, starts, ports, origins, m.geo),
                              SimOptions(autopilot=autopilot, ready_delay=1.0)).start()
             overrides = {n: f"udpin:127.0.0.1:{port}" for n, port in zip(names, ports,
                                                                         strict=True)}
