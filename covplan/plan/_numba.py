@@ -12,3 +12,10 @@ numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 njit = numba.njit
 prange = numba.prange
+set_num_threads = numba.set_num_threads
+get_num_threads = numba.get_num_threads
+
+
+def max_threads() -> int:
+    """Threads numba may use in this process (NUMBA_NUM_THREADS; the cores by default)."""
+    return int(numba.config.NUMBA_NUM_THREADS)

@@ -40,7 +40,7 @@ def _bracket(zx, zy, zz, ux, uy, uz, a, b):  # pragma: no cover - compiled
     return val, gx, gy, gz, nz
 
 
-@njit(cache=True, inline="always", fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH)
 def _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pragma: no cover
     """Block k: sum of f, df/dp (3), df/du (3) over its landmarks, into out[k]."""
     if True:
@@ -495,3 +495,27 @@ def footprint_values(p, u, fp, LP, LV, idx):  # pragma: no cover - compiled
         out[q] = _f_one(p[0], p[1], p[2], u[0], u[1], u[2], fp[0], fp[1], fp[2], fp[3],
                         LP[j, 0], LP[j, 1], LP[j, 2], LV[j, 0], LV[j, 1], LV[j, 2])
     return out
+
+
+@njit(cache=True)
+def group_by_owner(owner, n_agents, LP, LV):  # pragma: no cover - compiled
+    """Landmarks in owner order (a counting sort, stable: by landmark index within an
+    agent): order (M,) int, LP and LV in that order (M, 3), count per agent (N,)."""
+    m = owner.shape[0]
+    count = np.zeros(n_agents, dtype=np.int64)
+    for j in range(m):
+        count[owner[j]] += 1
+    nxt = np.zeros(n_agents, dtype=np.int64)
+    for i in range(1, n_agents):
+        nxt[i] = nxt[i - 1] + count[i - 1]
+    order = np.empty(m, dtype=np.int64)
+    LPs = np.empty((m, 3))
+    LVs = np.empty((m, 3))
+    for j in range(m):
+        q = nxt[owner[j]]
+        nxt[owner[j]] += 1
+        order[q] = j
+        for c in range(3):
+            LPs[q, c] = LP[j, c]
+            LVs[q, c] = LV[j, c]
+    return order, LPs, LVs, count
