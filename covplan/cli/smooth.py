@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_folder, err, errors, out, stages
+from covplan.cli._app import app, check_output_folder, err, errors, out, progress_bar
 from covplan.errors import InputError
 
 
@@ -66,9 +66,10 @@ def smooth_folder(plan_dir: Path, output: Path, opt):  # type: ignore[no-untyped
     rho = float(plan.doc.get("parameters", {}).get("collision", {}).get("rho", 0.0))
     sep = plan.doc.get("separation", {}).get("min_between_agents")
     leavers = {a["name"] for a in plan.doc["agents"] if a.get("present") is False}
-    with stages("smooth") as progress:
+    with progress_bar("smooth", 1.0) as update:
         res = smooth(plan.names, plan.paths, leavers, rho,
-                     float("inf") if sep is None else float(sep), opt, progress)
+                     float("inf") if sep is None else float(sep), opt, update)
+        update("writing", 1.0)
         write_folder(output, traj_files(res, opt, plan_dir, leavers))
     return res
 

@@ -18,12 +18,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from covplan.errors import InputError
 from covplan.mission import Smooth
 from covplan.smooth._toppra import ParameterizationError, parameterize
 
-Progress = Callable[[str], None]
+Progress = Callable[[str, float], None]  # (what, fraction done in [0, 1])
 
 
 @dataclass(frozen=True)
@@ -248,34 +249,83 @@ def mission_clock(agents: list[AgentTrajectory], rate: float) -> tuple[np.ndarra
     tc = np.arange(n) / rate
     pos = np.empty((n, len(agents), 3))
     for i, a in enumerate(agents):
-        k = np.round((tc - a.start - a.delay) * rate).astype(np.int64)
-        pos[:, i] = a.position[np.clip(k, 0, len(a.t) - 1)]
+        pos[:, i] = _track(a, tc, rate)
     return tc, pos
 
 
-def closest_pair(tc: np.ndarray, pos: np.ndarray, names: list[str], active: np.ndarray
-                 ) -> tuple[float, tuple[str, str] | None, float, tuple[int, int] | None]:
-    """The smallest distance between two agents on the common clock: d, names, t, indices.
-    ``active`` (T, N) says when an agent is in the air (present in the plan)."""
+def _track(a: AgentTrajectory, tc: np.ndarray, rate: float) -> np.ndarray:
+    """Agent a's positions (T, 3) on the clock tc, holding its end poses outside its flight."""
+    k = np.round((tc - a.start - a.delay) * rate).astype(np.int64)
+    return a.position[np.clip(k, 0, len(a.t) - 1)]
+
+
+def _in_air(a: AgentTrajectory, tc: np.ndarray, leaver: bool) -> np.ndarray:
+    """(T,) bool: when agent a is in the air (a joiner from its departure, a leaver until its
+    trajectory ends)."""
+    act = np.ones(len(tc), dtype=bool)
+    if a.start > 0:
+        act &= tc >= a.start + a.delay - 1e-9
+    if leaver:
+        act &= tc <= a.start + a.delay + a.duration + 1e-9
+    return act
+
+
+def closest_pair(tc: np.ndarray, pos: np.ndarray, names: list[str], active: np.ndarray,
+                 below: float = 0.0, progress: Callable[[float], None] | None = None
+                 ) -> tuple[float, tuple[str, str] | None, float, tuple[int, int] | None,
+                            set[tuple[int, int]]]:
+    """The smallest distance between two agents on the common clock: d, names, t, indices;
+    and every pair that comes closer than ``below`` at some sample.
+
+    ``active`` (T, N) says when an agent is in the air. One k-d tree per time sample over
+    the agents in the air: each sample costs O(N log N), not the N^2 of every pair."""
     best, pair, when, idx = np.inf, None, 0.0, None
-    n = pos.shape[1]
-    for a in range(n):
-        for b in range(a + 1, n):
-            both = active[:, a] & active[:, b]
-            if not both.any():
-                continue
-            d = np.linalg.norm(pos[both, a] - pos[both, b], axis=1)
-            k = int(np.argmin(d))
-            if d[k] < best:
-                best, pair, when, idx = float(d[k]), (names[a], names[b]), float(tc[both][k]), (a, b)
-    return best, pair, when, idx
+    close: set[tuple[int, int]] = set()
+    n_t = len(tc)
+    for k in range(n_t):
+        ids = np.flatnonzero(active[k])
+        if len(ids) < 2:
+            continue
+        pts = pos[k, ids]
+        tree = cKDTree(pts)
+        d, j = tree.query(pts, k=2)
+        q = int(np.argmin(d[:, 1]))
+        if d[q, 1] < best:
+            a, b = sorted((int(ids[q]), int(ids[j[q, 1]])))
+            best, pair, when, idx = float(d[q, 1]), (names[a], names[b]), float(tc[k]), (a, b)
+        if below > 0 and d[q, 1] < below:
+            for u, v in tree.query_pairs(below):
+                close.add((min(int(ids[u]), int(ids[v])), max(int(ids[u]), int(ids[v]))))
+        if progress is not None and k % 2000 == 0:
+            progress(k / n_t)
+    return best, pair, when, idx, close
 
 
-def _pair_min(pos: np.ndarray, active: np.ndarray, a: int, b: int) -> float:
-    both = active[:, a] & active[:, b]
+def _pair_min(agents: list[AgentTrajectory], a: int, b: int, rate: float,
+              leavers: set[str]) -> tuple[float, float]:
+    """Smallest distance between agents a and b on their own stretch of the common clock,
+    and when."""
+    A, B = agents[a], agents[b]
+    end = max(A.start + A.delay + A.duration, B.start + B.delay + B.duration)
+    tc = np.arange(int(round(end * rate)) + 1) / rate
+    both = _in_air(A, tc, A.name in leavers) & _in_air(B, tc, B.name in leavers)
     if not both.any():
-        return np.inf
-    return float(np.linalg.norm(pos[both, a] - pos[both, b], axis=1).min())
+        return np.inf, 0.0
+    d = np.linalg.norm(_track(A, tc[both], rate) - _track(B, tc[both], rate), axis=1)
+    k = int(np.argmin(d))
+    return float(d[k]), float(tc[both][k])
+
+
+def _against_all(agents: list[AgentTrajectory], w: int, rate: float, leavers: set[str],
+                 below: float) -> set[tuple[int, int]]:
+    """The pairs of agent w with any other that come closer than ``below``: O(N T)."""
+    tc, pos = mission_clock(agents, rate)
+    act = np.column_stack([_in_air(a, tc, a.name in leavers) for a in agents])
+    d = np.linalg.norm(pos - pos[:, w:w + 1], axis=2)  # (T, N)
+    d[:, w] = np.inf
+    d[~(act & act[:, w:w + 1])] = np.inf
+    hit = np.flatnonzero(d.min(axis=0) < below)
+    return {(min(w, int(o)), max(w, int(o))) for o in hit}
 
 
 def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
@@ -285,15 +335,19 @@ def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.n
 
     names: agents in plan order; paths: planner flow per agent (t, P, U); leavers: agents
     that leave mid-mission (in the air only until their trajectory ends); a joining agent
-    (path starting after 0) is in the air from its departure.
+    (path starting after 0) is in the air from its departure. progress(text, fraction) is
+    called per agent and along the separation checks.
+
+    The separation check takes one k-d tree per sample of the common clock; a conflict is
+    resolved by a departure delay searched on that pair alone, then only the delayed
+    agent's pairs are checked again; one last full check gives the closest pair.
     """
     t0 = time.perf_counter()
     agents = []
-    for name in names:
-        if name not in paths:
-            continue
+    todo = [n for n in names if n in paths]
+    for k, name in enumerate(todo):
         if progress:
-            progress(f"TOPPRA for {name}")
+            progress(f"TOPPRA for {name} ({k + 1}/{len(todo)})", 0.7 * k / max(len(todo), 1))
         t, P, U = paths[name]
         agents.append(smooth_agent(name, t, P, U, opt))
     required = rho
@@ -305,39 +359,46 @@ def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.n
     anames = [a.name for a in agents]
 
     def active_mask(tc: np.ndarray) -> np.ndarray:
-        act = np.ones((len(tc), len(agents)), dtype=bool)
-        for i, a in enumerate(agents):
-            act[:, i] &= tc >= a.start + a.delay - 1e-9 if a.start > 0 else True
-            if a.name in leavers:
-                act[:, i] &= tc <= a.start + a.delay + a.duration + 1e-9
-        return act
+        return np.column_stack([_in_air(a, tc, a.name in leavers) for a in agents])
 
-    tc, pos = mission_clock(agents, opt.rate)
-    d, pair, when, idx = closest_pair(tc, pos, anames, active_mask(tc))
-    tried = 0
-    while idx is not None and d < required and required > 0:
+    def check(share: float, base: float) -> tuple:
+        tc, pos = mission_clock(agents, opt.rate)
+        tick = None
         if progress:
-            progress(f"resolving {pair[0]}-{pair[1]} ({d:.2f} m at t={when:.1f} s)")
+            def tick(f: float) -> None:
+                progress("separation on the mission clock", base + share * f)
+        return closest_pair(tc, pos, anames, active_mask(tc), required, tick)
+
+    d, pair, when, idx, close = check(0.15, 0.7)
+    resolved = 0
+    while close and required > 0:
+        a, b = min(close)
+        close.discard((a, b))
+        d_ab, t_ab = _pair_min(agents, a, b, opt.rate, leavers)
+        if d_ab >= required:
+            continue
+        if progress:
+            progress(f"resolving {anames[a]}-{anames[b]} ({d_ab:.2f} m at t={t_ab:.1f} s)", 0.85)
         best = None
-        for who in (idx[1], idx[0]):  # delay the later-listed agent first, then the other
+        for who in (b, a):  # delay the later-listed agent first, then the other
             base = agents[who].delay
             for k in range(1, int(opt.max_delay / opt.delay_step) + 1):
                 agents[who].delay = base + k * opt.delay_step
-                tc2, pos2 = mission_clock(agents, opt.rate)
-                if _pair_min(pos2, active_mask(tc2), *idx) >= required:
+                if _pair_min(agents, a, b, opt.rate, leavers)[0] >= required:
                     best = (who, agents[who].delay)
                     break
             if best is not None:
                 break
             agents[who].delay = base
-        tried += 1
-        if best is None or tried > 4 * len(agents):
-            raise InputError(f"agents '{pair[0]}' and '{pair[1]}' come {d:.3f} m apart at "
-                             f"t={when:.2f} s on the mission clock, under {required:.3g} m, and "
-                             f"no departure delay up to {opt.max_delay:g} s keeps them apart")
-        notes.append(f"delayed {agents[best[0]].name} by {best[1]:g} s: {pair[0]} and {pair[1]} "
-                     f"came {d:.3f} m apart at t={when:.2f} s")
-        tc, pos = mission_clock(agents, opt.rate)
-        d, pair, when, idx = closest_pair(tc, pos, anames, active_mask(tc))
+        resolved += 1
+        if best is None or resolved > 4 * len(agents):
+            raise InputError(f"agents '{anames[a]}' and '{anames[b]}' come {d_ab:.3f} m apart "
+                             f"at t={t_ab:.2f} s on the mission clock, under {required:.3g} m, "
+                             f"and no departure delay up to {opt.max_delay:g} s keeps them apart")
+        notes.append(f"delayed {agents[best[0]].name} by {best[1]:g} s: {anames[a]} and "
+                     f"{anames[b]} came {d_ab:.3f} m apart at t={t_ab:.2f} s")
+        close |= _against_all(agents, best[0], opt.rate, leavers, required)
+    if resolved:
+        d, pair, when, idx, _ = check(0.15, 0.85)
     return SmoothResult(agents, opt.rate, rho, required, d, pair, when, notes,
                         time.perf_counter() - t0)
