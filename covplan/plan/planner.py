@@ -22,15 +22,17 @@ from scipy.spatial import cKDTree
 
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
-from covplan.mission import Agent, Mission
-from covplan.plan import kernels
+from covplan.mission import Agent, Exchange, Mission
+from covplan.plan import _numba, kernels
+from covplan.plan.budget import recording
 from covplan.plan.model import FootprintParams, phi, phi_grad
 
 Progress = Callable[[float, float, float], None]  # (t, duration, total cov)
 
-MOVE_MARGIN = 1e-12  # relative: a landmark moves only if vis improves by more than this
 MAX_HALVINGS = 6
 REC_CAP = 4096
+CALL_SECONDS = 0.1  # target wall time of one kernel call: the run can stop between calls
+SERIAL_BELOW = 20_000  # landmarks: smaller problems run on one thread (see _Pacer)
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,8 @@ class PlanResult:
     path_present: np.ndarray  # (R, N) bool
     cov_t: np.ndarray  # (C,)
     cov_agents: np.ndarray  # (C, N), NaN where absent
-    max_vis_gap: float
+    max_vis_gap: float  # max over landmarks of (best vis - owner's vis), units of vis
+    gap_within: bool  # every landmark's gap <= its exchange tolerance (condition 1)
     gradients: np.ndarray  # (N, 2): per-landmark |dcov/dp| (projected on bounds), |tangent dcov/du|
     held: np.ndarray  # (N,) bool: no small ascent step raises cov (a kink or box maximum)
     min_separation: float  # m, smallest distance between two present agents along the run
@@ -83,6 +86,54 @@ class PlanResult:
     min_structure_distance: float  # m, smallest agent-landmark distance along the run
     params: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)  # wall time: setup, integrate, exchanges, certificate
+
+
+class _Pacer:
+    """How the integration is cut into kernel calls, and on how many threads they run.
+
+    - A call lasts about CALL_SECONDS: between calls the planner reports progress (which
+      may raise to stop the run, e.g. on Ctrl-C), so a stop waits for at most one call.
+    - Problems under SERIAL_BELOW landmarks run on one thread: their steps are a few
+      microseconds, and waking a second thread per step costs more than it saves (much
+      more when another process holds that thread's core).
+    - Larger ones compare, every PROBE_EVERY calls, a call on every thread with one on a
+      single thread and keep the faster: on a quiet machine every core works; when another
+      process holds a core, the kernel's per-step barrier would wait for the thread on
+      that core, and one thread is faster.
+    Results do not depend on any of this: the kernels sum in fixed blocks, and a call stops
+    only between whole steps.
+    """
+
+    PROBE_EVERY = 20
+
+    def __init__(self, landmarks: int) -> None:
+        self.most = _numba.max_threads()
+        self.serial = landmarks < SERIAL_BELOW or self.most == 1
+        self.threads = 1 if self.serial else self.most
+        self.sec_per_step = 6e-8 * max(landmarks, 1000)  # first guess: 50 M/s, halvings
+        self.calls = 0
+        self.rate: dict[int, float] = {}  # threads -> steps/s of the last probe
+
+    def steps(self, left: int) -> int:
+        """Steps for the next call, and set its thread count."""
+        if not self.serial:
+            phase = self.calls % self.PROBE_EVERY
+            if phase == 0:
+                self.threads = self.most
+            elif phase == 1:
+                self.threads = 1
+            elif phase == 2 and len(self.rate) == 2:
+                self.threads = max(self.rate, key=lambda k: (self.rate[k], k))
+        _numba.set_num_threads(self.threads)
+        return int(max(1, min(left, CALL_SECONDS / self.sec_per_step)))
+
+    def done(self, steps: int, seconds: float) -> None:
+        if steps <= 0:
+            return
+        self.sec_per_step = max(seconds, 1e-7) / steps
+        if not self.serial and self.calls % self.PROBE_EVERY in (0, 1):
+            self.rate[self.threads] = steps / max(seconds, 1e-9)
+        self.calls += 1
 
 
 class _State:
@@ -157,12 +208,13 @@ class _State:
         out = np.bincount(self.owner, weights=own, minlength=len(self.P))
         return np.where(self.present, out, np.nan)
 
-    def regroup(self) -> None:
+    def regroup(self, changed: np.ndarray | None = None) -> None:
+        """Lay the landmarks out in owner order, in blocks. ``changed``: the agents whose
+        landmark sets changed (default all): only their cached sums are dropped (the
+        others' blocks hold the same landmarks in the same order, so the same sums)."""
         n = len(self.P)
-        self.order = np.argsort(self.owner, kind="stable").astype(np.int64)
-        self.LPs = np.ascontiguousarray(self.LP[self.order])  # landmarks in owner order
-        self.LVs = np.ascontiguousarray(self.LV[self.order])
-        self.count = np.bincount(self.owner, minlength=n).astype(np.int64)
+        self.order, self.LPs, self.LVs, self.count = kernels.group_by_owner(
+            self.owner, n, self.LP, self.LV)
         starts = np.concatenate([[0], np.cumsum(self.count)[:-1]])
         nblk = -(-self.count // kernels.BLOCK)  # blocks per agent (ceil)
         self.blk_agent = np.repeat(np.arange(n, dtype=np.int64), nblk)
@@ -171,7 +223,10 @@ class _State:
         self.blk_start = (starts[self.blk_agent] + k * kernels.BLOCK).astype(np.int64)
         self.blk_end = np.minimum(self.blk_start + kernels.BLOCK,
                                   (starts + self.count)[self.blk_agent]).astype(np.int64)
-        self.cache_valid[:] = False
+        if changed is None:
+            self.cache_valid[:] = False
+        else:
+            self.cache_valid[changed] = False
 
     def reachable(self, i: int, rng_limit: float | None) -> list[int]:
         out = []
@@ -238,16 +293,53 @@ def _validate(mission: Mission, lm: Landmarks) -> None:
 
 
 def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
-         duration: float | None = None, record_every: int = 1,
+         duration: float | None = None, record_every: int | None = None,
          progress: Progress | None = None) -> PlanResult:
-    """Run Algorithm 2 on ``landmarks`` for ``mission``; see the module docstring."""
+    """Run Algorithm 2 on ``landmarks`` for ``mission``; see the module docstring.
+
+    record_every: keep every N-th step in the paths (None: every step, or as few as
+    ``recording`` needs to stay within the path budget). progress(t, duration, Cov) is
+    called between kernel calls, at most about CALL_SECONDS apart (more during a slow
+    certificate); an exception it raises (KeyboardInterrupt on Ctrl-C) stops the run.
+    """
+    duration = mission.planner.duration if duration is None else duration
+    record_every, _ = recording(mission, duration, record_every)
+    pacer = _Pacer(len(landmarks))
+    before = _numba.get_num_threads()
+    _numba.set_num_threads(pacer.threads)
+    try:
+        return _plan(mission, landmarks, seed, duration, record_every, progress, pacer)
+    finally:
+        _numba.set_num_threads(before)
+
+
+def warm_up() -> None:
+    """Load every compiled kernel the planner calls (from numba's cache) by planning a tiny
+    mission: the first call of a kernel costs a fraction of a second of uninterruptible
+    compiler work, which this moves out of the way (the CLI runs it beside its input
+    reading, on a thread)."""
+    from pathlib import Path
+
+    from covplan.mission import parse_mission
+
+    raw = {"name": "warm-up", "collision": {"rho": 0.5, "structure": True},
+           "agents": [{"name": "a", "position": [3.0, 0.0, 0.0], "direction": [-1, 0, 0]},
+                      {"name": "b", "position": [-3.0, 0.0, 0.0], "direction": [1, 0, 0]}],
+           "planner": {"duration": 0.05, "dt": 0.01,
+                       "bounds": {"min": [-9, -9, -9], "max": [9, 9, 9]},
+                       "exchange": {"min_interval": 0.01, "max_interval": 0.01}}}
+    v = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0]])
+    plan(parse_mission(raw, Path("warm-up.yaml")), Landmarks(v, v))
+
+
+def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: float,
+          record_every: int, progress: Progress | None, pacer: _Pacer) -> PlanResult:
     clock = {"setup": 0.0, "integrate": 0.0, "exchanges": 0.0, "certificate": 0.0}
     t_mark = time.perf_counter()
     _validate(mission, landmarks)
     pl = mission.planner
     ex = pl.exchange
     seed = pl.seed if seed is None else seed
-    duration = pl.duration if duration is None else duration
     dt = pl.dt
     st = _State(mission, landmarks, seed)
     _initial_assignment(st, pl.initial_assignment)
@@ -289,14 +381,16 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
         next_ev = events[ev_ptr][0] if ev_ptr < len(events) else None
         stop_at = n_steps_total if next_ev is None else min(n_steps_total, next_ev)
         while step < stop_at:
+            n_call = pacer.steps(stop_at - step)
             t_mark = time.perf_counter()
             done, why, trig, n_rec = kernels.advance(
                 st.P, st.U, st.FP, st.LPs, st.LVs, st.blk_agent, st.blk_start,
                 st.blk_end, st.count, st.present, st.rho, st.static, S[0], S[1], S[2], S[3],
                 S[4], S[5], pl.max_speed, pl.max_turn_rate, pl.gain_v, pl.gain_w, dt, lo, hi,
-                has_bounds, step, stop_at - step, st.last_ex, min_iv, max_iv, ex.speed_below,
+                has_bounds, step, n_call, st.last_ex, min_iv, max_iv, ex.speed_below,
                 st.cache, st.cache_valid, st.speed, st.turn, record_every, rec_step, rec_P,
                 rec_U, rec_cov, MAX_HALVINGS)
+            pacer.done(done, time.perf_counter() - t_mark)
             clock["integrate"] += time.perf_counter() - t_mark
             t_mark = time.perf_counter()
             if n_rec:
@@ -306,21 +400,24 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
             if progress is not None:
                 progress(step * dt, duration, float(np.nansum(chunks[-1][4][-1])))
             if why == kernels.STOP_TRIGGER:
-                moved_any = False
+                changed = np.zeros(n, dtype=bool)
                 for i in np.flatnonzero(trig):
-                    moved_any |= _exchange(st, int(i), step, dt, ex.partner, ex.range, exchanges)
+                    j = _exchange(st, int(i), step, dt, ex, exchanges)
+                    if j is not None:
+                        changed[[i, j]] = True
                     st.last_ex[i] = step
+                moved_any = bool(changed.any())
                 if moved_any:
                     st.quiet[:] = False
-                    st.regroup()
-                if step % record_every != 0 or moved_any:
+                    st.regroup(changed)
+                if moved_any:  # the state after the move (Cov jumps); bounded by min_gain
                     snapshot(step)
                 clock["exchanges"] += time.perf_counter() - t_mark
                 if _still(st, pl) and _quiet_round(st, ex.range):
                     t_mark = time.perf_counter()
-                    gap, grads, held = certificate(st, lo, hi, has_bounds)
+                    gap, within, grads, held = certificate(st, lo, hi, has_bounds, ex)
                     clock["certificate"] += time.perf_counter() - t_mark
-                    if gap <= 0.0 and _stationary(grads, held, pl.grad_tol)[st.present].all():
+                    if within and _stationary(grads, held, pl.grad_tol)[st.present].all():
                         converged = True
                         break
                     st.quiet[:] = False  # a quiet round that is no tessellation: go on
@@ -345,7 +442,7 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
     struct_d = float(st.lp_tree.query(path_P[path_pr])[0].min())
     t_mark = time.perf_counter()
     if not converged:  # a converged run broke out right after certifying this very state
-        gap, grads, held = certificate(st, lo, hi, has_bounds)
+        gap, within, grads, held = certificate(st, lo, hi, has_bounds, ex)
     covs = st.covs()
     clock["certificate"] += time.perf_counter() - t_mark
     if converged:
@@ -353,7 +450,8 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
                   "round of exchanges moved no landmark")
     else:
         worst = int(np.nanargmax(np.where(st.present & ~held, grads.max(axis=1), -1.0)))
-        reason = (f"time limit {duration:g} s reached: max vis gap {gap:.3g}, largest gradient "
+        reason = (f"time limit {duration:g} s reached: max vis gap {gap:.3g}"
+                  f"{'' if within else ' (over min_gain)'}, largest gradient "
                   f"{grads[worst].max():.3g} ({st.names[worst]})")
     params = _effective_params(mission, seed, duration)
     return PlanResult(
@@ -361,9 +459,9 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
         owner=st.owner.copy(), covs=covs, total=float(np.nansum(covs)), converged=converged,
         reason=reason, steps=step, t_end=step * dt, exchanges=exchanges, changes=st.changes,
         path_t=path_t, path_P=path_P, path_U=path_U, path_present=path_pr, cov_t=path_t,
-        cov_agents=cov_agents, max_vis_gap=gap, gradients=grads, held=held, min_separation=sep,
-        min_separation_pair=sep_pair, min_separation_t=sep_t, min_structure_distance=struct_d,
-        params=params, seconds=clock)
+        cov_agents=cov_agents, max_vis_gap=gap, gap_within=within, gradients=grads, held=held,
+        min_separation=sep, min_separation_pair=sep_pair, min_separation_t=sep_t,
+        min_structure_distance=struct_d, params=params, seconds=clock)
 
 
 def _min_separation(t: np.ndarray, P: np.ndarray, present: np.ndarray, names: list[str]
@@ -430,19 +528,25 @@ def _pick_partner(st: _State, i: int, policy: str, rng_limit: float | None) -> i
     return j
 
 
-def _exchange(st: _State, i: int, step: int, dt: float, policy: str, rng_limit: float | None,
-              log: list[ExchangeRecord]) -> bool:
-    """Algorithm 1: agent i passes to its partner every landmark the partner sees strictly
-    better. Returns whether any landmark moved."""
-    j = _pick_partner(st, i, policy, rng_limit)
+def tolerance(ex: Exchange, own: np.ndarray) -> np.ndarray:
+    """The gain a landmark needs to move (and the gap condition 1 allows): min_gain +
+    min_gain_rel * |owner's vis|, per landmark."""
+    return ex.min_gain + ex.min_gain_rel * np.abs(own)
+
+
+def _exchange(st: _State, i: int, step: int, dt: float, ex: Exchange,
+              log: list[ExchangeRecord]) -> int | None:
+    """Algorithm 1: agent i passes to its partner every landmark the partner sees better by
+    more than the exchange tolerance (min_gain). Returns the partner if any landmark moved."""
+    j = _pick_partner(st, i, ex.partner, ex.range)
     if j is None:
-        return False
+        return None
     idx = np.flatnonzero(st.owner == i)
     moved = 0
     if len(idx):
         vi = st.vis_of(i, idx)
         vj = st.vis_of(j, idx)
-        better = vj > vi + MOVE_MARGIN * (np.abs(vi) + 1.0)
+        better = vj - vi > tolerance(ex, vi)
         moved = int(better.sum())
         if moved:
             st.owner[idx[better]] = j
@@ -450,7 +554,7 @@ def _exchange(st: _State, i: int, step: int, dt: float, policy: str, rng_limit: 
                            for k in idx[better]]
     st.quiet[i, j] = moved == 0
     log.append(ExchangeRecord(step * dt, st.names[i], st.names[j], moved))
-    return moved > 0
+    return j if moved else None
 
 
 def _apply_event(st: _State, e, step: int, dt: float) -> None:  # type: ignore[no-untyped-def]
@@ -474,13 +578,15 @@ def _apply_event(st: _State, e, step: int, dt: float) -> None:  # type: ignore[n
 PROBES = (1e-2, 1e-3, 1e-4)  # m (and rad): probe steps of the local-maximum test
 
 
-def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool
-                ) -> tuple[float, np.ndarray, np.ndarray]:
-    """Definition 4 (Section V with collisions) checked on the current state.
+def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool, ex: Exchange
+                ) -> tuple[float, bool, np.ndarray, np.ndarray]:
+    """Definition 4 (Section V with collisions) checked on the current state, condition 1
+    to the exchange tolerance.
 
     Returns:
-    - the max over landmarks of (best vis by any present agent - owner's vis): 0 at a
-      tessellation;
+    - the max over landmarks of (best vis by any present agent - owner's vis): 0 at an
+      exact tessellation;
+    - whether every landmark's gap is within its tolerance (``tolerance``): condition 1;
     - per agent the per-landmark gradient norms (N, 2): the position gradient projected on
       the keep-in box and the tangent part of the direction gradient;
     - per agent (N,) whether it is held at a local maximum: no probe step of PROBES along
@@ -492,6 +598,7 @@ def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool
     best, _ = kernels.best_visibility(st.P, st.U, st.FP, phis, st.present, st.LP, st.LV)
     own = kernels.owner_visibility(st.P, st.U, st.FP, phis, st.owner, st.LP, st.LV)
     gap = float(max(0.0, (best - own).max()))
+    within = bool((best - own <= tolerance(ex, own)).all())
     grads = np.zeros((len(st.P), 2))
     held = np.zeros(len(st.P), dtype=bool)
     for i in ids:
@@ -501,7 +608,7 @@ def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool
             continue
         gp_n, gu_n, held[i] = _agent_certificate(st, int(i), idx, lo, hi, has_bounds)
         grads[i] = [gp_n, gu_n]
-    return gap, grads, held
+    return gap, within, grads, held
 
 
 def _agent_certificate(st: _State, i: int, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -551,6 +658,9 @@ def _effective_params(m: Mission, seed: int, duration: float) -> dict:
                     "exchange": {"speed_below": pl.exchange.speed_below,
                                  "min_interval": pl.exchange.min_interval,
                                  "max_interval": pl.exchange.max_interval,
-                                 "partner": pl.exchange.partner, "range": pl.exchange.range}},
+                                 "partner": pl.exchange.partner, "range": pl.exchange.range,
+                                 "min_gain": pl.exchange.min_gain
+                                 if pl.exchange.min_gain_rel == 0.0
+                                 else f"{pl.exchange.min_gain_rel * 100:g}%"}},
     }
 
