@@ -23,6 +23,7 @@ PARTNER_POLICIES = ("round-robin", "random", "nearest")
 INITIAL_ASSIGNMENTS = ("best", "nearest", "first")
 SAFE_ACTIONS = ("hold", "land", "rtl")
 MIN_START_SEPARATION = 0.01  # m: closer starts make the collision term infinite
+MAX_STEPS = 1e8  # integration steps (duration / dt) a plan may take: bounded work
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,14 @@ class Exchange:
     max_interval: s, an agent opens one at the latest after this (Assumption 1).
     partner: round-robin | random (seeded) | nearest.
     range: m, only agents within this distance can talk; None = unlimited.
+    min_gain: the tolerance of an exchange, in units of vis (m^2, as f of eq. 15): a
+        landmark moves only when the partner's vis exceeds the owner's by more than
+        min_gain + min_gain_rel * |owner's vis|. In the mission, ``min_gain: 0.01`` sets the
+        absolute part and ``min_gain: "0.1%"`` the relative one (the other is then 0).
+        Every move raises Cov by more than the tolerance, so a team can only make finitely
+        many moves: the run converges in finite time. The certificate's condition 1 is
+        held to the same tolerance.
+    min_gain_rel: the relative part (a fraction, 0.001 = 0.1 %).
     """
 
     speed_below: float = 0.05
@@ -116,6 +125,8 @@ class Exchange:
     max_interval: float = 5.0
     partner: str = "round-robin"
     range: float | None = None
+    min_gain: float = 0.01
+    min_gain_rel: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -496,7 +507,8 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
                            "turn_below", "grad_tol", "seed", "initial_assignment", "bounds",
                            "exchange"))
     ed = v.mapping(d.get("exchange"), "planner.exchange",
-                   ("speed_below", "min_interval", "max_interval", "partner", "range"))
+                   ("speed_below", "min_interval", "max_interval", "partner", "range",
+                    "min_gain"))
     we = "planner.exchange"
     min_iv = v.number(ed, "min_interval", we, 1.0, lo=0.0)
     max_iv = v.number(ed, "max_interval", we, max(5.0, min_iv), lo=0.0, lo_open=True)
@@ -506,7 +518,8 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
     exchange = Exchange(
         v.number(ed, "speed_below", we, 0.05, lo=0.0, lo_open=True), min_iv, max_iv,
         v.choice(ed, "partner", we, "round-robin", PARTNER_POLICIES),
-        v.number(ed, "range", we, None, lo=0.0, lo_open=True, optional=True))
+        v.number(ed, "range", we, None, lo=0.0, lo_open=True, optional=True),
+        *_parse_min_gain(v, ed.get("min_gain", Exchange.min_gain), f"{we}.min_gain"))
     bounds = None
     if d.get("bounds") is not None:
         bd = v.mapping(d["bounds"], "planner.bounds", ("min", "max"), required=("min", "max"))
@@ -520,6 +533,10 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
     dt = v.number(d, "dt", w, 0.01, lo=0.0, lo_open=True)
     if dt > duration:
         raise v.fail("planner.dt", f"expected dt <= duration ({duration:g}), got {dt:g}")
+    steps = duration / dt
+    if steps > MAX_STEPS:
+        raise v.fail("planner.dt", f"duration {duration:g} s / dt {dt:g} s means {steps:.3g} integration "
+                     f"steps; expected at most {MAX_STEPS:.0e} (raise dt or shorten duration)")
     return Planner(
         duration, dt,
         v.number(d, "max_speed", w, 0.5, lo=0.0, lo_open=True),
@@ -531,6 +548,23 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
         v.number(d, "seed", w, 0, lo=0, integer=True),
         v.choice(d, "initial_assignment", w, "best", INITIAL_ASSIGNMENTS),
         bounds, exchange)
+
+
+def _parse_min_gain(v: _V, raw: Any, where: str) -> tuple[float, float]:
+    """(absolute, relative) tolerance from a number (absolute) or a string "P%" (relative)."""
+    if isinstance(raw, str) and raw.strip().endswith("%"):
+        try:
+            pct = float(raw.strip()[:-1])
+        except ValueError:
+            pct = math.nan
+        if not math.isfinite(pct) or not 0 <= pct < 100:
+            raise v.fail(where, f"expected a percentage between 0% and 100%, got {raw!r}")
+        return 0.0, pct / 100.0
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw) \
+            or raw < 0:
+        raise v.fail(where, f"expected a number >= 0 (absolute, units of vis) or a percentage "
+                     f"such as \"0.1%\" (relative), got {_kind(raw)}")
+    return float(raw), 0.0
 
 
 def _parse_events(v: _V, raw: Any, fp: Footprint, names: list[str], planner: Planner

@@ -64,9 +64,10 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
         "agents": agents,
         "voronoi": {
             "max_vis_gap": sig(result.max_vis_gap, 4),
+            "min_gain": result.params["planner"]["exchange"]["min_gain"],
             "max_gradient": sig(grad_max, 4),
             "gradient_tol": tol,
-            "passed": bool(result.max_vis_gap <= 0.0 and all(
+            "passed": bool(result.gap_within and all(
                 a["held"] or max(a["gradient_p"], a["gradient_u"]) <= tol
                 for a in agents if a["present"])),
         },

@@ -90,12 +90,12 @@ def test_total_coverage_never_decreases_without_collisions(seed, n_agents, partn
 
 
 @settings(max_examples=15, deadline=None)
-@given(st.integers(0, 2**31 - 1))
-def test_an_exchange_never_lowers_cov_and_moves_only_on_strict_improvement(seed):
+@given(st.integers(0, 2**31 - 1), st.sampled_from([0.0, 0.01, 0.5, "1%", "10%"]))
+def test_an_exchange_never_lowers_cov_and_moves_only_above_the_tolerance(seed, min_gain):
     rng = np.random.default_rng(seed)
     lm = sphere_landmarks(150, seed=seed)
     agents = [(rng.uniform(-4, 4, 3) + [0, 0, 6 * k], rng.normal(size=3)) for k in range(3)]
-    m = mission(agents, rho=1.0)
+    m = mission(agents, rho=1.0, planner={"exchange": {"min_gain": min_gain}})
     st_ = _State(m, lm, 0)
     st_.owner[:] = rng.integers(0, 3, size=len(lm))
     st_.regroup()
@@ -104,14 +104,36 @@ def test_an_exchange_never_lowers_cov_and_moves_only_on_strict_improvement(seed)
     idx = np.flatnonzero(before_owner == 0)
     vi, vj = st_.vis_of(0, idx), st_.vis_of(1, idx)
     st_.rr_next[0] = 0  # next round-robin partner: agent 1
-    _exchange(st_, 0, 0, 0.01, "round-robin", None, [])
+    _exchange(st_, 0, 0, 0.01, m.planner.exchange, [])
     cov1 = sum(st_.covs()[i] for i in range(3))
     moved = idx[st_.owner[idx] == 1]
     assert cov1 >= cov0 - 1e-9 * abs(cov0)
-    assert set(moved) == set(idx[vj > vi + 1e-12 * (np.abs(vi) + 1)])
-    # the gain is exactly the sum of the visibility improvements
+    # relative: a fraction of the owner's |vis|
+    tol = float(min_gain[:-1]) / 100 * np.abs(vi) if isinstance(min_gain, str) else \
+        np.full(len(vi), min_gain)
+    assert set(moved) == set(idx[vj - vi > tol])
+    # the gain is exactly the sum of the visibility improvements, each above the tolerance
     gain = (vj - vi)[np.isin(idx, moved)].sum()
     np.testing.assert_allclose(cov1 - cov0, gain, rtol=1e-7, atol=1e-9)
+    assert cov1 - cov0 >= tol[np.isin(idx, moved)].sum() - 1e-9 * abs(cov0)
+
+
+@pytest.mark.parametrize("min_gain", [0.0, 0.05, "2%"])
+def test_the_certificate_holds_the_gap_to_the_tolerance(min_gain):
+    lm = sphere_landmarks(300, r=1.0, seed=3)
+    agents = [((0, 0, 3.5), (0, 0, -1)), ((0, 0, -3.5), (0, 0, 1)), ((3.5, 0, 0), (-1, 0, 0))]
+    r = plan(mission(agents, rho=0.5, planner={"duration": 40, "dt": 0.02,
+                                               "exchange": {"min_gain": min_gain}}), lm)
+    fp = FootprintParams(2.0, 0.515, 0.485, 1.0)
+    V = np.array([vis(r.positions[i], r.directions[i], fp, lm.positions, lm.view_directions,
+                      np.delete(r.positions, i, axis=0), 0.5) for i in range(3)])
+    own, best = V[r.owner, np.arange(len(lm))], V.max(axis=0)
+    tol = float(min_gain[:-1]) / 100 * np.abs(own) if isinstance(min_gain, str) else min_gain
+    np.testing.assert_allclose(r.max_vis_gap, (best - own).max(), rtol=1e-6, atol=1e-9)
+    assert r.gap_within == bool((best - own <= tol + 1e-9).all())
+    if r.converged:
+        assert r.gap_within
+    assert r.converged, r.reason
 
 
 def _head_on(rho):
