@@ -6,14 +6,24 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import tempfile
-from collections.abc import Iterator
+import threading
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    Progress,
+    SpinnerColumn,
+    TaskProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+)
 
 from covplan import __version__
 from covplan.errors import CovplanError, InputError
@@ -44,17 +54,131 @@ def errors() -> Iterator[None]:
         raise typer.Exit(130) from None
 
 
+Update = Callable[..., None]  # update(text, completed=None): a progress display's update
+
+
+class _Lines:
+    """Progress off a terminal: rich draws nothing there, so a thread prints the current
+    stage as one line on stderr, FIRST_LINE s after the start and then every EVERY s (a
+    step that ends sooner prints nothing)."""
+
+    FIRST_LINE = 1.0
+    EVERY = 5.0
+
+    def __init__(self, title: str, total: float | None) -> None:
+        self.title, self.total = title, total
+        self.text, self.completed = "", None
+        self.t0 = time.monotonic()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def update(self, text: str = "", completed: float | None = None) -> None:
+        self.text, self.completed = text, completed
+
+    def line(self) -> str:
+        parts = [self.title]
+        if self.total and self.completed is not None:
+            parts.append(f"{100 * self.completed / self.total:3.0f}%")
+        if self.text:
+            parts.append(self.text)
+        return f"{' '.join(parts)} [{time.monotonic() - self.t0:.0f} s]"
+
+    def _run(self) -> None:
+        wait = self.FIRST_LINE
+        while not self.stop.wait(wait):
+            err.print(self.line(), highlight=False, markup=False, soft_wrap=True)
+            wait = self.EVERY
+
+
 @contextlib.contextmanager
-def stages(title: str) -> Iterator[callable]:  # type: ignore[valid-type]
-    """A rich progress display for a multi-stage step; yields ``progress(stage_text)``."""
-    with Progress(SpinnerColumn(), TextColumn("[bold]{task.description}"), TimeElapsedColumn(),
-                  console=err, transient=True) as bar:
-        task = bar.add_task(title, total=None)
+def progress_bar(title: str, total: float | None = None) -> Iterator[Update]:
+    """A progress display on stderr; yields ``update(text, completed=None)``.
 
-        def progress(text: str) -> None:
-            bar.update(task, description=f"{title}: {text}")
+    On a terminal: a rich bar (with ``total``) or spinner. Elsewhere (a pipe, a log file, a
+    CI job): stage lines from a background thread (see _Lines)."""
+    if err.is_terminal:
+        cols = [SpinnerColumn(), TextColumn(f"[bold]{title}")]
+        if total:
+            cols += [BarColumn(), TaskProgressColumn()]
+        cols += [TextColumn("{task.description}"), TimeElapsedColumn()]
+        with Progress(*cols, console=err, transient=True) as bar:
+            task = bar.add_task("", total=total)
 
-        yield progress
+            def update(text: str = "", completed: float | None = None) -> None:
+                bar.update(task, description=text, completed=completed)
+
+            yield update
+        return
+    lines = _Lines(title, total)
+    lines.thread.start()
+    try:
+        yield lines.update
+    finally:
+        lines.stop.set()
+        lines.thread.join()
+
+
+@contextlib.contextmanager
+def stages(title: str) -> Iterator[Callable[[str], None]]:
+    """A progress display for a multi-stage step; yields ``progress(stage_text)``."""
+    with progress_bar(title) as update:
+        yield lambda text: update(text)
+
+
+class Background:
+    """``fn`` run on a daemon thread (e.g. loading compiled kernels beside input reading);
+    ``wait(check)`` waits for it in short slices, calling ``check`` between them so that a
+    Ctrl-C is seen at once, and re-raises what ``fn`` raised."""
+
+    def __init__(self, fn: Callable[[], object]) -> None:
+        self.error: BaseException | None = None
+        self.done = threading.Event()
+
+        def run() -> None:
+            try:
+                fn()
+            except BaseException as exc:  # handed to wait()
+                self.error = exc
+            finally:
+                self.done.set()
+
+        threading.Thread(target=run, daemon=True).start()
+
+    def wait(self, check: Callable[[], None]) -> None:
+        while not self.done.wait(0.05):
+            check()
+        if self.error is not None:
+            raise self.error
+
+
+@contextlib.contextmanager
+def interruptible() -> Iterator[Callable[[], None]]:
+    """Ctrl-C as a flag while compiled code runs; yields ``check()``, which raises
+    KeyboardInterrupt once SIGINT has arrived.
+
+    Python's own handler raises KeyboardInterrupt wherever the interpreter next looks, and
+    inside a numba kernel's return that becomes "SystemError: CPUDispatcher ... returned a
+    result with an exception set". This handler only records the signal; the work calls
+    ``check()`` between kernel calls (a fraction of a second apart), and leaving the block
+    restores the previous handler and raises if a signal came after the last check."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: None
+        return
+    hit = threading.Event()
+
+    def on_sigint(_signum: int, _frame: object) -> None:
+        hit.set()
+
+    def check() -> None:
+        if hit.is_set():
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield check
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    check()
 
 
 def check_output_file(path: Path) -> None:

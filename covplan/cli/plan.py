@@ -7,10 +7,19 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_folder, err, errors, out, stages
+from covplan.cli._app import (
+    Background,
+    app,
+    check_output_folder,
+    err,
+    errors,
+    interruptible,
+    out,
+    progress_bar,
+    stages,
+)
 from covplan.cli.extract import load_landmarks_for
 from covplan.errors import NotConvergedError
 
@@ -25,8 +34,9 @@ def plan_cmd(
     seed: Annotated[int | None, typer.Option(help="Seed (default: planner.seed).")] = None,
     duration: Annotated[float | None, typer.Option(
         help="Simulated time limit in s (default: planner.duration).")] = None,
-    record_every: Annotated[int, typer.Option(
-        help="Keep every N-th integration step in paths.csv.", min=1)] = 1,
+    record_every: Annotated[int | None, typer.Option(
+        help="Keep every N-th integration step in paths.csv (default: every step, or as few "
+        "as keep the recorded paths within 1,000,000 rows, said when so).", min=1)] = None,
     strict: Annotated[bool, typer.Option("--strict", help="Exit 3 if the team does not "
                                          "converge to a Voronoi tessellation.")] = False,
 ) -> None:
@@ -34,41 +44,54 @@ def plan_cmd(
 
     Each agent climbs the gradient of its own coverage; agents exchange landmarks pairwise;
     collision avoidance keeps them apart. Writes plan.yaml, paths.csv, coverage.csv,
-    exchanges.csv, assignment.csv and landmarks.ply into the plan folder.
+    exchanges.csv, assignment.csv and landmarks.ply into the plan folder. Ctrl-C stops
+    within a second, writes nothing and exits 130.
 
     Example:  covplan plan missions/paper_sim.yaml -o out/plan
     """
-    from rich.progress import BarColumn, TaskProgressColumn
-
-    from covplan.io.folders import write_folder
-    from covplan.mission import load_mission
-    from covplan.plan.folder import plan_files
-    from covplan.plan.planner import plan
-
     with errors():
+        # The compiled kernels load (about a second of compiler work that no signal can
+        # interrupt) on a thread while the inputs are read; the planner's modules are
+        # imported there, and here only once it is done.
+        loading = Background(_load_planner)
+        from covplan.mission import load_mission
+        from covplan.plan.budget import recording
+
         m = load_mission(mission)
         check_output_folder(output)
+        every, note = recording(m, duration, record_every)  # bounded work, before any
+        if note:
+            err.print(f"[yellow]note:[/] {note}", soft_wrap=True)
         with stages("plan") as progress:
             lm, source = load_landmarks_for(m, landmarks, progress)
         total = m.planner.duration if duration is None else duration
         t0 = time.perf_counter()
-        with Progress(SpinnerColumn(), TextColumn("[bold]plan"), BarColumn(), TaskProgressColumn(),
-                      TextColumn("t={task.completed:.1f}/{task.total:g} s  Cov {task.fields[cov]}"),
-                      TimeElapsedColumn(), console=err, transient=True) as bar:
-            task = bar.add_task("plan", total=total, cov="")
+        with progress_bar("plan", total) as update, interruptible() as check:
+            update("loading the compiled kernels")
+            loading.wait(check)
+            from covplan.plan.planner import plan
 
             def tick(t: float, _dur: float, cov: float) -> None:
-                bar.update(task, completed=t, cov=f"{cov:.6g}")
+                check()
+                update(f"t={t:.1f}/{total:g} s  Cov {cov:.6g}", t)
 
-            result = plan(m, lm, seed=seed, duration=duration, record_every=record_every,
+            result = plan(m, lm, seed=seed, duration=duration, record_every=every,
                           progress=tick)
         wall = time.perf_counter() - t0
+        from covplan.io.folders import write_folder
+        from covplan.plan.folder import plan_files
+
         write_folder(output, plan_files(result, lm, m.name, m.source, source))
         print_plan_summary(result, output, len(lm), wall)
         if strict and not result.converged:
             raise NotConvergedError(f"{mission}: did not converge ({result.reason}); the plan "
                                     f"was written to {output}")
 
+
+def _load_planner() -> None:
+    from covplan.plan.planner import warm_up
+
+    warm_up()
 
 
 def print_plan_summary(result, output: Path, m: int, wall: float) -> None:  # type: ignore[no-untyped-def]
@@ -92,7 +115,8 @@ def print_plan_summary(result, output: Path, m: int, wall: float) -> None:  # ty
     moved = sum(e.moved for e in result.exchanges)
     out.print(f"{status}: {result.reason}")
     out.print(f"total Cov {result.total:.6g} over {m} landmarks; {len(result.exchanges)} exchanges "
-              f"moved {moved} landmarks; max vis gap {result.max_vis_gap:.3g}; "
+              f"moved {moved} landmarks; max vis gap {result.max_vis_gap:.3g} (min_gain "
+              f"{result.params['planner']['exchange']['min_gain']}); "
               f"{result.steps} steps in {wall:.2f} s")
     if result.min_separation_pair:
         a, b = result.min_separation_pair

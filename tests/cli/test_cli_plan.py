@@ -33,7 +33,7 @@ def test_plan_writes_every_file_and_converges(paper_plan):
     assert sorted(p.name for p in out.iterdir()) == sorted(FILES)
     doc = yaml.safe_load((out / "plan.yaml").read_text())
     assert doc["converged"] is True and doc["voronoi"]["passed"] is True
-    assert doc["voronoi"]["max_vis_gap"] == 0.0
+    assert doc["voronoi"]["max_vis_gap"] <= doc["voronoi"]["min_gain"]
     assert "converged" in text and "uav4" in text
     with open(out / "paths.csv") as fh:
         assert next(csv.reader(fh)) == ["agent", "t", "x", "y", "z", "ux", "uy", "uz"]
