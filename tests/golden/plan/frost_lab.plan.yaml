@@ -19,43 +19,44 @@ parameters:
     bounds:
       min: [-3.0, -3.0, 0.3]
       max: [3.0, 3.0, 2.5]
-    exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null}
+    exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null,
+      min_gain: 0.01}
 converged: true
-reason: 'Voronoi tessellation at t=12.34 s: every agent still and a full round of exchanges moved no landmark'
-t_end: 12.34
-steps: 1234
-total_cov: -486.073926
+reason: 'Voronoi tessellation at t=12.66 s: every agent still and a full round of exchanges moved no landmark'
+t_end: 12.66
+steps: 1266
+total_cov: -486.072349
 agents:
 - name: neo1
   present: true
-  position: [-0.10935108, -1.36800192, 0.805425401]
-  direction: [0.0799190341, 0.996794775, 0.00362278098]
+  position: [-0.106589095, -1.36822701, 0.805770317]
+  direction: [0.0772458243, 0.99700657, 0.00331383395]
   landmarks: 401
-  cov: -242.608042
-  gradient_p: 0.00144
-  gradient_u: 0.001318
+  cov: -242.607366
+  gradient_p: 0.001195
+  gradient_u: 0.001081
   held: false
 - name: neo2
   present: true
-  position: [0.0777324296, 1.36921187, 0.809146238]
-  direction: [-0.0513582545, -0.998680285, 0.000132117014]
+  position: [0.0778629415, 1.36920579, 0.809179758]
+  direction: [-0.0514845856, -0.998673784, 0.000102071301]
   landmarks: 401
-  cov: -243.465884
-  gradient_p: 0.008899
-  gradient_u: 0.008616
+  cov: -243.464983
+  gradient_p: 0.008846
+  gradient_u: 0.008565
   held: false
-voronoi: {max_vis_gap: 0.0, max_gradient: 0.008899, gradient_tol: 0.01, passed: true}
+voronoi: {max_vis_gap: 0.0, min_gain: 0.01, max_gradient: 0.008846, gradient_tol: 0.01, passed: true}
 exchanges:
-  count: 15
-  landmarks_moved: 24
+  count: 16
+  landmarks_moved: 22
   with_moves:
-  - [5.0, neo1, neo2, 2]
-  - [5.0, neo2, neo1, 7]
-  - [6.34, neo1, neo2, 3]
-  - [7.0, neo2, neo1, 6]
-  - [7.34, neo1, neo2, 2]
-  - [8.0, neo2, neo1, 3]
-  - [8.34, neo1, neo2, 1]
+  - [5.0, neo1, neo2, 1]
+  - [5.0, neo2, neo1, 4]
+  - [6.66, neo2, neo1, 5]
+  - [7.45, neo1, neo2, 3]
+  - [7.66, neo2, neo1, 3]
+  - [8.45, neo1, neo2, 3]
+  - [8.66, neo2, neo1, 3]
 separation:
   min_between_agents: 2.44743
   pair: [neo1, neo2]

@@ -19,84 +19,85 @@ parameters:
     bounds:
       min: [-10.0, -10.0, 0.5]
       max: [10.0, 10.0, 10.0]
-    exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null}
+    exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null,
+      min_gain: 0.01}
 converged: true
-reason: 'Voronoi tessellation at t=34.08 s: every agent still and a full round of exchanges moved no landmark'
-t_end: 34.08
-steps: 3408
-total_cov: -2553.4357
+reason: 'Voronoi tessellation at t=35.28 s: every agent still and a full round of exchanges moved no landmark'
+t_end: 35.28
+steps: 3528
+total_cov: -2553.46203
 agents:
 - name: uav1
   present: true
-  position: [-0.973389879, -2.70450125, 0.5]
-  direction: [0.331263038, 0.932144031, 0.146192699]
-  landmarks: 223
-  cov: -924.597446
-  gradient_p: 6.444e-05
-  gradient_u: 2.8e-05
+  position: [-0.969768194, -2.69873151, 0.5]
+  direction: [0.331394799, 0.932255987, 0.145176659]
+  landmarks: 224
+  cov: -939.14308
+  gradient_p: 3.3e-06
+  gradient_u: 1.519e-06
   held: true
 - name: uav2
   present: true
-  position: [-2.21548185, 2.27441079, 0.931501748]
-  direction: [0.697784252, -0.715749405, 0.0282829856]
+  position: [-2.21547851, 2.27441157, 0.931506644]
+  direction: [0.697783386, -0.715750324, 0.0282810999]
   landmarks: 194
   cov: -462.272439
-  gradient_p: 5.271e-06
-  gradient_u: 1.828e-06
+  gradient_p: 1.181e-06
+  gradient_u: 4.525e-07
   held: true
 - name: uav3
   present: true
-  position: [2.71373108, 0.626069052, 0.5]
-  direction: [-0.965287273, -0.219958349, 0.140850294]
-  landmarks: 242
-  cov: -1157.0776
-  gradient_p: 9.072e-05
-  gradient_u: 4.23e-05
+  position: [2.71883076, 0.628752923, 0.5]
+  direction: [-0.965171413, -0.21985385, 0.141804188]
+  landmarks: 241
+  cov: -1142.55794
+  gradient_p: 2.655e-05
+  gradient_u: 1.246e-05
   held: true
 - name: uav4
   present: true
-  position: [0.0338294693, -0.00815075925, 4.84471281]
-  direction: [-0.000874983487, 0.000715420818, -0.999999361]
+  position: [0.0338162073, -0.00789021281, 4.84376083]
+  direction: [-0.000871077679, 0.000614458691, -0.999999432]
   landmarks: 112
-  cov: -9.48821142
-  gradient_p: 0.003764
-  gradient_u: 0.0005224
+  cov: -9.48857033
+  gradient_p: 0.004027
+  gradient_u: 0.0004704
   held: false
-voronoi: {max_vis_gap: 0.0, max_gradient: 0.003764, gradient_tol: 0.01, passed: true}
+voronoi: {max_vis_gap: 0.001408, min_gain: 0.01, max_gradient: 0.004027, gradient_tol: 0.01, passed: true}
 exchanges:
-  count: 104
-  landmarks_moved: 211
+  count: 111
+  landmarks_moved: 210
   with_moves:
   - [3.77, uav2, uav3, 1]
   - [4.05, uav1, uav3, 8]
-  - [4.95, uav3, uav1, 6]
-  - [5.62, uav4, uav3, 15]
-  - [6.98, uav4, uav1, 16]
-  - [8.58, uav1, uav3, 1]
-  - [9.28, uav4, uav3, 11]
-  - [10.33, uav4, uav1, 10]
-  - [10.62, uav3, uav2, 1]
-  - [11.53, uav1, uav2, 1]
-  - [12.38, uav4, uav3, 8]
-  - [13.38, uav4, uav1, 11]
-  - [14.4, uav3, uav2, 6]
-  - [15.53, uav1, uav2, 2]
-  - [15.57, uav4, uav3, 11]
-  - [16.78, uav4, uav1, 10]
-  - [18.01, uav3, uav2, 13]
-  - [18.91, uav1, uav2, 4]
-  - [19.04, uav4, uav3, 17]
-  - [20.81, uav4, uav1, 14]
-  - [23.13, uav3, uav2, 1]
-  - [23.14, uav1, uav2, 12]
-  - [23.69, uav4, uav3, 16]
-  - [24.44, uav1, uav3, 2]
-  - [26.11, uav4, uav1, 8]
-  - [26.38, uav3, uav1, 1]
-  - [27.08, uav1, uav2, 1]
-  - [27.38, uav3, uav2, 1]
-  - [28.08, uav1, uav3, 2]
-  - [31.08, uav1, uav3, 1]
+  - [4.95, uav3, uav1, 5]
+  - [5.62, uav4, uav3, 14]
+  - [6.91, uav4, uav1, 16]
+  - [8.49, uav1, uav3, 1]
+  - [9.2, uav3, uav1, 1]
+  - [9.22, uav4, uav3, 11]
+  - [10.26, uav4, uav1, 10]
+  - [10.57, uav3, uav2, 1]
+  - [11.45, uav1, uav2, 1]
+  - [12.3, uav4, uav3, 8]
+  - [13.3, uav4, uav1, 11]
+  - [14.28, uav3, uav2, 6]
+  - [15.45, uav1, uav2, 2]
+  - [15.47, uav4, uav3, 10]
+  - [16.59, uav4, uav1, 9]
+  - [17.9, uav3, uav2, 13]
+  - [18.65, uav1, uav2, 3]
+  - [18.78, uav4, uav3, 17]
+  - [20.51, uav4, uav1, 14]
+  - [22.84, uav1, uav2, 11]
+  - [22.91, uav3, uav2, 1]
+  - [23.32, uav4, uav3, 15]
+  - [24.06, uav1, uav3, 2]
+  - [25.52, uav4, uav1, 11]
+  - [26.63, uav1, uav2, 3]
+  - [27.01, uav3, uav2, 1]
+  - [27.63, uav1, uav3, 3]
+  - [29.28, uav4, uav3, 1]
 separation:
   min_between_agents: 3.01507
   pair: [uav1, uav2]
