@@ -187,6 +187,7 @@ def read_paths(path: Path, names: list[str]) -> dict[str, tuple[np.ndarray, np.n
 
 def read_assignment(path: Path, names: list[str], m: int) -> np.ndarray:
     owner = np.full(m, -1, dtype=np.int64)
+    index = {n: k for k, n in enumerate(names)}
     with open(path, newline="") as fh:
         rd = csv.reader(fh)
         if next(rd, None) != ["landmark", "agent"]:
@@ -194,8 +195,8 @@ def read_assignment(path: Path, names: list[str], m: int) -> np.ndarray:
         for ln, row in enumerate(rd, start=2):
             try:
                 k = int(row[0])
-                owner[k] = names.index(row[1])
-            except (ValueError, IndexError):
+                owner[k] = index[row[1]]
+            except (ValueError, IndexError, KeyError):
                 raise InputError(f"{path}: line {ln}: expected a landmark index and an agent "
                                  "name") from None
     if (owner < 0).any():

@@ -35,7 +35,8 @@ class Surface:
 
     vertices: np.ndarray
     triangles: np.ndarray
-    source: str  # "mesh" or "reconstructed"
+    source: str  # "mesh" or "reconstructed" (and from how many landmarks)
+    spacing: float = 0.0  # m, landmark spacing of a reconstructed surface (0: a mesh)
 
 
 def seen_mask(p: np.ndarray, u: np.ndarray, LP: np.ndarray, LN: np.ndarray, cam: Camera,

@@ -32,6 +32,7 @@ from covplan.errors import InputError  # noqa: E402
 from covplan.io.folders import sig  # noqa: E402
 from covplan.io.landmarks import Landmarks  # noqa: E402
 from covplan.mission import Mission  # noqa: E402
+from covplan.plan import kernels  # noqa: E402
 from covplan.plan.folder import PlanData, read_plan  # noqa: E402
 from covplan.plan.model import FootprintParams, footprint  # noqa: E402
 from covplan.report.audit import (  # noqa: E402
@@ -46,6 +47,11 @@ from covplan.smooth.folder import Trajectories, read_trajectories  # noqa: E402
 
 FIGURES = ("footprint", "snapshots", "coverage", "trajectories", "flight_coverage")
 DPI = 110
+# What the pictures draw; the audit always uses every landmark.
+DRAW_POINTS = 20_000  # landmarks per 3-D panel of a figure (a PNG shows no more)
+HTML_POINTS = 100_000  # landmarks in report.html's 3-D view (a browser stays responsive)
+FLIGHT_SAMPLES = 150  # poses per agent along which Fig. 8's coverage is evaluated
+SURFACE_POINTS = 200_000  # landmarks the occlusion surface is reconstructed from
 
 
 @dataclass
@@ -139,6 +145,19 @@ def load_inputs(path: Path) -> Inputs:
 # ----------------------------------------------------------------------------- helpers
 
 
+def subset(m: int, cap: int) -> np.ndarray:
+    """Indices of at most ``cap`` of ``m`` items, evenly spread (every k-th): what a picture
+    draws of a large landmark set. All of them when m <= cap."""
+    if m <= cap:
+        return np.arange(m)
+    return np.unique(np.linspace(0, m - 1, cap).astype(np.int64))
+
+
+def _drawn(m: int, cap: int) -> str:
+    """'' or a note saying how many landmarks a picture draws."""
+    return "" if m <= cap else f" ({cap:,} of {m:,} landmarks drawn)"
+
+
 def colors(n: int) -> list:
     cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
     return [cmap(i % cmap.N) for i in range(n)]
@@ -148,11 +167,11 @@ def owners_at(inp: Inputs, t: float) -> np.ndarray:
     """The owner (agent index) of every landmark at time t: the final assignment with the
     changes after t undone."""
     owner = inp.plan.owner.copy()
-    names = inp.plan.names
+    index = {n: k for k, n in enumerate(inp.plan.names)}
     for tc, k, before, _after in reversed(inp.changes):
         if tc <= t:
             break
-        owner[k] = names.index(before)
+        owner[k] = index[before]
     return owner
 
 
@@ -255,15 +274,17 @@ def fig_snapshots(inp: Inputs):  # type: ignore[no-untyped-def]
     names = inp.plan.names
     col = colors(len(names))
     LP = inp.plan.landmarks.positions
+    idx = subset(len(LP), DRAW_POINTS)
+    rgba = np.array(col)
     times = snapshot_times(inp)
     fig = plt.figure(figsize=(15, 9.5))
-    allp = [LP] + [p[1] for p in inp.plan.paths.values()]
+    allp = [LP[idx]] + [p[1] for p in inp.plan.paths.values()]
     allpts = np.vstack(allp)
     D = float(inp.plan.doc.get("parameters", {}).get("footprint", {}).get("D", 1.0))
     for k, t in enumerate(times):
         ax = fig.add_subplot(2, 3, k + 1, projection="3d")
         owner = owners_at(inp, t)
-        ax.scatter(*LP.T, c=[col[o] for o in owner], s=3, depthshade=False)
+        ax.scatter(*LP[idx].T, c=rgba[owner[idx]], s=3, depthshade=False)
         for i, name in enumerate(names):
             pose = pose_at(inp, name, t)
             if pose is None:
@@ -275,7 +296,7 @@ def fig_snapshots(inp: Inputs):  # type: ignore[no-untyped-def]
         ax.set_title(f"t = {t:.1f} s", fontsize=10)
         ax.view_init(elev=25, azim=-60)
     fig.legend(loc="upper right", fontsize=8)
-    fig.suptitle("Landmarks by owner and agents' poses (Fig. 2)")
+    fig.suptitle("Landmarks by owner and agents' poses (Fig. 2)" + _drawn(len(LP), DRAW_POINTS))
     fig.tight_layout()
     return fig
 
@@ -298,7 +319,7 @@ def fig_coverage(inp: Inputs):  # type: ignore[no-untyped-def]
     a1.legend(fontsize=8, ncol=min(6, len(names) + 1))
     t_end = float(cov["t"][-1])
     grid = np.array(sorted({0.0, t_end, *moved_t}))
-    counts = np.array([np.bincount(owners_at(inp, t), minlength=len(names)) for t in grid])
+    counts = _counts_at(inp, grid)
     for i, name in enumerate(names):
         a2.step(grid, counts[:, i], where="post", color=col[i], label=name)
     a2.set_ylabel("landmarks held")
@@ -307,14 +328,33 @@ def fig_coverage(inp: Inputs):  # type: ignore[no-untyped-def]
     return fig
 
 
+def _counts_at(inp: Inputs, grid: np.ndarray) -> np.ndarray:
+    """(len(grid), N) landmarks held per agent at each time of ``grid`` (sorted): the final
+    counts with the changes after each time undone, in one backward walk."""
+    names = inp.plan.names
+    index = {n: k for k, n in enumerate(names)}
+    counts = np.bincount(inp.plan.owner, minlength=len(names)).astype(np.int64)
+    out = np.empty((len(grid), len(names)), dtype=np.int64)
+    ch = inp.changes
+    c = len(ch) - 1
+    for g in range(len(grid) - 1, -1, -1):
+        while c >= 0 and ch[c][0] > grid[g]:
+            counts[index[ch[c][3]]] -= 1
+            counts[index[ch[c][2]]] += 1
+            c -= 1
+        out[g] = counts
+    return out
+
+
 def fig_trajectories(inp: Inputs):  # type: ignore[no-untyped-def]
     names = inp.plan.names
     col = colors(len(names))
     LP = inp.plan.landmarks.positions
     fig = plt.figure(figsize=(15, 6.5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
-    ax.scatter(*LP.T, c="0.6", s=2, depthshade=False)
-    pts = [LP]
+    LPd = LP[subset(len(LP), DRAW_POINTS)]
+    ax.scatter(*LPd.T, c="0.6", s=2, depthshade=False)
+    pts = [LPd]
     for i, name in enumerate(names):
         if name in inp.plan.paths:
             P = inp.plan.paths[name][1]
@@ -327,7 +367,7 @@ def fig_trajectories(inp: Inputs):  # type: ignore[no-untyped-def]
             F = inp.flight[name]["pos"]
             ax.plot(*F[::5].T, color=col[i], lw=0, marker=".", ms=2, label=f"{name} flown")
     set_equal_3d(ax, np.vstack(pts))
-    ax.set_title("Paths (Fig. 7): planned --, smoothed —, flown ·")
+    ax.set_title("Paths (Fig. 7): planned --, smoothed —, flown ·" + _drawn(len(LP), DRAW_POINTS))
     ax.legend(fontsize=6, ncol=2)
     a2 = fig.add_subplot(1, 2, 2)
     if inp.traj is not None:
@@ -388,10 +428,16 @@ def coverage_along(inp: Inputs, mission: Mission | None
             t, P, U = a["t"], a["pos"], directions_from_yaw_pitch(a["yaw"], a["pitch"])
         else:
             t, P, U = inp.plan.paths[name]
-        step = max(1, len(t) // 300)
-        t, P, U = t[::step], P[::step], U[::step]
-        c = np.array([footprint(P[k], U[k], lm.positions[sel], lm.view_directions[sel],
-                                fps[name]).sum() for k in range(len(t))])
+        step = max(1, -(-len(t) // FLIGHT_SAMPLES))
+        t = t[::step]
+        P = np.ascontiguousarray(P[::step], dtype=np.float64)
+        U = np.ascontiguousarray(U[::step], dtype=np.float64)
+        f = fps[name]
+        fp = np.array([f.D, f.alpha, f.beta, f.gamma])
+        LP, LV = (np.ascontiguousarray(lm.positions[sel]),
+                  np.ascontiguousarray(lm.view_directions[sel]))
+        # the compiled sum of (15) (the planner's), not numpy temporaries of (M, 3) per pose
+        c = np.array([kernels.agent_sum(P[k], U[k], fp, LP, LV)[0] for k in range(len(t))])
         out[name] = (t, c)
     return which, out
 
@@ -437,8 +483,18 @@ def structure_surface(inp: Inputs, mission: Mission | None) -> Surface:
         if raw.kind == "mesh" and raw.triangles is not None:
             return Surface(raw.points, raw.triangles, "mesh")
     lm = inp.plan.landmarks
-    v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, landmark_spacing(lm))
-    return Surface(v, f, "reconstructed")
+    if len(lm) > SURFACE_POINTS:
+        # ball pivoting over a million points takes minutes and gigabytes: an evenly
+        # spread subset gives the surface that occludes (at a coarser spacing, which
+        # the audit's tolerance follows)
+        k = subset(len(lm), SURFACE_POINTS)
+        lm = Landmarks(lm.positions[k], lm.normals[k])
+        v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, landmark_spacing(lm))
+        return Surface(v, f, f"reconstructed from {len(k)} of {len(inp.plan.landmarks)} "
+                             "landmarks", landmark_spacing(lm))
+    spacing = landmark_spacing(lm)
+    v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, spacing)
+    return Surface(v, f, "reconstructed", spacing)
 
 
 def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tuple[dict, np.ndarray]:
@@ -449,7 +505,9 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
     fps = footprints(inp, mission)
     fov = mission.camera.fov_deg if mission is not None else 90.0
     rng = mission.camera.range if mission is not None else None
-    tol = max(0.05, 2.0 * landmark_spacing(lm))
+    spacing = surface.spacing if surface is not None and surface.spacing else \
+        landmark_spacing(lm)
+    tol = max(0.05, 2.0 * spacing)
     seen_any = np.zeros(len(lm), dtype=bool)
     seen_owner = np.zeros(len(lm), dtype=bool)
     per_agent = []
@@ -518,15 +576,18 @@ def html_page(inp: Inputs, audit_doc: dict, images: dict[str, Path]) -> str:
     names = inp.plan.names
     col = colors(len(names))
     lm = inp.plan.landmarks
+    drawn = np.zeros(len(lm), dtype=bool)
+    drawn[subset(len(lm), HTML_POINTS)] = True
     fig = go.Figure()
     for i, name in enumerate(names):
-        sel = inp.plan.owner == i
+        own = inp.plan.owner == i
+        sel = own & drawn
         c = "rgb({},{},{})".format(*(int(255 * x) for x in col[i][:3]))
         if sel.any():
-            fig.add_trace(go.Scatter3d(x=lm.positions[sel, 0], y=lm.positions[sel, 1],
-                                       z=lm.positions[sel, 2], mode="markers",
+            pts = np.round(lm.positions[sel], 4)  # 0.1 mm: shorter numbers in the page
+            fig.add_trace(go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="markers",
                                        marker={"size": 2, "color": c},
-                                       name=f"{name} landmarks ({int(sel.sum())})"))
+                                       name=f"{name} landmarks ({int(own.sum())})"))
         if name in inp.plan.paths:
             P = inp.plan.paths[name][1][:: max(1, len(inp.plan.paths[name][1]) // 400)]
             fig.add_trace(go.Scatter3d(x=P[:, 0], y=P[:, 1], z=P[:, 2], mode="lines",
@@ -563,7 +624,11 @@ def html_page(inp: Inputs, audit_doc: dict, images: dict[str, Path]) -> str:
         f"agent {cov['seen_by_any']}, unseen {cov['unseen']}</p>"
         "<table><tr><th>agent</th><th>landmarks</th><th>stand-off median (m)</th><th>D</th>"
         f"<th>view angle median (deg)</th><th>seen by owner</th></tr>{rows}</table>"
-        f"{plot}{''.join(imgs)}</body></html>")
+        + (f"<p>The 3-D view draws {int(drawn.sum()):,} of {len(lm):,} landmarks (evenly "
+           "spread); the figures draw at most "
+           f"{DRAW_POINTS:,}; the audit above uses every landmark.</p>"
+           if len(lm) > HTML_POINTS else "")
+        + f"{plot}{''.join(imgs)}</body></html>")
 
 
 def make_report(path: Path, mission: Mission | None, out: Path, fmt: str = "png",

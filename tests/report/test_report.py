@@ -152,3 +152,40 @@ def test_closest_approach_on_unaligned_clocks():
     ca = closest_approach({"a": (t1, a), "b": (t2, b)}, np.array([[0.0, 0.0, 10.0]]))
     assert ca["pair"] == ["a", "b"] and ca["between_agents"] < 0.1
     assert abs(ca["t"] - 5.0) < 0.2 and abs(ca["to_structure"] - 10.0) < 1e-9
+
+
+def test_large_sets_are_decimated_in_pictures_but_not_in_the_audit(paper, tmp_path,
+                                                                   monkeypatch):
+    """With the drawing caps below paper_sim's 771 landmarks: the page says how many it
+    draws, holds no more than that, and the audit still counts and checks every landmark."""
+    import covplan.report.report as rep
+
+    monkeypatch.setattr(rep, "HTML_POINTS", 100)
+    monkeypatch.setattr(rep, "DRAW_POINTS", 50)
+    monkeypatch.setattr(rep, "SURFACE_POINTS", 400)
+    out = tmp_path / "r"
+    r = runner.invoke(app, ["report", str(paper / "plan"), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    page = (out / "report.html").read_text()
+    assert "The 3-D view draws 100 of 771 landmarks" in page
+    assert "the audit above uses every landmark" in page
+    doc = yaml.safe_load((out / "audit.yaml").read_text())
+    assert doc["coverage"]["landmarks"] == 771
+    assert sum(a["landmarks"] for a in doc["agents"]) == 771
+    assert doc["surface"].startswith("reconstructed from 400 of 771 landmarks")
+    assert len(read_landmarks(out / "unseen.ply")) == doc["coverage"]["unseen"]
+    _check_image(out / "snapshots.png")
+    # the markers drawn: one Scatter3d per agent, 100 points in all
+    import base64
+    import json
+    import re
+
+    traces = json.loads(re.search(r"Plotly\.newPlot\(\s*\"covplan-3d\",\s*(\[.*?\]),\s*\{",
+                                  page, re.S).group(1))
+
+    def count(x):  # plotly writes numpy arrays as typed binary
+        if isinstance(x, dict):
+            return len(base64.b64decode(x["bdata"])) // np.dtype(x["dtype"]).itemsize
+        return len(x)
+
+    assert sum(count(t["x"]) for t in traces if t.get("mode") == "markers") == 100
