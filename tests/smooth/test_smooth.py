@@ -223,3 +223,39 @@ def test_bad_plan_folder(tmp_path, breakage, message):
     assert r.exit_code == 2, r.output
     assert message in r.output and len(r.output.strip().splitlines()) == 1
     assert not (tmp_path / "traj").exists()
+
+
+def test_a_many_agent_fleet_is_kept_apart_with_progress():
+    """40 agents (the bench covers 200): rows of agents crossing columns of agents, so that
+    pairs meet; every pair ends at least rho apart on the common clock (checked here pair by
+    pair, the N^2 way the k-d trees replace), and progress reaches the separation check."""
+    from covplan.smooth.smooth import closest_pair, mission_clock, smooth
+
+    n_side, rho = 20, 0.5
+    t = np.linspace(0, 8, 301)
+    s = np.linspace(-8, 8, 301)  # every start and end lies outside the lanes' square
+    z = np.full(301, 2.0)
+    paths = {}
+    for k in range(n_side):
+        off = -6 + 12 * (k + 0.5) / n_side  # lanes 0.6 m apart
+        paths[f"r{k}"] = (t, np.column_stack([s, np.full(301, off), z]), np.tile([1.0, 0, 0], (301, 1)))
+        paths[f"c{k}"] = (t, np.column_stack([np.full(301, off + 0.3), s[::-1], z + 0.1]),
+                          np.tile([0, -1.0, 0], (301, 1)))
+    seen = []
+    opt = SmoothOptions(speed=2.0, accel=2.0, rate=50, max_delay=200.0)
+    res = smooth(list(paths), paths, set(), rho, np.inf, opt, lambda text, f: seen.append(f))
+    tc, pos = mission_clock(res.agents, opt.rate)
+    n = pos.shape[1]
+    brute = min(np.linalg.norm(pos[:, a] - pos[:, b], axis=1).min()
+                for a in range(n) for b in range(a + 1, n))
+    assert brute >= rho
+    assert np.isclose(res.min_separation, brute)
+    assert res.resolutions  # the crossings did meet: delays were needed
+    assert seen and max(seen) <= 1.0 and seen == sorted(seen)
+    # and the same check without delays finds the crossings the delays resolved
+    for a in res.agents:
+        a.delay = 0.0
+    tc, pos = mission_clock(res.agents, opt.rate)
+    d, *_ , close = closest_pair(tc, pos, [a.name for a in res.agents],
+                                 np.ones(pos.shape[:2], dtype=bool), rho)
+    assert d < rho and close
