@@ -1,34 +1,44 @@
-"""Benchmark `covplan plan`: throughput, scaling, memory, and a straightforward numpy step.
+"""Benchmark `covplan plan`: every figure of issue 12 beside its goal, in one run.
 
-    python bench/plan.py [--quick]
+    python bench/plan.py [--quick] [--long SECONDS]
 
-Prints, for (a) missions/paper_sim.yaml: wall time to convergence; (b) 100,000 landmarks x
-16 agents; (c) 10^3 .. 10^6 landmarks x 4 agents: landmark-steps per second (landmarks
-summed over agents x integration steps / wall time), time per step and peak memory per
-landmark (tracemalloc, which sees numpy's buffers). Beside each, a straightforward
-per-agent numpy implementation of the same step (gradient, saturation, one trial step and
-its acceptance test) runs on the same data in the same process, and the ratio is printed.
-Figures only: nothing is asserted. Compiled kernels are loaded before timing.
+(a) missions/paper_sim.yaml to convergence: wall time (goal < 0.1 s).
+(b) 100,000 landmarks x 16 agents (a tower, bench/ring) to convergence with the default
+    exchange tolerance: wall time (goal < 60 s) and final Cov beside the best Cov of a much
+    longer run with min_gain 0 (goal: within 0.1 %).
+(c) integration throughput at 1e5 landmarks x 16 agents, 1000 steps, no exchanges
+    (landmarks summed over agents x steps / integration wall time; goal >= 150 M/s on 2
+    cores), beside the whole-process throughput of the same run as `covplan plan` in a
+    fresh process (start-up, loading, planning and writing the folder).
+(d) (c) and (a) again with a CPU-bound process spinning on one core: slowdown (goals <= 2.5x
+    and <= 2x).
+(e) scaling 10^3 .. 10^6 landmarks x 4 agents, and a straightforward numpy step beside it.
+Figures only: nothing is asserted. Compiled kernels are loaded before timing. Other
+processes on a shared machine change absolute figures: compare ratios within one run.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from covplan.extract.extract import extract  # noqa: E402
-from covplan.io.landmarks import Landmarks  # noqa: E402
+from covplan.io.landmarks import Landmarks, write_landmarks  # noqa: E402
 from covplan.mission import load_mission, parse_mission  # noqa: E402
 from covplan.plan.model import FootprintParams, agent_cov  # noqa: E402
-from covplan.plan.planner import plan  # noqa: E402
+from covplan.plan.planner import plan, warm_up  # noqa: E402
 
 
 def tower_landmarks(m: int, seed: int = 0) -> Landmarks:
@@ -40,18 +50,23 @@ def tower_landmarks(m: int, seed: int = 0) -> Landmarks:
     return Landmarks(np.column_stack([10 * n[:, 0], 10 * n[:, 1], z]), n)
 
 
-def ring_mission(n_agents: int, duration: float, exchanges: bool = False):
+def ring_raw(n_agents: int, duration: float, exchanges: bool = False) -> dict:
     agents = []
     for k in range(n_agents):
         a = 2 * np.pi * k / n_agents
-        agents.append({"name": f"a{k}", "position": [16 * np.cos(a), 16 * np.sin(a),
+        agents.append({"name": f"a{k}", "position": [float(16 * np.cos(a)), float(16 * np.sin(a)),
                                                      5 + 30 * (k % 4) / 3],
-                       "direction": [-np.cos(a), -np.sin(a), 0]})
-    raw = {"name": "bench", "footprint": {"D": 5.0}, "collision": {"rho": 1.0},
-           "agents": agents, "planner": {"duration": duration, "dt": 0.02, "max_speed": 2.0,
-                                         "exchange": {"min_interval": 1.0, "max_interval": 5.0}
-                                         if exchanges else {"min_interval": 1e9,
-                                                            "max_interval": 1e9}}}
+                       "direction": [float(-np.cos(a)), float(-np.sin(a)), 0.0]})
+    return {"name": "bench", "footprint": {"D": 5.0}, "collision": {"rho": 1.0},
+            "agents": agents, "planner": {"duration": duration, "dt": 0.02, "max_speed": 2.0,
+                                          "exchange": {"min_interval": 1.0, "max_interval": 5.0}
+                                          if exchanges else {"min_interval": 1e9,
+                                                             "max_interval": 1e9}}}
+
+
+def ring_mission(n_agents: int, duration: float, exchanges: bool = False, **exchange):
+    raw = ring_raw(n_agents, duration, exchanges)
+    raw["planner"]["exchange"].update(exchange)
     return parse_mission(raw, ROOT / "bench" / "ring.yaml")
 
 
@@ -80,6 +95,40 @@ def numpy_step(P, U, fps, LP, LV, owner, dt, vmax, wmax):
             P[i], U[i] = p2, u2
 
 
+def median_of(runs: int, fn):  # type: ignore[no-untyped-def]
+    vals = [fn() for _ in range(runs)]
+    return float(np.median(vals)), vals
+
+
+def integration(m: int, n_agents: int, steps: int) -> tuple[float, object]:
+    """M landmark-steps/s of integration alone over a fixed number of steps."""
+    lm = tower_landmarks(m)
+    r = plan(ring_mission(n_agents, steps * 0.02), lm, record_every=steps)
+    return m * r.steps / r.seconds["integrate"] / 1e6, r
+
+
+def paper_sim() -> tuple[float, object]:
+    m = load_mission(ROOT / "missions/paper_sim.yaml")
+    lm = extract(m.structure.path, m.structure.options).landmarks
+    t = time.perf_counter()
+    r = plan(m, lm)
+    return time.perf_counter() - t, r
+
+
+def whole_process(m: int, n_agents: int, steps: int, folder: Path) -> float:
+    """Wall time of `covplan plan` in a fresh process on m landmarks (file) x n agents."""
+    write_landmarks(folder / "tower.ply", tower_landmarks(m))
+    raw = ring_raw(n_agents, steps * 0.02)
+    raw["landmarks"] = "tower.ply"
+    (folder / "ring.yaml").write_text(yaml.safe_dump(raw))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "covplan.cli", "plan", str(folder / "ring.yaml"), "-o",
+                    str(folder / "out")], check=True, env=env, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t
+
+
 def run_case(label: str, m: int, n_agents: int, steps: int, numpy_steps: int) -> None:
     lm = tower_landmarks(m)
     mission = ring_mission(n_agents, steps * 0.02)
@@ -90,7 +139,6 @@ def run_case(label: str, m: int, n_agents: int, steps: int, numpy_steps: int) ->
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     lsteps = m * r.steps
-    # straightforward numpy version, same data and assignment
     P, U = r.path_P[0].copy(), r.path_U[0].copy()
     fps = [FootprintParams(5.0, 0.515, 0.485, 1.0)] * n_agents
     owner = r.owner.copy()
@@ -99,59 +147,96 @@ def run_case(label: str, m: int, n_agents: int, steps: int, numpy_steps: int) ->
         numpy_step(P, U, fps, lm.positions, lm.view_directions, owner, 0.02, 2.0, 1.0)
     base = (time.perf_counter() - t) / numpy_steps
     integ = r.seconds["integrate"]
-    print(f"{label:<22} {m:>9} {n_agents:>3} {r.steps:>6} {wall:8.3f} s {lsteps / wall / 1e6:7.1f} "
-          f"{lsteps / integ / 1e6:7.1f} M/s {integ / r.steps * 1e3:8.3f} ms "
-          f"{peak / m:6.0f} B   {base * 1e3:8.3f} ms  x{base / (integ / r.steps):6.1f}   "
-          f"(setup {r.seconds['setup']:.2f} s, certificate {r.seconds['certificate']:.2f} s)")
+    print(f"{label:<14} {m:>9} {n_agents:>3} {r.steps:>6} {wall:8.3f} s {lsteps / integ / 1e6:7.1f} "
+          f"M/s {integ / r.steps * 1e3:8.3f} ms {peak / m:6.0f} B   {base * 1e3:8.3f} ms  "
+          f"x{base / (integ / r.steps):6.1f}")
+
+
+def spinner() -> subprocess.Popen:
+    """A CPU-bound process (a busy loop): on 2 cores it holds one."""
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="smaller sizes")
+    ap.add_argument("--quick", action="store_true", help="smaller sizes, no long runs")
+    ap.add_argument("--long", type=float, default=1800.0,
+                    help="simulated s of the reference run of (b) (min_gain 0)")
     args = ap.parse_args()
-    # load the compiled kernels
-    run_case_warm = ring_mission(2, 0.1)
-    plan(run_case_warm, tower_landmarks(20_000))
+    print(f"uptime: {os.popen('uptime').read().strip()}")
+    warm_up()
+    paper_sim()
+    runs = 3
 
-    m = load_mission(ROOT / "missions/paper_sim.yaml")
-    lm = extract(m.structure.path, m.structure.options).landmarks
-    plan(m, lm)
-    t = time.perf_counter()
-    r = plan(m, lm)
-    wall = time.perf_counter() - t
-    print(f"(a) paper_sim: {len(lm)} landmarks x {len(m.agents)} agents, "
-          f"{'converged' if r.converged else 'NOT converged'} at t={r.t_end:.2f} s after "
-          f"{r.steps} steps and {len(r.exchanges)} exchanges: {wall:.3f} s wall "
-          f"({len(lm) * r.steps / wall / 1e6:.1f} M landmark-steps/s; goal < 0.3 s)")
-    print()
-    print("throughput: landmark-steps/s over the whole run, and over integration alone; per "
-          "step: integration; numpy: the straightforward step; x: its time / ours")
-    print(f"{'case':<22} {'landmarks':>9} {'N':>3} {'steps':>6} {'wall':>10} {'whole':>7} "
-          f"{'integ.':>7}     {'per step':>8} {'memory':>8} {'numpy':>11}  {'x':>6}")
-    run_case("(b) 100k x 16 agents", 100_000, 16, 100 if args.quick else 300, 3)
+    # (a)
+    wall_a, vals = median_of(runs, lambda: paper_sim()[0])
+    r = paper_sim()[1]
+    print(f"(a) paper_sim: {'converged' if r.converged else 'NOT converged'} at t={r.t_end:.2f} s, "
+          f"{r.steps} steps, {len(r.exchanges)} exchanges: {wall_a:.3f} s wall, median of {runs} "
+          f"({' '.join(f'{v:.3f}' for v in vals)}); goal < 0.1 s")
+
+    # (c) integration and whole process
+    steps = 300 if args.quick else 1000
+    integ_c, vals = median_of(runs, lambda: integration(100_000, 16, steps)[0])
+    print(f"(c) integration, 100k x 16, {steps} steps: {integ_c:.1f} M landmark-steps/s, median "
+          f"of {runs} ({' '.join(f'{v:.0f}' for v in vals)}); goal >= 150 M/s")
+    with tempfile.TemporaryDirectory() as tmp:
+        whole = [whole_process(100_000, 16, steps, Path(tmp)) for _ in range(runs)]
+    w = float(np.median(whole))
+    print(f"    whole process (`covplan plan`, fresh process, file in, folder out): {w:.2f} s "
+          f"-> {100_000 * steps / w / 1e6:.1f} M landmark-steps/s (median of {runs}: "
+          f"{' '.join(f'{v:.2f}' for v in whole)})")
+
+    # (d) busy machine
+    busy = spinner()
+    try:
+        time.sleep(0.5)
+        integ_d, vals_d = median_of(runs, lambda: integration(100_000, 16, steps)[0])
+        wall_d, vals_a = median_of(runs, lambda: paper_sim()[0])
+    finally:
+        busy.kill()
+        busy.wait()
+    print(f"(d) one core busy: integration {integ_d:.1f} M/s ({' '.join(f'{v:.0f}' for v in vals_d)})"
+          f" -> slowdown x{integ_c / integ_d:.2f} (goal <= 2.5); paper_sim {wall_d:.3f} s "
+          f"({' '.join(f'{v:.3f}' for v in vals_a)}) -> slowdown x{wall_d / wall_a:.2f} "
+          f"(goal <= 2)")
+
+    # (b) convergence
     if not args.quick:
         lm = tower_landmarks(100_000)
         t = time.perf_counter()
         r = plan(ring_mission(16, 600.0, exchanges=True), lm, record_every=50)
         wall = time.perf_counter() - t
-        print(f"(b) 100k x 16 to convergence: {'converged' if r.converged else 'NOT converged'} "
-              f"at t={r.t_end:.1f} s simulated, {r.steps} steps, {len(r.exchanges)} exchanges, "
-              f"{wall:.2f} s wall ({100_000 * r.steps / wall / 1e6:.1f} M landmark-steps/s; "
-              f"integrate {r.seconds['integrate']:.2f} s, exchanges {r.seconds['exchanges']:.2f} s, "
-              f"certificates {r.seconds['certificate']:.2f} s)")
+        moving = sum(1 for e in r.exchanges if e.moved)
+        print(f"(b) 100k x 16, min_gain {r.params['planner']['exchange']['min_gain']}: "
+              f"{'converged' if r.converged else 'NOT converged'} at t={r.t_end:.1f} s simulated,"
+              f" {wall:.1f} s wall (goal < 60 s); {len(r.exchanges)} exchanges, {moving} moved "
+              f"landmarks; integrate {r.seconds['integrate']:.1f} s, exchanges "
+              f"{r.seconds['exchanges']:.1f} s; final Cov {r.total:.1f}")
         if not r.converged:
-            print(f"    why: {r.reason}; {sum(1 for e in r.exchanges if e.moved)} exchanges still "
-                  "moved landmarks: the team creeps, trading landmarks along its Voronoi borders "
-                  "(as Lloyd's iteration does on near-symmetric layouts)")
+            print(f"    why: {r.reason}")
+        t = time.perf_counter()
+        ref = plan(ring_mission(16, args.long, exchanges=True, min_gain=0.0), lm,
+                   record_every=500)
+        best = float(np.nanmax(np.nansum(ref.cov_agents, axis=1)))
+        print(f"    reference: min_gain 0 for {args.long:g} s simulated "
+              f"({'converged' if ref.converged else 'not converged'}, "
+              f"{time.perf_counter() - t:.0f} s wall): best Cov {best:.1f}; (b)'s final Cov is "
+              f"{100 * (best - r.total) / abs(best):.3f} % below it (goal <= 0.1 %)")
+
+    print()
+    print(f"{'(e) scaling':<14} {'landmarks':>9} {'N':>3} {'steps':>6} {'wall':>10} {'integ.':>7}"
+          f"     {'per step':>8} {'memory':>8} {'numpy':>11}  {'x':>6}")
     sizes = [1_000, 10_000, 100_000] + ([] if args.quick else [1_000_000])
     for m_ in sizes:
-        run_case("(c) scaling", m_, 4, 200 if m_ < 1_000_000 else 50, 3 if m_ < 1_000_000 else 1)
+        run_case("", m_, 4, 200 if m_ < 1_000_000 else 50, 3 if m_ < 1_000_000 else 1)
     print()
-    print("Goals: >= 50 M landmark-steps/s, >= 12x the straightforward numpy step, time linear "
-          "in landmarks, <= 1 KB/landmark. What limits it: per landmark the kernel does ~60 "
-          "flops with 2 square roots and 2 divisions, run twice per step (the gradient at the "
-          "pose and the trial step of the step control); at small sizes the fixed cost per step "
-          "(collision terms, saturation, acceptance, thread start-up) dominates.")
+    print("Per landmark the kernel does ~60 flops with 2 square roots and 2 divisions, once per "
+          "accepted step (the trial pose's cov and gradient in one pass; an accepted step's "
+          "gradient is the next step's); a halved step costs one more pass for that agent. At "
+          "small sizes the fixed cost per step (collision terms, saturation, acceptance) "
+          "dominates.")
+    print(f"uptime: {os.popen('uptime').read().strip()}")
 
 
 if __name__ == "__main__":
