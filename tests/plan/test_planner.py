@@ -234,3 +234,28 @@ def test_changes_replay_to_the_initial_assignment():
 
     _initial_assignment(st_, "best")
     assert np.array_equal(owner, st_.owner)
+
+
+def test_results_do_not_depend_on_threads_or_call_length(monkeypatch):
+    """The pacer picks threads and cuts the run into calls as it measures; the plan must be
+    the same bit for bit: one thread, both threads with probing, and calls of one step."""
+    import covplan.plan.planner as pl
+    from covplan.plan import _numba
+
+    lm = sphere_landmarks(30_000, r=2.0, seed=5)  # above SERIAL_BELOW: the pacer probes
+    m = mission([((0, 0, 5), (0, 0, -1)), ((5, 0, 0), (-1, 0, 0)), ((0, -5, 0), (0, 1, 0))],
+                rho=0.5, planner={"duration": 3.0, "dt": 0.02,
+                                  "exchange": {"min_interval": 0.5, "max_interval": 1.0}})
+    runs = []
+    for most, seconds in ((1, pl.CALL_SECONDS), (2, pl.CALL_SECONDS), (2, 1e-9)):
+        monkeypatch.setattr(_numba, "max_threads", lambda most=most: most)
+        monkeypatch.setattr(pl, "CALL_SECONDS", seconds)
+        monkeypatch.setattr(pl._Pacer, "PROBE_EVERY", 3)
+        runs.append(plan(m, lm))
+    for r in runs[1:]:
+        assert r.steps == runs[0].steps
+        assert np.array_equal(r.positions, runs[0].positions)
+        assert np.array_equal(r.directions, runs[0].directions)
+        assert np.array_equal(r.owner, runs[0].owner)
+        assert np.array_equal(r.path_P, runs[0].path_P)
+        assert r.total == runs[0].total
