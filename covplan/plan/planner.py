@@ -400,6 +400,9 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
             if progress is not None:
                 progress(step * dt, duration, float(np.nansum(chunks[-1][4][-1])))
             if why == kernels.STOP_TRIGGER:
+                # Exchanges and certificates evaluate one agent's landmarks at a time (a few
+                # ms): on one thread, no launch waits for a core another process holds.
+                _numba.set_num_threads(1)
                 changed = np.zeros(n, dtype=bool)
                 for i in np.flatnonzero(trig):
                     j = _exchange(st, int(i), step, dt, ex, exchanges)
