@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from covplan.cli._app import app, errors, out, stages
+from covplan.cli._app import app, errors, interruptible, out, stages
 from covplan.cli.extract import load_landmarks_for
 from covplan.cli.fly import fly_folder
 from covplan.cli.sim import free_udp_ports, sim_vehicles
@@ -29,15 +29,15 @@ def run_cmd(
 
     Example:  covplan run missions/paper_sim.yaml -o out --sim
     """
-    from covplan.fly.sim import SimFleet, SimOptions
-    from covplan.io.folders import write_folder
-    from covplan.io.landmarks import write_landmarks
-    from covplan.mission import load_mission
-    from covplan.plan.folder import plan_files
-    from covplan.plan.planner import plan
-    from covplan.smooth.smooth import SmoothOptions
-
     with errors():
+        from covplan.fly.sim import SimFleet, SimOptions
+        from covplan.io.folders import write_folder
+        from covplan.io.landmarks import write_landmarks
+        from covplan.mission import load_mission
+        from covplan.plan.folder import plan_files
+        from covplan.plan.planner import plan
+        from covplan.smooth.smooth import SmoothOptions
+
         if autopilot not in ("px4", "ardupilot"):
             raise InputError(f"--autopilot: expected px4 or ardupilot, got {autopilot!r}")
         m = load_mission(mission)
@@ -47,8 +47,8 @@ def run_cmd(
             lm, source = load_landmarks_for(m, None, progress)
             write_landmarks(lm_path, lm)
         out.print(f"extract: {len(lm)} landmarks -> {lm_path}")
-        with stages("plan"):
-            result = plan(m, lm)
+        with stages("plan"), interruptible() as check:
+            result = plan(m, lm, progress=lambda *_: check())
             write_folder(output / "plan", plan_files(result, lm, m.name, m.source, source))
         out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
                   f" -> {output / 'plan'}")
