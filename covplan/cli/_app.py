@@ -62,7 +62,7 @@ class _Lines:
     stage as one line on stderr, FIRST_LINE s after the start and then every EVERY s (a
     step that ends sooner prints nothing)."""
 
-    FIRST_LINE = 1.0
+    FIRST_LINE = 2.0
     EVERY = 5.0
 
     def __init__(self, title: str, total: float | None) -> None:

@@ -64,12 +64,15 @@ def plan_cmd(
             err.print(f"[yellow]note:[/] {note}", soft_wrap=True)
         with stages("plan") as progress:
             lm, source = load_landmarks_for(m, landmarks, progress)
+            progress("loading the compiled kernels")
+            with interruptible() as check:
+                loading.wait(check)
+            from covplan.plan.planner import plan, validate
+
+            validate(m, lm)  # a bad start is one line, before the planner's progress
         total = m.planner.duration if duration is None else duration
         t0 = time.perf_counter()
         with progress_bar("plan", total) as update, interruptible() as check:
-            update("loading the compiled kernels")
-            loading.wait(check)
-            from covplan.plan.planner import plan
 
             def tick(t: float, _dur: float, cov: float) -> None:
                 check()

@@ -267,7 +267,9 @@ def _initial_assignment(st: _State, how: str) -> None:
     st.regroup()
 
 
-def _validate(mission: Mission, lm: Landmarks) -> None:
+def validate(mission: Mission, lm: Landmarks) -> None:
+    """InputError (one line) for a plan that cannot start: no landmarks, or an agent
+    starting within rho of an obstacle or the structure."""
     if len(lm) == 0:
         raise InputError("landmarks: the landmark set is empty; nothing to cover")
     rho = mission.collision.rho
@@ -336,7 +338,7 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
           record_every: int, progress: Progress | None, pacer: _Pacer) -> PlanResult:
     clock = {"setup": 0.0, "integrate": 0.0, "exchanges": 0.0, "certificate": 0.0}
     t_mark = time.perf_counter()
-    _validate(mission, landmarks)
+    validate(mission, landmarks)
     pl = mission.planner
     ex = pl.exchange
     seed = pl.seed if seed is None else seed
