@@ -3,7 +3,7 @@
     python bench/plan.py [--quick] [--long SECONDS]
 
 (a) missions/paper_sim.yaml to convergence: wall time (goal < 0.1 s).
-(b) 100,000 landmarks x 16 agents (a tower, bench/ring) to convergence with the default
+(b) 100,000 landmarks x 16 agents (a tower, bench/ring) to convergence (limit 1500 s) with the default
     exchange tolerance: wall time (goal < 60 s) and final Cov beside the best Cov of a much
     longer run with min_gain 0 (goal: within 0.1 %).
 (c) integration throughput at 1e5 landmarks x 16 agents, 1000 steps, no exchanges
@@ -205,7 +205,7 @@ def main() -> None:
     if not args.quick:
         lm = tower_landmarks(100_000)
         t = time.perf_counter()
-        r = plan(ring_mission(16, 600.0, exchanges=True), lm, record_every=50)
+        r = plan(ring_mission(16, 1500.0, exchanges=True), lm, record_every=50)
         wall = time.perf_counter() - t
         moving = sum(1 for e in r.exchanges if e.moved)
         print(f"(b) 100k x 16, min_gain {r.params['planner']['exchange']['min_gain']}: "
