@@ -20,7 +20,7 @@ from covplan.cli._app import (
     progress_bar,
     stages,
 )
-from covplan.cli.extract import load_landmarks_for
+from covplan.cli.extract import load_landmarks_for, mission_with_geo
 from covplan.errors import NotConvergedError
 
 
@@ -64,6 +64,7 @@ def plan_cmd(
             err.print(f"[yellow]note:[/] {note}", soft_wrap=True)
         with stages("plan") as progress:
             lm, source = load_landmarks_for(m, landmarks, progress)
+            m = mission_with_geo(m, lm, source)
             progress("loading the compiled kernels")
             with interruptible() as check:
                 loading.wait(check)

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from covplan.cli._app import app, errors, interruptible, out, stages
-from covplan.cli.extract import load_landmarks_for
+from covplan.cli.extract import load_landmarks_for, mission_with_geo
 from covplan.cli.fly import fly_folder
 from covplan.cli.sim import free_udp_ports, sim_vehicles
 from covplan.cli.smooth import smooth_folder
@@ -45,10 +45,12 @@ def run_cmd(
         lm_path = output / "landmarks.ply"
         with stages("extract") as progress:
             lm, source = load_landmarks_for(m, None, progress)
+            m = mission_with_geo(m, lm, source)
             write_landmarks(lm_path, lm)
         out.print(f"extract: {len(lm)} landmarks -> {lm_path}")
-        with stages("plan"), interruptible() as check:
-            result = plan(m, lm, progress=lambda *_: check())
+        with stages("plan"):
+            with interruptible() as check:  # Ctrl-C between kernel calls
+                result = plan(m, lm, progress=lambda *_: check())
             write_folder(output / "plan", plan_files(result, lm, m.name, m.source, source))
         out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
                   f" -> {output / 'plan'}")

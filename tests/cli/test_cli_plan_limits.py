@@ -141,5 +141,7 @@ def test_progress_is_shown_off_a_terminal(tower, tmp_path):
     """stderr is a pipe here: rich alone would print nothing; stage lines still appear."""
     code, stderr, _ = _interrupt(tower, tmp_path / "plan", True, 0.0)
     assert code == 130
-    first = stderr.splitlines()[0]
-    assert first.startswith("plan ") and "t=" in first and "Cov" in first and "%" in first
+    lines = [ln for ln in stderr.splitlines() if ln.startswith("plan ")]
+    assert lines, stderr  # stage lines ("plan loading ... [2 s]") may come first
+    bar = [ln for ln in lines if "t=" in ln]
+    assert bar and "Cov" in bar[0] and "%" in bar[0], stderr

@@ -156,9 +156,12 @@ def test_closest_approach_on_unaligned_clocks():
 
 def test_large_sets_are_decimated_in_pictures_but_not_in_the_audit(paper, tmp_path,
                                                                    monkeypatch):
-    """With the drawing caps below paper_sim's 771 landmarks: the page says how many it
+    """With the drawing caps below paper_sim's landmark count: the page says how many it
     draws, holds no more than that, and the audit still counts and checks every landmark."""
     import covplan.report.report as rep
+
+    m = len(read_landmarks(paper / "plan" / "landmarks.ply"))
+    assert m > 400
 
     monkeypatch.setattr(rep, "HTML_POINTS", 100)
     monkeypatch.setattr(rep, "DRAW_POINTS", 50)
@@ -167,13 +170,14 @@ def test_large_sets_are_decimated_in_pictures_but_not_in_the_audit(paper, tmp_pa
     r = runner.invoke(app, ["report", str(paper / "plan"), "-o", str(out)])
     assert r.exit_code == 0, r.output
     page = (out / "report.html").read_text()
-    assert "The 3-D view draws 100 of 771 landmarks" in page
+    assert f"The 3-D view draws 100 of {m} landmarks" in page
     assert "the audit above uses every landmark" in page
     doc = yaml.safe_load((out / "audit.yaml").read_text())
-    assert doc["coverage"]["landmarks"] == 771
-    assert sum(a["landmarks"] for a in doc["agents"]) == 771
-    assert doc["surface"].startswith("reconstructed from 400 of 771 landmarks")
-    assert len(read_landmarks(out / "unseen.ply")) == doc["coverage"]["unseen"]
+    assert doc["coverage"]["landmarks"] == m
+    assert sum(a["landmarks"] for a in doc["agents"]) == m
+    assert doc["surface"].startswith(f"reconstructed from 400 of {m} landmarks")
+    if doc["coverage"]["unseen"]:  # (an empty unseen.ply is refused by read_landmarks)
+        assert len(read_landmarks(out / "unseen.ply")) == doc["coverage"]["unseen"]
     _check_image(out / "snapshots.png")
     # the markers drawn: one Scatter3d per agent, 100 points in all
     import base64

@@ -1,6 +1,6 @@
 covplan: 0.1.0
 mission: {name: paper-sim, file: paper_sim.yaml}
-landmarks: {file: landmarks.ply, source: extracted from sim_cylinder.ply, count: 771}
+landmarks: {file: landmarks.ply, source: extracted from sim_cylinder.ply, count: 711}
 parameters:
   footprint: {D: 2.5, alpha: 0.515, beta: 0.485, gamma: 1.0}
   collision: {rho: 0.5, structure: false, obstacles: 0}
@@ -22,84 +22,78 @@ parameters:
     exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null,
       min_gain: 0.01}
 converged: true
-reason: 'Voronoi tessellation at t=35.28 s: every agent still and a full round of exchanges moved no landmark'
-t_end: 35.28
-steps: 3528
-total_cov: -2553.46203
+reason: 'Voronoi tessellation at t=36.40 s: every agent still and a full round of exchanges moved no landmark'
+t_end: 36.4
+steps: 3640
+total_cov: -1616.54985
 agents:
 - name: uav1
   present: true
-  position: [-0.969768194, -2.69873151, 0.5]
-  direction: [0.331394799, 0.932255987, 0.145176659]
-  landmarks: 224
-  cov: -939.14308
-  gradient_p: 3.3e-06
-  gradient_u: 1.519e-06
+  position: [-1.04107161, -2.96453065, 0.912337791]
+  direction: [0.331512152, 0.942903786, 0.0321269979]
+  landmarks: 196
+  cov: -501.629245
+  gradient_p: 3.955e-05
+  gradient_u: 1.636e-05
   held: true
 - name: uav2
   present: true
-  position: [-2.21547851, 2.27441157, 0.931506644]
-  direction: [0.697783386, -0.715750324, 0.0282810999]
-  landmarks: 194
-  cov: -462.272439
-  gradient_p: 1.181e-06
-  gradient_u: 4.525e-07
+  position: [-2.21962947, 2.2620625, 0.907018481]
+  direction: [0.700082055, -0.713199787, 0.035088162]
+  landmarks: 195
+  cov: -473.895189
+  gradient_p: 1.935e-05
+  gradient_u: 8.156e-06
   held: true
 - name: uav3
   present: true
-  position: [2.71883076, 0.628752923, 0.5]
-  direction: [-0.965171413, -0.21985385, 0.141804188]
-  landmarks: 241
-  cov: -1142.55794
-  gradient_p: 2.655e-05
-  gradient_u: 1.246e-05
+  position: [2.97943373, 0.677332858, 0.888893196]
+  direction: [-0.974318338, -0.221995667, 0.0377054305]
+  landmarks: 208
+  cov: -631.53635
+  gradient_p: 5.61e-06
+  gradient_u: 2.292e-06
   held: true
 - name: uav4
   present: true
-  position: [0.0338162073, -0.00789021281, 4.84376083]
-  direction: [-0.000871077679, 0.000614458691, -0.999999432]
+  position: [0.0339431195, -0.00825903659, 4.8428066]
+  direction: [-0.000921732317, 0.000758808448, -0.999999287]
   landmarks: 112
-  cov: -9.48857033
-  gradient_p: 0.004027
-  gradient_u: 0.0004704
+  cov: -9.48906058
+  gradient_p: 0.004412
+  gradient_u: 0.0005637
   held: false
-voronoi: {max_vis_gap: 0.001408, min_gain: 0.01, max_gradient: 0.004027, gradient_tol: 0.01, passed: true}
+voronoi: {max_vis_gap: 0.0, min_gain: 0.01, max_gradient: 0.004412, gradient_tol: 0.01, passed: true}
 exchanges:
-  count: 111
-  landmarks_moved: 210
+  count: 116
+  landmarks_moved: 192
   with_moves:
-  - [3.77, uav2, uav3, 1]
-  - [4.05, uav1, uav3, 8]
-  - [4.95, uav3, uav1, 5]
+  - [3.62, uav3, uav2, 1]
+  - [3.67, uav1, uav2, 1]
+  - [4.03, uav2, uav3, 1]
   - [5.62, uav4, uav3, 14]
-  - [6.91, uav4, uav1, 16]
-  - [8.49, uav1, uav3, 1]
-  - [9.2, uav3, uav1, 1]
-  - [9.22, uav4, uav3, 11]
-  - [10.26, uav4, uav1, 10]
-  - [10.57, uav3, uav2, 1]
-  - [11.45, uav1, uav2, 1]
-  - [12.3, uav4, uav3, 8]
-  - [13.3, uav4, uav1, 11]
-  - [14.28, uav3, uav2, 6]
-  - [15.45, uav1, uav2, 2]
-  - [15.47, uav4, uav3, 10]
-  - [16.59, uav4, uav1, 9]
-  - [17.9, uav3, uav2, 13]
-  - [18.65, uav1, uav2, 3]
-  - [18.78, uav4, uav3, 17]
-  - [20.51, uav4, uav1, 14]
-  - [22.84, uav1, uav2, 11]
-  - [22.91, uav3, uav2, 1]
-  - [23.32, uav4, uav3, 15]
-  - [24.06, uav1, uav3, 2]
-  - [25.52, uav4, uav1, 11]
-  - [26.63, uav1, uav2, 3]
-  - [27.01, uav3, uav2, 1]
-  - [27.63, uav1, uav3, 3]
-  - [29.28, uav4, uav3, 1]
+  - [6.93, uav4, uav1, 14]
+  - [9.1, uav4, uav3, 9]
+  - [10.1, uav4, uav1, 11]
+  - [12.19, uav4, uav3, 7]
+  - [13.19, uav4, uav1, 8]
+  - [14.13, uav3, uav2, 1]
+  - [15.19, uav4, uav3, 8]
+  - [16.19, uav4, uav1, 9]
+  - [17.22, uav3, uav2, 15]
+  - [18.3, uav4, uav3, 12]
+  - [19.65, uav4, uav1, 9]
+  - [21.85, uav3, uav2, 4]
+  - [21.91, uav4, uav3, 19]
+  - [23.95, uav4, uav1, 13]
+  - [25.26, uav1, uav2, 8]
+  - [25.75, uav3, uav2, 1]
+  - [26.38, uav1, uav3, 1]
+  - [27.02, uav4, uav3, 11]
+  - [28.38, uav1, uav2, 12]
+  - [29.41, uav4, uav1, 3]
 separation:
-  min_between_agents: 3.01507
+  min_between_agents: 3.02682
   pair: [uav1, uav2]
-  t: 0.21
+  t: 0.16
   min_to_structure: 1.62366
