@@ -64,9 +64,10 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
         "agents": agents,
         "voronoi": {
             "max_vis_gap": sig(result.max_vis_gap, 4),
+            "min_gain": result.params["planner"]["exchange"]["min_gain"],
             "max_gradient": sig(grad_max, 4),
             "gradient_tol": tol,
-            "passed": bool(result.max_vis_gap <= 0.0 and all(
+            "passed": bool(result.gap_within and all(
                 a["held"] or max(a["gradient_p"], a["gradient_u"]) <= tol
                 for a in agents if a["present"])),
         },
@@ -186,6 +187,7 @@ def read_paths(path: Path, names: list[str]) -> dict[str, tuple[np.ndarray, np.n
 
 def read_assignment(path: Path, names: list[str], m: int) -> np.ndarray:
     owner = np.full(m, -1, dtype=np.int64)
+    index = {n: k for k, n in enumerate(names)}
     with open(path, newline="") as fh:
         rd = csv.reader(fh)
         if next(rd, None) != ["landmark", "agent"]:
@@ -193,8 +195,8 @@ def read_assignment(path: Path, names: list[str], m: int) -> np.ndarray:
         for ln, row in enumerate(rd, start=2):
             try:
                 k = int(row[0])
-                owner[k] = names.index(row[1])
-            except (ValueError, IndexError):
+                owner[k] = index[row[1]]
+            except (ValueError, IndexError, KeyError):
                 raise InputError(f"{path}: line {ln}: expected a landmark index and an agent "
                                  "name") from None
     if (owner < 0).any():

@@ -1,19 +1,19 @@
 covplan: 0.1.0
 plan: plan
 parameters: {speed: 0.5, accel: 1.0, yaw_rate: 1.0, rate: 200.0, thin: 0.03}
-duration: 11.885
+duration: 11.945
 agents:
 - name: uav1
   start: 0.0
   delay: 0.0
-  duration: 6.32
-  path_length: 2.73038
+  duration: 6.315
+  path_length: 2.72982
   waypoints: 89
   hold: false
-  max_speed: 0.497012
-  max_acceleration: 0.996138
-  max_yaw_rate: 0.977261
-  max_deviation: 0.0136592
+  max_speed: 0.496922
+  max_acceleration: 0.988031
+  max_yaw_rate: 0.977085
+  max_deviation: 0.014052
   final:
     position: [-1.041072, -2.964531, 0.912338]
     yaw: 1.23270914
@@ -37,13 +37,13 @@ agents:
   start: 0.0
   delay: 0.0
   duration: 6.98
-  path_length: 2.99978
+  path_length: 2.99977
   waypoints: 98
   hold: false
   max_speed: 0.498396
-  max_acceleration: 0.994533
+  max_acceleration: 0.994548
   max_yaw_rate: 0.97883
-  max_deviation: 0.0165988
+  max_deviation: 0.0165985
   final:
     position: [2.979434, 0.677333, 0.888893]
     yaw: 3.36561581
@@ -51,14 +51,14 @@ agents:
 - name: uav4
   start: 0.0
   delay: 0.0
-  duration: 11.885
-  path_length: 4.71172
+  duration: 11.945
+  path_length: 4.7129
   waypoints: 152
   hold: false
-  max_speed: 0.491571
-  max_acceleration: 0.995896
-  max_yaw_rate: 0.979195
-  max_deviation: 0.014986
+  max_speed: 0.492519
+  max_acceleration: 0.998268
+  max_yaw_rate: 0.981268
+  max_deviation: 0.013908
   final:
     position: [0.033943, -0.008259, 4.842807]
     yaw: 2.33128988
