@@ -228,10 +228,63 @@ def projected_gradient(p, gp, lo, hi, has_bounds):  # pragma: no cover - compile
     return g
 
 
+PITCH_EPS = 1e-9  # rad, as covplan.plan.model.PITCH_EPS
+
+
+@njit(cache=True, inline="always")
+def project_direction(u, dx, dy, dz, pmin, pmax):  # pragma: no cover - compiled
+    """covplan.plan.model.project_direction: the tangent direction (dx, dy, dz) at unit u
+    with its pitch part dropped where a bound (rad; -inf/inf = none) is active and it points
+    outward. Returns the projected (dx, dy, dz)."""
+    if pmin == -np.inf and pmax == np.inf:
+        return dx, dy, dz
+    h = np.sqrt(u[0] * u[0] + u[1] * u[1])
+    if h <= 1e-12:
+        return dx, dy, dz
+    th = np.arctan2(u[2], h)
+    ex = -u[2] * u[0] / h
+    ey = -u[2] * u[1] / h
+    ez = h
+    c = dx * ex + dy * ey + dz * ez
+    if (th <= pmin + PITCH_EPS and c < 0.0) or (th >= pmax - PITCH_EPS and c > 0.0):
+        return dx - c * ex, dy - c * ey, dz - c * ez
+    return dx, dy, dz
+
+
+@njit(cache=True, inline="always")
+def clamp_pitch(u, pmin, pmax):  # pragma: no cover - compiled
+    """covplan.plan.model.clamp_pitch, in place on the unit vector u (3,)."""
+    if pmin == -np.inf and pmax == np.inf:
+        return
+    h = np.sqrt(u[0] * u[0] + u[1] * u[1])
+    th = np.arctan2(u[2], h)
+    if th >= pmin and th <= pmax:
+        return
+    th = min(max(th, pmin), pmax)
+    cx, cy = 1.0, 0.0
+    if h > 1e-12:
+        cx, cy = u[0] / h, u[1] / h
+    ct = np.cos(th)
+    u[0] = ct * cx
+    u[1] = ct * cy
+    u[2] = np.sin(th)
+
+
+@njit(cache=True)
+def tangent_gradient(u, gu, pmin, pmax):  # pragma: no cover - compiled
+    """(3,) the certificate's u-gradient: the tangent part of gu, projected on the pitch
+    limits (as the ascent direction of ``advance``)."""
+    dot = gu[0] * u[0] + gu[1] * u[1] + gu[2] * u[2]
+    out = np.empty(3)
+    out[0], out[1], out[2] = project_direction(u, gu[0] - dot * u[0], gu[1] - dot * u[1],
+                                               gu[2] - dot * u[2], pmin, pmax)
+    return out
+
+
 @njit(parallel=True, cache=True)
 def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             rho, SB, s_origin, s_dims, s_keys, s_start, s_end, s_order,
-            vmax, wmax, kv, kw, dt, lo, hi, has_bounds,
+            vmax, wmax, kv, kw, dt, lo, hi, has_bounds, pmin, pmax,
             step0, max_steps, last_ex, min_iv_steps, max_iv_steps, speed_below,
             cache, cache_valid, speed, turn,
             rec_every, rec_step, rec_P, rec_U, rec_cov, max_halvings):  # pragma: no cover
@@ -239,7 +292,9 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
 
     Each agent's step is accepted only if its own cov does not decrease (others at their
     current positions, updated in index order); otherwise the step is halved, up to
-    ``max_halvings`` times, after which the agent holds. Stops early when an agent's
+    ``max_halvings`` times, after which the agent holds. Directions move by the projected
+    ascent of covplan.plan.model on each agent's pitch limits pmin, pmax (N,) rad (-inf/inf:
+    free); a candidate's pitch is clamped back into them. Stops early when an agent's
     exchange is due (STOP_TRIGGER; ``trig`` says whose) or the record buffer is full.
 
     Returns (steps done, stop reason, trig (N,) bool, records written).
@@ -313,6 +368,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             wx = kw * (gu0 - dot * U[i, 0]) / c
             wy = kw * (gu1 - dot * U[i, 1]) / c
             wz = kw * (gu2 - dot * U[i, 2]) / c
+            wx, wy, wz = project_direction(U[i], wx, wy, wz, pmin[i], pmax[i])
             w = np.sqrt(wx * wx + wy * wy + wz * wz)
             if w > wmax:
                 wx, wy, wz = wx * wmax / w, wy * wmax / w, wz * wmax / w
@@ -344,6 +400,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                     nu = np.sqrt(Uc[i, 0] ** 2 + Uc[i, 1] ** 2 + Uc[i, 2] ** 2)
                     for c3 in range(3):
                         Uc[i, c3] /= nu
+                    clamp_pitch(Uc[i], pmin[i], pmax[i])
                 else:
                     for c3 in range(3):
                         Uc[i, c3] = U[i, c3]

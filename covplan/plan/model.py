@@ -15,6 +15,38 @@ gamma.
 Collision (9): phi(p, b) = 1/rho^2 - 1/|p-b|^2 inside rho, else 0.
 vis(i, l) = f_i(l) + sum_{b in B_i} phi(p_i, b)      (Definition 5)
 cov_i = sum_{l in L_i} vis(i, l);  Cov = sum_i cov_i   (11), (12)
+
+The camera a drone has: pitch limits on u (a gimbal, or a fixed camera)
+-----------------------------------------------------------------------
+Write u by heading psi and pitch theta, u = (cos t cos psi, cos t sin psi, sin t) (t = theta), with the
+orthonormal tangent basis (for |theta| < pi/2)
+
+    e_psi   = (-sin psi, cos psi, 0)                   du/dpsi   = cos(theta) e_psi
+    e_theta = (-sin t cos psi, -sin t sin psi, cos t)   du/dtheta = e_theta
+
+An agent's camera allows theta in [theta_min, theta_max] (radians, within [-pi/2, pi/2]).
+A bound at -pi/2 or +pi/2 constrains nothing (every tangent direction at the pole is
+feasible), so it counts as no bound; theta_min = theta_max is a fixed camera (yaw only).
+
+Free camera (no bounds, the paper's simulation): the ascent (8) as MODEL-NOTES writes it,
+    u' = k_w (I - u u^T) g / |L_i|,   g = dcov_i/du (ambient),
+    (I - u u^T) g = (g.e_psi) e_psi + (g.e_theta) e_theta.
+Constrained camera: a projected ascent on the feasible set Theta = {theta_min <= theta <=
+theta_max}. The pitch component of the tangent gradient is dropped where a bound is active
+and it points outward:
+    G(u) = (g.e_psi) e_psi + c (g.e_theta) e_theta,
+    c = 0 if (theta <= theta_min + eps and g.e_theta < 0) or (theta >= theta_max - eps and
+            g.e_theta > 0), else 1                      (eps = PITCH_EPS rad)
+so a fixed camera (theta_min = theta_max) always has c = 0: only yaw moves, along the
+horizontal tangent e_psi = (du/dpsi) / cos theta. The step rotates u along G and then puts
+its pitch back into [theta_min, theta_max] keeping the heading (``clamp_pitch``): a
+projected-gradient step. For small steps it moves u by s G(u) + O(s^2), so G is an ascent
+direction of cov_i on Theta whenever G != 0, and the step control (halve until cov_i does
+not decrease, now evaluated at the clamped candidate) keeps cov_i monotone per agent.
+G(u) = 0 means g.e_psi = 0 and either g.e_theta = 0 or a bound is active with g.e_theta
+pointing out of Theta: the KKT conditions of max cov_i over theta in Theta (multiplier
+|g.e_theta| on the active bound). So the Voronoi certificate's condition (2) is checked on
+|G| (``project_direction``) instead of |(I - u u^T) g|. The position part is untouched.
 """
 
 from __future__ import annotations
@@ -86,6 +118,45 @@ def phi_grad(p: np.ndarray, bodies: np.ndarray, rho: float) -> np.ndarray:
     d2 = np.sum(r * r, axis=1)
     inside = d2 <= rho * rho
     return (2 * r[inside] / (d2[inside] ** 2)[:, None]).sum(axis=0)
+
+
+PITCH_EPS = 1e-9  # rad: a pitch this close to a bound counts as on it
+
+
+def pitch_limits(pmin: float, pmax: float) -> tuple[float, float]:
+    """The effective bounds: -inf/+inf where a limit is NaN or at the pole (+-pi/2)."""
+    lo = -np.inf if not np.isfinite(pmin) or pmin <= -np.pi / 2 + PITCH_EPS else float(pmin)
+    hi = np.inf if not np.isfinite(pmax) or pmax >= np.pi / 2 - PITCH_EPS else float(pmax)
+    return lo, hi
+
+
+def project_direction(u: np.ndarray, du: np.ndarray, pmin: float, pmax: float) -> np.ndarray:
+    """G(u) of the module docstring: the tangent direction du (3,) at unit u (3,) with its
+    pitch component dropped where a pitch bound (rad) is active and du points outward."""
+    lo, hi = pitch_limits(pmin, pmax)
+    if lo == -np.inf and hi == np.inf:
+        return du.copy()
+    h = float(np.hypot(u[0], u[1]))
+    if h <= 1e-12:  # at a pole: only reachable through a free side, nothing is active
+        return du.copy()
+    th = float(np.arctan2(u[2], h))
+    e_th = np.array([-u[2] * u[0] / h, -u[2] * u[1] / h, h])
+    c = float(du @ e_th)
+    if (th <= lo + PITCH_EPS and c < 0) or (th >= hi - PITCH_EPS and c > 0):
+        return du - c * e_th
+    return du.copy()
+
+
+def clamp_pitch(u: np.ndarray, pmin: float, pmax: float) -> np.ndarray:
+    """The unit direction with u's heading and its pitch clamped to [pmin, pmax] (rad)."""
+    lo, hi = pitch_limits(pmin, pmax)
+    h = float(np.hypot(u[0], u[1]))
+    th = float(np.arctan2(u[2], h))
+    if lo <= th <= hi:
+        return u / np.linalg.norm(u)
+    th = min(max(th, lo), hi)
+    cx, cy = (u[0] / h, u[1] / h) if h > 1e-12 else (1.0, 0.0)
+    return np.array([np.cos(th) * cx, np.cos(th) * cy, np.sin(th)])
 
 
 def vis(p: np.ndarray, u: np.ndarray, fp: FootprintParams, P: np.ndarray, V: np.ndarray,
