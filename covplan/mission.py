@@ -91,13 +91,38 @@ class Collision:
 
 
 @dataclass(frozen=True)
+class Camera:
+    """A drone's camera.
+
+    fov_deg: full field of view, degrees (audits). range: [min, max] m of the audit's
+    distance band (None = [0.5 D, 1.5 D]).
+    pitch: (min, max) degrees in [-90, 90] that the camera's pitch can take (a gimbal);
+    min == max is a fixed camera (the body yaws, the camera does not pitch); None = the
+    view direction is free on the whole sphere (the paper's simulation). Pitch is the angle
+    of the view direction above the horizontal (positive up).
+    """
+
+    fov_deg: float = 90.0
+    range: tuple[float, float] | None = None
+    pitch: tuple[float, float] | None = None
+
+    def pitch_rad(self) -> tuple[float, float]:
+        """(min, max) pitch in rad; (-pi/2, pi/2) when free."""
+        if self.pitch is None:
+            return (-math.pi / 2, math.pi / 2)
+        return (math.radians(self.pitch[0]), math.radians(self.pitch[1]))
+
+
+@dataclass(frozen=True)
 class Agent:
-    """One camera drone: name, start position (3,) m ENU, unit view direction (3,)."""
+    """One camera drone: name, start position (3,) m ENU, unit view direction (3,), its
+    footprint and camera (the mission's, merged with the agent's own keys)."""
 
     name: str
     position: tuple[float, float, float]
     direction: tuple[float, float, float]
     footprint: Footprint
+    camera: Camera = field(default_factory=Camera)
 
 
 @dataclass(frozen=True)
@@ -141,6 +166,8 @@ class Planner:
     seed: seed of every random choice (random partner policy).
     initial_assignment: best | nearest | first.
     bounds: optional keep-in box.
+    line_of_sight: ownership is visibility-aware: a landmark is only handed to an agent
+        that can see it (faces it, ray unobstructed by the structure); see the planner.
     """
 
     duration: float = 100.0
@@ -155,6 +182,7 @@ class Planner:
     initial_assignment: str = "best"
     bounds: Bounds | None = None
     exchange: Exchange = field(default_factory=Exchange)
+    line_of_sight: bool = False
 
 
 @dataclass(frozen=True)
@@ -198,15 +226,6 @@ class Fly:
     on_abort: str = "hold"
     on_finish: str = "land"
     vehicles: dict[str, Vehicle] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class Camera:
-    """Camera model for audits: fov_deg, full field of view in degrees; range [min, max] m
-    (None = [0.5 D, 1.5 D])."""
-
-    fov_deg: float = 90.0
-    range: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -387,8 +406,66 @@ def parse_extract_options(v: _V, d: dict[str, Any], where: str) -> ExtractOption
     return ExtractOptions(voxel, k, crop, max_lm)
 
 
-def _parse_agent(v: _V, raw: Any, where: str, fp: Footprint) -> Agent:
-    d = v.mapping(raw, where, ("name", "position", "direction", "footprint"),
+CAMERA_KEYS = ("fov_deg", "range", "pitch")
+PITCH_TOL_DEG = 0.01  # a fixed camera's start direction must have its pitch within this
+
+
+def parse_camera(v: _V, raw: Any, where: str, base: Camera) -> Camera:
+    """A camera mapping merged over ``base`` (the mission's camera for an agent's)."""
+    cam = v.mapping(raw, where, CAMERA_KEYS)
+    crange = base.range
+    if cam.get("range") is not None:
+        r = v.vector(cam["range"], _join(where, "range"), 2)
+        if not 0 <= r[0] < r[1]:
+            raise v.fail(_join(where, "range"), f"expected 0 <= min < max, got {list(r)}")
+        crange = (r[0], r[1])
+    pitch = base.pitch
+    if "pitch" in cam:
+        w = _join(where, "pitch")
+        pr = cam["pitch"]
+        if pr is None:
+            pitch = None
+        else:
+            if isinstance(pr, (int, float)) and not isinstance(pr, bool):
+                lo = hi = v.number(cam, "pitch", where, None, lo=-90.0, hi=90.0)
+            elif isinstance(pr, (list, tuple)):
+                lo, hi = v.vector(pr, w, 2)
+            else:
+                raise v.fail(w, f"expected a pitch in degrees or [min, max] degrees, got "
+                             f"{_kind(pr)}")
+            if not -90.0 <= lo <= hi <= 90.0:
+                raise v.fail(w, f"expected -90 <= min <= max <= 90 degrees, got "
+                             f"[{lo:g}, {hi:g}]")
+            pitch = (lo, hi)
+    fov = v.number(cam, "fov_deg", where, base.fov_deg, lo=0.0, lo_open=True, hi=180.0)
+    return Camera(fov, crange, pitch)
+
+
+def _check_start_pitch(v: _V, where: str, name: str, direction: np.ndarray,
+                       cam: Camera) -> None:
+    if cam.pitch is None:
+        return
+    lo, hi = cam.pitch
+    pitch = math.degrees(math.asin(max(-1.0, min(1.0, float(direction[2])))))
+    if lo - PITCH_TOL_DEG <= pitch <= hi + PITCH_TOL_DEG:
+        return
+    if lo == hi:
+        h = math.hypot(direction[0], direction[1])
+        yaw = math.atan2(direction[1], direction[0]) if h > 1e-9 else 0.0
+        want = [round(math.cos(math.radians(lo)) * math.cos(yaw), 4),
+                round(math.cos(math.radians(lo)) * math.sin(yaw), 4),
+                round(math.sin(math.radians(lo)), 4)]
+        raise v.fail(_join(where, "direction"),
+                     f"agent '{name}' has a fixed camera at pitch {lo:g} deg but starts looking "
+                     f"at pitch {pitch:.3g} deg; expected a direction at pitch {lo:g} deg, e.g. "
+                     f"{want} (same heading)")
+    raise v.fail(_join(where, "direction"),
+                 f"agent '{name}' starts looking at pitch {pitch:.3g} deg, outside its camera's "
+                 f"pitch limits [{lo:g}, {hi:g}] deg")
+
+
+def _parse_agent(v: _V, raw: Any, where: str, fp: Footprint, camera: Camera) -> Agent:
+    d = v.mapping(raw, where, ("name", "position", "direction", "footprint", "camera"),
                   required=("name", "position"))
     name = v.string(d, "name", where)
     pos = v.vector(d["position"], _join(where, "position"))
@@ -398,7 +475,10 @@ def _parse_agent(v: _V, raw: Any, where: str, fp: Footprint) -> Agent:
         raise v.fail(_join(where, "direction"), "expected a non-zero direction vector")
     dirv = dirv / nrm
     afp = parse_footprint(v, d.get("footprint"), _join(where, "footprint"), fp)
-    return Agent(name, pos, (float(dirv[0]), float(dirv[1]), float(dirv[2])), afp)  # type: ignore[arg-type]
+    cam = parse_camera(v, d.get("camera"), _join(where, "camera"), camera)
+    _check_start_pitch(v, where, name, dirv, cam)
+    return Agent(name, pos, (float(dirv[0]), float(dirv[1]), float(dirv[2])), afp,  # type: ignore[arg-type]
+                 cam)
 
 
 def _check_separation(v: _V, agents: list[Agent], where: str) -> None:
@@ -455,7 +535,8 @@ def parse_mission(raw: Any, src: Path) -> Mission:
         raise v.fail("agents", f"expected a list of agents, got {_kind(araw)}")
     if len(araw) < 1:
         raise v.fail("agents", "expected at least one agent, got 0")
-    agents = [_parse_agent(v, a, f"agents[{i}]", fp) for i, a in enumerate(araw)]
+    camera = parse_camera(v, top.get("camera"), "camera", Camera())
+    agents = [_parse_agent(v, a, f"agents[{i}]", fp, camera) for i, a in enumerate(araw)]
     seen: dict[str, int] = {}
     for i, a in enumerate(agents):
         if a.name in seen:
@@ -465,7 +546,7 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     _check_separation(v, agents, "agents")
 
     planner = _parse_planner(v, top.get("planner"))
-    events = _parse_events(v, top.get("events"), fp, [a.name for a in agents], planner)
+    events = _parse_events(v, top.get("events"), fp, camera, [a.name for a in agents], planner)
 
     sm = v.mapping(top.get("smooth"), "smooth", ("speed", "accel", "yaw_rate", "rate"))
     smooth = Smooth(v.number(sm, "speed", "smooth", 0.5, lo=0.0, lo_open=True),
@@ -476,15 +557,6 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     fly = _parse_fly(v, top.get("fly"), {a.name for a in agents} | {
         e.join.name for e in events if e.join is not None})
 
-    cam = v.mapping(top.get("camera"), "camera", ("fov_deg", "range"))
-    crange = None
-    if cam.get("range") is not None:
-        r = v.vector(cam["range"], "camera.range", 2)
-        if not 0 <= r[0] < r[1]:
-            raise v.fail("camera.range", f"expected 0 <= min < max, got {list(r)}")
-        crange = (r[0], r[1])
-    camera = Camera(v.number(cam, "fov_deg", "camera", 90.0, lo=0.0, lo_open=True, hi=180.0), crange)
-
     obstacles = _parse_obstacles(v, top.get("obstacles"))
     return Mission(name, src, structure, landmarks, fp, collision, tuple(agents), planner, smooth,
                    fly, camera, tuple(events), obstacles)
@@ -494,7 +566,7 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
     w = "planner"
     d = v.mapping(raw, w, ("duration", "dt", "max_speed", "max_turn_rate", "gain_v", "gain_w",
                            "turn_below", "grad_tol", "seed", "initial_assignment", "bounds",
-                           "exchange"))
+                           "exchange", "line_of_sight"))
     ed = v.mapping(d.get("exchange"), "planner.exchange",
                    ("speed_below", "min_interval", "max_interval", "partner", "range"))
     we = "planner.exchange"
@@ -530,11 +602,11 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
         v.number(d, "grad_tol", w, 0.01, lo=0.0, lo_open=True),
         v.number(d, "seed", w, 0, lo=0, integer=True),
         v.choice(d, "initial_assignment", w, "best", INITIAL_ASSIGNMENTS),
-        bounds, exchange)
+        bounds, exchange, v.boolean(d, "line_of_sight", w, False))
 
 
-def _parse_events(v: _V, raw: Any, fp: Footprint, names: list[str], planner: Planner
-                  ) -> list[Event]:
+def _parse_events(v: _V, raw: Any, fp: Footprint, camera: Camera, names: list[str],
+                  planner: Planner) -> list[Event]:
     if raw is None:
         return []
     if not isinstance(raw, list):
@@ -561,7 +633,7 @@ def _parse_events(v: _V, raw: Any, fp: Footprint, names: list[str], planner: Pla
                 raise v.fail(f"{w}.leave", "the last agent cannot leave")
             out.append(Event(t, leave=who))
         else:
-            agent = _parse_agent(v, d["join"], f"{w}.join", fp)
+            agent = _parse_agent(v, d["join"], f"{w}.join", fp, camera)
             if agent.name in known:
                 raise v.fail(f"{w}.join.name", f"duplicate agent name '{agent.name}'")
             known.add(agent.name)
