@@ -69,17 +69,31 @@ def mesh_occupancy(vertices: Any, triangles: Any, queries: Any, nsamples: int = 
     return scene.compute_occupancy(q, nsamples=nsamples).numpy().astype(np.float64)
 
 
-def first_hits(vertices: Any, triangles: Any, origins: Any, directions: Any) -> Any:
-    """(R,) distance along each unit ray to the first triangle it hits (inf: none)."""
+def ray_scene(vertices: Any, triangles: Any) -> Any:
+    """A RaycastingScene holding the triangles, to cast many batches of rays against."""
     import numpy as np
 
     o = o3d()
     scene = o.t.geometry.RaycastingScene()
     scene.add_triangles(o.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
                         o.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32)))
+    return scene
+
+
+def cast(scene: Any, origins: Any, directions: Any) -> Any:
+    """(R,) distance along each unit ray to the first triangle of ``scene`` it hits (inf:
+    none)."""
+    import numpy as np
+
+    o = o3d()
     rays = np.hstack([origins, directions]).astype(np.float32)
     ans = scene.cast_rays(o.core.Tensor(rays))
     return ans["t_hit"].numpy().astype(np.float64)
+
+
+def first_hits(vertices: Any, triangles: Any, origins: Any, directions: Any) -> Any:
+    """(R,) distance along each unit ray to the first triangle it hits (inf: none)."""
+    return cast(ray_scene(vertices, triangles), origins, directions)
 
 
 def reconstruct_surface(points: Any, normals: Any, spacing: float) -> tuple[Any, Any]:
