@@ -61,7 +61,7 @@ def plan_cmd(
                 bar.update(task, completed=t, cov=f"{cov:.6g}")
 
             result = plan(m, lm, seed=seed, duration=duration, record_every=record_every,
-                          progress=tick)
+                          progress=tick, surface=sight_surface(m, lm))
         wall = time.perf_counter() - t0
         write_folder(output, plan_files(result, lm, m.name, m.source, source))
         print_plan_summary(result, output, len(lm), wall)
@@ -69,6 +69,16 @@ def plan_cmd(
             raise NotConvergedError(f"{mission}: did not converge ({result.reason}); the plan "
                                     f"was written to {output}")
 
+
+
+def sight_surface(m, lm):  # type: ignore[no-untyped-def]
+    """The structure for planner.line_of_sight (covplan.io.surface.Surface): the mission's
+    mesh, else through the landmarks; None when the mission plans without line of sight."""
+    from covplan.io.surface import structure_surface
+
+    if not m.planner.line_of_sight:
+        return None
+    return structure_surface(m.structure.path if m.structure is not None else None, lm)
 
 
 def print_plan_summary(result, output: Path, m: int, wall: float) -> None:  # type: ignore[no-untyped-def]

@@ -29,6 +29,7 @@ def run_cmd(
 
     Example:  covplan run missions/paper_sim.yaml -o out --sim
     """
+    from covplan.cli.plan import sight_surface
     from covplan.fly.sim import SimFleet, SimOptions
     from covplan.io.folders import write_folder
     from covplan.io.landmarks import write_landmarks
@@ -48,7 +49,7 @@ def run_cmd(
             write_landmarks(lm_path, lm)
         out.print(f"extract: {len(lm)} landmarks -> {lm_path}")
         with stages("plan"):
-            result = plan(m, lm)
+            result = plan(m, lm, surface=sight_surface(m, lm))
             write_folder(output / "plan", plan_files(result, lm, m.name, m.source, source))
         out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
                   f" -> {output / 'plan'}")

@@ -34,6 +34,14 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
     counts = np.bincount(result.owner, minlength=n)
     agents = []
     for i, name in enumerate(result.names):
+        extra: dict = {}
+        lo, hi = result.pitch_limits[i]
+        if np.isfinite(lo) or np.isfinite(hi):
+            extra["camera_pitch_deg"] = [sig(np.degrees(lo), 6) if np.isfinite(lo) else -90.0,
+                                         sig(np.degrees(hi), 6) if np.isfinite(hi) else 90.0]
+            extra["on_pitch_bound"] = pitch_bound(result.directions[i], lo, hi)
+        if result.blocked is not None:
+            extra["blocked"] = int(result.blocked[i])
         agents.append({
             "name": name,
             "present": bool(result.present[i]),
@@ -44,6 +52,8 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
             "gradient_p": sig(result.gradients[i, 0], 4),
             "gradient_u": sig(result.gradients[i, 1], 4),
             "held": bool(result.held[i]),
+            "pitch_deg": sig(np.degrees(np.arcsin(np.clip(result.directions[i][2], -1, 1))), 6),
+            **extra,
         })
     moved = [e for e in result.exchanges if e.moved > 0]
     present = result.present
@@ -66,7 +76,9 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
             "max_vis_gap": sig(result.max_vis_gap, 4),
             "max_gradient": sig(grad_max, 4),
             "gradient_tol": tol,
-            "passed": bool(result.max_vis_gap <= 0.0 and all(
+            **({"sight_violations": result.sight_violations}
+               if result.blocked is not None else {}),
+            "passed": bool(result.max_vis_gap <= 0.0 and result.sight_violations == 0 and all(
                 a["held"] or max(a["gradient_p"], a["gradient_u"]) <= tol
                 for a in agents if a["present"])),
         },
@@ -106,6 +118,22 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
     return {"plan.yaml": plan_yaml, "paths.csv": paths, "coverage.csv": coverage,
             "exchanges.csv": exchanges, "changes.csv": changes, "assignment.csv": assignment,
             "landmarks.ply": landmarks}
+
+
+BOUND_TOL = 1e-6  # rad: a pitch this close to a camera limit rests on it
+
+
+def pitch_bound(u: np.ndarray, lo: float, hi: float) -> str | None:
+    """Which camera pitch limit (rad; +-inf = none) the direction u rests on: "fixed" for a
+    fixed camera, "min" or "max", or None (strictly inside)."""
+    th = float(np.arcsin(np.clip(u[2], -1.0, 1.0)))
+    if lo == hi:
+        return "fixed"
+    if np.isfinite(lo) and th <= lo + BOUND_TOL:
+        return "min"
+    if np.isfinite(hi) and th >= hi - BOUND_TOL:
+        return "max"
+    return None
 
 
 # ----------------------------------------------------------------------------- reading

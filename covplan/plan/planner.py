@@ -6,6 +6,29 @@ communication instants it offers its landmarks to one partner (Algorithm 1), and
 moves only on a strict improvement of its visibility. The run stops at a certified Voronoi
 tessellation (Definition 4) or at the time limit.
 
+Cameras. Each agent's view direction moves within its camera's pitch limits (a gimbal, or a
+fixed camera that only yaws) by the projected ascent of :mod:`covplan.plan.model`; cov_i
+stays monotone per agent and condition (2) of the certificate is checked on the projected
+gradient (a KKT point of the constrained problem).
+
+Line of sight (``planner.line_of_sight``). Ownership then ranks an agent's claim on landmark
+l by the key kappa(i, l) = (s(i, l), vis(i, l)), compared lexicographically, where s = 1 if
+l is in sight of p_i (facing it, ray unobstructed by the structure; covplan.io.surface) and
+0 if not ("unreachable"), both evaluated at the current poses. The initial assignment and a
+leaving agent's hand-over give l to the agent of largest kappa; an exchange moves l from i
+to j iff kappa(j, l) > kappa(i, l): j sees l and i does not, or both are in the same sight
+class and vis(j, l) > vis(i, l) strictly. What still holds: cov_i never decreases along an
+agent's motion (motion does not look at sight); an exchange moves nothing unless the pair
+(landmarks in sight of their owner, Cov) rises lexicographically, and a move within a sight
+class raises Cov by exactly the difference. What no longer holds: an exchange may lower Cov
+(a landmark handed from a blocked owner to a seeing agent with worse vis), and as agents
+move a landmark can pass out of its owner's sight, so neither Cov nor the seen count is
+monotone over a run and Theorem 1's convergence argument does not apply; the run then ends
+at the time limit, uncertified. Condition (1) of the certificate becomes: every landmark is
+held by an agent of largest kappa (no landmark blocked for its owner and in sight of
+another agent, and the vis gap within the sight class is 0). The plan records how many of
+each agent's landmarks are out of its sight at the end.
+
 Numerics in :mod:`covplan.plan.kernels` (compiled) and :mod:`covplan.plan.model` (reference); this
 module holds the state machine: exchanges, partner policies, join/leave events, stopping.
 No file, CLI or plotting imports.
@@ -22,9 +45,10 @@ from scipy.spatial import cKDTree
 
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
+from covplan.io.surface import Sight, Surface, sight_tolerance, structure_surface
 from covplan.mission import Agent, Mission
 from covplan.plan import kernels
-from covplan.plan.model import FootprintParams, phi, phi_grad
+from covplan.plan.model import FootprintParams, clamp_pitch, phi, phi_grad, pitch_limits
 
 Progress = Callable[[float, float, float], None]  # (t, duration, total cov)
 
@@ -81,6 +105,9 @@ class PlanResult:
     min_separation_pair: tuple[str, str] | None
     min_separation_t: float
     min_structure_distance: float  # m, smallest agent-landmark distance along the run
+    pitch_limits: np.ndarray  # (N, 2) rad, effective camera pitch bounds (-inf/inf: none)
+    blocked: np.ndarray | None  # (N,) int: own landmarks out of sight at the end (line of sight)
+    sight_violations: int  # landmarks blocked for their owner but in sight of another agent
     params: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)  # wall time: setup, integrate, exchanges, certificate
 
@@ -88,7 +115,8 @@ class PlanResult:
 class _State:
     """Mutable planner state (arrays shaped for every agent that ever takes part)."""
 
-    def __init__(self, mission: Mission, lm: Landmarks, seed: int) -> None:
+    def __init__(self, mission: Mission, lm: Landmarks, seed: int,
+                 sight: Sight | None = None) -> None:
         joins = [e.join for e in mission.events if e.join is not None]
         self.specs: list[Agent] = list(mission.agents) + joins  # type: ignore[arg-type]
         n = len(self.specs)
@@ -98,6 +126,11 @@ class _State:
         self.FP = np.array([[a.footprint.D, a.footprint.alpha, a.footprint.beta,
                              a.footprint.gamma] for a in self.specs], dtype=np.float64)
         self.fps = [FootprintParams(*row) for row in self.FP]
+        lims = np.array([pitch_limits(*a.camera.pitch_rad()) for a in self.specs],
+                        dtype=np.float64).reshape(n, 2)
+        self.pmin = np.ascontiguousarray(lims[:, 0])
+        self.pmax = np.ascontiguousarray(lims[:, 1])
+        self.sight = sight
         self.present = np.zeros(n, dtype=np.bool_)
         self.present[: len(mission.agents)] = True
         self.LP = np.ascontiguousarray(lm.positions)
@@ -144,11 +177,31 @@ class _State:
     def phi_all(self) -> np.ndarray:
         return np.array([self.phi_sum(i) if self.present[i] else 0.0 for i in range(len(self.P))])
 
+    def sees(self, i: int, idx: np.ndarray | None = None) -> np.ndarray:
+        """(K,) bool: landmarks idx (default all) in sight of agent i (all True without
+        line of sight)."""
+        k = len(self.LP) if idx is None else len(idx)
+        if self.sight is None:
+            return np.ones(k, dtype=bool)
+        return self.sight.in_sight(self.P[i], idx)
+
     def best(self, idx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Best vis over present agents and the agent, for landmarks idx (default all)."""
+        """Best claim over present agents and the agent, for landmarks idx (default all):
+        the largest vis, or with line of sight the largest kappa = (in sight, vis); returns
+        that agent's vis and index."""
         LP = self.LP if idx is None else np.ascontiguousarray(self.LP[idx])
         LV = self.LV if idx is None else np.ascontiguousarray(self.LV[idx])
-        return kernels.best_visibility(self.P, self.U, self.FP, self.phi_all(), self.present, LP, LV)
+        if self.sight is None:
+            return kernels.best_visibility(self.P, self.U, self.FP, self.phi_all(),
+                                           self.present, LP, LV)
+        sel = np.arange(len(self.LP)) if idx is None else np.asarray(idx, dtype=np.int64)
+        ids = np.flatnonzero(self.present)
+        vis = np.stack([self.vis_of(int(i), sel) for i in ids])
+        seen = np.stack([self.sees(int(i), sel) for i in ids])
+        rank = np.where(seen, vis, -np.inf)  # in sight first, then by vis
+        k = np.where(seen.any(axis=0), np.argmax(rank, axis=0), np.argmax(vis, axis=0))
+        cols = np.arange(len(sel))
+        return vis[k, cols], ids[k].astype(np.int64)
 
     def covs(self) -> np.ndarray:
         """(N,) cov_i of every agent (NaN where absent), in one pass over the landmarks."""
@@ -239,8 +292,11 @@ def _validate(mission: Mission, lm: Landmarks) -> None:
 
 def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
          duration: float | None = None, record_every: int = 1,
-         progress: Progress | None = None) -> PlanResult:
-    """Run Algorithm 2 on ``landmarks`` for ``mission``; see the module docstring."""
+         progress: Progress | None = None, surface: Surface | None = None) -> PlanResult:
+    """Run Algorithm 2 on ``landmarks`` for ``mission``; see the module docstring.
+
+    ``surface``: the structure for ``planner.line_of_sight`` (covplan.io.surface); None
+    reconstructs one through the landmarks. Unused without line of sight."""
     clock = {"setup": 0.0, "integrate": 0.0, "exchanges": 0.0, "certificate": 0.0}
     t_mark = time.perf_counter()
     _validate(mission, landmarks)
@@ -249,7 +305,11 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
     seed = pl.seed if seed is None else seed
     duration = pl.duration if duration is None else duration
     dt = pl.dt
-    st = _State(mission, landmarks, seed)
+    sight = None
+    if pl.line_of_sight:
+        surf = surface if surface is not None else structure_surface(None, landmarks)
+        sight = Sight(surf, landmarks.positions, landmarks.normals, sight_tolerance(landmarks))
+    st = _State(mission, landmarks, seed, sight)
     _initial_assignment(st, pl.initial_assignment)
     n = len(st.P)
     n_steps_total = int(round(duration / dt))
@@ -294,8 +354,8 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
                 st.P, st.U, st.FP, st.LPs, st.LVs, st.blk_agent, st.blk_start,
                 st.blk_end, st.count, st.present, st.rho, st.static, S[0], S[1], S[2], S[3],
                 S[4], S[5], pl.max_speed, pl.max_turn_rate, pl.gain_v, pl.gain_w, dt, lo, hi,
-                has_bounds, step, stop_at - step, st.last_ex, min_iv, max_iv, ex.speed_below,
-                st.cache, st.cache_valid, st.speed, st.turn, record_every, rec_step, rec_P,
+                has_bounds, st.pmin, st.pmax, step, stop_at - step, st.last_ex, min_iv, max_iv,
+                ex.speed_below, st.cache, st.cache_valid, st.speed, st.turn, record_every, rec_step, rec_P,
                 rec_U, rec_cov, MAX_HALVINGS)
             clock["integrate"] += time.perf_counter() - t_mark
             t_mark = time.perf_counter()
@@ -318,9 +378,9 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
                 clock["exchanges"] += time.perf_counter() - t_mark
                 if _still(st, pl) and _quiet_round(st, ex.range):
                     t_mark = time.perf_counter()
-                    gap, grads, held = certificate(st, lo, hi, has_bounds)
+                    gap, grads, held, viol = certificate(st, lo, hi, has_bounds)
                     clock["certificate"] += time.perf_counter() - t_mark
-                    if gap <= 0.0 and _stationary(grads, held, pl.grad_tol)[st.present].all():
+                    if gap <= 0.0 and viol == 0 and _stationary(grads, held, pl.grad_tol)[st.present].all():
                         converged = True
                         break
                     st.quiet[:] = False  # a quiet round that is no tessellation: go on
@@ -345,8 +405,12 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
     struct_d = float(st.lp_tree.query(path_P[path_pr])[0].min())
     t_mark = time.perf_counter()
     if not converged:  # a converged run broke out right after certifying this very state
-        gap, grads, held = certificate(st, lo, hi, has_bounds)
+        gap, grads, held, viol = certificate(st, lo, hi, has_bounds)
     covs = st.covs()
+    blocked = None
+    if st.sight is not None:
+        blocked = np.array([int((~st.sees(i, np.flatnonzero(st.owner == i))).sum())
+                            if st.present[i] else 0 for i in range(n)], dtype=np.int64)
     clock["certificate"] += time.perf_counter() - t_mark
     if converged:
         reason = (f"Voronoi tessellation at t={step * dt:.2f} s: every agent still and a full "
@@ -355,6 +419,8 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
         worst = int(np.nanargmax(np.where(st.present & ~held, grads.max(axis=1), -1.0)))
         reason = (f"time limit {duration:g} s reached: max vis gap {gap:.3g}, largest gradient "
                   f"{grads[worst].max():.3g} ({st.names[worst]})")
+        if viol:
+            reason += f", {viol} landmarks out of their owner's sight but in another's"
     params = _effective_params(mission, seed, duration)
     return PlanResult(
         names=st.names, positions=st.P.copy(), directions=st.U.copy(), present=st.present.copy(),
@@ -363,7 +429,8 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
         path_t=path_t, path_P=path_P, path_U=path_U, path_present=path_pr, cov_t=path_t,
         cov_agents=cov_agents, max_vis_gap=gap, gradients=grads, held=held, min_separation=sep,
         min_separation_pair=sep_pair, min_separation_t=sep_t, min_structure_distance=struct_d,
-        params=params, seconds=clock)
+        pitch_limits=np.column_stack([st.pmin, st.pmax]), blocked=blocked,
+        sight_violations=int(viol), params=params, seconds=clock)
 
 
 def _min_separation(t: np.ndarray, P: np.ndarray, present: np.ndarray, names: list[str]
@@ -443,6 +510,9 @@ def _exchange(st: _State, i: int, step: int, dt: float, policy: str, rng_limit: 
         vi = st.vis_of(i, idx)
         vj = st.vis_of(j, idx)
         better = vj > vi + MOVE_MARGIN * (np.abs(vi) + 1.0)
+        if st.sight is not None:  # kappa = (in sight, vis), lexicographic
+            si, sj = st.sees(i, idx), st.sees(j, idx)
+            better = (sj & ~si) | ((sj == si) & better)
         moved = int(better.sum())
         if moved:
             st.owner[idx[better]] = j
@@ -475,23 +545,39 @@ PROBES = (1e-2, 1e-3, 1e-4)  # m (and rad): probe steps of the local-maximum tes
 
 
 def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool
-                ) -> tuple[float, np.ndarray, np.ndarray]:
+                ) -> tuple[float, np.ndarray, np.ndarray, int]:
     """Definition 4 (Section V with collisions) checked on the current state.
 
     Returns:
     - the max over landmarks of (best vis by any present agent - owner's vis): 0 at a
-      tessellation;
+      tessellation (with line of sight: best within the owner's sight class);
     - per agent the per-landmark gradient norms (N, 2): the position gradient projected on
-      the keep-in box and the tangent part of the direction gradient;
+      the keep-in box and the tangent part of the direction gradient projected on the
+      camera's pitch limits;
     - per agent (N,) whether it is held at a local maximum: no probe step of PROBES along
       its ascent directions raises its cov. This is how an agent resting on the edge of a
-      collision radius (where phi has a kink) or on the keep-in box is certified.
+      collision radius (where phi has a kink) or on the keep-in box is certified;
+    - with line of sight, the number of landmarks out of their owner's sight but in sight
+      of another present agent (0 at a tessellation; always 0 without).
     """
     ids = np.flatnonzero(st.present)
     phis = st.phi_all()
-    best, _ = kernels.best_visibility(st.P, st.U, st.FP, phis, st.present, st.LP, st.LV)
     own = kernels.owner_visibility(st.P, st.U, st.FP, phis, st.owner, st.LP, st.LV)
-    gap = float(max(0.0, (best - own).max()))
+    viol = 0
+    if st.sight is None:
+        best, _ = kernels.best_visibility(st.P, st.U, st.FP, phis, st.present, st.LP, st.LV)
+        gap = float(max(0.0, (best - own).max()))
+    else:
+        best, arg = st.best()
+        own_sees = np.zeros(len(st.LP), dtype=bool)
+        best_sees = np.zeros(len(st.LP), dtype=bool)
+        for i in ids:
+            seen = st.sees(int(i))
+            own_sees |= seen & (st.owner == i)
+            best_sees |= seen & (arg == i)
+        viol = int((best_sees & ~own_sees).sum())
+        same = best_sees == own_sees
+        gap = float(max(0.0, (best - own)[same].max())) if same.any() else 0.0
     grads = np.zeros((len(st.P), 2))
     held = np.zeros(len(st.P), dtype=bool)
     for i in ids:
@@ -501,7 +587,7 @@ def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool
             continue
         gp_n, gu_n, held[i] = _agent_certificate(st, int(i), idx, lo, hi, has_bounds)
         grads[i] = [gp_n, gu_n]
-    return gap, grads, held
+    return gap, grads, held, viol
 
 
 def _agent_certificate(st: _State, i: int, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -520,7 +606,7 @@ def _agent_certificate(st: _State, i: int, idx: np.ndarray, lo: np.ndarray, hi: 
     c0 = f0 + m * float(phi(st.P[i], b, st.rho).sum())
     g = kernels.projected_gradient(st.P[i], gp + m * phi_grad(st.P[i], b, st.rho), lo, hi,
                                    has_bounds)
-    h = gu - (gu @ st.U[i]) * st.U[i]
+    h = kernels.tangent_gradient(st.U[i], gu, st.pmin[i], st.pmax[i])
     ok = True
     for step in PROBES:
         if np.linalg.norm(g) > 0:
@@ -530,6 +616,7 @@ def _agent_certificate(st: _State, i: int, idx: np.ndarray, lo: np.ndarray, hi: 
             ok &= cov_at(p2, st.U[i]) <= c0
         if np.linalg.norm(h) > 0:
             u2 = np.cos(step) * st.U[i] + np.sin(step) * h / np.linalg.norm(h)
+            u2 = clamp_pitch(u2, st.pmin[i], st.pmax[i])
             ok &= cov_at(st.P[i], u2) <= c0
     return float(np.linalg.norm(g) / m), float(np.linalg.norm(h) / m), bool(ok)
 
@@ -545,6 +632,7 @@ def _effective_params(m: Mission, seed: int, duration: float) -> dict:
                     "max_turn_rate": pl.max_turn_rate, "gain_v": pl.gain_v, "gain_w": pl.gain_w,
                     "turn_below": pl.turn_below, "seed": seed,
                     "initial_assignment": pl.initial_assignment,
+                    "line_of_sight": pl.line_of_sight,
                     "grad_tol": pl.grad_tol, "step_halvings": MAX_HALVINGS,
                     "bounds": None if pl.bounds is None else {"min": list(pl.bounds.min),
                                                              "max": list(pl.bounds.max)},
