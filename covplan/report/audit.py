@@ -18,6 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from covplan.io import _o3d
+from covplan.io.surface import Surface
 
 
 @dataclass(frozen=True)
@@ -27,15 +28,6 @@ class Camera:
     fov_deg: float
     range_min: float
     range_max: float
-
-
-@dataclass(frozen=True)
-class Surface:
-    """The structure as triangles for ray casting: vertices (V, 3) m, triangles (F, 3)."""
-
-    vertices: np.ndarray
-    triangles: np.ndarray
-    source: str  # "mesh" or "reconstructed"
 
 
 def seen_mask(p: np.ndarray, u: np.ndarray, LP: np.ndarray, LN: np.ndarray, cam: Camera,
@@ -95,6 +87,18 @@ def closest_approach(tracks: dict[str, tuple[np.ndarray, np.ndarray]], LP: np.nd
     struct = min(float(tree.query(p)[0].min()) for _, p in tracks.values())
     best["to_structure"] = struct
     return best
+
+
+def camera_directions(U: np.ndarray, pmin: float, pmax: float) -> np.ndarray:
+    """(R, 3) the directions the camera can take: the heading of each U (R, 3) and its pitch
+    clamped to [pmin, pmax] rad (a fixed camera: pmin = pmax)."""
+    h = np.hypot(U[:, 0], U[:, 1])
+    yaw = np.where(h > 1e-12, np.arctan2(U[:, 1], U[:, 0]), 0.0)
+    pitch = np.clip(np.arctan2(U[:, 2], h), pmin, pmax)
+    out = directions_from_yaw_pitch(yaw, pitch)
+    free = (np.arctan2(U[:, 2], h) >= pmin) & (np.arctan2(U[:, 2], h) <= pmax)
+    out[free] = U[free] / np.linalg.norm(U[free], axis=1, keepdims=True)
+    return out
 
 
 def directions_from_yaw_pitch(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:

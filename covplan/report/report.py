@@ -25,19 +25,23 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
-from scipy.spatial import cKDTree  # noqa: E402
 
 from covplan import __version__  # noqa: E402
 from covplan.errors import InputError  # noqa: E402
 from covplan.io.folders import sig  # noqa: E402
 from covplan.io.landmarks import Landmarks  # noqa: E402
+from covplan.io.surface import (  # noqa: E402
+    Surface,
+    sight_tolerance,
+)
+from covplan.io.surface import structure_surface as _structure_surface  # noqa: E402
 from covplan.mission import Mission  # noqa: E402
 from covplan.plan.folder import PlanData, read_plan  # noqa: E402
 from covplan.plan.model import FootprintParams, footprint  # noqa: E402
 from covplan.report.audit import (  # noqa: E402
     Camera,
-    Surface,
     angles_to_inward,
+    camera_directions,
     closest_approach,
     directions_from_yaw_pitch,
     seen_mask,
@@ -50,7 +54,8 @@ DPI = 110
 
 @dataclass
 class Inputs:
-    """What a report can draw on. Flight columns per agent: t, ref (T, 3), pos (T, 3), yaw."""
+    """What a report can draw on. Flight columns per agent: t, ref (T, 3), pos (T, 3), yaw,
+    and pitch (T,) rad when the flight log has the gimbal pitch flown."""
 
     plan: PlanData
     traj: Trajectories | None = None
@@ -122,15 +127,27 @@ def load_inputs(path: Path) -> Inputs:
         inp.traj = read_trajectories(traj_dir)
         inp.found.append(f"trajectories {traj_dir}")
     if flight_dir is not None:
-        head, rows = _read_csv(flight_dir / "flight.csv")
-        per: dict[str, list[list[float]]] = {}
+        fcsv = flight_dir / "flight.csv"
+        head, rows = _read_csv(fcsv)
+        need = ["agent", "t", "x_ref", "y_ref", "z_ref", "yaw_ref", "x", "y", "z", "yaw"]
+        missing = [c for c in need if c not in head]
+        if missing:
+            raise InputError(f"{fcsv}: expected columns {','.join(need)} (and optionally "
+                             f"pitch_ref,pitch); missing {','.join(missing)}")
+        col = {h: k for k, h in enumerate(head)}
+        per: dict[str, list[list[str]]] = {}
         for r in rows:
-            per.setdefault(r[0], []).append([float(x) for x in r[1:]])
+            per.setdefault(r[col["agent"]], []).append(r)
         inp.flight = {}
         for name, rr in per.items():
-            a = np.array(rr)
-            inp.flight[name] = {"t": a[:, 0], "ref": a[:, 1:4], "yaw_ref": a[:, 4],
-                                "pos": a[:, 5:8], "yaw": a[:, 8]}
+            def c(key: str, rr: list[list[str]] = rr) -> np.ndarray:
+                return np.array([float(r[col[key]]) if r[col[key]] else np.nan for r in rr])
+            f = {"t": c("t"), "ref": np.column_stack([c("x_ref"), c("y_ref"), c("z_ref")]),
+                 "yaw_ref": c("yaw_ref"), "pos": np.column_stack([c("x"), c("y"), c("z")]),
+                 "yaw": c("yaw")}
+            if "pitch" in col:
+                f["pitch"] = c("pitch")
+            inp.flight[name] = f
         inp.flight_doc = yaml.safe_load((flight_dir / "flight.yaml").read_text())
         inp.found.append(f"flight {flight_dir}")
     return inp
@@ -177,6 +194,22 @@ def footprints(inp: Inputs, mission: Mission | None) -> dict[str, FootprintParam
             if a.name in out:
                 f = a.footprint
                 out[a.name] = FootprintParams(f.D, f.alpha, f.beta, f.gamma)
+    return out
+
+
+def pitch_limits(inp: Inputs, mission: Mission | None) -> dict[str, tuple[float, float]]:
+    """Per agent the camera's pitch limits, rad (-pi/2, pi/2 when free): the mission's
+    camera if given, else what plan.yaml recorded."""
+    out = {}
+    for a in inp.plan.doc["agents"]:
+        lim = a.get("camera_pitch_deg")
+        out[str(a["name"])] = ((np.radians(lim[0]), np.radians(lim[1])) if lim
+                               else (-np.pi / 2, np.pi / 2))
+    if mission is not None:
+        specs = list(mission.agents) + [e.join for e in mission.events if e.join is not None]
+        for s in specs:
+            if s.name in out:
+                out[s.name] = s.camera.pitch_rad()
     return out
 
 
@@ -368,6 +401,7 @@ def coverage_along(inp: Inputs, mission: Mission | None
     """Coverage (sum of (15) over each agent's final landmarks) along the flown, else the
     smoothed, else the planned path: (which, {agent: (t, cov)})."""
     fps = footprints(inp, mission)
+    lims = pitch_limits(inp, mission)
     lm = inp.plan.landmarks
     out = {}
     which = "flown" if inp.flight else ("smoothed" if inp.traj else "planned")
@@ -375,25 +409,35 @@ def coverage_along(inp: Inputs, mission: Mission | None
         sel = inp.plan.owner == i
         if not sel.any():
             continue
-        if inp.flight and name in inp.flight:
-            f = inp.flight[name]
-            t, P = f["t"], f["pos"]
-            pitch = np.zeros(len(t))
-            if inp.traj is not None and name in inp.traj.agents:
-                a = inp.traj.agents[name]
-                pitch = np.interp(t, a["t"], a["pitch"])
-            U = directions_from_yaw_pitch(f["yaw"], pitch)
-        elif inp.traj is not None and name in inp.traj.agents:
-            a = inp.traj.agents[name]
-            t, P, U = a["t"], a["pos"], directions_from_yaw_pitch(a["yaw"], a["pitch"])
-        else:
-            t, P, U = inp.plan.paths[name]
+        t, P, U = flown_or_planned(inp, name)
+        U = camera_directions(U, *lims[name])
         step = max(1, len(t) // 300)
         t, P, U = t[::step], P[::step], U[::step]
         c = np.array([footprint(P[k], U[k], lm.positions[sel], lm.view_directions[sel],
                                 fps[name]).sum() for k in range(len(t))])
         out[name] = (t, c)
     return which, out
+
+
+def flown_or_planned(inp: Inputs, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """t (T,), positions (T, 3), view directions (T, 3) of an agent along its flown path
+    (flown yaw; the gimbal pitch flown when the log has it, else the reference pitch), else
+    the smoothed references, else the planned path."""
+    if inp.flight and name in inp.flight:
+        f = inp.flight[name]
+        t, P = f["t"], f["pos"]
+        if "pitch" in f and np.isfinite(f["pitch"]).all():
+            pitch = f["pitch"]
+        elif inp.traj is not None and name in inp.traj.agents:
+            a = inp.traj.agents[name]
+            pitch = np.interp(t, a["t"], a["pitch"])
+        else:
+            pitch = np.zeros(len(t))
+        return t, P, directions_from_yaw_pitch(f["yaw"], pitch)
+    if inp.traj is not None and name in inp.traj.agents:
+        a = inp.traj.agents[name]
+        return a["t"], a["pos"], directions_from_yaw_pitch(a["yaw"], a["pitch"])
+    return inp.plan.paths[name]
 
 
 def fig_flight_coverage(inp: Inputs, mission: Mission | None):  # type: ignore[no-untyped-def]
@@ -421,24 +465,10 @@ def fig_flight_coverage(inp: Inputs, mission: Mission | None):  # type: ignore[n
 # ----------------------------------------------------------------------------- audit
 
 
-def landmark_spacing(lm: Landmarks) -> float:
-    """Median distance from a landmark to its nearest neighbour, m."""
-    d, _ = cKDTree(lm.positions).query(lm.positions, k=2)
-    return float(np.median(d[:, 1]))
-
-
 def structure_surface(inp: Inputs, mission: Mission | None) -> Surface:
     """The mission's structure mesh if it has one, else a surface through the landmarks."""
-    from covplan.extract.extract import read_structure
-    from covplan.io import _o3d
-
-    if mission is not None and mission.structure is not None and mission.structure.path.exists():
-        raw = read_structure(mission.structure.path)
-        if raw.kind == "mesh" and raw.triangles is not None:
-            return Surface(raw.points, raw.triangles, "mesh")
-    lm = inp.plan.landmarks
-    v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, landmark_spacing(lm))
-    return Surface(v, f, "reconstructed")
+    path = mission.structure.path if mission is not None and mission.structure else None
+    return _structure_surface(path, inp.plan.landmarks)
 
 
 def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tuple[dict, np.ndarray]:
@@ -447,9 +477,13 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
     names = inp.plan.names
     agents_doc = {a["name"]: a for a in inp.plan.doc["agents"]}
     fps = footprints(inp, mission)
-    fov = mission.camera.fov_deg if mission is not None else 90.0
-    rng = mission.camera.range if mission is not None else None
-    tol = max(0.05, 2.0 * landmark_spacing(lm))
+    lims = pitch_limits(inp, mission)
+    cams = {}
+    if mission is not None:
+        specs = list(mission.agents) + [e.join for e in mission.events if e.join is not None]
+        cams = {s.name: s.camera for s in specs}
+    tol = sight_tolerance(lm)
+    seen_flown = np.zeros(len(lm), dtype=bool) if inp.flight else None
     seen_any = np.zeros(len(lm), dtype=bool)
     seen_owner = np.zeros(len(lm), dtype=bool)
     per_agent = []
@@ -457,13 +491,24 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
         a = agents_doc[name]
         if not a.get("present", True):
             continue
-        p, u = np.array(a["position"]), np.array(a["direction"])
+        p = np.array(a["position"])
+        u = camera_directions(np.array(a["direction"])[None], *lims[name])[0]
         D = fps[name].D
+        mc = cams.get(name, mission.camera if mission is not None else None)
+        fov = mc.fov_deg if mc is not None else 90.0
+        rng = mc.range if mc is not None else None
         cam = Camera(fov, *(rng if rng is not None else (0.5 * D, 1.5 * D)))
         seen, _ = seen_mask(p, u, lm.positions, lm.normals, cam, surface, tol)
         seen_any |= seen
         own = inp.plan.owner == i
         seen_owner |= seen & own
+        flown = {}
+        if seen_flown is not None and inp.flight is not None and name in inp.flight:
+            _, fP, fU = flown_or_planned(inp, name)
+            fu = camera_directions(fU[-1:], *lims[name])[0]
+            fs, _ = seen_mask(fP[-1], fu, lm.positions, lm.normals, cam, surface, tol)
+            seen_flown |= fs & own
+            flown = {"seen_by_owner_flown": sig((fs & own).sum() / max(own.sum(), 1), 4)}
         dist = np.linalg.norm(lm.positions[own] - p, axis=1)
         ang = angles_to_inward(u, lm.normals[own])
         per_agent.append({
@@ -474,7 +519,11 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
             "view_angle_deg": {"median": sig(np.median(ang), 4) if own.any() else None,
                                "p90": sig(np.percentile(ang, 90), 4) if own.any() else None},
             "seen_by_owner": sig((seen & own).sum() / max(own.sum(), 1), 4),
-            "camera": {"fov_deg": cam.fov_deg, "range": [cam.range_min, cam.range_max]},
+            **flown,
+            "camera": {"fov_deg": cam.fov_deg, "range": [cam.range_min, cam.range_max],
+                       "pitch_deg": [sig(np.degrees(lims[name][0]), 6),
+                                     sig(np.degrees(lims[name][1]), 6)],
+                       "direction": [sig(x, 6) for x in u]},
         })
     rho = float(inp.plan.doc.get("parameters", {}).get("collision", {}).get("rho", 0.0))
     safety: dict = {"rho": rho}
@@ -501,6 +550,8 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
         "agents": per_agent,
         "coverage": {"landmarks": len(lm),
                      "seen_by_owner": sig(seen_owner.mean(), 4),
+                     **({"seen_by_owner_flown": sig(seen_flown.mean(), 4)}
+                        if seen_flown is not None else {}),
                      "seen_by_any": sig(seen_any.mean(), 4),
                      "unseen": int((~seen_any).sum())},
         "safety": safety,

@@ -15,7 +15,8 @@ from typer.testing import CliRunner
 
 from covplan.cli import app
 from covplan.io.landmarks import read_landmarks
-from covplan.report.audit import Camera, Surface, closest_approach, seen_mask
+from covplan.io.surface import Surface
+from covplan.report.audit import Camera, closest_approach, seen_mask
 
 runner = CliRunner()
 FIGS = ["footprint", "snapshots", "coverage", "trajectories", "flight_coverage"]
