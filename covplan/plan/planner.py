@@ -130,6 +130,9 @@ class _State:
                         dtype=np.float64).reshape(n, 2)
         self.pmin = np.ascontiguousarray(lims[:, 0])
         self.pmax = np.ascontiguousarray(lims[:, 1])
+        # a start within the mission's pitch tolerance is put exactly on the camera's limits
+        for i in range(n):
+            self.U[i] = clamp_pitch(self.U[i], self.pmin[i], self.pmax[i])
         self.sight = sight
         self.present = np.zeros(n, dtype=np.bool_)
         self.present[: len(mission.agents)] = True
