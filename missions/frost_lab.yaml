@@ -9,6 +9,9 @@ structure:
   crop: {z_min: 0.5, z_max: 1.1}
 footprint: {D: 1.3, alpha: 0.515, beta: 0.485, gamma: 0.5}
 collision: {rho: 0.5, structure: true}
+# Sec. VIII: the NEO's monocular camera is fixed on the front of its case and the flights
+# tracked position, velocity and yaw only: a level camera that turns with the body.
+camera: {pitch: 0}
 agents:
   - {name: neo1, position: [-1.7, -1.5, 0.6], direction: [1, 0, 0]}
   - {name: neo2, position: [-1.7, 1.5, 0.8], direction: [1, 0, 0]}

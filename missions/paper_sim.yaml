@@ -10,6 +10,7 @@ structure:
 landmarks: null
 footprint: {D: 2.5, alpha: 0.515, beta: 0.485, gamma: 1.0}
 collision: {rho: 0.5, structure: false}   # B_i = the other agents
+camera: {}   # no pitch: the view direction is free on the sphere, as in the paper's simulation
 agents:
   - {name: uav1, position: [-1.5, -1.5, 0.5], direction: [1, 0, 0]}
   - {name: uav2, position: [-1.5, 1.5, 1.0], direction: [1, 0, 0]}

@@ -7,6 +7,7 @@ structure:
   k: 10
 footprint: {D: 5.0, alpha: 0.515, beta: 0.485, gamma: 1.0}
 collision: {rho: 1.0, structure: true}
+camera: {pitch: [-90, 30]}   # a typical gimbal: straight down to 30 degrees up
 agents:
   - {name: a1, position: [-20.0, -15.0, 3.0], direction: [1, 1, 0]}
   - {name: a2, position: [0.0, -16.0, 5.0], direction: [0, 1, 0]}

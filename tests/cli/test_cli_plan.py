@@ -92,6 +92,7 @@ def test_golden_plans(tmp_path, update_golden, mission):
     doc = yaml.safe_load((out / "plan.yaml").read_text())
     gold = yaml.safe_load(golden_text(f"plan/{mission}.plan.yaml", (out / "plan.yaml").read_text(),
                                       update_golden))
+    assert doc["converged"] and doc["voronoi"]["passed"]  # certified at convergence
     for key in ("converged", "steps", "parameters"):
         assert doc[key] == gold[key], key
     assert doc["voronoi"]["passed"] == gold["voronoi"]["passed"]
@@ -107,6 +108,25 @@ def test_golden_plans(tmp_path, update_golden, mission):
                      if k % 200 == 0 or float(r_[1]) == doc["t_end"]])
     golden_table(f"plan/{mission}.paths.csv", ["agent", "t", "x", "y", "z", "ux", "uy", "uz"],
                  thin, update_golden, atol=1e-4)
+
+
+def test_u_building_gimbal_plan_is_certified_within_its_limits(tmp_path):
+    """The third bundled mission: a gimbal [-90, 30] around a courtyard building; the run
+    converges, the certificate (condition 2 on the projected gradient) passes and no
+    recorded direction leaves the gimbal's limits."""
+    out = tmp_path / "plan"
+    r = runner.invoke(app, ["plan", str(ROOT / "missions/u_building.yaml"), "-o", str(out),
+                            "--record-every", "25"])
+    assert r.exit_code == 0, r.output
+    doc = yaml.safe_load((out / "plan.yaml").read_text())
+    assert doc["converged"] and doc["voronoi"]["passed"], doc["reason"]
+    with open(out / "paths.csv") as fh:
+        uz = np.array([float(row[7]) for row in list(csv.reader(fh))[1:]])
+    pitch = np.degrees(np.arcsin(np.clip(uz, -1, 1)))
+    assert pitch.max() <= 30 + 1e-6 and pitch.min() >= -90
+    for a in doc["agents"]:
+        assert a["camera_pitch_deg"] == [-90.0, 30.0]
+        assert a["on_pitch_bound"] in (None, "max")
 
 
 def _mission(tmp_path, **changes):

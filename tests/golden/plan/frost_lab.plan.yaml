@@ -14,6 +14,7 @@ parameters:
     turn_below: 0.05
     seed: 0
     initial_assignment: best
+    line_of_sight: false
     grad_tol: 0.01
     step_halvings: 6
     bounds:
@@ -21,43 +22,49 @@ parameters:
       max: [3.0, 3.0, 2.5]
     exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null}
 converged: true
-reason: 'Voronoi tessellation at t=12.34 s: every agent still and a full round of exchanges moved no landmark'
-t_end: 12.34
-steps: 1234
-total_cov: -486.073926
+reason: 'Voronoi tessellation at t=12.26 s: every agent still and a full round of exchanges moved no landmark'
+t_end: 12.26
+steps: 1226
+total_cov: -486.071269
 agents:
 - name: neo1
   present: true
-  position: [-0.10935108, -1.36800192, 0.805425401]
-  direction: [0.0799190341, 0.996794775, 0.00362278098]
+  position: [-0.110402593, -1.36792127, 0.809473081]
+  direction: [0.0809370818, 0.996719213, 0.0]
   landmarks: 401
-  cov: -242.608042
-  gradient_p: 0.00144
-  gradient_u: 0.001318
+  cov: -242.606994
+  gradient_p: 0.00116
+  gradient_u: 0.001122
   held: false
+  pitch_deg: 0.0
+  camera_pitch_deg: [0.0, 0.0]
+  on_pitch_bound: fixed
 - name: neo2
   present: true
-  position: [0.0777324296, 1.36921187, 0.809146238]
-  direction: [-0.0513582545, -0.998680285, 0.000132117014]
+  position: [0.0779662117, 1.36920168, 0.809278378]
+  direction: [-0.0515844943, -0.998668634, 0.0]
   landmarks: 401
-  cov: -243.465884
-  gradient_p: 0.008899
-  gradient_u: 0.008616
+  cov: -243.464275
+  gradient_p: 0.008805
+  gradient_u: 0.008525
   held: false
-voronoi: {max_vis_gap: 0.0, max_gradient: 0.008899, gradient_tol: 0.01, passed: true}
+  pitch_deg: 0.0
+  camera_pitch_deg: [0.0, 0.0]
+  on_pitch_bound: fixed
+voronoi: {max_vis_gap: 0.0, max_gradient: 0.008805, gradient_tol: 0.01, passed: true}
 exchanges:
   count: 15
   landmarks_moved: 24
   with_moves:
   - [5.0, neo1, neo2, 2]
-  - [5.0, neo2, neo1, 7]
-  - [6.34, neo1, neo2, 3]
-  - [7.0, neo2, neo1, 6]
-  - [7.34, neo1, neo2, 2]
-  - [8.0, neo2, neo1, 3]
-  - [8.34, neo1, neo2, 1]
+  - [5.0, neo2, neo1, 8]
+  - [6.26, neo1, neo2, 3]
+  - [7.02, neo2, neo1, 7]
+  - [7.26, neo1, neo2, 2]
+  - [8.02, neo2, neo1, 1]
+  - [8.26, neo1, neo2, 1]
 separation:
-  min_between_agents: 2.44743
+  min_between_agents: 2.44837
   pair: [neo1, neo2]
-  t: 2.41
-  min_to_structure: 1.15811
+  t: 2.42
+  min_to_structure: 1.15807

@@ -14,6 +14,7 @@ parameters:
     turn_below: 0.05
     seed: 0
     initial_assignment: best
+    line_of_sight: false
     grad_tol: 0.01
     step_halvings: 6
     bounds:
@@ -35,6 +36,7 @@ agents:
   gradient_p: 6.444e-05
   gradient_u: 2.8e-05
   held: true
+  pitch_deg: 8.40635
 - name: uav2
   present: true
   position: [-2.21548185, 2.27441079, 0.931501748]
@@ -44,6 +46,7 @@ agents:
   gradient_p: 5.271e-06
   gradient_u: 1.828e-06
   held: true
+  pitch_deg: 1.62071
 - name: uav3
   present: true
   position: [2.71373108, 0.626069052, 0.5]
@@ -53,6 +56,7 @@ agents:
   gradient_p: 9.072e-05
   gradient_u: 4.23e-05
   held: true
+  pitch_deg: 8.09705
 - name: uav4
   present: true
   position: [0.0338294693, -0.00815075925, 4.84471281]
@@ -62,6 +66,7 @@ agents:
   gradient_p: 0.003764
   gradient_u: 0.0005224
   held: false
+  pitch_deg: -89.9352
 voronoi: {max_vis_gap: 0.0, max_gradient: 0.003764, gradient_tol: 0.01, passed: true}
 exchanges:
   count: 104

@@ -1,42 +1,42 @@
 covplan: 0.1.0
 plan: plan
 parameters: {speed: 0.5, accel: 1.0, yaw_rate: 1.0, rate: 200.0, thin: 0.03}
-duration: 4.3
+duration: 4.305
 agents:
 - name: neo1
   start: 0.0
   delay: 0.0
-  duration: 3.935
-  path_length: 1.68427
+  duration: 3.93
+  path_length: 1.68245
   waypoints: 54
   hold: false
-  max_speed: 0.5
-  max_acceleration: 0.969579
-  max_yaw_rate: 0.9199
-  max_deviation: 0.00549275
+  max_speed: 0.499629
+  max_acceleration: 0.983732
+  max_yaw_rate: 0.999999
+  max_deviation: 0.00251977
   final:
-    position: [-0.109351, -1.368002, 0.805425]
-    yaw: 1.4907915
-    pitch: 0.00362300793
+    position: [-0.110403, -1.367921, 0.809473]
+    yaw: 1.48977068
+    pitch: 0.0
 - name: neo2
   start: 0.0
   delay: 0.0
-  duration: 4.3
-  path_length: 1.86534
+  duration: 4.305
+  path_length: 1.86585
   waypoints: 60
   hold: false
-  max_speed: 0.499999
-  max_acceleration: 0.962304
-  max_yaw_rate: 0.926797
-  max_deviation: 0.00160786
+  max_speed: 0.499626
+  max_acceleration: 0.963487
+  max_yaw_rate: 0.999999
+  max_deviation: 0.00169391
   final:
-    position: [0.077732, 1.369212, 0.809146]
-    yaw: -1.62217695
-    pitch: 0.000132
+    position: [0.077966, 1.369202, 0.809278]
+    yaw: -1.62240321
+    pitch: 0.0
 separation:
-  min: 2.44937
+  min: 2.45027
   pair: [neo1, neo2]
-  t: 2.57
+  t: 2.575
   rho: 0.5
   required: 0.5
 resolutions: []
