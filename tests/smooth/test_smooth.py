@@ -53,6 +53,11 @@ def test_references_respect_every_bound(pipeline):
             dyaw = (a["yaw"][-1] - np.arctan2(u[1], u[0]) + np.pi) % (2 * np.pi) - np.pi
             assert abs(dyaw) < 1e-3, name
         np.testing.assert_allclose(a["pitch"][-1], np.arcsin(u[2]), atol=1e-3)
+        # the pitch comes from the constrained u: never outside the camera's limits
+        lim = final[name].get("camera_pitch_deg")
+        if lim is not None:
+            pitch = np.degrees(a["pitch"])
+            assert pitch.min() >= lim[0] - 1e-6 and pitch.max() <= lim[1] + 1e-6, name
         # deviation from the planned path
         from scipy.spatial import cKDTree
 
