@@ -570,17 +570,17 @@ def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool
     if st.sight is None:
         best, _ = kernels.best_visibility(st.P, st.U, st.FP, phis, st.present, st.LP, st.LV)
         gap = float(max(0.0, (best - own).max()))
-    else:
-        best, arg = st.best()
-        own_sees = np.zeros(len(st.LP), dtype=bool)
-        best_sees = np.zeros(len(st.LP), dtype=bool)
-        for i in ids:
-            seen = st.sees(int(i))
-            own_sees |= seen & (st.owner == i)
-            best_sees |= seen & (arg == i)
-        viol = int((best_sees & ~own_sees).sum())
-        same = best_sees == own_sees
-        gap = float(max(0.0, (best - own)[same].max())) if same.any() else 0.0
+    else:  # one vis and sight matrix, so that owner and best compare identical numbers
+        allm = np.arange(len(st.LP))
+        vis = np.stack([st.vis_of(int(i), allm) for i in ids])
+        seen = np.stack([st.sees(int(i)) for i in ids])
+        row = np.searchsorted(ids, st.owner)
+        own_v, own_s = vis[row, allm], seen[row, allm]
+        any_s = seen.any(axis=0)
+        viol = int((any_s & ~own_s).sum())
+        best = np.where(own_s, np.where(seen, vis, -np.inf).max(axis=0), vis.max(axis=0))
+        same = own_s | ~any_s
+        gap = float(max(0.0, (best - own_v)[same].max())) if same.any() else 0.0
     grads = np.zeros((len(st.P), 2))
     held = np.zeros(len(st.P), dtype=bool)
     for i in ids:
