@@ -166,6 +166,11 @@ BAD = [
      "inside the collision radius"),
     ("unknown partner policy", {"planner.exchange.partner": "closest"}, None,
      "planner.exchange.partner: expected one of round-robin, random, nearest"),
+    ("start outside the gimbal", {"camera": {"pitch": [-90, -10]}}, None,
+     "agents[0].direction: agent 'uav1' starts looking at pitch 0 deg, outside its camera's "
+     "pitch limits [-90, -10] deg"),
+    ("gimbal limits reversed", {"agents.2.camera": {"pitch": [10, -10]}}, None,
+     "agents[2].camera.pitch: expected -90 <= min <= max <= 90 degrees, got [10, -10]"),
 ]
 
 
@@ -180,3 +185,27 @@ def test_bad_input(tmp_path, name, changes, extra, message):
     assert len(r.output.strip().splitlines()) == 1 and "Traceback" not in r.output
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".plan")]
+
+
+def test_line_of_sight_plan_records_blocked_landmarks_on_the_mesh(tmp_path):
+    """planner.line_of_sight through the CLI: the mission's mesh is the occluder and
+    plan.yaml counts each agent's landmarks out of its sight and the sight violations."""
+    mission = _mission(tmp_path, **{"planner.line_of_sight": True, "camera": {"pitch": 0},
+                                    "agents.3.direction": [-1, 0, 0]})
+    out = tmp_path / "plan"
+    r = runner.invoke(app, ["plan", str(mission), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    doc = yaml.safe_load((out / "plan.yaml").read_text())
+    assert doc["parameters"]["planner"]["line_of_sight"] is True
+    assert "sight_violations" in doc["voronoi"]
+    from covplan.io.surface import Sight, sight_tolerance, structure_surface
+
+    lm = read_landmarks(out / "landmarks.ply")
+    sight = Sight(structure_surface(ROOT / "examples/sim_cylinder.ply", lm), lm.positions,
+                  lm.normals, sight_tolerance(lm))
+    with open(out / "assignment.csv") as fh:
+        owner = [row[1] for row in list(csv.reader(fh))[1:]]
+    for a in doc["agents"]:
+        mine = np.flatnonzero(np.array(owner) == a["name"])
+        assert a["blocked"] == int((~sight.in_sight(np.array(a["position"]), mine)).sum())
+        assert a["pitch_deg"] == 0.0 and a["on_pitch_bound"] == "fixed"
