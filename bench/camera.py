@@ -3,7 +3,7 @@
     python bench/camera.py [--only NAME ...]
 
 For missions/paper_sim.yaml, missions/frost_lab.yaml, missions/u_building.yaml and a
-courtyard building (a square ring round a 10 x 10 m court with a 1 m gate, built here),
+courtyard building (a square ring round a 6 x 6 m court with a 1 m gate, built here),
 plans each mission with every agent's camera
 
     free     no pitch limits (the paper's simulation)
@@ -14,7 +14,8 @@ and planner.line_of_sight off and on, and prints: total Cov, whether the run con
 (certified), the share of landmarks seen by their owner at the final poses (the report's
 audit: field of view, distance band [0.5 D, 1.5 D], facing, unoccluded by the structure
 mesh, with the direction the camera can take), the landmarks out of their owner's sight
-(line of sight on), and the plan's wall time (one run, whole plan() call). Start
+(line of sight on; computed the same way for off) and the share in sight of their owner,
+and the plan's wall time (one run, whole plan() call). Start
 directions are put on the camera's limits (same heading) where the mission's are not.
 Figures only: nothing is asserted.
 """
@@ -44,26 +45,26 @@ CAMERAS = {"free": None, "gimbal": [-90.0, 30.0], "fixed": 0.0}
 
 
 def courtyard(folder: Path) -> Path:
-    """A 20 x 20 m, 6 m tall square ring round a 10 x 10 m court with a 1 m gate (south), as
+    """A 12 x 12 m, 4 m tall square ring round a 6 x 6 m court with a 1 m gate (south), as
     an OBJ, and a mission around it: four agents outside, one above the court."""
     spec = __import__("importlib.util").util.spec_from_file_location(
         "make_examples", ROOT / "examples" / "make_examples.py")
     mx = __import__("importlib.util").util.module_from_spec(spec)
     spec.loader.exec_module(mx)
-    poly = np.array([[-10, -10], [-0.5, -10], [-0.5, -5], [-5, -5], [-5, 5], [5, 5], [5, -5],
-                     [0.5, -5], [0.5, -10], [10, -10], [10, 10], [-10, 10]], float)
-    v, f = mx.prism(poly, 0.0, 6.0)
+    poly = np.array([[-6, -6], [-0.5, -6], [-0.5, -3], [-3, -3], [-3, 3], [3, 3], [3, -3],
+                     [0.5, -3], [0.5, -6], [6, -6], [6, 6], [-6, 6]], float)
+    v, f = mx.prism(poly, 0.0, 4.0)
     mesh = folder / "courtyard.obj"
     mx.write_obj(mesh, v, f)
     raw = {"name": "courtyard", "structure": {"path": str(mesh), "voxel": 0.5, "k": 10},
-           "footprint": {"D": 4.0}, "collision": {"rho": 1.0, "structure": True},
-           "agents": [{"name": "c1", "position": [-16, -16, 3], "direction": [1, 1, 0]},
-                      {"name": "c2", "position": [16, -16, 3], "direction": [-1, 1, 0]},
-                      {"name": "c3", "position": [16, 16, 3], "direction": [-1, -1, 0]},
-                      {"name": "c4", "position": [-16, 16, 3], "direction": [1, -1, 0]},
-                      {"name": "c5", "position": [0, 0, 12], "direction": [0, 1, -0.5]}],
-           "planner": {"duration": 300.0, "dt": 0.02, "max_speed": 2.0,
-                       "bounds": {"min": [-40, -40, 2.0], "max": [40, 40, 30]},
+           "footprint": {"D": 3.0}, "collision": {"rho": 1.0, "structure": True},
+           "agents": [{"name": "c1", "position": [-10, -10, 2.5], "direction": [1, 1, 0]},
+                      {"name": "c2", "position": [10, -10, 2.5], "direction": [-1, 1, 0]},
+                      {"name": "c3", "position": [10, 10, 2.5], "direction": [-1, -1, 0]},
+                      {"name": "c4", "position": [-10, 10, 2.5], "direction": [1, -1, 0]},
+                      {"name": "c5", "position": [0, 0, 9], "direction": [0, 1, -0.5]}],
+           "planner": {"duration": 200.0, "dt": 0.02, "max_speed": 2.0,
+                       "bounds": {"min": [-30, -30, 1.5], "max": [30, 30, 20]},
                        "exchange": {"speed_below": 0.1, "min_interval": 2.0,
                                     "max_interval": 10.0}}}
     path = folder / "courtyard.yaml"
@@ -115,7 +116,7 @@ def main() -> None:
                                                               "u_building")}
     missions["courtyard"] = courtyard(tmp)
     print(f"{'mission':11} {'camera':7} {'los':4} {'Cov':>12} {'conv':5} {'seen_own':>8} "
-          f"{'blocked':>8} {'t_end s':>8} {'wall s':>7}")
+          f"{'blocked':>8} {'in_sight':>8} {'t_end s':>8} {'wall s':>7}")
     for name, path in missions.items():
         if args.only and name not in args.only:
             continue
@@ -137,6 +138,7 @@ def main() -> None:
                     _blocked(lm, r, surface)
                 print(f"{name:11} {cam:7} {'on' if los else 'off':4} {r.total:12.6g} "
                       f"{'yes' if r.converged else 'no':5} {share:8.1%} {blocked:8d} "
+                      f"{1 - blocked / len(lm):8.1%} "
                       f"{r.t_end:8.1f} {wall:7.1f}", flush=True)
 
 
