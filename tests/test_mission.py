@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import re
 from pathlib import Path
 
 import pytest
@@ -10,7 +11,7 @@ import yaml
 from cp_helpers import ROOT
 
 from covplan.errors import InputError
-from covplan.mission import load_mission
+from covplan.mission import load_mission, parse_mission
 
 MISSIONS = sorted((ROOT / "missions").glob("*.yaml"))
 
@@ -80,6 +81,18 @@ CASES = [
     ("events", [{"t": 5, "leave": "zz"}], "events[0].leave: no agent 'zz'"),
     ("smooth.speed", 0, "smooth.speed: expected a number > 0"),
     ("fly.vehicles", {"q": {"connection": "udp:x"}}, "fly.vehicles.q: unknown key"),
+    ("structure", {"path": "s.laz", "offset": "origin"},
+     "structure.offset: expected auto or 3 numbers, got 'origin'"),
+    ("structure", {"path": "s.laz", "offset": [1, 2]}, "structure.offset: expected 3 numbers"),
+    ("structure", {"path": "s.laz", "classes": 6},
+     "structure.classes: expected a non-empty list of ASPRS class numbers"),
+    ("structure", {"path": "s.laz", "classes": [6, 300]},
+     "structure.classes[1]: expected an ASPRS class number 0-255"),
+    ("structure", {"path": "s.laz", "drop_underside": "yes"},
+     "structure.drop_underside: expected true or false"),
+    ("structure", {"path": "s.laz", "clases": [6]},
+     "structure.clases: unknown key (did you mean 'classes'?)"),
+    ("geo", "from-structure", "geo: from-structure needs a structure or a landmark file"),
 ]
 
 
@@ -125,3 +138,39 @@ def test_agent_footprint_overrides_only_given_keys(tmp_path):
     m = load_mission(tmp_path / "x.yaml")
     assert m.agents[1].footprint.D == 2.0 and m.agents[1].footprint.alpha == 0.515
     assert m.agents[0].footprint.D == 2.5
+
+
+def _geo_mission(tmp_path, geo_yaml: str):
+    p = tmp_path / "m.yaml"
+    p.write_text("agents:\n  - {name: a, position: [0, 0, 1], direction: [1, 0, 0]}\n" + geo_yaml)
+    return p
+
+
+def test_structure_survey_keys(tmp_path):
+    raw = copy.deepcopy(BASE)
+    raw["structure"] = {"path": "s.laz"}
+    o = parse_mission(raw, tmp_path / "m.yaml").structure.options
+    assert (o.offset, o.classes, o.drop_underside) == (None, None, True)
+    raw["structure"] = {"path": "s.laz", "offset": [500000, 5400000.5, 0], "classes": [6, 2, 6],
+                        "drop_underside": False}
+    o = parse_mission(raw, tmp_path / "m.yaml").structure.options
+    assert (o.offset, o.classes, o.drop_underside) == ((500000.0, 5400000.5, 0.0), (2, 6), False)
+    raw["structure"]["offset"] = "auto"
+    assert parse_mission(raw, tmp_path / "m.yaml").structure.options.offset is None
+
+
+def test_geo_is_parsed_with_defaults(tmp_path):
+    m = load_mission(_geo_mission(tmp_path, "geo: {lat: 47.5, lon: 8.5}\n"))
+    assert (m.geo.lat, m.geo.lon, m.geo.alt, m.geo.heading) == (47.5, 8.5, 0.0, 90.0)
+    assert load_mission(_geo_mission(tmp_path, "")).geo is None
+
+
+@pytest.mark.parametrize("geo, message", [
+    ("geo: {lat: 95, lon: 8}", "geo.lat: expected a number <= 90"),
+    ("geo: {lat: 47, lon: 8, heading: 360}", "geo.heading: expected degrees in [0, 360)"),
+    ("geo: {lat: 47}", "geo.lon: missing required key"),
+    ("geo: {lat: 47, lon: 8, hdg: 3}", "geo.hdg: unknown key (did you mean 'heading'?)"),
+])
+def test_geo_errors_name_the_key(tmp_path, geo, message):
+    with pytest.raises(InputError, match=re.escape(message)):
+        load_mission(_geo_mission(tmp_path, geo + "\n"))

@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 
 from covplan.io import _o3d
 from covplan.io.landmarks import Landmarks
+from covplan.io.survey import auto_offset
 
 
 @dataclass(frozen=True)
@@ -44,13 +45,18 @@ def sight_tolerance(lm: Landmarks) -> float:
     return max(0.05, 2.0 * landmark_spacing(lm))
 
 
-def structure_surface(structure: Path | None, lm: Landmarks) -> Surface:
+def structure_surface(structure: Path | None, lm: Landmarks,
+                      offset: tuple[float, float, float] | None = None) -> Surface:
     """The structure's own triangles if ``structure`` is a mesh file, else a surface
-    reconstructed through the landmarks (ball pivoting at multiples of their spacing)."""
+    reconstructed through the landmarks (ball pivoting at multiples of their spacing).
+
+    A mesh is put in the landmarks' local frame as extract does: less ``offset`` (m), or
+    the automatic offset of its vertices when None (covplan.io.survey.auto_offset)."""
     if structure is not None and Path(structure).exists():
         v, f = _o3d.read_mesh(str(structure))
         if len(v) and len(f):
-            return Surface(v, f, "mesh")
+            off = np.asarray(offset, dtype=np.float64) if offset is not None else auto_offset(v)
+            return Surface(v - off, f, "mesh")
     v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, landmark_spacing(lm))
     return Surface(v, f, "reconstructed")
 

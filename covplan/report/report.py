@@ -467,8 +467,10 @@ def fig_flight_coverage(inp: Inputs, mission: Mission | None):  # type: ignore[n
 
 def structure_surface(inp: Inputs, mission: Mission | None) -> Surface:
     """The mission's structure mesh if it has one, else a surface through the landmarks."""
-    path = mission.structure.path if mission is not None and mission.structure else None
-    return _structure_surface(path, inp.plan.landmarks)
+    if mission is None or mission.structure is None:
+        return _structure_surface(None, inp.plan.landmarks)
+    return _structure_surface(mission.structure.path, inp.plan.landmarks,
+                              mission.structure.options.offset)
 
 
 def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tuple[dict, np.ndarray]:
