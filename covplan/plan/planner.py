@@ -24,9 +24,10 @@ class raises Cov by exactly the difference. What no longer holds: an exchange ma
 (a landmark handed from a blocked owner to a seeing agent with worse vis), and as agents
 move a landmark can pass out of its owner's sight, so neither Cov nor the seen count is
 monotone over a run and Theorem 1's convergence argument does not apply; the run may end at
-the time limit, uncertified. (Seen on u_building: an agent whose own gradient carries it a few
-cm across the sight boundary of landmarks it holds loses them by sight, moves back out
-without them, sees them again and wins them back by vis: a cycle between two agents.)
+the time limit, uncertified. (Seen on u_building with its ground face kept: an agent whose
+own gradient carries it a few cm across the sight boundary of landmarks it holds loses them
+by sight, moves back out without them, sees them again and wins them back by vis: a cycle
+between two agents.)
 Condition (1) of the certificate becomes: every landmark is
 held by an agent of largest kappa (no landmark blocked for its owner and in sight of
 another agent, and the vis gap within the sight class is 0). The plan records how many of
