@@ -16,7 +16,7 @@ agents:
   - {name: a5, position: [0.0, 16.0, 12.0], direction: [0, -1, -0.3]}
   - {name: a6, position: [-20.0, 15.0, 6.0], direction: [1, -1, 0]}
 planner:
-  duration: 400.0
+  duration: 600.0   # converges at t = 399 s since the ground face is dropped: keep a margin
   dt: 0.02
   max_speed: 2.0
   max_turn_rate: 1.0
