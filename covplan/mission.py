@@ -24,6 +24,7 @@ PARTNER_POLICIES = ("round-robin", "random", "nearest")
 INITIAL_ASSIGNMENTS = ("best", "nearest", "first")
 SAFE_ACTIONS = ("hold", "land", "rtl")
 MIN_START_SEPARATION = 0.01  # m: closer starts make the collision term infinite
+MAX_STEPS = 1e8  # integration steps (duration / dt) a plan may take: bounded work
 
 
 @dataclass(frozen=True)
@@ -145,6 +146,14 @@ class Exchange:
     max_interval: s, an agent opens one at the latest after this (Assumption 1).
     partner: round-robin | random (seeded) | nearest.
     range: m, only agents within this distance can talk; None = unlimited.
+    min_gain: the tolerance of an exchange, in units of vis (m^2, as f of eq. 15): a
+        landmark moves only when the partner's vis exceeds the owner's by more than
+        min_gain + min_gain_rel * |owner's vis|. In the mission, ``min_gain: 0.01`` sets the
+        absolute part and ``min_gain: "0.1%"`` the relative one (the other is then 0).
+        Every move raises Cov by more than the tolerance, so a team can only make finitely
+        many moves: the run converges in finite time. The certificate's condition 1 is
+        held to the same tolerance.
+    min_gain_rel: the relative part (a fraction, 0.001 = 0.1 %).
     """
 
     speed_below: float = 0.05
@@ -152,6 +161,8 @@ class Exchange:
     max_interval: float = 5.0
     partner: str = "round-robin"
     range: float | None = None
+    min_gain: float = 0.01
+    min_gain_rel: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -218,16 +229,27 @@ class Smooth:
 
 @dataclass(frozen=True)
 class Vehicle:
-    """A vehicle's MAVLink connection string and the origin of its local frame (m, ENU)."""
+    """A vehicle's MAVLink connection string; the origin of its local frame (m, world; a
+    motion-capture frame: wins over geo and ground alignment); gimbal: auto | v2 | mount | none
+    (auto: gimbal manager v2 when the vehicle has one, else ArduPilot's mount); ground: auto |
+    none (auto: the world's z = 0 is the ground under the vehicle where it rests)."""
 
     connection: str
     origin: tuple[float, float, float] | None = None
+    gimbal: str = "auto"
+    ground: str = "auto"
 
 
 @dataclass(frozen=True)
 class Fly:
     """Settings of ``covplan fly``: stream_rate Hz, takeoff_altitude m, link_timeout s,
-    max_error m, hold s, on_abort/on_finish hold|land|rtl, vehicles by agent name."""
+    max_error m, hold s, on_abort/on_finish hold|land|rtl, vehicles by agent name;
+    ready_timeout s to wait for each vehicle's estimator (a local position); start_tolerance m:
+    the transit ends within this of the start, nearly still, for 1 s; start_timeout s beyond
+    the planned transit time; capture: trigger each camera once during the final hold;
+    ground_tolerance m: with geo, the largest disagreement between the EKF origin's altitude
+    and the rest height that passes without a warning; still_speed m/s: "nearly still" at the
+    start (a GPS-estimated vehicle hovers with 0.1-0.3 m/s of estimator wander)."""
 
     stream_rate: float = 50.0
     takeoff_altitude: float = 1.0
@@ -237,6 +259,12 @@ class Fly:
     on_abort: str = "hold"
     on_finish: str = "land"
     vehicles: dict[str, Vehicle] = field(default_factory=dict)
+    ready_timeout: float = 120.0
+    start_tolerance: float = 0.1
+    start_timeout: float = 30.0
+    capture: bool = False
+    ground_tolerance: float = 0.5
+    still_speed: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -622,7 +650,8 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
                            "turn_below", "grad_tol", "seed", "initial_assignment", "bounds",
                            "exchange", "line_of_sight"))
     ed = v.mapping(d.get("exchange"), "planner.exchange",
-                   ("speed_below", "min_interval", "max_interval", "partner", "range"))
+                   ("speed_below", "min_interval", "max_interval", "partner", "range",
+                    "min_gain"))
     we = "planner.exchange"
     min_iv = v.number(ed, "min_interval", we, 1.0, lo=0.0)
     max_iv = v.number(ed, "max_interval", we, max(5.0, min_iv), lo=0.0, lo_open=True)
@@ -632,7 +661,8 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
     exchange = Exchange(
         v.number(ed, "speed_below", we, 0.05, lo=0.0, lo_open=True), min_iv, max_iv,
         v.choice(ed, "partner", we, "round-robin", PARTNER_POLICIES),
-        v.number(ed, "range", we, None, lo=0.0, lo_open=True, optional=True))
+        v.number(ed, "range", we, None, lo=0.0, lo_open=True, optional=True),
+        *_parse_min_gain(v, ed.get("min_gain", Exchange.min_gain), f"{we}.min_gain"))
     bounds = None
     if d.get("bounds") is not None:
         bd = v.mapping(d["bounds"], "planner.bounds", ("min", "max"), required=("min", "max"))
@@ -646,6 +676,10 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
     dt = v.number(d, "dt", w, 0.01, lo=0.0, lo_open=True)
     if dt > duration:
         raise v.fail("planner.dt", f"expected dt <= duration ({duration:g}), got {dt:g}")
+    steps = duration / dt
+    if steps > MAX_STEPS:
+        raise v.fail("planner.dt", f"duration {duration:g} s / dt {dt:g} s means {steps:.3g} integration "
+                     f"steps; expected at most {MAX_STEPS:.0e} (raise dt or shorten duration)")
     return Planner(
         duration, dt,
         v.number(d, "max_speed", w, 0.5, lo=0.0, lo_open=True),
@@ -657,6 +691,23 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
         v.number(d, "seed", w, 0, lo=0, integer=True),
         v.choice(d, "initial_assignment", w, "best", INITIAL_ASSIGNMENTS),
         bounds, exchange, v.boolean(d, "line_of_sight", w, False))
+
+
+def _parse_min_gain(v: _V, raw: Any, where: str) -> tuple[float, float]:
+    """(absolute, relative) tolerance from a number (absolute) or a string "P%" (relative)."""
+    if isinstance(raw, str) and raw.strip().endswith("%"):
+        try:
+            pct = float(raw.strip()[:-1])
+        except ValueError:
+            pct = math.nan
+        if not math.isfinite(pct) or not 0 <= pct < 100:
+            raise v.fail(where, f"expected a percentage between 0% and 100%, got {raw!r}")
+        return 0.0, pct / 100.0
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw) \
+            or raw < 0:
+        raise v.fail(where, f"expected a number >= 0 (absolute, units of vis) or a percentage "
+                     f"such as \"0.1%\" (relative), got {_kind(raw)}")
+    return float(raw), 0.0
 
 
 def _parse_events(v: _V, raw: Any, fp: Footprint, camera: Camera, names: list[str],
@@ -699,14 +750,19 @@ def _parse_events(v: _V, raw: Any, fp: Footprint, camera: Camera, names: list[st
 def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
     w = "fly"
     d = v.mapping(raw, w, ("stream_rate", "takeoff_altitude", "link_timeout", "max_error", "hold",
-                           "on_abort", "on_finish", "vehicles"))
+                           "on_abort", "on_finish", "vehicles", "ready_timeout",
+                           "start_tolerance", "start_timeout", "capture", "ground_tolerance",
+                           "still_speed"))
     vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
     vehicles = {}
     for nm, spec in vd.items():
         sw = f"fly.vehicles.{nm}"
-        sd = v.mapping(spec, sw, ("connection", "origin"), required=("connection",))
+        sd = v.mapping(spec, sw, ("connection", "origin", "gimbal", "ground"),
+                       required=("connection",))
         origin = v.vector(sd["origin"], f"{sw}.origin") if sd.get("origin") is not None else None
-        vehicles[nm] = Vehicle(v.string(sd, "connection", sw), origin)  # type: ignore[arg-type]
+        vehicles[nm] = Vehicle(v.string(sd, "connection", sw), origin,  # type: ignore[arg-type]
+                               v.choice(sd, "gimbal", sw, "auto", ("auto", "v2", "mount", "none")),
+                               v.choice(sd, "ground", sw, "auto", ("auto", "none")))
     return Fly(
         v.number(d, "stream_rate", w, 50.0, lo=0.0, lo_open=True),
         v.number(d, "takeoff_altitude", w, 1.0, lo=0.0, lo_open=True),
@@ -715,7 +771,13 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         v.number(d, "hold", w, 5.0, lo=0.0),
         v.choice(d, "on_abort", w, "hold", SAFE_ACTIONS),
         v.choice(d, "on_finish", w, "land", SAFE_ACTIONS),
-        vehicles)
+        vehicles,
+        v.number(d, "ready_timeout", w, 120.0, lo=0.0, lo_open=True),
+        v.number(d, "start_tolerance", w, 0.1, lo=0.0, lo_open=True),
+        v.number(d, "start_timeout", w, 30.0, lo=0.0, lo_open=True),
+        v.boolean(d, "capture", w, False),
+        v.number(d, "ground_tolerance", w, 0.5, lo=0.0, lo_open=True),
+        v.number(d, "still_speed", w, 0.1, lo=0.0, lo_open=True))
 
 
 def _parse_obstacles(v: _V, raw: Any) -> np.ndarray:

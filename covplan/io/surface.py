@@ -29,7 +29,8 @@ class Surface:
 
     vertices: np.ndarray
     triangles: np.ndarray
-    source: str  # "mesh" or "reconstructed"
+    source: str  # "mesh" or "reconstructed" (and from how many landmarks)
+    spacing: float = 0.0  # m, landmark spacing of a reconstructed surface (0: a mesh)
 
 
 def landmark_spacing(lm: Landmarks) -> float:
@@ -57,8 +58,9 @@ def structure_surface(structure: Path | None, lm: Landmarks,
         if len(v) and len(f):
             off = np.asarray(offset, dtype=np.float64) if offset is not None else auto_offset(v)
             return Surface(v - off, f, "mesh")
-    v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, landmark_spacing(lm))
-    return Surface(v, f, "reconstructed")
+    spacing = landmark_spacing(lm)
+    v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, spacing)
+    return Surface(v, f, "reconstructed", spacing)
 
 
 class Sight:

@@ -47,7 +47,9 @@ def wall_mission(los: bool, duration: float = 2.0):
 def state(los: bool):
     lm = wall_face()
     sight = Sight(WALL, lm.positions, lm.normals, sight_tolerance(lm)) if los else None
-    st = _State(wall_mission(los), lm, 0, sight)
+    m = wall_mission(los)
+    st = _State(m, lm, 0, sight)
+    st.ex = m.planner.exchange
     return lm, st
 
 
@@ -69,14 +71,14 @@ def test_exchange_hands_blocked_landmarks_to_the_agent_that_sees_them():
     st.regroup()
     cov0 = np.nansum(st.covs())
     st.rr_next[0] = 0
-    assert _exchange(st, 0, 0, 0.01, "round-robin", None, [])
+    assert _exchange(st, 0, 0, 0.01, st.ex, []) is not None
     assert (st.owner == 1).all()
     # the stated exception: handing over by sight may lower Cov
     assert np.nansum(st.covs()) < cov0
     # and back: the agent behind cannot see them, so nothing returns
     st.regroup()
     st.rr_next[1] = 1
-    assert not _exchange(st, 1, 0, 0.01, "round-robin", None, [])
+    assert _exchange(st, 1, 0, 0.01, st.ex, []) is None
 
 
 def test_without_line_of_sight_the_exchange_compares_vis_only():
@@ -84,7 +86,7 @@ def test_without_line_of_sight_the_exchange_compares_vis_only():
     st.owner[:] = 0
     st.regroup()
     st.rr_next[0] = 0
-    assert not _exchange(st, 0, 0, 0.01, "round-robin", None, [])
+    assert _exchange(st, 0, 0, 0.01, st.ex, []) is None
 
 
 def test_initial_assignment_and_final_plan_respect_sight():

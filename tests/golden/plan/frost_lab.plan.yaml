@@ -20,49 +20,50 @@ parameters:
     bounds:
       min: [-3.0, -3.0, 0.3]
       max: [3.0, 3.0, 2.5]
-    exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null}
+    exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null,
+      min_gain: 0.01}
 converged: true
-reason: 'Voronoi tessellation at t=12.26 s: every agent still and a full round of exchanges moved no landmark'
-t_end: 12.26
-steps: 1226
-total_cov: -486.071269
+reason: 'Voronoi tessellation at t=12.66 s: every agent still and a full round of exchanges moved no landmark'
+t_end: 12.66
+steps: 1266
+total_cov: -486.070691
 agents:
 - name: neo1
   present: true
-  position: [-0.110402593, -1.36792127, 0.809473081]
-  direction: [0.0809370818, 0.996719213, 0.0]
+  position: [-0.10665933, -1.36822784, 0.809473525]
+  direction: [0.0773140299, 0.997006791, 0.0]
   landmarks: 401
-  cov: -242.606994
-  gradient_p: 0.00116
-  gradient_u: 0.001122
+  cov: -242.605819
+  gradient_p: 0.0003539
+  gradient_u: 0.0003424
   held: false
   pitch_deg: 0.0
   camera_pitch_deg: [0.0, 0.0]
   on_pitch_bound: fixed
 - name: neo2
   present: true
-  position: [0.0779662117, 1.36920168, 0.809278378]
-  direction: [-0.0515844943, -0.998668634, 0.0]
+  position: [0.0778790825, 1.36920503, 0.809278088]
+  direction: [-0.0515001977, -0.998672984, 0.0]
   landmarks: 401
-  cov: -243.464275
-  gradient_p: 0.008805
-  gradient_u: 0.008525
+  cov: -243.464872
+  gradient_p: 0.00884
+  gradient_u: 0.008559
   held: false
   pitch_deg: 0.0
   camera_pitch_deg: [0.0, 0.0]
   on_pitch_bound: fixed
-voronoi: {max_vis_gap: 0.0, max_gradient: 0.008805, gradient_tol: 0.01, passed: true}
+voronoi: {max_vis_gap: 0.0, min_gain: 0.01, max_gradient: 0.00884, gradient_tol: 0.01, passed: true}
 exchanges:
-  count: 15
-  landmarks_moved: 24
+  count: 16
+  landmarks_moved: 22
   with_moves:
-  - [5.0, neo1, neo2, 2]
-  - [5.0, neo2, neo1, 8]
-  - [6.26, neo1, neo2, 3]
-  - [7.02, neo2, neo1, 7]
-  - [7.26, neo1, neo2, 2]
-  - [8.02, neo2, neo1, 1]
-  - [8.26, neo1, neo2, 1]
+  - [5.0, neo1, neo2, 1]
+  - [5.0, neo2, neo1, 4]
+  - [6.66, neo2, neo1, 5]
+  - [7.44, neo1, neo2, 3]
+  - [7.66, neo2, neo1, 3]
+  - [8.44, neo1, neo2, 3]
+  - [8.66, neo2, neo1, 3]
 separation:
   min_between_agents: 2.44837
   pair: [neo1, neo2]
