@@ -291,7 +291,11 @@ def test_arm_denied_is_a_clear_error(tmp_path):
 
 
 def test_sigint_during_streaming(tmp_path):
-    starts, ports, mission = setup(tmp_path, 2)
+    # 4 m at 0.5 m/s: about 9 s of streaming, so that on a loaded machine the signal still
+    # lands while the references stream (with 1 m the flight could end before it was sent).
+    starts = make_traj(tmp_path / "traj", 2, length=4.0)
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
     with fleet(starts, ports, ready_delay=0.2) as f:
         proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "fly",
                                  str(tmp_path / "traj"), "-m", str(mission), "-o",
