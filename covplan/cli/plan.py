@@ -99,7 +99,7 @@ def plan_cmd(
                 update(f"t={t:.1f}/{total:g} s  Cov {cov:.6g}", t)
 
             result = plan(m, lm, seed=seed, duration=duration, record_every=every,
-                          progress=tick)
+                          progress=tick, surface=sight_surface(m, lm))
         wall = time.perf_counter() - t0
         from covplan.io.folders import write_folder
         from covplan.plan.folder import plan_files
@@ -143,6 +143,18 @@ def _load_planner() -> None:
     from covplan.plan.planner import warm_up
 
     warm_up()
+
+
+def sight_surface(m, lm):  # type: ignore[no-untyped-def]
+    """The structure for planner.line_of_sight (covplan.io.surface.Surface): the mission's
+    mesh, else through the landmarks; None when the mission plans without line of sight."""
+    from covplan.io.surface import structure_surface
+
+    if not m.planner.line_of_sight:
+        return None
+    if m.structure is None:
+        return structure_surface(None, lm)
+    return structure_surface(m.structure.path, lm, m.structure.options.offset)
 
 
 def print_plan_summary(result, output: Path, m: int, wall: float) -> None:  # type: ignore[no-untyped-def]

@@ -70,7 +70,7 @@ def generate_agents(mission: Mission, layout: AgentLayout, landmarks: Landmarks,
     U = LP[near] - P
     U /= np.linalg.norm(U, axis=1, keepdims=True)
     return tuple(Agent(name, tuple(float(x) for x in p), tuple(float(x) for x in u),  # type: ignore[arg-type]
-                       mission.footprint)
+                       mission.footprint, mission.camera)
                  for name, p, u in zip(layout.agent_names(), P, U, strict=True))
 
 

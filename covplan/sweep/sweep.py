@@ -30,10 +30,11 @@ from scipy.spatial import cKDTree
 
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
+from covplan.io.surface import Surface
 from covplan.mission import AgentLayout, Mission
 from covplan.plan.layouts import generate_agents, perturb_agents
 from covplan.plan.planner import PlanResult, plan
-from covplan.report.audit import Camera, Surface, seen_mask
+from covplan.report.audit import Camera, camera_directions, seen_mask
 from covplan.sweep import _dask
 
 Done = Callable[[int, int], None]  # (finished runs, all runs)
@@ -228,8 +229,11 @@ def run_task(run: Run, sh: Shared) -> RunResult:
                      _dask.worker_name(), m, res)
 
 
-def audit_tolerance(lm: Landmarks) -> float:
-    """The occlusion tolerance of the audit: max(5 cm, twice the landmark spacing), m."""
+def audit_tolerance(lm: Landmarks, surface: Surface | None) -> float:
+    """The occlusion tolerance of the audit: max(5 cm, twice the landmark spacing, or the
+    reconstructed surface's spacing), m."""
+    if surface is not None and surface.spacing:
+        return max(0.05, 2.0 * surface.spacing)
     d, _ = cKDTree(lm.positions).query(lm.positions, k=2)
     return max(0.05, 2.0 * float(np.median(d[:, 1])))
 
@@ -237,19 +241,22 @@ def audit_tolerance(lm: Landmarks) -> float:
 def seen_shares(res: PlanResult, m: Mission, lm: Landmarks, surface: Surface | None
                 ) -> tuple[np.ndarray, np.ndarray]:
     """(M,) bool twice: landmarks seen from their owner's final pose, and from any agent's,
-    with the audit's camera model (``camera``; range default [0.5 D, 1.5 D] of each agent)."""
-    tol = audit_tolerance(lm)
-    fps = {a.name: a.footprint for a in m.agents}
+    with the audit's camera model: each agent's camera (field of view; range default
+    [0.5 D, 1.5 D]; its view direction within the camera's pitch limits)."""
+    tol = audit_tolerance(lm, surface)
+    specs = {a.name: a for a in m.agents}
     by_owner = np.zeros(len(lm), dtype=bool)
     by_any = np.zeros(len(lm), dtype=bool)
     for i, name in enumerate(res.names):
         if not res.present[i]:
             continue
-        D = fps[name].D if name in fps else m.footprint.D
-        rng = m.camera.range if m.camera.range is not None else (0.5 * D, 1.5 * D)
-        cam = Camera(m.camera.fov_deg, *rng)
-        seen, _ = seen_mask(res.positions[i], res.directions[i], lm.positions, lm.normals, cam,
-                            surface, tol)
+        a = specs.get(name)
+        D = a.footprint.D if a is not None else m.footprint.D
+        mc = a.camera if a is not None else m.camera
+        rng = mc.range if mc.range is not None else (0.5 * D, 1.5 * D)
+        cam = Camera(mc.fov_deg, *rng)
+        u = camera_directions(res.directions[i][None], *mc.pitch_rad())[0]
+        seen, _ = seen_mask(res.positions[i], u, lm.positions, lm.normals, cam, surface, tol)
         by_any |= seen
         by_owner |= seen & (res.owner == i)
     return by_owner, by_any
@@ -257,17 +264,18 @@ def seen_shares(res: PlanResult, m: Mission, lm: Landmarks, surface: Surface | N
 
 def audit_surface(mission: Mission, lm: Landmarks) -> Surface:
     """The structure for the audit's ray casts, as ``covplan report`` takes it: the mission's
-    mesh, else a surface ball-pivoted through the landmarks."""
-    from covplan.extract.extract import read_structure
+    mesh (in the local frame), else a surface ball-pivoted through the landmarks."""
+    from covplan.extract.extract import local_structure
     from covplan.io import _o3d
 
     if mission.structure is not None and mission.structure.path.exists():
-        raw = read_structure(mission.structure.path)
+        raw = local_structure(mission.structure.path, mission.structure.options)[0]
         if raw.kind == "mesh" and raw.triangles is not None:
             return Surface(raw.points, raw.triangles, "mesh")
     d, _ = cKDTree(lm.positions).query(lm.positions, k=2)
-    v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, float(np.median(d[:, 1])))
-    return Surface(v, f, "reconstructed")
+    spacing = float(np.median(d[:, 1]))
+    v, f = _o3d.reconstruct_surface(lm.positions, lm.normals, spacing)
+    return Surface(v, f, "reconstructed", spacing)
 
 
 def execute(runs: list[Run], shared: Shared, cluster: Cluster, options: SweepOptions,

@@ -14,6 +14,7 @@ parameters:
     turn_below: 0.05
     seed: 0
     initial_assignment: best
+    line_of_sight: false
     grad_tol: 0.01
     step_halvings: 6
     bounds:
@@ -25,27 +26,33 @@ converged: true
 reason: 'Voronoi tessellation at t=12.66 s: every agent still and a full round of exchanges moved no landmark'
 t_end: 12.66
 steps: 1266
-total_cov: -486.072349
+total_cov: -486.070691
 agents:
 - name: neo1
   present: true
-  position: [-0.106589095, -1.36822701, 0.805770317]
-  direction: [0.0772458243, 0.99700657, 0.00331383395]
+  position: [-0.10665933, -1.36822784, 0.809473525]
+  direction: [0.0773140299, 0.997006791, 0.0]
   landmarks: 401
-  cov: -242.607366
-  gradient_p: 0.001195
-  gradient_u: 0.001081
+  cov: -242.605819
+  gradient_p: 0.0003539
+  gradient_u: 0.0003424
   held: false
+  pitch_deg: 0.0
+  camera_pitch_deg: [0.0, 0.0]
+  on_pitch_bound: fixed
 - name: neo2
   present: true
-  position: [0.0778629415, 1.36920579, 0.809179758]
-  direction: [-0.0514845856, -0.998673784, 0.000102071301]
+  position: [0.0778790825, 1.36920503, 0.809278088]
+  direction: [-0.0515001977, -0.998672984, 0.0]
   landmarks: 401
-  cov: -243.464983
-  gradient_p: 0.008846
-  gradient_u: 0.008565
+  cov: -243.464872
+  gradient_p: 0.00884
+  gradient_u: 0.008559
   held: false
-voronoi: {max_vis_gap: 0.0, min_gain: 0.01, max_gradient: 0.008846, gradient_tol: 0.01, passed: true}
+  pitch_deg: 0.0
+  camera_pitch_deg: [0.0, 0.0]
+  on_pitch_bound: fixed
+voronoi: {max_vis_gap: 0.0, min_gain: 0.01, max_gradient: 0.00884, gradient_tol: 0.01, passed: true}
 exchanges:
   count: 16
   landmarks_moved: 22
@@ -53,12 +60,12 @@ exchanges:
   - [5.0, neo1, neo2, 1]
   - [5.0, neo2, neo1, 4]
   - [6.66, neo2, neo1, 5]
-  - [7.45, neo1, neo2, 3]
+  - [7.44, neo1, neo2, 3]
   - [7.66, neo2, neo1, 3]
-  - [8.45, neo1, neo2, 3]
+  - [8.44, neo1, neo2, 3]
   - [8.66, neo2, neo1, 3]
 separation:
-  min_between_agents: 2.44743
+  min_between_agents: 2.44837
   pair: [neo1, neo2]
-  t: 2.41
-  min_to_structure: 1.15811
+  t: 2.42
+  min_to_structure: 1.15807
