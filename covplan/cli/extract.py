@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_file, err, errors, out, stages
+from covplan.cli._app import Force, app, check_output_file, err, errors, out, stages
 from covplan.errors import InputError
 
 
@@ -33,6 +33,7 @@ def extract_cmd(
     max_landmarks: Annotated[int | None, typer.Option(
         help="Refuse to write more landmarks than this.")] = None,
     ascii: Annotated[bool, typer.Option("--ascii", help="Write a text PLY.")] = False,
+    force: Force = False,
 ) -> None:
     """Turn a mesh or a scan into landmarks: points with outward unit normals.
 
@@ -73,7 +74,7 @@ def extract_cmd(
                                  f"{c.z_max:g}")
         options = dataclasses.replace(options, **changes)
         assert isinstance(options.crop, Crop)
-        check_output_file(output)
+        check_output_file(output, [input, mission], force)
         with stages("extract") as progress:
             result = extract(input, options, progress)
             t = time.perf_counter()
@@ -105,6 +106,12 @@ def print_extract_summary(src: Path, dst: Path, options, result) -> None:  # typ
     for w in result.warnings:
         err.print(f"[yellow]warning:[/] {w}")
 
+
+
+def mission_inputs(mission) -> list[Path]:  # type: ignore[no-untyped-def]
+    """The files a mission reads: itself, its landmarks, structure and obstacle file."""
+    return [p for p in (mission.source, mission.landmarks,
+                        mission.structure.path if mission.structure else None) if p is not None]
 
 
 def load_landmarks_for(mission, landmarks: Path | None, progress=None):  # type: ignore[no-untyped-def]

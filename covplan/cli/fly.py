@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_folder, err, errors, out
+from covplan.cli._app import Force, app, check_output_folder, err, errors, out
 from covplan.errors import InputError
 
 
@@ -23,8 +23,11 @@ def parse_vehicle_overrides(items: list[str]) -> dict[str, str]:
 
 
 def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
-               dry_run: bool, accel_ff: bool = False) -> None:
-    """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort."""
+               dry_run: bool, accel_ff: bool = False, force: bool = False,
+               shown: Path | None = None) -> None:
+    """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort.
+    ``force``: the output-folder rule (covplan.io.folders); ``shown``: the name to print for
+    ``output`` (run builds it in a temporary folder)."""
     import numpy as np
 
     from covplan.fly.fly import Flight, FlightError, FlyOptions
@@ -44,7 +47,8 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     origins = {n: np.array(v.origin) for n, v in m.fly.vehicles.items() if v.origin is not None}
     opt = FlyOptions.from_mission(m.fly, accel_ff=accel_ff)
     if output is not None and not dry_run:
-        check_output_folder(output)
+        check_output_folder(output, "flight", [traj_dir, mission_path], force)
+    shown = shown or output
     live = LiveTable()
     flight = Flight(traj, conns, origins, opt, on_status=live.update)
     if dry_run:
@@ -63,8 +67,9 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     with live:
         res = flight.run()
     if output is not None:
-        write_folder(output, flight_files(res, opt, traj_dir.name))
-    t = Table(title=f"covplan fly -> {output}", title_justify="left")
+        write_folder(output, flight_files(res, opt, traj_dir.name), "flight",
+                     [traj_dir, mission_path], force)
+    t = Table(title=f"covplan fly -> {shown}", title_justify="left")
     for col in ("vehicle", "autopilot", "status", "max error", "mean error", "final error",
                 "reason"):
         t.add_column(col)
@@ -81,7 +86,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     if not res.completed:
         code = 130 if "interrupted" in res.reason else 4
         raise FlightError(f"flight aborted: {res.reason}; every vehicle was sent on_abort "
-                          f"({opt.on_abort}); the log is in {output}", code)
+                          f"({opt.on_abort}); the log is in {shown}", code)
 
 
 class LiveTable:
@@ -127,6 +132,7 @@ def fly_cmd(
     = False,
     accel_ff: Annotated[bool, typer.Option("--accel-ff", help="Send acceleration feed-forward "
                                            "(type_mask 2048).")] = False,
+    force: Force = False,
 ) -> None:
     """Stream the references to every vehicle over MAVLink (PX4 offboard, ArduPilot guided).
 
@@ -140,4 +146,4 @@ def fly_cmd(
         if output is None and not dry_run:
             raise InputError("fly: give -o FLIGHT_DIR (or --dry-run)")
         fly_folder(traj_dir, mission, output, parse_vehicle_overrides(vehicle or []), dry_run,
-                   accel_ff)
+                   accel_ff, force)

@@ -10,8 +10,8 @@ import typer
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_folder, err, errors, out, stages
-from covplan.cli.extract import load_landmarks_for
+from covplan.cli._app import Force, app, check_output_folder, err, errors, out, stages
+from covplan.cli.extract import load_landmarks_for, mission_inputs
 from covplan.errors import NotConvergedError
 
 
@@ -29,6 +29,7 @@ def plan_cmd(
         help="Keep every N-th integration step in paths.csv.", min=1)] = 1,
     strict: Annotated[bool, typer.Option("--strict", help="Exit 3 if the team does not "
                                          "converge to a Voronoi tessellation.")] = False,
+    force: Force = False,
 ) -> None:
     """Run the paper's distributed coverage algorithm offline until a Voronoi tessellation.
 
@@ -47,7 +48,8 @@ def plan_cmd(
 
     with errors():
         m = load_mission(mission)
-        check_output_folder(output)
+        inputs = [*mission_inputs(m), landmarks]
+        check_output_folder(output, "plan", inputs, force)
         with stages("plan") as progress:
             lm, source = load_landmarks_for(m, landmarks, progress)
         total = m.planner.duration if duration is None else duration
@@ -63,7 +65,8 @@ def plan_cmd(
             result = plan(m, lm, seed=seed, duration=duration, record_every=record_every,
                           progress=tick)
         wall = time.perf_counter() - t0
-        write_folder(output, plan_files(result, lm, m.name, m.source, source))
+        write_folder(output, plan_files(result, lm, m.name, m.source, source), "plan", inputs,
+                     force)
         print_plan_summary(result, output, len(lm), wall)
         if strict and not result.converged:
             raise NotConvergedError(f"{mission}: did not converge ({result.reason}); the plan "

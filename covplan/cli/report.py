@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_folder, errors, out, stages
+from covplan.cli._app import Force, app, check_output_folder, errors, out, stages
 
 
 @app.command("report")
@@ -22,6 +22,7 @@ def report_cmd(
     = None,
     fmt: Annotated[str, typer.Option("--format", help="png | svg")] = "png",
     html: Annotated[bool, typer.Option("--html/--no-html", help="Write report.html.")] = True,
+    force: Force = False,
 ) -> None:
     """See and trust a plan before anything flies: the paper's figures and a coverage audit.
 
@@ -32,12 +33,15 @@ def report_cmd(
     """
     from covplan.io.folders import atomic_folder
     from covplan.mission import load_mission
-    from covplan.report.report import make_report
+    from covplan.report.report import find_folders, make_report
 
     with errors():
         m = load_mission(mission) if mission is not None else None
-        check_output_folder(output)
-        with atomic_folder(output) as tmp, stages("report") as progress:
+        inputs = [*find_folders(path), mission,
+                  m.structure.path if m is not None and m.structure else None]
+        check_output_folder(output, "report", inputs, force)
+        with atomic_folder(output, "report", inputs, force) as tmp, \
+                stages("report") as progress:
             doc, files = make_report(path, m, tmp, fmt, html, progress)
         print_audit(doc, output, [output / f.name for f in files])
 

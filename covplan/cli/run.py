@@ -7,12 +7,12 @@ from typing import Annotated
 
 import typer
 
-from covplan.cli._app import app, errors, out, stages
-from covplan.cli.extract import load_landmarks_for
+from covplan.cli._app import Force, app, errors, out, stages
+from covplan.cli.extract import load_landmarks_for, mission_inputs
 from covplan.cli.fly import fly_folder
 from covplan.cli.sim import free_udp_ports, sim_vehicles
 from covplan.cli.smooth import smooth_folder
-from covplan.errors import InputError
+from covplan.errors import CovplanError, InputError
 
 
 @app.command("run")
@@ -23,51 +23,71 @@ def run_cmd(
     = False,
     autopilot: Annotated[str, typer.Option(help="Simulated autopilot: px4 | ardupilot.")]
     = "px4",
+    force: Force = False,
 ) -> None:
     """The whole pipeline: extract -> plan -> smooth -> fly, into OUT/{landmarks.ply, plan/,
     traj/, flight/}.
 
+    The whole output is built in a temporary folder beside OUT and swapped in at the end: a
+    failed run leaves OUT as it was and its partial output in OUT.failed-N.
+
     Example:  covplan run missions/paper_sim.yaml -o out --sim
     """
-    from covplan.fly.sim import SimFleet, SimOptions
-    from covplan.io.folders import write_folder
-    from covplan.io.landmarks import write_landmarks
+    from covplan.io.folders import staged_folder
     from covplan.mission import load_mission
-    from covplan.plan.folder import plan_files
-    from covplan.plan.planner import plan
-    from covplan.smooth.smooth import SmoothOptions
 
     with errors():
         if autopilot not in ("px4", "ardupilot"):
             raise InputError(f"--autopilot: expected px4 or ardupilot, got {autopilot!r}")
         m = load_mission(mission)
-        output.mkdir(parents=True, exist_ok=True)
-        lm_path = output / "landmarks.ply"
-        with stages("extract") as progress:
-            lm, source = load_landmarks_for(m, None, progress)
-            write_landmarks(lm_path, lm)
-        out.print(f"extract: {len(lm)} landmarks -> {lm_path}")
-        with stages("plan"):
-            result = plan(m, lm)
-            write_folder(output / "plan", plan_files(result, lm, m.name, m.source, source))
-        out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
-                  f" -> {output / 'plan'}")
-        res = smooth_folder(output / "plan", output / "traj", SmoothOptions.from_mission(m.smooth))
-        out.print(f"smooth: {len(res.agents)} agents, closest pair {res.min_separation:.2f} m -> "
-                  f"{output / 'traj'}")
-        overrides: dict[str, str] = {}
-        fleet = None
-        if sim:
-            names = [a.name for a in res.agents]
-            ports = free_udp_ports(len(names))
-            starts = {a.name: tuple(a.position[0]) for a in res.agents}
-            origins = {n: v.origin for n, v in m.fly.vehicles.items()}
-            fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
-                             SimOptions(autopilot=autopilot, ready_delay=1.0)).start()
-            overrides = {n: f"udpin:127.0.0.1:{port}" for n, port in zip(names, ports,
-                                                                        strict=True)}
         try:
-            fly_folder(output / "traj", mission, output / "flight", overrides, False)
-        finally:
-            if fleet is not None:
-                fleet.stop()
+            with staged_folder(output, "run", mission_inputs(m), force) as tmp:
+                _run_into(tmp, output, m, mission, sim, autopilot)
+        except CovplanError as exc:
+            failed = getattr(exc, "covplan_failed", None)
+            if failed is not None:
+                exc.args = (f"{exc} (the run failed: {output} is unchanged; the partial output "
+                            f"is in {output.parent / failed.name})", *exc.args[1:])
+            raise
+
+
+def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: str) -> None:  # type: ignore[no-untyped-def]
+    """The pipeline into ``tmp`` (the run folder being built); messages name ``output``."""
+    from covplan.fly.sim import SimFleet, SimOptions
+    from covplan.io.folders import write_folder
+    from covplan.io.landmarks import write_landmarks
+    from covplan.plan.folder import plan_files
+    from covplan.plan.planner import plan
+    from covplan.smooth.smooth import SmoothOptions
+
+    lm_path = tmp / "landmarks.ply"
+    with stages("extract") as progress:
+        lm, source = load_landmarks_for(m, None, progress)
+        write_landmarks(lm_path, lm)
+    out.print(f"extract: {len(lm)} landmarks -> {output / 'landmarks.ply'}")
+    with stages("plan"):
+        result = plan(m, lm)
+        write_folder(tmp / "plan", plan_files(result, lm, m.name, m.source, source), "plan")
+    out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
+              f" -> {output / 'plan'}")
+    res = smooth_folder(tmp / "plan", tmp / "traj", SmoothOptions.from_mission(m.smooth))
+    out.print(f"smooth: {len(res.agents)} agents, closest pair {res.min_separation:.2f} m -> "
+              f"{output / 'traj'}")
+    overrides: dict[str, str] = {}
+    fleet = None
+    if sim:
+        names = [a.name for a in res.agents]
+        ports = free_udp_ports(len(names))
+        starts = {a.name: tuple(a.position[0]) for a in res.agents}
+        origins = {n: v.origin for n, v in m.fly.vehicles.items()}
+        fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
+                         SimOptions(autopilot=autopilot, ready_delay=1.0)).start()
+        overrides = {n: f"udpin:127.0.0.1:{port}" for n, port in zip(names, ports,
+                                                                    strict=True)}
+    try:
+        fly_folder(tmp / "traj", mission, tmp / "flight", overrides, False,
+                   shown=output / "flight")
+    finally:
+        if fleet is not None:
+            fleet.stop()
+

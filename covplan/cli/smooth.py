@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_folder, err, errors, out, stages
+from covplan.cli._app import Force, app, check_output_folder, err, errors, out, stages
 from covplan.errors import InputError
 
 
@@ -27,6 +27,7 @@ def smooth_cmd(
     yaw_rate: Annotated[float | None, typer.Option(help="Yaw-rate bound, rad/s [1.0].")] = None,
     rate: Annotated[float | None, typer.Option(help="Sampling rate of the references, Hz [200].")]
     = None,
+    force: Force = False,
 ) -> None:
     """Time-parameterize the plan's paths with TOPPRA into position-velocity-yaw references.
 
@@ -46,15 +47,17 @@ def smooth_cmd(
         for key, val in (("speed", speed), ("accel", accel), ("yaw_rate", yaw_rate),
                          ("rate", rate)):
             if val is not None:
-                if not val > 0:
+                if not 0 < val < float("inf"):
                     raise InputError(f"--{key.replace('_', '-')}: expected a value > 0, got {val:g}")
                 opt = dataclasses.replace(opt, **{key: val})
-        check_output_folder(output)
-        print_smooth_summary(smooth_folder(plan_dir, output, opt), output)
+        inputs = [plan_dir, mission]
+        check_output_folder(output, "traj", inputs, force)
+        print_smooth_summary(smooth_folder(plan_dir, output, opt, inputs, force), output)
 
 
-def smooth_folder(plan_dir: Path, output: Path, opt):  # type: ignore[no-untyped-def]
+def smooth_folder(plan_dir: Path, output: Path, opt, inputs=(), force: bool = False):  # type: ignore[no-untyped-def]
     """Read a plan folder, smooth it, write the trajectory folder; the SmoothResult.
+    ``inputs`` / ``force``: the output-folder rule (covplan.io.folders).
 
     rho, the plan's own closest approach and the agents that left come from plan.yaml."""
     from covplan.io.folders import write_folder
@@ -69,7 +72,8 @@ def smooth_folder(plan_dir: Path, output: Path, opt):  # type: ignore[no-untyped
     with stages("smooth") as progress:
         res = smooth(plan.names, plan.paths, leavers, rho,
                      float("inf") if sep is None else float(sep), opt, progress)
-        write_folder(output, traj_files(res, opt, plan_dir, leavers))
+        write_folder(output, traj_files(res, opt, plan_dir, leavers), "traj",
+                     [plan_dir, *inputs], force)
     return res
 
 

@@ -5,17 +5,20 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import io
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
-from covplan.errors import InputError
+from covplan import __version__
+from covplan.errors import CovplanError, InputError
 from covplan.io.landmarks import Landmarks, write_landmarks
 from covplan.io.ply import _umask
 
@@ -44,44 +47,259 @@ def fmt(x: float, decimals: int = 6) -> str:
     return "" if not np.isfinite(x) else f"{x:.{decimals}f}"
 
 
-def check_folder_target(target: Path) -> Path:
-    """Raise InputError unless ``target`` can become a folder; return its parent."""
-    parent = target.parent if str(target.parent) else Path(".")
+# ----------------------------------------------------------------------------- output folders
+#
+# The one rule for every folder covplan writes (`-o DIR`):
+#   * DIR may be replaced only when it is empty or is a covplan folder of the same kind (its
+#     marker file, MARKER, names the kind); any other non-empty DIR is refused unless force;
+#   * an output that is, contains or lies inside one of the command's inputs is always refused;
+#   * the new folder is built whole in a temporary sibling and renamed into place; the old one
+#     is moved aside first and removed only after the new one is in place. When DIR is the
+#     current directory or one of its parents (or the rename says EBUSY, a mount point), the
+#     folder itself cannot be renamed away: its *contents* are swapped instead (old entries
+#     into a hidden backup inside DIR, new entries in, backup removed), so `-o .` works;
+#   * writability (of DIR's parent, and of DIR for a content swap) is checked before any work.
+
+MARKER = ".covplan.yaml"
+FOLDER_FORMAT = 1
+#: Every kind of folder covplan writes. ``output`` is the default of callers that do not say.
+KINDS = ("plan", "traj", "flight", "report", "run", "sweep", "export", "output")
+#: A folder's kind told from the file that defines it (for callers that do not pass one).
+_KIND_OF_FILE = {"plan.yaml": "plan", "smooth.yaml": "traj", "flight.yaml": "flight",
+                 "audit.yaml": "report"}
+
+
+def marker_text(kind: str) -> str:
+    """The marker file of a folder of ``kind`` (deterministic: no time, no host, no path)."""
+    return f"# written by covplan: what this folder is\nkind: {kind}\nformat: {FOLDER_FORMAT}\n" \
+           f"covplan: {__version__}\n"
+
+
+def folder_kind(folder: Path) -> str | None:
+    """The kind a covplan marker in ``folder`` names, or None (no marker, or not readable)."""
+    p = Path(folder) / MARKER
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return None
+    kind = doc.get("kind") if isinstance(doc, dict) else None
+    return kind if kind in KINDS else None
+
+
+def _resolve(p: Path | str) -> Path:
+    return Path(os.path.abspath(Path(p).expanduser().resolve()))
+
+
+def _holds_cwd(target: Path) -> bool:
+    cwd = _resolve(Path.cwd())
+    return cwd == target or target in cwd.parents
+
+
+def check_inputs(target: Path, inputs: Iterable[Path | str | None], shown: Path | None = None
+                 ) -> None:
+    """Raise InputError if ``target`` is, contains or lies inside one of ``inputs``."""
+    t = _resolve(target)
+    shown = shown or target
+    for raw in inputs:
+        if raw is None:
+            continue
+        inp = _resolve(raw)
+        if t == inp:
+            raise InputError(f"{shown}: is an input of this command ({raw}); covplan never "
+                             "writes over its own input: choose another output")
+        if t in inp.parents:
+            raise InputError(f"{shown}: contains an input of this command ({raw}); replacing it "
+                             "would destroy that input: choose another output folder")
+        if inp in t.parents and inp.is_dir():
+            raise InputError(f"{shown}: lies inside an input folder of this command ({raw}); "
+                             "choose an output outside it")
+
+
+def check_folder_target(target: Path, kind: str = "output", inputs: Iterable[Path | str | None]
+                        = (), force: bool = False) -> Path:
+    """Raise InputError unless ``target`` may become (or be replaced by) a covplan folder of
+    ``kind`` under the rule above; checks writability too. Returns the parent folder."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown folder kind {kind!r}; expected one of {KINDS}")
+    target = Path(target)
+    real = _resolve(target)
+    parent = real.parent
+    shown_parent = target.parent if str(target.parent) not in ("", ".") else parent
+    if real == parent:
+        raise InputError(f"{target}: the root folder cannot be an output folder")
     if not parent.is_dir():
-        raise InputError(f"{target}: parent folder {parent} does not exist")
+        raise InputError(f"{target}: parent folder {shown_parent} does not exist")
     if target.exists() and not target.is_dir():
-        raise InputError(f"{target}: exists and is not a folder")
+        raise InputError(f"{target}: exists and is not a folder; expected a folder to write "
+                         "(or a new name)")
+    check_inputs(target, inputs)
+    if target.is_dir():
+        try:
+            entries = sorted(e.name for e in real.iterdir())
+        except OSError as exc:
+            raise InputError(f"{target}: cannot read the folder ({exc.strerror})") from None
+        if entries and not force:
+            have = folder_kind(real)
+            if have is None:
+                shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+                raise InputError(f"{target}: not empty and not a covplan folder (holds {shown}); "
+                                 "choose an empty or new folder, or pass --force to replace it")
+            if have != kind:
+                raise InputError(f"{target}: is a covplan {have} folder, not a {kind} folder; "
+                                 "choose another folder, or pass --force to replace it")
+        if _holds_cwd(real) and not os.access(real, os.W_OK | os.X_OK):
+            raise InputError(f"{target}: folder is not writable")
+    try:
+        probe = tempfile.mkdtemp(prefix=".covplan-probe-", dir=parent)
+    except OSError:
+        raise InputError(f"{target}: parent folder {shown_parent} is not writable") from None
+    os.rmdir(probe)
     return parent
 
 
-@contextlib.contextmanager
-def atomic_folder(target: Path) -> Iterator[Path]:
-    """Yield a temporary sibling of ``target`` to fill; on success it replaces ``target``
-    whole, on failure it is removed and ``target`` is left as it was."""
-    target = Path(target)
-    parent = check_folder_target(target)
+def _swap_contents(tmp: Path, target: Path) -> None:
+    """Replace the entries of ``target`` by those of ``tmp``, the old ones kept in a hidden
+    backup inside ``target`` until every new one is in (for a folder that cannot be renamed)."""
+    backup = Path(tempfile.mkdtemp(prefix=".covplan-old-", dir=target))
+    moved: list[str] = []
+    placed: list[str] = []
     try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=parent))
+        for e in sorted(target.iterdir()):
+            if e != backup:
+                os.replace(e, backup / e.name)
+                moved.append(e.name)
+        for e in sorted(tmp.iterdir()):
+            os.replace(e, target / e.name)
+            placed.append(e.name)
+    except BaseException:
+        for name in placed:
+            os.replace(target / name, tmp / name)
+        for name in moved:
+            os.replace(backup / name, target / name)
+        os.rmdir(backup)
+        raise
+    shutil.rmtree(backup)
+    os.rmdir(tmp)
+
+
+def swap_into_place(tmp: Path, target: Path) -> None:
+    """Put the finished folder ``tmp`` at ``target``; the old ``target`` stays whole until
+    the new one is in place, then is removed."""
+    real = _resolve(target)
+    if not real.exists():
+        os.replace(tmp, real)
+        return
+    if _holds_cwd(real):
+        _swap_contents(tmp, real)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{real.name}.old-", dir=real.parent))
+    try:
+        os.replace(real, old / "x")
+    except OSError as exc:
+        os.rmdir(old)
+        if exc.errno in (errno.EBUSY, errno.EXDEV, errno.EINVAL):
+            _swap_contents(tmp, real)
+            return
+        raise
+    try:
+        os.replace(tmp, real)
+    except BaseException:
+        os.replace(old / "x", real)
+        os.rmdir(old)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _infer_kind(files: dict[str, Any] | None) -> str:
+    for name, kind in _KIND_OF_FILE.items():
+        if files and name in files:
+            return kind
+    return "output"
+
+
+@contextlib.contextmanager
+def atomic_folder(target: Path, kind: str | None = None, inputs: Iterable[Path | str | None] = (),
+                  force: bool = False) -> Iterator[Path]:
+    """Yield a temporary sibling of ``target`` to fill; on success it gets the marker of
+    ``kind`` and replaces ``target`` whole (the rule above); on failure it is removed and
+    ``target`` is left as it was. ``inputs``: the command's inputs, which the output may not
+    be, contain or lie inside; ``force``: replace a non-empty folder that is not a covplan
+    folder of ``kind``."""
+    target = Path(target)
+    kind = kind or "output"
+    inputs = list(inputs)
+    parent = check_folder_target(target, kind, inputs, force)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{_resolve(target).name}.new-", dir=parent))
     except OSError:
-        raise InputError(f"{target}: parent folder {parent} is not writable") from None
+        raise InputError(f"{target}: parent folder is not writable") from None
     try:
         yield tmp
+        (tmp / MARKER).write_text(marker_text(kind))
         os.chmod(tmp, 0o777 & ~_umask())
-        old = None
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=parent))
-            os.replace(target, old / "x")
-        os.replace(tmp, target)
-        if old is not None:
-            shutil.rmtree(old)
+        check_folder_target(target, kind, inputs, force)  # nothing new appeared meanwhile
+        try:
+            swap_into_place(tmp, target)
+        except OSError as exc:
+            raise InputError(f"{target}: cannot put the new folder in place ({exc.strerror}); "
+                             "the old one is unchanged") from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
-def write_folder(target: Path, files: dict[str, bytes | str | Landmarks]) -> None:
-    """Write ``files`` into ``target`` atomically (see atomic_folder)."""
-    with atomic_folder(target) as tmp:
+def failed_name(target: Path) -> Path:
+    """Where a failed build of ``target`` is kept: ``<target>.failed-<n>``, the first n free."""
+    real = _resolve(target)
+    n = 1
+    while (real.parent / f"{real.name}.failed-{n}").exists():
+        n += 1
+    return real.parent / f"{real.name}.failed-{n}"
+
+
+@contextlib.contextmanager
+def staged_folder(target: Path, kind: str, inputs: Iterable[Path | str | None] = (),
+                  force: bool = False) -> Iterator[Path]:
+    """Like atomic_folder, but a failure keeps the partial folder for inspection beside
+    ``target`` as ``<target>.failed-<n>`` (see failed_name; a ``FAILED.txt`` inside says why)
+    and leaves ``target`` exactly as it was. The exception is re-raised with
+    ``exc.covplan_failed`` set to that path."""
+    target = Path(target)
+    inputs = list(inputs)
+    parent = check_folder_target(target, kind, inputs, force)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{_resolve(target).name}.new-", dir=parent))
+    except OSError:
+        raise InputError(f"{target}: parent folder is not writable") from None
+    os.chmod(tmp, 0o777 & ~_umask())
+    try:
+        yield tmp
+        (tmp / MARKER).write_text(marker_text(kind))
+        check_folder_target(target, kind, inputs, force)
+        try:
+            swap_into_place(tmp, target)
+        except OSError as exc:
+            raise InputError(f"{target}: cannot put the new folder in place ({exc.strerror}); "
+                             "the old one is unchanged") from None
+    except BaseException as exc:
+        if tmp.exists():
+            dest = failed_name(target)
+            why = str(exc) if isinstance(exc, CovplanError) else type(exc).__name__
+            with contextlib.suppress(OSError):
+                (tmp / "FAILED.txt").write_text(f"this run of covplan failed: {why}\n")
+            try:
+                os.replace(tmp, dest)
+                exc.covplan_failed = dest  # type: ignore[attr-defined]
+            except OSError:
+                shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def write_folder(target: Path, files: dict[str, bytes | str | Landmarks], kind: str | None = None,
+                 inputs: Iterable[Path | str | None] = (), force: bool = False) -> None:
+    """Write ``files`` into ``target`` atomically (see atomic_folder). ``kind`` defaults to the
+    one the files tell (plan.yaml: plan, smooth.yaml: traj, flight.yaml: flight, ...)."""
+    with atomic_folder(target, kind or _infer_kind(files), inputs, force) as tmp:
         for name, content in files.items():
             if isinstance(content, Landmarks):
                 write_landmarks(tmp / name, content)

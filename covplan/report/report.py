@@ -69,8 +69,8 @@ def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
     return rows[0], rows[1:]
 
 
-def load_inputs(path: Path) -> Inputs:
-    """Find the plan, trajectory and flight folders that ``path`` names or stands beside."""
+def find_folders(path: Path) -> tuple[Path, Path | None, Path | None]:
+    """The plan, trajectory and flight folders that ``path`` names or stands beside."""
     path = Path(path)
     if not path.is_dir():
         raise InputError(f"{path}: no such folder (expected a plan, trajectory or flight folder)")
@@ -105,6 +105,12 @@ def load_inputs(path: Path) -> Inputs:
     if flight_dir is None and traj_dir is not None and (traj_dir.parent / "flight" /
                                                           "flight.yaml").exists():
         flight_dir = traj_dir.parent / "flight"
+    return plan_dir, traj_dir, flight_dir
+
+
+def load_inputs(path: Path) -> Inputs:
+    """Read the plan, trajectory and flight folders that ``path`` names or stands beside."""
+    plan_dir, traj_dir, flight_dir = find_folders(path)
     plan = read_plan(plan_dir)
     inp = Inputs(plan, found=[f"plan {plan_dir}"])
     cov = plan_dir / "coverage.csv"
