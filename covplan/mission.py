@@ -10,14 +10,15 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from covplan.errors import InputError
+from covplan.io.files import CSV_COLUMNS, NAME_PATTERN, parse_yaml, read_text
 
 PARTNER_POLICIES = ("round-robin", "random", "nearest")
 INITIAL_ASSIGNMENTS = ("best", "nearest", "first")
@@ -391,6 +392,12 @@ def _parse_agent(v: _V, raw: Any, where: str, fp: Footprint) -> Agent:
     d = v.mapping(raw, where, ("name", "position", "direction", "footprint"),
                   required=("name", "position"))
     name = v.string(d, "name", where)
+    if not re.fullmatch(NAME_PATTERN, name):
+        raise v.fail(_join(where, "name"), f"expected a name of letters, digits, '_', '-' or '.' "
+                     f"(1-64, starting with a letter or digit; safe as a file name), got {name!r}")
+    if name.lower() in CSV_COLUMNS:
+        raise v.fail(_join(where, "name"), f"'{name}' is a column name of covplan's CSV files "
+                     f"(it would collide in coverage.csv); expected another name")
     pos = v.vector(d["position"], _join(where, "position"))
     dirv = np.array(v.vector(d.get("direction", [1, 0, 0]), _join(where, "direction")))
     nrm = float(np.linalg.norm(dirv))
@@ -401,19 +408,42 @@ def _parse_agent(v: _V, raw: Any, where: str, fp: Footprint) -> Agent:
     return Agent(name, pos, (float(dirv[0]), float(dirv[1]), float(dirv[2])), afp)  # type: ignore[arg-type]
 
 
-def _check_separation(v: _V, agents: list[Agent], where: str) -> None:
-    if len(agents) < 2:
+def required_separation(rho: float) -> float:
+    """m: how far apart any two poses entering a plan must be: max(1 cm, rho)."""
+    return max(MIN_START_SEPARATION, rho)
+
+
+def _check_separation(v: _V, poses: list[tuple[str, Agent]], rho: float, when: str = "start"
+                      ) -> None:
+    """Every two of ``poses`` ((mission key, agent)) at least max(1 cm, rho) apart."""
+    if len(poses) < 2:
         return
-    P = np.array([a.position for a in agents])
+    need = required_separation(rho)
+    P = np.array([a.position for _, a in poses])
     dist = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=2)
     np.fill_diagonal(dist, np.inf)
     i, j = np.unravel_index(np.argmin(dist), dist.shape)
-    if dist[i, j] < MIN_START_SEPARATION:
+    if dist[i, j] < need:
         a, b = sorted((int(i), int(j)))
-        raise v.fail(f"{where}[{b}].position",
-                     f"agents '{agents[a].name}' and '{agents[b].name}' start {dist[i, j]:.3g} m "
-                     f"apart; expected at least {MIN_START_SEPARATION} m (the collision term would be "
-                     "infinite)")
+        why = "the collision term would be infinite" if need == MIN_START_SEPARATION else \
+            f"max(1 cm, rho={rho:g} m)"
+        raise v.fail(f"{poses[b][0]}.position",
+                     f"agents '{poses[a][1].name}' and '{poses[b][1].name}' {when} "
+                     f"{dist[i, j]:.3g} m apart; expected at least {need:g} m ({why})")
+
+
+def _check_obstacles(v: _V, poses: list[tuple[str, Agent]], obstacles: np.ndarray, rho: float
+                     ) -> None:
+    """Every start and join at least max(1 cm, rho) from every obstacle."""
+    if len(obstacles) == 0:
+        return
+    need = required_separation(rho)
+    for where, a in poses:
+        d = np.linalg.norm(obstacles - np.array(a.position), axis=1)
+        k = int(np.argmin(d))
+        if d[k] < need:
+            raise v.fail(f"{where}.position", f"agent '{a.name}' starts {d[k]:.3g} m from "
+                         f"obstacles[{k}]; expected at least {need:g} m (max(1 cm, rho))")
 
 
 def load_mission(path: Path | str) -> Mission:
@@ -421,14 +451,7 @@ def load_mission(path: Path | str) -> Mission:
     src = Path(path)
     if not src.exists():
         raise InputError(f"{src}: no such mission file")
-    try:
-        raw = yaml.safe_load(src.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise InputError(f"{src}: not valid YAML{where}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{src}: cannot read mission file ({exc})") from None
+    raw = parse_yaml(read_text(src, "mission file"), src)
     return parse_mission(raw, src)
 
 
@@ -462,7 +485,7 @@ def parse_mission(raw: Any, src: Path) -> Mission:
             raise v.fail(f"agents[{i}].name",
                          f"duplicate agent name '{a.name}' (also agents[{seen[a.name]}])")
         seen[a.name] = i
-    _check_separation(v, agents, "agents")
+    _check_separation(v, [(f"agents[{i}]", a) for i, a in enumerate(agents)], collision.rho)
 
     planner = _parse_planner(v, top.get("planner"))
     events = _parse_events(v, top.get("events"), fp, [a.name for a in agents], planner)
@@ -486,6 +509,17 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     camera = Camera(v.number(cam, "fov_deg", "camera", 90.0, lo=0.0, lo_open=True, hi=180.0), crange)
 
     obstacles = _parse_obstacles(v, top.get("obstacles"))
+    joins = [(f"events[{k}].join", e.join, e.t) for k, e in enumerate(events) if e.join]
+    # Joins at the same instant among themselves, and at t=0 against the starts (later joins
+    # are checked against where the agents then are, by the planner).
+    for t in sorted({t for _, _, t in joins}):
+        now = [(w, a) for w, a, tj in joins if tj == t]
+        if t == 0:
+            now = [(f"agents[{i}]", a) for i, a in enumerate(agents)] + now
+        _check_separation(v, now, collision.rho, "are (at t=0)" if t == 0 else f"join at "
+                          f"t={t:g}")
+    _check_obstacles(v, [(f"agents[{i}]", a) for i, a in enumerate(agents)] +
+                     [(w, a) for w, a, _ in joins], obstacles, collision.rho)
     return Mission(name, src, structure, landmarks, fp, collision, tuple(agents), planner, smooth,
                    fly, camera, tuple(events), obstacles)
 

@@ -117,10 +117,13 @@ def mission_inputs(mission) -> list[Path]:  # type: ignore[no-untyped-def]
 def load_landmarks_for(mission, landmarks: Path | None, progress=None):  # type: ignore[no-untyped-def]
     """The landmark set of a mission: a file given on the command line or in the mission,
     else extracted from the mission's structure with its settings. Returns (landmarks,
-    description of the source)."""
+    description of the source). First checks that no agent starts or joins inside the
+    structure (when it is a closed mesh)."""
     from covplan.extract.extract import extract
+    from covplan.extract.inside import check_outside_structure
     from covplan.io.landmarks import read_landmarks
 
+    check_outside_structure(mission)
     src = landmarks or mission.landmarks
     if src is not None:
         return read_landmarks(src), str(src)

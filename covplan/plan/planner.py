@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
-from covplan.mission import Agent, Mission
+from covplan.mission import Agent, Mission, required_separation
 from covplan.plan import kernels
 from covplan.plan.model import FootprintParams, phi, phi_grad
 
@@ -90,6 +90,7 @@ class _State:
 
     def __init__(self, mission: Mission, lm: Landmarks, seed: int) -> None:
         joins = [e.join for e in mission.events if e.join is not None]
+        self.source = mission.source
         self.specs: list[Agent] = list(mission.agents) + joins  # type: ignore[arg-type]
         n = len(self.specs)
         self.names = [a.name for a in self.specs]
@@ -453,6 +454,20 @@ def _exchange(st: _State, i: int, step: int, dt: float, policy: str, rng_limit: 
     return moved > 0
 
 
+def _check_join(st: _State, i: int, t: float) -> None:
+    """A joining agent must appear at least max(1 cm, rho) from every agent present then."""
+    others = np.flatnonzero(st.present)
+    if not len(others):
+        return
+    d = np.linalg.norm(st.P[others] - st.P[i], axis=1)
+    k = int(np.argmin(d))
+    need = required_separation(float(st.rho))
+    if d[k] < need:
+        raise InputError(f"{st.source}: events: agent '{st.names[i]}' would join at t={t:g} s "
+                         f"{d[k]:.3g} m from '{st.names[others[k]]}', which is there then; "
+                         f"expected at least {need:g} m (max(1 cm, rho)): move the join")
+
+
 def _apply_event(st: _State, e, step: int, dt: float) -> None:  # type: ignore[no-untyped-def]
     if e.leave is not None:
         i = st.names.index(e.leave)
@@ -464,6 +479,7 @@ def _apply_event(st: _State, e, step: int, dt: float) -> None:  # type: ignore[n
                            for k in idx]
     else:
         i = st.names.index(e.join.name)
+        _check_join(st, i, step * dt)
         st.present[i] = True
         st.last_ex[i] = step
     st.quiet[:] = False
