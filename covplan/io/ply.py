@@ -45,8 +45,13 @@ class PlyHeader:
 
 def read_header(path: Path) -> PlyHeader:
     """Parse a PLY header; raise InputError naming the file on anything malformed."""
-    with open(path, "rb") as fh:
-        head = fh.read(65536)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(65536)
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder; expected a PLY file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
     if not head.startswith(b"ply"):
         raise InputError(f"{path}: not a PLY file (no 'ply' magic)")
     end = head.find(b"end_header")
@@ -73,6 +78,11 @@ def read_header(path: Path) -> PlyHeader:
                 count = int(words[2])
             except ValueError:
                 raise InputError(f"{path}: corrupt PLY header (element count {words[2]!r})") from None
+            if count < 0:
+                raise InputError(f"{path}: corrupt PLY header (element {words[1]} has count "
+                                 f"{count}; expected a count >= 0)")
+            if any(e.name == words[1] for e in elements):
+                raise InputError(f"{path}: corrupt PLY header (element {words[1]} appears twice)")
             elements.append(PlyElement(words[1], count))
         elif key == "property" and elements:
             if len(words) == 5 and words[1] == "list":
@@ -86,6 +96,13 @@ def read_header(path: Path) -> PlyHeader:
                     elements[-1].properties.append((words[2], _TYPES[words[1]]))
             else:
                 raise InputError(f"{path}: corrupt PLY header (property {raw.strip()!r})")
+            el = elements[-1]
+            prop_names = [n for n, _ in el.properties] + [n for n, _, _ in el.lists]
+            if len(set(prop_names)) != len(prop_names):
+                raise InputError(f"{path}: corrupt PLY header (property {prop_names[-1]} of "
+                                 f"element {el.name} appears twice)")
+        elif key == "property":
+            raise InputError(f"{path}: corrupt PLY header (property before any element)")
         else:
             raise InputError(f"{path}: corrupt PLY header (line {raw.strip()!r})")
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
@@ -94,8 +111,18 @@ def read_header(path: Path) -> PlyHeader:
 
 
 def check_integrity(path: Path, header: PlyHeader) -> None:
-    """Raise InputError if a binary PLY is shorter than its header says."""
+    """Raise InputError if a PLY's data does not match its header's counts: a binary file
+    shorter than the header says (or, with no list properties, of any other length); a text
+    file with fewer or more data lines than the elements' counts."""
     if header.fmt == "ascii":
+        with open(path, "rb") as fh:
+            fh.seek(header.data_offset)
+            lines = sum(1 for line in fh if line.strip())
+        want = sum(el.count for el in header.elements)
+        if lines != want:
+            raise InputError(f"{path}: PLY header promises {want} data rows "
+                             f"({', '.join(f'{el.count} {el.name}' for el in header.elements)})"
+                             f", file has {lines}; expected counts that match the data")
         return
     size = os.path.getsize(path) - header.data_offset
     need = 0
@@ -111,6 +138,10 @@ def check_integrity(path: Path, header: PlyHeader) -> None:
         raise InputError(
             f"{path}: truncated PLY (header promises at least {need} bytes of data, file has {size})"
         )
+    if size > need and not any(el.lists for el in header.elements):
+        raise InputError(f"{path}: PLY has {size - need} bytes of data beyond what its header "
+                         f"promises ({', '.join(f'{el.count} {el.name}' for el in header.elements)}"
+                         "); expected counts that match the data")
 
 
 def read_vertices(path: Path, header: PlyHeader | None = None
@@ -135,12 +166,14 @@ def read_vertices(path: Path, header: PlyHeader | None = None
                 if not line:
                     raise InputError(f"{path}: truncated PLY (expected {vert.count} vertex rows)")
                 rows.append(line)
+        for k, line in enumerate(rows):
+            if len(line.split()) != len(names):
+                raise InputError(f"{path}: vertex {k}: expected {len(names)} numbers "
+                                 f"({' '.join(names)}), got {len(line.split())}")
         try:
             data = np.loadtxt(rows, dtype=np.float64, ndmin=2) if rows else np.zeros((0, len(names)))
-        except ValueError as exc:
-            raise InputError(f"{path}: corrupt PLY vertex data ({exc})") from None
-        if data.shape[1] < len(names):
-            raise InputError(f"{path}: corrupt PLY vertex data (expected {len(names)} columns)")
+        except (ValueError, UnicodeDecodeError):
+            raise InputError(f"{path}: corrupt PLY vertex data (expected numbers)") from None
         cols = {n: data[:, i] for i, n in enumerate(names)}
     else:
         order = "<" if header.fmt == "binary_little_endian" else ">"

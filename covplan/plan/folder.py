@@ -13,8 +13,7 @@ Folders are written whole into a temporary sibling and renamed into place (covpl
 
 from __future__ import annotations
 
-import csv
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +21,8 @@ import yaml
 
 from covplan import __version__
 from covplan.errors import InputError
+from covplan.io import files
+from covplan.io.files import read_table, yaml_mapping
 from covplan.io.folders import csv_text, fmt, sig, vec
 from covplan.io.landmarks import Landmarks, read_landmarks
 from covplan.plan.planner import PlanResult
@@ -109,11 +110,16 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
 
 
 # ----------------------------------------------------------------------------- reading
+#
+# One reader per file of the folder. None trusts its file: each checks the header, the field
+# count, types, finiteness, index ranges and the agent set against plan.yaml, and turns every
+# failure into one InputError line naming the file, the line or key and what was expected.
 
 
 @dataclass(frozen=True)
 class PlanData:
-    """A plan folder read back. Paths per agent: t (R,), positions (R, 3), directions (R, 3)."""
+    """A plan folder read back. Paths per agent: t (R,) s, positions (R, 3) m ENU, directions
+    (R, 3) unit; coverage: column -> (R,) values (NaN where an agent is absent)."""
 
     folder: Path
     doc: dict
@@ -121,13 +127,47 @@ class PlanData:
     paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
     landmarks: Landmarks
     owner: np.ndarray
+    coverage: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def _need(folder: Path, name: str) -> Path:
     p = folder / name
     if not p.exists():
         raise InputError(f"{folder}: not a plan folder ({name} is missing)")
+    if p.is_dir():
+        raise InputError(f"{p}: is a folder; expected the plan's {name} file")
     return p
+
+
+def read_plan_yaml(path: Path) -> tuple[dict, list[str]]:
+    """plan.yaml: a mapping with agents (unique names, present flags), parameters.collision.rho
+    and separation; returns (doc, agent names in plan order)."""
+    doc = yaml_mapping(path, "plan.yaml", ("agents", "parameters"))
+    agents = doc["agents"]
+    if not isinstance(agents, list) or not agents:
+        raise InputError(f"{path}: agents: expected a non-empty list of agents")
+    names = []
+    for i, a in enumerate(agents):
+        w = f"agents[{i}]"
+        names.append(files.string(files.get(a, "name", path, w), path, f"{w}.name"))
+        if not isinstance(a.get("present", True), bool):
+            raise InputError(f"{path}: {w}.present: expected true or false")
+        if "landmarks" in a and (isinstance(a["landmarks"], bool) or
+                                 not isinstance(a["landmarks"], int) or a["landmarks"] < 0):
+            raise InputError(f"{path}: {w}.landmarks: expected a whole number >= 0")
+    files.unique_names(names, path, "agents")
+    coll = files.get(doc["parameters"], "collision", path, "parameters")
+    files.number(files.get(coll, "rho", path, "parameters.collision"), path,
+                 "parameters.collision.rho", lo=0.0)
+    sep = doc.get("separation", {})
+    if not isinstance(sep, dict):
+        raise InputError(f"{path}: separation: expected a mapping")
+    files.number(sep.get("min_between_agents"), path, "separation.min_between_agents", lo=0.0,
+                 optional=True)
+    lmd = doc.get("landmarks", {})
+    if isinstance(lmd, dict) and "count" in lmd:
+        files.number(lmd["count"], path, "landmarks.count", lo=0.0)
+    return doc, names
 
 
 def read_plan(folder: Path) -> PlanData:
@@ -136,68 +176,120 @@ def read_plan(folder: Path) -> PlanData:
     if not folder.is_dir():
         raise InputError(f"{folder}: no such plan folder")
     py = _need(folder, "plan.yaml")
-    try:
-        doc = yaml.safe_load(py.read_text())
-    except yaml.YAMLError:
-        raise InputError(f"{py}: not valid YAML") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("agents"), list):
-        raise InputError(f"{py}: malformed plan (expected a mapping with 'agents')")
-    try:
-        names = [str(a["name"]) for a in doc["agents"]]
-    except (KeyError, TypeError):
-        raise InputError(f"{py}: malformed plan (agents[].name missing)") from None
+    doc, names = read_plan_yaml(py)
     paths = read_paths(_need(folder, "paths.csv"), names)
     lm = read_landmarks(_need(folder, "landmarks.ply"))
+    count = doc.get("landmarks", {}).get("count") if isinstance(doc.get("landmarks"), dict) \
+        else None
+    if count is not None and int(count) != len(lm):
+        raise InputError(f"{folder / 'landmarks.ply'}: holds {len(lm)} landmarks; plan.yaml "
+                         f"landmarks.count says {count}")
     owner = read_assignment(_need(folder, "assignment.csv"), names, len(lm))
-    return PlanData(folder, doc, names, paths, lm, owner)
+    for i, a in enumerate(doc["agents"]):
+        if "landmarks" in a and int(np.sum(owner == i)) != a["landmarks"]:
+            raise InputError(f"{folder / 'assignment.csv'}: gives agent '{names[i]}' "
+                             f"{int(np.sum(owner == i))} landmarks; plan.yaml agents[{i}]."
+                             f"landmarks says {a['landmarks']}")
+    cov_path = folder / "coverage.csv"
+    coverage = read_coverage(cov_path, names) if cov_path.exists() else {}
+    if coverage:
+        for n in names:
+            has_cov = bool(np.isfinite(coverage[n]).any())
+            if has_cov != (n in paths):
+                what = "no path rows but coverage" if has_cov else "path rows but no coverage"
+                raise InputError(f"{folder / 'paths.csv'}: agent '{n}' has {what} in "
+                                 "coverage.csv; expected the same agents in both")
+    for n, a in zip(names, doc["agents"], strict=True):
+        if a.get("present", True) and n not in paths:
+            raise InputError(f"{folder / 'paths.csv'}: agent '{n}' (present at the end, in "
+                             "plan.yaml) has no rows; expected a path for every agent")
+    return PlanData(folder, doc, names, paths, lm, owner, coverage)
+
+
+PATH_COLUMNS = ["agent", "t", "x", "y", "z", "ux", "uy", "uz"]
 
 
 def read_paths(path: Path, names: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    cols = ["agent", "t", "x", "y", "z", "ux", "uy", "uz"]
-    with open(path, newline="") as fh:
-        rd = csv.reader(fh)
-        header = next(rd, None)
-        if header != cols:
-            raise InputError(f"{path}: expected columns {','.join(cols)}, got "
-                             f"{','.join(header or [])}")
-        per: dict[str, list[list[float]]] = {}
-        for ln, row in enumerate(rd, start=2):
-            if len(row) != len(cols):
-                raise InputError(f"{path}: line {ln}: expected {len(cols)} fields, got {len(row)}")
-            if row[0] not in names:
-                raise InputError(f"{path}: line {ln}: unknown agent '{row[0]}'")
-            try:
-                vals = [float(x) for x in row[1:]]
-            except ValueError:
-                raise InputError(f"{path}: line {ln}: expected numbers") from None
-            if not np.isfinite(vals).all():
-                raise InputError(f"{path}: line {ln}: NaN or infinite value")
-            per.setdefault(row[0], []).append(vals)
+    """paths.csv: per agent (t (R,), P (R, 3), U (R, 3)); t >= 0 non-decreasing (a record
+    may repeat at an event or a hold), U unit."""
+    tab = read_table(path, PATH_COLUMNS, "paths.csv")
+    per: dict[str, list[list[float]]] = {}
+    lines: dict[str, list[int]] = {}
+    for ln, row, vals in tab.numbers(1):
+        tab.name(ln, 0, row[0], names)
+        if vals[0] < 0:
+            raise tab.fail(ln, f"column 't': expected a time >= 0, got {row[1]}")
+        nu = float(np.linalg.norm(vals[4:7]))
+        if abs(nu - 1.0) > 1e-3:
+            raise tab.fail(ln, f"columns ux,uy,uz: expected a unit direction, got norm {nu:.4g}")
+        per.setdefault(row[0], []).append(vals)
+        lines.setdefault(row[0], []).append(ln)
     out = {}
     for name, rows in per.items():
         a = np.array(rows)
-        if (np.diff(a[:, 0]) < 0).any():
-            raise InputError(f"{path}: rows of agent '{name}' are not in time order")
+        bad = np.flatnonzero(np.diff(a[:, 0]) < 0)
+        if len(bad):
+            raise tab.fail(lines[name][int(bad[0]) + 1], f"agent '{name}': expected times in "
+                           "non-decreasing order")
         out[name] = (a[:, 0], a[:, 1:4], a[:, 4:7])
     if not out:
-        raise InputError(f"{path}: no path rows")
+        raise InputError(f"{path}: no path rows; expected rows agent,t,x,y,z,ux,uy,uz")
     return out
 
 
 def read_assignment(path: Path, names: list[str], m: int) -> np.ndarray:
+    """assignment.csv: every landmark 0..m-1 exactly once, owned by a known agent."""
+    tab = read_table(path, ["landmark", "agent"], "assignment.csv")
     owner = np.full(m, -1, dtype=np.int64)
-    with open(path, newline="") as fh:
-        rd = csv.reader(fh)
-        if next(rd, None) != ["landmark", "agent"]:
-            raise InputError(f"{path}: expected columns landmark,agent")
-        for ln, row in enumerate(rd, start=2):
-            try:
-                k = int(row[0])
-                owner[k] = names.index(row[1])
-            except (ValueError, IndexError):
-                raise InputError(f"{path}: line {ln}: expected a landmark index and an agent "
-                                 "name") from None
+    for ln, row in tab.rows:
+        k = tab.integer(ln, 0, row[0], 0, m)
+        tab.name(ln, 1, row[1], names)
+        if owner[k] >= 0:
+            raise tab.fail(ln, f"landmark {k} is assigned twice; expected each landmark once")
+        owner[k] = names.index(row[1])
     if (owner < 0).any():
-        raise InputError(f"{path}: landmark {int(np.argmax(owner < 0))} has no owner")
+        raise InputError(f"{path}: landmark {int(np.argmax(owner < 0))} has no owner; expected "
+                         f"all {m} landmarks of landmarks.ply")
     return owner
 
+
+def read_coverage(path: Path, names: list[str]) -> dict[str, np.ndarray]:
+    """coverage.csv: columns t,total,<agents in plan order>; t finite and increasing, values
+    finite or empty (an absent agent)."""
+    tab = read_table(path, ["t", "total", *names], "coverage.csv")
+    rows = []
+    for ln, _row, vals in tab.numbers(0, empty_ok=True):
+        if not np.isfinite(vals[0]) or not np.isfinite(vals[1]):
+            raise tab.fail(ln, "columns t,total: expected numbers")
+        if rows and vals[0] < rows[-1][0]:
+            raise tab.fail(ln, "column 't': expected times in non-decreasing order")
+        rows.append(vals)
+    if not rows:
+        raise InputError(f"{path}: no rows; expected the coverage over time")
+    arr = np.array(rows)
+    return {h: arr[:, k] for k, h in enumerate(tab.header)}
+
+
+def read_changes(path: Path, names: list[str], m: int) -> list[tuple[float, int, str, str]]:
+    """changes.csv: (t, landmark, from, to) with t finite and non-decreasing, landmark in
+    0..m-1, from/to known agents."""
+    tab = read_table(path, ["t", "landmark", "from", "to"], "changes.csv")
+    out: list[tuple[float, int, str, str]] = []
+    for ln, row in tab.rows:
+        t = tab.number(ln, 0, row[0])
+        if out and t < out[-1][0]:
+            raise tab.fail(ln, "column 't': expected times in non-decreasing order")
+        k = tab.integer(ln, 1, row[1], 0, m)
+        out.append((t, k, tab.name(ln, 2, row[2], names), tab.name(ln, 3, row[3], names)))
+    return out
+
+
+def read_exchanges(path: Path, names: list[str]) -> list[tuple[float, str, str, int]]:
+    """exchanges.csv: (t, from, to, moved) with known agents and moved >= 0."""
+    tab = read_table(path, ["t", "from", "to", "moved"], "exchanges.csv")
+    out = []
+    for ln, row in tab.rows:
+        t = tab.number(ln, 0, row[0])
+        out.append((t, tab.name(ln, 1, row[1], names), tab.name(ln, 2, row[2], names),
+                    tab.integer(ln, 3, row[3], 0, 2**62)))
+    return out

@@ -278,6 +278,27 @@ def _pair_min(pos: np.ndarray, active: np.ndarray, a: int, b: int) -> float:
     return float(np.linalg.norm(pos[both, a] - pos[both, b], axis=1).min())
 
 
+def plan_closest_pair(names: list[str],
+                      paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+                      leavers: set[str]) -> tuple[float, tuple[str, str], float]:
+    """The plan's own closest approach of two agents at the instants both have a pose:
+    (distance m, pair, t s); (inf, ("", ""), nan) with fewer than two agents. Times match
+    to 1e-6 s (paths.csv rounds t to 0.1 ms)."""
+    best: tuple[float, tuple[str, str], float] = (np.inf, ("", ""), float("nan"))
+    have = [n for n in names if n in paths]
+    keys = {n: np.round(paths[n][0] * 1e4).astype(np.int64) for n in have}
+    for a_i, a in enumerate(have):
+        for b in have[a_i + 1:]:
+            common, ia, ib = np.intersect1d(keys[a], keys[b], return_indices=True)
+            if not len(common):
+                continue
+            d = np.linalg.norm(paths[a][1][ia] - paths[b][1][ib], axis=1)
+            k = int(np.argmin(d))
+            if d[k] < best[0]:
+                best = (float(d[k]), (a, b), float(common[k]) / 1e4)
+    return best
+
+
 def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
            leavers: set[str], rho: float, plan_min_separation: float,
            opt: SmoothOptions, progress: Progress | None = None) -> SmoothResult:
@@ -296,12 +317,18 @@ def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.n
             progress(f"TOPPRA for {name}")
         t, P, U = paths[name]
         agents.append(smooth_agent(name, t, P, U, opt))
+    # The fleet is held to rho, never less: a plan that itself brings two agents closer
+    # cannot be made safe by timing, so it fails, naming the pair and the time.
     required = rho
-    notes = []
+    notes: list[str] = []
+    d_plan, pair_plan, t_plan = plan_closest_pair(names, paths, leavers)
+    if d_plan < rho:
+        raise InputError(f"the plan brings agents '{pair_plan[0]}' and '{pair_plan[1]}' "
+                         f"{d_plan:.3f} m apart at t={t_plan:.2f} s, under rho={rho:g} m; "
+                         "expected a plan that keeps them rho apart (re-plan it)")
     if plan_min_separation < rho:
-        required = plan_min_separation * (1 - 1e-6)
-        notes.append(f"the plan itself brings agents {plan_min_separation:.3f} m apart, under "
-                     f"rho={rho:g} m: the smoothed fleet is held to that instead")
+        raise InputError(f"the plan records agents {plan_min_separation:.3f} m apart, under "
+                         f"rho={rho:g} m; expected a plan that keeps them rho apart (re-plan it)")
     anames = [a.name for a in agents]
 
     def active_mask(tc: np.ndarray) -> np.ndarray:
