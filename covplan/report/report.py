@@ -15,7 +15,6 @@ are any: PATH may be a plan, trajectory or flight folder, or the output folder o
 from __future__ import annotations
 
 import base64
-import csv
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,10 +28,12 @@ from scipy.spatial import cKDTree  # noqa: E402
 
 from covplan import __version__  # noqa: E402
 from covplan.errors import InputError  # noqa: E402
+from covplan.io import files  # noqa: E402
+from covplan.io.files import read_table, yaml_mapping  # noqa: E402
 from covplan.io.folders import sig  # noqa: E402
 from covplan.io.landmarks import Landmarks  # noqa: E402
 from covplan.mission import Mission  # noqa: E402
-from covplan.plan.folder import PlanData, read_plan  # noqa: E402
+from covplan.plan.folder import PlanData, read_changes, read_exchanges, read_plan  # noqa: E402
 from covplan.plan.model import FootprintParams, footprint  # noqa: E402
 from covplan.report.audit import (  # noqa: E402
     Camera,
@@ -61,12 +62,14 @@ class Inputs:
     found: list[str] = field(default_factory=list)
 
 
-def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
-    if not rows:
-        raise InputError(f"{path}: empty file")
-    return rows[0], rows[1:]
+def _sibling(path: Path, key: str, default: str) -> str:
+    """The name of the folder a YAML file says its input was (a plain name beside it)."""
+    doc = yaml_mapping(path, path.name)
+    name = doc.get(key, default)
+    if not isinstance(name, str) or not name or "/" in name or "\\" in name or name in (".", ".."):
+        raise InputError(f"{path}: {key}: expected the name of a folder beside it, got "
+                         f"{str(name)[:40]!r}")
+    return name
 
 
 def find_folders(path: Path) -> tuple[Path, Path | None, Path | None]:
@@ -88,14 +91,12 @@ def find_folders(path: Path) -> tuple[Path, Path | None, Path | None]:
                          "smooth.yaml or flight.yaml, and no plan/ inside)")
     parent = path.parent if plan_dir != path / "plan" else path
     if flight_dir is not None:
-        doc = yaml.safe_load((flight_dir / "flight.yaml").read_text()) or {}
-        traj_dir = flight_dir.parent / str(doc.get("trajectories", "traj"))
+        traj_dir = flight_dir.parent / _sibling(flight_dir / "flight.yaml", "trajectories", "traj")
         if not (traj_dir / "smooth.yaml").exists():
             raise InputError(f"{flight_dir}: its trajectory folder {traj_dir} is missing "
                              "(needed to find the plan)")
     if traj_dir is not None and plan_dir is None:
-        doc = yaml.safe_load((traj_dir / "smooth.yaml").read_text()) or {}
-        plan_dir = traj_dir.parent / str(doc.get("plan", "plan"))
+        plan_dir = traj_dir.parent / _sibling(traj_dir / "smooth.yaml", "plan", "plan")
         if not (plan_dir / "plan.yaml").exists():
             raise InputError(f"{traj_dir}: its plan folder {plan_dir} is missing (the report "
                              "needs the plan's landmarks and assignment)")
@@ -113,33 +114,79 @@ def load_inputs(path: Path) -> Inputs:
     plan_dir, traj_dir, flight_dir = find_folders(path)
     plan = read_plan(plan_dir)
     inp = Inputs(plan, found=[f"plan {plan_dir}"])
-    cov = plan_dir / "coverage.csv"
-    if not cov.exists():
+    if not (plan_dir / "coverage.csv").exists():
         raise InputError(f"{plan_dir}: coverage.csv is missing (needed for the coverage figure)")
-    head, rows = _read_csv(cov)
-    arr = np.array([[float(x) if x else np.nan for x in r] for r in rows])
-    inp.coverage = {h: arr[:, k] for k, h in enumerate(head)}
+    inp.coverage = plan.coverage
     ch = plan_dir / "changes.csv"
     if not ch.exists():
         raise InputError(f"{plan_dir}: changes.csv is missing (needed for the owner snapshots)")
-    _, rows = _read_csv(ch)
-    inp.changes = [(float(r[0]), int(r[1]), r[2], r[3]) for r in rows]
+    inp.changes = read_changes(ch, plan.names, len(plan.landmarks))
+    if (plan_dir / "exchanges.csv").exists():
+        read_exchanges(plan_dir / "exchanges.csv", plan.names)
     if traj_dir is not None:
         inp.traj = read_trajectories(traj_dir)
+        check_same_run(plan, inp.traj)
         inp.found.append(f"trajectories {traj_dir}")
     if flight_dir is not None:
-        head, rows = _read_csv(flight_dir / "flight.csv")
-        per: dict[str, list[list[float]]] = {}
-        for r in rows:
-            per.setdefault(r[0], []).append([float(x) for x in r[1:]])
-        inp.flight = {}
-        for name, rr in per.items():
-            a = np.array(rr)
-            inp.flight[name] = {"t": a[:, 0], "ref": a[:, 1:4], "yaw_ref": a[:, 4],
-                                "pos": a[:, 5:8], "yaw": a[:, 8]}
-        inp.flight_doc = yaml.safe_load((flight_dir / "flight.yaml").read_text())
+        inp.flight, inp.flight_doc = read_flight(flight_dir, inp.traj.names if inp.traj else None)
         inp.found.append(f"flight {flight_dir}")
     return inp
+
+
+def check_same_run(plan: PlanData, traj: Trajectories) -> None:
+    """Refuse a trajectory folder that was not smoothed from this plan: its agents must be the
+    plan's, each starting where its plan path starts (to 1 mm)."""
+    extra = [n for n in traj.names if n not in plan.names]
+    if extra:
+        raise InputError(f"{traj.folder}: agent '{extra[0]}' is not in the plan {plan.folder}; "
+                         "expected the trajectories smoothed from that plan")
+    for n in traj.names:
+        if n in plan.paths:
+            d = float(np.linalg.norm(traj.agents[n]["pos"][0] - plan.paths[n][1][0]))
+            if d > 1e-3:
+                raise InputError(f"{traj.folder}: agent '{n}' starts {d:.3f} m from its start in "
+                                 f"the plan {plan.folder}; expected the trajectories smoothed "
+                                 "from that plan (a folder of another run?)")
+
+
+FLIGHT_COLUMNS = ["agent", "t", "x_ref", "y_ref", "z_ref", "yaw_ref", "x", "y", "z", "yaw"]
+
+
+def read_flight(folder: Path, traj_names: list[str] | None
+                ) -> tuple[dict[str, dict[str, np.ndarray]], dict]:
+    """A flight folder: flight.yaml (vehicles with unique names, an outcome) and flight.csv
+    (exact header; t and the references finite, the measured pose finite or empty where
+    unknown; times non-decreasing per vehicle; vehicles of flight.yaml, and of the
+    trajectories when given). Per vehicle: t (T,), ref (T, 3), yaw_ref (T,), pos (T, 3), yaw."""
+    fy = folder / "flight.yaml"
+    doc = yaml_mapping(fy, "flight.yaml", ("vehicles",))
+    if not isinstance(doc["vehicles"], list):
+        raise InputError(f"{fy}: vehicles: expected a list of vehicles")
+    names = [files.string(files.get(v, "name", fy, f"vehicles[{i}]"), fy, f"vehicles[{i}].name")
+             for i, v in enumerate(doc["vehicles"])]
+    files.unique_names(names, fy, "vehicles")
+    if traj_names is not None:
+        extra = [n for n in names if n not in traj_names]
+        if extra:
+            raise InputError(f"{fy}: vehicle '{extra[0]}' has no trajectory; expected the "
+                             "vehicles of the trajectory folder it flew")
+    tab = read_table(folder / "flight.csv", FLIGHT_COLUMNS, "flight.csv")
+    per: dict[str, list[list[float]]] = {}
+    for ln, row in tab.rows:
+        tab.name(ln, 0, row[0], names)
+        vals = [tab.number(ln, c, row[c]) for c in range(1, 6)]
+        vals += [tab.number(ln, c, row[c], empty_ok=True) for c in range(6, 10)]
+        if any(np.isinf(vals)):
+            raise tab.fail(ln, "expected finite numbers")
+        if row[0] in per and vals[0] < per[row[0]][-1][0]:
+            raise tab.fail(ln, f"vehicle '{row[0]}': expected times in non-decreasing order")
+        per.setdefault(row[0], []).append(vals)
+    flight = {}
+    for name, rr in per.items():
+        a = np.array(rr)
+        flight[name] = {"t": a[:, 0], "ref": a[:, 1:4], "yaw_ref": a[:, 4], "pos": a[:, 5:8],
+                        "yaw": a[:, 8]}
+    return flight, doc
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -579,6 +626,12 @@ def make_report(path: Path, mission: Mission | None, out: Path, fmt: str = "png"
         raise InputError(f"--format: expected png or svg, got {fmt!r}")
     plt.rcParams["svg.hashsalt"] = "covplan"
     inp = load_inputs(path)
+    if mission is not None:
+        known = [a.name for a in mission.agents] + [e.join.name for e in mission.events if e.join]
+        extra = [n for n in inp.plan.names if n not in known]
+        if extra:
+            raise InputError(f"{mission.source}: has no agent '{extra[0]}' of the plan "
+                             f"{inp.plan.folder}; expected the mission the plan was made from")
     written = []
     images = {}
     makers = {"footprint": lambda: fig_footprint(inp, mission),

@@ -11,7 +11,6 @@ leaves mid-mission ends with its own trajectory.
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +19,8 @@ import yaml
 
 from covplan import __version__
 from covplan.errors import InputError
+from covplan.io import files
+from covplan.io.files import read_table, yaml_mapping
 from covplan.io.folders import fmt, sig
 from covplan.smooth.smooth import SmoothOptions, SmoothResult
 
@@ -96,36 +97,41 @@ class Trajectories:
 
 
 def read_trajectories(folder: Path) -> Trajectories:
+    """Read a trajectory folder: smooth.yaml (parameters.rate > 0, agents with unique names)
+    and trajectories.csv (exact header, finite numbers, times increasing per agent, the same
+    agents as smooth.yaml); every failure one InputError line naming file and line or key."""
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: no such trajectory folder")
     for name in ("trajectories.csv", "smooth.yaml"):
         if not (folder / name).exists():
             raise InputError(f"{folder}: not a trajectory folder ({name} is missing)")
-    try:
-        doc = yaml.safe_load((folder / "smooth.yaml").read_text())
-    except yaml.YAMLError:
-        raise InputError(f"{folder / 'smooth.yaml'}: not valid YAML") from None
-    if not isinstance(doc, dict) or "parameters" not in doc:
-        raise InputError(f"{folder / 'smooth.yaml'}: malformed (no parameters)")
+    sy = folder / "smooth.yaml"
+    doc = yaml_mapping(sy, "smooth.yaml", ("parameters", "agents"))
+    files.number(files.get(doc["parameters"], "rate", sy, "parameters"), sy, "parameters.rate",
+                 lo=1e-9)
+    if not isinstance(doc["agents"], list) or not doc["agents"]:
+        raise InputError(f"{sy}: agents: expected a non-empty list of agents")
+    names = [files.string(files.get(a, "name", sy, f"agents[{i}]"), sy, f"agents[{i}].name")
+             for i, a in enumerate(doc["agents"])]
+    files.unique_names(names, sy, "agents")
     path = folder / "trajectories.csv"
+    tab = read_table(path, COLUMNS, "trajectories.csv")
     per: dict[str, list[list[float]]] = {}
-    with open(path, newline="") as fh:
-        rd = csv.reader(fh)
-        if next(rd, None) != COLUMNS:
-            raise InputError(f"{path}: expected columns {','.join(COLUMNS)}")
-        for ln, row in enumerate(rd, start=2):
-            if len(row) != len(COLUMNS):
-                raise InputError(f"{path}: line {ln}: expected {len(COLUMNS)} fields")
-            try:
-                per.setdefault(row[0], []).append([float(x) for x in row[1:]])
-            except ValueError:
-                raise InputError(f"{path}: line {ln}: expected numbers") from None
-    if not per:
-        raise InputError(f"{path}: no rows")
+    last: dict[str, float] = {}
+    for ln, row, vals in tab.numbers(1):
+        tab.name(ln, 0, row[0], names)
+        if row[0] in last and not vals[0] > last[row[0]]:
+            raise tab.fail(ln, f"agent '{row[0]}': expected times in increasing order")
+        last[row[0]] = vals[0]
+        per.setdefault(row[0], []).append(vals)
+    missing = [n for n in names if n not in per]
+    if missing:
+        raise InputError(f"{path}: agent '{missing[0]}' (in smooth.yaml) has no rows; expected "
+                         "rows for every agent")
     agents = {}
-    for name, rows in per.items():
-        a = np.array(rows)
+    for name in names:
+        a = np.array(per[name])
         agents[name] = {"t": a[:, 0], "pos": a[:, 1:4], "vel": a[:, 4:7], "acc": a[:, 7:10],
                         "yaw": a[:, 10], "yaw_rate": a[:, 11], "pitch": a[:, 12]}
     return Trajectories(folder, doc, agents)
