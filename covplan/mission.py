@@ -550,7 +550,7 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
             raise v.fail("planner.bounds", f"expected min < max on every axis, got {list(lo)} and "
                          f"{list(hi)}")
         bounds = Bounds(lo, hi)  # type: ignore[arg-type]
-    duration = v.number(d, "duration", w, 100.0, lo=0.0, lo_open=True)
+    duration = v.number(d, "duration", w, 100.0, lo=0.0, lo_open=True, hi=1e7)
     dt = v.number(d, "dt", w, 0.01, lo=0.0, lo_open=True)
     if dt > duration:
         raise v.fail("planner.dt", f"expected dt <= duration ({duration:g}), got {dt:g}")
@@ -562,7 +562,7 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
         v.number(d, "gain_w", w, 1.0, lo=0.0, lo_open=True),
         v.number(d, "turn_below", w, 0.05, lo=0.0, lo_open=True),
         v.number(d, "grad_tol", w, 0.01, lo=0.0, lo_open=True),
-        v.number(d, "seed", w, 0, lo=0, integer=True),
+        v.number(d, "seed", w, 0, lo=0, hi=2**32 - 1, integer=True),
         v.choice(d, "initial_assignment", w, "best", INITIAL_ASSIGNMENTS),
         bounds, exchange)
 

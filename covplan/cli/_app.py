@@ -110,6 +110,25 @@ def check_output_file(path: Path, inputs: Iterable[Path | str | None] = (),
     os.unlink(tmp)
 
 
+def check_number(option: str, value: float | None, *, lo: float | None = None,
+                 lo_open: bool = False, hi: float | None = None) -> None:
+    """A numeric command-line option must be finite and within [lo, hi] (lo excluded when
+    ``lo_open``); None (not given) passes."""
+    import math
+
+    if value is None:
+        return
+    bound = []
+    if lo is not None:
+        bound.append(f"{'>' if lo_open else '>='} {lo:g}")
+    if hi is not None:
+        bound.append(f"<= {hi:.10g}")
+    want = "a finite number" + (f" {' and '.join(bound)}" if bound else "")
+    if not math.isfinite(value) or (lo is not None and (value <= lo if lo_open else value < lo)) \
+            or (hi is not None and value > hi):
+        raise InputError(f"{option}: expected {want}, got {value:g}")
+
+
 def version_callback(value: bool) -> None:
     if value:
         out.print(f"covplan {__version__}")

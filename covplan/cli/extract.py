@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import Force, app, check_output_file, err, errors, out, stages
+from covplan.cli._app import Force, app, check_number, check_output_file, err, errors, out, stages
 from covplan.errors import InputError
 
 
@@ -47,6 +47,11 @@ def extract_cmd(
     from covplan.mission import Crop, ExtractOptions, load_mission
 
     with errors():
+        check_number("--voxel", voxel, lo=0.0, lo_open=True)
+        check_number("--k", k, lo=3)
+        check_number("--z-min", z_min)
+        check_number("--z-max", z_max)
+        check_number("--max-landmarks", max_landmarks, lo=1)
         options = ExtractOptions()
         if mission is not None:
             m = load_mission(mission)

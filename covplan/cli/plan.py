@@ -10,7 +10,7 @@ import typer
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from covplan.cli._app import Force, app, check_output_folder, err, errors, out, stages
+from covplan.cli._app import Force, app, check_number, check_output_folder, err, errors, out, stages
 from covplan.cli.extract import load_landmarks_for, mission_inputs
 from covplan.errors import NotConvergedError
 
@@ -47,6 +47,8 @@ def plan_cmd(
     from covplan.plan.planner import plan
 
     with errors():
+        check_number("--duration", duration, lo=0.0, lo_open=True, hi=1e7)
+        check_number("--seed", seed, lo=0, hi=2**32 - 1)
         m = load_mission(mission)
         inputs = [*mission_inputs(m), landmarks]
         check_output_folder(output, "plan", inputs, force)

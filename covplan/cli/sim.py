@@ -71,6 +71,8 @@ def sim_cmd(
     with errors():
         if autopilot not in ("px4", "ardupilot"):
             raise InputError(f"--autopilot: expected px4 or ardupilot, got {autopilot!r}")
+        if not 0 <= ready_delay < float("inf"):
+            raise InputError(f"--ready-delay: expected a number of seconds >= 0, got {ready_delay}")
         if (mission is None) == (vehicles is None):
             raise InputError("sim: give exactly one of --mission or --vehicles")
         if mission is not None:
@@ -88,10 +90,20 @@ def sim_cmd(
         else:
             names = [f"uav{k + 1}" for k in range(vehicles or 0)]
             starts, ports, origins = {}, [base_port + k for k in range(len(names))], {}
+        for n, port in zip(names, ports, strict=True):
+            if not 1 <= port <= 65535:
+                where = f"fly.vehicles.{n}.connection" if mission is not None and \
+                    n in m.fly.vehicles else "--base-port"
+                raise InputError(f"{where}: vehicle '{n}' would use UDP port {port}; expected a "
+                                 "port in 1..65535")
         fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
                          SimOptions(autopilot=autopilot, ready_delay=ready_delay))
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        # A fleet thread that dies reports here as one line, not as a traceback on stderr.
+        hook = threading.excepthook
+        threading.excepthook = lambda args: None if args.thread and args.thread.name == \
+            "covplan-sim" else hook(args)
         fleet.start()
         for (name, sysid, target, _), port in zip(sim_vehicles(names, starts, ports, origins), ports,
                                                   strict=True):
@@ -100,9 +112,13 @@ def sim_cmd(
         try:
             while not stop.is_set():
                 stop.wait(0.2)
+                if not fleet.alive:
+                    raise InputError("sim: the simulated fleet stopped on an error (a port it "
+                                     "cannot send to?); nothing is running")
         except KeyboardInterrupt:
             pass
         finally:
             fleet.stop()
+            threading.excepthook = hook
         for v in fleet.vehicles.values():
             out.print(f"{v.name}: " + "; ".join(text for _, text in v.log[-8:]))

@@ -345,6 +345,11 @@ class SimFleet:
         self._thread.start()
         return self
 
+    @property
+    def alive(self) -> bool:
+        """The fleet's thread is running (it dies only on an error it cannot handle)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None:
