@@ -40,14 +40,15 @@ def run_cmd(
         if autopilot not in ("px4", "ardupilot"):
             raise InputError(f"--autopilot: expected px4 or ardupilot, got {autopilot!r}")
         m = load_mission(mission)
+        before = "is unchanged" if output.exists() else "was not created"
         try:
             with staged_folder(output, "run", mission_inputs(m), force) as tmp:
                 _run_into(tmp, output, m, mission, sim, autopilot)
         except CovplanError as exc:
             failed = getattr(exc, "covplan_failed", None)
             if failed is not None:
-                exc.args = (f"{exc} (the run failed: {output} is unchanged; the partial output "
-                            f"is in {output.parent / failed.name})", *exc.args[1:])
+                exc.args = (f"{exc} (the run failed: {output} {before}; the partial output is "
+                            f"in {output.parent / failed.name})", *exc.args[1:])
             raise
 
 

@@ -282,7 +282,9 @@ def staged_folder(target: Path, kind: str, inputs: Iterable[Path | str | None] =
             raise InputError(f"{target}: cannot put the new folder in place ({exc.strerror}); "
                              "the old one is unchanged") from None
     except BaseException as exc:
-        if tmp.exists():
+        if tmp.exists() and not any(tmp.iterdir()):  # failed before it made anything
+            shutil.rmtree(tmp, ignore_errors=True)
+        elif tmp.exists():
             dest = failed_name(target)
             why = str(exc) if isinstance(exc, CovplanError) else type(exc).__name__
             with contextlib.suppress(OSError):

@@ -12,6 +12,7 @@ from cp_helpers import make_examples as mx
 from typer.testing import CliRunner
 
 from covplan.cli import app
+from covplan.io.folders import MARKER, folder_kind
 from covplan.io.landmarks import Landmarks, read_landmarks, write_landmarks
 from covplan.plan.model import FootprintParams, total_cov
 
@@ -30,7 +31,8 @@ def paper_plan(tmp_path_factory):
 
 def test_plan_writes_every_file_and_converges(paper_plan):
     out, text = paper_plan
-    assert sorted(p.name for p in out.iterdir()) == sorted(FILES)
+    assert sorted(p.name for p in out.iterdir()) == sorted([*FILES, MARKER])
+    assert folder_kind(out) == "plan"
     doc = yaml.safe_load((out / "plan.yaml").read_text())
     assert doc["converged"] is True and doc["voronoi"]["passed"] is True
     assert doc["voronoi"]["max_vis_gap"] == 0.0
