@@ -255,6 +255,16 @@ def test_extract_never_writes_over_its_input_or_a_foreign_file(tmp_path):
     assert r.exit_code == 0, r.output  # now covplan's own landmark file: replaced
 
 
+def test_report_refuses_to_mix_two_runs(real, tmp_path):
+    out, m = copy_run(real, tmp_path)
+    other = mission(tmp_path, "other.yaml", **{"agents.0.position": [-2.5, -1.5, 0.5]})
+    r = runner.invoke(app, ["plan", str(other), "-o", str(out / "plan")])
+    assert r.exit_code == 0, r.output  # a plan folder replaced by a plan: allowed
+    refused(runner.invoke(app, ["report", str(out), "-o", str(tmp_path / "r")]), "traj",
+            "'uav1'", "another run")
+    assert not (tmp_path / "r").exists()
+
+
 # ============================================================================ unsafe plans
 
 
@@ -369,6 +379,16 @@ def test_negative_and_repeated_assignment_indices(real, tmp_path):
 def test_agent_names_that_collide_or_are_no_file_names(tmp_path, name):
     m = mission(tmp_path, **{"agents.1.name": name})
     refused(runner.invoke(app, ["plan", str(m), "-o", str(tmp_path / "p")]), "agents[1].name")
+
+
+def test_every_csv_column_covplan_writes_is_a_reserved_name(real):
+    from covplan.io.files import CSV_COLUMNS
+
+    out, _ = real
+    names = {"uav1", "uav2"}
+    for f in out.rglob("*.csv"):
+        header = f.read_text().splitlines()[0].split(",")
+        assert set(header) - names <= CSV_COLUMNS, (f.name, header)
 
 
 def test_a_duplicate_mission_key_names_its_line(tmp_path):
