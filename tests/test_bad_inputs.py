@@ -316,10 +316,28 @@ def test_smooth_never_holds_the_fleet_to_less_than_rho(real, tmp_path):
     out, _ = copy_run(real, tmp_path)
     py = out / "plan" / "plan.yaml"
     doc = yaml.safe_load(py.read_text())
-    doc["parameters"]["collision"]["rho"] = 50.0  # the plan's agents are ~3 m apart
+    doc["parameters"]["collision"]["rho"] = 50.0  # the plan's agents end ~3 m apart
     py.write_text(yaml.safe_dump(doc, sort_keys=False))
     refused(runner.invoke(app, ["smooth", str(out / "plan"), "-o", str(tmp_path / "t")]),
-            "'uav1' and 'uav2'", "at t=", "under rho=50")
+            "'uav1' and 'uav2'", "at t=", "under 50 m", "no departure delay")
+    assert not (tmp_path / "t").exists()
+
+
+def test_smooth_refuses_two_agents_starting_at_one_point(real, tmp_path):
+    """The issue's case: the plan put two drones at one point (min_between_agents 0.0);
+    smooth used to lower the required separation to that and write them."""
+    out, _ = copy_run(real, tmp_path)
+    p = out / "plan" / "paths.csv"
+    lines = p.read_text().splitlines()
+    uav1 = [ln for ln in lines[1:] if ln.startswith("uav1,")]
+    p.write_text("\n".join([lines[0], *uav1, *(ln.replace("uav1,", "uav2,", 1) for ln in uav1)])
+                 + "\n")
+    py = out / "plan" / "plan.yaml"
+    doc = yaml.safe_load(py.read_text())
+    doc["separation"]["min_between_agents"] = 0.0
+    py.write_text(yaml.safe_dump(doc, sort_keys=False))
+    refused(runner.invoke(app, ["smooth", str(out / "plan"), "-o", str(tmp_path / "t")]),
+            "'uav1' and 'uav2' come 0.000 m apart", "at t=", "under 0.5 m")
     assert not (tmp_path / "t").exists()
 
 

@@ -8,7 +8,8 @@ norm and yaw rate bounded, at rest at both ends); sample at ``rate`` Hz.
 Then every agent is put on one mission clock (an agent departs at its planner start time,
 0 or its join time), the distance between every pair is checked along it, and a pair that
 comes closer than rho is resolved by delaying a departure; if no delay up to
-``max_delay`` resolves it, the error names the pair and the time.
+``max_delay`` resolves it, the error names the pair and the time. The separation required is
+rho and never less, also when the plan's own paths come closer.
 """
 
 from __future__ import annotations
@@ -283,7 +284,7 @@ def plan_closest_pair(names: list[str],
                       leavers: set[str]) -> tuple[float, tuple[str, str], float]:
     """The plan's own closest approach of two agents at the instants both have a pose:
     (distance m, pair, t s); (inf, ("", ""), nan) with fewer than two agents. Times match
-    to 1e-6 s (paths.csv rounds t to 0.1 ms)."""
+    to 0.1 ms (paths.csv rounds t to 0.1 ms)."""
     best: tuple[float, tuple[str, str], float] = (np.inf, ("", ""), float("nan"))
     have = [n for n in names if n in paths]
     keys = {n: np.round(paths[n][0] * 1e4).astype(np.int64) for n in have}
@@ -317,18 +318,18 @@ def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.n
             progress(f"TOPPRA for {name}")
         t, P, U = paths[name]
         agents.append(smooth_agent(name, t, P, U, opt))
-    # The fleet is held to rho, never less: a plan that itself brings two agents closer
-    # cannot be made safe by timing, so it fails, naming the pair and the time.
+    # The fleet is held to rho, never less (a plan whose own paths come closer is retimed by
+    # the departure delays below where that helps, and fails naming the pair and the time
+    # where it does not, e.g. two agents starting at one point).
     required = rho
     notes: list[str] = []
     d_plan, pair_plan, t_plan = plan_closest_pair(names, paths, leavers)
-    if d_plan < rho:
-        raise InputError(f"the plan brings agents '{pair_plan[0]}' and '{pair_plan[1]}' "
-                         f"{d_plan:.3f} m apart at t={t_plan:.2f} s, under rho={rho:g} m; "
-                         "expected a plan that keeps them rho apart (re-plan it)")
-    if plan_min_separation < rho:
-        raise InputError(f"the plan records agents {plan_min_separation:.3f} m apart, under "
-                         f"rho={rho:g} m; expected a plan that keeps them rho apart (re-plan it)")
+    if min(d_plan, plan_min_separation) < rho:
+        d, (a, b), when = (d_plan, pair_plan, t_plan) if d_plan <= plan_min_separation else \
+            (plan_min_separation, ("", ""), float("nan"))
+        who = f" ({a}-{b} at t={when:.2f} s)" if a else ""
+        notes.append(f"the plan itself brings agents {d:.3f} m apart{who}, under rho={rho:g} m: "
+                     "the smoothed fleet is still held to rho")
     anames = [a.name for a in agents]
 
     def active_mask(tc: np.ndarray) -> np.ndarray:

@@ -198,7 +198,7 @@ def test_unresolvable_conflict_names_the_pair_and_time(tmp_path):
     ("missing paths", "paths.csv is missing"),
     ("missing plan.yaml", "plan.yaml is missing"),
     ("bad header", "expected columns agent,t,x,y,z,ux,uy,uz"),
-    ("bad number", "line 3: expected numbers"),
+    ("bad number", "line 3: column 't': expected a number"),
     ("not a folder", "no such plan folder"),
 ])
 def test_bad_plan_folder(tmp_path, breakage, message):
