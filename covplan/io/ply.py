@@ -184,7 +184,8 @@ def read_vertices(path: Path, header: PlyHeader | None = None
         if len(buf) < dtype.itemsize * vert.count:
             raise InputError(f"{path}: truncated PLY (vertex data ends early)")
         arr = np.frombuffer(buf, dtype=dtype, count=vert.count)
-        cols = {n: arr[n].astype(np.float64) for n in names}
+        with np.errstate(invalid="ignore", over="ignore"):  # garbage is caught by the callers
+            cols = {n: arr[n].astype(np.float64) for n in names}
     return cols, header
 
 
