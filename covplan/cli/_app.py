@@ -46,7 +46,7 @@ def errors() -> Iterator[None]:
     (they would name internal source paths): numerics' RuntimeWarnings and deprecations are
     dropped, any other is shown once as ``warning: <message>`` after a successful command."""
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+        warnings.simplefilter("default")  # each warning once per place, not per call
         try:
             yield
         except CovplanError as exc:
