@@ -115,10 +115,19 @@ def check_inputs(target: Path, inputs: Iterable[Path | str | None], shown: Path 
                              "choose an output outside it")
 
 
+def staging_dir(target: Path) -> Path:
+    """Where the new folder for ``target`` is built: beside it, or inside it when it holds
+    the current directory (its contents are swapped then, see swap_into_place)."""
+    real = _resolve(target)
+    return real if real.is_dir() and _holds_cwd(real) else real.parent
+
+
 def check_folder_target(target: Path, kind: str = "output", inputs: Iterable[Path | str | None]
-                        = (), force: bool = False) -> Path:
+                        = (), force: bool = False, ignore: Iterable[str] = ()) -> Path:
     """Raise InputError unless ``target`` may become (or be replaced by) a covplan folder of
-    ``kind`` under the rule above; checks writability too. Returns the parent folder."""
+    ``kind`` under the rule above; checks writability too. ``ignore``: entry names of
+    ``target`` that are covplan's own work in progress. Returns the staging folder (see
+    staging_dir)."""
     if kind not in KINDS:
         raise ValueError(f"unknown folder kind {kind!r}; expected one of {KINDS}")
     target = Path(target)
@@ -135,7 +144,7 @@ def check_folder_target(target: Path, kind: str = "output", inputs: Iterable[Pat
     check_inputs(target, inputs)
     if target.is_dir():
         try:
-            entries = sorted(e.name for e in real.iterdir())
+            entries = sorted(e.name for e in real.iterdir() if e.name not in set(ignore))
         except OSError as exc:
             raise InputError(f"{target}: cannot read the folder ({exc.strerror})") from None
         if entries and not force:
@@ -147,14 +156,14 @@ def check_folder_target(target: Path, kind: str = "output", inputs: Iterable[Pat
             if have != kind:
                 raise InputError(f"{target}: is a covplan {have} folder, not a {kind} folder; "
                                  "choose another folder, or pass --force to replace it")
-        if _holds_cwd(real) and not os.access(real, os.W_OK | os.X_OK):
-            raise InputError(f"{target}: folder is not writable")
+    stage = staging_dir(target)
     try:
-        probe = tempfile.mkdtemp(prefix=".covplan-probe-", dir=parent)
+        probe = tempfile.mkdtemp(prefix=".covplan-probe-", dir=stage)
     except OSError:
-        raise InputError(f"{target}: parent folder {shown_parent} is not writable") from None
+        what = f"folder {target}" if stage == real else f"parent folder {shown_parent}"
+        raise InputError(f"{target}: {what} is not writable") from None
     os.rmdir(probe)
-    return parent
+    return stage
 
 
 def _swap_contents(tmp: Path, target: Path) -> None:
@@ -165,7 +174,7 @@ def _swap_contents(tmp: Path, target: Path) -> None:
     placed: list[str] = []
     try:
         for e in sorted(target.iterdir()):
-            if e != backup:
+            if e != backup and e != tmp:
                 os.replace(e, backup / e.name)
                 moved.append(e.name)
         for e in sorted(tmp.iterdir()):
@@ -210,6 +219,16 @@ def swap_into_place(tmp: Path, target: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def _make_stage(target: Path, stage: Path) -> Path:
+    name = _resolve(target).name
+    prefix = ".covplan-new-" if stage == _resolve(target) else f".{name}.new-"
+    try:
+        return Path(tempfile.mkdtemp(prefix=prefix, dir=stage))
+    except OSError:
+        raise InputError(f"{target}: cannot create a temporary folder in {stage.name or stage}"
+                         " (not writable?)") from None
+
+
 def _infer_kind(files: dict[str, Any] | None) -> str:
     for name, kind in _KIND_OF_FILE.items():
         if files and name in files:
@@ -228,16 +247,12 @@ def atomic_folder(target: Path, kind: str | None = None, inputs: Iterable[Path |
     target = Path(target)
     kind = kind or "output"
     inputs = list(inputs)
-    parent = check_folder_target(target, kind, inputs, force)
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{_resolve(target).name}.new-", dir=parent))
-    except OSError:
-        raise InputError(f"{target}: parent folder is not writable") from None
+    tmp = _make_stage(target, check_folder_target(target, kind, inputs, force))
     try:
         yield tmp
         (tmp / MARKER).write_text(marker_text(kind))
         os.chmod(tmp, 0o777 & ~_umask())
-        check_folder_target(target, kind, inputs, force)  # nothing new appeared meanwhile
+        check_folder_target(target, kind, inputs, force, {tmp.name})  # nothing new meanwhile
         try:
             swap_into_place(tmp, target)
         except OSError as exc:
@@ -266,16 +281,12 @@ def staged_folder(target: Path, kind: str, inputs: Iterable[Path | str | None] =
     ``exc.covplan_failed`` set to that path."""
     target = Path(target)
     inputs = list(inputs)
-    parent = check_folder_target(target, kind, inputs, force)
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{_resolve(target).name}.new-", dir=parent))
-    except OSError:
-        raise InputError(f"{target}: parent folder is not writable") from None
+    tmp = _make_stage(target, check_folder_target(target, kind, inputs, force))
     os.chmod(tmp, 0o777 & ~_umask())
     try:
         yield tmp
         (tmp / MARKER).write_text(marker_text(kind))
-        check_folder_target(target, kind, inputs, force)
+        check_folder_target(target, kind, inputs, force, {tmp.name})
         try:
             swap_into_place(tmp, target)
         except OSError as exc:
