@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from covplan.errors import InputError
@@ -223,6 +224,32 @@ class Table:
             raise self.fail(line, f"column '{self.header[col]}': unknown agent {text[:40]!r}; "
                             f"expected one of {', '.join(sorted(names))}")
         return text
+
+    def matrix(self, start: int = 0, finite: bool = True, empty_ok: bool = False
+               ) -> np.ndarray:
+        """(rows, columns from ``start``) float64 of every row at once (NaN for an empty field
+        when ``empty_ok``); a bad field is reported as ``number`` reports it, with its line."""
+        cells = [row[start:] for _, row in self.rows]
+        if not cells:
+            return np.zeros((0, len(self.header) - start))
+        text = np.array(cells, dtype=object)
+        empty = text == ""
+        try:
+            with np.errstate(all="ignore"):
+                out = np.where(empty, "nan", text).astype(np.float64)
+        except (ValueError, OverflowError):
+            out = None
+        bad = np.zeros(text.shape, dtype=bool) if out is None else \
+            (~np.isfinite(out) & ~empty if finite else np.zeros(text.shape, dtype=bool))
+        if not empty_ok:
+            bad |= empty
+        if out is None or bad.any():  # find the first bad field, row by row, for its line
+            for (line, row), flags in zip(self.rows, bad, strict=True):
+                for c in range(start, len(row)):
+                    if out is None or flags[c - start]:
+                        self.number(line, c, row[c], finite=finite, empty_ok=empty_ok)
+        assert out is not None
+        return out
 
     def numbers(self, start: int = 0, finite: bool = True, empty_ok: bool = False
                 ) -> Iterator[tuple[int, list[str], list[float]]]:

@@ -213,23 +213,31 @@ def read_paths(path: Path, names: list[str]) -> dict[str, tuple[np.ndarray, np.n
     """paths.csv: per agent (t (R,), P (R, 3), U (R, 3)); t >= 0 non-decreasing (a record
     may repeat at an event or a hold), U unit."""
     tab = read_table(path, PATH_COLUMNS, "paths.csv")
-    per: dict[str, list[list[float]]] = {}
-    lines: dict[str, list[int]] = {}
-    for ln, row, vals in tab.numbers(1):
-        tab.name(ln, 0, row[0], names)
-        if vals[0] < 0:
-            raise tab.fail(ln, f"column 't': expected a time >= 0, got {row[1]}")
-        nu = float(np.linalg.norm(vals[4:7]))
-        if abs(nu - 1.0) > 1e-3:
-            raise tab.fail(ln, f"columns ux,uy,uz: expected a unit direction, got norm {nu:.4g}")
-        per.setdefault(row[0], []).append(vals)
-        lines.setdefault(row[0], []).append(ln)
+    known = set(names)
+    agent = []
+    for ln, row in tab.rows:
+        if row[0] not in known:
+            tab.name(ln, 0, row[0], names)
+        agent.append(row[0])
+    vals = tab.matrix(1)
+    lines = np.array([ln for ln, _ in tab.rows], dtype=np.int64)
+    neg = np.flatnonzero(vals[:, 0] < 0) if len(vals) else []
+    if len(neg):
+        raise tab.fail(int(lines[neg[0]]), f"column 't': expected a time >= 0, got "
+                       f"{vals[neg[0], 0]:g}")
+    nu = np.linalg.norm(vals[:, 4:7], axis=1)
+    off = np.flatnonzero(np.abs(nu - 1.0) > 1e-3)
+    if len(off):
+        raise tab.fail(int(lines[off[0]]), f"columns ux,uy,uz: expected a unit direction, got "
+                       f"norm {nu[off[0]]:.4g}")
+    who = np.array(agent, dtype=object)
     out = {}
-    for name, rows in per.items():
-        a = np.array(rows)
+    for name in dict.fromkeys(agent):
+        sel = np.flatnonzero(who == name)
+        a = vals[sel]
         bad = np.flatnonzero(np.diff(a[:, 0]) < 0)
         if len(bad):
-            raise tab.fail(lines[name][int(bad[0]) + 1], f"agent '{name}': expected times in "
+            raise tab.fail(int(lines[sel[bad[0] + 1]]), f"agent '{name}': expected times in "
                            "non-decreasing order")
         out[name] = (a[:, 0], a[:, 1:4], a[:, 4:7])
     if not out:
@@ -254,19 +262,19 @@ def read_assignment(path: Path, names: list[str], m: int) -> np.ndarray:
 
 
 def read_coverage(path: Path, names: list[str]) -> dict[str, np.ndarray]:
-    """coverage.csv: columns t,total,<agents in plan order>; t finite and increasing, values
-    finite or empty (an absent agent)."""
+    """coverage.csv: columns t,total,<agents in plan order>; t and total finite, t
+    non-decreasing, agents' values finite or empty (an absent agent)."""
     tab = read_table(path, ["t", "total", *names], "coverage.csv")
-    rows = []
-    for ln, _row, vals in tab.numbers(0, empty_ok=True):
-        if not np.isfinite(vals[0]) or not np.isfinite(vals[1]):
-            raise tab.fail(ln, "columns t,total: expected numbers")
-        if rows and vals[0] < rows[-1][0]:
-            raise tab.fail(ln, "column 't': expected times in non-decreasing order")
-        rows.append(vals)
-    if not rows:
+    arr = tab.matrix(0, empty_ok=True)
+    if not len(arr):
         raise InputError(f"{path}: no rows; expected the coverage over time")
-    arr = np.array(rows)
+    lines = [ln for ln, _ in tab.rows]
+    gap = np.flatnonzero(~np.isfinite(arr[:, :2]).all(axis=1))
+    if len(gap):
+        raise tab.fail(lines[gap[0]], "columns t,total: expected numbers")
+    back = np.flatnonzero(np.diff(arr[:, 0]) < 0)
+    if len(back):
+        raise tab.fail(lines[back[0] + 1], "column 't': expected times in non-decreasing order")
     return {h: arr[:, k] for k, h in enumerate(tab.header)}
 
 

@@ -117,21 +117,25 @@ def read_trajectories(folder: Path) -> Trajectories:
     files.unique_names(names, sy, "agents")
     path = folder / "trajectories.csv"
     tab = read_table(path, COLUMNS, "trajectories.csv")
-    per: dict[str, list[list[float]]] = {}
-    last: dict[str, float] = {}
-    for ln, row, vals in tab.numbers(1):
-        tab.name(ln, 0, row[0], names)
-        if row[0] in last and not vals[0] > last[row[0]]:
-            raise tab.fail(ln, f"agent '{row[0]}': expected times in increasing order")
-        last[row[0]] = vals[0]
-        per.setdefault(row[0], []).append(vals)
-    missing = [n for n in names if n not in per]
-    if missing:
-        raise InputError(f"{path}: agent '{missing[0]}' (in smooth.yaml) has no rows; expected "
-                         "rows for every agent")
+    known = set(names)
+    agent = []
+    for ln, row in tab.rows:
+        if row[0] not in known:
+            tab.name(ln, 0, row[0], names)
+        agent.append(row[0])
+    vals = tab.matrix(1)
+    who = np.array(agent, dtype=object)
     agents = {}
     for name in names:
-        a = np.array(per[name])
+        sel = np.flatnonzero(who == name)
+        if not len(sel):
+            raise InputError(f"{path}: agent '{name}' (in smooth.yaml) has no rows; expected "
+                             "rows for every agent")
+        a = vals[sel]
+        back = np.flatnonzero(np.diff(a[:, 0]) <= 0)
+        if len(back):
+            raise tab.fail(tab.rows[sel[back[0] + 1]][0], f"agent '{name}': expected times in "
+                           "increasing order")
         agents[name] = {"t": a[:, 0], "pos": a[:, 1:4], "vel": a[:, 4:7], "acc": a[:, 7:10],
                         "yaw": a[:, 10], "yaw_rate": a[:, 11], "pitch": a[:, 12]}
     return Trajectories(folder, doc, agents)
