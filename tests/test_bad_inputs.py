@@ -199,6 +199,32 @@ def test_the_old_folder_stays_whole_when_the_swap_fails(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == [".new", "out"]
 
 
+def test_a_content_swap_that_fails_midway_puts_the_old_entries_back(tmp_path, monkeypatch):
+    target, new = tmp_path / "here", tmp_path / "here" / ".covplan-new-x"
+    target.mkdir()
+    (target / MARKER).write_text("kind: plan\n")
+    (target / "a.csv").write_text("old a")
+    (target / "b.csv").write_text("old b")
+    new.mkdir()
+    (new / "a.csv").write_text("new a")
+    (new / "c.csv").write_text("new c")
+    monkeypatch.chdir(target)
+    real_replace = os.replace
+
+    def flaky(src, dst):  # the second entry of the new folder cannot be moved in
+        if Path(src).name == "c.csv" and Path(src).parent == new:
+            raise OSError(5, "Input/output error")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", flaky)
+    with pytest.raises(OSError):
+        swap_into_place(new, target)
+    monkeypatch.setattr(os, "replace", real_replace)
+    assert (target / "a.csv").read_text() == "old a" and (target / "b.csv").read_text() == "old b"
+    assert not (target / "c.csv").exists() and (new / "a.csv").read_text() == "new a"
+    assert sorted(p.name for p in target.iterdir()) == [".covplan-new-x", MARKER, "a.csv", "b.csv"]
+
+
 def test_a_failed_run_leaves_the_previous_run_exactly_and_keeps_the_partial_one(real, tmp_path):
     out, _ = copy_run(real, tmp_path)
     before = tree(out)
@@ -263,6 +289,13 @@ def test_report_refuses_to_mix_two_runs(real, tmp_path):
     refused(runner.invoke(app, ["report", str(out), "-o", str(tmp_path / "r")]), "traj",
             "'uav1'", "another run")
     assert not (tmp_path / "r").exists()
+
+
+def test_report_refuses_a_mission_without_the_plans_agents(real, tmp_path):
+    out, _ = copy_run(real, tmp_path)
+    other = mission(tmp_path, "other.yaml", **{"agents.1.name": "neo2"})
+    refused(runner.invoke(app, ["report", str(out), "-m", str(other), "-o", str(tmp_path / "r")]),
+            "other.yaml", "'uav2'")
 
 
 # ============================================================================ unsafe plans
