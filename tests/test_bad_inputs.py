@@ -289,6 +289,12 @@ def test_report_refuses_to_mix_two_runs(real, tmp_path):
     refused(runner.invoke(app, ["report", str(out), "-o", str(tmp_path / "r")]), "traj",
             "'uav1'", "another run")
     assert not (tmp_path / "r").exists()
+    # The same starts but another plan (a different duration): caught by the final poses.
+    other = mission(tmp_path, "other2.yaml", **{"planner.duration": 1.0})
+    r = runner.invoke(app, ["plan", str(other), "-o", str(out / "plan")])
+    assert r.exit_code == 0, r.output
+    refused(runner.invoke(app, ["report", str(out), "-o", str(tmp_path / "r")]), "'uav1'",
+            "ends", "another run")
 
 
 def test_report_refuses_a_mission_without_the_plans_agents(real, tmp_path):

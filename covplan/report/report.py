@@ -135,18 +135,21 @@ def load_inputs(path: Path) -> Inputs:
 
 def check_same_run(plan: PlanData, traj: Trajectories) -> None:
     """Refuse a trajectory folder that was not smoothed from this plan: its agents must be the
-    plan's, each starting where its plan path starts (to 1 mm)."""
+    plan's, each starting and ending where its plan path does (to 1 mm; smooth keeps both
+    poses exactly)."""
     extra = [n for n in traj.names if n not in plan.names]
     if extra:
         raise InputError(f"{traj.folder}: agent '{extra[0]}' is not in the plan {plan.folder}; "
                          "expected the trajectories smoothed from that plan")
     for n in traj.names:
         if n in plan.paths:
-            d = float(np.linalg.norm(traj.agents[n]["pos"][0] - plan.paths[n][1][0]))
-            if d > 1e-3:
-                raise InputError(f"{traj.folder}: agent '{n}' starts {d:.3f} m from its start in "
-                                 f"the plan {plan.folder}; expected the trajectories smoothed "
-                                 "from that plan (a folder of another run?)")
+            for k, what in ((0, "starts"), (-1, "ends")):
+                d = float(np.linalg.norm(traj.agents[n]["pos"][k] - plan.paths[n][1][k]))
+                if d > 1e-3:
+                    raise InputError(f"{traj.folder}: agent '{n}' {what} {d:.3f} m from where "
+                                     f"it {what} in the plan {plan.folder}; expected the "
+                                     "trajectories smoothed from that plan (a folder of "
+                                     "another run?)")
 
 
 FLIGHT_COLUMNS = ["agent", "t", "x_ref", "y_ref", "z_ref", "yaw_ref", "x", "y", "z", "yaw"]
