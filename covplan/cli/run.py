@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from covplan.cli._app import Force, app, errors, out, stages
-from covplan.cli.extract import load_landmarks_for, mission_inputs
+from covplan.cli.extract import load_landmarks_for, mission_inputs, mission_with_geo
 from covplan.cli.fly import fly_folder
 from covplan.cli.sim import free_udp_ports, sim_vehicles
 from covplan.cli.smooth import smooth_folder
@@ -64,6 +64,7 @@ def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: s
     lm_path = tmp / "landmarks.ply"
     with stages("extract") as progress:
         lm, source = load_landmarks_for(m, None, progress)
+        m = mission_with_geo(m, lm, source)
         write_landmarks(lm_path, lm)
     out.print(f"extract: {len(lm)} landmarks -> {output / 'landmarks.ply'}")
     with stages("plan"):
