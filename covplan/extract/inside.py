@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from covplan.errors import InputError
-from covplan.extract.extract import is_watertight, read_structure
+from covplan.extract.extract import is_watertight, local_structure
 from covplan.io import _o3d
 from covplan.mission import Mission
 
@@ -18,7 +18,8 @@ def poses_inside_structure(mission: Mission) -> list[tuple[str, str]]:
     test by parity) or there is no structure."""
     if mission.structure is None:
         return []
-    raw = read_structure(mission.structure.path)
+    # In the mission's local frame: the structure's offset subtracted, as extract does.
+    raw, _, _ = local_structure(mission.structure.path, mission.structure.options)
     if raw.kind != "mesh" or raw.triangles is None or not is_watertight(raw.points, raw.triangles):
         return []
     poses = [(f"agents[{k}]", a) for k, a in enumerate(mission.agents)]
