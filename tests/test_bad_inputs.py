@@ -61,11 +61,16 @@ def mission(folder: Path, name: str = "m.yaml", **changes) -> Path:
     return p
 
 
+#: A progress line, printed off a terminal every few seconds by a long step (cli._app._Lines).
+PROGRESS = re.compile(r".* \[\d+ s\]$")
+
+
 def refused(r, *needles: str) -> str:
-    """Exit 2, exactly one line on stderr (an error naming ``needles``), no traceback."""
+    """Exit 2, exactly one line on stderr (an error naming ``needles``), no traceback; the
+    only other lines allowed are the progress lines of a long step before it."""
     assert r.exit_code == 2, r.output
     assert "Traceback" not in r.output, r.output
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not PROGRESS.fullmatch(ln)]
     assert len(lines) == 1, r.stderr
     assert lines[0].startswith("error: "), lines
     for n in needles:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from covplan.cli._app import Force, app, errors, out, stages
+from covplan.cli._app import Force, app, errors, interruptible, out, stages
 from covplan.cli.extract import load_landmarks_for, mission_inputs, mission_with_geo
 from covplan.cli.fly import fly_folder
 from covplan.cli.sim import free_udp_ports, sim_vehicles
@@ -33,10 +33,10 @@ def run_cmd(
 
     Example:  covplan run missions/paper_sim.yaml -o out --sim
     """
-    from covplan.io.folders import staged_folder
-    from covplan.mission import load_mission
-
     with errors():
+        from covplan.io.folders import staged_folder
+        from covplan.mission import load_mission
+
         if autopilot not in ("px4", "ardupilot"):
             raise InputError(f"--autopilot: expected px4 or ardupilot, got {autopilot!r}")
         m = load_mission(mission)
@@ -68,7 +68,8 @@ def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: s
         write_landmarks(lm_path, lm)
     out.print(f"extract: {len(lm)} landmarks -> {output / 'landmarks.ply'}")
     with stages("plan"):
-        result = plan(m, lm)
+        with interruptible() as check:  # Ctrl-C between kernel calls
+            result = plan(m, lm, progress=lambda *_: check())
         write_folder(tmp / "plan", plan_files(result, lm, m.name, m.source, source), "plan")
     out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
               f" -> {output / 'plan'}")
@@ -82,7 +83,7 @@ def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: s
         ports = free_udp_ports(len(names))
         starts = {a.name: tuple(a.position[0]) for a in res.agents}
         origins = {n: v.origin for n, v in m.fly.vehicles.items()}
-        fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
+        fleet = SimFleet(sim_vehicles(names, starts, ports, origins, m.geo),
                          SimOptions(autopilot=autopilot, ready_delay=1.0)).start()
         overrides = {n: f"udpin:127.0.0.1:{port}" for n, port in zip(names, ports,
                                                                     strict=True)}
@@ -92,4 +93,3 @@ def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: s
     finally:
         if fleet is not None:
             fleet.stop()
-

@@ -25,7 +25,7 @@ from covplan.errors import InputError
 CSV_COLUMNS = frozenset({
     "agent", "t", "total", "x", "y", "z", "ux", "uy", "uz", "from", "to", "moved", "landmark",
     "vx", "vy", "vz", "ax", "ay", "az", "yaw", "yaw_rate", "pitch", "x_ref", "y_ref", "z_ref",
-    "yaw_ref"})
+    "yaw_ref", "pitch_ref"})
 #: An agent name: a safe file name on every system (letters, digits, '_', '-', '.' inside).
 NAME_PATTERN = r"[A-Za-z0-9](?:[A-Za-z0-9_.-]{0,62}[A-Za-z0-9_-])?"
 

@@ -65,9 +65,10 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
         "agents": agents,
         "voronoi": {
             "max_vis_gap": sig(result.max_vis_gap, 4),
+            "min_gain": result.params["planner"]["exchange"]["min_gain"],
             "max_gradient": sig(grad_max, 4),
             "gradient_tol": tol,
-            "passed": bool(result.max_vis_gap <= 0.0 and all(
+            "passed": bool(result.gap_within and all(
                 a["held"] or max(a["gradient_p"], a["gradient_u"]) <= tol
                 for a in agents if a["present"])),
         },
@@ -249,12 +250,14 @@ def read_assignment(path: Path, names: list[str], m: int) -> np.ndarray:
     """assignment.csv: every landmark 0..m-1 exactly once, owned by a known agent."""
     tab = read_table(path, ["landmark", "agent"], "assignment.csv")
     owner = np.full(m, -1, dtype=np.int64)
+    index = {n: k for k, n in enumerate(names)}
     for ln, row in tab.rows:
         k = tab.integer(ln, 0, row[0], 0, m)
-        tab.name(ln, 1, row[1], names)
+        if row[1] not in index:
+            tab.name(ln, 1, row[1], names)
         if owner[k] >= 0:
             raise tab.fail(ln, f"landmark {k} is assigned twice; expected each landmark once")
-        owner[k] = names.index(row[1])
+        owner[k] = index[row[1]]
     if (owner < 0).any():
         raise InputError(f"{path}: landmark {int(np.argmax(owner < 0))} has no owner; expected "
                          f"all {m} landmarks of landmarks.ply")

@@ -96,10 +96,11 @@ class Trajectories:
         return float(self.doc["parameters"]["rate"])
 
 
-def read_trajectories(folder: Path) -> Trajectories:
+def read_trajectories(folder: Path, agents: list[str] | None = None) -> Trajectories:
     """Read a trajectory folder: smooth.yaml (parameters.rate > 0, agents with unique names)
     and trajectories.csv (exact header, finite numbers, times increasing per agent, the same
-    agents as smooth.yaml); every failure one InputError line naming file and line or key."""
+    agents as smooth.yaml) and, given ``agents`` (the names a mission flies), every one of
+    them present; every failure one InputError line naming file and line or key."""
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: no such trajectory folder")
@@ -118,6 +119,10 @@ def read_trajectories(folder: Path) -> Trajectories:
     path = folder / "trajectories.csv"
     tab = read_table(path, COLUMNS, "trajectories.csv")
     known = set(names)
+    absent = [n for n in agents or [] if n not in known]
+    if absent:
+        raise InputError(f"{path}: no rows for agent(s) {', '.join(absent)} that the mission "
+                         f"names (agents here: {', '.join(names)})")
     agent = []
     for ln, row in tab.rows:
         if row[0] not in known:
@@ -125,7 +130,7 @@ def read_trajectories(folder: Path) -> Trajectories:
         agent.append(row[0])
     vals = tab.matrix(1)
     who = np.array(agent, dtype=object)
-    agents = {}
+    per_agent = {}
     for name in names:
         sel = np.flatnonzero(who == name)
         if not len(sel):
@@ -136,6 +141,7 @@ def read_trajectories(folder: Path) -> Trajectories:
         if len(back):
             raise tab.fail(tab.rows[sel[back[0] + 1]][0], f"agent '{name}': expected times in "
                            "increasing order")
-        agents[name] = {"t": a[:, 0], "pos": a[:, 1:4], "vel": a[:, 4:7], "acc": a[:, 7:10],
-                        "yaw": a[:, 10], "yaw_rate": a[:, 11], "pitch": a[:, 12]}
-    return Trajectories(folder, doc, agents)
+        per_agent[name] = {"t": a[:, 0], "pos": a[:, 1:4], "vel": a[:, 4:7],
+                           "acc": a[:, 7:10], "yaw": a[:, 10], "yaw_rate": a[:, 11],
+                           "pitch": a[:, 12]}
+    return Trajectories(folder, doc, per_agent)

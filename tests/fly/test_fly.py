@@ -5,6 +5,8 @@ Every test picks free ports from the OS, and stops every fleet and process it st
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import shutil
 import signal
 import subprocess
@@ -31,16 +33,18 @@ from covplan.smooth.smooth import SmoothOptions, smooth
 runner = CliRunner()
 
 
-def make_traj(folder: Path, n: int, length: float = 1.0) -> dict[str, tuple]:
-    """A trajectory folder of n agents, each flying `length` m in x at 1.5 m height, 3 m
-    apart; returns the starts."""
+def make_traj(folder: Path, n: int, length: float = 1.0, spacing: float = 3.0,
+              pitch: float = -0.4) -> dict[str, tuple]:
+    """A trajectory folder of n agents, each flying `length` m in x at 1.5 m height,
+    `spacing` m apart, the camera pitching from level to `pitch` rad; returns the starts."""
     paths, starts = {}, {}
     for k in range(n):
         t = np.linspace(0, 4, 201)
         x = np.linspace(0, length, 201)
-        P = np.column_stack([x, np.full(201, 3.0 * k), np.full(201, 1.5)])
+        P = np.column_stack([x, np.full(201, spacing * k), np.full(201, 1.5)])
         yaw = np.linspace(0, 0.5, 201)
-        U = np.column_stack([np.cos(yaw), np.sin(yaw), np.zeros(201)])
+        pt = np.linspace(0, pitch, 201)
+        U = np.column_stack([np.cos(yaw) * np.cos(pt), np.sin(yaw) * np.cos(pt), np.sin(pt)])
         paths[f"v{k}"] = (t, P, U)
         starts[f"v{k}"] = tuple(float(x) for x in P[0])
     opt = SmoothOptions(speed=0.5, accel=1.0, yaw_rate=1.0, rate=50)
@@ -58,9 +62,14 @@ def make_mission(path: Path, starts: dict, ports: dict[str, int], **fly) -> Path
 
 
 @contextmanager
-def fleet(starts: dict, ports: dict[str, int], **opt):
+def fleet(starts: dict, ports: dict[str, int], per: dict[str, dict] | None = None, geo=None,
+          **opt):
+    """A simulated fleet under the starts; per: per-vehicle SimOptions changes."""
     names = list(starts)
-    f = SimFleet(sim_vehicles(names, starts, [ports[n] for n in names], {}), SimOptions(**opt))
+    base = SimOptions(**opt)
+    options = {n: dataclasses.replace(base, **ch) for n, ch in (per or {}).items()}
+    f = SimFleet(sim_vehicles(names, starts, [ports[n] for n in names], {}, geo, None, options),
+                 base)
     f.start()
     try:
         yield f
@@ -81,24 +90,124 @@ def check_completed(tmp_path, n):
     for v in doc["vehicles"]:
         assert v["status"] == "completed" and v["final_error"] < 0.1, v
     rows = (tmp_path / "flight" / "flight.csv").read_text().splitlines()
-    assert rows[0] == "agent,t,x_ref,y_ref,z_ref,yaw_ref,x,y,z,yaw" and len(rows) > 50 * n
+    assert rows[0] == "agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"
+    assert len(rows) > 50 * n
     return doc
 
 
-@pytest.mark.parametrize("autopilot,n", [("px4", 4), ("ardupilot", 2)])
-def test_fly_completes_against_the_simulated_fleet(tmp_path, autopilot, n):
-    starts, ports, mission = setup(tmp_path, n)
-    with fleet(starts, ports, autopilot=autopilot, ready_delay=0.5) as f:
+def final_pitch_ok(f, tmp_path, tol_deg=2.0):
+    """Every simulated gimbal ends within tol_deg of its planned final pitch."""
+    traj = read_trajectories(tmp_path / "traj")
+    for name, v in f.vehicles.items():
+        want = float(traj.agents[name]["pitch"][-1])
+        assert abs(math.degrees(v.gimbal.pitch - want)) < tol_deg, (name, v.gimbal.pitch, want)
+
+
+def test_four_px4_vehicles_ask_for_telemetry_and_fly(tmp_path):
+    """4 PX4-flavoured vehicles that stream nothing unasked, several seconds of estimator
+    delay, their first arming refused for the heading; the camera pitch is flown; one vehicle
+    forgets its streams mid-flight (as after a restart of its MAVLink stack) and is asked
+    again. One allows a lower yaw rate than the trajectory asks: a warning before arming."""
+    starts, ports, mission = setup(tmp_path, 4)
+    per = {"v3": {"params": (("MC_YAWRATE_MAX", 5.0),)}}
+    with fleet(starts, ports, per, autopilot="px4", ready_delay=3.0) as f:
+        def forget():
+            _when(lambda: f.vehicles["v2"].mode == "OFFBOARD" and abs(f.vehicles["v2"].v[1]) > 0.05)
+            f.vehicles["v2"].intervals.clear()
+
+        threading.Thread(target=forget, daemon=True).start()
         r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
                                 str(tmp_path / "flight")])
         assert r.exit_code == 0, r.output
         for v in f.vehicles.values():
             texts = [t for _, t in v.log]
             assert "armed" in texts and "landed and disarmed" in texts, texts
-            if autopilot == "ardupilot":
-                assert any(t.startswith("takeoff to") for t in texts)
-    doc = check_completed(tmp_path, n)
-    assert {v["autopilot"] for v in doc["vehicles"]} == {autopilot}
+            assert "interval LOCAL_POSITION_NED 50 Hz" in texts
+        assert [t for _, t in f.vehicles["v2"].log].count("interval LOCAL_POSITION_NED 50 Hz") >= 2
+        final_pitch_ok(f, tmp_path)
+    doc = check_completed(tmp_path, 4)
+    for v in doc["vehicles"]:
+        assert v["autopilot"] == "px4" and v["gimbal"] == "v2"
+        assert "Preflight Fail: heading estimate not stable" in v["statustexts"]
+        assert v["frame"]["source"] == "ground" and abs(v["frame"]["ground_offset"] + 0.42) < 0.01
+        assert v["final_pitch_error_deg"] < 2.0
+    by = {v["name"]: v for v in doc["vehicles"]}
+    assert by["v2"]["stream_rerequests"] >= 1
+    assert any("MC_YAWRATE_MAX 5 deg/s" in w for w in by["v3"]["warnings"])
+    assert not by["v0"]["warnings"]
+    assert "MC_YAWRATE_MAX 5 deg/s" in " ".join(r.output.split())
+    rows = (tmp_path / "flight" / "flight.csv").read_text().splitlines()
+    assert all(r.split(",")[-1] != "" for r in rows[-20:])  # the gimbal's measured pitch
+
+
+def test_two_ardupilot_vehicles_after_a_40_s_estimator(tmp_path):
+    """2 ArduPilot-flavoured vehicles whose local position starts after 40 s; one is an old
+    firmware (SET_MESSAGE_INTERVAL UNSUPPORTED: REQUEST_DATA_STREAM) with a mount instead of a
+    gimbal manager. Both fly, point their cameras and trigger them during the hold."""
+    starts, ports, mission = setup(tmp_path, 2, capture=True, ready_timeout=60)
+    per = {"v1": {"intervals": False, "gimbal": "mount"}}
+    with fleet(starts, ports, per, autopilot="ardupilot", ready_delay=40.0) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 0, r.output
+        for v in f.vehicles.values():
+            texts = [t for _, t in v.log]
+            assert any(t.startswith("takeoff to") for t in texts)
+            assert v.captures == 1, texts
+            t_armed = next(t for t, text in v.log if text == "armed")
+            assert t_armed >= 40.0
+        assert any(t.startswith("data stream") for _, t in f.vehicles["v1"].log)
+        final_pitch_ok(f, tmp_path)
+    doc = check_completed(tmp_path, 2)
+    by = {v["name"]: v for v in doc["vehicles"]}
+    assert by["v0"]["gimbal"] == "v2" and by["v1"]["gimbal"] == "mount"
+    assert "LOCAL_POSITION_NED" in by["v1"]["fallback_streams"] and not by["v0"]["fallback_streams"]
+    assert by["v1"]["gimbal_limits_deg"] == [-90.0, 30.0]
+    assert all(v["captures"] == ["DO_DIGICAM_CONTROL ACCEPTED"] for v in doc["vehicles"])
+    assert any(t.startswith("PreArm") for t in by["v0"]["statustexts"])
+    assert "EKF3 IMU0 is using GPS" in by["v0"]["statustexts"]
+
+
+def test_geo_anchored_mission_with_vehicles_booted_apart(tmp_path):
+    """A geo mission (+x at heading 60 deg) flown by a PX4 and an ArduPilot vehicle that
+    booted 12 m apart, each with its own EKF origin: every final pose, taken from the
+    simulator's truth and converted to the world frame independently, is the plan's."""
+    import pymap3d
+
+    from covplan.io.geo import Geo, lla_to_world
+
+    geo = Geo(47.3977, 8.5456, 500.0, 60.0)
+    starts = make_traj(tmp_path / "traj", 2, spacing=12.0)
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
+    raw = yaml.safe_load(mission.read_text())
+    raw["geo"] = {"lat": geo.lat, "lon": geo.lon, "alt": geo.alt, "heading": geo.heading}
+    mission.write_text(yaml.safe_dump(raw))
+    per = {"v1": {"autopilot": "ardupilot"}}
+    with fleet(starts, ports, per, geo=geo, autopilot="px4", ready_delay=3.0) as f:
+        v0, v1 = f.vehicles["v0"], f.vehicles["v1"]
+        assert v0.lla != v1.lla and np.all(v0.p == 0) and np.all(v1.p == 0)
+        d = np.linalg.norm(pymap3d.geodetic2enu(*v1.lla, *v0.lla))
+        assert d >= 10.0
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 0, r.output
+        traj = read_trajectories(tmp_path / "traj")
+        for name, v in f.vehicles.items():
+            # the vehicle's true position (local NED -> WGS84 -> world), at the end of the hold
+            final = v.at_mode["LAND"]
+            e, n, u = final[1], final[0], -final[2]
+            lla = pymap3d.enu2geodetic(e, n, u, *v.origin_lla())
+            world = lla_to_world(np.array([lla]), geo)[0]
+            want = traj.agents[name]["pos"][-1]
+            assert np.linalg.norm(world - want) < 0.1, (name, world, want)
+            yaw_world = math.pi / 2 - final[3] + math.radians(geo.heading - 90.0)
+            dyaw = (yaw_world - traj.agents[name]["yaw"][-1] + math.pi) % (2 * math.pi) - math.pi
+            assert abs(dyaw) < 0.05, (name, yaw_world)
+    doc = check_completed(tmp_path, 2)
+    for v in doc["vehicles"]:
+        assert v["frame"]["source"] == "geo" and abs(v["frame"]["yaw_deg"] + 30.0) < 1e-6
+        assert not v["warnings"]
 
 
 def test_dry_run_arms_nothing(tmp_path):
@@ -129,7 +238,7 @@ def test_a_vehicle_that_never_answers(tmp_path):
     dead = free_udp_ports(1)[0]
     with fleet({"v0": starts["v0"]}, ports) as f:
         conns = {"v0": f"udpin:127.0.0.1:{ports['v0']}", "v1": f"udpin:127.0.0.1:{dead}"}
-        flight = Flight(traj, conns, {}, FlyOptions(connect_timeout=1.5))
+        flight = Flight(traj, conns, FlyOptions(connect_timeout=1.5))
         with pytest.raises(FlightError, match=rf"vehicle 'v1': no heartbeat on 'udpin:127.0.0.1:"
                                               rf"{dead}' within"):
             flight.run()
@@ -278,8 +387,26 @@ def test_sim_command_runs_until_stopped(tmp_path):
             assert hb is not None, "no heartbeat from the simulated fleet"
             seen[hb.get_srcSystem()] = hb.autopilot
         assert seen == {1: mv.AUTOPILOT_ARDUPILOT, 2: mv.AUTOPILOT_ARDUPILOT}
-        pos = listeners[0].recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
-        assert pos is not None and abs(pos.z) < 1e-6  # on the ground
+        # nothing but HEARTBEAT and STATUSTEXT until asked, as ArduPilot (and its EKF origin
+        # and home once, when set)
+        kinds = set()
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            m = listeners[0].recv_match(blocking=True, timeout=0.2)
+            if m is not None:
+                kinds.add(m.get_type())
+        assert kinds <= {"HEARTBEAT", "STATUSTEXT", "GPS_GLOBAL_ORIGIN", "HOME_POSITION"}, kinds
+        link = listeners[0]
+        link.mav.command_long_send(1, 1, mv.MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                   mv.MSG_LOCAL_POSITION_NED, 50000, 0, 0, 0, 0, 0)
+        ack = link.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack is not None and ack.result == mv.MAV.MAV_RESULT_ACCEPTED
+        link.mav.command_long_send(1, 1, mv.MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 99999, 50000,
+                                   0, 0, 0, 0, 0)  # no such message: ArduPilot DENIES
+        ack = link.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack is not None and ack.result == mv.MAV.MAV_RESULT_DENIED
+        pos = link.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=10)
+        assert pos is not None and abs(pos.z) < 1e-6  # on the ground (after its ready delay)
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=20)
     finally:
@@ -290,3 +417,171 @@ def test_sim_command_runs_until_stopped(tmp_path):
             link.close()
     assert proc.returncode == 0
     assert "uav1: sysid 1, ardupilot" in out and "uav2" in out
+
+
+def test_bad_references_are_refused_before_anything_flies(tmp_path):
+    """A NaN in trajectories.csv, an agent the mission names but the folder lacks, and a
+    reference outside planner.bounds: exit 2 naming the file, line and column or the value."""
+    starts = make_traj(tmp_path / "traj", 2)
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
+    csv_path = tmp_path / "traj" / "trajectories.csv"
+    good = csv_path.read_text()
+    lines = good.splitlines()
+    cells = lines[5].split(",")
+    cells[3] = "nan"  # y of line 6
+    csv_path.write_text("\n".join(lines[:5] + [",".join(cells)] + lines[6:]) + "\n")
+    r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                            str(tmp_path / "flight")])
+    assert r.exit_code == 2, r.output
+    assert "trajectories.csv: line 6: column 'y': expected a finite number" in r.output
+    csv_path.write_text("\n".join([lines[0]] + [ln for ln in lines[1:] if ln.startswith("v0,")])
+                        + "\n")
+    r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"])
+    assert r.exit_code == 2 and "'v1'" in r.output and "has no rows" in r.output, r.output
+    csv_path.write_text(good)
+    raw = yaml.safe_load(mission.read_text())
+    raw["planner"] = {"bounds": {"min": [-1.0, -1.0, 0.3], "max": [0.5, 10.0, 3.0]}}
+    mission.write_text(yaml.safe_dump(raw))
+    r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                            str(tmp_path / "flight")])
+    assert r.exit_code == 2 and "outside planner.bounds" in r.output, r.output
+    assert not (tmp_path / "flight").exists()
+
+
+def test_a_vehicle_that_never_gets_a_position(tmp_path):
+    """An estimator that never converges: the dry run says what it waits for, the flight
+    stops cleanly after fly.ready_timeout, nothing armed."""
+    starts, ports, mission = setup(tmp_path, 2, ready_timeout=3.0)
+    per = {"v1": {"ready_delay": 1e6}}
+    with fleet(starts, ports, per, ready_delay=0.5) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"],
+                          env={"COLUMNS": "250"})
+        assert r.exit_code == 0, r.output
+        assert "waiting for position" in r.output.replace("\n", " ") or "position (estimator" in \
+            r.output, r.output
+        assert "nothing (ready)" in r.output  # v0
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v1': no usable position" in r.output and "ready_timeout" in r.output
+        assert not any(v.armed for v in f.vehicles.values())
+        assert "arm requested" not in [t for _, t in f.vehicles["v1"].log]
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "aborted"
+
+
+def test_a_position_that_is_not_a_number_is_a_lost_vehicle(tmp_path):
+    starts, ports, mission = setup(tmp_path, 2)
+    with fleet(starts, ports, ready_delay=0.5) as f:
+        def corrupt():
+            _when(lambda: all(v.mode == "OFFBOARD" and abs(v.v[1]) > 0.05
+                              for v in f.vehicles.values()))
+            f.vehicles["v0"].corrupt = True
+
+        threading.Thread(target=corrupt, daemon=True).start()
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v0' lost (its local position is not a number" in r.output
+        time.sleep(0.3)
+        assert f.vehicles["v1"].mode == "LOITER"
+
+
+def test_px4_resting_off_zero_flies_frost_lab_to_its_final_poses(tmp_path):
+    """frost_lab, planned and smoothed, on two PX4-flavoured vehicles whose local z reads
+    -0.42 m at rest (and -0.2 m): the world's z = 0 is put at the ground under each, and every
+    true final pose is the plan's within 0.1 m; tracking stays within 0.3 m."""
+    frost = ROOT / "missions" / "frost_lab.yaml"
+    traj_dir = tmp_path / "traj"
+    r = runner.invoke(app, ["plan", str(frost), "-o", str(tmp_path / "plan")])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["smooth", str(tmp_path / "plan"), "-o", str(traj_dir), "--mission",
+                            str(frost)])
+    assert r.exit_code == 0, r.output
+    traj = read_trajectories(traj_dir)
+    starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
+    per = {"neo2": {"rest_z": -0.2}}
+    with fleet(starts, ports, per, autopilot="px4", ready_delay=2.0) as f:
+        r = runner.invoke(app, ["fly", str(traj_dir), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 0, r.output
+        for name, v in f.vehicles.items():
+            x, y, z, yaw = v.at_mode["LAND"]
+            world = np.array([y, x, -(z - v.rest_z)])  # NED, ground at local rest_z -> world
+            want = traj.agents[name]["pos"][-1]
+            assert np.linalg.norm(world - want) < 0.1, (name, world, want)
+    doc = check_completed(tmp_path, 2)
+    by = {v["name"]: v for v in doc["vehicles"]}
+    assert abs(by["neo1"]["frame"]["ground_offset"] + 0.42) < 0.01
+    assert abs(by["neo2"]["frame"]["ground_offset"] + 0.2) < 0.01
+    for v in doc["vehicles"]:
+        assert v["max_error"] < 0.3, v
+        assert "Preflight Fail: heading estimate not stable" in v["statustexts"]
+
+
+def test_a_start_that_cannot_be_reached_is_a_clear_error(tmp_path):
+    """A vehicle booted 4 m from its start whose PX4 allows 0.05 m/s: the transit gives up
+    after the planned time + fly.start_timeout, naming the vehicle, its distance and the time."""
+    from covplan.fly.sim import SimSpawn
+
+    starts, ports, mission = setup(tmp_path, 1, start_timeout=2.0)
+    slow = SimOptions(ready_delay=0.5, params=(("MPC_XY_VEL_MAX", 0.05),))
+    x, y, _ = starts["v0"]
+    f = SimFleet([SimSpawn("v0", 1, f"127.0.0.1:{ports['v0']}", (y + 4.0, x, 0.0))], slow).start()
+    try:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+    finally:
+        f.stop()
+    assert r.exit_code == 4, r.output
+    out = " ".join(r.output.split())
+    assert "vehicle 'v0': did not reach its start:" in out and "m away" in out, out
+    assert "fly.start_timeout 2 s" in out
+
+
+def test_dry_run_reports_a_trajectory_faster_than_the_vehicle(tmp_path):
+    starts, ports, mission = setup(tmp_path, 2)
+    per = {"v1": {"params": (("MPC_XY_VEL_MAX", 0.1), ("MC_YAWRATE_MAX", 5.0))}}
+    with fleet(starts, ports, per) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"],
+                          env={"COLUMNS": "250"})
+        assert r.exit_code == 0, r.output
+        out = " ".join(r.output.split())
+        assert "vehicle 'v1': the trajectory asks more than its position controller allows" in out
+        assert "> MPC_XY_VEL_MAX 0.1" in out and "> MC_YAWRATE_MAX 5 deg/s" in out
+        assert "vehicle 'v0': the trajectory asks" not in out
+        assert not any(v.armed for v in f.vehicles.values())
+
+
+def test_vehicle_frames_and_limits():
+    """The pure helpers: a mocap origin wins, geo rotates and aligns the ground (warning on a
+    disagreement), otherwise the ground under the vehicle is z = 0; limits in SI."""
+    from covplan.fly.fly import limit_violations, vehicle_frame
+    from covplan.io.geo import Geo, world_to_lla
+    from covplan.mission import Vehicle
+
+    rest = np.array([1.0, 2.0, -0.42])
+    fc = vehicle_frame("a", rest, Vehicle("x", (5.0, 0.0, 1.0)), None, None, False, 0.5)
+    assert fc.source == "origin" and fc.frame.origin == (5.0, 0.0, 1.0)
+    fc = vehicle_frame("a", rest, None, None, None, False, 0.5)
+    assert fc.source == "ground" and fc.frame.to_world(np.array([2.0, 1.0, 0.42]))[2] == 0.0
+    assert vehicle_frame("a", rest, Vehicle("x", ground="none"), None, None, False,
+                         0.5).ground_offset == 0.0
+    geo = Geo(47.0, 8.0, 400.0, 0.0)  # +x north
+    lla = world_to_lla(np.array([[10.0, 0.0, 3.0]]), geo)[0]  # EKF origin 3 m above the ground
+    fc = vehicle_frame("a", np.array([0.0, 0.0, 0.0]), None, geo, tuple(lla), False, 0.5)
+    assert fc.source == "geo" and abs(fc.ground_offset + 3.0) < 1e-6 and "a" in fc.warning
+    w = fc.frame.to_world(np.array([0.0, 1.0, 0.0]))  # 1 m north of the origin: world +x
+    assert np.allclose(w, [11.0, 0.0, 0.0], atol=1e-6)
+    fc = vehicle_frame("a", np.array([0.0, 0.0, 3.0]), None, geo, tuple(lla), False, 0.5)
+    assert not fc.warning and abs(fc.ground_offset) < 1e-6
+    demands = {"speed_xy": 2.0, "speed_up": 0.5, "speed_down": 0.5, "accel_xy": 12.0,
+               "accel_z": 1.0, "yaw_rate": 0.1}
+    v = limit_violations("px4", {"MPC_XY_VEL_MAX": 1.5, "MPC_TILTMAX_AIR": 45.0}, demands)
+    assert len(v) == 2 and v[0].startswith("horizontal speed 2.00 m/s > MPC_XY_VEL_MAX 1.5")
+    assert "9.81 m/s^2" in v[1]
+    v = limit_violations("ardupilot", {"WPNAV_SPEED": 150.0, "WPNAV_SPEED_UP": 100.0}, demands)
+    assert v == ["horizontal speed 2.00 m/s > WPNAV_SPEED 150"]
