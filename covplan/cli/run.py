@@ -54,6 +54,7 @@ def run_cmd(
 
 def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: str) -> None:  # type: ignore[no-untyped-def]
     """The pipeline into ``tmp`` (the run folder being built); messages name ``output``."""
+    from covplan.cli.plan import sight_surface
     from covplan.fly.sim import SimFleet, SimOptions
     from covplan.io.folders import write_folder
     from covplan.io.landmarks import write_landmarks
@@ -69,7 +70,7 @@ def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: s
     out.print(f"extract: {len(lm)} landmarks -> {output / 'landmarks.ply'}")
     with stages("plan"):
         with interruptible() as check:  # Ctrl-C between kernel calls
-            result = plan(m, lm, progress=lambda *_: check())
+            result = plan(m, lm, progress=lambda *_: check(), surface=sight_surface(m, lm))
         write_folder(tmp / "plan", plan_files(result, lm, m.name, m.source, source), "plan")
     out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
               f" -> {output / 'plan'}")

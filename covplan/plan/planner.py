@@ -6,6 +6,33 @@ communication instants it offers its landmarks to one partner (Algorithm 1), and
 moves only on a strict improvement of its visibility. The run stops at a certified Voronoi
 tessellation (Definition 4) or at the time limit.
 
+Cameras. Each agent's view direction moves within its camera's pitch limits (a gimbal, or a
+fixed camera that only yaws) by the projected ascent of :mod:`covplan.plan.model`; cov_i
+stays monotone per agent and condition (2) of the certificate is checked on the projected
+gradient (a KKT point of the constrained problem).
+
+Line of sight (``planner.line_of_sight``). Ownership then ranks an agent's claim on landmark
+l by the key kappa(i, l) = (s(i, l), vis(i, l)), compared lexicographically, where s = 1 if
+l is in sight of p_i (facing it, ray unobstructed by the structure; covplan.io.surface) and
+0 if not ("unreachable"), both evaluated at the current poses. The initial assignment and a
+leaving agent's hand-over give l to the agent of largest kappa; an exchange moves l from i
+to j iff kappa(j, l) > kappa(i, l): j sees l and i does not, or both are in the same sight
+class and vis(j, l) > vis(i, l) strictly. What still holds: cov_i never decreases along an
+agent's motion (motion does not look at sight); an exchange moves nothing unless the pair
+(landmarks in sight of their owner, Cov) rises lexicographically, and a move within a sight
+class raises Cov by exactly the difference. What no longer holds: an exchange may lower Cov
+(a landmark handed from a blocked owner to a seeing agent with worse vis), and as agents
+move a landmark can pass out of its owner's sight, so neither Cov nor the seen count is
+monotone over a run and Theorem 1's convergence argument does not apply; the run may end at
+the time limit, uncertified. (Seen on u_building with its ground face kept: an agent whose
+own gradient carries it a few cm across the sight boundary of landmarks it holds loses them
+by sight, moves back out without them, sees them again and wins them back by vis: a cycle
+between two agents.)
+Condition (1) of the certificate becomes: every landmark is
+held by an agent of largest kappa (no landmark blocked for its owner and in sight of
+another agent, and the vis gap within the sight class is 0). The plan records how many of
+each agent's landmarks are out of its sight at the end.
+
 Numerics in :mod:`covplan.plan.kernels` (compiled) and :mod:`covplan.plan.model` (reference); this
 module holds the state machine: exchanges, partner policies, join/leave events, stopping.
 No file, CLI or plotting imports.
@@ -22,10 +49,11 @@ from scipy.spatial import cKDTree
 
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
+from covplan.io.surface import Sight, Surface, sight_tolerance, structure_surface
 from covplan.mission import Agent, Exchange, Mission, required_separation
 from covplan.plan import _numba, kernels
 from covplan.plan.budget import recording
-from covplan.plan.model import FootprintParams, phi, phi_grad
+from covplan.plan.model import FootprintParams, clamp_pitch, phi, phi_grad, pitch_limits
 
 Progress = Callable[[float, float, float], None]  # (t, duration, total cov)
 
@@ -84,6 +112,9 @@ class PlanResult:
     min_separation_pair: tuple[str, str] | None
     min_separation_t: float
     min_structure_distance: float  # m, smallest agent-landmark distance along the run
+    pitch_limits: np.ndarray  # (N, 2) rad, effective camera pitch bounds (-inf/inf: none)
+    blocked: np.ndarray | None  # (N,) int: own landmarks out of sight at the end (line of sight)
+    sight_violations: int  # landmarks blocked for their owner but in sight of another agent
     params: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)  # wall time: setup, integrate, exchanges, certificate
 
@@ -139,7 +170,8 @@ class _Pacer:
 class _State:
     """Mutable planner state (arrays shaped for every agent that ever takes part)."""
 
-    def __init__(self, mission: Mission, lm: Landmarks, seed: int) -> None:
+    def __init__(self, mission: Mission, lm: Landmarks, seed: int,
+                 sight: Sight | None = None) -> None:
         joins = [e.join for e in mission.events if e.join is not None]
         self.source = mission.source
         self.specs: list[Agent] = list(mission.agents) + joins  # type: ignore[arg-type]
@@ -150,6 +182,14 @@ class _State:
         self.FP = np.array([[a.footprint.D, a.footprint.alpha, a.footprint.beta,
                              a.footprint.gamma] for a in self.specs], dtype=np.float64)
         self.fps = [FootprintParams(*row) for row in self.FP]
+        lims = np.array([pitch_limits(*a.camera.pitch_rad()) for a in self.specs],
+                        dtype=np.float64).reshape(n, 2)
+        self.pmin = np.ascontiguousarray(lims[:, 0])
+        self.pmax = np.ascontiguousarray(lims[:, 1])
+        # a start within the mission's pitch tolerance is put exactly on the camera's limits
+        for i in range(n):
+            self.U[i] = clamp_pitch(self.U[i], self.pmin[i], self.pmax[i])
+        self.sight = sight
         self.present = np.zeros(n, dtype=np.bool_)
         self.present[: len(mission.agents)] = True
         self.LP = np.ascontiguousarray(lm.positions)
@@ -196,11 +236,31 @@ class _State:
     def phi_all(self) -> np.ndarray:
         return np.array([self.phi_sum(i) if self.present[i] else 0.0 for i in range(len(self.P))])
 
+    def sees(self, i: int, idx: np.ndarray | None = None) -> np.ndarray:
+        """(K,) bool: landmarks idx (default all) in sight of agent i (all True without
+        line of sight)."""
+        k = len(self.LP) if idx is None else len(idx)
+        if self.sight is None:
+            return np.ones(k, dtype=bool)
+        return self.sight.in_sight(self.P[i], idx)
+
     def best(self, idx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Best vis over present agents and the agent, for landmarks idx (default all)."""
+        """Best claim over present agents and the agent, for landmarks idx (default all):
+        the largest vis, or with line of sight the largest kappa = (in sight, vis); returns
+        that agent's vis and index."""
         LP = self.LP if idx is None else np.ascontiguousarray(self.LP[idx])
         LV = self.LV if idx is None else np.ascontiguousarray(self.LV[idx])
-        return kernels.best_visibility(self.P, self.U, self.FP, self.phi_all(), self.present, LP, LV)
+        if self.sight is None:
+            return kernels.best_visibility(self.P, self.U, self.FP, self.phi_all(),
+                                           self.present, LP, LV)
+        sel = np.arange(len(self.LP)) if idx is None else np.asarray(idx, dtype=np.int64)
+        ids = np.flatnonzero(self.present)
+        vis = np.stack([self.vis_of(int(i), sel) for i in ids])
+        seen = np.stack([self.sees(int(i), sel) for i in ids])
+        rank = np.where(seen, vis, -np.inf)  # in sight first, then by vis
+        k = np.where(seen.any(axis=0), np.argmax(rank, axis=0), np.argmax(vis, axis=0))
+        cols = np.arange(len(sel))
+        return vis[k, cols], ids[k].astype(np.int64)
 
     def covs(self) -> np.ndarray:
         """(N,) cov_i of every agent (NaN where absent), in one pass over the landmarks."""
@@ -297,13 +357,15 @@ def validate(mission: Mission, lm: Landmarks) -> None:
 
 def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
          duration: float | None = None, record_every: int | None = None,
-         progress: Progress | None = None) -> PlanResult:
+         progress: Progress | None = None, surface: Surface | None = None) -> PlanResult:
     """Run Algorithm 2 on ``landmarks`` for ``mission``; see the module docstring.
 
     record_every: keep every N-th step in the paths (None: every step, or as few as
     ``recording`` needs to stay within the path budget). progress(t, duration, Cov) is
     called between kernel calls, at most about CALL_SECONDS apart (more during a slow
     certificate); an exception it raises (KeyboardInterrupt on Ctrl-C) stops the run.
+    surface: the structure for ``planner.line_of_sight`` (covplan.io.surface); None
+    reconstructs one through the landmarks. Unused without line of sight.
     """
     duration = mission.planner.duration if duration is None else duration
     record_every, _ = recording(mission, duration, record_every)
@@ -311,7 +373,8 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
     before = _numba.get_num_threads()
     _numba.set_num_threads(pacer.threads)
     try:
-        return _plan(mission, landmarks, seed, duration, record_every, progress, pacer)
+        return _plan(mission, landmarks, seed, duration, record_every, progress, pacer,
+                     surface)
     finally:
         _numba.set_num_threads(before)
 
@@ -336,7 +399,8 @@ def warm_up() -> None:
 
 
 def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: float,
-          record_every: int, progress: Progress | None, pacer: _Pacer) -> PlanResult:
+          record_every: int, progress: Progress | None, pacer: _Pacer,
+          surface: Surface | None = None) -> PlanResult:
     clock = {"setup": 0.0, "integrate": 0.0, "exchanges": 0.0, "certificate": 0.0}
     t_mark = time.perf_counter()
     validate(mission, landmarks)
@@ -344,7 +408,11 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
     ex = pl.exchange
     seed = pl.seed if seed is None else seed
     dt = pl.dt
-    st = _State(mission, landmarks, seed)
+    sight = None
+    if pl.line_of_sight:
+        surf = surface if surface is not None else structure_surface(None, landmarks)
+        sight = Sight(surf, landmarks.positions, landmarks.normals, sight_tolerance(landmarks))
+    st = _State(mission, landmarks, seed, sight)
     _initial_assignment(st, pl.initial_assignment)
     n = len(st.P)
     n_steps_total = int(round(duration / dt))
@@ -390,8 +458,8 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
                 st.P, st.U, st.FP, st.LPs, st.LVs, st.blk_agent, st.blk_start,
                 st.blk_end, st.count, st.present, st.rho, st.static, S[0], S[1], S[2], S[3],
                 S[4], S[5], pl.max_speed, pl.max_turn_rate, pl.gain_v, pl.gain_w, dt, lo, hi,
-                has_bounds, step, n_call, st.last_ex, min_iv, max_iv, ex.speed_below,
-                st.cache, st.cache_valid, st.speed, st.turn, record_every, rec_step, rec_P,
+                has_bounds, st.pmin, st.pmax, step, n_call, st.last_ex, min_iv, max_iv,
+                ex.speed_below, st.cache, st.cache_valid, st.speed, st.turn, record_every, rec_step, rec_P,
                 rec_U, rec_cov, MAX_HALVINGS)
             pacer.done(done, time.perf_counter() - t_mark)
             clock["integrate"] += time.perf_counter() - t_mark
@@ -421,9 +489,10 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
                 clock["exchanges"] += time.perf_counter() - t_mark
                 if _still(st, pl) and _quiet_round(st, ex.range):
                     t_mark = time.perf_counter()
-                    gap, within, grads, held = certificate(st, lo, hi, has_bounds, ex)
+                    gap, within, grads, held, viol = certificate(st, lo, hi, has_bounds, ex)
                     clock["certificate"] += time.perf_counter() - t_mark
-                    if within and _stationary(grads, held, pl.grad_tol)[st.present].all():
+                    if within and viol == 0 and \
+                            _stationary(grads, held, pl.grad_tol)[st.present].all():
                         converged = True
                         break
                     st.quiet[:] = False  # a quiet round that is no tessellation: go on
@@ -448,8 +517,12 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
     struct_d = float(st.lp_tree.query(path_P[path_pr])[0].min())
     t_mark = time.perf_counter()
     if not converged:  # a converged run broke out right after certifying this very state
-        gap, within, grads, held = certificate(st, lo, hi, has_bounds, ex)
+        gap, within, grads, held, viol = certificate(st, lo, hi, has_bounds, ex)
     covs = st.covs()
+    blocked = None
+    if st.sight is not None:
+        blocked = np.array([int((~st.sees(i, np.flatnonzero(st.owner == i))).sum())
+                            if st.present[i] else 0 for i in range(n)], dtype=np.int64)
     clock["certificate"] += time.perf_counter() - t_mark
     if converged:
         reason = (f"Voronoi tessellation at t={step * dt:.2f} s: every agent still and a full "
@@ -459,6 +532,8 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
         reason = (f"time limit {duration:g} s reached: max vis gap {gap:.3g}"
                   f"{'' if within else ' (over min_gain)'}, largest gradient "
                   f"{grads[worst].max():.3g} ({st.names[worst]})")
+        if viol:
+            reason += f", {viol} landmarks out of their owner's sight but in another's"
     params = _effective_params(mission, seed, duration)
     return PlanResult(
         names=st.names, positions=st.P.copy(), directions=st.U.copy(), present=st.present.copy(),
@@ -467,7 +542,8 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
         path_t=path_t, path_P=path_P, path_U=path_U, path_present=path_pr, cov_t=path_t,
         cov_agents=cov_agents, max_vis_gap=gap, gap_within=within, gradients=grads, held=held,
         min_separation=sep, min_separation_pair=sep_pair, min_separation_t=sep_t,
-        min_structure_distance=struct_d, params=params, seconds=clock)
+        min_structure_distance=struct_d, pitch_limits=np.column_stack([st.pmin, st.pmax]),
+        blocked=blocked, sight_violations=int(viol), params=params, seconds=clock)
 
 
 def _min_separation(t: np.ndarray, P: np.ndarray, present: np.ndarray, names: list[str]
@@ -553,6 +629,9 @@ def _exchange(st: _State, i: int, step: int, dt: float, ex: Exchange,
         vi = st.vis_of(i, idx)
         vj = st.vis_of(j, idx)
         better = vj - vi > tolerance(ex, vi)
+        if st.sight is not None:  # kappa = (in sight, vis), lexicographic
+            si, sj = st.sees(i, idx), st.sees(j, idx)
+            better = (sj & ~si) | ((sj == si) & better)
         moved = int(better.sum())
         if moved:
             st.owner[idx[better]] = j
@@ -600,26 +679,43 @@ PROBES = (1e-2, 1e-3, 1e-4)  # m (and rad): probe steps of the local-maximum tes
 
 
 def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool, ex: Exchange
-                ) -> tuple[float, bool, np.ndarray, np.ndarray]:
+                ) -> tuple[float, bool, np.ndarray, np.ndarray, int]:
     """Definition 4 (Section V with collisions) checked on the current state, condition 1
     to the exchange tolerance.
 
     Returns:
     - the max over landmarks of (best vis by any present agent - owner's vis): 0 at an
-      exact tessellation;
+      exact tessellation (with line of sight: best within the owner's sight class);
     - whether every landmark's gap is within its tolerance (``tolerance``): condition 1;
     - per agent the per-landmark gradient norms (N, 2): the position gradient projected on
-      the keep-in box and the tangent part of the direction gradient;
+      the keep-in box and the tangent part of the direction gradient projected on the
+      camera's pitch limits;
     - per agent (N,) whether it is held at a local maximum: no probe step of PROBES along
       its ascent directions raises its cov. This is how an agent resting on the edge of a
-      collision radius (where phi has a kink) or on the keep-in box is certified.
+      collision radius (where phi has a kink) or on the keep-in box is certified;
+    - with line of sight, the number of landmarks out of their owner's sight but in sight
+      of another present agent (0 at a tessellation; always 0 without).
     """
     ids = np.flatnonzero(st.present)
     phis = st.phi_all()
-    best, _ = kernels.best_visibility(st.P, st.U, st.FP, phis, st.present, st.LP, st.LV)
     own = kernels.owner_visibility(st.P, st.U, st.FP, phis, st.owner, st.LP, st.LV)
-    gap = float(max(0.0, (best - own).max()))
-    within = bool((best - own <= tolerance(ex, own)).all())
+    viol = 0
+    if st.sight is None:
+        best, _ = kernels.best_visibility(st.P, st.U, st.FP, phis, st.present, st.LP, st.LV)
+        own_v, same = own, np.ones(len(own), dtype=bool)
+    else:  # one vis and sight matrix, so that owner and best compare identical numbers
+        allm = np.arange(len(st.LP))
+        vis = np.stack([st.vis_of(int(i), allm) for i in ids])
+        seen = np.stack([st.sees(int(i)) for i in ids])
+        row = np.searchsorted(ids, st.owner)
+        own_v, own_s = vis[row, allm], seen[row, allm]
+        any_s = seen.any(axis=0)
+        viol = int((any_s & ~own_s).sum())
+        best = np.where(own_s, np.where(seen, vis, -np.inf).max(axis=0), vis.max(axis=0))
+        same = own_s | ~any_s
+    d = (best - own_v)[same]
+    gap = float(max(0.0, d.max())) if same.any() else 0.0
+    within = bool((d <= tolerance(ex, own_v[same])).all())
     grads = np.zeros((len(st.P), 2))
     held = np.zeros(len(st.P), dtype=bool)
     for i in ids:
@@ -629,7 +725,7 @@ def certificate(st: _State, lo: np.ndarray, hi: np.ndarray, has_bounds: bool, ex
             continue
         gp_n, gu_n, held[i] = _agent_certificate(st, int(i), idx, lo, hi, has_bounds)
         grads[i] = [gp_n, gu_n]
-    return gap, within, grads, held
+    return gap, within, grads, held, viol
 
 
 def _agent_certificate(st: _State, i: int, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -648,7 +744,7 @@ def _agent_certificate(st: _State, i: int, idx: np.ndarray, lo: np.ndarray, hi: 
     c0 = f0 + m * float(phi(st.P[i], b, st.rho).sum())
     g = kernels.projected_gradient(st.P[i], gp + m * phi_grad(st.P[i], b, st.rho), lo, hi,
                                    has_bounds)
-    h = gu - (gu @ st.U[i]) * st.U[i]
+    h = kernels.tangent_gradient(st.U[i], gu, st.pmin[i], st.pmax[i])
     ok = True
     for step in PROBES:
         if np.linalg.norm(g) > 0:
@@ -658,6 +754,7 @@ def _agent_certificate(st: _State, i: int, idx: np.ndarray, lo: np.ndarray, hi: 
             ok &= cov_at(p2, st.U[i]) <= c0
         if np.linalg.norm(h) > 0:
             u2 = np.cos(step) * st.U[i] + np.sin(step) * h / np.linalg.norm(h)
+            u2 = clamp_pitch(u2, st.pmin[i], st.pmax[i])
             ok &= cov_at(st.P[i], u2) <= c0
     return float(np.linalg.norm(g) / m), float(np.linalg.norm(h) / m), bool(ok)
 
@@ -673,6 +770,7 @@ def _effective_params(m: Mission, seed: int, duration: float) -> dict:
                     "max_turn_rate": pl.max_turn_rate, "gain_v": pl.gain_v, "gain_w": pl.gain_w,
                     "turn_below": pl.turn_below, "seed": seed,
                     "initial_assignment": pl.initial_assignment,
+                    "line_of_sight": pl.line_of_sight,
                     "grad_tol": pl.grad_tol, "step_halvings": MAX_HALVINGS,
                     "bounds": None if pl.bounds is None else {"min": list(pl.bounds.min),
                                                              "max": list(pl.bounds.max)},

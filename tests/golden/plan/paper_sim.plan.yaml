@@ -14,6 +14,7 @@ parameters:
     turn_below: 0.05
     seed: 0
     initial_assignment: best
+    line_of_sight: false
     grad_tol: 0.01
     step_halvings: 6
     bounds:
@@ -36,6 +37,7 @@ agents:
   gradient_p: 3.955e-05
   gradient_u: 1.636e-05
   held: true
+  pitch_deg: 1.84106
 - name: uav2
   present: true
   position: [-2.21962947, 2.2620625, 0.907018481]
@@ -45,6 +47,7 @@ agents:
   gradient_p: 1.935e-05
   gradient_u: 8.156e-06
   held: true
+  pitch_deg: 2.01082
 - name: uav3
   present: true
   position: [2.97943373, 0.677332858, 0.888893196]
@@ -54,6 +57,7 @@ agents:
   gradient_p: 5.61e-06
   gradient_u: 2.292e-06
   held: true
+  pitch_deg: 2.16087
 - name: uav4
   present: true
   position: [0.0339431195, -0.00825903659, 4.8428066]
@@ -63,6 +67,7 @@ agents:
   gradient_p: 0.004412
   gradient_u: 0.0005637
   held: false
+  pitch_deg: -89.9316
 voronoi: {max_vis_gap: 0.0, min_gain: 0.01, max_gradient: 0.004412, gradient_tol: 0.01, passed: true}
 exchanges:
   count: 116
