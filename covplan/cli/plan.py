@@ -11,7 +11,9 @@ from rich.table import Table
 
 from covplan.cli._app import (
     Background,
+    Force,
     app,
+    check_number,
     check_output_folder,
     err,
     errors,
@@ -20,7 +22,7 @@ from covplan.cli._app import (
     progress_bar,
     stages,
 )
-from covplan.cli.extract import load_landmarks_for, mission_with_geo
+from covplan.cli.extract import load_landmarks_for, mission_inputs, mission_with_geo
 from covplan.errors import NotConvergedError
 
 
@@ -48,6 +50,7 @@ def plan_cmd(
     workers: Annotated[int | None, typer.Option(
         help="With --starts: worker processes of the embedded cluster (default: one per "
         "core).", min=1)] = None,
+    force: Force = False,
 ) -> None:
     """Run the paper's distributed coverage algorithm offline until a Voronoi tessellation.
 
@@ -62,6 +65,8 @@ def plan_cmd(
     Example:  covplan plan missions/paper_sim.yaml -o out/plan --starts 8
     """
     with errors():
+        check_number("--duration", duration, lo=0.0, lo_open=True)  # its work: budget.py
+        check_number("--seed", seed, lo=0, hi=2**32 - 1)
         # The compiled kernels load (about a second of compiler work that no signal can
         # interrupt) on a thread while the inputs are read; the planner's modules are
         # imported there, and here only once it is done.
@@ -70,7 +75,8 @@ def plan_cmd(
         from covplan.plan.budget import recording
 
         m = load_mission(mission)
-        check_output_folder(output)
+        inputs = [*mission_inputs(m), landmarks]
+        check_output_folder(output, "plan", inputs, force)
         every, note = recording(m, duration, record_every)  # bounded work, before any
         if note:
             err.print(f"[yellow]note:[/] {note}", soft_wrap=True)
@@ -85,7 +91,7 @@ def plan_cmd(
             validate(m, lm)  # a bad start is one line, before the planner's progress
         if starts > 1:
             result = best_of_k(m, lm, source, output, starts, seed, duration, every, scheduler,
-                               workers)
+                               workers, inputs, force)
             if strict and not result.converged:
                 raise NotConvergedError(f"{mission}: the best of {starts} starts did not converge "
                                         f"({result.reason}); the plan was written to {output}")
@@ -104,7 +110,8 @@ def plan_cmd(
         from covplan.io.folders import write_folder
         from covplan.plan.folder import plan_files
 
-        write_folder(output, plan_files(result, lm, m.name, m.source, source))
+        write_folder(output, plan_files(result, lm, m.name, m.source, source), "plan", inputs,
+                     force)
         print_plan_summary(result, output, len(lm), wall)
         if strict and not result.converged:
             raise NotConvergedError(f"{mission}: did not converge ({result.reason}); the plan "
@@ -113,7 +120,7 @@ def plan_cmd(
 
 def best_of_k(m, lm, source: str, output: Path, starts: int, seed: int | None,  # type: ignore[no-untyped-def]
               duration: float | None, record_every: int, scheduler: str | None,
-              workers: int | None):  # type: ignore[no-untyped-def]
+              workers: int | None, inputs: list, force: bool):  # type: ignore[no-untyped-def]
     """`covplan plan --starts K`: K runs as Dask tasks, the best one written."""
     from covplan.cli.sweep import run_progress
     from covplan.io.folders import write_folder
@@ -131,7 +138,7 @@ def best_of_k(m, lm, source: str, output: Path, starts: int, seed: int | None,  
     best = res.best
     files = plan_files(best.plan, lm, m.name, m.source, source)
     files["plan.yaml"] = starts_plan_yaml(str(files["plan.yaml"]), res)
-    write_folder(output, files)
+    write_folder(output, files, "plan", inputs, force)
     print_plan_summary(best.plan, output, len(lm), wall)
     covs = ", ".join(f"{r.total_cov:.6g}" + ("*" if r.run.index == res.kept else "")
                      for r in res.runs)

@@ -8,7 +8,8 @@ norm and yaw rate bounded, at rest at both ends); sample at ``rate`` Hz.
 Then every agent is put on one mission clock (an agent departs at its planner start time,
 0 or its join time), the distance between every pair is checked along it, and a pair that
 comes closer than rho is resolved by delaying a departure; if no delay up to
-``max_delay`` resolves it, the error names the pair and the time.
+``max_delay`` resolves it, the error names the pair and the time. The separation required is
+rho and never less, also when the plan's own paths come closer.
 """
 
 from __future__ import annotations
@@ -328,6 +329,27 @@ def _against_all(agents: list[AgentTrajectory], w: int, rate: float, leavers: se
     return {(min(w, int(o)), max(w, int(o))) for o in hit}
 
 
+def plan_closest_pair(names: list[str],
+                      paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+                      leavers: set[str]) -> tuple[float, tuple[str, str], float]:
+    """The plan's own closest approach of two agents at the instants both have a pose:
+    (distance m, pair, t s); (inf, ("", ""), nan) with fewer than two agents. Times match
+    to 0.1 ms (paths.csv rounds t to 0.1 ms)."""
+    best: tuple[float, tuple[str, str], float] = (np.inf, ("", ""), float("nan"))
+    have = [n for n in names if n in paths]
+    keys = {n: np.round(paths[n][0] * 1e4).astype(np.int64) for n in have}
+    for a_i, a in enumerate(have):
+        for b in have[a_i + 1:]:
+            common, ia, ib = np.intersect1d(keys[a], keys[b], return_indices=True)
+            if not len(common):
+                continue
+            d = np.linalg.norm(paths[a][1][ia] - paths[b][1][ib], axis=1)
+            k = int(np.argmin(d))
+            if d[k] < best[0]:
+                best = (float(d[k]), (a, b), float(common[k]) / 1e4)
+    return best
+
+
 def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
            leavers: set[str], rho: float, plan_min_separation: float,
            opt: SmoothOptions, progress: Progress | None = None) -> SmoothResult:
@@ -350,12 +372,18 @@ def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.n
             progress(f"TOPPRA for {name} ({k + 1}/{len(todo)})", 0.7 * k / max(len(todo), 1))
         t, P, U = paths[name]
         agents.append(smooth_agent(name, t, P, U, opt))
+    # The fleet is held to rho, never less (a plan whose own paths come closer is retimed by
+    # the departure delays below where that helps, and fails naming the pair and the time
+    # where it does not, e.g. two agents starting at one point).
     required = rho
-    notes = []
-    if plan_min_separation < rho:
-        required = plan_min_separation * (1 - 1e-6)
-        notes.append(f"the plan itself brings agents {plan_min_separation:.3f} m apart, under "
-                     f"rho={rho:g} m: the smoothed fleet is held to that instead")
+    notes: list[str] = []
+    if plan_min_separation < rho:  # (the pair is looked up only then: it costs N^2 paths)
+        d_plan, pair_plan, t_plan = plan_closest_pair(names, paths, leavers)
+        d, (a, b), when = (d_plan, pair_plan, t_plan) if d_plan <= plan_min_separation else \
+            (plan_min_separation, ("", ""), float("nan"))
+        who = f" ({a}-{b} at t={when:.2f} s)" if a else ""
+        notes.append(f"the plan itself brings agents {d:.3f} m apart{who}, under rho={rho:g} m: "
+                     "the smoothed fleet is still held to rho")
     anames = [a.name for a in agents]
 
     def active_mask(tc: np.ndarray) -> np.ndarray:

@@ -438,11 +438,11 @@ def test_bad_references_are_refused_before_anything_flies(tmp_path):
     r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
                             str(tmp_path / "flight")])
     assert r.exit_code == 2, r.output
-    assert "trajectories.csv: line 6, column y: expected a finite number" in r.output
+    assert "trajectories.csv: line 6: column 'y': expected a finite number" in r.output
     csv_path.write_text("\n".join([lines[0]] + [ln for ln in lines[1:] if ln.startswith("v0,")])
                         + "\n")
     r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"])
-    assert r.exit_code == 2 and "no rows for agent(s) v1" in r.output, r.output
+    assert r.exit_code == 2 and "'v1'" in r.output and "has no rows" in r.output, r.output
     csv_path.write_text(good)
     raw = yaml.safe_load(mission.read_text())
     raw["planner"] = {"bounds": {"min": [-1.0, -1.0, 0.3], "max": [0.5, 10.0, 3.0]}}
