@@ -83,3 +83,14 @@ def golden_text(name: str, text: str, update: bool) -> str:
         path.write_text(text)
     assert path.exists(), f"{path} missing: run pytest --update-golden and review the diff"
     return path.read_text()
+
+
+def sigint_default() -> None:
+    """preexec_fn for a child that a test interrupts: restore SIGINT's default action.
+
+    A shell without job control starts background jobs with SIGINT ignored, and Python then
+    installs no KeyboardInterrupt handler; a test run started that way (nohup, `&` in a
+    script) would otherwise see its SIGINT tests fail for a reason that is not covplan's."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 import yaml
-from cp_helpers import ROOT
+from cp_helpers import ROOT, sigint_default
 from typer.testing import CliRunner
 
 from covplan.cli import app
@@ -51,7 +51,7 @@ def _interrupt(mission, out, wait_line: bool, delay: float):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "plan", str(mission), "-o",
                              str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env)
+                            text=True, env=env, preexec_fn=sigint_default)
     try:
         seen = ""
         if wait_line:  # the first line of the integration's progress: "plan  x% t=..."

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from cp_helpers import ROOT
+from cp_helpers import ROOT, sigint_default
 from typer.testing import CliRunner
 
 from covplan.cli import app
@@ -300,7 +300,7 @@ def test_sigint_during_streaming(tmp_path):
         proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "fly",
                                  str(tmp_path / "traj"), "-m", str(mission), "-o",
                                  str(tmp_path / "flight")], cwd=ROOT, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+                                stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default)
         try:
             _when(lambda: all(v.mode == "OFFBOARD" and abs(v.v[1]) > 0.05
                               for v in f.vehicles.values()))

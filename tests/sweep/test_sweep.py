@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from cp_helpers import ROOT
+from cp_helpers import ROOT, sigint_default
 from typer.testing import CliRunner
 
 from covplan.cli import app
@@ -245,7 +245,7 @@ def test_ctrl_c_keeps_a_consistent_partial_sweep(mission_file, tmp_path):
     # background job of a non-interactive shell): Python then installs its KeyboardInterrupt
     p = subprocess.Popen(args, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, start_new_session=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                         preexec_fn=sigint_default)
     try:
         assert p.stderr is not None
         head = ""
