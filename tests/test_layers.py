@@ -1,6 +1,6 @@
 """The package map: a lower package never imports a higher one, nor a sibling stage.
 
-    io  <-  mission  <-  plan  <-  extract, smooth  <-  fly, report  <-  cli
+    io  <-  mission  <-  plan  <-  extract, smooth  <-  fly, report  <-  export  <-  cli
 
 Every import in every module is checked, the ones inside functions too, by walking the AST.
 """
@@ -25,6 +25,7 @@ LAYERS = {
     "covplan.smooth": 4,
     "covplan.fly": 5,
     "covplan.report": 5,
+    "covplan.export": 6,
     "covplan.cli": 9,
 }
 

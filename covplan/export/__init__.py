@@ -1,0 +1,1 @@
+"""covplan export: the plan as autopilot missions, QGroundControl plans and map files."""
