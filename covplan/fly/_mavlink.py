@@ -24,7 +24,7 @@ PX4_MODES = {  # name: (main, sub)
     "MANUAL": (1, 0), "POSCTL": (3, 0), "TAKEOFF": (4, 2), "LOITER": (4, 3), "MISSION": (4, 4),
     "RTL": (4, 5), "LAND": (4, 6), "OFFBOARD": (6, 0),
 }
-ARDU_MODES = {"STABILIZE": 0, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17}
+ARDU_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17}
 # the safe actions of a mission (fly.on_abort / fly.on_finish) per autopilot
 SAFE_MODE = {"px4": {"hold": "LOITER", "land": "LAND", "rtl": "RTL"},
              "ardupilot": {"hold": "LOITER", "land": "LAND", "rtl": "RTL"}}

@@ -113,6 +113,8 @@ class VehicleLink:
         self.yaw_ned = 0.0
         self.landed_state = 0
         self.statustexts: list[str] = []
+        # further readers of this vehicle's messages (the mission protocol, fly --auto)
+        self.listeners: list[Callable[[object], None]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name=f"mav-{name}", daemon=True)
         self._thread.start()
@@ -150,6 +152,8 @@ class VehicleLink:
                 continue
             if self.sysid is None or src != self.sysid:
                 continue  # filtered by system id
+            for listen in self.listeners:
+                listen(msg)
             if kind == "LOCAL_POSITION_NED":
                 self.pos_ned = np.array([msg.x, msg.y, msg.z])
                 self.vel_ned = np.array([msg.vx, msg.vy, msg.vz])

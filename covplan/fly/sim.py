@@ -24,6 +24,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -81,6 +82,7 @@ class SimVehicle:
         self.takeoff_alt: float | None = None
         self.rtl_stage = 0
         self.lock = threading.Lock()
+        self.mission: Any = None  # covplan.fly.sim_mission.attach: mission protocol and AUTO
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -109,6 +111,8 @@ class SimVehicle:
     # ------------------------------------------------------------------ inbound
     def handle(self, msg) -> None:  # type: ignore[no-untyped-def]
         kind = msg.get_type()
+        if self.mission is not None and self.mission.handle(msg):
+            return
         if kind == "COMMAND_LONG" and msg.target_system == self.sysid:
             self.command(msg)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED" and msg.target_system == self.sysid:
@@ -218,6 +222,8 @@ class SimVehicle:
         if not self.armed:
             return None, np.zeros(3), np.zeros(3), None
         mode = self.mode
+        if self.mission is not None and mode in ("MISSION", "AUTO"):
+            return self.mission.goal()
         if self.autopilot == "px4" and mode == "OFFBOARD":
             if t - self.sp_time > 1.0:
                 self.statustext("Offboard signal lost, switching to hold")
@@ -366,6 +372,8 @@ class SimFleet:
             for v in self.vehicles.values():
                 v.poll()
                 v.step(dt)
+                if v.mission is not None:
+                    v.mission.update()
                 if k % int(self.opt.rate) == 0:
                     v.send_heartbeat()
                 if k % max(1, int(self.opt.rate / 30)) == 0:

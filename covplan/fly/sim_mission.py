@@ -1,0 +1,527 @@
+"""The simulated fleet's mission protocol and AUTO / MISSION flight, built to the autopilots'
+behaviour (PX4 src/modules/mavlink/mavlink_mission.cpp and navigator; ArduPilot
+libraries/GCS_MAVLink/MissionItemProtocol*.cpp and AP_Mission):
+
+Upload, PX4: MISSION_COUNT starts the transfer and MISSION_REQUEST_INT asks for item 0; the
+request is repeated every 250 ms until that item arrives; an item with another seq is ignored;
+5 s without a message ends the transfer ("Operation timeout"); the last item is answered with
+MISSION_ACK ACCEPTED, and so is a repeat of it. Fence items other than polygon vertices, a
+polygon of fewer than 3 vertices, fence items in a mission or DO items in a global frame are
+refused (MISSION_ACK ERROR / UNSUPPORTED_FRAME).
+Upload, ArduPilot: MISSION_COUNT (re)starts the transfer and MISSION_REQUEST (not _INT) asks
+for each item, repeated every 1 s; an unexpected seq is answered MISSION_ACK INVALID_SEQUENCE;
+8 s without an item cancels (MISSION_ACK OPERATION_CANCELLED, "Mission upload timeout"); the
+last item brings "Flight plan received" and MISSION_ACK ACCEPTED. Seq 0 of a mission is home:
+a download of it returns the vehicle's own home.
+Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT seq -> MISSION_ITEM_INT
+(PX4: only the expected seq or a repeat of the last, else MISSION_ACK ERROR; ArduPilot: any
+seq, out of range answered with MISSION_COUNT and INVALID_SEQUENCE; refused while uploading).
+
+Flight: PX4 flies the mission from item 0 when it is armed in MISSION (main 4, sub 4); ArduPilot
+refuses to arm in AUTO (mode 3) and starts from item 1 on MAV_CMD_MISSION_START once armed (in
+GUIDED, then AUTO). A waypoint is reached within its acceptance radius (PX4: param 2, and the
+heading within 12 deg of param 4), then held for param 1 s; MISSION_CURRENT is sent on every
+change and at 1 Hz, MISSION_ITEM_REACHED on reaching. PX4 runs a DO item when it reaches it;
+ArduPilot runs the DO items after a nav item when that nav item starts. DO_CHANGE_SPEED sets
+the leg speed, CONDITION_YAW (ArduPilot) the heading, DO_GIMBAL_MANAGER_PITCHYAW /
+DO_MOUNT_CONTROL the camera pitch, IMAGE_START_CAPTURE takes a picture (logged); NAV_LAND flies
+over its point and descends, NAV_RETURN_TO_LAUNCH enters RTL. The vehicle follows each leg as
+a point moving at the leg speed (with that velocity as feed-forward).
+
+Fault injection: ``drop_items`` lists mission seq numbers whose MISSION_ITEM_INT the vehicle
+loses the first time it arrives (a lossy link).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from covplan.fly import _mavlink as mv
+from covplan.fly.frames import wrap_pi
+from covplan.io import mavitems as mi
+from covplan.io.geo import Geo, lla_to_world, world_to_lla
+from covplan.io.mavitems import MavItem, from_wire
+
+MAV = mv.MAV
+PX4_SITL_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home, when no geo is given
+
+
+@dataclass(frozen=True)
+class SimMissionOptions:
+    """drop_items: mission seq numbers whose MISSION_ITEM_INT is lost the first time.
+    acceptance_radius: m, when an item gives none (PX4 NAV_ACC_RAD / ArduPilot WPNAV_RADIUS
+    stand-in). speed: m/s of the legs until a DO_CHANGE_SPEED. takeoff_speed: m/s.
+    yaw_acceptance: deg, PX4's heading condition for reaching a waypoint (MIS_YAW_ERR)."""
+
+    drop_items: tuple[int, ...] = ()
+    acceptance_radius: float = 0.3
+    speed: float = 1.0
+    takeoff_speed: float = 1.0
+    yaw_acceptance: float = 12.0
+
+
+class SimMission:
+    """One simulated vehicle's mission store, protocol state machine and AUTO executor."""
+
+    def __init__(self, v: Any, origin_lla: tuple[float, float, float],
+                 opt: SimMissionOptions) -> None:
+        self.v = v
+        self.px4 = v.autopilot == "px4"
+        self.origin = Geo(origin_lla[0], origin_lla[1], origin_lla[2], 90.0)  # local ENU
+        self.opt = opt
+        self.items: dict[int, list[MavItem]] = {mi.MISSION_TYPE_MISSION: [],
+                                                mi.MISSION_TYPE_FENCE: []}
+        self.rx: dict[str, Any] | None = None  # an upload in progress
+        self.tx: dict[str, Any] | None = None  # a download in progress (PX4's SENDLIST)
+        self.last_rx_done: tuple[int, int] | None = None  # (type, count) of the last upload
+        self.dropped: set[int] = set()
+        self.captures: list[tuple[float, tuple[float, float, float]]] = []
+        self.gimbal_pitch = 0.0
+        self._reset_run()
+        self._last_current_sent = -1e9
+
+    # ------------------------------------------------------------------ helpers
+    def _reset_run(self) -> None:
+        self.started = False
+        self.seq = -1  # the active nav item
+        self.leg: dict[str, Any] | None = None
+        self.speed = self.opt.speed
+        self.yaw_t: float | None = None
+        self.done = False
+
+    def _now(self) -> float:
+        return time.monotonic()
+
+    def _send(self, name: str, *args: object) -> None:
+        if not self.v.muted:
+            getattr(self.v.conn.mav, name)(*args)
+
+    def ned_of(self, it: MavItem) -> np.ndarray:
+        """The local NED point of a global item (relative altitudes above this vehicle's home)."""
+        enu = lla_to_world(np.array([[it.x, it.y, self.origin.alt]]), self.origin)[0]
+        if it.frame in (mi.FRAME_GLOBAL_RELATIVE_ALT, mi.FRAME_GLOBAL_RELATIVE_ALT_INT):
+            up = -float(self.v.home[2]) + it.z
+        else:
+            up = it.z - self.origin.alt
+        return np.array([enu[1], enu[0], -up])
+
+    def home_item(self) -> MavItem:
+        h = self.v.home
+        lla = world_to_lla(np.array([[h[1], h[0], -h[2]]]), self.origin)[0]
+        return MavItem(mi.NAV_WAYPOINT, mi.FRAME_GLOBAL, (0.0, 0.0, 0.0, 0.0), float(lla[0]),
+                       float(lla[1]), float(lla[2]))
+
+    def has_mission(self) -> bool:
+        return len(self.items[mi.MISSION_TYPE_MISSION]) > (0 if self.px4 else 1)
+
+    # ------------------------------------------------------------------ inbound
+    def handle(self, msg: Any) -> bool:
+        """Handle what is ours; True when the message was consumed."""
+        kind = msg.get_type()
+        if getattr(msg, "target_system", None) not in (None, 0, self.v.sysid):
+            return False
+        if kind == "MISSION_COUNT":
+            self._count(msg)
+        elif kind == "MISSION_ITEM_INT":
+            self._item(msg)
+        elif kind == "MISSION_REQUEST_LIST":
+            self._request_list(msg)
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            self._request(msg)
+        elif kind == "MISSION_ACK":
+            if self.tx is not None:
+                self.tx = None
+        elif kind == "MISSION_CLEAR_ALL":
+            self.items[int(msg.mission_type)] = []
+            self._send("mission_ack_send", msg.get_srcSystem(), msg.get_srcComponent(),
+                       MAV.MAV_MISSION_ACCEPTED, int(msg.mission_type))
+        elif kind == "COMMAND_LONG":
+            return self._command(msg)
+        elif kind == "SET_MODE":
+            name = mv.mode_name(self.v.autopilot, int(msg.custom_mode))
+            if name in ("MISSION", "AUTO"):
+                self._enter_auto(name, None)
+                return True
+            return False
+        else:
+            return False
+        return True
+
+    def _ack(self, partner: tuple[int, int], code: int, mission_type: int) -> None:
+        self._send("mission_ack_send", partner[0], partner[1], code, mission_type)
+
+    def _ask(self, rx: dict[str, Any]) -> None:
+        name = "mission_request_int_send" if self.px4 else "mission_request_send"
+        self._send(name, rx["partner"][0], rx["partner"][1], rx["next"], rx["type"])
+        rx["t_req"] = self._now()
+
+    def _count(self, msg: Any) -> None:
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        mtype, count = int(msg.mission_type), int(msg.count)
+        if mtype not in self.items:
+            self._ack(partner, MAV.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if self.px4 and self.rx is not None:
+            if self.rx["partner"] == partner and self.rx["next"] == 0:
+                self._ask(self.rx)  # our request was lost: again
+                self.rx["t_recv"] = self._now()
+            else:
+                self.v.statustext("WPM: REJ. CMD: Busy")
+                self._ack(partner, MAV.MAV_MISSION_ERROR, mtype)
+            return
+        self.rx = None  # ArduPilot: a new count cancels the upload in progress
+        if count == 0:
+            self.items[mtype] = []
+            self._ack(partner, MAV.MAV_MISSION_ACCEPTED, mtype)
+            return
+        self.v.note(f"{'fence' if mtype else 'mission'} upload of {count} items")
+        self.rx = {"type": mtype, "count": count, "next": 0, "partner": partner, "items": [],
+                   "t_recv": self._now(), "t_req": 0.0}
+        self._ask(self.rx)
+
+    def _check(self, it: MavItem, mtype: int, seq: int, got: list[MavItem]) -> int:
+        """MAV_MISSION_RESULT of storing this item (the autopilots' main checks)."""
+        fence_cmd = it.command == mi.NAV_FENCE_POLYGON_VERTEX_INCLUSION
+        if mtype == mi.MISSION_TYPE_FENCE:
+            if not fence_cmd:
+                return MAV.MAV_MISSION_UNSUPPORTED
+            if it.params[0] < 3:
+                return MAV.MAV_MISSION_ERROR if self.px4 else MAV.MAV_MISSION_INVALID_PARAM1
+            return MAV.MAV_MISSION_ACCEPTED
+        if fence_cmd:
+            return MAV.MAV_MISSION_ERROR
+        if it.command in mi.NAV_COMMANDS and it.command != mi.NAV_RETURN_TO_LAUNCH:
+            if not it.is_global:
+                return MAV.MAV_MISSION_UNSUPPORTED_FRAME
+        elif self.px4 and it.command != mi.NAV_RETURN_TO_LAUNCH:
+            if it.is_global:  # PX4 takes DO items in MAV_FRAME_MISSION only
+                return MAV.MAV_MISSION_UNSUPPORTED
+            if it.frame != mi.FRAME_MISSION:
+                return MAV.MAV_MISSION_UNSUPPORTED_FRAME
+        return MAV.MAV_MISSION_ACCEPTED
+
+    def _item(self, msg: Any) -> None:
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        mtype, seq = int(msg.mission_type), int(msg.seq)
+        rx = self.rx
+        if rx is None:
+            if self.px4 and self.last_rx_done == (mtype, seq + 1):
+                self._ack(partner, MAV.MAV_MISSION_ACCEPTED, mtype)  # our ACK was lost
+            else:
+                self._ack(partner, MAV.MAV_MISSION_ERROR, mtype)
+            return
+        if mtype != rx["type"]:
+            self._ack(partner, MAV.MAV_MISSION_ERROR, mtype)
+            return
+        if seq != rx["next"]:
+            if not self.px4:
+                self._ack(partner, MAV.MAV_MISSION_INVALID_SEQUENCE, mtype)
+            return  # PX4 ignores an unexpected seq
+        if mtype == mi.MISSION_TYPE_MISSION and seq in self.opt.drop_items \
+                and seq not in self.dropped:
+            self.dropped.add(seq)
+            self.v.note(f"MISSION_ITEM_INT {seq} lost")
+            return
+        rx["t_recv"] = self._now()
+        it = from_wire(msg.command, msg.frame, (msg.param1, msg.param2, msg.param3, msg.param4),
+                       msg.x, msg.y, msg.z, msg.autocontinue)
+        res = self._check(it, mtype, seq, rx["items"])
+        if res != MAV.MAV_MISSION_ACCEPTED:
+            self.v.statustext("IGN MISSION_ITEM: Invalid item" if self.px4 else
+                              f"Mission item {seq} rejected")
+            self._ack(partner, res, mtype)
+            self.rx = None
+            return
+        rx["items"].append(it)
+        rx["next"] += 1
+        if rx["next"] < rx["count"]:
+            self._ask(rx)
+            return
+        if mtype == mi.MISSION_TYPE_FENCE and not _polygons_whole(rx["items"]):
+            self.v.statustext("Fence: polygon vertex counts do not match")
+            self._ack(partner, MAV.MAV_MISSION_ERROR, mtype)
+            self.rx = None
+            return
+        self.items[mtype] = rx["items"]
+        self.rx = None
+        self.last_rx_done = (mtype, seq + 1)
+        if mtype == mi.MISSION_TYPE_MISSION:
+            self._reset_run()
+            if not self.px4:
+                self.v.statustext("Flight plan received", 6)
+        self.v.note(f"{'fence' if mtype else 'mission'} of {seq + 1} items stored")
+        self._ack(partner, MAV.MAV_MISSION_ACCEPTED, mtype)
+
+    def _request_list(self, msg: Any) -> None:
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        mtype = int(msg.mission_type)
+        if mtype not in self.items:
+            self._ack(partner, MAV.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if self.rx is not None:
+            if not self.px4:
+                self._ack(partner, MAV.MAV_MISSION_DENIED, mtype)
+            else:
+                self.v.statustext("Mission download request ignored, already active")
+            return
+        n = len(self.items[mtype])
+        if self.px4:
+            self.tx = {"type": mtype, "next": 0, "count": n, "partner": partner,
+                       "t_recv": self._now()}
+        self._send("mission_count_send", partner[0], partner[1], n, mtype)
+
+    def _served(self, mtype: int, seq: int) -> MavItem:
+        if not self.px4 and mtype == mi.MISSION_TYPE_MISSION and seq == 0:
+            return self.home_item()
+        return self.items[mtype][seq]
+
+    def _request(self, msg: Any) -> None:
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        mtype, seq = int(msg.mission_type), int(msg.seq)
+        if mtype not in self.items:
+            self._ack(partner, MAV.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if self.rx is not None:  # a request while we receive: our own upload's answer?
+            if not self.px4:
+                self._ack(partner, MAV.MAV_MISSION_DENIED, mtype)
+            return
+        n = len(self.items[mtype])
+        if self.px4:
+            tx = self.tx
+            if tx is None:
+                return  # PX4 ignores it silently
+            if tx["type"] != mtype:
+                return
+            if seq == tx["next"] and seq < n:
+                tx["next"] += 1
+            elif seq != tx["next"] - 1:
+                self.tx = None
+                self._ack(partner, MAV.MAV_MISSION_ERROR, mtype)
+                self.v.statustext("WPM: REJ. CMD: Req. WP was unexpected")
+                return
+            tx["t_recv"] = self._now()
+        elif seq >= n and not (mtype == mi.MISSION_TYPE_MISSION and seq == 0):
+            self._send("mission_count_send", partner[0], partner[1], n, mtype)
+            self._ack(partner, MAV.MAV_MISSION_INVALID_SEQUENCE, mtype)
+            return
+        it = self._served(mtype, seq)
+        frame, x, y, z = it.wire()
+        current = 1 if (mtype == mi.MISSION_TYPE_MISSION and seq == self.seq) else 0
+        self._send("mission_item_int_send", partner[0], partner[1], seq, frame, it.command,
+                   current, int(it.autocontinue), *it.params, x, y, z, mtype)
+
+    # ------------------------------------------------------------------ commands and modes
+    def _command(self, msg: Any) -> bool:
+        v = self.v
+        cmd = int(msg.command)
+        if cmd == MAV.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 >= 0.5 \
+                and v.mode == "AUTO" and not v.armed:
+            v.statustext("Arm: Mode not armable")
+            v.ack(cmd, MAV.MAV_RESULT_FAILED)
+            return True
+        if cmd == MAV.MAV_CMD_DO_SET_MODE:
+            number = ((int(msg.param2) << 16) | (int(msg.param3) << 24)) if self.px4 \
+                else int(msg.param2)
+            name = mv.mode_name(v.autopilot, number)
+            if name in ("MISSION", "AUTO"):
+                self._enter_auto(name, cmd)
+                return True
+            return False
+        if cmd == mi.MISSION_START:
+            if not self.has_mission():
+                v.statustext("Missing mission")
+                v.ack(cmd, MAV.MAV_RESULT_FAILED)
+            elif self.px4:
+                self._enter_auto("MISSION", None)
+                v.ack(cmd, MAV.MAV_RESULT_ACCEPTED)
+            elif v.mode != "AUTO" or not v.armed:
+                v.ack(cmd, MAV.MAV_RESULT_FAILED)
+            else:
+                self._start()
+                v.ack(cmd, MAV.MAV_RESULT_ACCEPTED)
+            return True
+        return False
+
+    def _enter_auto(self, name: str, cmd: int | None) -> None:
+        v = self.v
+        if not self.has_mission():
+            v.statustext("Auto Mission: no valid mission" if self.px4 else
+                         "Mode change to AUTO failed: no mission")
+            if cmd is not None:
+                v.ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED if self.px4 else
+                      MAV.MAV_RESULT_FAILED)
+            return
+        v.enter(name)
+        self._reset_run()
+        if v.armed and not v.landed:
+            self._start()  # switched to while flying: the mission runs from its start
+        if cmd is not None:
+            v.ack(cmd, MAV.MAV_RESULT_ACCEPTED)
+
+    # ------------------------------------------------------------------ execution
+    def _start(self) -> None:
+        self.started = True
+        self.done = False
+        self.v.note("mission started")
+        self._advance(0 if self.px4 else 1)
+
+    def _is_nav(self, it: MavItem) -> bool:
+        return it.command in mi.NAV_COMMANDS
+
+    def _do(self, k: int, it: MavItem) -> None:
+        v = self.v
+        c = it.command
+        if c == mi.DO_CHANGE_SPEED and it.params[1] > 0:
+            self.speed = float(it.params[1])
+        elif c == mi.CONDITION_YAW:
+            self.yaw_t = float(wrap_pi(math.radians(it.params[0])))
+        elif c in (mi.DO_GIMBAL_MANAGER_PITCHYAW, mi.DO_MOUNT_CONTROL):
+            self.gimbal_pitch = float(it.params[0])
+        elif c == mi.IMAGE_START_CAPTURE:
+            self.captures.append((v.now(), (float(v.p[0]), float(v.p[1]), float(v.p[2]))))
+            v.note(f"capture at item {k}")
+
+    def _advance(self, i: int) -> None:
+        """Start the mission from item i: PX4 runs the DO items up to the next nav item first;
+        ArduPilot runs them after starting it."""
+        items = self.items[mi.MISSION_TYPE_MISSION]
+        while i < len(items) and not self._is_nav(items[i]):
+            self._do(i, items[i])
+            i += 1
+        if i >= len(items):
+            self.done = True
+            self.leg = None
+            self.seq = len(items) - 1
+            self.v.note("mission complete")
+            return
+        self._activate(i)
+        if not self.px4:
+            j = i + 1
+            while j < len(items) and not self._is_nav(items[j]):
+                self._do(j, items[j])
+                j += 1
+
+    def _activate(self, i: int) -> None:
+        it = self.items[mi.MISSION_TYPE_MISSION][i]
+        v = self.v
+        self.seq = i
+        self._send_current()
+        p = v.p.copy()
+        if it.command == mi.NAV_RETURN_TO_LAUNCH:
+            v.enter("RTL")
+            self.leg = None
+            return
+        target = self.ned_of(it)
+        if it.command == mi.NAV_TAKEOFF:
+            target = np.array([p[0], p[1], target[2]])
+        if self.px4 and it.command in (mi.NAV_WAYPOINT, mi.NAV_TAKEOFF, mi.NAV_LAND) \
+                and math.isfinite(it.params[3]):
+            self.yaw_t = float(wrap_pi(math.radians(it.params[3])))
+        land = it.command == mi.NAV_LAND
+        if land:
+            target = np.array([target[0], target[1], p[2]])  # over the point, then down
+        speed = self.opt.takeoff_speed if it.command == mi.NAV_TAKEOFF else self.speed
+        radius = it.params[1] if (self.px4 and it.command == mi.NAV_WAYPOINT
+                                  and it.params[1] > 0) else self.opt.acceptance_radius
+        hold = float(it.params[0]) if it.command == mi.NAV_WAYPOINT else 0.0
+        self.leg = {"seq": i, "a": p, "b": target, "s": 0.0, "speed": max(speed, 0.05),
+                    "radius": radius, "hold": hold, "arrived": None, "land": land,
+                    "descending": False, "t": v.now(), "yaw_check": self.px4 and math.isfinite(
+                        it.params[3]) and it.command == mi.NAV_WAYPOINT}
+
+    def _send_current(self) -> None:
+        n = len(self.items[mi.MISSION_TYPE_MISSION])
+        self._send("mission_current_send", max(self.seq, 0), n)
+        self._last_current_sent = self._now()
+
+    def goal(self) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, float | None]:
+        """The vehicle's target in MISSION / AUTO (see SimVehicle.goal)."""
+        v = self.v
+        zero = np.zeros(3)
+        if not self.started:
+            if self.px4 and v.armed:
+                self._start()  # PX4 flies the mission when armed in MISSION
+            else:
+                return v.hold_at, zero, zero, None
+        leg = self.leg
+        if leg is None:
+            return v.hold_at if self.done else v.p.copy(), zero, zero, self.yaw_t
+        now = v.now()
+        dt = now - leg["t"]
+        leg["t"] = now
+        if leg["descending"]:
+            return None, zero, zero, self.yaw_t  # the physics descends and disarms on ground
+        a, b = leg["a"], leg["b"]
+        d = b - a
+        L = float(np.linalg.norm(d))
+        leg["s"] = min(L, leg["s"] + leg["speed"] * dt)
+        u = d / L if L > 0 else zero
+        carrot = a + leg["s"] * u
+        vff = u * leg["speed"] if leg["s"] < L else zero
+        if leg["arrived"] is None:
+            close = float(np.linalg.norm(v.p - b)) <= leg["radius"] and leg["s"] >= L
+            if close and leg["yaw_check"] and self.yaw_t is not None:
+                close = abs(float(wrap_pi(self.yaw_t - v.yaw))) <= math.radians(
+                    self.opt.yaw_acceptance)
+            if close:
+                leg["arrived"] = now
+                self._send("mission_item_reached_send", leg["seq"])
+                if leg["land"]:
+                    leg["descending"] = True
+                    v.note(f"landing at item {leg['seq']}")
+                    return None, zero, zero, self.yaw_t
+        elif now - leg["arrived"] >= leg["hold"]:
+            v.hold_at = b.copy()
+            nxt = leg["seq"] + 1
+            items = self.items[mi.MISSION_TYPE_MISSION]
+            if not self.px4:  # the DO items after this nav item have run already
+                while nxt < len(items) and not self._is_nav(items[nxt]):
+                    nxt += 1
+            self._advance(nxt)
+        return carrot, vff, zero, self.yaw_t
+
+    # ------------------------------------------------------------------ periodic
+    def update(self) -> None:
+        now = self._now()
+        rx = self.rx
+        if rx is not None:
+            idle = now - rx["t_recv"]
+            if idle > (5.0 if self.px4 else 8.0):
+                self.rx = None
+                if self.px4:
+                    self.v.statustext("Operation timeout")
+                else:
+                    self.v.statustext("Mission upload timeout")
+                    self._ack(rx["partner"], MAV.MAV_MISSION_OPERATION_CANCELLED, rx["type"])
+            elif now - rx["t_req"] > (0.25 if self.px4 else 1.0):
+                self._ask(rx)
+        if self.tx is not None and now - self.tx["t_recv"] > 5.0:
+            self.tx = None
+        if self.has_mission() and now - self._last_current_sent >= 1.0:
+            self._send_current()
+
+
+def _polygons_whole(items: list[MavItem]) -> bool:
+    """Every polygon of a fence is as many consecutive vertices as each of them says."""
+    i = 0
+    while i < len(items):
+        n = int(round(items[i].params[0]))
+        if n < 3 or i + n > len(items) or any(int(round(x.params[0])) != n
+                                              for x in items[i:i + n]):
+            return False
+        i += n
+    return True
+
+
+def attach(fleet: Any, origins_lla: dict[str, tuple[float, float, float]] | None = None,
+           opt: SimMissionOptions | None = None) -> None:
+    """Give every vehicle of a SimFleet the mission protocol and AUTO flight. origins_lla:
+    lat deg, lon deg, alt m AMSL of each vehicle's local origin (default PX4 SITL's home)."""
+    for name, v in fleet.vehicles.items():
+        v.mission = SimMission(v, (origins_lla or {}).get(name, PX4_SITL_HOME),
+                               opt or SimMissionOptions())
