@@ -9,7 +9,7 @@ from __future__ import annotations
 
 # isort: off
 # Importing the command modules registers their commands, in pipeline order for --help.
-from covplan.cli import extract, plan, smooth, fly, sim, run, report, export  # noqa: F401
+from covplan.cli import extract, plan, smooth, fly, sim, run, report, export, upload  # noqa: F401
 # isort: on
 from covplan.cli._app import app
 

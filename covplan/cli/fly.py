@@ -23,7 +23,7 @@ def parse_vehicle_overrides(items: list[str]) -> dict[str, str]:
 
 
 def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
-               dry_run: bool, accel_ff: bool = False) -> None:
+               dry_run: bool, accel_ff: bool = False, auto: bool = False) -> None:
     """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort."""
     import numpy as np
 
@@ -46,6 +46,8 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     if output is not None and not dry_run:
         check_output_folder(output)
     live = LiveTable()
+    if auto:  # fly the missions uploaded by `covplan upload` (covplan.fly.auto)
+        from covplan.fly.auto import AutoFlight as Flight  # noqa: N814
     flight = Flight(traj, conns, origins, opt, on_status=live.update)
     if dry_run:
         res = flight.dry_run()
@@ -127,6 +129,9 @@ def fly_cmd(
     = False,
     accel_ff: Annotated[bool, typer.Option("--accel-ff", help="Send acceleration feed-forward "
                                            "(type_mask 2048).")] = False,
+    auto: Annotated[bool, typer.Option("--auto", help="Fly the missions uploaded by `covplan "
+                                       "upload` (PX4 MISSION, ArduPilot AUTO), not a stream.")]
+    = False,
 ) -> None:
     """Stream the references to every vehicle over MAVLink (PX4 offboard, ArduPilot guided).
 
@@ -140,4 +145,4 @@ def fly_cmd(
         if output is None and not dry_run:
             raise InputError("fly: give -o FLIGHT_DIR (or --dry-run)")
         fly_folder(traj_dir, mission, output, parse_vehicle_overrides(vehicle or []), dry_run,
-                   accel_ff)
+                   accel_ff, auto)

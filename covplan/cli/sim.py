@@ -44,6 +44,21 @@ def sim_vehicles(names: list[str], starts: dict[str, tuple], ports: list[int],
     return out
 
 
+def attach_missions(fleet, geo, origins: dict[str, tuple], drop: tuple[int, ...]) -> None:  # type: ignore[no-untyped-def]
+    """The mission protocol and AUTO flight for every vehicle; each local origin placed on
+    Earth by the mission's geo anchor (without one, at PX4 SITL's default home)."""
+    import numpy as np
+
+    from covplan.fly.sim_mission import SimMissionOptions, attach
+    from covplan.io.geo import world_to_lla
+
+    lla = None
+    if geo is not None:
+        lla = {n: tuple(float(x) for x in world_to_lla(
+            np.array([origins.get(n) or (0.0, 0.0, 0.0)]), geo)[0]) for n in fleet.vehicles}
+    attach(fleet, lla, SimMissionOptions(drop_items=drop))
+
+
 @app.command("sim")
 def sim_cmd(
     mission: Annotated[Path | None, typer.Option("--mission", "-m", help="Spawn the mission's "
@@ -54,6 +69,9 @@ def sim_cmd(
                                            "(unless the mission gives its port).")] = 14540,
     autopilot: Annotated[str, typer.Option(help="px4 | ardupilot")] = "px4",
     ready_delay: Annotated[float, typer.Option(help="Seconds before arming is accepted.")] = 3.0,
+    drop_mission_item: Annotated[list[int] | None, typer.Option(
+        "--drop-mission-item", help="Fault: lose the first MISSION_ITEM_INT of this seq "
+        "(repeatable).")] = None,
 ) -> None:
     """Run a simulated fleet speaking MAVLink over UDP on 127.0.0.1 until stopped.
 
@@ -90,6 +108,8 @@ def sim_cmd(
             starts, ports, origins = {}, [base_port + k for k in range(len(names))], {}
         fleet = SimFleet(sim_vehicles(names, starts, ports, origins),
                          SimOptions(autopilot=autopilot, ready_delay=ready_delay))
+        attach_missions(fleet, m.geo if mission is not None else None, origins,
+                        tuple(drop_mission_item or ()))
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
         fleet.start()

@@ -270,7 +270,8 @@ def _fence(m: Mission) -> tuple[np.ndarray, float | None]:
 
 def vehicle_mission(name: str, agent: dict[str, np.ndarray], m: Mission, opt: ExportOptions,
                     delay: float) -> VehicleMission:
-    """One vehicle's mission from its trajectories.csv columns (see Trajectories)."""
+    """One vehicle's mission from its trajectories.csv columns (see Trajectories). Its wait
+    above the launch point is its departure time on the smoothed clock plus ``delay`` s."""
     geo = m.geo
     if geo is None:
         raise InputError(f"{m.source}: {NO_GEO}")
@@ -288,6 +289,9 @@ def vehicle_mission(name: str, agent: dict[str, np.ndarray], m: Mission, opt: Ex
     speed = opt.speed if opt.speed is not None else (length / dur if dur > 0 and length > 0
                                                      else 0.5)
     speed = round(max(speed, 0.05), 2)
+    # its departure on the smoothed clock (smooth delays a departure to keep rho) stays
+    depart = float(agent["t"][idx[1] - 1]) if len(idx) > 1 else float(agent["t"][0])
+    delay = round(max(depart, 0.0) + delay, 3)
     home = np.array([wp[0, 0], wp[0, 1], 0.0])
     home_lla = tuple(float(v) for v in world_to_lla(home[None], geo)[0])
     home_lla = (round(home_lla[0], 7), round(home_lla[1], 7), round(home_lla[2], 3))

@@ -1,0 +1,118 @@
+"""``covplan upload``: every vehicle's exported plan onto the vehicle, read back and compared.
+
+For each vehicle of an export folder (its ``<name>.plan``), in parallel: connect, wait for the
+heartbeat, check the autopilot is the one the plan was exported for, upload the mission
+(ArduPilot: the plan's home as seq 0, as QGroundControl does) and the keep-in fence
+(MAV_MISSION_TYPE_FENCE) with the mission protocol, download both and compare them item by
+item. Nothing is flown.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from covplan.errors import InputError
+from covplan.export.qgc import PlanFile, read_plan
+from covplan.fly.fly import FlightError, VehicleLink
+from covplan.fly.mission_protocol import MissionClient, ProtocolOptions, TransferStats, compare
+from covplan.io import mavitems as mi
+from covplan.io.mavitems import MavItem
+
+
+@dataclass
+class VehicleUpload:
+    """The outcome for one vehicle: transfer statistics, the read-back's differences, and the
+    error that stopped it (None when it went through)."""
+
+    name: str
+    connection: str
+    autopilot: str = ""
+    mission: TransferStats | None = None
+    fence: TransferStats | None = None
+    differences: list[str] = field(default_factory=list)
+    error: str | None = None
+    statustexts: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None and not self.differences
+
+
+def read_export(folder: Path) -> tuple[dict, dict[str, PlanFile]]:
+    folder = Path(folder)
+    man = folder / "export.yaml"
+    if not man.exists():
+        raise InputError(f"{folder}: not an export folder (export.yaml is missing)")
+    doc = yaml.safe_load(man.read_text())
+    plans = {}
+    for v in doc.get("vehicles", []):
+        p = folder / f"{v['name']}.plan"
+        if not p.exists():
+            raise InputError(f"{p}: missing (upload reads the .plan files: export with --format "
+                             "qgc)")
+        plans[v["name"]] = read_plan(p)
+    return doc, plans
+
+
+def mission_items(plan: PlanFile) -> list[MavItem]:
+    """What goes over the wire: ArduPilot's mission starts with home at seq 0."""
+    home = [MavItem(mi.NAV_WAYPOINT, mi.FRAME_GLOBAL, (0.0, 0.0, 0.0, 0.0), *plan.home)]
+    return (home if plan.autopilot == "ardupilot" else []) + plan.items
+
+
+def _one(res: VehicleUpload, plan: PlanFile, opt: ProtocolOptions, connect_timeout: float,
+         gcs_sysid: int) -> None:
+    link = None
+    try:
+        link = VehicleLink(res.name, res.connection, gcs_sysid)
+        end = time.monotonic() + connect_timeout
+        while link.last_hb < 0 and time.monotonic() < end:
+            link.gcs_heartbeat()
+            time.sleep(0.05)
+        link.wait_heartbeat(0.0)
+        res.autopilot = link.autopilot
+        if link.autopilot != plan.autopilot:
+            raise InputError(f"vehicle '{res.name}' runs {link.autopilot}, but {res.name}.plan "
+                             f"was exported for {plan.autopilot} (export --autopilot "
+                             f"{link.autopilot})")
+        client = MissionClient(link, gcs_sysid, opt)
+        items = mission_items(plan)
+        res.mission = client.upload(items, mi.MISSION_TYPE_MISSION)
+        fence = plan.fence_items()
+        res.fence = client.upload(fence, mi.MISSION_TYPE_FENCE)
+        res.differences += compare(items, client.download(mi.MISSION_TYPE_MISSION),
+                                   skip_home=plan.autopilot == "ardupilot")
+        res.differences += [f"fence {d}" for d in
+                            compare(fence, client.download(mi.MISSION_TYPE_FENCE), False)]
+    except (FlightError, InputError) as exc:
+        res.error = str(exc)
+    except Exception as exc:  # a transfer failure (MissionError) or a link that broke
+        res.error = str(exc) or type(exc).__name__
+    finally:
+        if link is not None:
+            res.statustexts = list(link.statustexts)
+            link.close()
+
+
+def upload_fleet(folder: Path, connections: dict[str, str], opt: ProtocolOptions | None = None,
+                 connect_timeout: float = 10.0, gcs_sysid: int = 255) -> list[VehicleUpload]:
+    """Upload every vehicle of an export folder; one VehicleUpload per vehicle, in order."""
+    _, plans = read_export(folder)
+    missing = [n for n in plans if n not in connections]
+    if missing:
+        raise InputError(f"no connection for vehicle(s) {', '.join(missing)}: give "
+                         "fly.vehicles.<name>.connection in the mission or --vehicle NAME=CONN")
+    results = [VehicleUpload(n, connections[n]) for n in plans]
+    threads = [threading.Thread(target=_one, args=(r, plans[r.name], opt or ProtocolOptions(),
+                                                   connect_timeout, gcs_sysid), daemon=True)
+               for r in results]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return results

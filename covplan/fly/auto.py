@@ -1,0 +1,93 @@
+"""``covplan fly --auto``: fly the missions already uploaded to the vehicles, not a stream.
+
+Per vehicle, in parallel: wait for its heartbeat, download its mission (it must have one),
+then PX4: MISSION mode (custom main 4, sub 4), and when every vehicle is ready, arm: PX4 flies
+its mission when armed in MISSION. ArduPilot Copter: GUIDED, and when every vehicle is ready,
+arm (ArduPilot does not arm in AUTO), AUTO (mode 3), MAV_CMD_MISSION_START. The autopilot
+flies the mission on its own; we follow MISSION_CURRENT / MISSION_ITEM_REACHED and log the
+measured poses against the smoothed references on the common clock (informative only: a
+mission follows waypoints at a speed, not that clock, so no tracking-error abort). The final
+error is taken when the mission leaves its last waypoint's hold (or when that hold ends, for a
+mission without a land or RTL item). The watchdog of :class:`covplan.fly.fly.Flight` still sends
+everybody to ``on_abort`` on a lost vehicle, a mode taken away, a refusal or Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from covplan.fly import _mavlink as mv
+from covplan.fly.fly import Abort, Flight, FlightError, FlyOptions, VehicleRun
+from covplan.fly.mission_protocol import MissionClient, MissionError
+from covplan.io import mavitems as mi
+
+MAV = mv.MAV
+MISSION_TIMEOUT = 900.0  # s, the longest a mission may take before we give up waiting
+
+
+class AutoFlight(Flight):
+    """A Flight whose pilots start the uploaded missions instead of streaming setpoints."""
+
+    def __init__(self, traj, connections, origins, opt: FlyOptions, on_status=None) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(traj, connections, origins, dataclasses.replace(opt, max_error=math.inf),
+                         on_status)
+
+    def _fly(self, run: VehicleRun) -> None:
+        o = self.opt
+        link = run.link
+        self._wait(lambda: link.pos_ned is not None, 5.0, "a local position", run)
+        client = MissionClient(link, o.gcs_sysid)
+        try:
+            items = client.download(mi.MISSION_TYPE_MISSION)
+        except MissionError as exc:
+            raise FlightError(str(exc)) from None
+        px4 = link.autopilot == "px4"
+        first = 0 if px4 else 1  # ArduPilot's seq 0 is home
+        navs = [k for k in range(first, len(items)) if items[k].command in mi.NAV_COMMANDS]
+        if not navs:
+            raise FlightError(f"vehicle '{run.name}': has no mission (upload one with `covplan "
+                              "upload`)")
+        waypoints = [k for k in navs if items[k].command == mi.NAV_WAYPOINT]
+        hold_seq = waypoints[-1] if waypoints else navs[-1]
+        hold = float(items[hold_seq].params[0]) if waypoints else 0.0
+        ends_on_ground = any(items[k].command in (mi.NAV_LAND, mi.NAV_RETURN_TO_LAUNCH)
+                             for k in navs if k > hold_seq)
+        deadline = time.monotonic() + o.arm_timeout
+        run.phase = "arming"
+        self._set_mode(run, "MISSION" if px4 else "GUIDED", deadline)
+        run.phase = "ready"
+        while not self.go.is_set():
+            if self.abort.is_set():
+                raise Abort()
+            time.sleep(0.01)
+        deadline = time.monotonic() + o.arm_timeout
+        self._command(run, MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arming", deadline)
+        run.status = "flying"
+        if not px4:
+            self._set_mode(run, "AUTO", deadline)
+            self._command(run, mi.MISSION_START, (0.0, 0.0), "mission start", deadline)
+        run.expect_mode = "MISSION" if px4 else "AUTO"
+        run.phase = "stream"  # logged against the references, as a stream would be
+
+        def past_hold() -> bool:
+            if client.current > hold_seq:
+                return True
+            t = client.reached_at.get(hold_seq)
+            return not ends_on_ground and t is not None and time.monotonic() - t >= hold
+        self._wait(lambda: past_hold() or (run.link.landed_state == 1 and not link.armed),
+                   MISSION_TIMEOUT, f"the mission past its final hold (item {hold_seq})", run)
+        meas = run.position_enu()
+        if meas is not None:
+            run.final_error = float(np.linalg.norm(meas - run.ref["pos"][-1]))
+        run.phase = "finish"
+        run.expect_mode = ""
+        run.mode_seen = False
+        if ends_on_ground:
+            self._wait(lambda: not link.armed, o.finish_timeout + MISSION_TIMEOUT / 10,
+                       "landing and disarm", run)
+        run.status = "completed"
+        run.phase = "done"

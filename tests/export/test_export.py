@@ -1,0 +1,259 @@
+"""`covplan export`: every format written for geo-anchored paper_sim and frost_lab, read back
+by strict readers (a JSON schema of QGroundControl's .plan, the QGC WPL rules, GeoJSON and KML
+parsed by hand), and checked against the trajectories it came from."""
+
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+
+import jsonschema
+import numpy as np
+import pytest
+import yaml
+from cp_helpers import ROOT
+from export_helpers import GEO, geo_copy
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from covplan.cli import app
+from covplan.export.items import heading_deg, thin
+from covplan.export.qgc import read_plan, read_wpl
+from covplan.io import mavitems as mi
+from covplan.io.folders import write_folder
+from covplan.io.geo import Geo, lla_to_world
+from covplan.smooth.folder import COLUMNS, read_trajectories
+
+runner = CliRunner()
+
+NUM = {"type": "number"}
+NUM_OR_NULL = {"type": ["number", "null"]}
+ITEM = {
+    "type": "object",
+    "required": ["type", "autoContinue", "command", "doJumpId", "frame", "params"],
+    "additionalProperties": False,
+    "properties": {
+        "type": {"const": "SimpleItem"}, "autoContinue": {"type": "boolean"},
+        "command": {"type": "integer"}, "doJumpId": {"type": "integer", "minimum": 1},
+        "frame": {"enum": [mi.FRAME_GLOBAL, mi.FRAME_MISSION, mi.FRAME_GLOBAL_RELATIVE_ALT]},
+        "params": {"type": "array", "minItems": 7, "maxItems": 7, "items": NUM_OR_NULL},
+        "AltitudeMode": {"const": 1}, "Altitude": NUM, "AMSLAltAboveTerrain": {"type": "null"},
+    },
+    # QGC saves the altitude keys for exactly the items that have a coordinate
+    "if": {"properties": {"command": {"enum": [16, 21, 22]}}},
+    "then": {"required": ["AltitudeMode", "Altitude", "AMSLAltAboveTerrain"]},
+    "else": {"not": {"anyOf": [{"required": ["AltitudeMode"]}, {"required": ["Altitude"]}]}},
+}
+LATLON = {"type": "array", "minItems": 2, "maxItems": 2, "items": NUM}
+PLAN_SCHEMA = {  # QGroundControl 4.x .plan (see covplan/export/qgc.py)
+    "type": "object",
+    "required": ["fileType", "version", "groundStation", "mission", "geoFence", "rallyPoints"],
+    "additionalProperties": False,
+    "properties": {
+        "fileType": {"const": "Plan"}, "version": {"const": 1},
+        "groundStation": {"type": "string"},
+        "mission": {
+            "type": "object", "additionalProperties": False,
+            "required": ["version", "firmwareType", "vehicleType", "cruiseSpeed", "hoverSpeed",
+                         "plannedHomePosition", "items", "globalPlanAltitudeMode"],
+            "properties": {
+                "version": {"const": 2}, "firmwareType": {"enum": [3, 12]},
+                "vehicleType": {"const": 2}, "cruiseSpeed": {"type": "number", "exclusiveMinimum": 0},
+                "hoverSpeed": {"type": "number", "exclusiveMinimum": 0},
+                "globalPlanAltitudeMode": {"const": 1},
+                "plannedHomePosition": {"type": "array", "minItems": 3, "maxItems": 3, "items": NUM},
+                "items": {"type": "array", "minItems": 1, "items": ITEM}}},
+        "geoFence": {
+            "type": "object", "additionalProperties": False,
+            "required": ["version", "polygons", "circles"],
+            "properties": {
+                "version": {"const": 2}, "circles": {"type": "array", "maxItems": 0},
+                "polygons": {"type": "array", "items": {
+                    "type": "object", "additionalProperties": False,
+                    "required": ["inclusion", "polygon", "version"],
+                    "properties": {"inclusion": {"const": True}, "version": {"const": 1},
+                                   "polygon": {"type": "array", "minItems": 3,
+                                               "items": LATLON}}}}}},
+        "rallyPoints": {"type": "object", "additionalProperties": False,
+                        "required": ["version", "points"],
+                        "properties": {"version": {"const": 2}, "points": {"type": "array"}}},
+    },
+}
+
+
+def export(smoothed, out, *args):
+    _, _, mission, traj = smoothed
+    r = runner.invoke(app, ["export", str(traj), "-m", str(mission), "-o", str(out), *args])
+    assert r.exit_code == 0, r.output
+    return r
+
+
+def polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance from each point (N, 3) to a polyline (K, 3)."""
+    best = np.full(len(points), np.inf)
+    for a, b in zip(line[:-1], line[1:], strict=True):
+        ab = b - a
+        L2 = float(ab @ ab)
+        u = np.zeros(len(points)) if L2 == 0 else np.clip((points - a) @ ab / L2, 0, 1)
+        best = np.minimum(best, np.linalg.norm(points - (a + u[:, None] * ab), axis=1))
+    return best
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_every_format_written_and_read_back(smoothed, tmp_path, autopilot):
+    name, _, mission, traj_dir = smoothed
+    out = tmp_path / "export"
+    export(smoothed, out, "--autopilot", autopilot)
+    man = yaml.safe_load((out / "export.yaml").read_text())
+    traj = read_trajectories(traj_dir)
+    geo = Geo(**man["geo"])
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["export.yaml", "fleet.kml", "fleet.geojson"]
+        + [f"{n}{ext}" for n in traj.names for ext in (".plan", ".waypoints")])
+    for v in man["vehicles"]:
+        n = v["name"]
+        doc = json.loads((out / f"{n}.plan").read_text())
+        jsonschema.validate(doc, PLAN_SCHEMA)
+        assert [it["doJumpId"] for it in doc["mission"]["items"]] == \
+            list(range(1, len(doc["mission"]["items"]) + 1))
+        plan = read_plan(out / f"{n}.plan")
+        assert plan.autopilot == autopilot
+        wpl = read_wpl(out / f"{n}.waypoints")
+        # WPL item 0 is the plan's home; the rest are the plan's items, identical
+        assert wpl[0].command == mi.NAV_WAYPOINT and wpl[0].frame == mi.FRAME_GLOBAL
+        assert (wpl[0].x, wpl[0].y, wpl[0].z) == plan.home
+        assert len(wpl) - 1 == len(plan.items) == v["items"]
+        for a, b in zip(wpl[1:], plan.items, strict=True):
+            assert mi.differences(a, b) == []
+        cmds = [it.command for it in plan.items]
+        assert cmds.count(mi.NAV_TAKEOFF) == 1 and cmds[-1] == mi.NAV_LAND  # on_finish: land
+        assert mi.DO_CHANGE_SPEED in cmds
+        gimbal = mi.DO_GIMBAL_MANAGER_PITCHYAW if autopilot == "px4" else mi.DO_MOUNT_CONTROL
+        assert gimbal in cmds and (autopilot == "px4") != (mi.CONDITION_YAW in cmds)
+        # the waypoints follow the smoothed path within the tolerance
+        navs = [it for it in plan.items if it.command == mi.NAV_WAYPOINT]
+        wp = lla_to_world(np.array([[it.x, it.y, geo.alt] for it in navs]), geo)
+        wp[:, 2] = [it.z for it in navs]  # relative altitudes: world z
+        a = traj.agents[n]
+        start = next(k for k, it in enumerate(navs) if np.allclose(wp[k], a["pos"][0], atol=0.02))
+        d = polyline_distance(a["pos"], wp[start:])
+        assert d.max() <= man["options"]["tolerance"] + 0.01, (n, d.max())
+        # the final pose: position, heading and hold
+        np.testing.assert_allclose(wp[-1], a["pos"][-1], atol=0.01)
+        assert navs[-1].params[0] == pytest.approx(yaml.safe_load(mission.read_text())
+                                                   .get("fly", {}).get("hold", 5.0))
+        want = heading_deg(a["yaw"][-1], geo)
+        if autopilot == "px4":
+            got = navs[-1].params[3]
+        else:
+            got = [it for it in plan.items if it.command == mi.CONDITION_YAW][-1].params[0]
+        assert abs((got - want + 180) % 360 - 180) < 0.01
+        # the fence: the planner's keep-in box
+        assert len(plan.fences) == 1 and len(plan.fences[0]) == 4
+        box = lla_to_world(np.array([[la, lo, geo.alt] for la, lo in plan.fences[0]]), geo)
+        bounds = yaml.safe_load(mission.read_text())["planner"]["bounds"]
+        np.testing.assert_allclose(box[:, :2].min(axis=0), bounds["min"][:2], atol=0.02)
+        np.testing.assert_allclose(box[:, :2].max(axis=0), bounds["max"][:2], atol=0.02)
+    assert man["fence"]["alt_max"] == yaml.safe_load(mission.read_text())["planner"]["bounds"][
+        "max"][2]
+    check_geojson(out / "fleet.geojson", traj.names)
+    check_kml(out / "fleet.kml", traj.names)
+
+
+def check_geojson(path, names):
+    doc = json.loads(path.read_text())
+    assert set(doc) == {"type", "features"} and doc["type"] == "FeatureCollection"
+    kinds: dict[str, set] = {}
+    for f in doc["features"]:
+        assert set(f) == {"type", "properties", "geometry"} and f["type"] == "Feature"
+        g = f["geometry"]
+        if g["type"] == "Polygon":
+            ring = g["coordinates"][0]
+            assert ring[0] == ring[-1] and len(ring) >= 4
+            x, y = np.array(ring)[:, 0], np.array(ring)[:, 1]
+            assert np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]) > 0  # RFC 7946: exterior ccw
+            continue
+        coords = [g["coordinates"]] if g["type"] == "Point" else g["coordinates"]
+        assert g["type"] in ("Point", "LineString")
+        for lon, lat, _ in coords:
+            assert -180 <= lon <= 180 and -90 <= lat <= 90
+        kinds.setdefault(f["properties"]["vehicle"], set()).add(f["properties"]["kind"])
+        if f["properties"]["kind"] == "final_pose":
+            assert 0 <= f["properties"]["heading_deg"] < 360
+    assert kinds == {n: {"path", "final_pose", "view"} for n in names}
+
+
+def check_kml(path, names):
+    ns = {"k": "http://www.opengis.net/kml/2.2"}
+    root = ET.fromstring(path.read_text())
+    folders = root.findall("k:Document/k:Folder", ns)
+    assert [f.find("k:name", ns).text for f in folders] == names
+    for f in folders:
+        marks = f.findall("k:Placemark", ns)
+        assert len(marks) == 3
+        for pm in marks:
+            geom = pm.find("k:LineString", ns) or pm.find("k:Point", ns)
+            assert geom is not None
+            assert geom.find("k:altitudeMode", ns).text == "relativeToGround"
+            for c in geom.find("k:coordinates", ns).text.split():
+                lon, lat, _ = (float(x) for x in c.split(","))
+                assert -180 <= lon <= 180 and -90 <= lat <= 90
+    assert root.find("k:Document/k:Placemark/k:Polygon", ns) is not None
+
+
+def test_the_same_input_gives_the_same_files(smoothed, tmp_path):
+    export(smoothed, tmp_path / "a")
+    export(smoothed, tmp_path / "b")
+    for p in (tmp_path / "a").iterdir():
+        assert p.read_bytes() == (tmp_path / "b" / p.name).read_bytes(), p.name
+
+
+def test_a_rotated_world_frame_turns_positions_and_headings(smoothed, tmp_path):
+    """geo.heading 0: the world's +x axis points north (y west), so a world point (x, y) is x m
+    north and -y m east of the anchor, and every compass heading is 90 deg less."""
+    import pymap3d
+
+    name, d, _, traj_dir = smoothed
+    north = geo_copy(name, tmp_path, heading=0.0)
+    r = runner.invoke(app, ["export", str(traj_dir), "-m", str(north), "-o", str(tmp_path / "n"),
+                            "--format", "qgc"])
+    assert r.exit_code == 0, r.output
+    export(smoothed, tmp_path / "e", "--format", "qgc")
+    traj = read_trajectories(traj_dir)
+    for n in traj.names:
+        pn, pe = read_plan(tmp_path / "n" / f"{n}.plan"), read_plan(tmp_path / "e" / f"{n}.plan")
+        wn = [it for it in pn.items if it.command == mi.NAV_WAYPOINT][-1]
+        we = [it for it in pe.items if it.command == mi.NAV_WAYPOINT][-1]
+        x, y, _ = traj.agents[n]["pos"][-1]
+        e, nn, _ = pymap3d.geodetic2enu(wn.x, wn.y, GEO["alt"], GEO["lat"], GEO["lon"], GEO["alt"])
+        assert abs(nn - x) < 0.01 and abs(e + y) < 0.01
+        e, nn, _ = pymap3d.geodetic2enu(we.x, we.y, GEO["alt"], GEO["lat"], GEO["lon"], GEO["alt"])
+        assert abs(e - x) < 0.01 and abs(nn - y) < 0.01
+        assert abs((we.params[3] - wn.params[3] - 90 + 180) % 360 - 180) < 1e-6
+
+
+def test_no_geo_refuses_with_a_hint(tmp_path):
+    traj = tmp_path / "traj"
+    write_folder(traj, {"trajectories.csv": ",".join(COLUMNS) + "\nuav1" + ",0" * 13 + "\n",
+                        "smooth.yaml": "parameters: {rate: 1}\n"})
+    r = runner.invoke(app, ["export", str(traj), "-m", str(ROOT / "missions/paper_sim.yaml"),
+                            "-o", str(tmp_path / "out")])
+    assert r.exit_code == 2
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and "no geo anchor" in lines[0] and "geo: {lat:" in lines[0]
+    assert not (tmp_path / "out").exists()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.01, 0.5))
+def test_thinning_keeps_every_sample_within_the_tolerance(seed, tol):
+    rng = np.random.default_rng(seed)
+    P = np.cumsum(rng.normal(size=(200, 3)) * 0.05, axis=0)
+    A = np.cumsum(rng.normal(size=(200, 2)) * 0.02, axis=0)
+    keep = thin(P, A, tol, math.radians(10))
+    assert keep[0] == 0 and keep[-1] == 199 and np.all(np.diff(keep) > 0)
+    for i, j in zip(keep[:-1], keep[1:], strict=True):
+        seg = P[[i, j]]
+        assert polyline_distance(P[i:j + 1], seg).max() <= tol * (1 + 1e-9)
