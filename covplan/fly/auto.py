@@ -73,13 +73,19 @@ class AutoFlight(Flight):
         run.expect_mode = "MISSION" if px4 else "AUTO"
         run.phase = "stream"  # logged against the references, as a stream would be
 
+        flown = [False]
+
         def past_hold() -> bool:
+            flown[0] = flown[0] or link.landed_state == MAV.MAV_LANDED_STATE_IN_AIR
+            if flown[0] and link.landed_state == MAV.MAV_LANDED_STATE_ON_GROUND \
+                    and not link.armed:
+                return True  # down already (a mission that ended early)
             if client.current > hold_seq:
                 return True
             t = client.reached_at.get(hold_seq)
             return not ends_on_ground and t is not None and time.monotonic() - t >= hold
-        self._wait(lambda: past_hold() or (run.link.landed_state == 1 and not link.armed),
-                   MISSION_TIMEOUT, f"the mission past its final hold (item {hold_seq})", run)
+        self._wait(past_hold, MISSION_TIMEOUT,
+                   f"the mission past its final hold (item {hold_seq})", run)
         meas = run.position_enu()
         if meas is not None:
             run.final_error = float(np.linalg.norm(meas - run.ref["pos"][-1]))

@@ -1,0 +1,157 @@
+"""`covplan upload` and `covplan fly --auto` against the simulated fleet over real UDP: the
+mission protocol with a lost MISSION_ITEM_INT, the read-back, and the uploaded missions flown
+to their final poses. Every test picks free ports and stops every fleet it starts."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+import yaml
+from export_helpers import GEO
+from typer.testing import CliRunner
+
+from covplan.cli import app
+from covplan.cli.sim import attach_missions, free_udp_ports, sim_vehicles
+from covplan.export.qgc import read_plan
+from covplan.export.upload import mission_items
+from covplan.fly.sim import SimFleet, SimOptions
+from covplan.io import mavitems as mi
+from covplan.io.geo import Geo
+from covplan.mission import load_mission
+from covplan.smooth.folder import read_trajectories
+
+runner = CliRunner()
+
+
+@contextmanager
+def fleet(mission_path, names, ports, autopilot, drop=()):
+    m = load_mission(mission_path)
+    starts = {a.name: a.position for a in m.agents}
+    f = SimFleet(sim_vehicles(names, starts, [ports[n] for n in names], {}),
+                 SimOptions(autopilot=autopilot, ready_delay=0.3))
+    attach_missions(f, m.geo, {}, tuple(drop))
+    f.start()
+    try:
+        yield f
+    finally:
+        f.stop()
+
+
+def with_vehicles(mission, folder, ports, **fly):
+    raw = yaml.safe_load(mission.read_text())
+    raw["fly"] = {**raw.get("fly", {}), **fly,
+                  "vehicles": {n: {"connection": f"udpin:127.0.0.1:{p}"} for n, p in ports.items()}}
+    path = folder / "m.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
+def exported(smoothed, tmp_path, autopilot, *args):
+    _, _, mission, traj = smoothed
+    names = read_trajectories(traj).names
+    ports = dict(zip(names, free_udp_ports(len(names)), strict=True))
+    m = with_vehicles(mission, tmp_path, ports, hold=1.0)
+    r = runner.invoke(app, ["export", str(traj), "-m", str(m), "-o", str(tmp_path / "export"),
+                            "--format", "qgc", "--autopilot", autopilot, *args])
+    assert r.exit_code == 0, r.output
+    return names, ports, m
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_upload_with_a_lost_item_retried_and_read_back(smoothed, tmp_path, autopilot):
+    names, ports, m = exported(smoothed, tmp_path, autopilot)
+    with fleet(m, names, ports, autopilot, drop=(3,)) as f:
+        r = runner.invoke(app, ["upload", str(tmp_path / "export"), "-m", str(m)],
+                          env={"COLUMNS": "200"})
+        assert r.exit_code == 0, r.output
+        assert r.output.count("identical") == len(names)
+        for n, v in f.vehicles.items():
+            log = [t for _, t in v.log]
+            assert "MISSION_ITEM_INT 3 lost" in log  # lost once, asked for again, stored
+            plan = read_plan(tmp_path / "export" / f"{n}.plan")
+            stored = v.mission.items[mi.MISSION_TYPE_MISSION]
+            want = mission_items(plan)
+            assert len(stored) == len(want)
+            assert all(mi.differences(a, b) == [] for a, b in zip(want, stored, strict=True))
+            fence = v.mission.items[mi.MISSION_TYPE_FENCE]
+            assert [(round(x.x, 7), round(x.y, 7)) for x in fence] == \
+                [tuple(p) for p in plan.fences[0]]
+            if autopilot == "ardupilot":
+                assert "Flight plan received" in r.output
+
+
+def test_an_export_for_the_other_autopilot_is_refused(smoothed, tmp_path):
+    names, ports, m = exported(smoothed, tmp_path, "px4")
+    with fleet(m, names, ports, "ardupilot") as f:
+        r = runner.invoke(app, ["upload", str(tmp_path / "export"), "-m", str(m)])
+        assert r.exit_code == 4
+        assert "runs ardupilot, but" in r.output and "--autopilot ardupilot" in r.output
+        assert all(not v.mission.items[mi.MISSION_TYPE_MISSION] for v in f.vehicles.values())
+
+
+def test_a_vehicle_that_refuses_an_item_fails_the_upload(smoothed, tmp_path):
+    """PX4 takes DO items only in MAV_FRAME_MISSION: one in a global frame is refused and
+    the upload says so."""
+    names, ports, m = exported(smoothed, tmp_path, "px4")
+    plan_path = tmp_path / "export" / f"{names[0]}.plan"
+    doc = plan_path.read_text().replace('"frame": 2', '"frame": 3', 1)
+    plan_path.write_text(doc)
+    with fleet(m, names, ports, "px4"):
+        r = runner.invoke(app, ["upload", str(tmp_path / "export"), "-m", str(m)])
+    assert r.exit_code == 4
+    assert "upload rejected: MAV_MISSION_UNSUPPORTED" in r.output
+
+
+def test_an_uploaded_mission_flown_to_its_final_poses(smoothed, tmp_path):
+    """paper_sim's four vehicles on PX4, frost_lab's two on ArduPilot (one flight per
+    autopilot keeps the suite fast)."""
+    name, _, _, traj = smoothed
+    autopilot = {"paper_sim": "px4", "frost_lab": "ardupilot"}[name]
+    names, ports, m = exported(smoothed, tmp_path, autopilot, "--speed", "1.0")
+    with fleet(m, names, ports, autopilot) as f:
+        r = runner.invoke(app, ["upload", str(tmp_path / "export"), "-m", str(m)])
+        assert r.exit_code == 0, r.output
+        r = runner.invoke(app, ["fly", str(traj), "-m", str(m), "-o", str(tmp_path / "flight"),
+                                "--auto"])
+        assert r.exit_code == 0, r.output
+        for v in f.vehicles.values():
+            log = [t for _, t in v.log]
+            assert "mission started" in log and "landed and disarmed" in log, log
+            assert not v.armed
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "completed"
+    for v in doc["vehicles"]:
+        assert v["status"] == "completed" and v["final_error"] < 0.5, v
+        assert v["autopilot"] == autopilot
+    # the flown track is logged beside the references
+    rows = (tmp_path / "flight" / "flight.csv").read_text().splitlines()
+    assert len(rows) > 50 * len(names)
+
+
+def test_fly_auto_without_a_mission_is_a_clear_error(smoothed, tmp_path):
+    _, _, _, traj = smoothed
+    names, ports, m = exported(smoothed, tmp_path, "px4")
+    with fleet(m, names, ports, "px4") as f:
+        r = runner.invoke(app, ["fly", str(traj), "-m", str(m), "-o", str(tmp_path / "flight"),
+                                "--auto"])
+        assert r.exit_code == 4
+        assert "has no mission (upload one with `covplan upload`)" in r.output
+        assert not any(v.armed for v in f.vehicles.values())
+
+
+def test_the_sim_places_its_vehicles_by_the_missions_geo(smoothed, tmp_path):
+    """A vehicle's home (seq 0 on ArduPilot) is the launch point under its start, on Earth."""
+    import pymap3d
+
+    _, _, mission, _ = smoothed
+    m = load_mission(mission)
+    names = [a.name for a in m.agents]
+    ports = dict(zip(names, free_udp_ports(len(names)), strict=True))
+    with fleet(mission, names, ports, "ardupilot") as f:
+        for a in m.agents:
+            h = f.vehicles[a.name].mission.home_item()
+            e, n, u = pymap3d.geodetic2enu(h.x, h.y, h.z, GEO["lat"], GEO["lon"], GEO["alt"])
+            np.testing.assert_allclose([e, n, u], [a.position[0], a.position[1], 0.0], atol=0.01)
+    assert Geo(**GEO).heading == 90.0
