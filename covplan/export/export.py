@@ -58,8 +58,8 @@ def export_fleet(traj: Trajectories, m: Mission, opt: ExportOptions,
            for k, n in enumerate(traj.names)]
     plans = {vm.name: (vm.legs, vm.speed, vm.home) for vm in vms}
     sep = check(plans, m.collision.rho, opt.land_speed, opt.check_dt)
-    suggestion = suggest_stagger(plans, m.collision.rho, opt.land_speed, opt.check_dt,
-                                 opt.stagger) if sep.below else None
+    suggestion = suggest_stagger(plans, {vm.name: vm.departure for vm in vms}, m.collision.rho,
+                                 opt.land_speed, opt.check_dt, opt.stagger) if sep.below else None
     D = {a.name: a.footprint.D for a in m.agents}
     D.update({e.join.name: e.join.footprint.D for e in m.events if e.join is not None})
     view = {vm.name: D.get(vm.name, m.footprint.D) for vm in vms}

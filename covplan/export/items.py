@@ -109,13 +109,14 @@ class VehicleMission:
     yaw: np.ndarray
     pitch: np.ndarray
     speed: float
-    delay: float
+    delay: float  # s: the wait above the launch point (departure + stagger)
     legs: list[Leg]
     items: list[MavItem]
     fence: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     fence_alt_max: float | None = None
     final_yaw: float = 0.0
     final_pitch: float = 0.0
+    departure: float = 0.0  # s, on the smoothed clock (part of delay)
 
     @property
     def home_item(self) -> MavItem:
@@ -290,8 +291,9 @@ def vehicle_mission(name: str, agent: dict[str, np.ndarray], m: Mission, opt: Ex
                                                      else 0.5)
     speed = round(max(speed, 0.05), 2)
     # its departure on the smoothed clock (smooth delays a departure to keep rho) stays
-    depart = float(agent["t"][idx[1] - 1]) if len(idx) > 1 else float(agent["t"][0])
-    delay = round(max(depart, 0.0) + delay, 3)
+    depart = round(max(float(agent["t"][idx[1] - 1]) if len(idx) > 1 else float(agent["t"][0]),
+                       0.0), 3)
+    delay = round(depart + delay, 3)
     home = np.array([wp[0, 0], wp[0, 1], 0.0])
     home_lla = tuple(float(v) for v in world_to_lla(home[None], geo)[0])
     home_lla = (round(home_lla[0], 7), round(home_lla[1], 7), round(home_lla[2], 3))
@@ -299,4 +301,4 @@ def vehicle_mission(name: str, agent: dict[str, np.ndarray], m: Mission, opt: Ex
     fence, alt_max = _fence(m)
     return VehicleMission(name, opt.autopilot, home, home_lla, wp, wy, wpt, speed, delay, legs,  # type: ignore[arg-type]
                           items_for(legs, geo, opt.autopilot, opt.acceptance_radius), fence,
-                          alt_max, float(wy[-1]), float(wpt[-1]))
+                          alt_max, float(wy[-1]), float(wpt[-1]), depart)

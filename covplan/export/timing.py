@@ -1,7 +1,8 @@
 """The timing caveat of an uploaded mission: it follows waypoints at a speed, not the TOPPRA
 clock the smoothing checked the fleet's separation on, so the separation is checked again here.
 
-Each vehicle is modelled as the autopilot flies its mission: straight up from its launch point,
+Each vehicle is modelled as the autopilot flies its mission: straight up from its launch point
+(at the mission speed),
 then straight legs between the waypoints at the mission's speed, the hold times, and a vertical
 descent at ``land_speed``. Every vehicle starts at t = 0 (``fly --auto`` starts them together)
 plus its stagger. Where two vehicles come closer than rho the check reports the pair, the time
@@ -116,16 +117,17 @@ def with_delay(legs: list[Leg], delay: float) -> list[Leg]:
     return out + rest
 
 
-def suggest_stagger(plans: dict[str, tuple[list[Leg], float, np.ndarray]], rho: float,
-                    land_speed: float, dt: float, start: float, step: float = 0.5,
-                    limit: float = 120.0) -> float | None:
+def suggest_stagger(plans: dict[str, tuple[list[Leg], float, np.ndarray]],
+                    departures: dict[str, float], rho: float, land_speed: float, dt: float,
+                    start: float, step: float = 0.5, limit: float = 120.0) -> float | None:
     """The smallest stagger above ``start`` (s, in ``step``s up to ``limit``) that keeps every
-    pair at least rho apart along the modelled flights; None if there is none."""
+    pair at least rho apart along the modelled flights, vehicle k waiting its departure (s)
+    plus k * stagger; None if there is none."""
     names = list(plans)
     s = start + step
     while s <= limit + 1e-9:
-        trial = {n: (with_delay(legs, k * s), sp, home)
-                 for k, (n, (legs, sp, home)) in enumerate((n, plans[n]) for n in names)}
+        trial = {n: (with_delay(plans[n][0], departures[n] + k * s), *plans[n][1:])
+                 for k, n in enumerate(names)}
         if not check(trial, rho, land_speed, dt).below:
             return round(s, 3)
         s += step

@@ -257,3 +257,52 @@ def test_thinning_keeps_every_sample_within_the_tolerance(seed, tol):
     for i, j in zip(keep[:-1], keep[1:], strict=True):
         seg = P[[i, j]]
         assert polyline_distance(P[i:j + 1], seg).max() <= tol * (1 + 1e-9)
+
+
+def crossing(folder):
+    """Two vehicles crossing at the origin at 1.5 m: a along +x from t = 0, b along +y from
+    t = 1 s, both at 1 m/s on the smoothed clock (0.71 m apart at the closest)."""
+    t = np.round(np.arange(0, 8.01, 0.1), 3)
+    s_a = np.clip(t, 0, 4)
+    s_b = np.clip(t - 1, 0, 4)
+    rows = [",".join(COLUMNS)]
+    for name, s, yaw in (("a", s_a, 0.0), ("b", s_b, math.pi / 2)):
+        for tk, sk in zip(t, s, strict=True):
+            x, y = (sk - 2, 0.0) if name == "a" else (0.0, sk - 2)
+            rows.append(",".join(str(v) for v in (name, tk, x, y, 1.5, 0, 0, 0, 0, 0, 0, yaw, 0,
+                                                  0)))
+    write_folder(folder, {"trajectories.csv": "\n".join(rows) + "\n",
+                          "smooth.yaml": "parameters: {rate: 10}\n"})
+    return folder
+
+
+def test_the_timing_caveat_warns_with_pair_and_place_and_stagger_restores_rho(tmp_path):
+    """At 0.5 m/s instead of 1 m/s the 1 s between the two crossings is half the distance:
+    0.35 m < rho 0.5 m. The warning names the pair, the time and the place; the stagger it
+    suggests restores rho."""
+    traj = crossing(tmp_path / "traj")
+    mission = geo_copy("paper_sim", tmp_path)
+    r = runner.invoke(app, ["export", str(traj), "-m", str(mission), "-o", str(tmp_path / "x"),
+                            "--speed", "0.5"], env={"COLUMNS": "300"})
+    assert r.exit_code == 0, r.output
+    assert "a and b come within 0.35 m (< rho 0.5 m)" in r.output
+    assert "--stagger 0.5 restores rho" in r.output
+    sep = yaml.safe_load((tmp_path / "x" / "export.yaml").read_text())["separation"]
+    (c,) = sep["below_rho"]
+    assert c["pair"] == ["a", "b"] and c["distance"] == pytest.approx(0.5 / math.sqrt(2), abs=0.02)
+    np.testing.assert_allclose(c["where"]["world"], [0, 0, 1.5], atol=0.2)
+    # climb 1.5 m at 0.5 m/s, then a reaches the origin 4 s later, b 1 s after a
+    assert c["t"] == pytest.approx(3 + 4 + 0.5, abs=0.1)
+    assert sep["suggested_stagger"] == 0.5
+    r = runner.invoke(app, ["export", str(traj), "-m", str(mission), "-o", str(tmp_path / "y"),
+                            "--speed", "0.5", "--stagger", "0.5"])
+    assert r.exit_code == 0 and "warning" not in r.output, r.output
+    man = yaml.safe_load((tmp_path / "y" / "export.yaml").read_text())
+    assert man["separation"]["below_rho"] == [] and man["separation"]["min"] >= 0.5
+    assert [v["start_delay"] for v in man["vehicles"]] == [0.0, 1.5]  # departure 1 s + stagger
+    # the wait is in the mission: a held waypoint above b's launch point after its takeoff
+    items = read_plan(tmp_path / "y" / "b.plan").items
+    k = next(i for i, it in enumerate(items) if it.command == mi.NAV_TAKEOFF)
+    wait = next(it for it in items[k + 1:] if it.command == mi.NAV_WAYPOINT)
+    assert wait.params[0] == 1.5 and (wait.x, wait.y, wait.z) == (items[k].x, items[k].y,
+                                                                  items[k].z)
