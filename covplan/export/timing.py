@@ -1,11 +1,10 @@
 """The timing caveat of an uploaded mission: it follows waypoints at a speed, not the TOPPRA
 clock the smoothing checked the fleet's separation on, so the separation is checked again here.
 
-Each vehicle is modelled as the autopilot flies its mission: straight up from its launch point
-(at the mission speed),
-then straight legs between the waypoints at the mission's speed, the hold times, and a vertical
-descent at ``land_speed``. Every vehicle starts at t = 0 (``fly --auto`` starts them together)
-plus its stagger. Where two vehicles come closer than rho the check reports the pair, the time
+Each vehicle is modelled as the autopilot flies its mission: straight up from its launch point,
+then straight legs between the waypoints, both at the mission's speed, the hold times (its wait
+above the launch point among them), and a vertical descent at ``land_speed``. Every vehicle
+starts at t = 0 (``fly --auto`` arms them together). Where two vehicles come closer than rho the check reports the pair, the time
 and the place; ``stagger`` (vehicle k waits k * stagger s above its launch point) is the remedy,
 and the smallest one that restores rho is suggested.
 
