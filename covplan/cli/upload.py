@@ -46,12 +46,15 @@ def upload_cmd(
         conns.update(overrides)
         results = upload_fleet(export_dir, conns)
         t = Table(title=f"covplan upload {export_dir}", title_justify="left")
-        for col in ("vehicle", "autopilot", "mission items", "fence items", "resent", "read back"):
+        for col in ("vehicle", "autopilot", "mission items", "fence items", "fence altitude",
+                    "resent", "read back"):
             t.add_column(col)
         for r in results:
             resent = sum(s.resent + s.duplicates for s in (r.mission, r.fence) if s is not None)
             t.add_row(r.name, r.autopilot, "" if r.mission is None else str(r.mission.items),
-                      "" if r.fence is None else str(r.fence.items), str(resent),
+                      "" if r.fence is None else str(r.fence.items),
+                      "" if r.fence_alt is None else f"{r.fence_alt[0]} {r.fence_alt[1]:g} m",
+                      str(resent),
                       "[green]identical[/]" if r.ok else "[red]failed[/]")
         out.print(t)
         for r in results:

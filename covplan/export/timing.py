@@ -4,9 +4,10 @@ clock the smoothing checked the fleet's separation on, so the separation is chec
 Each vehicle is modelled as the autopilot flies its mission: straight up from its launch point,
 then straight legs between the waypoints, both at the mission's speed, the hold times (its wait
 above the launch point among them), and a vertical descent at ``land_speed``. Every vehicle
-starts at t = 0 (``fly --auto`` arms them together). Where two vehicles come closer than rho the check reports the pair, the time
-and the place; ``stagger`` (vehicle k waits k * stagger s above its launch point) is the remedy,
-and the smallest one that restores rho is suggested.
+starts at t = 0 (``fly --auto`` arms them together). Where two vehicles come closer than rho
+the check reports the pair, the time and the place; ``stagger`` (vehicle k waits k * stagger s
+longer above its launch point) is the remedy, and the smallest one that restores rho is
+suggested.
 
 Arrays: positions (T, 3) m, world frame; times (T,) s on the fleet's clock.
 """

@@ -3,8 +3,10 @@
 For each vehicle of an export folder (its ``<name>.plan``), in parallel: connect, wait for the
 heartbeat, check the autopilot is the one the plan was exported for, upload the mission
 (ArduPilot: the plan's home as seq 0, as QGroundControl does) and the keep-in fence
-(MAV_MISSION_TYPE_FENCE) with the mission protocol, download both and compare them item by
-item. Nothing is flown.
+(MAV_MISSION_TYPE_FENCE) with the mission protocol, set the fence's altitude limit (PX4
+GF_MAX_VER_DIST, ArduPilot FENCE_ALT_MAX: PARAM_SET, checked by the PARAM_VALUE it brings),
+download mission and fence and compare them item by item. Nothing is flown, and the fence's
+action (GF_ACTION, FENCE_ENABLE / FENCE_TYPE) is left as the vehicle has it.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ class VehicleUpload:
     fence: TransferStats | None = None
     differences: list[str] = field(default_factory=list)
     error: str | None = None
+    fence_alt: tuple[str, float] | None = None  # the altitude parameter and the value it reads
     statustexts: list[str] = field(default_factory=list)
 
     @property
@@ -65,8 +68,8 @@ def mission_items(plan: PlanFile) -> list[MavItem]:
     return (home if plan.autopilot == "ardupilot" else []) + plan.items
 
 
-def _one(res: VehicleUpload, plan: PlanFile, opt: ProtocolOptions, connect_timeout: float,
-         gcs_sysid: int) -> None:
+def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
+         opt: ProtocolOptions, connect_timeout: float, gcs_sysid: int) -> None:
     link = None
     try:
         link = VehicleLink(res.name, res.connection, gcs_sysid)
@@ -85,6 +88,11 @@ def _one(res: VehicleUpload, plan: PlanFile, opt: ProtocolOptions, connect_timeo
         res.mission = client.upload(items, mi.MISSION_TYPE_MISSION)
         fence = plan.fence_items()
         res.fence = client.upload(fence, mi.MISSION_TYPE_FENCE)
+        if alt is not None:
+            got = client.set_param(alt[0], alt[1])
+            if abs(got - alt[1]) > 1e-3:
+                res.differences.append(f"{alt[0]} reads {got:g}, {alt[1]:g} was set")
+            res.fence_alt = (alt[0], got)
         res.differences += compare(items, client.download(mi.MISSION_TYPE_MISSION),
                                    skip_home=plan.autopilot == "ardupilot")
         res.differences += [f"fence {d}" for d in
@@ -102,14 +110,18 @@ def _one(res: VehicleUpload, plan: PlanFile, opt: ProtocolOptions, connect_timeo
 def upload_fleet(folder: Path, connections: dict[str, str], opt: ProtocolOptions | None = None,
                  connect_timeout: float = 10.0, gcs_sysid: int = 255) -> list[VehicleUpload]:
     """Upload every vehicle of an export folder; one VehicleUpload per vehicle, in order."""
-    _, plans = read_export(folder)
+    doc, plans = read_export(folder)
+    fence = doc.get("fence") or {}
+    alt = (str(fence["alt_max_parameter"]), float(fence["alt_max"])) \
+        if fence.get("alt_max") is not None else None
     missing = [n for n in plans if n not in connections]
     if missing:
         raise InputError(f"no connection for vehicle(s) {', '.join(missing)}: give "
                          "fly.vehicles.<name>.connection in the mission or --vehicle NAME=CONN")
     results = [VehicleUpload(n, connections[n]) for n in plans]
-    threads = [threading.Thread(target=_one, args=(r, plans[r.name], opt or ProtocolOptions(),
-                                                   connect_timeout, gcs_sysid), daemon=True)
+    threads = [threading.Thread(target=_one, args=(r, plans[r.name], alt,
+                                                   opt or ProtocolOptions(), connect_timeout,
+                                                   gcs_sysid), daemon=True)
                for r in results]
     for t in threads:
         t.start()

@@ -31,7 +31,7 @@ from covplan.io.mavitems import MavItem, differences, from_wire
 MAV = mv.MAV
 TYPE_NAMES = {mi.MISSION_TYPE_MISSION: "mission", mi.MISSION_TYPE_FENCE: "fence"}
 PROTOCOL = {"MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK", "MISSION_COUNT",
-            "MISSION_ITEM_INT"}
+            "MISSION_ITEM_INT", "PARAM_VALUE"}
 
 
 def result_name(code: int) -> str:
@@ -210,6 +210,32 @@ class MissionClient:
                                  m.x, m.y, m.z, m.autocontinue))
         self._send("mission_ack_send", MAV.MAV_MISSION_ACCEPTED, mission_type)
         return out
+
+    # ------------------------------------------------------------------ a parameter
+    def set_param(self, name: str, value: float) -> float:
+        """PARAM_SET a REAL32 parameter (the fence's altitude limit) and wait for the vehicle's
+        PARAM_VALUE of it, sending again on a timeout; returns the value the vehicle reports."""
+        self._drain()
+
+        def send() -> None:
+            self._send("param_set_send", name.encode(), float(value), MAV.MAV_PARAM_TYPE_REAL32)
+
+        send()
+        tries = 0
+        while True:
+            msg = self._next(time.monotonic() + self.opt.timeout)
+            if msg is None:
+                tries += 1
+                if tries > self.opt.retries:
+                    raise MissionError(f"vehicle '{self.link.name}': no PARAM_VALUE for {name} "
+                                       f"after {self.opt.retries} retries (does it have it?)")
+                send()
+                continue
+            pid = msg.param_id if msg.get_type() == "PARAM_VALUE" else None
+            if isinstance(pid, bytes):
+                pid = pid.decode(errors="replace")
+            if pid is not None and pid.rstrip("\x00") == name:
+                return float(msg.param_value)
 
     def _texts(self) -> str:
         t = self.link.statustexts[-2:]

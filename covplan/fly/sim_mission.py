@@ -28,6 +28,9 @@ DO_MOUNT_CONTROL the camera pitch, IMAGE_START_CAPTURE takes a picture (logged);
 over its point and descends, NAV_RETURN_TO_LAUNCH enters RTL. The vehicle follows each leg as
 a point moving at the leg speed (with that velocity as feed-forward).
 
+PARAM_SET of the fence altitude limit (PX4 GF_MAX_VER_DIST, ArduPilot FENCE_ALT_MAX) is
+answered with PARAM_VALUE; other parameters are ignored, as an autopilot ignores unknown names.
+
 Fault injection: ``drop_items`` lists mission seq numbers whose MISSION_ITEM_INT the vehicle
 loses the first time it arrives (a lossy link).
 """
@@ -82,6 +85,8 @@ class SimMission:
         self.dropped: set[int] = set()
         self.captures: list[tuple[float, tuple[float, float, float]]] = []
         self.gimbal_pitch = 0.0
+        # the parameters PARAM_SET may change: the fence's altitude limit, m above home
+        self.params = {"GF_MAX_VER_DIST": 0.0} if self.px4 else {"FENCE_ALT_MAX": 100.0}
         self._reset_run()
         self._last_current_sent = -1e9
 
@@ -140,6 +145,15 @@ class SimMission:
             self.items[int(msg.mission_type)] = []
             self._send("mission_ack_send", msg.get_srcSystem(), msg.get_srcComponent(),
                        MAV.MAV_MISSION_ACCEPTED, int(msg.mission_type))
+        elif kind == "PARAM_SET":
+            name = msg.param_id.decode() if isinstance(msg.param_id, bytes) else msg.param_id
+            name = name.rstrip("\x00")
+            if name not in self.params:
+                return True  # an unknown parameter: the autopilots stay silent
+            self.params[name] = float(msg.param_value)
+            self.v.note(f"param {name} = {msg.param_value:g}")
+            self._send("param_value_send", name.encode(), self.params[name],
+                       MAV.MAV_PARAM_TYPE_REAL32, len(self.params), list(self.params).index(name))
         elif kind == "COMMAND_LONG":
             return self._command(msg)
         elif kind == "SET_MODE":

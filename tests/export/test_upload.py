@@ -78,6 +78,9 @@ def test_upload_with_a_lost_item_retried_and_read_back(smoothed, tmp_path, autop
             fence = v.mission.items[mi.MISSION_TYPE_FENCE]
             assert [(round(x.x, 7), round(x.y, 7)) for x in fence] == \
                 [tuple(p) for p in plan.fences[0]]
+            alt = load_mission(m).planner.bounds.max[2]  # the keep-in box's top
+            param = "GF_MAX_VER_DIST" if autopilot == "px4" else "FENCE_ALT_MAX"
+            assert v.mission.params[param] == alt and f"{param} {alt:g} m" in r.output
             if autopilot == "ardupilot":
                 assert "Flight plan received" in r.output
 
