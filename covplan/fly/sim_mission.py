@@ -32,7 +32,8 @@ PARAM_SET of the fence altitude limit (PX4 GF_MAX_VER_DIST, ArduPilot FENCE_ALT_
 answered with PARAM_VALUE; other parameters are ignored, as an autopilot ignores unknown names.
 
 Fault injection: ``drop_items`` lists mission seq numbers whose MISSION_ITEM_INT the vehicle
-loses the first time it arrives (a lossy link).
+loses the first time it arrives, ``ignore_counts`` how many MISSION_COUNTs it loses (a lossy
+link).
 """
 
 from __future__ import annotations
@@ -57,11 +58,13 @@ PX4_SITL_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home, when no
 @dataclass(frozen=True)
 class SimMissionOptions:
     """drop_items: mission seq numbers whose MISSION_ITEM_INT is lost the first time.
+    ignore_counts: how many MISSION_COUNTs are lost before one arrives.
     acceptance_radius: m, when an item gives none (PX4 NAV_ACC_RAD / ArduPilot WPNAV_RADIUS
     stand-in). speed: m/s of the legs until a DO_CHANGE_SPEED. takeoff_speed: m/s.
     yaw_acceptance: deg, PX4's heading condition for reaching a waypoint (MIS_YAW_ERR)."""
 
     drop_items: tuple[int, ...] = ()
+    ignore_counts: int = 0
     acceptance_radius: float = 0.3
     speed: float = 1.0
     takeoff_speed: float = 1.0
@@ -83,6 +86,7 @@ class SimMission:
         self.tx: dict[str, Any] | None = None  # a download in progress (PX4's SENDLIST)
         self.last_rx_done: tuple[int, int] | None = None  # (type, count) of the last upload
         self.dropped: set[int] = set()
+        self.counts_lost = 0
         self.captures: list[tuple[float, tuple[float, float, float]]] = []
         self.gimbal_pitch = 0.0
         # the parameters PARAM_SET may change: the fence's altitude limit, m above home
@@ -175,6 +179,10 @@ class SimMission:
         rx["t_req"] = self._now()
 
     def _count(self, msg: Any) -> None:
+        if self.counts_lost < self.opt.ignore_counts:
+            self.counts_lost += 1
+            self.v.note("MISSION_COUNT lost")
+            return
         partner = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype, count = int(msg.mission_type), int(msg.count)
         if mtype not in self.items:

@@ -158,3 +158,49 @@ def test_the_sim_places_its_vehicles_by_the_missions_geo(smoothed, tmp_path):
             e, n, u = pymap3d.geodetic2enu(h.x, h.y, h.z, GEO["lat"], GEO["lon"], GEO["alt"])
             np.testing.assert_allclose([e, n, u], [a.position[0], a.position[1], 0.0], atol=0.01)
     assert Geo(**GEO).heading == 90.0
+
+
+@contextmanager
+def one_vehicle(autopilot, **opt):
+    from covplan.fly.fly import VehicleLink
+    from covplan.fly.sim_mission import SimMissionOptions, attach
+
+    port = free_udp_ports(1)[0]
+    f = SimFleet([("v", 1, f"127.0.0.1:{port}", np.zeros(3))],
+                 SimOptions(autopilot=autopilot, ready_delay=0.1))
+    attach(f, None, SimMissionOptions(**opt))
+    f.start()
+    link = VehicleLink("v", f"udpin:127.0.0.1:{port}", 255)
+    try:
+        link.wait_heartbeat(5.0)
+        yield f.vehicles["v"], link
+    finally:
+        link.close()
+        f.stop()
+
+
+ITEMS = [mi.MavItem(mi.NAV_TAKEOFF, mi.FRAME_GLOBAL_RELATIVE_ALT, (0.0, 0.0, 0.0, 0.0),
+                    47.3977, 8.5456, 2.0),
+         mi.MavItem(mi.NAV_WAYPOINT, mi.FRAME_GLOBAL_RELATIVE_ALT, (1.0, 0.3, 0.0, 90.0),
+                    47.39771, 8.5456, 2.0)]
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_the_ground_side_sends_again_what_brings_no_answer(autopilot):
+    """Two MISSION_COUNTs lost: the client sends it a third time and the upload goes through;
+    a vehicle that never answers is a clear error after the retries."""
+    from covplan.fly.mission_protocol import MissionClient, MissionError, ProtocolOptions
+
+    items = ([ITEMS[0]] if autopilot == "ardupilot" else []) + ITEMS  # ArduPilot: seq 0 home
+    with one_vehicle(autopilot, ignore_counts=2) as (v, link):
+        client = MissionClient(link, 255, ProtocolOptions(timeout=0.3, retries=3))
+        stats = client.upload(items)
+        assert stats.resent == 2 and [t for _, t in v.log].count("MISSION_COUNT lost") == 2
+        stored = v.mission.items[mi.MISSION_TYPE_MISSION]
+        assert len(stored) == len(items)
+        assert all(mi.differences(a, b) == [] for a, b in zip(items, stored, strict=True))
+    with one_vehicle(autopilot, ignore_counts=99) as (v, link):
+        client = MissionClient(link, 255, ProtocolOptions(timeout=0.2, retries=2))
+        with pytest.raises(MissionError, match="mission upload: no answer to MISSION_COUNT "
+                                               "after 2 retries"):
+            client.upload(items)
