@@ -204,3 +204,49 @@ def test_the_ground_side_sends_again_what_brings_no_answer(autopilot):
         with pytest.raises(MissionError, match="mission upload: no answer to MISSION_COUNT "
                                                "after 2 retries"):
             client.upload(items)
+
+
+def test_the_sim_command_loses_an_item_and_upload_repairs_it(smoothed, tmp_path):
+    """`covplan sim --drop-mission-item` in its own process, `covplan upload` against it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from cp_helpers import ROOT
+
+    names, ports, m = exported(smoothed, tmp_path, "px4")
+    proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "sim", "--mission", str(m),
+                             "--drop-mission-item", "2", "--ready-delay", "0.2"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "COLUMNS": "300"})
+    try:
+        r = runner.invoke(app, ["upload", str(tmp_path / "export"), "-m", str(m)],
+                          env={"COLUMNS": "200"})
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert r.exit_code == 0, r.output
+    assert r.output.count("identical") == len(names)
+    for n in names:
+        line = next(ln for ln in out.splitlines() if ln.startswith(f"{n}: ") and "lost" in ln)
+        assert "MISSION_ITEM_INT 2 lost" in line and "items stored" in line
+
+
+def test_export_keys_are_checked_like_every_mission_key(tmp_path):
+    from covplan.errors import InputError
+    from covplan.mission import parse_mission
+
+    base = {"agents": [{"name": "a", "position": [0, 0, 1]}]}
+    m = parse_mission({**base, "export": {"autopilot": "ardupilot", "stagger": 2}}, tmp_path)
+    assert m.export.autopilot == "ardupilot" and m.export.stagger == 2.0
+    with pytest.raises(InputError, match=r"export.tolerence: unknown key \(did you mean "
+                                         r"'tolerance'\?\)"):
+        parse_mission({**base, "export": {"tolerence": 0.1}}, tmp_path)
+    with pytest.raises(InputError, match=r"export.autopilot: expected one of px4, ardupilot"):
+        parse_mission({**base, "export": {"autopilot": "inav"}}, tmp_path)
+    with pytest.raises(InputError, match=r"export.tolerance: expected a number > 0"):
+        parse_mission({**base, "export": {"tolerance": 0}}, tmp_path)
