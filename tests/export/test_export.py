@@ -306,3 +306,27 @@ def test_the_timing_caveat_warns_with_pair_and_place_and_stagger_restores_rho(tm
     wait = next(it for it in items[k + 1:] if it.command == mi.NAV_WAYPOINT)
     assert wait.params[0] == 1.5 and (wait.x, wait.y, wait.z) == (items[k].x, items[k].y,
                                                                   items[k].z)
+
+
+@pytest.mark.parametrize("on_finish,last", [("rtl", mi.NAV_RETURN_TO_LAUNCH),
+                                            ("hold", mi.NAV_WAYPOINT)])
+def test_on_finish_picks_the_end_of_the_mission(smoothed, tmp_path, on_finish, last):
+    """rtl: a NAV_RETURN_TO_LAUNCH (no coordinate, so no altitude keys in the .plan); hold:
+    the mission ends on the held final pose and the vehicle loiters there."""
+    name, _, _, traj = smoothed
+    mission = geo_copy(name, tmp_path, fly={"on_finish": on_finish})
+    r = runner.invoke(app, ["export", str(traj), "-m", str(mission), "-o", str(tmp_path / "x"),
+                            "--format", "qgc", "--capture"])
+    assert r.exit_code == 0, r.output
+    for p in sorted((tmp_path / "x").glob("*.plan")):
+        doc = json.loads(p.read_text())
+        jsonschema.validate(doc, PLAN_SCHEMA)
+        items = read_plan(p).items
+        assert items[-1].command == last and mi.NAV_LAND not in [it.command for it in items]
+        holds = [k for k, it in enumerate(items) if it.command == mi.NAV_WAYPOINT
+                 and it.params[0] > 0]
+        k = holds[-1]
+        # the capture runs at the final pose: PX4 reaches it after arriving, before the hold
+        assert items[k - 1].command == mi.IMAGE_START_CAPTURE
+        if on_finish == "rtl":
+            assert "Altitude" not in doc["mission"]["items"][-1]
