@@ -4,6 +4,7 @@ parsed by hand), and checked against the trajectories it came from."""
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import xml.etree.ElementTree as ET
@@ -127,6 +128,15 @@ def test_every_format_written_and_read_back(smoothed, tmp_path, autopilot):
         assert len(wpl) - 1 == len(plan.items) == v["items"]
         for a, b in zip(wpl[1:], plan.items, strict=True):
             assert mi.differences(a, b) == []
+        # MAVProxy's own reader (pymavlink's mavwp, what `wp load` uses) takes it as written
+        importlib.import_module("covplan.fly._mavlink")  # MAVLink 2 before pymavlink loads
+        loader = importlib.import_module("pymavlink.mavwp").MAVWPLoader()
+        assert loader.load(str(out / f"{n}.waypoints")) == len(wpl)
+        for k, it in enumerate(wpl):
+            w = loader.wp(k)
+            got = mi.MavItem(w.command, w.frame, (w.param1, w.param2, w.param3, w.param4), w.x,
+                             w.y, w.z, bool(w.autocontinue))
+            assert w.seq == k and mi.differences(it, got) == [], (k, w)
         cmds = [it.command for it in plan.items]
         assert cmds.count(mi.NAV_TAKEOFF) == 1 and cmds[-1] == mi.NAV_LAND  # on_finish: land
         assert mi.DO_CHANGE_SPEED in cmds
