@@ -250,3 +250,37 @@ def test_export_keys_are_checked_like_every_mission_key(tmp_path):
         parse_mission({**base, "export": {"autopilot": "inav"}}, tmp_path)
     with pytest.raises(InputError, match=r"export.tolerance: expected a number > 0"):
         parse_mission({**base, "export": {"tolerance": 0}}, tmp_path)
+
+
+def test_an_rtl_mission_returns_home_and_lands(tmp_path):
+    """fly.on_finish rtl: after the final hold the vehicles return to their launch points and
+    land, and fly --auto lets the mode change to RTL happen (it is the mission's own)."""
+    import math
+
+    from test_export import crossing
+
+    traj = crossing(tmp_path / "traj")
+    ports = dict(zip(["a", "b"], free_udp_ports(2), strict=True))
+    raw = {"name": "crossing", "agents": [{"name": "a", "position": [-2, 0, 1.5]},
+                                          {"name": "b", "position": [0, -2, 1.5]}],
+           "geo": GEO, "collision": {"rho": 0.5},
+           "fly": {"hold": 1.0, "on_finish": "rtl",
+                   "vehicles": {n: {"connection": f"udpin:127.0.0.1:{p}"}
+                                for n, p in ports.items()}}}
+    m = tmp_path / "m.yaml"
+    m.write_text(yaml.safe_dump(raw))
+    r = runner.invoke(app, ["export", str(traj), "-m", str(m), "-o", str(tmp_path / "export"),
+                            "--format", "qgc", "--speed", "1.0"])
+    assert r.exit_code == 0, r.output
+    with fleet(m, ["a", "b"], ports, "px4") as f:
+        r = runner.invoke(app, ["upload", str(tmp_path / "export"), "-m", str(m)])
+        assert r.exit_code == 0, r.output
+        r = runner.invoke(app, ["fly", str(traj), "-m", str(m), "-o", str(tmp_path / "flight"),
+                                "--auto"])
+        assert r.exit_code == 0, r.output
+        for v in f.vehicles.values():
+            assert "mode RTL" in [t for _, t in v.log] and not v.armed
+            assert math.dist(v.p[:2], v.home[:2]) < 0.2 and v.p[2] == 0.0
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "completed"
+    assert all(v["final_error"] < 0.5 for v in doc["vehicles"])
