@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from covplan.fly import _mavlink as mv
-from covplan.fly.fly import Abort, Flight, FlightError, FlyOptions, VehicleRun
+from covplan.fly.fly import Abort, Flight, FlightError, VehicleRun
 from covplan.fly.mission_protocol import MissionClient, MissionError
 from covplan.io import mavitems as mi
 
@@ -32,9 +32,10 @@ MISSION_TIMEOUT = 900.0  # s, the longest a mission may take before we give up w
 class AutoFlight(Flight):
     """A Flight whose pilots start the uploaded missions instead of streaming setpoints."""
 
-    def __init__(self, traj, connections, origins, opt: FlyOptions, on_status=None) -> None:  # type: ignore[no-untyped-def]
-        super().__init__(traj, connections, origins, dataclasses.replace(opt, max_error=math.inf),
-                         on_status)
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        """Flight's arguments; the tracking-error abort is off (max_error: infinite)."""
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.opt = dataclasses.replace(self.opt, max_error=math.inf)
 
     def _fly(self, run: VehicleRun) -> None:
         o = self.opt
