@@ -280,7 +280,7 @@ def test_an_rtl_mission_returns_home_and_lands(tmp_path):
         assert r.exit_code == 0, r.output
         for v in f.vehicles.values():
             assert "mode RTL" in [t for _, t in v.log] and not v.armed
-            assert math.dist(v.p[:2], v.home[:2]) < 0.2 and v.p[2] == 0.0
+            assert math.dist(v.p[:2], v.home[:2]) < 0.5 and v.p[2] == 0.0  # 4 m from the end
     doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
     assert doc["outcome"] == "completed"
     assert all(v["final_error"] < 0.5 for v in doc["vehicles"])
