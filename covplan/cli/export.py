@@ -11,6 +11,16 @@ from rich.table import Table
 from covplan.cli._app import app, check_output_folder, err, errors, out
 
 
+def geo_from_landmarks(m, traj):  # type: ignore[no-untyped-def]
+    """``geo: from-structure`` resolved as plan resolved it: from the landmarks the trajectories
+    were planned on (the plan folder's landmarks.ply beside TRAJ_DIR), else the mission's."""
+    from covplan.cli.extract import load_landmarks_for, mission_with_geo
+
+    planned = traj.folder.parent / str(traj.doc.get("plan", "")) / "landmarks.ply"
+    lm, source = load_landmarks_for(m, planned if planned.is_file() else None)
+    return mission_with_geo(m, lm, source)
+
+
 @app.command("export")
 def export_cmd(
     traj_dir: Annotated[Path, typer.Argument(help="Trajectory folder from `covplan smooth`.",
@@ -63,6 +73,8 @@ def export_cmd(
         opt = ExportOptions.from_mission(m, autopilot=autopilot, tolerance=tolerance, speed=speed,
                                          stagger=stagger, capture=capture)
         traj = read_trajectories(traj_dir)
+        if m.geo is None and m.geo_from_structure:
+            m = geo_from_landmarks(m, traj)
         check_output_folder(output)
         res = export_fleet(traj, m, opt, formats)
         write_folder(output, res.files)

@@ -340,3 +340,28 @@ def test_on_finish_picks_the_end_of_the_mission(smoothed, tmp_path, on_finish, l
         assert items[k - 1].command == mi.IMAGE_START_CAPTURE
         if on_finish == "rtl":
             assert "Altitude" not in doc["mission"]["items"][-1]
+
+
+def test_geo_from_structure_is_resolved_from_the_landmarks(tmp_path):
+    """A mission anchored by its structure's CRS: export takes the anchor from the landmarks'
+    recorded offset and CRS, as plan does (here UTM 32N on its central meridian: +x is east)."""
+    import pyproj
+
+    from covplan.io.landmarks import Landmarks, write_landmarks
+
+    lm = tmp_path / "lm.ply"
+    write_landmarks(lm, Landmarks(np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0]]),
+                                  np.array([[1.0, 0, 0], [1.0, 0, 0]]),
+                                  ("offset 500000 5400200 0", "crs EPSG:25832")))
+    m = tmp_path / "m.yaml"
+    m.write_text(yaml.safe_dump({"landmarks": str(lm), "geo": "from-structure",
+                                 "agents": [{"name": "a", "position": [-2, 0, 1.5]},
+                                            {"name": "b", "position": [0, -2, 1.5]}]}))
+    r = runner.invoke(app, ["export", str(crossing(tmp_path / "traj")), "-m", str(m), "-o",
+                            str(tmp_path / "x"), "--format", "geojson"])
+    assert r.exit_code == 0, r.output
+    geo = yaml.safe_load((tmp_path / "x" / "export.yaml").read_text())["geo"]
+    lon, lat = pyproj.Transformer.from_crs("EPSG:25832", "EPSG:4326",
+                                           always_xy=True).transform(500000.0, 5400200.0)
+    assert geo["lat"] == pytest.approx(lat, abs=1e-9) and geo["lon"] == pytest.approx(lon)
+    assert geo["heading"] == pytest.approx(90.0, abs=1e-6)
