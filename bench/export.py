@@ -27,7 +27,7 @@ from covplan.export.export import export_fleet  # noqa: E402
 from covplan.export.items import ExportOptions  # noqa: E402
 from covplan.fly.fly import VehicleLink  # noqa: E402
 from covplan.fly.mission_protocol import MissionClient, compare  # noqa: E402
-from covplan.fly.sim import SimFleet, SimOptions  # noqa: E402
+from covplan.fly.sim import SimFleet, SimOptions, SimSpawn  # noqa: E402
 from covplan.fly.sim_mission import attach  # noqa: E402
 from covplan.io.geo import Geo  # noqa: E402
 from covplan.mission import parse_mission  # noqa: E402
@@ -74,7 +74,7 @@ def main() -> None:
 
     vm = max(res.vehicles, key=lambda v: len(v.items))
     port = free_udp_ports(1)[0]
-    sim = SimFleet([("uav1", 1, f"127.0.0.1:{port}", np.zeros(3))], SimOptions(autopilot="px4"))
+    sim = SimFleet([SimSpawn("uav1", 1, f"127.0.0.1:{port}")], SimOptions(autopilot="px4"))
     attach(sim)
     sim.start()
     link = VehicleLink("uav1", f"udpin:127.0.0.1:{port}", 255)

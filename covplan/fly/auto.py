@@ -40,7 +40,9 @@ class AutoFlight(Flight):
     def _fly(self, run: VehicleRun) -> None:
         o = self.opt
         link = run.link
-        self._wait(lambda: link.pos_ned is not None, 5.0, "a local position", run)
+        self._prepare(run, o.ready_timeout)  # telemetry, estimator, frame (as Flight does)
+        run.prepared = True
+        run.gimbal = "none"  # the mission's own gimbal items aim the camera, not a stream
         client = MissionClient(link, o.gcs_sysid)
         try:
             items = client.download(mi.MISSION_TYPE_MISSION)

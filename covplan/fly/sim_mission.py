@@ -52,7 +52,6 @@ from covplan.io.geo import Geo, lla_to_world, world_to_lla
 from covplan.io.mavitems import MavItem, from_wire
 
 MAV = mv.MAV
-PX4_SITL_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home, when no geo is given
 
 
 @dataclass(frozen=True)
@@ -74,11 +73,10 @@ class SimMissionOptions:
 class SimMission:
     """One simulated vehicle's mission store, protocol state machine and AUTO executor."""
 
-    def __init__(self, v: Any, origin_lla: tuple[float, float, float],
-                 opt: SimMissionOptions) -> None:
+    def __init__(self, v: Any, opt: SimMissionOptions) -> None:
         self.v = v
         self.px4 = v.autopilot == "px4"
-        self.origin = Geo(origin_lla[0], origin_lla[1], origin_lla[2], 90.0)  # local ENU
+        self.origin = Geo(v.lla[0], v.lla[1], v.lla[2], 90.0)  # the physics frame's ENU
         self.opt = opt
         self.items: dict[int, list[MavItem]] = {mi.MISSION_TYPE_MISSION: [],
                                                 mi.MISSION_TYPE_FENCE: []}
@@ -90,7 +88,10 @@ class SimMission:
         self.captures: list[tuple[float, tuple[float, float, float]]] = []
         self.gimbal_pitch = 0.0
         # the parameters PARAM_SET may change: the fence's altitude limit, m above home
-        self.params = {"GF_MAX_VER_DIST": 0.0} if self.px4 else {"FENCE_ALT_MAX": 100.0}
+        self.params = v.params
+        self.params.setdefault("GF_MAX_VER_DIST" if self.px4 else "FENCE_ALT_MAX",
+                               0.0 if self.px4 else 100.0)
+        self.settable = {"GF_MAX_VER_DIST"} if self.px4 else {"FENCE_ALT_MAX"}
         self._reset_run()
         self._last_current_sent = -1e9
 
@@ -152,8 +153,8 @@ class SimMission:
         elif kind == "PARAM_SET":
             name = msg.param_id.decode() if isinstance(msg.param_id, bytes) else msg.param_id
             name = name.rstrip("\x00")
-            if name not in self.params:
-                return True  # an unknown parameter: the autopilots stay silent
+            if name not in self.settable:
+                return True  # not one we simulate changing: no answer
             self.params[name] = float(msg.param_value)
             self.v.note(f"param {name} = {msg.param_value:g}")
             self._send("param_value_send", name.encode(), self.params[name],
@@ -404,8 +405,11 @@ class SimMission:
             self.yaw_t = float(wrap_pi(math.radians(it.params[0])))
         elif c in (mi.DO_GIMBAL_MANAGER_PITCHYAW, mi.DO_MOUNT_CONTROL):
             self.gimbal_pitch = float(it.params[0])
+            if v.gimbal is not None:
+                v.gimbal.aim(self.gimbal_pitch)
         elif c == mi.IMAGE_START_CAPTURE:
             self.captures.append((v.now(), (float(v.p[0]), float(v.p[1]), float(v.p[2]))))
+            v.captures += 1
             v.note(f"capture at item {k}")
 
     def _advance(self, i: int) -> None:
@@ -461,8 +465,12 @@ class SimMission:
         self._send("mission_current_send", max(self.seq, 0), n)
         self._last_current_sent = self._now()
 
-    def goal(self) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, float | None]:
-        """The vehicle's target in MISSION / AUTO (see SimVehicle.goal)."""
+    def goal(self) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, float | None, float]:
+        """The vehicle's target in MISSION / AUTO (see SimVehicle.goal); yaw rate 0."""
+        g = self._goal()
+        return (*g, 0.0)
+
+    def _goal(self) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, float | None]:
         v = self.v
         zero = np.zeros(3)
         if not self.started:
@@ -540,10 +548,8 @@ def _polygons_whole(items: list[MavItem]) -> bool:
     return True
 
 
-def attach(fleet: Any, origins_lla: dict[str, tuple[float, float, float]] | None = None,
-           opt: SimMissionOptions | None = None) -> None:
-    """Give every vehicle of a SimFleet the mission protocol and AUTO flight. origins_lla:
-    lat deg, lon deg, alt m AMSL of each vehicle's local origin (default PX4 SITL's home)."""
-    for name, v in fleet.vehicles.items():
-        v.mission = SimMission(v, (origins_lla or {}).get(name, PX4_SITL_HOME),
-                               opt or SimMissionOptions())
+def attach(fleet: Any, opt: SimMissionOptions | None = None) -> None:
+    """Give every vehicle of a SimFleet the mission protocol and AUTO flight; each vehicle is
+    on Earth where it booted (SimSpawn.lla)."""
+    for v in fleet.vehicles.values():
+        v.mission = SimMission(v, opt or SimMissionOptions())

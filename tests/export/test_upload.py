@@ -16,7 +16,7 @@ from covplan.cli import app
 from covplan.cli.sim import attach_missions, free_udp_ports, sim_vehicles
 from covplan.export.qgc import read_plan
 from covplan.export.upload import mission_items
-from covplan.fly.sim import SimFleet, SimOptions
+from covplan.fly.sim import SimFleet, SimOptions, SimSpawn
 from covplan.io import mavitems as mi
 from covplan.io.geo import Geo
 from covplan.mission import load_mission
@@ -29,9 +29,9 @@ runner = CliRunner()
 def fleet(mission_path, names, ports, autopilot, drop=()):
     m = load_mission(mission_path)
     starts = {a.name: a.position for a in m.agents}
-    f = SimFleet(sim_vehicles(names, starts, [ports[n] for n in names], {}),
+    f = SimFleet(sim_vehicles(names, starts, [ports[n] for n in names], {}, m.geo),
                  SimOptions(autopilot=autopilot, ready_delay=0.3))
-    attach_missions(f, m.geo, {}, tuple(drop))
+    attach_missions(f, tuple(drop))
     f.start()
     try:
         yield f
@@ -166,9 +166,9 @@ def one_vehicle(autopilot, **opt):
     from covplan.fly.sim_mission import SimMissionOptions, attach
 
     port = free_udp_ports(1)[0]
-    f = SimFleet([("v", 1, f"127.0.0.1:{port}", np.zeros(3))],
+    f = SimFleet([SimSpawn("v", 1, f"127.0.0.1:{port}")],
                  SimOptions(autopilot=autopilot, ready_delay=0.1))
-    attach(f, None, SimMissionOptions(**opt))
+    attach(f, SimMissionOptions(**opt))
     f.start()
     link = VehicleLink("v", f"udpin:127.0.0.1:{port}", 255)
     try:
