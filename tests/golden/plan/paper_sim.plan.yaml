@@ -19,11 +19,12 @@ parameters:
     bounds:
       min: [-10.0, -10.0, 0.5]
       max: [10.0, 10.0, 10.0]
-    exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null}
+    exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null,
+      min_gain: 0.01}
 converged: true
-reason: 'Voronoi tessellation at t=36.39 s: every agent still and a full round of exchanges moved no landmark'
-t_end: 36.39
-steps: 3639
+reason: 'Voronoi tessellation at t=36.40 s: every agent still and a full round of exchanges moved no landmark'
+t_end: 36.4
+steps: 3640
 total_cov: -1616.54985
 agents:
 - name: uav1
@@ -62,7 +63,7 @@ agents:
   gradient_p: 0.004412
   gradient_u: 0.0005637
   held: false
-voronoi: {max_vis_gap: 0.0, max_gradient: 0.004412, gradient_tol: 0.01, passed: true}
+voronoi: {max_vis_gap: 0.0, min_gain: 0.01, max_gradient: 0.004412, gradient_tol: 0.01, passed: true}
 exchanges:
   count: 116
   landmarks_moved: 192
@@ -71,26 +72,26 @@ exchanges:
   - [3.67, uav1, uav2, 1]
   - [4.03, uav2, uav3, 1]
   - [5.62, uav4, uav3, 14]
-  - [6.93, uav4, uav1, 15]
-  - [9.16, uav4, uav3, 9]
-  - [10.16, uav4, uav1, 10]
-  - [12.18, uav4, uav3, 7]
-  - [13.18, uav4, uav1, 8]
-  - [14.12, uav3, uav2, 1]
-  - [15.18, uav4, uav3, 8]
-  - [16.18, uav4, uav1, 9]
-  - [17.21, uav3, uav2, 15]
-  - [18.29, uav4, uav3, 12]
-  - [19.64, uav4, uav1, 9]
-  - [21.84, uav3, uav2, 4]
-  - [21.9, uav4, uav3, 19]
-  - [23.94, uav4, uav1, 13]
-  - [25.25, uav1, uav2, 8]
-  - [25.74, uav3, uav2, 1]
-  - [26.37, uav1, uav3, 1]
-  - [27.01, uav4, uav3, 11]
-  - [28.37, uav1, uav2, 12]
-  - [29.4, uav4, uav1, 3]
+  - [6.93, uav4, uav1, 14]
+  - [9.1, uav4, uav3, 9]
+  - [10.1, uav4, uav1, 11]
+  - [12.19, uav4, uav3, 7]
+  - [13.19, uav4, uav1, 8]
+  - [14.13, uav3, uav2, 1]
+  - [15.19, uav4, uav3, 8]
+  - [16.19, uav4, uav1, 9]
+  - [17.22, uav3, uav2, 15]
+  - [18.3, uav4, uav3, 12]
+  - [19.65, uav4, uav1, 9]
+  - [21.85, uav3, uav2, 4]
+  - [21.91, uav4, uav3, 19]
+  - [23.95, uav4, uav1, 13]
+  - [25.26, uav1, uav2, 8]
+  - [25.75, uav3, uav2, 1]
+  - [26.38, uav1, uav3, 1]
+  - [27.02, uav4, uav3, 11]
+  - [28.38, uav1, uav2, 12]
+  - [29.41, uav4, uav1, 3]
 separation:
   min_between_agents: 3.02682
   pair: [uav1, uav2]
