@@ -30,6 +30,7 @@ def run_cmd(
     Example:  covplan run missions/paper_sim.yaml -o out --sim
     """
     with errors():
+        from covplan.cli.plan import sight_surface
         from covplan.fly.sim import SimFleet, SimOptions
         from covplan.io.folders import write_folder
         from covplan.io.landmarks import write_landmarks
@@ -50,7 +51,7 @@ def run_cmd(
         out.print(f"extract: {len(lm)} landmarks -> {lm_path}")
         with stages("plan"):
             with interruptible() as check:  # Ctrl-C between kernel calls
-                result = plan(m, lm, progress=lambda *_: check())
+                result = plan(m, lm, progress=lambda *_: check(), surface=sight_surface(m, lm))
             write_folder(output / "plan", plan_files(result, lm, m.name, m.source, source))
         out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
                   f" -> {output / 'plan'}")
