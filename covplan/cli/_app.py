@@ -10,12 +10,14 @@ import signal
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator
+import warnings
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape as rich_escape
 from rich.progress import (
     BarColumn,
     Progress,
@@ -41,17 +43,36 @@ out = Console(highlight=False)
 err = Console(stderr=True, highlight=False)
 
 
+#: Warnings that are numerics' internals (a 0/0 in a masked lane, a deprecation in a
+#: dependency): harmless to the user, whose results covplan checks for finiteness itself.
+_SILENT = (RuntimeWarning, DeprecationWarning, PendingDeprecationWarning, FutureWarning)
+
+
 @contextlib.contextmanager
 def errors() -> Iterator[None]:
-    """Turn covplan's errors into one line on stderr and an exit code; no traceback."""
-    try:
-        yield
-    except CovplanError as exc:
-        err.print(f"[bold red]error:[/] {exc}", soft_wrap=True)
-        raise typer.Exit(exc.exit_code) from None
-    except KeyboardInterrupt:
-        err.print("[bold red]interrupted[/]")
-        raise typer.Exit(130) from None
+    """Turn covplan's errors into one line on stderr and an exit code; no traceback.
+
+    Python warnings raised meanwhile (numpy, matplotlib, ...) never reach stderr as such
+    (they would name internal source paths): numerics' RuntimeWarnings and deprecations are
+    dropped, any other is shown once as ``warning: <message>`` after a successful command."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")  # each warning once per place, not per call
+        try:
+            yield
+        except CovplanError as exc:
+            err.print(f"[bold red]error:[/] {rich_escape(str(exc))}", soft_wrap=True)
+            raise typer.Exit(exc.exit_code) from None
+        except KeyboardInterrupt:
+            err.print("[bold red]interrupted[/]")
+            raise typer.Exit(130) from None
+        seen: set[str] = set()
+        for w in caught:
+            if issubclass(w.category, _SILENT):
+                continue
+            text = str(w.message).strip().splitlines()[0] if str(w.message).strip() else ""
+            if text and text not in seen:
+                seen.add(text)
+                err.print(f"[yellow]warning:[/] {rich_escape(text)}", soft_wrap=True)
 
 
 Update = Callable[..., None]  # update(text, completed=None): a progress display's update
@@ -181,17 +202,55 @@ def interruptible() -> Iterator[Callable[[], None]]:
     check()
 
 
-def check_output_file(path: Path) -> None:
-    """Fail early, before any work, if ``path`` cannot be written."""
+#: ``--force`` of every command that writes: replace a non-empty output that covplan did not
+#: write (or of another kind). An output that is, contains or lies inside an input is refused
+#: even then.
+Force = Annotated[bool, typer.Option(
+    "--force", help="Replace an existing output even if it is not a covplan output of this "
+    "kind (never one of the command's inputs).")]
+
+
+def check_output_file(path: Path, inputs: Iterable[Path | str | None] = (),
+                      force: bool = False) -> None:
+    """Fail early, before any work, if ``path`` cannot be written: its folder is missing or
+    not writable, it is a folder, it is one of ``inputs``, or (unless ``force``) it exists and
+    is not a file covplan wrote (a PLY whose header says so)."""
+    from covplan.io.folders import check_inputs
+
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise InputError(f"{path}: output folder {folder} does not exist")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder; expected a file name to write")
+    check_inputs(path, inputs)
+    if path.exists() and not force and not _written_by_covplan(path):
+        raise InputError(f"{path}: exists and was not written by covplan; choose another name, "
+                         "or pass --force to replace it")
     try:
         fd, tmp = tempfile.mkstemp(prefix=".covplan-probe-", dir=folder)
     except OSError:
         raise InputError(f"{path}: output folder {folder} is not writable") from None
     os.close(fd)
     os.unlink(tmp)
+
+
+def check_number(option: str, value: float | None, *, lo: float | None = None,
+                 lo_open: bool = False, hi: float | None = None) -> None:
+    """A numeric command-line option must be finite and within [lo, hi] (lo excluded when
+    ``lo_open``); None (not given) passes."""
+    import math
+
+    if value is None:
+        return
+    bound = []
+    if lo is not None:
+        bound.append(f"{'>' if lo_open else '>='} {lo:g}")
+    if hi is not None:
+        bound.append(f"<= {hi:.10g}")
+    want = "a finite number" + (f" {' and '.join(bound)}" if bound else "")
+    if not math.isfinite(value) or (lo is not None and (value <= lo if lo_open else value < lo)) \
+            or (hi is not None and value > hi):
+        raise InputError(f"{option}: expected {want}, got {value:g}")
 
 
 def version_callback(value: bool) -> None:
@@ -209,8 +268,19 @@ def _root(
     """covplan: cooperative coverage planning for 3D structures."""
 
 
-def check_output_folder(path: Path) -> None:
-    """Fail before any work if ``path`` cannot become a folder."""
+def _written_by_covplan(path: Path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(512)
+    except OSError:
+        return False
+    return head.startswith(b"ply") and b"comment generated by covplan" in head
+
+
+def check_output_folder(path: Path, kind: str = "output",
+                        inputs: Iterable[Path | str | None] = (), force: bool = False) -> None:
+    """Fail before any work if ``path`` may not become a covplan folder of ``kind`` (see
+    covplan.io.folders: the one rule for output folders)."""
     from covplan.io.folders import check_folder_target
 
-    check_folder_target(Path(path))
+    check_folder_target(Path(path), kind, inputs, force)

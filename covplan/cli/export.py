@@ -75,9 +75,9 @@ def export_cmd(
         traj = read_trajectories(traj_dir)
         if m.geo is None and m.geo_from_structure:
             m = geo_from_landmarks(m, traj)
-        check_output_folder(output)
+        check_output_folder(output, "export", [traj_dir, mission])
         res = export_fleet(traj, m, opt, formats)
-        write_folder(output, res.files)
+        write_folder(output, res.files, "export", [traj_dir, mission])
         t = Table(title=f"covplan export -> {output} ({opt.autopilot})", title_justify="left")
         for col in ("vehicle", "items", "waypoints", "speed", "start delay", "modelled duration"):
             t.add_column(col, justify="left" if col == "vehicle" else "right")

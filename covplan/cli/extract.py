@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_file, err, errors, out, stages
+from covplan.cli._app import Force, app, check_number, check_output_file, err, errors, out, stages
 from covplan.errors import InputError
 
 
@@ -33,6 +33,7 @@ def extract_cmd(
     max_landmarks: Annotated[int | None, typer.Option(
         help="Refuse to write more landmarks than this.")] = None,
     ascii: Annotated[bool, typer.Option("--ascii", help="Write a text PLY.")] = False,
+    force: Force = False,
     stats: Annotated[bool, typer.Option(
         "--stats", help="Print landmark statistics: count, spacing, ambiguous normals and how "
         "each was settled, edge refits, dropped points and landmarks.")] = False,
@@ -51,6 +52,11 @@ def extract_cmd(
     from covplan.mission import Crop, ExtractOptions, load_mission
 
     with errors():
+        check_number("--voxel", voxel, lo=0.0, lo_open=True)
+        check_number("--k", k, lo=3)
+        check_number("--z-min", z_min)
+        check_number("--z-max", z_max)
+        check_number("--max-landmarks", max_landmarks, lo=1)
         options = ExtractOptions()
         if mission is not None:
             m = load_mission(mission)
@@ -78,7 +84,7 @@ def extract_cmd(
                                  f"{c.z_max:g}")
         options = dataclasses.replace(options, **changes)
         assert isinstance(options.crop, Crop)
-        check_output_file(output)
+        check_output_file(output, [input, mission], force)
         with stages("extract") as progress:
             result = extract(input, options, progress)
             t = time.perf_counter()
@@ -164,13 +170,22 @@ def print_extract_stats(result) -> None:  # type: ignore[no-untyped-def]
 
 
 
+def mission_inputs(mission) -> list[Path]:  # type: ignore[no-untyped-def]
+    """The files a mission reads: itself, its landmarks, structure and obstacle file."""
+    return [p for p in (mission.source, mission.landmarks,
+                        mission.structure.path if mission.structure else None) if p is not None]
+
+
 def load_landmarks_for(mission, landmarks: Path | None, progress=None):  # type: ignore[no-untyped-def]
     """The landmark set of a mission: a file given on the command line or in the mission,
     else extracted from the mission's structure with its settings. Returns (landmarks,
-    description of the source)."""
+    description of the source). First checks that no agent starts or joins inside the
+    structure (when it is a closed mesh)."""
     from covplan.extract.extract import extract
+    from covplan.extract.inside import check_outside_structure
     from covplan.io.landmarks import read_landmarks
 
+    check_outside_structure(mission)
     src = landmarks or mission.landmarks
     if src is not None:
         return read_landmarks(src), str(src)

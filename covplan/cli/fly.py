@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_folder, err, errors, out
+from covplan.cli._app import Force, app, check_output_folder, err, errors, out
 from covplan.errors import InputError
 
 
@@ -29,10 +29,13 @@ def mission_agent_names(m) -> list[str]:  # type: ignore[no-untyped-def]
 
 def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
                dry_run: bool, accel_ff: bool = True,
-               options: dict[str, object] | None = None, auto: bool = False) -> None:
+               options: dict[str, object] | None = None, force: bool = False,
+               shown: Path | None = None, auto: bool = False) -> None:
     """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort.
-    ``options``: FlyOptions fields overriding the mission's (benchmarks). ``auto``: fly the
-    uploaded missions (covplan.fly.auto) instead of streaming."""
+    ``options``: FlyOptions fields overriding the mission's (benchmarks). ``force``: the
+    output-folder rule (covplan.io.folders); ``shown``: the name to print for ``output``
+    (run builds it in a temporary folder). ``auto``: fly the uploaded missions
+    (covplan.fly.auto) instead of streaming."""
     import numpy as np
 
     from covplan.fly.fly import Flight, FlightError, FlyOptions
@@ -53,7 +56,8 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
                          f"(agents: {', '.join(traj.names)})")
     opt = FlyOptions.from_mission(m.fly, accel_ff=accel_ff, **(options or {}))
     if output is not None and not dry_run:
-        check_output_folder(output)
+        check_output_folder(output, "flight", [traj_dir, mission_path], force)
+    shown = shown or output
     live = LiveTable()
     if auto:  # fly the missions uploaded by `covplan upload` (covplan.fly.auto)
         from covplan.fly.auto import AutoFlight as Flight  # noqa: N814
@@ -86,8 +90,9 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     with live:
         res = flight.run()
     if output is not None:
-        write_folder(output, flight_files(res, opt, traj_dir.name))
-    t = Table(title=f"covplan fly -> {output}", title_justify="left")
+        write_folder(output, flight_files(res, opt, traj_dir.name), "flight",
+                     [traj_dir, mission_path], force)
+    t = Table(title=f"covplan fly -> {shown}", title_justify="left")
     for col in ("vehicle", "autopilot", "status", "max error", "mean error", "final error",
                 "reason"):
         t.add_column(col)
@@ -110,7 +115,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     if not res.completed:
         code = 130 if "interrupted" in res.reason else 4
         raise FlightError(f"flight aborted: {res.reason}; every vehicle was sent on_abort "
-                          f"({opt.on_abort}); the log is in {output}", code)
+                          f"({opt.on_abort}); the log is in {shown}", code)
 
 
 def _geo_from_plan(m, mission_path: Path, traj_dir: Path, doc: dict):  # type: ignore[no-untyped-def]
@@ -184,6 +189,7 @@ def fly_cmd(
     accel_ff: Annotated[bool, typer.Option("--accel-ff/--no-accel-ff", help="Send the "
                                            "acceleration feed-forward (type_mask 0; without: "
                                            "448).")] = True,
+    force: Force = False,
     auto: Annotated[bool, typer.Option("--auto", help="Fly the missions uploaded by `covplan "
                                        "upload` (PX4 MISSION, ArduPilot AUTO), not a stream.")]
     = False,
@@ -200,4 +206,4 @@ def fly_cmd(
         if output is None and not dry_run:
             raise InputError("fly: give -o FLIGHT_DIR (or --dry-run)")
         fly_folder(traj_dir, mission, output, parse_vehicle_overrides(vehicle or []), dry_run,
-                   accel_ff, auto=auto)
+                   accel_ff, force=force, auto=auto)

@@ -11,7 +11,9 @@ from rich.table import Table
 
 from covplan.cli._app import (
     Background,
+    Force,
     app,
+    check_number,
     check_output_folder,
     err,
     errors,
@@ -20,7 +22,7 @@ from covplan.cli._app import (
     progress_bar,
     stages,
 )
-from covplan.cli.extract import load_landmarks_for, mission_with_geo
+from covplan.cli.extract import load_landmarks_for, mission_inputs, mission_with_geo
 from covplan.errors import NotConvergedError
 
 
@@ -39,6 +41,7 @@ def plan_cmd(
         "as keep the recorded paths within 1,000,000 rows, said when so).", min=1)] = None,
     strict: Annotated[bool, typer.Option("--strict", help="Exit 3 if the team does not "
                                          "converge to a Voronoi tessellation.")] = False,
+    force: Force = False,
 ) -> None:
     """Run the paper's distributed coverage algorithm offline until a Voronoi tessellation.
 
@@ -50,6 +53,8 @@ def plan_cmd(
     Example:  covplan plan missions/paper_sim.yaml -o out/plan
     """
     with errors():
+        check_number("--duration", duration, lo=0.0, lo_open=True)  # its work: budget.py
+        check_number("--seed", seed, lo=0, hi=2**32 - 1)
         # The compiled kernels load (about a second of compiler work that no signal can
         # interrupt) on a thread while the inputs are read; the planner's modules are
         # imported there, and here only once it is done.
@@ -58,7 +63,8 @@ def plan_cmd(
         from covplan.plan.budget import recording
 
         m = load_mission(mission)
-        check_output_folder(output)
+        inputs = [*mission_inputs(m), landmarks]
+        check_output_folder(output, "plan", inputs, force)
         every, note = recording(m, duration, record_every)  # bounded work, before any
         if note:
             err.print(f"[yellow]note:[/] {note}", soft_wrap=True)
@@ -85,7 +91,8 @@ def plan_cmd(
         from covplan.io.folders import write_folder
         from covplan.plan.folder import plan_files
 
-        write_folder(output, plan_files(result, lm, m.name, m.source, source))
+        write_folder(output, plan_files(result, lm, m.name, m.source, source), "plan", inputs,
+                     force)
         print_plan_summary(result, output, len(lm), wall)
         if strict and not result.converged:
             raise NotConvergedError(f"{mission}: did not converge ({result.reason}); the plan "

@@ -11,7 +11,6 @@ leaves mid-mission ends with its own trajectory.
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +19,8 @@ import yaml
 
 from covplan import __version__
 from covplan.errors import InputError
+from covplan.io import files
+from covplan.io.files import read_table, yaml_mapping
 from covplan.io.folders import fmt, sig
 from covplan.smooth.smooth import SmoothOptions, SmoothResult
 
@@ -96,47 +97,51 @@ class Trajectories:
 
 
 def read_trajectories(folder: Path, agents: list[str] | None = None) -> Trajectories:
-    """Read a trajectory folder; every value must be finite and, given ``agents`` (the names
-    a mission flies), every one of them present (InputError naming file, line and column)."""
+    """Read a trajectory folder: smooth.yaml (parameters.rate > 0, agents with unique names)
+    and trajectories.csv (exact header, finite numbers, times increasing per agent, the same
+    agents as smooth.yaml) and, given ``agents`` (the names a mission flies), every one of
+    them present; every failure one InputError line naming file and line or key."""
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: no such trajectory folder")
     for name in ("trajectories.csv", "smooth.yaml"):
         if not (folder / name).exists():
             raise InputError(f"{folder}: not a trajectory folder ({name} is missing)")
-    try:
-        doc = yaml.safe_load((folder / "smooth.yaml").read_text())
-    except yaml.YAMLError:
-        raise InputError(f"{folder / 'smooth.yaml'}: not valid YAML") from None
-    if not isinstance(doc, dict) or "parameters" not in doc:
-        raise InputError(f"{folder / 'smooth.yaml'}: malformed (no parameters)")
+    sy = folder / "smooth.yaml"
+    doc = yaml_mapping(sy, "smooth.yaml", ("parameters", "agents"))
+    files.number(files.get(doc["parameters"], "rate", sy, "parameters"), sy, "parameters.rate",
+                 lo=1e-9)
+    if not isinstance(doc["agents"], list) or not doc["agents"]:
+        raise InputError(f"{sy}: agents: expected a non-empty list of agents")
+    names = [files.string(files.get(a, "name", sy, f"agents[{i}]"), sy, f"agents[{i}].name")
+             for i, a in enumerate(doc["agents"])]
+    files.unique_names(names, sy, "agents")
     path = folder / "trajectories.csv"
-    per: dict[str, list[list[float]]] = {}
-    with open(path, newline="") as fh:
-        rd = csv.reader(fh)
-        if next(rd, None) != COLUMNS:
-            raise InputError(f"{path}: expected columns {','.join(COLUMNS)}")
-        for ln, row in enumerate(rd, start=2):
-            if len(row) != len(COLUMNS):
-                raise InputError(f"{path}: line {ln}: expected {len(COLUMNS)} fields")
-            try:
-                vals = [float(x) for x in row[1:]]
-            except ValueError:
-                raise InputError(f"{path}: line {ln}: expected numbers") from None
-            bad = [c for c, x in zip(COLUMNS[1:], vals, strict=True) if not np.isfinite(x)]
-            if bad:
-                raise InputError(f"{path}: line {ln}, column {bad[0]}: expected a finite number, "
-                                 f"got {row[COLUMNS.index(bad[0])]!r}")
-            per.setdefault(row[0], []).append(vals)
-    if not per:
-        raise InputError(f"{path}: no rows")
-    absent = [n for n in agents or [] if n not in per]
+    tab = read_table(path, COLUMNS, "trajectories.csv")
+    known = set(names)
+    absent = [n for n in agents or [] if n not in known]
     if absent:
         raise InputError(f"{path}: no rows for agent(s) {', '.join(absent)} that the mission "
-                         f"names (agents here: {', '.join(per)})")
-    agents = {}
-    for name, rows in per.items():
-        a = np.array(rows)
-        agents[name] = {"t": a[:, 0], "pos": a[:, 1:4], "vel": a[:, 4:7], "acc": a[:, 7:10],
-                        "yaw": a[:, 10], "yaw_rate": a[:, 11], "pitch": a[:, 12]}
-    return Trajectories(folder, doc, agents)
+                         f"names (agents here: {', '.join(names)})")
+    agent = []
+    for ln, row in tab.rows:
+        if row[0] not in known:
+            tab.name(ln, 0, row[0], names)
+        agent.append(row[0])
+    vals = tab.matrix(1)
+    who = np.array(agent, dtype=object)
+    per_agent = {}
+    for name in names:
+        sel = np.flatnonzero(who == name)
+        if not len(sel):
+            raise InputError(f"{path}: agent '{name}' (in smooth.yaml) has no rows; expected "
+                             "rows for every agent")
+        a = vals[sel]
+        back = np.flatnonzero(np.diff(a[:, 0]) <= 0)
+        if len(back):
+            raise tab.fail(tab.rows[sel[back[0] + 1]][0], f"agent '{name}': expected times in "
+                           "increasing order")
+        per_agent[name] = {"t": a[:, 0], "pos": a[:, 1:4], "vel": a[:, 4:7],
+                           "acc": a[:, 7:10], "yaw": a[:, 10], "yaw_rate": a[:, 11],
+                           "pitch": a[:, 12]}
+    return Trajectories(folder, doc, per_agent)

@@ -15,6 +15,7 @@ from cp_helpers import ROOT
 from typer.testing import CliRunner
 
 from covplan.cli import app
+from covplan.io.folders import MARKER, marker_text
 from covplan.io.landmarks import Landmarks, write_landmarks
 from covplan.plan.budget import MAX_PATH_ROWS
 
@@ -80,13 +81,14 @@ def test_ctrl_c_stops_within_a_second_and_leaves_the_output_alone(tower, tmp_pat
     out = tmp_path / "plan"
     out.mkdir()
     (out / "plan.yaml").write_text("an earlier plan\n")
+    (out / MARKER).write_text(marker_text("plan"))  # an earlier covplan plan: replaceable
     code, stderr, took = _interrupt(tower, out, wait_line, delay)
     assert code == 130, stderr
     assert "interrupted" in stderr
     assert "Traceback" not in stderr and "SystemError" not in stderr, stderr
     # a second of work at most per kernel call is the bound; the call itself lasts ~0.1 s
     assert took < 1.0, f"{took:.2f} s from SIGINT to exit"
-    assert sorted(p.name for p in out.iterdir()) == ["plan.yaml"]
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "plan.yaml"]
     assert (out / "plan.yaml").read_text() == "an earlier plan\n"
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".plan")]
 

@@ -247,7 +247,7 @@ def test_a_rotated_world_frame_turns_positions_and_headings(smoothed, tmp_path):
 def test_no_geo_refuses_with_a_hint(tmp_path):
     traj = tmp_path / "traj"
     write_folder(traj, {"trajectories.csv": ",".join(COLUMNS) + "\nuav1" + ",0" * 13 + "\n",
-                        "smooth.yaml": "parameters: {rate: 1}\n"})
+                        "smooth.yaml": "parameters: {rate: 1}\nagents: [{name: uav1}]\n"})
     r = runner.invoke(app, ["export", str(traj), "-m", str(ROOT / "missions/paper_sim.yaml"),
                             "-o", str(tmp_path / "out")])
     assert r.exit_code == 2
@@ -282,7 +282,7 @@ def crossing(folder):
             rows.append(",".join(str(v) for v in (name, tk, x, y, 1.5, 0, 0, 0, 0, 0, 0, yaw, 0,
                                                   0)))
     write_folder(folder, {"trajectories.csv": "\n".join(rows) + "\n",
-                          "smooth.yaml": "parameters: {rate: 10}\n"})
+                          "smooth.yaml": "parameters: {rate: 10}\nagents: [{name: a}, {name: b}]\n"})
     return folder
 
 
