@@ -110,7 +110,7 @@ def test_every_format_written_and_read_back(smoothed, tmp_path, autopilot):
     man = yaml.safe_load((out / "export.yaml").read_text())
     traj = read_trajectories(traj_dir)
     geo = Geo(**man["geo"])
-    assert sorted(p.name for p in out.iterdir()) == sorted(
+    assert sorted(p.name for p in out.iterdir() if p.name != ".covplan.yaml") == sorted(
         ["export.yaml", "fleet.kml", "fleet.geojson"]
         + [f"{n}{ext}" for n in traj.names for ext in (".plan", ".waypoints")])
     for v in man["vehicles"]:
