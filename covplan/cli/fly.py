@@ -30,11 +30,12 @@ def mission_agent_names(m) -> list[str]:  # type: ignore[no-untyped-def]
 def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
                dry_run: bool, accel_ff: bool = True,
                options: dict[str, object] | None = None, force: bool = False,
-               shown: Path | None = None) -> None:
+               shown: Path | None = None, auto: bool = False) -> None:
     """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort.
     ``options``: FlyOptions fields overriding the mission's (benchmarks). ``force``: the
     output-folder rule (covplan.io.folders); ``shown``: the name to print for ``output``
-    (run builds it in a temporary folder)."""
+    (run builds it in a temporary folder). ``auto``: fly the uploaded missions
+    (covplan.fly.auto) instead of streaming."""
     import numpy as np
 
     from covplan.fly.fly import Flight, FlightError, FlyOptions
@@ -58,6 +59,8 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         check_output_folder(output, "flight", [traj_dir, mission_path], force)
     shown = shown or output
     live = LiveTable()
+    if auto:  # fly the missions uploaded by `covplan upload` (covplan.fly.auto)
+        from covplan.fly.auto import AutoFlight as Flight  # noqa: N814
     flight = Flight(traj, conns, opt, m.fly.vehicles, m.geo, m.planner.bounds,
                     on_status=live.update)
     if dry_run:
@@ -187,6 +190,9 @@ def fly_cmd(
                                            "acceleration feed-forward (type_mask 0; without: "
                                            "448).")] = True,
     force: Force = False,
+    auto: Annotated[bool, typer.Option("--auto", help="Fly the missions uploaded by `covplan "
+                                       "upload` (PX4 MISSION, ArduPilot AUTO), not a stream.")]
+    = False,
 ) -> None:
     """Stream the references to every vehicle over MAVLink (PX4 offboard, ArduPilot guided).
 
@@ -200,4 +206,4 @@ def fly_cmd(
         if output is None and not dry_run:
             raise InputError("fly: give -o FLIGHT_DIR (or --dry-run)")
         fly_folder(traj_dir, mission, output, parse_vehicle_overrides(vehicle or []), dry_run,
-                   accel_ff, force=force)
+                   accel_ff, force=force, auto=auto)

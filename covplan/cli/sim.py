@@ -61,6 +61,14 @@ def sim_vehicles(names: list[str], starts: dict[str, tuple], ports: list[int],
     return out
 
 
+def attach_missions(fleet, drop: tuple[int, ...]) -> None:  # type: ignore[no-untyped-def]
+    """The mission protocol and AUTO flight for every vehicle (``drop``: the seq numbers of the
+    MISSION_ITEM_INTs each loses the first time)."""
+    from covplan.fly.sim_mission import SimMissionOptions, attach
+
+    attach(fleet, SimMissionOptions(drop_items=drop))
+
+
 def parse_named(items: list[str], what: str, n: int) -> tuple[list[float], dict[str, list[float]]]:
     """--OPTION VALUE | NAME=V1,V2,...: (the plain values, the named ones)."""
     plain: list[float] = []
@@ -96,6 +104,9 @@ def sim_cmd(
     spawn: Annotated[list[str] | None, typer.Option(
         help="NAME=LAT,LON,ALT: boot a vehicle there (deg, deg, m AMSL; repeatable). A geo "
              "mission spawns each under its start by default.")] = None,
+    drop_mission_item: Annotated[list[int] | None, typer.Option(
+        "--drop-mission-item", help="Fault: lose the first MISSION_ITEM_INT of this seq "
+        "(repeatable).")] = None,
 ) -> None:
     """Run a simulated fleet speaking MAVLink over UDP on 127.0.0.1 until stopped.
 
@@ -154,6 +165,7 @@ def sim_cmd(
         spawned = sim_vehicles(names, starts, ports, origins, geo,
                                {n: (v[0], v[1], v[2]) for n, v in spawns.items()}, options)
         fleet = SimFleet(spawned, base)
+        attach_missions(fleet, tuple(drop_mission_item or ()))
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
         # A fleet thread that dies reports here as one line, not as a traceback on stderr.

@@ -153,6 +153,8 @@ class VehicleLink:
         self.yaw_ned = 0.0
         self.landed_state = 0
         self.statustexts: list[str] = []
+        # further readers of this vehicle's messages (the mission protocol, fly --auto)
+        self.listeners: list[Callable[[object], None]] = []
         self.seen: dict[int, float] = {}  # message id -> monotonic time last heard
         self.origin_lla: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN
         self.home_lla: tuple[float, float, float] | None = None  # HOME_POSITION
@@ -201,6 +203,8 @@ class VehicleLink:
             if self.sysid is None or src != self.sysid:
                 continue  # filtered by system id
             self.seen[msg.get_msgId()] = time.monotonic()
+            for listen in self.listeners:
+                listen(msg)
             if kind == "LOCAL_POSITION_NED":
                 self.pos_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
                 self.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)

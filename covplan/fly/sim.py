@@ -49,6 +49,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -201,6 +202,7 @@ class SimVehicle:
         self.gcs_seen = -1e9
         self.settling = 0.3 if self.px4 else 0.0
         self.at_mode: dict[str, tuple[float, float, float, float]] = {}
+        self.mission: Any = None  # covplan.fly.sim_mission.attach: mission protocol and AUTO
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -266,6 +268,8 @@ class SimVehicle:
             return
         target = getattr(msg, "target_system", None)
         if target not in (self.sysid, 0):
+            return
+        if self.mission is not None and self.mission.handle(msg):
             return
         if kind == "COMMAND_LONG":
             self.command(msg)
@@ -562,6 +566,8 @@ class SimVehicle:
         if not self.armed:
             return None, zero, zero, None, 0.0
         mode = self.mode
+        if self.mission is not None and mode in ("MISSION", "AUTO"):
+            return self.mission.goal()
         if self.px4 and mode == "OFFBOARD":
             if t - self.sp_time > self.params["COM_OF_LOSS_T"]:
                 # COM_OBL_RC_ACT 0 (position mode) needs RC; without it PX4 SITL returns
@@ -765,6 +771,8 @@ class SimFleet:
                 v.poll()
                 v.estimator()
                 v.step(dt)
+                if v.mission is not None:
+                    v.mission.update()
                 if k % int(self.opt.rate) == 0:
                     v.send_heartbeat()
                 v.send_streams()
