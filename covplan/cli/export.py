@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_folder, err, errors, out
+from covplan.cli._app import Force, app, check_output_folder, err, errors, out
 
 
 def geo_from_landmarks(m, traj):  # type: ignore[no-untyped-def]
@@ -41,6 +41,7 @@ def export_cmd(
                                                   "[0].")] = None,
     capture: Annotated[bool | None, typer.Option("--capture/--no-capture", help="A camera "
                                                  "capture at the final pose.")] = None,
+    force: Force = False,
 ) -> None:
     """Write every vehicle's mission for QGroundControl / MAVProxy / Mission Planner, and maps.
 
@@ -75,9 +76,9 @@ def export_cmd(
         traj = read_trajectories(traj_dir)
         if m.geo is None and m.geo_from_structure:
             m = geo_from_landmarks(m, traj)
-        check_output_folder(output, "export", [traj_dir, mission])
+        check_output_folder(output, "export", [traj_dir, mission], force)
         res = export_fleet(traj, m, opt, formats)
-        write_folder(output, res.files, "export", [traj_dir, mission])
+        write_folder(output, res.files, "export", [traj_dir, mission], force)
         t = Table(title=f"covplan export -> {output} ({opt.autopilot})", title_justify="left")
         for col in ("vehicle", "items", "waypoints", "speed", "start delay", "modelled duration"):
             t.add_column(col, justify="left" if col == "vehicle" else "right")

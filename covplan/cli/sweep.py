@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import app, check_output_folder, err, errors, out, stages
+from covplan.cli._app import Force, app, check_output_folder, err, errors, out, stages
 from covplan.cli.extract import load_landmarks_for
 from covplan.errors import InputError
 
@@ -86,6 +86,7 @@ def sweep_cmd(
     workers: Annotated[int | None, typer.Option(
         help="Worker processes of the embedded cluster (default: one per core); with "
         "--scheduler, how many workers to wait for.", min=1)] = None,
+    force: Force = False,
 ) -> None:
     """Plan and audit every fleet size x stand-off x seed; recommend the smallest fleet
     that sees --target-seen of the structure.
@@ -105,7 +106,8 @@ def sweep_cmd(
         m = load_mission(mission)
         counts = parse_counts(agents)
         Ds = parse_floats(D, "--D") if D is not None else None
-        check_output_folder(output)
+        inputs = [mission, landmarks]
+        check_output_folder(output, "sweep", inputs, force)
         with stages("sweep") as progress:
             lm, source = load_landmarks_for(m, landmarks, progress)
         options = SweepOptions(counts, seeds, Ds, target_seen, duration)
@@ -113,7 +115,7 @@ def sweep_cmd(
         with bar:
             res = sweep(m, lm, options, Cluster(scheduler, workers), done,
                         started=lambda where: err.print(f"sweep: {where}"))
-        write_sweep(output, res, m, lm, source)
+        write_sweep(output, res, m, lm, source, inputs, force)
         print_sweep_summary(res, output)
         if res.interrupted:
             err.print(f"[yellow]interrupted:[/] {len(res.results)} of {len(res.runs)} runs "

@@ -17,6 +17,7 @@ The folder is written whole into a temporary sibling and renamed into place, a p
 from __future__ import annotations
 
 import io
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -176,15 +177,17 @@ def _write_files(folder: Path, files: dict[str, bytes | str | Landmarks]) -> Non
 
 
 def write_sweep(target: Path, res: SweepResult, mission: Mission, landmarks: Landmarks,
-                landmarks_source: str) -> None:
-    """Write the sweep folder (see the module docstring) atomically."""
+                landmarks_source: str, inputs: Iterable[Path | None] = (),
+                force: bool = False) -> None:
+    """Write the sweep folder (see the module docstring) atomically, under the output-folder
+    rule of covplan.io.folders (``inputs``: the command's inputs; ``force``: see there)."""
     files: dict[str, bytes | str | Landmarks] = {
         "sweep.csv": sweep_csv(res), "timing.csv": timing_csv(res),
         "sweep.yaml": yaml.safe_dump(sweep_doc(res, mission, len(landmarks)), sort_keys=False,
                                      default_flow_style=None, width=100),
         "sweep.png": sweep_png(res, res.options.target_seen),
     }
-    with atomic_folder(target) as tmp:
+    with atomic_folder(target, "sweep", inputs, force) as tmp:
         _write_files(tmp, files)
         for n, r in sorted(res.best_per_fleet().items()):
             folder = tmp / "best" / str(n)

@@ -48,3 +48,21 @@ def test_bad_values_are_one_line_and_write_nothing(tmp_path, args, events, messa
     assert message in r.output, r.output
     assert "Traceback" not in r.output
     assert not out.exists() and [p.name for p in tmp_path.iterdir()] == ["m.yaml"]
+
+
+def test_sweep_keeps_the_output_folder_rule(tmp_path):
+    """A folder of someone else's files is refused without --force, and an output inside an
+    input always; both before any cluster starts."""
+    m = tmp_path / "m.yaml"
+    m.write_text(yaml.safe_dump(MISSION))
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep me")
+    r = runner.invoke(app, ["sweep", str(m), "-o", str(foreign), "--agents", "2"])
+    assert r.exit_code == 2 and "--force" in r.output, r.output
+    assert (foreign / "notes.txt").read_text() == "keep me"
+    lm = tmp_path / "lm"
+    lm.mkdir()
+    r = runner.invoke(app, ["sweep", str(m), "-o", str(lm / "s"), "--landmarks", str(lm),
+                            "--force"])
+    assert r.exit_code == 2 and "input" in r.output, r.output

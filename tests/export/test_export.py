@@ -365,3 +365,19 @@ def test_geo_from_structure_is_resolved_from_the_landmarks(tmp_path):
                                            always_xy=True).transform(500000.0, 5400200.0)
     assert geo["lat"] == pytest.approx(lat, abs=1e-9) and geo["lon"] == pytest.approx(lon)
     assert geo["heading"] == pytest.approx(90.0, abs=1e-6)
+
+
+def test_export_keeps_the_output_folder_rule(smoothed, tmp_path):
+    name, _, mission, traj = smoothed
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep me")
+    r = runner.invoke(app, ["export", str(traj), "-m", str(mission), "-o", str(foreign)])
+    assert r.exit_code == 2 and "--force" in r.output, r.output
+    assert (foreign / "notes.txt").read_text() == "keep me"
+    r = runner.invoke(app, ["export", str(traj), "-m", str(mission), "-o", str(traj / "x"),
+                            "--force"])
+    assert r.exit_code == 2 and "input" in r.output, r.output
+    r = runner.invoke(app, ["export", str(traj), "-m", str(mission), "-o", str(foreign), "--force"])
+    assert r.exit_code == 0, r.output
+    assert not (foreign / "notes.txt").exists() and (foreign / "export.yaml").exists()
