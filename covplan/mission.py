@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from covplan.errors import InputError
-from covplan.io.files import CSV_COLUMNS, NAME_PATTERN, parse_yaml, read_text
+from covplan.io.files import CSV_COLUMNS, NAME_PATTERN, kind_of, parse_yaml, read_text
 from covplan.io.geo import Geo
 
 PARTNER_POLICIES = ("round-robin", "random", "nearest")
@@ -370,7 +370,7 @@ class _V:
         if value is None:
             value = {}
         if not isinstance(value, dict):
-            raise self.fail(key, f"expected a mapping, got {_kind(value)}")
+            raise self.fail(key, f"expected a mapping, got {kind_of(value)}")
         for k in value:
             if not isinstance(k, str) or k not in allowed:
                 near = _nearest(str(k), allowed)
@@ -392,7 +392,7 @@ class _V:
             return default
         v = d[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.fail(where, f"expected a number, got {_kind(v)}")
+            raise self.fail(where, f"expected a number, got {kind_of(v)}")
         if integer and (not float(v).is_integer()):
             raise self.fail(where, f"expected a whole number, got {v}")
         if not math.isfinite(v):
@@ -405,13 +405,13 @@ class _V:
 
     def vector(self, v: Any, where: str, n: int = 3) -> tuple[float, ...]:
         if not isinstance(v, (list, tuple)):
-            raise self.fail(where, f"expected {n} numbers, got {_kind(v)}")
+            raise self.fail(where, f"expected {n} numbers, got {kind_of(v)}")
         if len(v) != n:
             raise self.fail(where, f"expected {n} numbers, got {len(v)}")
         out = []
         for i, x in enumerate(v):
             if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise self.fail(f"{where}[{i}]", f"expected a number, got {_kind(x)}")
+                raise self.fail(f"{where}[{i}]", f"expected a number, got {kind_of(x)}")
             if not math.isfinite(x):
                 raise self.fail(f"{where}[{i}]", f"expected a finite number, got {x}")
             out.append(float(x))
@@ -429,7 +429,7 @@ class _V:
     def boolean(self, d: dict[str, Any], key: str, path: str, default: bool) -> bool:
         v = d.get(key, default)
         if not isinstance(v, bool):
-            raise self.fail(_join(path, key), f"expected true or false, got {_kind(v)}")
+            raise self.fail(_join(path, key), f"expected true or false, got {kind_of(v)}")
         return v
 
     def string(self, d: dict[str, Any], key: str, path: str, default: str | None = None) -> str:
@@ -439,12 +439,12 @@ class _V:
             return default
         v = d[key]
         if not isinstance(v, str) or not v:
-            raise self.fail(_join(path, key), f"expected a non-empty string, got {_kind(v)}")
+            raise self.fail(_join(path, key), f"expected a non-empty string, got {kind_of(v)}")
         return v
 
     def path(self, v: Any, where: str) -> Path:
         if not isinstance(v, str) or not v:
-            raise self.fail(where, f"expected a file path, got {_kind(v)}")
+            raise self.fail(where, f"expected a file path, got {kind_of(v)}")
         p = Path(v)
         return p if p.is_absolute() else (self.source.parent / p)
 
@@ -460,22 +460,6 @@ def _nearest(word: str, options: tuple[str, ...]) -> str | None:
 
 def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
-
-
-def _kind(v: Any) -> str:
-    if v is None:
-        return "nothing"
-    if isinstance(v, bool):
-        return f"a boolean ({v})"
-    if isinstance(v, (int, float)):
-        return f"a number ({v})"
-    if isinstance(v, str):
-        return f"a string ({v!r})"
-    if isinstance(v, (list, tuple)):
-        return f"a list of {len(v)}"
-    if isinstance(v, dict):
-        return "a mapping"
-    return type(v).__name__
 
 
 _TOP = ("name", "structure", "landmarks", "footprint", "collision", "agents", "planner",
@@ -517,11 +501,11 @@ def parse_extract_options(v: _V, d: dict[str, Any], where: str) -> ExtractOption
         raw_cls = d["classes"]
         if not isinstance(raw_cls, list) or not raw_cls:
             raise v.fail(_join(where, "classes"),
-                         f"expected a non-empty list of ASPRS class numbers, got {_kind(raw_cls)}")
+                         f"expected a non-empty list of ASPRS class numbers, got {kind_of(raw_cls)}")
         for i, c in enumerate(raw_cls):
             if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= 255:
                 raise v.fail(f"{_join(where, 'classes')}[{i}]",
-                             f"expected an ASPRS class number 0-255, got {_kind(c)}")
+                             f"expected an ASPRS class number 0-255, got {kind_of(c)}")
         classes = tuple(sorted(set(raw_cls)))
     drop = v.boolean(d, "drop_underside", where, True)
     return ExtractOptions(voxel, k, crop, max_lm, offset, classes, drop)
@@ -553,7 +537,7 @@ def parse_camera(v: _V, raw: Any, where: str, base: Camera) -> Camera:
                 lo, hi = v.vector(pr, w, 2)
             else:
                 raise v.fail(w, f"expected a pitch in degrees or [min, max] degrees, got "
-                             f"{_kind(pr)}")
+                             f"{kind_of(pr)}")
             if not -90.0 <= lo <= hi <= 90.0:
                 raise v.fail(w, f"expected -90 <= min <= max <= 90 degrees, got "
                              f"[{lo:g}, {hi:g}]")
@@ -684,7 +668,7 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     else:
         if not isinstance(araw, list):
             raise v.fail("agents", f"expected a list of agents or a layout mapping ({{count: N, "
-                         f"layout: ring}}), got {_kind(araw)}")
+                         f"layout: ring}}), got {kind_of(araw)}")
         if len(araw) < 1:
             raise v.fail("agents", "expected at least one agent, got 0")
         agents = [_parse_agent(v, a, f"agents[{i}]", fp, camera) for i, a in enumerate(araw)]
@@ -847,7 +831,7 @@ def _parse_min_gain(v: _V, raw: Any, where: str) -> tuple[float, float]:
     if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw) \
             or raw < 0:
         raise v.fail(where, f"expected a number >= 0 (absolute, units of vis) or a percentage "
-                     f"such as \"0.1%\" (relative), got {_kind(raw)}")
+                     f"such as \"0.1%\" (relative), got {kind_of(raw)}")
     return float(raw), 0.0
 
 
@@ -856,7 +840,7 @@ def _parse_events(v: _V, raw: Any, fp: Footprint, camera: Camera, names: list[st
     if raw is None:
         return []
     if not isinstance(raw, list):
-        raise v.fail("events", f"expected a list of events, got {_kind(raw)}")
+        raise v.fail("events", f"expected a list of events, got {kind_of(raw)}")
     present = set(names)
     known = set(names)
     out: list[Event] = []
@@ -944,6 +928,6 @@ def _parse_obstacles(v: _V, raw: Any) -> np.ndarray:
             raise v.fail("obstacles", f"{p} has NaN or infinite coordinates")
         return pts.astype(np.float64)
     if not isinstance(raw, list):
-        raise v.fail("obstacles", f"expected a list of [x, y, z] or a point file, got {_kind(raw)}")
+        raise v.fail("obstacles", f"expected a list of [x, y, z] or a point file, got {kind_of(raw)}")
     pts = [v.vector(p, f"obstacles[{i}]") for i, p in enumerate(raw)]
     return np.array(pts, dtype=np.float64).reshape(-1, 3)

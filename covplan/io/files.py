@@ -111,14 +111,15 @@ def yaml_mapping(path: Path, what: str, required: tuple[str, ...] = ()) -> dict[
     """A YAML file that must hold a mapping with ``required`` keys."""
     doc = load_yaml(path, what)
     if not isinstance(doc, dict):
-        raise InputError(f"{path}: expected a mapping (a {what}), got {_kind(doc)}")
+        raise InputError(f"{path}: expected a mapping (a {what}), got {kind_of(doc)}")
     for key in required:
         if key not in doc:
             raise InputError(f"{path}: {key}: missing required key")
     return doc
 
 
-def _kind(v: Any) -> str:
+def kind_of(v: Any) -> str:
+    """What a parsed YAML value is, for a message: 'a number (3)', 'a list of 2', ..."""
     if v is None:
         return "nothing"
     if isinstance(v, bool):
@@ -127,7 +128,7 @@ def _kind(v: Any) -> str:
         return f"a number ({v})"
     if isinstance(v, str):
         return f"a string ({v[:40]!r})"
-    if isinstance(v, list):
+    if isinstance(v, (list, tuple)):
         return f"a list of {len(v)}"
     if isinstance(v, dict):
         return "a mapping"
@@ -138,7 +139,7 @@ def get(doc: Any, key: str, path: Path, where: str = "") -> Any:
     """``doc[key]`` where ``doc`` must be a mapping holding ``key``."""
     here = f"{where}.{key}" if where else key
     if not isinstance(doc, dict):
-        raise InputError(f"{path}: {where or 'top level'}: expected a mapping, got {_kind(doc)}")
+        raise InputError(f"{path}: {where or 'top level'}: expected a mapping, got {kind_of(doc)}")
     if key not in doc:
         raise InputError(f"{path}: {here}: missing required key")
     return doc[key]
@@ -150,7 +151,7 @@ def number(v: Any, path: Path, where: str, *, lo: float | None = None, finite: b
     if v is None and optional:
         return None
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise InputError(f"{path}: {where}: expected a number, got {_kind(v)}")
+        raise InputError(f"{path}: {where}: expected a number, got {kind_of(v)}")
     x = float(v)
     if finite and not math.isfinite(x):
         raise InputError(f"{path}: {where}: expected a finite number, got {v}")
@@ -161,13 +162,13 @@ def number(v: Any, path: Path, where: str, *, lo: float | None = None, finite: b
 
 def string(v: Any, path: Path, where: str) -> str:
     if not isinstance(v, str) or not v:
-        raise InputError(f"{path}: {where}: expected a non-empty string, got {_kind(v)}")
+        raise InputError(f"{path}: {where}: expected a non-empty string, got {kind_of(v)}")
     return v
 
 
 def vector(v: Any, path: Path, where: str, n: int = 3) -> list[float]:
     if not isinstance(v, list) or len(v) != n:
-        raise InputError(f"{path}: {where}: expected {n} numbers, got {_kind(v)}")
+        raise InputError(f"{path}: {where}: expected {n} numbers, got {kind_of(v)}")
     return [number(x, path, f"{where}[{i}]") for i, x in enumerate(v)]  # type: ignore[misc]
 
 
