@@ -226,6 +226,12 @@ class Table:
                             f"expected one of {', '.join(sorted(names))}")
         return text
 
+    def agents(self, names: list[str], col: int = 0) -> list[str]:
+        """Column ``col`` of every row, each checked to be one of ``names``."""
+        known = set(names)
+        return [row[col] if row[col] in known else self.name(ln, col, row[col], names)
+                for ln, row in self.rows]
+
     def matrix(self, start: int = 0, finite: bool = True, empty_ok: bool = False
                ) -> np.ndarray:
         """(rows, columns from ``start``) float64 of every row at once (NaN for an empty field

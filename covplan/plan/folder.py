@@ -242,12 +242,7 @@ def read_paths(path: Path, names: list[str]) -> dict[str, tuple[np.ndarray, np.n
     """paths.csv: per agent (t (R,), P (R, 3), U (R, 3)); t >= 0 non-decreasing (a record
     may repeat at an event or a hold), U unit."""
     tab = read_table(path, PATH_COLUMNS, "paths.csv")
-    known = set(names)
-    agent = []
-    for ln, row in tab.rows:
-        if row[0] not in known:
-            tab.name(ln, 0, row[0], names)
-        agent.append(row[0])
+    agent = tab.agents(names)
     vals = tab.matrix(1)
     lines = np.array([ln for ln, _ in tab.rows], dtype=np.int64)
     neg = np.flatnonzero(vals[:, 0] < 0) if len(vals) else []

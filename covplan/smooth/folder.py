@@ -123,11 +123,7 @@ def read_trajectories(folder: Path, agents: list[str] | None = None) -> Trajecto
     if absent:
         raise InputError(f"{path}: no rows for agent(s) {', '.join(absent)} that the mission "
                          f"names (agents here: {', '.join(names)})")
-    agent = []
-    for ln, row in tab.rows:
-        if row[0] not in known:
-            tab.name(ln, 0, row[0], names)
-        agent.append(row[0])
+    agent = tab.agents(names)
     vals = tab.matrix(1)
     who = np.array(agent, dtype=object)
     per_agent = {}
