@@ -39,7 +39,7 @@ from covplan.errors import InputError
 from covplan.io import mavitems as mi
 from covplan.io.geo import Geo, world_to_lla
 from covplan.io.mavitems import MavItem
-from covplan.mission import Mission
+from covplan.mission import Export, Mission
 
 NO_GEO = ("has no geo anchor: add `geo: {lat: <deg>, lon: <deg>, alt: <m AMSL>, heading: <deg of "
           "the world +x axis from north, default 90>}` to the mission to put its world frame on "
@@ -55,13 +55,13 @@ class ExportOptions:
     climb to at least this. hold: s at the final pose. on_finish: hold | land | rtl.
     land_speed: m/s and check_dt: s, of the separation check's model of the flight."""
 
-    autopilot: str = "px4"
-    tolerance: float = 0.1
-    yaw_tolerance: float = 10.0
-    speed: float | None = None
-    acceptance_radius: float = 0.3
-    capture: bool = False
-    stagger: float = 0.0
+    autopilot: str = Export.autopilot  # the mission's export section holds the defaults
+    tolerance: float = Export.tolerance
+    yaw_tolerance: float = Export.yaw_tolerance
+    speed: float | None = Export.speed
+    acceptance_radius: float = Export.acceptance_radius
+    capture: bool = Export.capture
+    stagger: float = Export.stagger
     takeoff_altitude: float = 1.0
     hold: float = 5.0
     on_finish: str = "land"
