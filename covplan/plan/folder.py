@@ -28,6 +28,25 @@ from covplan.io.landmarks import Landmarks, read_landmarks
 from covplan.plan.planner import PlanResult
 
 
+def voronoi_section(result: PlanResult) -> dict:
+    """plan.yaml's ``voronoi`` section: the certificate of Definition 4 on the final state
+    (max_vis_gap, min_gain, max_gradient, gradient_tol, [sight_violations], passed)."""
+    present = result.present
+    grad_max = float(result.gradients[present].max()) if present.any() else 0.0
+    tol = float(result.params["planner"]["grad_tol"])
+    grads = [(bool(result.held[i]), sig(result.gradients[i, 0], 4), sig(result.gradients[i, 1], 4))
+             for i in range(len(result.names)) if present[i]]
+    return {
+        "max_vis_gap": sig(result.max_vis_gap, 4),
+        "min_gain": result.params["planner"]["exchange"]["min_gain"],
+        "max_gradient": sig(grad_max, 4),
+        "gradient_tol": tol,
+        **({"sight_violations": result.sight_violations} if result.blocked is not None else {}),
+        "passed": bool(result.gap_within and result.sight_violations == 0 and all(
+            held or max(gp, gu) <= tol for held, gp, gu in grads)),
+    }
+
+
 def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, mission_file: Path,
                landmarks_source: str) -> dict[str, bytes | str | Landmarks]:
     """The contents of a plan folder for ``result``."""
@@ -57,9 +76,6 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
             **extra,
         })
     moved = [e for e in result.exchanges if e.moved > 0]
-    present = result.present
-    grad_max = float(result.gradients[present].max()) if present.any() else 0.0
-    tol = float(result.params["planner"]["grad_tol"])
 
     doc = {
         "covplan": __version__,
@@ -73,17 +89,7 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
         "steps": int(result.steps),
         "total_cov": sig(result.total),
         "agents": agents,
-        "voronoi": {
-            "max_vis_gap": sig(result.max_vis_gap, 4),
-            "min_gain": result.params["planner"]["exchange"]["min_gain"],
-            "max_gradient": sig(grad_max, 4),
-            "gradient_tol": tol,
-            **({"sight_violations": result.sight_violations}
-               if result.blocked is not None else {}),
-            "passed": bool(result.gap_within and result.sight_violations == 0 and all(
-                a["held"] or max(a["gradient_p"], a["gradient_u"]) <= tol
-                for a in agents if a["present"])),
-        },
+        "voronoi": voronoi_section(result),
         "exchanges": {
             "count": len(result.exchanges),
             "landmarks_moved": int(sum(e.moved for e in result.exchanges)),

@@ -40,8 +40,9 @@ No file, CLI or plotting imports.
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,7 +51,7 @@ from scipy.spatial import cKDTree
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
 from covplan.io.surface import Sight, Surface, sight_tolerance, structure_surface
-from covplan.mission import Agent, Exchange, Mission, required_separation
+from covplan.mission import Agent, Event, Exchange, Mission, required_separation
 from covplan.plan import _numba, kernels
 from covplan.plan.budget import recording
 from covplan.plan.layouts import resolve_agents
@@ -358,7 +359,8 @@ def validate(mission: Mission, lm: Landmarks) -> None:
 
 def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
          duration: float | None = None, record_every: int | None = None,
-         progress: Progress | None = None, surface: Surface | None = None) -> PlanResult:
+         progress: Progress | None = None, surface: Surface | None = None,
+         owner: np.ndarray | None = None) -> PlanResult:
     """Run Algorithm 2 on ``landmarks`` for ``mission``; see the module docstring. A mission
     whose agents are a layout gets its starts generated from the landmarks (seeded).
 
@@ -368,6 +370,8 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
     certificate); an exception it raises (KeyboardInterrupt on Ctrl-C) stops the run.
     surface: the structure for ``planner.line_of_sight`` (covplan.io.surface); None
     reconstructs one through the landmarks. Unused without line of sight.
+    owner: (M,) index into the mission's agents per landmark, the landmark sets to start
+    from instead of ``planner.initial_assignment`` (see :func:`continue_plan`).
     """
     mission = resolve_agents(mission, landmarks, seed)
     duration = mission.planner.duration if duration is None else duration
@@ -377,9 +381,54 @@ def plan(mission: Mission, landmarks: Landmarks, *, seed: int | None = None,
     _numba.set_num_threads(pacer.threads)
     try:
         return _plan(mission, landmarks, seed, duration, record_every, progress, pacer,
-                     surface)
+                     surface, owner)
     finally:
         _numba.set_num_threads(before)
+
+
+def continue_plan(mission: Mission, landmarks: Landmarks, team: Sequence[Agent],
+                  owner: np.ndarray, *, leave: Sequence[str] = (), join: Sequence[Agent] = (),
+                  duration: float | None = None, record_every: int | None = None,
+                  progress: Progress | None = None, surface: Surface | None = None
+                  ) -> PlanResult:
+    """Algorithm 2 continued from a running team's state (in-flight reconfiguration).
+
+    team: the members before the change, leavers included, each an Agent at its current
+    pose (position (3,) m ENU, unit view direction (3,) ENU) with its footprint and camera.
+    owner: (M,) int, index into ``team`` of the member holding each landmark now.
+    leave: names of members leaving now; join: Agents joining now at their poses.
+
+    At t = 0 the leavers leave and the joiners join exactly as a mission's events at one
+    instant do (the same code: a leaver's landmarks go to the present agents of best claim,
+    a joiner starts with none and must be at least max(1 cm, rho) from every member), then
+    the team plans on from there to a certified tessellation or ``duration`` (s, default
+    planner.duration). The result's times count from the change; its first record is the
+    team before the change (``cov_agents[0]``: the leavers' cov included). Deterministic
+    for a given input (planner.seed). Raises InputError naming what is inconsistent.
+    """
+    names = [a.name for a in team]
+    src = mission.source
+    if len(set(names)) != len(names):
+        raise InputError(f"{src}: continue_plan: member names repeat: {', '.join(names)}")
+    owner = np.asarray(owner)
+    if owner.shape != (len(landmarks),) or not np.issubdtype(owner.dtype, np.integer) or (
+            len(owner) and (owner.min() < 0 or owner.max() >= len(team))):
+        raise InputError(f"{src}: continue_plan: expected one member index in 0..{len(team) - 1} "
+                         f"per landmark ({len(landmarks)}), got shape {owner.shape}")
+    for n in leave:
+        if n not in names:
+            raise InputError(f"{src}: continue_plan: '{n}' leaves but is not a member "
+                             f"(members: {', '.join(names)})")
+    if len(set(leave)) == len(team) and not join:
+        raise InputError(f"{src}: continue_plan: every member leaves; nobody is left to cover")
+    for a in join:
+        if a.name in names:
+            raise InputError(f"{src}: continue_plan: '{a.name}' joins but is already a member")
+    events = tuple(Event(0.0, leave=n) for n in dict.fromkeys(leave)) + tuple(
+        Event(0.0, join=a) for a in join)
+    m = dataclasses.replace(mission, agents=tuple(team), events=events, layout=None)
+    return plan(m, landmarks, duration=duration, record_every=record_every, progress=progress,
+                surface=surface, owner=owner.astype(np.int64))
 
 
 def warm_up() -> None:
@@ -403,7 +452,7 @@ def warm_up() -> None:
 
 def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: float,
           record_every: int, progress: Progress | None, pacer: _Pacer,
-          surface: Surface | None = None) -> PlanResult:
+          surface: Surface | None = None, owner: np.ndarray | None = None) -> PlanResult:
     clock = {"setup": 0.0, "integrate": 0.0, "exchanges": 0.0, "certificate": 0.0}
     t_mark = time.perf_counter()
     validate(mission, landmarks)
@@ -416,7 +465,11 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
         surf = surface if surface is not None else structure_surface(None, landmarks)
         sight = Sight(surf, landmarks.positions, landmarks.normals, sight_tolerance(landmarks))
     st = _State(mission, landmarks, seed, sight)
-    _initial_assignment(st, pl.initial_assignment)
+    if owner is None:
+        _initial_assignment(st, pl.initial_assignment)
+    else:
+        st.owner[:] = owner
+        st.regroup()
     n = len(st.P)
     n_steps_total = int(round(duration / dt))
     min_iv = max(1, int(round(ex.min_interval / dt)))

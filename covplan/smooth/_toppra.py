@@ -102,10 +102,21 @@ class Parameterized:
 
 
 def parameterize(knots: np.ndarray, waypoints: np.ndarray, speed: float, accel: float,
-                 yaw_rate: float, grid_step: float = 0.01) -> Parameterized:
+                 yaw_rate: float, grid_step: float = 0.01, start_tangent: np.ndarray | None = None,
+                 sd_start: float = 0.0) -> Parameterized:
     """Fastest s(t) along the cubic spline through waypoints (K, 5) at knots (K,), at rest
-    at both ends. Raises ParameterizationError if TOPPRA finds none."""
-    path = toppra.SplineInterpolator(knots, waypoints, bc_type="not-a-knot")
+    at the end. At rest at the start too, unless ``start_tangent`` (5,) is given: the spline
+    is then clamped to q'(0) = start_tangent and TOPPRA starts from the path velocity
+    s'(0) = ``sd_start`` (its ``sd_start``), so the trajectory starts with velocity
+    start_tangent * sd_start (a vehicle already moving). Raises ParameterizationError if
+    TOPPRA finds none (e.g. a start too fast to follow the path's first turn)."""
+    if start_tangent is None:
+        bc: object = "not-a-knot"
+        sd_start = 0.0
+    else:  # scipy's CubicSpline: (derivative order, value) at the start
+        bc = ((1, np.asarray(start_tangent, dtype=np.float64)),
+              "not-a-knot" if len(knots) >= 4 else "natural")
+    path = toppra.SplineInterpolator(knots, waypoints, bc_type=bc)
     length = float(knots[-1])
     n = int(np.clip(length / grid_step, 100, 20000))
     # The knots are gridpoints too, each knot interval split in eight: p'' of a
@@ -117,7 +128,7 @@ def parameterize(knots: np.ndarray, waypoints: np.ndarray, speed: float, accel: 
     inst = algo.TOPPRA([SpeedYawConstraint(speed, yaw_rate), AccelNormConstraint(accel)], path,
                        gridpoints=grid, solver_wrapper="seidel",
                        parametrizer="ParametrizeConstAccel")
-    traj = inst.compute_trajectory(0.0, 0.0)
+    traj = inst.compute_trajectory(float(sd_start), 0.0)
     if traj is None:
         raise ParameterizationError("TOPPRA found no feasible time-parameterization")
     return Parameterized(float(traj.duration), traj)

@@ -14,6 +14,7 @@ rho and never less, also when the plan's own paths come closer.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -185,61 +186,250 @@ def _worst_ratio(qd: np.ndarray, qdd: np.ndarray, opt: SmoothOptions) -> float:
                float(np.sqrt(np.linalg.norm(qdd[:, :3], axis=1).max() / opt.accel)))
 
 
-def smooth_agent(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray,
-                 opt: SmoothOptions) -> AgentTrajectory:
-    """Time-parameterize one agent's planner path (t (R,), P (R, 3), U (R, 3))."""
-    yaw, pitch = yaw_pitch(U)
-    keep = thin_path(P, yaw, pitch, opt.thin, opt.thin_angle)
-    W = np.column_stack([P[keep], yaw[keep], pitch[keep]])
-    W[:, :3] = round_corners(W[:, :3], opt.corner_passes)
-    dt = 1.0 / opt.rate
-    if len(keep) < 2:
-        # never moved (nor turned): a hold at the start pose, no TOPPRA call
-        z3 = np.zeros((1, 3))
-        return AgentTrajectory(name, float(t[0]), 0.0, 0.0, 0.0, 1, np.zeros(1), P[:1].copy(), z3,
-                               z3.copy(), yaw[:1].copy(), np.zeros(1), pitch[:1].copy(), 0.0, True)
-    # chord-length knots over position, with turns counted at 0.1 m/rad so that a turn on
-    # the spot still advances the path parameter (and duplicate knots cannot occur)
+def _knots(W: np.ndarray) -> np.ndarray:
+    """Chord-length knots (K,) over position, with turns counted at 0.1 m/rad so that a turn
+    on the spot still advances the path parameter (and duplicate knots cannot occur)."""
     seg = np.sqrt(np.sum(np.diff(W[:, :3], axis=0) ** 2, axis=1)
                   + (0.1 * np.diff(W[:, 3])) ** 2 + (0.1 * np.diff(W[:, 4])) ** 2)
     seg = np.maximum(seg, 1e-6)
-    knots = np.concatenate([[0.0], np.cumsum(seg)])
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def _ratios(qd: np.ndarray, qdd: np.ndarray, opt: SmoothOptions) -> tuple[float, float, float]:
+    """How far the samples exceed the speed, yaw-rate and acceleration bounds (<= 1: hold)."""
+    return (float(np.linalg.norm(qd[:, :3], axis=1).max() / opt.speed),
+            float(np.abs(qd[:, 3]).max() / opt.yaw_rate),
+            float(np.linalg.norm(qdd[:, :3], axis=1).max() / opt.accel))
+
+
+def _sampled(name: str, W: np.ndarray, opt: SmoothOptions, tangent: np.ndarray | None = None,
+             sd_start: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """TOPPRA along the waypoints W (K, 5), sampled every 1/rate s: ts (T,), q, q', q''
+    (T, 5), with the bounds of ``opt`` holding at every sample. With ``tangent`` the path
+    starts moving (see parameterize); the caller pins the first sample."""
+    knots = _knots(W)
+    dt = 1.0 / opt.rate
     for grid_step in GRID_STEPS:
         # TOPPRA enforces the bounds at its gridpoints; where the samples between them still
         # overshoot by more than 2 %, a finer grid (not a slower agent) is the first remedy.
-        try:
-            par = parameterize(knots, W, opt.speed, opt.accel, opt.yaw_rate, grid_step)
-        except ParameterizationError:
-            raise InputError(f"agent '{name}': TOPPRA found no time-parameterization of its path "
-                             f"({len(keep)} waypoints) under speed {opt.speed:g} m/s, accel "
-                             f"{opt.accel:g} m/s^2, yaw rate {opt.yaw_rate:g} rad/s") from None
+        par = parameterize(knots, W, opt.speed, opt.accel, opt.yaw_rate, grid_step, tangent,
+                           sd_start)
         n = int(np.ceil(par.duration * opt.rate - 1e-9)) + 1
         ts = np.arange(n) * dt
         q, qd, qdd = par.sample(ts)
         if _worst_ratio(qd, qdd, opt) <= 1.02:
             break
     q[-1], qd[-1], qdd[-1] = W[-1], 0.0, 0.0  # the final pose, exactly, at rest
-    q[0], qd[0] = W[0], 0.0
-    # Safety net: between TOPPRA's gridpoints the references may exceed a bound by a hair;
-    # a uniform time-scale by the worst ratio, repeated until it holds, makes every bound
-    # hold at every sample (slowing down by the same factor on the whole path).
+    q[0] = W[0]
+    if tangent is None:
+        qd[0] = 0.0
+    # Safety net: between TOPPRA's gridpoints the references may exceed a bound by a hair.
+    # From rest, a uniform time-scale by the worst ratio, repeated until it holds, makes
+    # every bound hold at every sample (slowing down by the same factor on the whole path).
+    # A moving start cannot be slowed that way (its first velocity is given): TOPPRA runs
+    # again under bounds tightened by the overshoot instead (the start speed kept feasible).
     ratio = 1.0
+    tight = opt
     for _ in range(8):
         worst = _worst_ratio(qd, qdd, opt)
         if worst <= 1.0:
             break
-        ratio *= worst * (1 + 1e-6)
-        n = int(np.ceil(par.duration * ratio * opt.rate - 1e-9)) + 1
-        ts = np.arange(n) * dt
-        q, qd, qdd = par.sample(ts / ratio)
-        qd, qdd = qd / ratio, qdd / ratio**2
+        if tangent is None:
+            ratio *= worst * (1 + 1e-6)
+            n = int(np.ceil(par.duration * ratio * opt.rate - 1e-9)) + 1
+            ts = np.arange(n) * dt
+            q, qd, qdd = par.sample(ts / ratio)
+            qd, qdd = qd / ratio, qdd / ratio**2
+            qd[0] = 0.0
+        else:
+            rs, ry, ra = (max(r, 1.0) * (1 + 1e-3) for r in _ratios(qd, qdd, opt))
+            v0 = float(np.linalg.norm(tangent[:3])) * sd_start
+            w0 = abs(float(tangent[3])) * sd_start
+            tight = dataclasses.replace(tight, speed=max(tight.speed / rs, v0 * (1 + 1e-9)),
+                                        yaw_rate=max(tight.yaw_rate / ry, w0 * (1 + 1e-9)),
+                                        accel=tight.accel / ra**2)
+            par = parameterize(knots, W, tight.speed, tight.accel, tight.yaw_rate,
+                               GRID_STEPS[-1], tangent, sd_start)
+            n = int(np.ceil(par.duration * opt.rate - 1e-9)) + 1
+            ts = np.arange(n) * dt
+            q, qd, qdd = par.sample(ts)
         q[-1], qd[-1], qdd[-1] = W[-1], 0.0, 0.0
-        q[0], qd[0] = W[0], 0.0
+        q[0] = W[0]
+    return ts, q, qd, qdd
+
+
+def _waypoints(P: np.ndarray, U: np.ndarray, opt: SmoothOptions
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Thinned waypoints (K, 5) = x, y, z, yaw, pitch of a planner path (P (R, 3), U (R, 3)),
+    corners rounded; with the kept indices and the full yaw and pitch (R,)."""
+    yaw, pitch = yaw_pitch(U)
+    keep = thin_path(P, yaw, pitch, opt.thin, opt.thin_angle)
+    W = np.column_stack([P[keep], yaw[keep], pitch[keep]])
+    W[:, :3] = round_corners(W[:, :3], opt.corner_passes)
+    return W, keep, yaw, pitch
+
+
+def smooth_agent(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray,
+                 opt: SmoothOptions) -> AgentTrajectory:
+    """Time-parameterize one agent's planner path (t (R,), P (R, 3), U (R, 3))."""
+    W, keep, yaw, pitch = _waypoints(P, U, opt)
+    if len(keep) < 2:
+        # never moved (nor turned): a hold at the start pose, no TOPPRA call
+        z3 = np.zeros((1, 3))
+        return AgentTrajectory(name, float(t[0]), 0.0, 0.0, 0.0, 1, np.zeros(1), P[:1].copy(), z3,
+                               z3.copy(), yaw[:1].copy(), np.zeros(1), pitch[:1].copy(), 0.0, True)
+    try:
+        ts, q, qd, qdd = _sampled(name, W, opt)
+    except ParameterizationError:
+        raise InputError(f"agent '{name}': TOPPRA found no time-parameterization of its path "
+                         f"({len(keep)} waypoints) under speed {opt.speed:g} m/s, accel "
+                         f"{opt.accel:g} m/s^2, yaw rate {opt.yaw_rate:g} rad/s") from None
     length = float(np.sum(np.linalg.norm(np.diff(q[:, :3], axis=0), axis=1)))
     return AgentTrajectory(
         name, float(t[0]), 0.0, float(ts[-1]), length, len(keep), ts, q[:, :3].copy(),
         qd[:, :3].copy(), qdd[:, :3].copy(), q[:, 3].copy(), qd[:, 3].copy(), q[:, 4].copy(),
         _deviation(q[:, :3], P), False)
+
+
+@dataclass(frozen=True)
+class MovingStart:
+    """Where and how a vehicle's new references must begin (re-planning in flight).
+
+    position: (3,) m, ENU; velocity: (3,) m/s, ENU; yaw: rad, ENU from +x towards +y, on the
+    current references' unwrapped branch; yaw_rate: rad/s; pitch: rad (camera, up positive).
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    yaw: float
+    yaw_rate: float = 0.0
+    pitch: float = 0.0
+
+
+AT_REST = 1e-3  # m/s: a start slower than this starts from rest (its velocity is dropped)
+MAX_YAW_SLOPE = 10.0  # rad/m: a start yaw rate over this times its speed is not continued
+BLENDS = 4  # attempts: a blend alone, then straight leads of 1.25, 2.5, 5 stopping distances
+
+
+def _blend(w0: np.ndarray, direction: np.ndarray, slope: float, W: np.ndarray, lead: float,
+           reach: float, spacing: float) -> np.ndarray:
+    """Waypoints (K, 5) from the start w0 (5,), leaving along the unit ``direction``, into
+    the path W (K0, 5): a straight lead of ``lead`` m along ``direction`` (room to slow
+    down on before a turn; may be 0), then a cubic Bezier curve, tangent to ``direction``
+    where it leaves the lead and to the path where it joins, to the first waypoint of W at
+    least ``reach`` m along it (its last one if none); all sampled about every ``spacing`` m;
+    then the rest of W. yaw leaves with ``slope`` rad/m and arrives at the joining
+    waypoint's (a cubic Hermite over the distance travelled); pitch goes linearly there."""
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(W[:, :3], axis=0), axis=1))])
+    far = np.flatnonzero(arc >= reach)
+    j = int(far[0]) if len(far) else len(W) - 1
+    p0 = w0[:3]
+    pl, pe = p0 + lead * direction, W[j, :3]
+    te = np.zeros(3)
+    if j + 1 < len(W):
+        d = W[j + 1, :3] - W[j - 1 if j > 0 else j, :3]
+        te = d / max(float(np.linalg.norm(d)), 1e-12)
+    chord = float(np.linalg.norm(pe - pl))
+    c = max(chord / 3.0, spacing)
+    ctrl = np.array([pl, pl + c * direction, pe - c * te, pe])
+    n = max(3, int(np.ceil(2.0 * (2 * c + chord) / spacing)) + 1)
+    u = np.linspace(0.0, 1.0, n)[:, None]
+    B = ((1 - u) ** 3 * ctrl[0] + 3 * (1 - u) ** 2 * u * ctrl[1] + 3 * (1 - u) * u ** 2 * ctrl[2]
+         + u ** 3 * ctrl[3])
+    if lead > 0:
+        m = max(2, int(np.ceil(lead / spacing)) + 1)
+        B = np.vstack([p0 + np.linspace(0.0, lead, m)[:-1, None] * direction, B])
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(B, axis=0), axis=1))])
+    f = along / max(along[-1], 1e-12)
+    h00, h10, h01 = 2 * f**3 - 3 * f**2 + 1, f**3 - 2 * f**2 + f, -2 * f**3 + 3 * f**2
+    yaw = h00 * w0[3] + h10 * slope * along[-1] + h01 * W[j, 3]
+    pitch = (1 - f) * w0[4] + f * W[j, 4]
+    out = np.column_stack([B, yaw, pitch])
+    out[-1] = W[j]
+    return np.vstack([out, W[j + 1:]])
+
+
+def smooth_from(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray, start: MovingStart,
+                opt: SmoothOptions) -> AgentTrajectory:
+    """Time-parameterize a planner path (t (R,), P (R, 3), U (R, 3)) for a vehicle that is
+    already flying: the references start exactly at ``start`` (position, velocity, yaw,
+    pitch) and end at the path's final pose at rest, with the bounds of ``opt`` at every
+    sample.
+
+    The planner path is thinned as by :func:`smooth_agent` (its yaw moved by whole turns onto
+    the start's branch). From rest (|v| < 1 mm/s) the start pose replaces its first waypoint
+    (or comes before it, when farther than ``thin``). A moving start leaves along v: the
+    spline is clamped to the tangent (v/|v|, yaw_rate/|v|, 0) at s = 0 and TOPPRA starts
+    from the path velocity sd_start = |v|, so position and velocity are continuous at the
+    start; the yaw rate too where |yaw_rate|/|v| <= 10 rad/m (else the yaw starts turning
+    from 0 rad/s). The path from the start is a blend (see _blend): first a Bezier curve
+    tangent to v joining the planner path two stopping distances (v^2 / 2a, at least 3
+    ``thin``) along it; where that is infeasible (the path turns away faster than the
+    vehicle can slow down), a straight lead along v of 1.25, 2.5 then 5 stopping distances
+    before the curve, on which it brakes (1.25 is always enough in theory: it can stop on
+    it). The acceleration may jump at the start (within the bound: from the old
+    references' to TOPPRA's). The result's start is t[0].
+    Raises ParameterizationError (a CovplanError) when no attempt is feasible.
+    """
+    W, keep, _, _ = _waypoints(P, U, opt)
+    w0 = np.array([*np.asarray(start.position, dtype=np.float64), start.yaw, start.pitch])
+    # A start away from the path's first waypoint (a vehicle that went on along its old
+    # references after the path was planned) joins the path at its nearest waypoint among
+    # the first ones (within twice that distance along the path), not back at its start.
+    gap = float(np.linalg.norm(W[0, :3] - w0[:3]))
+    if gap > opt.thin and len(W) > 1:
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(W[:, :3], axis=0),
+                                                               axis=1))])
+        near = np.flatnonzero(arc <= 2 * gap + opt.thin)
+        W = W[int(near[np.argmin(np.linalg.norm(W[near, :3] - w0[:3], axis=1))]):]
+    W[:, 3] += np.round((start.yaw - W[0, 3]) / (2 * np.pi)) * 2 * np.pi
+    v = np.asarray(start.velocity, dtype=np.float64)
+    speed = float(np.linalg.norm(v))
+    result = None
+    if speed < AT_REST:
+        if (np.linalg.norm(W[0, :3] - w0[:3]) < opt.thin and abs(W[0, 3] - w0[3]) < opt.thin_angle
+                and abs(W[0, 4] - w0[4]) < opt.thin_angle):
+            W[0] = w0
+        else:
+            W = np.vstack([w0, W])
+        if len(W) < 2:  # never moves: a hold
+            z3 = np.zeros((1, 3))
+            return AgentTrajectory(name, float(t[0]), 0.0, 0.0, 0.0, 1, np.zeros(1),
+                                   W[:1, :3].copy(), z3, z3.copy(), W[:1, 3].copy(), np.zeros(1),
+                                   W[:1, 4].copy(), 0.0, True)
+        result = _sampled(name, W, opt)
+        tangent, sd0 = None, 0.0
+    else:
+        sd0 = min(speed, opt.speed * (1 - 1e-6))
+        slope = start.yaw_rate / speed
+        slope = slope if abs(slope) <= MAX_YAW_SLOPE else 0.0
+        lim = opt.yaw_rate * (1 - 1e-6) / sd0
+        slope = float(np.clip(slope, -lim, lim))
+        tangent = np.array([*(v / speed), slope, 0.0])
+        stop = max(3 * opt.thin, speed**2 / (2 * opt.accel))
+        for k in range(BLENDS):
+            lead = 0.0 if k == 0 else 1.25 * stop * 2 ** (k - 1)
+            Wk = _blend(w0, v / speed, slope, W, lead, lead + 2 * stop, opt.thin)
+            try:
+                result = _sampled(name, Wk, opt, tangent, sd0)
+                break
+            except ParameterizationError:
+                continue
+    if result is None:
+        raise ParameterizationError(
+            f"agent '{name}': TOPPRA found no time-parameterization from its current motion "
+            f"({speed:.3g} m/s) along its new path ({len(W)} waypoints) under speed "
+            f"{opt.speed:g} m/s, accel {opt.accel:g} m/s^2, yaw rate {opt.yaw_rate:g} rad/s")
+    ts, q, qd, qdd = result
+    if tangent is None:
+        qd[0] = 0.0
+    else:
+        qd[0, :3], qd[0, 3], qd[0, 4] = v, tangent[3] * sd0, 0.0
+    length = float(np.sum(np.linalg.norm(np.diff(q[:, :3], axis=0), axis=1)))
+    return AgentTrajectory(
+        name, float(t[0]), 0.0, float(ts[-1]), length, len(keep), ts, q[:, :3].copy(),
+        qd[:, :3].copy(), qdd[:, :3].copy(), q[:, 3].copy(), qd[:, 3].copy(), q[:, 4].copy(),
+        _deviation(q[:, :3], np.vstack([w0[None, :3], P])), False)
 
 
 def mission_clock(agents: list[AgentTrajectory], rate: float) -> tuple[np.ndarray, np.ndarray]:
