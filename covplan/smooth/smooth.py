@@ -202,60 +202,74 @@ def _ratios(qd: np.ndarray, qdd: np.ndarray, opt: SmoothOptions) -> tuple[float,
             float(np.linalg.norm(qdd[:, :3], axis=1).max() / opt.accel))
 
 
-def _sampled(name: str, W: np.ndarray, opt: SmoothOptions, tangent: np.ndarray | None = None,
-             sd_start: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """TOPPRA along the waypoints W (K, 5), sampled every 1/rate s: ts (T,), q, q', q''
-    (T, 5), with the bounds of ``opt`` holding at every sample. With ``tangent`` the path
-    starts moving (see parameterize); the caller pins the first sample."""
+def _sampled(name: str, W: np.ndarray, opt: SmoothOptions
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """TOPPRA along the waypoints W (K, 5) from rest to rest, sampled every 1/rate s:
+    ts (T,), q, q', q'' (T, 5), with the bounds of ``opt`` holding at every sample and the
+    ends exact."""
     knots = _knots(W)
     dt = 1.0 / opt.rate
     for grid_step in GRID_STEPS:
         # TOPPRA enforces the bounds at its gridpoints; where the samples between them still
         # overshoot by more than 2 %, a finer grid (not a slower agent) is the first remedy.
-        par = parameterize(knots, W, opt.speed, opt.accel, opt.yaw_rate, grid_step, tangent,
-                           sd_start)
+        par = parameterize(knots, W, opt.speed, opt.accel, opt.yaw_rate, grid_step)
         n = int(np.ceil(par.duration * opt.rate - 1e-9)) + 1
         ts = np.arange(n) * dt
         q, qd, qdd = par.sample(ts)
         if _worst_ratio(qd, qdd, opt) <= 1.02:
             break
     q[-1], qd[-1], qdd[-1] = W[-1], 0.0, 0.0  # the final pose, exactly, at rest
-    q[0] = W[0]
-    if tangent is None:
-        qd[0] = 0.0
-    # Safety net: between TOPPRA's gridpoints the references may exceed a bound by a hair.
-    # From rest, a uniform time-scale by the worst ratio, repeated until it holds, makes
-    # every bound hold at every sample (slowing down by the same factor on the whole path).
-    # A moving start cannot be slowed that way (its first velocity is given): TOPPRA runs
-    # again under bounds tightened by the overshoot instead (the start speed kept feasible).
+    q[0], qd[0] = W[0], 0.0
+    # Safety net: between TOPPRA's gridpoints the references may exceed a bound by a hair;
+    # a uniform time-scale by the worst ratio, repeated until it holds, makes every bound
+    # hold at every sample (slowing down by the same factor on the whole path).
     ratio = 1.0
-    tight = opt
     for _ in range(8):
         worst = _worst_ratio(qd, qdd, opt)
         if worst <= 1.0:
             break
-        if tangent is None:
-            ratio *= worst * (1 + 1e-6)
-            n = int(np.ceil(par.duration * ratio * opt.rate - 1e-9)) + 1
-            ts = np.arange(n) * dt
-            q, qd, qdd = par.sample(ts / ratio)
-            qd, qdd = qd / ratio, qdd / ratio**2
-            qd[0] = 0.0
-        else:
-            rs, ry, ra = (max(r, 1.0) * (1 + 1e-3) for r in _ratios(qd, qdd, opt))
-            v0 = float(np.linalg.norm(tangent[:3])) * sd_start
-            w0 = abs(float(tangent[3])) * sd_start
-            tight = dataclasses.replace(tight, speed=max(tight.speed / rs, v0 * (1 + 1e-9)),
-                                        yaw_rate=max(tight.yaw_rate / ry, w0 * (1 + 1e-9)),
-                                        accel=tight.accel / ra**2)
-            par = parameterize(knots, W, tight.speed, tight.accel, tight.yaw_rate,
-                               GRID_STEPS[-1], tangent, sd_start)
-            n = int(np.ceil(par.duration * opt.rate - 1e-9)) + 1
-            ts = np.arange(n) * dt
-            q, qd, qdd = par.sample(ts)
+        ratio *= worst * (1 + 1e-6)
+        n = int(np.ceil(par.duration * ratio * opt.rate - 1e-9)) + 1
+        ts = np.arange(n) * dt
+        q, qd, qdd = par.sample(ts / ratio)
+        qd, qdd = qd / ratio, qdd / ratio**2
+        q[-1], qd[-1], qdd[-1] = W[-1], 0.0, 0.0
+        q[0], qd[0] = W[0], 0.0
+    return ts, q, qd, qdd
+
+
+MOVING_MARGIN = 0.97  # the acceleration bound a moving start's first TOPPRA run aims at
+
+
+def _sampled_moving(W: np.ndarray, opt: SmoothOptions, tangent: np.ndarray, sd_start: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """TOPPRA along W (K, 5) from the path velocity ``sd_start`` along ``tangent`` (see
+    parameterize) to rest, sampled every 1/rate s, the bounds of ``opt`` holding at every
+    sample. A moving start cannot be slowed by a uniform time-scale (its first velocity is
+    given), so TOPPRA aims 3 % under the acceleration bound and, where the samples between
+    its gridpoints still overshoot, runs again under bounds tightened by the overshoot
+    (twice on its 1 cm grid, then on the 2 mm one); the start's own speed and yaw rate are
+    always kept feasible. Raises ParameterizationError."""
+    knots = _knots(W)
+    v0 = float(np.linalg.norm(tangent[:3])) * sd_start
+    w0 = abs(float(tangent[3])) * sd_start
+    tight = dataclasses.replace(opt, accel=opt.accel * MOVING_MARGIN)
+    for attempt in range(6):
+        grid = GRID_STEPS[0] if attempt < 2 else GRID_STEPS[-1]
+        par = parameterize(knots, W, tight.speed, tight.accel, tight.yaw_rate, grid, tangent,
+                           sd_start)
+        n = int(np.ceil(par.duration * opt.rate - 1e-9)) + 1
+        ts = np.arange(n) / opt.rate
+        q, qd, qdd = par.sample(ts)
         q[-1], qd[-1], qdd[-1] = W[-1], 0.0, 0.0
         q[0] = W[0]
-    return ts, q, qd, qdd
+        if _worst_ratio(qd, qdd, opt) <= 1.0:
+            return ts, q, qd, qdd
+        rs, ry, ra = (max(r, 1.0) * (1 + 1e-3) for r in _ratios(qd, qdd, opt))
+        tight = dataclasses.replace(tight, speed=max(tight.speed / rs, v0 * (1 + 1e-9)),
+                                    yaw_rate=max(tight.yaw_rate / ry, w0 * (1 + 1e-9)),
+                                    accel=tight.accel / ra)
+    raise ParameterizationError("the samples between TOPPRA's gridpoints exceed a bound")
 
 
 def _waypoints(P: np.ndarray, U: np.ndarray, opt: SmoothOptions
@@ -308,7 +322,7 @@ class MovingStart:
 
 AT_REST = 1e-3  # m/s: a start slower than this starts from rest (its velocity is dropped)
 MAX_YAW_SLOPE = 10.0  # rad/m: a start yaw rate over this times its speed is not continued
-BLENDS = 4  # attempts: a blend alone, then straight leads of 1.25, 2.5, 5 stopping distances
+BLENDS = 4  # attempts: straight leads of 1.25, 2.5, 5, 10 stopping distances
 
 
 def _blend(w0: np.ndarray, direction: np.ndarray, slope: float, W: np.ndarray, lead: float,
@@ -362,12 +376,14 @@ def smooth_from(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray, start: M
     spline is clamped to the tangent (v/|v|, yaw_rate/|v|, 0) at s = 0 and TOPPRA starts
     from the path velocity sd_start = |v|, so position and velocity are continuous at the
     start; the yaw rate too where |yaw_rate|/|v| <= 10 rad/m (else the yaw starts turning
-    from 0 rad/s). The path from the start is a blend (see _blend): first a Bezier curve
-    tangent to v joining the planner path two stopping distances (v^2 / 2a, at least 3
-    ``thin``) along it; where that is infeasible (the path turns away faster than the
-    vehicle can slow down), a straight lead along v of 1.25, 2.5 then 5 stopping distances
-    before the curve, on which it brakes (1.25 is always enough in theory: it can stop on
-    it). The acceleration may jump at the start (within the bound: from the old
+    from 0 rad/s). The path from the start (see _blend) goes straight along v for 1.25
+    stopping distances (v^2 / 2a, at least 3 ``thin``: room to slow down on before a turn;
+    in theory always enough, it can stop on it), then on a Bezier curve tangent to v into
+    the planner path two stopping distances further along it; where TOPPRA still finds
+    that infeasible, leads of 2.5, 5 and 10 stopping distances are tried (the lead is
+    where the old references were heading anyway, so it costs little when the new path
+    goes on ahead and is needed when it turns away or back).
+    The acceleration may jump at the start (within the bound: from the old
     references' to TOPPRA's). The result's start is t[0].
     Raises ParameterizationError (a CovplanError) when no attempt is feasible.
     """
@@ -408,10 +424,10 @@ def smooth_from(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray, start: M
         tangent = np.array([*(v / speed), slope, 0.0])
         stop = max(3 * opt.thin, speed**2 / (2 * opt.accel))
         for k in range(BLENDS):
-            lead = 0.0 if k == 0 else 1.25 * stop * 2 ** (k - 1)
+            lead = 1.25 * stop * 2**k
             Wk = _blend(w0, v / speed, slope, W, lead, lead + 2 * stop, opt.thin)
             try:
-                result = _sampled(name, Wk, opt, tangent, sd0)
+                result = _sampled_moving(Wk, opt, tangent, sd0)
                 break
             except ParameterizationError:
                 continue

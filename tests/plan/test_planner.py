@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -259,3 +260,41 @@ def test_results_do_not_depend_on_threads_or_call_length(monkeypatch):
         assert np.array_equal(r.owner, runs[0].owner)
         assert np.array_equal(r.path_P, runs[0].path_P)
         assert r.total == runs[0].total
+
+
+def test_continue_plan_applies_the_leave_and_join_as_events_do_then_converges():
+    """The in-flight entry point: from given poses and landmark sets, a leaver's landmarks
+    go to the present agent that sees each best, a joiner starts with none, and the team
+    climbs to a certified tessellation; the same input gives the same plan."""
+    from covplan.plan.planner import continue_plan
+
+    lm = sphere_landmarks(240, r=1.0, seed=5)
+    agents = [((0, 0, 3.5), (0, 0, -1)), ((0, 0, -3.5), (0, 0, 1)), ((3.5, 0, 0), (-1, 0, 0))]
+    m = mission(agents, rho=0.5, planner={"duration": 40, "dt": 0.02})
+    rng = np.random.default_rng(0)
+    owner = rng.integers(0, 3, size=len(lm))
+    join = dataclasses.replace(m.agents[0], name="j", position=(-3.5, 0.0, 0.0),
+                               direction=(1.0, 0.0, 0.0))
+    r = continue_plan(m, lm, m.agents, owner, leave=["a1"], join=[join])
+    assert r.names == ["a0", "a1", "a2", "j"] and list(r.present) == [True, False, True, True]
+    assert r.converged, r.reason
+    # the hand-over at t = 0: a1's landmarks to the best of a0, a2 (j joins after it)
+    fp = FootprintParams(2.0, 0.515, 0.485, 1.0)
+    P = np.array([a.position for a in m.agents], dtype=float)
+    U = np.array([a.direction for a in m.agents], dtype=float)
+    idx = np.flatnonzero(owner == 1)
+    V = np.array([vis(P[i], U[i], fp, lm.positions[idx], lm.view_directions[idx],
+                      P[[k for k in (0, 2) if k != i]], 0.5) for i in (0, 2)])
+    want = np.array([0, 2])[np.argmax(V, axis=0)]
+    handed = {c.landmark: c.after for c in r.changes if c.t == 0.0 and c.before == "a1"}
+    assert sorted(handed) == list(idx)
+    assert [handed[k] for k in idx] == [f"a{w}" for w in want]
+    assert r.cov_agents[0, 1] < 0 and np.isnan(r.cov_agents[-1, 1])  # before: a1 counted
+    assert (r.owner == 3).any()  # the joiner won landmarks by exchanges
+    again = continue_plan(m, lm, m.agents, owner, leave=["a1"], join=[join])
+    np.testing.assert_array_equal(again.owner, r.owner)
+    np.testing.assert_array_equal(again.positions, r.positions)
+    with pytest.raises(InputError, match="every member leaves"):
+        continue_plan(m, lm, m.agents, owner, leave=["a0", "a1", "a2"])
+    with pytest.raises(InputError, match="one member index"):
+        continue_plan(m, lm, m.agents, owner[:-1])

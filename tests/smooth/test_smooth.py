@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from covplan.cli import app
 from covplan.io.landmarks import Landmarks, write_landmarks
 from covplan.smooth.folder import read_trajectories
-from covplan.smooth.smooth import SmoothOptions, smooth_agent, yaw_pitch
+from covplan.smooth.smooth import MovingStart, SmoothOptions, smooth_agent, smooth_from, yaw_pitch
 
 runner = CliRunner()
 TOL = 1 + 1e-3
@@ -264,3 +264,40 @@ def test_a_many_agent_fleet_is_kept_apart_with_progress():
     d, *_ , close = closest_pair(tc, pos, [a.name for a in res.agents],
                                  np.ones(pos.shape[:2], dtype=bool), rho)
     assert d < rho and close
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.0, 1.0), st.floats(0.3, 2.0),
+       st.floats(-1.0, 1.0))
+def test_a_moving_start_continues_its_motion_without_a_jump(seed, frac, accel, yaw_rate):
+    """smooth_from (re-planning in flight): from any current velocity within the speed
+    bound (any direction against the new path: on, across, back) the references start at
+    the given position and velocity, keep every bound at every sample and stop at the
+    path's end."""
+    rng = np.random.default_rng(seed)
+    speed = 0.5
+    n = int(rng.integers(2, 5))
+    corners = np.cumsum(rng.normal(size=(n, 3)), axis=0)
+    P = np.vstack([np.linspace(corners[k], corners[k + 1], 100) for k in range(n - 1)])
+    U = rng.normal(size=3) + np.cumsum(rng.normal(size=(len(P), 3)) * 0.01, axis=0)
+    U /= np.linalg.norm(U, axis=1, keepdims=True)
+    v = rng.normal(size=3)
+    v *= frac * speed / np.linalg.norm(v)
+    yaw0 = float(np.arctan2(U[0, 1], U[0, 0])) + 2 * np.pi * int(rng.integers(-2, 3))
+    start = MovingStart(P[0] + rng.normal(size=3) * 0.01, v, yaw0, yaw_rate,
+                        float(np.arcsin(U[0, 2])))
+    opt = SmoothOptions(speed=speed, accel=accel, yaw_rate=1.0, rate=100)
+    a = smooth_from("x", np.arange(len(P)) * 0.01, P, U, start, opt)
+    dt = 1 / opt.rate
+    np.testing.assert_allclose(a.position[0], start.position, atol=1e-12)
+    moving = np.linalg.norm(v) >= 1e-3
+    np.testing.assert_allclose(a.velocity[0], v if moving else 0.0, atol=1e-12)
+    assert abs(a.yaw[0] - yaw0) < 1e-9  # on the start's branch of the unwrapped yaw
+    assert np.linalg.norm(a.velocity[1] - a.velocity[0]) <= accel * dt * TOL
+    assert np.linalg.norm(np.diff(a.position[:3], axis=0) / dt
+                          - 0.5 * (a.velocity[:2] + a.velocity[1:3]), axis=1).max() < 0.01
+    assert (np.linalg.norm(a.velocity, axis=1) <= speed * (1 + 1e-9)).all()
+    assert (np.linalg.norm(a.acceleration, axis=1) <= accel * (1 + 1e-9)).all()
+    assert (np.abs(a.yaw_rate) <= 1.0 * (1 + 1e-9)).all()
+    np.testing.assert_allclose(a.position[-1], P[-1], atol=1e-9)
+    np.testing.assert_allclose(a.velocity[-1], 0.0)

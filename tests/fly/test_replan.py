@@ -1,0 +1,170 @@
+"""In-flight reconfiguration (issue 16): the team re-plans from where it is and flies on.
+
+"Same state" for the comparison with an offline plan: the team HOLDS the final
+tessellation of ``covplan plan`` (final poses = final references at rest, landmark sets =
+the plan's assignment) when X leaves at flight time T; the offline equivalent is
+``covplan plan`` of the same mission with the event ``{t: T', leave: X}`` for any T' after
+the plan converged (the planner holds a converged team until the event, then hands X's
+landmarks over from exactly those poses and sets). A join likewise, with the spare's pose.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from cp_helpers import ROOT
+
+from covplan.errors import InputError
+from covplan.extract.extract import extract
+from covplan.fly.replan import MemberState, ReplanOptions, reconfigure, retime
+from covplan.mission import Event, load_mission
+from covplan.plan.planner import plan
+from covplan.smooth.smooth import SmoothOptions, smooth
+
+RATE = 200.0
+
+
+@pytest.fixture(scope="module")
+def flown():
+    """paper_sim planned and smoothed as `covplan run` does: mission, landmarks, plan,
+    trajectories."""
+    m = load_mission(ROOT / "missions/paper_sim.yaml")
+    lm = extract(m.structure.path, m.structure.options).landmarks
+    r = plan(m, lm)
+    assert r.converged
+    opt = SmoothOptions.from_mission(m.smooth)
+    paths = {n: (r.path_t, r.path_P[:, i], r.path_U[:, i]) for i, n in enumerate(r.names)}
+    sr = smooth(r.names, paths, set(), m.collision.rho, r.min_separation, opt)
+    assert all(a.start == 0 and a.delay == 0 for a in sr.agents)
+    return m, lm, r, {a.name: a for a in sr.agents}
+
+
+def state(a, tm: float) -> MemberState:
+    """Agent trajectory a's reference at mission time tm as the fly loop reports it (the
+    planner starts from the reference pose; the camera direction from yaw and pitch)."""
+    k = int(round(tm * RATE))
+    moving = k < len(a.t) - 1
+    k = min(k, len(a.t) - 1)
+    y, p = float(a.yaw[k]), float(a.pitch[k])
+    u = np.array([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), np.sin(p)])
+    v = a.velocity[k] if moving else np.zeros(3)
+    return MemberState(a.name, a.position[k], v, u, a.position[k], v, a.acceleration[k], y,
+                       float(a.yaw_rate[k]) if moving else 0.0, p)
+
+
+def owners_of(r) -> dict[str, np.ndarray]:
+    return {n: np.flatnonzero(r.owner == i) for i, n in enumerate(r.names)}
+
+
+def check_flyable(rc, states, m):
+    """Continuity at t_switch, bounds at every sample, separation, certificate, owners."""
+    sm = m.smooth
+    dt = 1.0 / RATE
+    by = {s.name: s for s in states}
+    t0 = next(iter(rc.references.values()))["t"]
+    assert abs(t0[0] - rc.t_switch) < 1e-12
+    for name, R in rc.references.items():
+        np.testing.assert_allclose(R["t"], t0)
+        s = by[name]
+        np.testing.assert_allclose(R["pos"][0], s.ref_position, atol=1e-12)
+        np.testing.assert_allclose(R["vel"][0], s.ref_velocity, atol=1e-12)
+        # no jump between the first samples: within what the bounds allow in one period
+        assert np.linalg.norm(R["vel"][1] - R["vel"][0]) <= sm.accel * dt * 1.01, name
+        assert np.linalg.norm(R["pos"][1] - R["pos"][0] - R["vel"][0] * dt) <= \
+            0.5 * sm.accel * dt**2 * 1.01 + 1e-9, name
+        speed = np.linalg.norm(R["vel"], axis=1)
+        assert speed.max() <= sm.speed * (1 + 1e-9), name
+        assert np.linalg.norm(R["acc"], axis=1).max() <= sm.accel * (1 + 1e-9), name
+        assert np.abs(R["yaw_rate"]).max() <= sm.yaw_rate * (1 + 1e-9), name
+        # velocity is the derivative of position: finite differences agree along the way
+        fd = np.diff(R["pos"], axis=0) / dt
+        mid = 0.5 * (R["vel"][1:] + R["vel"][:-1])
+        assert np.abs(fd - mid).max() < 0.01, name
+        assert np.allclose(R["vel"][-1], 0) and np.isclose(np.abs(R["yaw_rate"][-1]), 0)
+        # ends at its new planner pose
+        i = rc.plan.names.index(name)
+        np.testing.assert_allclose(R["pos"][-1], rc.plan.positions[i], atol=1e-9)
+    assert rc.min_separation >= m.collision.rho
+    P = np.stack([R["pos"] for R in rc.references.values()], axis=1)
+    d = np.linalg.norm(P[:, :, None] - P[:, None], axis=3)
+    d[:, np.arange(len(rc.names)), np.arange(len(rc.names))] = np.inf
+    assert d.min() >= m.collision.rho and np.isclose(d.min(), rc.min_separation)
+    assert rc.converged and rc.certificate["passed"], rc.plan.reason
+    held = np.sort(np.concatenate(list(rc.owners.values())))
+    np.testing.assert_array_equal(held, np.arange(len(rc.plan.owner)))
+    assert set(rc.owners) == set(rc.names) == set(rc.references)
+
+
+def test_a_leave_while_holding_matches_the_offline_plan_with_that_leave(flown):
+    m, lm, r, trajs = flown
+    end = max(a.duration for a in trajs.values())
+    states = [state(a, end + 2.0) for a in trajs.values()]
+    assert all(np.allclose(s.ref_velocity, 0) for s in states)
+    rc = reconfigure(m, lm, owners_of(r), states, ["uav2"], [], end + 1.0, end + 2.0, RATE,
+                     ReplanOptions(), reason="link lost")
+    assert rc.names == ("uav1", "uav3", "uav4") and rc.left == ("uav2",)
+    check_flyable(rc, states, m)
+    # the leaver's part included (directions rebuilt from yaw and pitch: float rounding)
+    np.testing.assert_allclose(rc.cov_before, r.total, rtol=1e-7)
+    offline = plan(dataclasses.replace(m, events=(Event(r.t_end + 5.0, leave="uav2"),)), lm)
+    assert offline.converged
+    assert abs(rc.cov_after - offline.total) <= 0.01 * abs(offline.total)
+    assert rc.cov_after < rc.cov_before  # three drones see the cylinder worse than four
+    # deterministic: the same input gives the same references
+    again = reconfigure(m, lm, owners_of(r), states, ["uav2"], [], end + 1.0, end + 2.0, RATE,
+                        ReplanOptions())
+    for n in rc.names:
+        np.testing.assert_array_equal(again.references[n]["pos"], rc.references[n]["pos"])
+
+
+def test_a_leave_mid_flight_starts_from_the_moving_references_and_retimes(flown):
+    m, lm, r, trajs = flown
+    t_switch = 5.0
+    states = [state(a, t_switch) for a in trajs.values()]
+    assert min(np.linalg.norm(s.ref_velocity) for s in states) > 0.05  # all moving
+    rc = reconfigure(m, lm, owners_of(r), states, ["uav3"], [], 4.0, t_switch, RATE,
+                     ReplanOptions(), reason="battery 18% < reserve 20%")
+    check_flyable(rc, states, m)
+    # the leaver's landmarks went to the members that see them best (the planner's own
+    # hand-over), and the new tessellation covers better than that first hand-over
+    assert rc.cov_after >= float(np.nansum(rc.plan.cov_agents[1])) - 1e-9
+    # the switch missed: the same plan smoothed from where the old references are later
+    later = [state(a, t_switch + 0.5) for a in trajs.values() if a.name != "uav3"]
+    rt = retime(rc, later, t_switch + 0.5, RATE)
+    assert rt.plan is rc.plan and rt.cov_after == rc.cov_after
+    check_flyable(rt, later, m)
+
+
+def test_a_spare_joins_as_the_planners_join_event_does(flown):
+    m, lm, r, trajs = flown
+    end = max(a.duration for a in trajs.values())
+    states = [state(a, end + 2.0) for a in trajs.values()]
+    here = np.array([0.0, -2.6, 1.2])
+    spare = MemberState("spare1", here, np.zeros(3), np.array([0.0, 1.0, 0.0]), here,
+                        np.zeros(3), np.zeros(3), float(np.pi / 2), 0.0, 0.0)
+    rc = reconfigure(m, lm, owners_of(r), states, [], [spare], end + 1.0, end + 2.0, RATE,
+                     ReplanOptions(), reason="spare")
+    assert rc.joined == ("spare1",) and "spare1" in rc.names
+    check_flyable(rc, [*states, spare], m)
+    assert len(rc.owners["spare1"]) > 0  # it started with none and won some by exchanges
+    joiner = dataclasses.replace(m.agents[0], name="spare1", position=tuple(here),
+                                 direction=(0.0, 1.0, 0.0))
+    offline = plan(dataclasses.replace(m, events=(Event(r.t_end + 5.0, join=joiner),)), lm)
+    assert abs(rc.cov_after - offline.total) <= 0.01 * abs(offline.total)
+    assert rc.cov_after > rc.cov_before
+
+
+def test_inconsistent_input_is_one_clear_error(flown):
+    m, lm, r, trajs = flown
+    states = [state(a, 0.0) for a in trajs.values()]
+    own = owners_of(r)
+    with pytest.raises(InputError, match="'uav9' leaves but is not a member"):
+        reconfigure(m, lm, own, states, ["uav9"], [], 0.0, 0.0, RATE, ReplanOptions())
+    with pytest.raises(InputError, match="held by nobody"):
+        reconfigure(m, lm, {**own, "uav1": own["uav1"][1:]}, states, ["uav2"], [], 0.0, 0.0,
+                    RATE, ReplanOptions())
+    close = dataclasses.replace(states[0], name="spare", position=states[0].position + 0.1)
+    with pytest.raises(InputError, match="would join"):
+        reconfigure(m, lm, own, states, [], [close], 0.0, 0.0, RATE, ReplanOptions())
