@@ -9,6 +9,8 @@ are any: PATH may be a plan, trajectory or flight folder, or the output folder o
     coverage    Fig. 3: coverage per agent and total, exchanges marked; landmarks held
     trajectories Fig. 7: planned, smoothed and flown paths; speed against its bound
     flight_coverage Fig. 8: coverage attained along the flown (or smoothed) paths
+    reconfigurations (a flight whose team changed in flight) Fig. 3 of the flight: coverage
+                of the team present over time, segment by segment, leaves/joins marked
     report.html one self-contained interactive page (plotly inlined)
 """
 
@@ -36,6 +38,7 @@ from covplan.mission import Mission  # noqa: E402
 from covplan.plan import kernels  # noqa: E402
 from covplan.plan.folder import PlanData, read_changes, read_exchanges, read_plan  # noqa: E402
 from covplan.plan.model import FootprintParams, footprint  # noqa: E402
+from covplan.report import segments  # noqa: E402
 from covplan.report.audit import (  # noqa: E402
     Camera,
     angles_to_inward,
@@ -67,6 +70,7 @@ class Inputs:
     coverage: dict[str, np.ndarray] = field(default_factory=dict)
     changes: list[tuple[float, int, str, str]] = field(default_factory=list)
     found: list[str] = field(default_factory=list)
+    reconfigurations: list[segments.Reconfiguration] = field(default_factory=list)
 
 
 def _sibling(path: Path, key: str, default: str) -> str:
@@ -136,6 +140,8 @@ def load_inputs(path: Path) -> Inputs:
         inp.found.append(f"trajectories {traj_dir}")
     if flight_dir is not None:
         inp.flight, inp.flight_doc = read_flight(flight_dir, inp.traj.names if inp.traj else None)
+        inp.reconfigurations = segments.read_reconfigurations(inp.flight_doc,
+                                                              flight_dir / "flight.yaml")
         inp.found.append(f"flight {flight_dir}")
     return inp
 
@@ -177,8 +183,11 @@ def read_flight(folder: Path, traj_names: list[str] | None
     names = [files.string(files.get(v, "name", fy, f"vehicles[{i}]"), fy, f"vehicles[{i}].name")
              for i, v in enumerate(doc["vehicles"])]
     files.unique_names(names, fy, "vehicles")
-    if traj_names is not None:
-        extra = [n for n in names if n not in traj_names]
+    if traj_names is not None:  # a spare that joined in flight has no trajectory of its own
+        recs = doc.get("reconfigurations")
+        joined = {n for r in recs if isinstance(r, dict) for n in (r.get("joined") or [])
+                  if isinstance(n, str)} if isinstance(recs, list) else set()
+        extra = [n for n in names if n not in traj_names and n not in joined]
         if extra:
             raise InputError(f"{fy}: vehicle '{extra[0]}' has no trajectory; expected the "
                              "vehicles of the trajectory folder it flew")
@@ -200,7 +209,8 @@ def read_flight(folder: Path, traj_names: list[str] | None
         a = np.array(rr)
         flight[name] = {
             "t": a[:, col["t"]], "ref": a[:, [col["x_ref"], col["y_ref"], col["z_ref"]]],
-            "yaw_ref": a[:, col["yaw_ref"]], "pos": a[:, [col["x"], col["y"], col["z"]]],
+            "yaw_ref": a[:, col["yaw_ref"]], "pitch_ref": a[:, col["pitch_ref"]],
+            "pos": a[:, [col["x"], col["y"], col["z"]]],
             "yaw": a[:, col["yaw"]], "pitch": a[:, col["pitch"]]}  # the gimbal pitch flown
     return flight, doc
 
@@ -554,6 +564,80 @@ def fig_flight_coverage(inp: Inputs, mission: Mission | None):  # type: ignore[n
     return fig
 
 
+def fig_reconfigurations(inp: Inputs, mission: Mission | None):  # type: ignore[no-untyped-def]
+    """Fig. 3 of a flight whose team changed: the coverage of the team present along the
+    flown poses (segments.team_coverage), each leave/join marked at its detection (dashed)
+    and its switch (solid) with the record's Cov before and after; landmarks each vehicle
+    is best at below."""
+    assert inp.flight is not None
+    recs = inp.reconfigurations
+    base = inp.plan.doc.get("parameters", {})
+    fp = footprints(inp, mission)
+    fb = base.get("footprint", {})
+    default = FootprintParams(float(fb.get("D", 2.5)), float(fb.get("alpha", 0.515)),
+                              float(fb.get("beta", 0.485)), float(fb.get("gamma", 1.0)))
+    if mission is not None:
+        f = mission.footprint
+        default = FootprintParams(f.D, f.alpha, f.beta, f.gamma)
+    fps = {n: fp.get(n, default) for n in inp.flight}
+    rho = float(base.get("collision", {}).get("rho", 0.0))
+    initial = [n for n in (inp.traj.names if inp.traj else inp.plan.names) if n in inp.flight]
+    lm = inp.plan.landmarks
+    t, names, share, count = segments.team_coverage(inp.flight, initial, recs, lm.positions,
+                                                    lm.view_directions, fps, rho)
+    col = colors(len(names))
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True,
+                                 gridspec_kw={"height_ratios": [2, 1]})
+    for i, n in enumerate(names):
+        a1.plot(t, share[:, i], color=col[i], lw=1.2, label=n)
+        a2.plot(t, np.where(np.isnan(share[:, i]), np.nan, count[:, i]), color=col[i], lw=1.2)
+    total = np.where(np.isnan(share).all(axis=1), np.nan, np.nansum(share, axis=1))
+    a1.plot(t, total, color="k", lw=2, label="total")
+    seg_starts = [float(t[0])] + [r.t_switch for r in recs] + [float(t[-1])]
+    for k in range(len(seg_starts) - 1):
+        if k % 2:
+            for ax in (a1, a2):
+                ax.axvspan(seg_starts[k], seg_starts[k + 1], color="0.93", zorder=0)
+    for r in recs:
+        what = ", ".join([f"-{n}" for n in r.left] + [f"+{n}" for n in r.joined])
+        for ax in (a1, a2):
+            ax.axvline(r.t, color="tab:red", lw=0.9, ls="--")
+            ax.axvline(r.t_switch, color="tab:red", lw=1.2)
+        a1.annotate(f"{what} ({r.reason})" if r.reason else what, (r.t, 1.0),
+                    xycoords=("data", "axes fraction"), xytext=(3, -12),
+                    textcoords="offset points", fontsize=8, color="tab:red")
+        if r.cov_before is not None:
+            a1.plot([r.t], [r.cov_before], "v", color="tab:red")
+        if r.cov_after is not None:
+            a1.axhline(r.cov_after, color="tab:red", lw=0.6, ls=":")
+    a1.set_ylabel("coverage (best member per landmark)")
+    a1.set_title("Team coverage along the flight (Fig. 3); red: leave/join detected (dashed),"
+                 " switched (solid), recorded Cov before (v) and after (dotted)", fontsize=10)
+    a1.legend(fontsize=8, ncol=min(6, len(names) + 1))
+    a2.set_ylabel("landmarks best seen")
+    a2.set_xlabel("t (s, mission clock)")
+    fig.tight_layout()
+    return fig
+
+
+def reconfiguration_rows(inp: Inputs) -> str:
+    """report.html's table of the reconfigurations ('' when there are none)."""
+    if not inp.reconfigurations:
+        return ""
+    rows = "".join(
+        f"<tr><td>{r.t:.2f}</td><td>{r.t_switch:.2f}</td><td>{', '.join(r.left) or '-'}</td>"
+        f"<td>{', '.join(r.joined) or '-'}</td><td>{r.reason}</td>"
+        f"<td>{'' if r.wall_s is None else f'{r.wall_s:.3f}'}</td>"
+        f"<td>{'' if r.cov_before is None else f'{r.cov_before:.1f}'} &rarr; "
+        f"{'' if r.cov_after is None else f'{r.cov_after:.1f}'}</td>"
+        f"<td>{'' if r.passed is None else ('passed' if r.passed else 'NOT passed')}</td>"
+        f"<td>{', '.join(r.team)}</td></tr>" for r in inp.reconfigurations)
+    return ("<h2>Reconfigurations in flight</h2><table><tr><th>detected t (s)</th>"
+            "<th>switch t (s)</th><th>left</th><th>joined</th><th>why</th>"
+            "<th>re-planning (s)</th><th>Cov before &rarr; after</th><th>certificate</th>"
+            f"<th>team after</th></tr>{rows}</table>")
+
+
 # ----------------------------------------------------------------------------- audit
 
 
@@ -733,6 +817,7 @@ def html_page(inp: Inputs, audit_doc: dict, images: dict[str, Path]) -> str:
            "spread); the figures draw at most "
            f"{DRAW_POINTS:,}; the audit above uses every landmark.</p>"
            if len(lm) > HTML_POINTS else "")
+        + reconfiguration_rows(inp)
         + f"{plot}{''.join(imgs)}</body></html>")
 
 
@@ -755,8 +840,10 @@ def make_report(path: Path, mission: Mission | None, out: Path, fmt: str = "png"
               "snapshots": lambda: fig_snapshots(inp),
               "coverage": lambda: fig_coverage(inp),
               "trajectories": lambda: fig_trajectories(inp),
-              "flight_coverage": lambda: fig_flight_coverage(inp, mission)}
-    for name in FIGURES:
+              "flight_coverage": lambda: fig_flight_coverage(inp, mission),
+              "reconfigurations": lambda: fig_reconfigurations(inp, mission)}
+    drawn = FIGURES + (("reconfigurations",) if inp.reconfigurations and inp.flight else ())
+    for name in drawn:
         if progress:
             progress(f"drawing {name}")
         p = save(makers[name](), out, name, fmt)

@@ -194,3 +194,95 @@ def test_large_sets_are_decimated_in_pictures_but_not_in_the_audit(paper, tmp_pa
         return len(x)
 
     assert sum(count(t["x"]) for t in traces if t.get("mode") == "markers") == 100
+
+
+def test_a_flight_with_a_leave_and_a_join_shows_its_segments(paper, tmp_path):
+    """A flight folder as `covplan fly` writes it with on_vehicle_loss: reconfigure (flown
+    poses = references; uav2 lost at 4.5 s, new references from 5 s; a spare joins once the
+    team holds): the report draws the segments and tabulates the records, and the team's
+    coverage at the end meets the last record's Cov after (the flight ends at a
+    tessellation)."""
+    from covplan.fly.replan import MemberState, ReplanOptions, reconfigure
+    from covplan.io.folders import fmt
+    from covplan.mission import load_mission
+    from covplan.plan.folder import read_plan
+    from covplan.report.segments import read_reconfigurations, team_coverage
+    from covplan.smooth.folder import read_trajectories
+
+    m = load_mission(ROOT / "missions/paper_sim.yaml")
+    plan = read_plan(paper / "plan")
+    lm = plan.landmarks
+    tr = read_trajectories(paper / "traj")
+    rate = tr.rate
+
+    def st(name, R, tm):
+        k = min(int(round((tm - R["t"][0]) * rate)), len(R["t"]) - 1)
+        moving = k < len(R["t"]) - 1
+        y, p = float(R["yaw"][k]), float(R["pitch"][k])
+        u = np.array([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), np.sin(p)])
+        v = R["vel"][k] if moving else np.zeros(3)
+        return MemberState(name, R["pos"][k], v, u, R["pos"][k], v, R["acc"][k], y,
+                           float(R["yaw_rate"][k]) if moving else 0.0, p)
+
+    refs = dict(tr.agents)
+    owners = {n: np.flatnonzero(plan.owner == i) for i, n in enumerate(plan.names)}
+    r1 = reconfigure(m, lm, owners, [st(n, refs[n], 5.0) for n in plan.names], ["uav2"], [],
+                     4.5, 5.0, rate, ReplanOptions(), reason="link lost")
+    flown = {n: [(refs[n], 0.0, 4.5 if n == "uav2" else 5.0)] for n in plan.names}
+    t_join = float(r1.references["uav1"]["t"][-1]) + 1.0
+    here = np.array([0.0, -2.6, 1.2])
+    spare = MemberState("spare1", here, np.zeros(3), np.array([0.0, 1.0, 0.0]), here,
+                        np.zeros(3), np.zeros(3), float(np.pi / 2))
+    r2 = reconfigure(m, lm, r1.owners, [st(n, r1.references[n], t_join) for n in r1.names],
+                     [], [spare], t_join - 0.5, t_join, rate, ReplanOptions(), reason="spare")
+    for n in r1.names:
+        flown[n].append((r1.references[n], 5.0, t_join))
+    for n in r2.names:
+        R = r2.references[n]
+        flown.setdefault(n, []).append((R, t_join, float(R["t"][-1]) + 2.0))
+    lines = ["agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"]
+    for n, parts in flown.items():
+        for R, a, b in parts:
+            for tm in np.arange(a, b - 1e-9, 0.1):
+                k = min(max(int(round((tm - R["t"][0]) * rate)), 0), len(R["t"]) - 1)
+                p, y, pi = R["pos"][k], R["yaw"][k], R["pitch"][k]
+                lines.append(",".join([n, f"{tm:.4f}", *(fmt(x) for x in (*p, y, pi, *p, y)),
+                                       ""]))
+    recs = [{"t": r.t, "t_switch": r.t_switch, "left": list(r.left), "joined": list(r.joined),
+             "reason": r.reason, "replan_wall_s": round(r.wall_s, 3),
+             "certificate": r.certificate, "cov_before": r.cov_before,
+             "cov_after": r.cov_after, "min_separation": r.min_separation,
+             "team": list(r.names)} for r in (r1, r2)]
+    fl = tmp_path / "flight"
+    fl.mkdir()
+    (fl / "flight.csv").write_text("\n".join(lines) + "\n")
+    doc = {"trajectories": "traj", "outcome": "completed",
+           "vehicles": [{"name": n} for n in flown], "reconfigurations": recs}
+    traj = tmp_path / "traj"  # the flight folder's sibling, as fly writes them
+    shutil.copytree(paper / "traj", traj)
+    (fl / "flight.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    shutil.copytree(paper / "plan", tmp_path / "plan")
+    out = tmp_path / "report"
+    res = runner.invoke(app, ["report", str(fl), "-m", str(ROOT / "missions/paper_sim.yaml"),
+                              "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    _check_image(out / "reconfigurations.png")
+    html = (out / "report.html").read_text()
+    assert "Reconfigurations in flight" in html and "link lost" in html and "spare1" in html
+    # the numbers behind the figure: the team present, each landmark by its best member
+    from covplan.plan.model import FootprintParams
+    from covplan.report.report import read_flight
+
+    flight, fdoc = read_flight(fl, tr.names)
+    recs_read = read_reconfigurations(fdoc, fl / "flight.yaml")
+    assert [r.left for r in recs_read] == [("uav2",), ()]
+    fps = {n: FootprintParams(2.5, 0.515, 0.485, 1.0) for n in flight}
+    t, names, share, count = team_coverage(flight, list(tr.names), recs_read, lm.positions,
+                                           lm.view_directions, fps, m.collision.rho)
+    total = np.nansum(share, axis=1)
+    assert np.isnan(share[t > 4.5 + 1e-6, names.index("uav2")]).all()
+    assert np.isnan(share[t < t_join - 1e-6, names.index("spare1")]).all()
+    assert (count[-1] > 0).sum() == 4 and count[-1].sum() == len(lm)
+    before, after = total[np.searchsorted(t, 4.5) - 1], total[np.searchsorted(t, 4.5) + 1]
+    assert after < before  # uav2's landmarks went to members that see them worse
+    assert abs(total[-1] - r2.cov_after) <= 1e-3 * abs(r2.cov_after)
