@@ -13,9 +13,11 @@ Missions: missions/paper_sim.yaml (goal < 1 s), and 16 agents round a 10^5-landm
 (bench/plan.py's tower_landmarks and ring_mission, exchanges on). Preparing a mission (its
 plan to convergence and its smoothing, as `covplan run` would fly it) is not timed and is
 cached in --cache (default /tmp/covplan-bench-replan): run once with --prepare-only under
-/work/notes/light, then time under /work/notes/quiet. --cap S also times the tower with the
-continued plan capped at S s of planner time (a team that flies to where it got and may
-continue later: ``converged`` False). Figures only: nothing is asserted.
+/work/notes/light, then time under /work/notes/quiet. Without --cap the tower's continued
+plan runs to convergence or its planner.duration (1500 s of planner time: about 200 s wall
+per call on 2 shared cores); --cap S caps it at S s of planner time instead (a team that
+flies to where it got and may re-plan again later: ``converged`` False). Figures only:
+nothing is asserted.
 """
 
 from __future__ import annotations
@@ -115,7 +117,7 @@ def main() -> None:
     ap.add_argument("--case", choices=["paper_sim", "tower", "all"], default="all")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--cap", type=float, default=None,
-                    help="also time the tower with the continued plan capped at S s")
+                    help="time the tower with the continued plan capped at S s of planner time")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/covplan-bench-replan"))
     ap.add_argument("--prepare-only", action="store_true")
     args = ap.parse_args()
@@ -129,9 +131,7 @@ def main() -> None:
         time_case("warm-up", prepared["paper_sim"], 1, None)
     print(f"{'mission':<10} {'landm.':>7} {'N':>3} {'scenario':<10}")
     for c in cases:
-        time_case(c, prepared[c], args.runs, None)
-        if c == "tower" and args.cap is not None:
-            time_case(c, prepared[c], args.runs, args.cap)
+        time_case(c, prepared[c], args.runs, args.cap if c == "tower" else None)
     print("latency = reconfigure() wall time, integration (library call in a warm process); "
           "goal for paper_sim < 1 s")
     print(f"uptime: {os.popen('uptime').read().strip()}")
