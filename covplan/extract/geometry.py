@@ -106,45 +106,10 @@ def _pca_kernel(points, idx):  # pragma: no cover - compiled
             a11 += dy * dy
             a12 += dy * dz
             a22 += dz * dz
-        # Eigenvalues of the symmetric 3x3 (trigonometric method), smallest first.
+        nx, ny, nz, lam = _smallest_eigvec(a00, a01, a02, a11, a12, a22)
+        normals[i, 0], normals[i, 1], normals[i, 2] = nx, ny, nz
         tr = a00 + a11 + a22
-        q3 = tr / 3.0
-        p1 = a01 * a01 + a02 * a02 + a12 * a12
-        b00, b11, b22 = a00 - q3, a11 - q3, a22 - q3
-        p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
-        if p2 <= 1e-300:
-            normals[i, 0], normals[i, 1], normals[i, 2] = 0.0, 0.0, 1.0
-            variation[i] = 1.0 / 3.0
-            continue
-        pp = np.sqrt(p2 / 6.0)
-        det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
-               + a02 * (a01 * a12 - b11 * a02))
-        r = det / (2.0 * pp * pp * pp)
-        r = min(1.0, max(-1.0, r))
-        phi = np.arccos(r) / 3.0
-        lam = q3 + 2.0 * pp * np.cos(phi + 2.0 * np.pi / 3.0)  # the smallest
-        # Eigenvector: the longest cross product of two rows of (A - lam I).
-        r0x, r0y, r0z = a00 - lam, a01, a02
-        r1x, r1y, r1z = a01, a11 - lam, a12
-        r2x, r2y, r2z = a02, a12, a22 - lam
-        c0x, c0y, c0z = r0y * r1z - r0z * r1y, r0z * r1x - r0x * r1z, r0x * r1y - r0y * r1x
-        c1x, c1y, c1z = r0y * r2z - r0z * r2y, r0z * r2x - r0x * r2z, r0x * r2y - r0y * r2x
-        c2x, c2y, c2z = r1y * r2z - r1z * r2y, r1z * r2x - r1x * r2z, r1x * r2y - r1y * r2x
-        d0 = c0x * c0x + c0y * c0y + c0z * c0z
-        d1 = c1x * c1x + c1y * c1y + c1z * c1z
-        d2 = c2x * c2x + c2y * c2y + c2z * c2z
-        if d0 >= d1 and d0 >= d2:
-            vx, vy, vz, dd = c0x, c0y, c0z, d0
-        elif d1 >= d2:
-            vx, vy, vz, dd = c1x, c1y, c1z, d1
-        else:
-            vx, vy, vz, dd = c2x, c2y, c2z, d2
-        if dd <= 1e-300:  # two smallest eigenvalues equal: no preferred normal
-            normals[i, 0], normals[i, 1], normals[i, 2] = 0.0, 0.0, 1.0
-        else:
-            inv = 1.0 / np.sqrt(dd)
-            normals[i, 0], normals[i, 1], normals[i, 2] = vx * inv, vy * inv, vz * inv
-        variation[i] = max(lam, 0.0) / tr
+        variation[i] = lam / tr if tr > 0.0 else 1.0 / 3.0
     return normals, variation
 
 
@@ -164,14 +129,16 @@ def pca_normals(points: np.ndarray, k: int, tree: cKDTree | None = None
 @njit(cache=True)
 def _smallest_eigvec(a00, a01, a02, a11, a12, a22):  # pragma: no cover - compiled
     """Unit eigenvector of the smallest eigenvalue of a symmetric 3x3, and that eigenvalue
-    (the trigonometric method and the longest cross product of two rows, as _pca_kernel)."""
+    (the trigonometric method, then the longest cross product of two rows of A - lam I).
+    Where no direction is preferred (all three, or the two smallest, eigenvalues equal) the
+    vector is +z."""
     tr = a00 + a11 + a22
     q3 = tr / 3.0
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     b00, b11, b22 = a00 - q3, a11 - q3, a22 - q3
     p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
-    if p2 <= 1e-300:
-        return 0.0, 0.0, 1.0, 0.0
+    if p2 <= 1e-300:  # isotropic (or empty): every eigenvalue is tr / 3
+        return 0.0, 0.0, 1.0, max(q3, 0.0)
     pp = np.sqrt(p2 / 6.0)
     det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
            + a02 * (a01 * a12 - b11 * a02))
