@@ -1,6 +1,14 @@
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# The CLI's rich consoles are made at import and take a COLUMNS/LINES found in the environment
+# as a fixed size; pytest-xdist's workers set them to 80x24. Without them the consoles read the
+# size when they print, so the tests that pass COLUMNS to CliRunner get it on any runner.
+os.environ.pop("COLUMNS", None)
+os.environ.pop("LINES", None)
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

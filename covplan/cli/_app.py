@@ -47,6 +47,9 @@ err = Console(stderr=True, highlight=False)
 #: dependency): harmless to the user, whose results covplan checks for finiteness itself.
 _SILENT = (RuntimeWarning, DeprecationWarning, PendingDeprecationWarning, FutureWarning)
 
+#: set once a command's errors() block has said "interrupted" (main() says it otherwise)
+INTERRUPT_SAID = threading.Event()
+
 
 @contextlib.contextmanager
 def errors() -> Iterator[None]:
@@ -64,6 +67,7 @@ def errors() -> Iterator[None]:
             raise typer.Exit(exc.exit_code) from None
         except KeyboardInterrupt:
             err.print("[bold red]interrupted[/]")
+            INTERRUPT_SAID.set()
             raise typer.Exit(130) from None
         seen: set[str] = set()
         for w in caught:
