@@ -1,7 +1,7 @@
 """Benchmark `covplan sweep` and `covplan plan --starts`.
 
-    python bench/sweep.py [--agents 4:16] [--seeds 4] [--voxel 0.5] [--duration 400]
-                          [--repeat 3] [--starts 8] [--no-starts]
+    python bench/sweep.py [--agents 4:16] [--seeds 4] [--voxel V] [--duration T]
+                          [--workers 1,2] [--repeat 3] [--starts 8] [--no-starts] [--no-sweep]
 
 Prints, for a missions/u_building.yaml sweep of --agents x --seeds at the mission's D: the
 wall time of the whole sweep (the `sweep()` call: cluster start, scatter, every run, the
@@ -10,8 +10,10 @@ audit) with an embedded LocalCluster of 1 worker and of 2 workers, median and sp
 summed over the runs and the runs in flight on average (that sum / the wall time), and the
 recommended fleet. Then for missions/paper_sim.yaml: the total
 Cov of the single run (the mission's starts) against the best of --starts starts, and the
-wall time of that best-of-K pass. Figures only: nothing is asserted. The defaults are the
-issue's full bench (52 runs of up to 400 s simulated time per pass).
+wall time of that best-of-K pass (--repeat passes). Figures only: nothing is asserted. The
+defaults are the issue's full bench: every fleet size 4..16 x 4 seeds = 52 runs per pass,
+at the mission's own voxel and duration. All timings are integration timings (the library
+call in this process), not whole-process ones.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 from covplan.cli.extract import load_landmarks_for  # noqa: E402
 from covplan.cli.sweep import parse_counts  # noqa: E402
 from covplan.mission import load_mission  # noqa: E402
+from covplan.sweep.folder import sweep_csv  # noqa: E402
 from covplan.sweep.sweep import Cluster, SweepOptions, best_of_starts, sweep  # noqa: E402
 
 
@@ -40,6 +43,7 @@ def main() -> None:
     ap.add_argument("--voxel", type=float, default=None, help="landmark voxel (default: the mission's)")
     ap.add_argument("--duration", type=float, default=None, help="s per run (default: the mission's)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--workers", default="1,2", help="worker counts to compare, e.g. 1,2")
     ap.add_argument("--starts", type=int, default=8)
     ap.add_argument("--no-starts", action="store_true")
     ap.add_argument("--no-sweep", action="store_true")
@@ -59,10 +63,12 @@ def main() -> None:
         print(f"u_building sweep: agents {a.agents} x {a.seeds} seeds = {runs} runs, "
               f"{len(lm)} landmarks, duration {a.duration or m.planner.duration:g} s, "
               f"D {m.footprint.D:g} m")
-        walls: dict[int, list[float]] = {1: [], 2: []}
+        counts = [int(x) for x in a.workers.split(",")]
+        walls: dict[int, list[float]] = {w: [] for w in counts}
         last = None
+        tables: set[str] = set()
         for k in range(a.repeat):
-            for w in (1, 2):
+            for w in counts:
                 t0 = time.perf_counter()
                 res = sweep(m, lm, options, Cluster(workers=w))
                 walls[w].append(time.perf_counter() - t0)
@@ -75,10 +81,15 @@ def main() -> None:
                       f"runs in flight, {100 * cpu_s / plan_s:.0f}% of their wall time on a core); "
                       f"load {os.getloadavg()[0]:.2f}", flush=True)
                 last = res
-        m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
-        print(f"  1 worker: median {m1:.1f} s (min {min(walls[1]):.1f}, max {max(walls[1]):.1f})")
-        print(f"  2 workers: median {m2:.1f} s (min {min(walls[2]):.1f}, max {max(walls[2]):.1f})")
-        print(f"  speed-up: {m1 / m2:.2f}x (goal >= 1.7x on 2 cores)")
+                tables.add(sweep_csv(res))
+        print(f"  sweep.csv identical over the {a.repeat * len(counts)} sweeps: "
+              f"{'yes' if len(tables) == 1 else f'no ({len(tables)} versions)'}")
+        for w in counts:
+            print(f"  {w} worker{'s' if w > 1 else ''}: median {statistics.median(walls[w]):.1f} s "
+                  f"(min {min(walls[w]):.1f}, max {max(walls[w]):.1f}) of {len(walls[w])} passes")
+        if 1 in walls and 2 in walls:
+            m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
+            print(f"  speed-up: {m1 / m2:.2f}x (goal >= 1.7x on 2 cores)")
         assert last is not None
         for r in last.best_per_combination():
             print(f"    {r.run.agents:2d} agents: best seen by any {100 * r.seen_by_any:5.1f}% "
@@ -95,13 +106,17 @@ def main() -> None:
     if not a.no_starts:
         m = load_mission(ROOT / "missions" / "paper_sim.yaml")
         lm, _ = load_landmarks_for(m, None)
-        t0 = time.perf_counter()
-        res = best_of_starts(m, lm, a.starts, cluster=Cluster(workers=2))
-        wall = time.perf_counter() - t0
-        covs = [r.total_cov for r in res.runs]
-        print(f"paper_sim: single run (the mission's starts) Cov {covs[0]:.6g}; best of "
-              f"{a.starts} starts Cov {res.best.total_cov:.6g} (run {res.kept}); all runs "
-              f"{', '.join(f'{c:.6g}' for c in covs)}; {wall:.1f} s on 2 workers")
+        w = max(int(x) for x in a.workers.split(","))
+        for k in range(a.repeat if a.no_sweep else 1):
+            t0 = time.perf_counter()
+            res = best_of_starts(m, lm, a.starts, cluster=Cluster(workers=w))
+            wall = time.perf_counter() - t0
+            covs = [r.total_cov for r in res.runs]
+            print(f"paper_sim pass {k + 1}: single run (the mission's starts) Cov {covs[0]:.6g}; "
+                  f"best of {a.starts} starts Cov {res.best.total_cov:.6g} (run {res.kept}); all "
+                  f"runs {', '.join(f'{c:.6g}' for c in covs)}; {wall:.1f} s on {w} workers "
+                  f"({sum(r.wall for r in res.runs):.1f} s of runs); load "
+                  f"{os.getloadavg()[0]:.2f}", flush=True)
 
 
 if __name__ == "__main__":

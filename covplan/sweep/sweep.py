@@ -111,7 +111,7 @@ class RunResult:
     cpu: float  # s of CPU the worker process spent on the run (wall - cpu: waiting for a core)
     worker: str
     mission: Mission  # the team the run planned (generated or perturbed starts)
-    plan: PlanResult | None  # None once another run of the same fleet size is better
+    plan: PlanResult | None  # the best run of each fleet size only (fetched at the end)
 
 
 @dataclass
@@ -211,12 +211,18 @@ def _plan_seed(sh: Shared) -> int:
     return sh.mission.planner.seed if sh.plan_seed is None else sh.plan_seed
 
 
-def run_task(run: Run, sh: Shared) -> RunResult:
-    """One task on a worker: plan ``run`` to convergence, then audit it (sweep runs)."""
-    t0, c0 = time.perf_counter(), time.process_time()
+def _plan_run(run: Run, sh: Shared) -> tuple[Mission, PlanResult]:
     m = run_mission(run, sh)
     seed = _plan_seed(sh) if run.kind == "start" else run.seed
-    res = plan(m, sh.landmarks, seed=seed, duration=sh.duration, record_every=sh.record_every)
+    return m, plan(m, sh.landmarks, seed=seed, duration=sh.duration, record_every=sh.record_every)
+
+
+def run_task(run: Run, sh: Shared, key: str) -> RunResult:
+    """One task on a worker: plan ``run`` to convergence, then audit it (sweep runs). The
+    result carries no plan: the worker keeps the plan while it is the best of its fleet
+    size among this worker's runs of sweep ``key`` (see :func:`fetch_plan`)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    m, res = _plan_run(run, sh)
     if run.kind == "sweep":
         by_owner, by_any = seen_shares(res, m, sh.landmarks, sh.surface)
         unseen = int((~by_any).sum())
@@ -224,9 +230,18 @@ def run_task(run: Run, sh: Shared) -> RunResult:
     else:
         so = sa = float("nan")
         unseen = -1
-    return RunResult(run, so, sa, unseen, float(res.total), bool(res.converged), float(res.t_end),
-                     int(res.steps), time.perf_counter() - t0, time.process_time() - c0,
-                     _dask.worker_name(), m, res)
+    out = RunResult(run, so, sa, unseen, float(res.total), bool(res.converged), float(res.t_end),
+                    int(res.steps), time.perf_counter() - t0, time.process_time() - c0,
+                    _dask.worker_name(), m, None)
+    _dask.keep_best(key, run.agents, run.index, _score(out), res)
+    return out
+
+
+def replan(run: Run, sh: Shared, key: str) -> PlanResult:
+    """The plan of ``run`` again, for one its worker no longer holds (the worker died, or
+    kept a later run that was cancelled before the client saw it): the same plan, as the
+    runs are deterministic."""
+    return _plan_run(run, sh)[1]
 
 
 def audit_tolerance(lm: Landmarks, surface: Surface | None) -> float:
@@ -278,39 +293,52 @@ def audit_surface(mission: Mission, lm: Landmarks) -> Surface:
     return Surface(v, f, "reconstructed", spacing)
 
 
+def _warm() -> None:
+    """Once per worker: the planner's compiled kernels loaded (numba's cache), the audit's
+    modules imported."""
+    from covplan.plan.planner import warm_up
+
+    warm_up()
+
+
 def execute(runs: list[Run], shared: Shared, cluster: Cluster, options: SweepOptions,
             done: Done | None = None, started: Callable[[str], None] | None = None
             ) -> SweepResult:
-    """Run every task on the cluster. Ctrl-C (KeyboardInterrupt) cancels the pending runs and
-    returns what finished, marked ``interrupted``."""
+    """Run every task on the cluster, the largest fleets first (the longest runs: no worker
+    waits alone on one at the end); then fetch the best plan of each fleet size from its
+    worker. Ctrl-C (KeyboardInterrupt) cancels the pending runs and returns what finished,
+    marked ``interrupted``, with the best plans of the finished runs."""
     out = SweepResult(options, runs)
-    with _dask.client(cluster.scheduler, cluster.workers) as c:
+    with _dask.client(cluster.scheduler, cluster.workers, warm=_warm) as c, \
+            _dask.session(c, shared, f"covplan-{uuid.uuid4().hex}") as s:
         out.where = _dask.describe(c)
         if started is not None:
             started(out.where)
         if done is not None:
             done(0, len(runs))
-        stream = _dask.run_tasks(c, run_task, runs, shared, f"covplan-{uuid.uuid4().hex}")
+        stream = s.map(run_task, runs, [r.agents for r in runs])
         try:
             with contextlib.closing(stream):  # leaving early cancels the pending runs
                 for k, r in stream:
                     out.results[k] = r
-                    _keep_best_plans(out, r)
                     if done is not None:
                         done(len(out.results), len(runs))
         except KeyboardInterrupt:
             out.interrupted = True
+        best = list(out.best_per_fleet().values())
+        plans = s.take([(r.run.agents, r.run.index, r.worker) for r in best])
+        lost = [k for k, p in enumerate(plans) if p is None]
+        for k, p in zip(lost, s.on(replan, [(best[k].run, best[k].worker) for k in lost]),
+                        strict=True):
+            plans[k] = p
+        for r, p in zip(best, plans, strict=True):
+            out.results[r.run.index] = dataclasses.replace(r, plan=p)
     return out
 
 
-def _keep_best_plans(out: SweepResult, new: RunResult) -> None:
-    """Hold a plan (its paths are megabytes) only while it is the best of its fleet size: the
-    folder writes no other, so a long sweep's memory stays flat."""
-    same = [r for r in out.results.values() if r.run.agents == new.run.agents and r.plan is not None]
-    best = max(same, key=lambda r: (_rank(r), -r.run.index))
-    for r in same:
-        if r is not best:
-            out.results[r.run.index] = dataclasses.replace(r, plan=None)
+def _score(r: RunResult) -> tuple[tuple[float, float, int], int]:
+    """The order of :meth:`SweepResult.best_per_fleet` (ties: the lower run)."""
+    return (_rank(r), -r.run.index)
 
 
 def sweep(mission: Mission, landmarks: Landmarks, options: SweepOptions,

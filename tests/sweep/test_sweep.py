@@ -162,7 +162,7 @@ def dask_cluster(workers: int) -> Iterator[tuple[str, list[subprocess.Popen]]]:
 
 @pytest.fixture(scope="module")
 def external() -> Iterator[tuple[str, list[subprocess.Popen]]]:
-    """One scheduler + two workers for the next two tests (the second kills a worker)."""
+    """One scheduler + two workers for the next tests (the last one kills a worker)."""
     with dask_cluster(2) as cluster:
         yield cluster
 
@@ -178,6 +178,39 @@ def test_the_same_sweep_on_a_real_scheduler_and_two_workers(local_sweep, mission
     assert (out / "sweep.yaml").read_bytes() == (local_sweep / "sweep.yaml").read_bytes()
     workers = {t["worker"] for t in read_csv(out / "timing.csv")}
     assert workers and all(w.startswith("tcp://127.0.0.1:") for w in workers)
+
+
+def test_plan_best_of_k_starts(mission_file, tmp_path, external):
+    # on the running scheduler's two warm workers (the embedded cluster has its own tests)
+    addr, _ = external
+    raw = yaml.safe_load(mission_file.read_text())
+    raw["agents"] = [{"name": "a", "position": [-1.5, -1.5, 0.5]},
+                     {"name": "b", "position": [-1.5, 1.5, 1.0], "direction": [1, 0, 0]},
+                     {"name": "c", "position": [1.5, 1.5, 0.5], "direction": [-1, 0, 0]}]
+    raw.pop("fly")
+    f = tmp_path / "m.yaml"
+    f.write_text(yaml.safe_dump(raw))
+    one, best = tmp_path / "one", tmp_path / "best"
+    r = runner.invoke(app, ["plan", str(f), "-o", str(one)])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["plan", str(f), "-o", str(best), "--starts", "4",
+                            "--scheduler", addr, "--workers", "2"])
+    assert r.exit_code == 0, r.output
+    doc = yaml.safe_load((best / "plan.yaml").read_text())
+    runs = doc["starts"]["runs"]
+    assert [x["run"] for x in runs] == [0, 1, 2, 3]
+    covs = np.array([x["total_cov"] for x in runs])
+    assert doc["starts"]["kept"] == int(np.argmax(covs))
+    assert doc["total_cov"] == pytest.approx(covs.max(), abs=1e-6)
+    # run 0 is the mission's own starts: the single run's plan
+    single = yaml.safe_load((one / "plan.yaml").read_text())
+    assert runs[0]["total_cov"] == pytest.approx(single["total_cov"], rel=1e-9)
+    assert len(set(np.round(covs, 3))) > 1, "perturbed starts should land elsewhere"
+    # the kept plan starts where its run started: the first path rows
+    pd = read_plan(best)
+    starts = np.array([pd.paths[n][1][0] for n in pd.names])
+    if doc["starts"]["kept"] != 0:
+        assert not np.allclose(starts, [a["position"] for a in raw["agents"]])
 
 
 def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mission_file,
@@ -224,6 +257,11 @@ def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mi
     # every run finished after the death ran on the survivor
     survivors = {r.worker for r in res.ordered()} - set(victims)
     assert len(survivors) == 1
+    # the best plan of each fleet size came back, from the worker that kept it or planned
+    # again where the victim held it: the plan of its row either way
+    for r in res.best_per_fleet().values():
+        assert r.plan is not None and len(r.plan.names) == r.run.agents
+        assert float(r.plan.total) == r.total_cov and float(r.plan.t_end) == r.t_end
 
     # the same runs against a target none reaches: a clear statement, no fleet
     from covplan.sweep.folder import sweep_doc
@@ -267,33 +305,3 @@ def test_ctrl_c_keeps_a_consistent_partial_sweep(mission_file, tmp_path):
     for n in doc["best_plans"]:
         assert read_plan(out / "best" / str(n)).names
     assert not [q for q in tmp_path.iterdir() if q.name.startswith(".")], "temporary left behind"
-
-
-def test_plan_best_of_k_starts(mission_file, tmp_path):
-    raw = yaml.safe_load(mission_file.read_text())
-    raw["agents"] = [{"name": "a", "position": [-1.5, -1.5, 0.5]},
-                     {"name": "b", "position": [-1.5, 1.5, 1.0], "direction": [1, 0, 0]},
-                     {"name": "c", "position": [1.5, 1.5, 0.5], "direction": [-1, 0, 0]}]
-    raw.pop("fly")
-    f = tmp_path / "m.yaml"
-    f.write_text(yaml.safe_dump(raw))
-    one, best = tmp_path / "one", tmp_path / "best"
-    r = runner.invoke(app, ["plan", str(f), "-o", str(one)])
-    assert r.exit_code == 0, r.output
-    r = runner.invoke(app, ["plan", str(f), "-o", str(best), "--starts", "4", "--workers", "2"])
-    assert r.exit_code == 0, r.output
-    doc = yaml.safe_load((best / "plan.yaml").read_text())
-    runs = doc["starts"]["runs"]
-    assert [x["run"] for x in runs] == [0, 1, 2, 3]
-    covs = np.array([x["total_cov"] for x in runs])
-    assert doc["starts"]["kept"] == int(np.argmax(covs))
-    assert doc["total_cov"] == pytest.approx(covs.max(), abs=1e-6)
-    # run 0 is the mission's own starts: the single run's plan
-    single = yaml.safe_load((one / "plan.yaml").read_text())
-    assert runs[0]["total_cov"] == pytest.approx(single["total_cov"], rel=1e-9)
-    assert len(set(np.round(covs, 3))) > 1, "perturbed starts should land elsewhere"
-    # the kept plan starts where its run started: the first path rows
-    pd = read_plan(best)
-    starts = np.array([pd.paths[n][1][0] for n in pd.names])
-    if doc["starts"]["kept"] != 0:
-        assert not np.allclose(starts, [a["position"] for a in raw["agents"]])
