@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import os
 import statistics
 import sys
@@ -82,8 +83,9 @@ def main() -> None:
                       f"load {os.getloadavg()[0]:.2f}", flush=True)
                 last = res
                 tables.add(sweep_csv(res))
+        digest = ", ".join(sorted(hashlib.sha256(t.encode()).hexdigest()[:12] for t in tables))
         print(f"  sweep.csv identical over the {a.repeat * len(counts)} sweeps: "
-              f"{'yes' if len(tables) == 1 else f'no ({len(tables)} versions)'}")
+              f"{'yes' if len(tables) == 1 else f'no ({len(tables)} versions)'}; sha256 {digest}")
         for w in counts:
             print(f"  {w} worker{'s' if w > 1 else ''}: median {statistics.median(walls[w]):.1f} s "
                   f"(min {min(walls[w]):.1f}, max {max(walls[w]):.1f}) of {len(walls[w])} passes")
