@@ -129,26 +129,31 @@ def _env() -> dict[str, str]:
     return env
 
 
+def start_worker(addr: str) -> subprocess.Popen:
+    """A `dask worker` process (with its nanny) for the scheduler at ``addr``."""
+    return subprocess.Popen(
+        [str(BIN / "dask"), "worker", addr, "--nthreads", "1", "--nworkers", "1",
+         "--host", "127.0.0.1", "--no-dashboard"], env=_env(),
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
 @contextlib.contextmanager
 def dask_cluster(workers: int) -> Iterator[tuple[str, list[subprocess.Popen]]]:
-    """A real `dask scheduler` and ``workers`` `dask worker` processes on loopback."""
+    """A real `dask scheduler` and ``workers`` `dask worker` processes on loopback; the
+    worker list is live: a worker a test appends is cleaned up too."""
     port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
-    procs: list[subprocess.Popen] = []
+    scheduler: list[subprocess.Popen] = []
+    workers_p: list[subprocess.Popen] = []
     try:
-        procs.append(subprocess.Popen(
+        scheduler.append(subprocess.Popen(
             [str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
              "--no-dashboard"], env=_env(), stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL, start_new_session=True))
-        workers_p = []
-        for _ in range(workers):
-            workers_p.append(subprocess.Popen(
-                [str(BIN / "dask"), "worker", addr, "--nthreads", "1", "--nworkers", "1",
-                 "--host", "127.0.0.1", "--no-dashboard"], env=_env(),
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
-        procs += workers_p
+        workers_p += [start_worker(addr) for _ in range(workers)]
         yield addr, workers_p
     finally:
+        procs = scheduler + workers_p
         for p in reversed(procs):
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGTERM)
@@ -162,7 +167,8 @@ def dask_cluster(workers: int) -> Iterator[tuple[str, list[subprocess.Popen]]]:
 
 @pytest.fixture(scope="module")
 def external() -> Iterator[tuple[str, list[subprocess.Popen]]]:
-    """One scheduler + two workers for the next tests (the last one kills a worker)."""
+    """One scheduler + two workers shared by the tests below, in any order (pytest-xdist's
+    worksteal may reorder them): the test that kills a worker starts a new one."""
     with dask_cluster(2) as cluster:
         yield cluster
 
@@ -251,6 +257,9 @@ def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mi
             killed.append((total - finished, holding[victim]))
 
         res = sweep(m, lm, options, Cluster(addr, 2), done)
+    if killed:  # a new second worker for the tests that share this cluster, in any order
+        dead = next(p for p in workers if p.poll() is not None)
+        workers[workers.index(dead)] = start_worker(addr)
     assert killed, "the worker was to die while it held runs, with runs still to do"
     assert res.complete and not res.interrupted
     assert sweep_csv(res) == (local_sweep / "sweep.csv").read_text()
