@@ -219,6 +219,29 @@ def test_plan_best_of_k_starts(mission_file, tmp_path, external):
         assert not np.allclose(starts, [a["position"] for a in raw["agents"]])
 
 
+def test_a_plan_whose_worker_is_gone_is_planned_again(mission_file, external):
+    from covplan.cli.extract import load_landmarks_for
+    from covplan.sweep import _dask
+    from covplan.sweep.sweep import Shared, SweepOptions, replan, run_task, sweep_runs
+
+    m = load_mission(mission_file)
+    lm, _ = load_landmarks_for(m, None)
+    runs = sweep_runs(m, SweepOptions((2, 3), 1, (2.5,), 0.9))
+    addr, _ = external
+    with _dask.client(addr, None) as c, _dask.session(c, Shared(m, lm, None, None), "t") as s:
+        rows = dict(s.map(run_task, runs, [0] * len(runs)))
+        a, b = rows[0], rows[1]
+        assert a.plan is None and b.plan is None  # the rows come back without their plans
+        # a worker that is not (or no longer) in the cluster: nothing to take
+        assert s.take([(a.run.agents, a.run.index, "tcp://127.0.0.1:9")]) == [None]
+        kept = s.take([(a.run.agents, a.run.index, a.worker), (b.run.agents, b.run.index, b.worker)])
+        again = s.on(replan, [(a.run, "tcp://127.0.0.1:9")])  # any worker runs it
+        assert s.take([(a.run.agents, a.run.index, a.worker)]) == [None]  # taken once
+    for r, p in zip((a, b), kept, strict=True):
+        assert float(p.total) == r.total_cov and len(p.names) == r.run.agents
+    np.testing.assert_array_equal(again[0].path_P, kept[0].path_P)  # the same plan
+
+
 def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mission_file,
                                                                   external):
     import psutil
@@ -287,7 +310,7 @@ def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mi
 def test_ctrl_c_keeps_a_consistent_partial_sweep(mission_file, tmp_path):
     out = tmp_path / "sweep"
     args = [str(BIN / "covplan"), "sweep", str(mission_file), "-o", str(out), "--agents", "2:9",
-            "--seeds", "3", "--D", "2,2.5", "--workers", "1", "--duration", "60"]
+            "--seeds", "20", "--D", "2,2.5", "--workers", "1", "--duration", "60"]
     # the default SIGINT action even when pytest itself was started with SIGINT ignored (a
     # background job of a non-interactive shell): Python then installs its KeyboardInterrupt
     p = subprocess.Popen(args, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -309,7 +332,8 @@ def test_ctrl_c_keeps_a_consistent_partial_sweep(mission_file, tmp_path):
     doc = yaml.safe_load((out / "sweep.yaml").read_text())
     rows = read_csv(out / "sweep.csv")
     assert doc["runs"]["interrupted"] is True and doc["runs"]["complete"] is False
-    assert doc["runs"]["finished"] == len(rows) < doc["runs"]["planned"] == 48
+    # 320 runs of a few tens of ms each on one worker: most are pending 3 s in
+    assert doc["runs"]["finished"] == len(rows) < doc["runs"]["planned"] == 320
     assert [int(r["run"]) for r in rows] == sorted(int(r["run"]) for r in rows)
     for n in doc["best_plans"]:
         assert read_plan(out / "best" / str(n)).names
