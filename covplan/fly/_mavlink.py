@@ -56,6 +56,9 @@ MSG_EKF_STATUS_REPORT = MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT  # ArduPilot's EKF 
 # position usable, and those that make it unusable
 EKF_USABLE = 1 | 2 | 4 | 8 | 32  # attitude, horizontal and vertical velocity, rel. pos, height
 EKF_BAD = 128 | 1024  # constant position mode; EKF uninitialised (ESTIMATOR_GPS_GLITCH on PX4)
+# PX4 sets 128 (const_pos_mode) whenever the vehicle is at rest (ekf_helper.cpp: fake_pos ||
+# valid_fake_pos || vehicle_at_rest): on the ground it says nothing against the estimate
+EKF_BAD_PX4 = 1024  # ESTIMATOR_GPS_GLITCH
 MSG_NAMES = {MSG_LOCAL_POSITION_NED: "LOCAL_POSITION_NED", MSG_ATTITUDE: "ATTITUDE",
              MSG_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE", MSG_HOME_POSITION: "HOME_POSITION",
              MSG_GPS_GLOBAL_ORIGIN: "GPS_GLOBAL_ORIGIN",

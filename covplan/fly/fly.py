@@ -227,8 +227,9 @@ class VehicleLink:
                 self.gimbal_pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
             elif kind in ("ESTIMATOR_STATUS", "EKF_STATUS_REPORT"):
                 self.ekf_flags = int(msg.flags)
+                bad = mv.EKF_BAD_PX4 if kind == "ESTIMATOR_STATUS" else mv.EKF_BAD
                 good = (self.ekf_flags & mv.EKF_USABLE) == mv.EKF_USABLE and \
-                    not self.ekf_flags & mv.EKF_BAD
+                    not self.ekf_flags & bad
                 if not good:
                     self.ekf_good_since = None
                 elif self.ekf_good_since is None:

@@ -85,7 +85,9 @@ class SimOptions:
     unasked: PX4 flavour streams at PX4's default GCS-link rates before being asked.
     intervals: SET_MESSAGE_INTERVAL supported (else UNSUPPORTED). gimbal: v2 | mount | none
     (None: v2); gimbal_pitch deg (min, max); gimbal_rate deg/s. lag s: the PX4 flavour's
-    attitude-loop time constant. params: overrides of the autopilot's parameters."""
+    attitude-loop time constant. params: overrides of the autopilot's parameters. standby: the
+    PX4 flavour's heartbeat says STANDBY once ready (False: UNINIT until armed, as a PX4 without
+    GNSS, e.g. on motion capture, booted in Hold, whose preflight checks fail for Hold)."""
 
     autopilot: str = "px4"
     ready_delay: float = 1.0
@@ -106,6 +108,7 @@ class SimOptions:
     gimbal_rate: float = 90.0
     lag: float = 0.08
     params: tuple[tuple[str, float], ...] = ()
+    standby: bool = True
 
 
 @dataclass(frozen=True)
@@ -534,6 +537,8 @@ class SimVehicle:
             m.extended_sys_state_send(0, st)
         elif mid in (mv.MSG_ESTIMATOR_STATUS, mv.MSG_EKF_STATUS_REPORT):
             flags = mv.EKF_USABLE | 16 if self.ready else (1 if self.origin_set else 1024)
+            if self.px4 and self.landed:
+                flags |= 128  # PX4: const_pos_mode whenever at rest (ekf_helper.cpp)
             if mid == mv.MSG_ESTIMATOR_STATUS:
                 m.estimator_status_send(ms * 1000, flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0, 0.5, 0.5)
             else:
@@ -706,7 +711,8 @@ class SimVehicle:
         ap = mv.AUTOPILOT_PX4 if self.px4 else mv.AUTOPILOT_ARDUPILOT
         # PX4: UNINIT until the preflight checks pass (commander); ArduPilot: STANDBY on the ground
         state = MAV.MAV_STATE_ACTIVE if self.armed else (
-            MAV.MAV_STATE_STANDBY if self.ready or not self.px4 else MAV.MAV_STATE_UNINIT)
+            MAV.MAV_STATE_STANDBY if (self.ready and self.opt.standby) or not self.px4 else
+            MAV.MAV_STATE_UNINIT)
         self.conn.mav.heartbeat_send(MAV.MAV_TYPE_QUADROTOR, ap, base, self.custom_mode(), state)
 
     def poll(self) -> None:

@@ -507,7 +507,9 @@ def test_px4_resting_off_zero_flies_frost_lab_to_its_final_poses(tmp_path):
     starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
     ports = dict(zip(starts, free_udp_ports(2), strict=True))
     mission = make_mission(tmp_path / "m.yaml", starts, ports)
-    per = {"neo2": {"rest_z": -0.2}}
+    # neo2 as a PX4 without GNSS booted in Hold: its heartbeat stays UNINIT, so it is ready by
+    # its ESTIMATOR_STATUS flags, which carry const_pos_mode at rest as PX4's do
+    per = {"neo2": {"rest_z": -0.2, "standby": False}}
     with fleet(starts, ports, per, autopilot="px4", ready_delay=2.0) as f:
         r = runner.invoke(app, ["fly", str(traj_dir), "-m", str(mission), "-o",
                                 str(tmp_path / "flight")])
