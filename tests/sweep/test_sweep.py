@@ -129,26 +129,31 @@ def _env() -> dict[str, str]:
     return env
 
 
+def start_worker(addr: str) -> subprocess.Popen:
+    """A `dask worker` process (with its nanny) for the scheduler at ``addr``."""
+    return subprocess.Popen(
+        [str(BIN / "dask"), "worker", addr, "--nthreads", "1", "--nworkers", "1",
+         "--host", "127.0.0.1", "--no-dashboard"], env=_env(),
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
 @contextlib.contextmanager
 def dask_cluster(workers: int) -> Iterator[tuple[str, list[subprocess.Popen]]]:
-    """A real `dask scheduler` and ``workers`` `dask worker` processes on loopback."""
+    """A real `dask scheduler` and ``workers`` `dask worker` processes on loopback; the
+    worker list is live: a worker a test appends is cleaned up too."""
     port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
-    procs: list[subprocess.Popen] = []
+    scheduler: list[subprocess.Popen] = []
+    workers_p: list[subprocess.Popen] = []
     try:
-        procs.append(subprocess.Popen(
+        scheduler.append(subprocess.Popen(
             [str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
              "--no-dashboard"], env=_env(), stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL, start_new_session=True))
-        workers_p = []
-        for _ in range(workers):
-            workers_p.append(subprocess.Popen(
-                [str(BIN / "dask"), "worker", addr, "--nthreads", "1", "--nworkers", "1",
-                 "--host", "127.0.0.1", "--no-dashboard"], env=_env(),
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
-        procs += workers_p
+        workers_p += [start_worker(addr) for _ in range(workers)]
         yield addr, workers_p
     finally:
+        procs = scheduler + workers_p
         for p in reversed(procs):
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGTERM)
@@ -162,7 +167,8 @@ def dask_cluster(workers: int) -> Iterator[tuple[str, list[subprocess.Popen]]]:
 
 @pytest.fixture(scope="module")
 def external() -> Iterator[tuple[str, list[subprocess.Popen]]]:
-    """One scheduler + two workers for the next two tests (the second kills a worker)."""
+    """One scheduler + two workers shared by the tests below, in any order (pytest-xdist's
+    worksteal may reorder them): the test that kills a worker starts a new one."""
     with dask_cluster(2) as cluster:
         yield cluster
 
@@ -178,6 +184,62 @@ def test_the_same_sweep_on_a_real_scheduler_and_two_workers(local_sweep, mission
     assert (out / "sweep.yaml").read_bytes() == (local_sweep / "sweep.yaml").read_bytes()
     workers = {t["worker"] for t in read_csv(out / "timing.csv")}
     assert workers and all(w.startswith("tcp://127.0.0.1:") for w in workers)
+
+
+def test_plan_best_of_k_starts(mission_file, tmp_path, external):
+    # on the running scheduler's two warm workers (the embedded cluster has its own tests)
+    addr, _ = external
+    raw = yaml.safe_load(mission_file.read_text())
+    raw["agents"] = [{"name": "a", "position": [-1.5, -1.5, 0.5]},
+                     {"name": "b", "position": [-1.5, 1.5, 1.0], "direction": [1, 0, 0]},
+                     {"name": "c", "position": [1.5, 1.5, 0.5], "direction": [-1, 0, 0]}]
+    raw.pop("fly")
+    f = tmp_path / "m.yaml"
+    f.write_text(yaml.safe_dump(raw))
+    one, best = tmp_path / "one", tmp_path / "best"
+    r = runner.invoke(app, ["plan", str(f), "-o", str(one)])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["plan", str(f), "-o", str(best), "--starts", "4",
+                            "--scheduler", addr, "--workers", "2"])
+    assert r.exit_code == 0, r.output
+    doc = yaml.safe_load((best / "plan.yaml").read_text())
+    runs = doc["starts"]["runs"]
+    assert [x["run"] for x in runs] == [0, 1, 2, 3]
+    covs = np.array([x["total_cov"] for x in runs])
+    assert doc["starts"]["kept"] == int(np.argmax(covs))
+    assert doc["total_cov"] == pytest.approx(covs.max(), abs=1e-6)
+    # run 0 is the mission's own starts: the single run's plan
+    single = yaml.safe_load((one / "plan.yaml").read_text())
+    assert runs[0]["total_cov"] == pytest.approx(single["total_cov"], rel=1e-9)
+    assert len(set(np.round(covs, 3))) > 1, "perturbed starts should land elsewhere"
+    # the kept plan starts where its run started: the first path rows
+    pd = read_plan(best)
+    starts = np.array([pd.paths[n][1][0] for n in pd.names])
+    if doc["starts"]["kept"] != 0:
+        assert not np.allclose(starts, [a["position"] for a in raw["agents"]])
+
+
+def test_a_plan_whose_worker_is_gone_is_planned_again(mission_file, external):
+    from covplan.cli.extract import load_landmarks_for
+    from covplan.sweep import _dask
+    from covplan.sweep.sweep import Shared, SweepOptions, replan, run_task, sweep_runs
+
+    m = load_mission(mission_file)
+    lm, _ = load_landmarks_for(m, None)
+    runs = sweep_runs(m, SweepOptions((2, 3), 1, (2.5,), 0.9))
+    addr, _ = external
+    with _dask.client(addr, None) as c, _dask.session(c, Shared(m, lm, None, None), "t") as s:
+        rows = dict(s.map(run_task, runs, [0] * len(runs)))
+        a, b = rows[0], rows[1]
+        assert a.plan is None and b.plan is None  # the rows come back without their plans
+        # a worker that is not (or no longer) in the cluster: nothing to take
+        assert s.take([(a.run.agents, a.run.index, "tcp://127.0.0.1:9")]) == [None]
+        kept = s.take([(a.run.agents, a.run.index, a.worker), (b.run.agents, b.run.index, b.worker)])
+        again = s.on(replan, [(a.run, "tcp://127.0.0.1:9")])  # any worker runs it
+        assert s.take([(a.run.agents, a.run.index, a.worker)]) == [None]  # taken once
+    for r, p in zip((a, b), kept, strict=True):
+        assert float(p.total) == r.total_cov and len(p.names) == r.run.agents
+    np.testing.assert_array_equal(again[0].path_P, kept[0].path_P)  # the same plan
 
 
 def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mission_file,
@@ -218,12 +280,20 @@ def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mi
             killed.append((total - finished, holding[victim]))
 
         res = sweep(m, lm, options, Cluster(addr, 2), done)
+    if killed:  # a new second worker for the tests that share this cluster, in any order
+        dead = next(p for p in workers if p.poll() is not None)
+        workers[workers.index(dead)] = start_worker(addr)
     assert killed, "the worker was to die while it held runs, with runs still to do"
     assert res.complete and not res.interrupted
     assert sweep_csv(res) == (local_sweep / "sweep.csv").read_text()
     # every run finished after the death ran on the survivor
     survivors = {r.worker for r in res.ordered()} - set(victims)
     assert len(survivors) == 1
+    # the best plan of each fleet size came back, from the worker that kept it or planned
+    # again where the victim held it: the plan of its row either way
+    for r in res.best_per_fleet().values():
+        assert r.plan is not None and len(r.plan.names) == r.run.agents
+        assert float(r.plan.total) == r.total_cov and float(r.plan.t_end) == r.t_end
 
     # the same runs against a target none reaches: a clear statement, no fleet
     from covplan.sweep.folder import sweep_doc
@@ -240,7 +310,7 @@ def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mi
 def test_ctrl_c_keeps_a_consistent_partial_sweep(mission_file, tmp_path):
     out = tmp_path / "sweep"
     args = [str(BIN / "covplan"), "sweep", str(mission_file), "-o", str(out), "--agents", "2:9",
-            "--seeds", "3", "--D", "2,2.5", "--workers", "1", "--duration", "60"]
+            "--seeds", "20", "--D", "2,2.5", "--workers", "1", "--duration", "60"]
     # the default SIGINT action even when pytest itself was started with SIGINT ignored (a
     # background job of a non-interactive shell): Python then installs its KeyboardInterrupt
     p = subprocess.Popen(args, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -262,38 +332,9 @@ def test_ctrl_c_keeps_a_consistent_partial_sweep(mission_file, tmp_path):
     doc = yaml.safe_load((out / "sweep.yaml").read_text())
     rows = read_csv(out / "sweep.csv")
     assert doc["runs"]["interrupted"] is True and doc["runs"]["complete"] is False
-    assert doc["runs"]["finished"] == len(rows) < doc["runs"]["planned"] == 48
+    # 320 runs of a few tens of ms each on one worker: most are pending 3 s in
+    assert doc["runs"]["finished"] == len(rows) < doc["runs"]["planned"] == 320
     assert [int(r["run"]) for r in rows] == sorted(int(r["run"]) for r in rows)
     for n in doc["best_plans"]:
         assert read_plan(out / "best" / str(n)).names
     assert not [q for q in tmp_path.iterdir() if q.name.startswith(".")], "temporary left behind"
-
-
-def test_plan_best_of_k_starts(mission_file, tmp_path):
-    raw = yaml.safe_load(mission_file.read_text())
-    raw["agents"] = [{"name": "a", "position": [-1.5, -1.5, 0.5]},
-                     {"name": "b", "position": [-1.5, 1.5, 1.0], "direction": [1, 0, 0]},
-                     {"name": "c", "position": [1.5, 1.5, 0.5], "direction": [-1, 0, 0]}]
-    raw.pop("fly")
-    f = tmp_path / "m.yaml"
-    f.write_text(yaml.safe_dump(raw))
-    one, best = tmp_path / "one", tmp_path / "best"
-    r = runner.invoke(app, ["plan", str(f), "-o", str(one)])
-    assert r.exit_code == 0, r.output
-    r = runner.invoke(app, ["plan", str(f), "-o", str(best), "--starts", "4", "--workers", "2"])
-    assert r.exit_code == 0, r.output
-    doc = yaml.safe_load((best / "plan.yaml").read_text())
-    runs = doc["starts"]["runs"]
-    assert [x["run"] for x in runs] == [0, 1, 2, 3]
-    covs = np.array([x["total_cov"] for x in runs])
-    assert doc["starts"]["kept"] == int(np.argmax(covs))
-    assert doc["total_cov"] == pytest.approx(covs.max(), abs=1e-6)
-    # run 0 is the mission's own starts: the single run's plan
-    single = yaml.safe_load((one / "plan.yaml").read_text())
-    assert runs[0]["total_cov"] == pytest.approx(single["total_cov"], rel=1e-9)
-    assert len(set(np.round(covs, 3))) > 1, "perturbed starts should land elsewhere"
-    # the kept plan starts where its run started: the first path rows
-    pd = read_plan(best)
-    starts = np.array([pd.paths[n][1][0] for n in pd.names])
-    if doc["starts"]["kept"] != 0:
-        assert not np.allclose(starts, [a["position"] for a in raw["agents"]])
