@@ -12,12 +12,12 @@ from covplan.cli._app import Force, app, check_output_folder, err, errors, out
 from covplan.errors import InputError
 
 
-def parse_vehicle_overrides(items: list[str]) -> dict[str, str]:
+def parse_vehicle_overrides(items: list[str], option: str = "--vehicle") -> dict[str, str]:
     out = {}
     for item in items:
         name, sep, conn = item.partition("=")
         if not sep or not name or not conn:
-            raise InputError(f"--vehicle: expected NAME=CONNECTION, got {item!r}")
+            raise InputError(f"{option}: expected NAME=CONNECTION, got {item!r}")
         out[name] = conn
     return out
 
@@ -30,12 +30,18 @@ def mission_agent_names(m) -> list[str]:  # type: ignore[no-untyped-def]
 def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
                dry_run: bool, accel_ff: bool = True,
                options: dict[str, object] | None = None, force: bool = False,
-               shown: Path | None = None, auto: bool = False) -> None:
+               shown: Path | None = None, auto: bool = False,
+               spares: dict[str, str] | None = None, commands: bool = False,
+               plan: Path | None = None) -> None:
     """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort.
     ``options``: FlyOptions fields overriding the mission's (benchmarks). ``force``: the
     output-folder rule (covplan.io.folders); ``shown``: the name to print for ``output``
     (run builds it in a temporary folder). ``auto``: fly the uploaded missions
-    (covplan.fly.auto) instead of streaming."""
+    (covplan.fly.auto) instead of streaming. ``spares``: NAME=CONNECTION of spare vehicles
+    beside the mission's fly.spares. ``commands``: read operator commands (``remove NAME``)
+    from stdin while flying."""
+    import dataclasses
+
     import numpy as np
 
     from covplan.fly.fly import Flight, FlightError, FlyOptions
@@ -55,14 +61,28 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         raise InputError(f"--vehicle: no agent named {', '.join(unknown)} in {traj_dir} "
                          f"(agents: {', '.join(traj.names)})")
     opt = FlyOptions.from_mission(m.fly, accel_ff=accel_ff, **(options or {}))
+    if auto:  # an uploaded mission is not re-planned in flight: a loss aborts
+        opt = dataclasses.replace(opt, on_vehicle_loss="abort")
+    spare_conns = {n: v.connection for n, v in m.fly.spares.items()}
+    spare_conns.update(spares or {})
+    if spare_conns and auto:
+        raise InputError("--spare / fly.spares: spares join a streamed flight; not with --auto")
+    replan = None
+    if opt.on_vehicle_loss == "reconfigure" and not auto:
+        replan = _replan_context(m, traj_dir, traj.doc, plan)
     if output is not None and not dry_run:
         check_output_folder(output, "flight", [traj_dir, mission_path], force)
     shown = shown or output
     live = LiveTable()
     if auto:  # fly the missions uploaded by `covplan upload` (covplan.fly.auto)
         from covplan.fly.auto import AutoFlight as Flight  # noqa: N814
-    flight = Flight(traj, conns, opt, m.fly.vehicles, m.geo, m.planner.bounds,
-                    on_status=live.update)
+    if auto:
+        flight = Flight(traj, conns, opt, m.fly.vehicles, m.geo, m.planner.bounds,
+                        on_status=live.update)
+    else:
+        flight = Flight(traj, conns, opt, m.fly.vehicles, m.geo, m.planner.bounds,
+                        on_status=live.update, spares=spare_conns,
+                        spare_specs=dict(m.fly.spares), replan=replan)
     if dry_run:
         res = flight.dry_run()
         t = Table(title="covplan fly --dry-run (nothing armed)", title_justify="left")
@@ -87,6 +107,9 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
             for w in r["warnings"]:
                 err.print(f"[yellow]warning:[/] {w}")
         return
+    live.flight = flight if not auto else None
+    if commands and not auto:
+        _read_commands(flight, live)
     with live:
         res = flight.run()
     if output is not None:
@@ -98,11 +121,22 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         t.add_column(col)
     for run in res.vehicles:
         e = np.array(run.errors)
-        t.add_row(run.name, run.link.autopilot, run.status,
+        t.add_row(run.name + (" (spare)" if run.role == "spare" else ""), run.link.autopilot,
+                  run.status,
                   f"{e.max():.3f} m" if len(e) else "", f"{e.mean():.3f} m" if len(e) else "",
                   f"{run.final_error:.3f} m" if np.isfinite(run.final_error) else "",
                   run.reason)
     out.print(t)
+    for rec in res.reconfigurations:
+        who = ", ".join([f"{n} left" for n in rec["left"]] + [f"{n} joined" for n in rec["joined"]])
+        if rec.get("applied"):
+            out.print(f"reconfiguration at {rec['t']:.1f} s ({who}: {rec['reason']}): team "
+                      f"{' '.join(rec['team'])} from {rec['t_switch']:.1f} s, re-planned in "
+                      f"{rec['wall_s']:.2f} s, Cov {rec['cov_before']:.4g} -> "
+                      f"{rec['cov_after']:.4g}")
+        else:
+            err.print(f"[yellow]warning:[/] reconfiguration at {rec['t']:.1f} s ({who}) not "
+                      f"applied: {rec.get('error')}")
     for run in res.vehicles:
         for w in run.warnings:
             if w not in live.shown:
@@ -116,6 +150,44 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         code = 130 if "interrupted" in res.reason else 4
         raise FlightError(f"flight aborted: {res.reason}; every vehicle was sent on_abort "
                           f"({opt.on_abort}); the log is in {shown}", code)
+
+
+def _replan_context(m, traj_dir: Path, doc: dict, plan_dir: Path | None):  # type: ignore[no-untyped-def]
+    """What re-planning in flight needs, from the plan the trajectories came from (--plan, else
+    the folder beside them that smooth.yaml names): its landmarks and final assignment."""
+    import numpy as np
+
+    from covplan.fly.fly import ReplanContext
+    from covplan.fly.replan import ReplanOptions
+    from covplan.plan.folder import read_plan
+
+    if plan_dir is None:
+        plan_dir = traj_dir.parent / str(doc.get("plan", ""))
+        if not (plan_dir / "plan.yaml").exists():
+            raise InputError(f"fly.on_vehicle_loss: reconfigure re-plans from the plan the "
+                             f"trajectories came from, but {plan_dir} (beside {traj_dir}, named "
+                             "in its smooth.yaml) is not a plan folder; give --plan PLAN_DIR")
+    plan = read_plan(plan_dir)
+    owners = {n: np.nonzero(plan.owner == k)[0] for k, n in enumerate(plan.names)}
+    return ReplanContext(m, plan.landmarks, owners, ReplanOptions())
+
+
+def _read_commands(flight, live) -> None:  # type: ignore[no-untyped-def]
+    """Operator commands typed while flying, one a line: ``remove NAME`` takes a vehicle out
+    of the team. A thread that ends with stdin."""
+    import sys
+    import threading
+
+    def read() -> None:
+        for line in sys.stdin:
+            words = line.split()
+            if len(words) == 2 and words[0] in ("remove", "r"):
+                flight.remove(words[1])
+            elif words:
+                live.live.console.print(f"[yellow]unknown command {line.strip()!r}[/] (expected: "
+                                        "remove NAME)")
+
+    threading.Thread(target=read, daemon=True, name="commands").start()
 
 
 def _geo_from_plan(m, mission_path: Path, traj_dir: Path, doc: dict):  # type: ignore[no-untyped-def]
@@ -140,6 +212,7 @@ class LiveTable:
 
         self.live = Live(Table(), console=err, refresh_per_second=4, transient=False)
         self.shown: set[str] = set()  # warnings printed as they came (before arming)
+        self.flight = None  # the Flight shown: its team and events
 
     def __enter__(self) -> LiveTable:
         self.live.__enter__()
@@ -156,9 +229,17 @@ class LiveTable:
                 if w not in self.shown:
                     self.shown.add(w)
                     self.live.console.print(f"[yellow]warning:[/] {w}")
-        t = Table(title="covplan fly", title_justify="left")
+        flight = self.flight
+        title = "covplan fly"
+        if flight is not None and flight.opt.on_vehicle_loss == "reconfigure":
+            title += f" - team {' '.join(flight.team)}"
+            if flight.busy:
+                title += " (reconfiguring)"
+        t = Table(title=title, title_justify="left",
+                  caption="\n".join(flight.events[-4:]) if flight is not None else None,
+                  caption_justify="left")
         for col in ("vehicle", "autopilot", "mode", "armed", "phase", "error / to start",
-                    "link age", "autopilot says"):
+                    "battery", "link age", "autopilot says"):
             t.add_column(col)
         for r in runs:
             age = r.link.heartbeat_age()
@@ -169,8 +250,12 @@ class LiveTable:
             phase = r.phase
             if r.phase == "waiting for position" and r.waiting_for:
                 phase = f"waiting for {r.waiting_for}"
-            t.add_row(r.name, r.link.autopilot, r.link.mode, "yes" if r.link.armed else "no",
-                      phase, e, "" if math.isinf(age) else f"{age:.1f} s", r.last_text())
+            if r.left:
+                phase = f"[red]left: {r.reason}[/]"
+            bat = "" if math.isnan(r.link.battery) else f"{r.link.battery:.0f}%"
+            name = r.name + (" (spare)" if r.role == "spare" else "")
+            t.add_row(name, r.link.autopilot, r.link.mode, "yes" if r.link.armed else "no",
+                      phase, e, bat, "" if math.isinf(age) else f"{age:.1f} s", r.last_text())
         self.live.update(t)
 
 
@@ -193,12 +278,20 @@ def fly_cmd(
     auto: Annotated[bool, typer.Option("--auto", help="Fly the missions uploaded by `covplan "
                                        "upload` (PX4 MISSION, ArduPilot AUTO), not a stream.")]
     = False,
+    spare: Annotated[list[str] | None, typer.Option(
+        "--spare", help="NAME=CONNECTION of a spare vehicle that takes off and joins when one "
+        "leaves (fly.on_vehicle_loss: reconfigure; repeatable).")] = None,
+    plan: Annotated[Path | None, typer.Option(
+        "--plan", help="The plan the trajectories came from (reconfigure re-plans from it; "
+        "default: the folder beside TRAJ_DIR that its smooth.yaml names).")] = None,
 ) -> None:
     """Stream the references to every vehicle over MAVLink (PX4 offboard, ArduPilot guided).
 
     Arms, takes off, flies each vehicle to its start, streams the references on one clock,
     holds the final poses, then lands. A lost link, a tracking error, a mode taken away or
-    Ctrl-C sends every vehicle to fly.on_abort; the log is kept.
+    Ctrl-C sends every vehicle to fly.on_abort; the log is kept. With fly.on_vehicle_loss:
+    reconfigure a vehicle that is lost, low on battery, taken by its pilot or removed (type
+    `remove NAME` and Enter while flying) leaves the team and the others re-plan.
 
     Example:  covplan fly out/traj -m missions/paper_sim.yaml -o out/flight
     """
@@ -206,4 +299,6 @@ def fly_cmd(
         if output is None and not dry_run:
             raise InputError("fly: give -o FLIGHT_DIR (or --dry-run)")
         fly_folder(traj_dir, mission, output, parse_vehicle_overrides(vehicle or []), dry_run,
-                   accel_ff, force=force, auto=auto)
+                   accel_ff, force=force, auto=auto,
+                   spares=parse_vehicle_overrides(spare or [], "--spare"), commands=True,
+                   plan=plan)

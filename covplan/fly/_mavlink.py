@@ -52,6 +52,8 @@ MSG_GIMBAL_MANAGER_INFORMATION = MAV.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION
 MSG_MOUNT_STATUS = MAV.MAVLINK_MSG_ID_MOUNT_STATUS
 MSG_ESTIMATOR_STATUS = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS  # PX4's EKF solution flags
 MSG_EKF_STATUS_REPORT = MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT  # ArduPilot's EKF flags
+MSG_BATTERY_STATUS = MAV.MAVLINK_MSG_ID_BATTERY_STATUS  # battery_remaining %, per battery
+MSG_SYS_STATUS = MAV.MAVLINK_MSG_ID_SYS_STATUS  # battery_remaining % of the main battery
 # the estimator flags (ESTIMATOR_STATUS_FLAGS, EKF_STATUS_FLAGS: same bits) that make a local
 # position usable, and those that make it unusable
 EKF_USABLE = 1 | 2 | 4 | 8 | 32  # attitude, horizontal and vertical velocity, rel. pos, height
@@ -61,13 +63,16 @@ MSG_NAMES = {MSG_LOCAL_POSITION_NED: "LOCAL_POSITION_NED", MSG_ATTITUDE: "ATTITU
              MSG_GPS_GLOBAL_ORIGIN: "GPS_GLOBAL_ORIGIN",
              MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: "GIMBAL_DEVICE_ATTITUDE_STATUS",
              MSG_MOUNT_STATUS: "MOUNT_STATUS", MSG_ESTIMATOR_STATUS: "ESTIMATOR_STATUS",
-             MSG_EKF_STATUS_REPORT: "EKF_STATUS_REPORT"}
+             MSG_EKF_STATUS_REPORT: "EKF_STATUS_REPORT", MSG_BATTERY_STATUS: "BATTERY_STATUS",
+             MSG_SYS_STATUS: "SYS_STATUS"}
 # REQUEST_DATA_STREAM groups (ArduPilot, GCS_MAVLink_Parameters.cpp): the group that carries a
 # message, for vehicles that answer SET_MESSAGE_INTERVAL UNSUPPORTED or not at all.
 DATA_STREAM_OF = {MSG_LOCAL_POSITION_NED: MAV.MAV_DATA_STREAM_POSITION,
                   MSG_ATTITUDE: MAV.MAV_DATA_STREAM_EXTRA1,
                   MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: MAV.MAV_DATA_STREAM_EXTRA3,
-                  MSG_MOUNT_STATUS: MAV.MAV_DATA_STREAM_EXTRA3}
+                  MSG_MOUNT_STATUS: MAV.MAV_DATA_STREAM_EXTRA3,
+                  MSG_BATTERY_STATUS: MAV.MAV_DATA_STREAM_EXTRA3,
+                  MSG_SYS_STATUS: MAV.MAV_DATA_STREAM_EXTENDED_STATUS}
 
 # The limits of each autopilot's position control that a trajectory must respect, by name:
 # (parameter, meaning, scale to SI). PX4 in offboard: MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN bound

@@ -39,6 +39,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import queue
 import threading
 import time
 from collections.abc import Callable
@@ -49,6 +50,7 @@ import numpy as np
 from covplan.errors import CovplanError
 from covplan.fly import _mavlink as mv
 from covplan.fly.frames import enu_to_ned, ned_to_enu, wrap_pi, yaw_enu_to_ned, yaw_ned_to_enu
+from covplan.io.folders import sig
 from covplan.io.geo import Geo, LocalFrame, geo_local_frame
 from covplan.mission import Bounds, Fly, Vehicle
 from covplan.smooth.folder import Trajectories
@@ -88,7 +90,12 @@ class FlyOptions:
     attitude and local position asked for; gimbal_rate Hz of the gimbal commands; capture:
     trigger each camera once during the hold; ground_tolerance m; dry_wait s the dry run waits
     for positions; rerequest_after s: a stream silent this long (heartbeat alive) is asked for
-    again."""
+    again. on_vehicle_loss: abort | reconfigure (a lost vehicle, a battery below
+    battery_reserve %, a mode taken or an operator's removal ends the flight, or takes the
+    vehicle out of the team and re-plans the others); on_leave: hold | land | rtl, where a
+    vehicle that leaves and still listens is sent; reconfigure_lead s: the new references take
+    over this long after the loss was detected; switch_margin s: a switch time closer than this
+    when the new references are ready is missed (they are retimed)."""
 
     stream_rate: float = Fly.stream_rate  # the mission's fly section holds the defaults
     takeoff_altitude: float = Fly.takeoff_altitude
@@ -117,6 +124,11 @@ class FlyOptions:
     gimbal_rate: float = 10.0
     dry_wait: float = 3.0
     rerequest_after: float = 2.0
+    on_vehicle_loss: str = Fly.on_vehicle_loss
+    battery_reserve: float | None = Fly.battery_reserve
+    on_leave: str = Fly.on_leave
+    reconfigure_lead: float = Fly.reconfigure_lead
+    switch_margin: float = 0.1
 
     @classmethod
     def from_mission(cls, fly: Fly, **overrides: object) -> FlyOptions:
@@ -164,6 +176,8 @@ class VehicleLink:
         self.gimbal_pitch = float("nan")  # rad, measured
         self.ekf_flags: int | None = None  # ESTIMATOR_STATUS / EKF_STATUS_REPORT flags
         self.ekf_good_since: float | None = None  # monotonic s since the flags were usable
+        self.battery = float("nan")  # % remaining (BATTERY_STATUS of battery 0, else SYS_STATUS)
+        self.battery_from = ""  # the message it came from
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name=f"mav-{name}", daemon=True)
         self._thread.start()
@@ -233,6 +247,14 @@ class VehicleLink:
                     self.ekf_good_since = None
                 elif self.ekf_good_since is None:
                     self.ekf_good_since = time.monotonic()
+            elif kind == "BATTERY_STATUS":
+                if int(msg.id) == 0 and int(msg.battery_remaining) >= 0:
+                    self.battery = float(msg.battery_remaining)
+                    self.battery_from = "BATTERY_STATUS"
+            elif kind == "SYS_STATUS":
+                if int(msg.battery_remaining) >= 0 and self.battery_from != "BATTERY_STATUS":
+                    self.battery = float(msg.battery_remaining)
+                    self.battery_from = "SYS_STATUS"
             elif kind == "MOUNT_STATUS":
                 self.gimbal_pitch = math.radians(msg.pointing_a / 100.0)
             elif kind == "STATUSTEXT":
@@ -454,6 +476,15 @@ class VehicleRun:
     warnings: list[str] = field(default_factory=list)
     captures: list[str] = field(default_factory=list)
     prepared: bool = False  # telemetry, estimator, frame, limits and gimbal done
+    role: str = "member"  # member: flies references from the start | spare: joins when called
+    left: bool = False  # it left the team (lost, battery, mode taken, removed)
+    left_at: float | None = None  # s, mission clock
+    pending: tuple[float, dict[str, np.ndarray]] | None = None  # new references from t (s)
+    switches: int = 0  # reference sets switched to in flight
+    ends_early: bool = False  # its references end before the fleet's (a planned leave)
+    called: bool = False  # spare: asked to take off and join
+    join_queued: bool = False
+    joined_at: float | None = None  # s, mission clock (spares)
 
     def position_enu(self) -> np.ndarray | None:
         p = self.link.pos_ned
@@ -479,6 +510,101 @@ class FlightResult:
     rate: float
     dry_run: bool = False
     report: list[dict] = field(default_factory=list)
+    reconfigurations: list[dict] = field(default_factory=list)  # flight.yaml's records
+    on_vehicle_loss: str = "abort"
+
+
+@dataclass(frozen=True)
+class ReplanContext:
+    """What re-planning in flight needs: the mission, its landmarks (covplan.io.landmarks
+    Landmarks), the landmark indices each agent holds when the flight starts (the plan's final
+    assignment: the tessellation the team flies to) and covplan.fly.replan.ReplanOptions."""
+
+    mission: object
+    landmarks: object
+    owners: dict[str, np.ndarray]
+    options: object
+
+
+class Replanner:
+    """covplan.fly.replan run in one worker PROCESS (spawned and warmed up when the flight
+    starts, calls served one at a time): the planner's compiled kernels hold the interpreter
+    lock for whole integration chunks, which in a thread would starve the setpoint streams."""
+
+    def __init__(self, ctx: ReplanContext) -> None:
+        import multiprocessing
+
+        mp = multiprocessing.get_context("spawn")
+        self.conn, child = mp.Pipe()
+        self.proc = mp.Process(target=_worker_main, name="covplan-replan", daemon=True,
+                               args=(child, ctx.mission, ctx.landmarks, ctx.options))
+        self.proc.start()
+        child.close()
+        self.lock = threading.Lock()
+
+    def call(self, fn: str, *args: object, **kwargs: object) -> object:
+        with self.lock:
+            self.conn.send((fn, args, kwargs))
+            ok, value = self.conn.recv()
+        if not ok:
+            raise FlightError(str(value))
+        return value
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.conn.send(None)
+        self.proc.join(timeout=2)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(timeout=2)
+        self.conn.close()
+
+
+def _worker_main(conn: object, mission: object, landmarks: object, options: object) -> None:
+    """The re-planning process: load the compiled code, then serve calls until None."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the flight's, not ours
+    from covplan.fly import replan
+    from covplan.plan.planner import warm_up
+
+    warm_up()
+    while True:
+        try:
+            msg = conn.recv()  # type: ignore[attr-defined]
+        except EOFError:
+            return
+        if msg is None:
+            return
+        fn, args, kwargs = msg
+        try:
+            if fn == "reconfigure":
+                out = replan.reconfigure(mission, landmarks, *args, options=options, **kwargs)
+            else:
+                out = getattr(replan, fn)(*args, **kwargs)
+            conn.send((True, out))  # type: ignore[attr-defined]
+        except Exception as exc:  # reported to the flight, which records it
+            conn.send((False, f"{type(exc).__name__}: {exc}"))  # type: ignore[attr-defined]
+
+
+def hold_ref(p: np.ndarray, yaw: float, pitch: float, t: float) -> dict[str, np.ndarray]:
+    """References holding one pose (ENU m, rad) from mission time t (s)."""
+    return {"t": np.array([t]), "pos": np.asarray(p, dtype=float).reshape(1, 3),
+            "vel": np.zeros((1, 3)), "acc": np.zeros((1, 3)), "yaw": np.array([float(yaw)]),
+            "yaw_rate": np.zeros(1), "pitch": np.array([float(pitch)])}
+
+
+def ref_at(r: dict[str, np.ndarray], tm: float, rate: float) -> tuple[
+        np.ndarray, np.ndarray, float, np.ndarray, float, float]:
+    """ENU position, velocity, yaw, acceleration, yaw rate and camera pitch of references r
+    (sampled at rate Hz) at mission time tm; outside their span, the end pose held still."""
+    k = int(round((tm - r["t"][0]) * rate))
+    k = min(max(k, 0), len(r["t"]) - 1)
+    moving = 0 <= (tm - r["t"][0]) <= r["t"][-1] - r["t"][0]
+    v = r["vel"][k] if moving else np.zeros(3)
+    a = r["acc"][k] if moving else np.zeros(3)
+    w = float(r["yaw_rate"][k]) if moving else 0.0
+    return r["pos"][k], v, float(r["yaw"][k]), a, w, float(r["pitch"][k])
 
 
 class Flight:
@@ -486,12 +612,18 @@ class Flight:
 
     vehicles: the mission's per-vehicle settings (connection, origin, gimbal, ground), by
     agent name; connections override theirs. geo: the mission's anchor; bounds: the planner's
-    keep-in box (references outside it are refused before anything is armed)."""
+    keep-in box (references outside it are refused before anything is armed). spares: name ->
+    connection of vehicles that are prepared at the start and take off to join the team when
+    one leaves (spare_specs: their settings); replan: what on_vehicle_loss = reconfigure
+    re-plans with."""
 
     def __init__(self, traj: Trajectories, connections: dict[str, str], opt: FlyOptions,
                  vehicles: dict[str, Vehicle] | None = None, geo: Geo | None = None,
                  bounds: Bounds | None = None,
-                 on_status: Callable[[list[VehicleRun]], None] | None = None) -> None:
+                 on_status: Callable[[list[VehicleRun]], None] | None = None,
+                 spares: dict[str, str] | None = None,
+                 spare_specs: dict[str, Vehicle] | None = None,
+                 replan: ReplanContext | None = None) -> None:
         missing = [n for n in traj.names if n not in connections]
         if missing:
             raise FlightError(f"no connection for vehicle(s) {', '.join(missing)}: give "
@@ -500,32 +632,69 @@ class Flight:
         bad = bounds_violation(traj, bounds)
         if bad:
             raise FlightError(f"{traj.folder / 'trajectories.csv'}: {bad}; refusing to fly it", 2)
+        spares = spares or {}
+        clash = sorted(set(spares) & set(traj.names))
+        if clash:
+            raise FlightError(f"spare(s) {', '.join(clash)}: already agents of the trajectories; "
+                              "a spare needs its own name", 2)
+        if opt.on_vehicle_loss == "reconfigure" and replan is None:
+            raise FlightError("fly.on_vehicle_loss = reconfigure needs the plan the trajectories "
+                              "came from (its landmarks and assignment)", 2)
+        if spares and opt.on_vehicle_loss != "reconfigure":
+            raise FlightError(f"spare(s) {', '.join(sorted(spares))}: a spare joins only when the "
+                              "team reconfigures; set fly.on_vehicle_loss: reconfigure", 2)
         self.traj = traj
         self.connections = connections
         self.vehicles = vehicles or {}
+        self.spares = spares
+        self.spare_specs = spare_specs or {}
+        self.bounds = bounds
         self.geo = geo
         self.opt = opt
         self.on_status = on_status
+        self.replan = replan
+        self.replanner: Replanner | None = None
         self.abort = threading.Event()
         self.go = threading.Event()
+        self.closing = threading.Event()
         self.t0 = 0.0
         self.runs: list[VehicleRun] = []
         self.end = max(float(a["t"][-1]) for a in traj.agents.values())
         self.abort_reason = ""
+        self.team: list[str] = list(traj.names)  # who flies the mission now
+        self.owners: dict[str, np.ndarray] = dict(replan.owners) if replan is not None else {}
+        self.reconfigurations: list[dict] = []
+        self.events: list[str] = []  # what the operator is shown: who left or joined, why
+        self.lock = threading.Lock()
+        self._busy = 0  # reconfigurations queued or running, spares called and not joined
+        self._queue: queue.Queue = queue.Queue()
+        self._removals: queue.SimpleQueue = queue.SimpleQueue()
+
+    def clock(self) -> float:
+        """Mission time (s) on the common clock."""
+        return time.monotonic() - self.t0
+
+    @property
+    def busy(self) -> bool:
+        """A reconfiguration is pending: nobody finishes meanwhile."""
+        return self._busy > 0
+
+    def remove(self, name: str) -> None:
+        """The operator takes vehicle ``name`` out of the team (thread-safe; the watchdog acts
+        on it: with reconfigure it leaves and is sent to on_leave, with abort the flight ends)."""
+        self._removals.put(name)
 
     # ------------------------------------------------------------------ references
     def reference(self, run: VehicleRun, tm: float) -> tuple[np.ndarray, np.ndarray, float,
                                                               np.ndarray, float, float]:
         """ENU position, velocity, yaw, acceleration, yaw rate and camera pitch of run's
-        references at mission time tm."""
-        r = run.ref
-        k = int(round((tm - r["t"][0]) * self.traj.rate))
-        k = min(max(k, 0), len(r["t"]) - 1)
-        moving = 0 <= (tm - r["t"][0]) <= r["t"][-1] - r["t"][0]
-        v = r["vel"][k] if moving else np.zeros(3)
-        a = r["acc"][k] if moving else np.zeros(3)
-        w = float(r["yaw_rate"][k]) if moving else 0.0
-        return r["pos"][k], v, float(r["yaw"][k]), a, w, float(r["pitch"][k])
+        references at mission time tm; new references take over at their first time."""
+        pend = run.pending
+        if pend is not None and tm >= pend[0] - 0.5 / self.traj.rate:
+            run.ref = pend[1]
+            run.pending = None
+            run.switches += 1
+        return ref_at(run.ref, tm, self.traj.rate)
 
     def aim(self, run: VehicleRun, pitch: float) -> None:
         """The gimbal's pitch target (rad), clamped to the gimbal's own limits."""
@@ -544,7 +713,7 @@ class Flight:
         nxt = time.monotonic()
         every_s = int(max(1, self.opt.stream_rate))
         gimbal_every = int(max(1, round(self.opt.stream_rate / self.opt.gimbal_rate)))
-        while run.phase not in ("done", "aborted"):
+        while run.phase not in ("done", "aborted") and not self.closing.is_set():
             if k % every_s == 0:
                 run.link.gcs_heartbeat()
                 self._rerequest(run)
@@ -656,7 +825,8 @@ class Flight:
                   mv.MSG_EXTENDED_SYS_STATE: 2.0, mv.MSG_HOME_POSITION: 1.0,
                   mv.MSG_GPS_GLOBAL_ORIGIN: 1.0, mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: 10.0,
                   (mv.MSG_ESTIMATOR_STATUS if link.autopilot == "px4" else
-                   mv.MSG_EKF_STATUS_REPORT): 2.0}
+                   mv.MSG_EKF_STATUS_REPORT): 2.0,
+                  mv.MSG_BATTERY_STATUS: 1.0, mv.MSG_SYS_STATUS: 1.0}
         spec = run.spec
         if link.autopilot == "ardupilot" and spec is not None and spec.gimbal == "mount":
             wanted[mv.MSG_MOUNT_STATUS] = wanted.pop(mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS)
@@ -808,15 +978,15 @@ class Flight:
 
     # ------------------------------------------------------------------ one vehicle
     def _fly(self, run: VehicleRun) -> None:
+        if run.role == "spare":
+            self._fly_spare(run)
+            return
         o = self.opt
         link = run.link
         self._prepare(run, o.ready_timeout)
         run.prepared = True
         run.phase = "waiting for the fleet"  # nobody arms before every vehicle has a position
-        while not all(r.prepared for r in self.runs):
-            if self.abort.is_set():
-                raise Abort()
-            time.sleep(0.02)
+        self._wait_fleet()
         here = link.pos_ned.copy()
         yaw0 = link.yaw_ned
         start_enu, _, start_yaw, _, _, start_pitch = self.reference(run, float(run.ref["t"][0]))
@@ -825,7 +995,28 @@ class Flight:
         # NED z is down: climb to the highest of here, takeoff_altitude above the ground and
         # the start
         climb_z = min(here[2], ground_ned[2] - o.takeoff_altitude, start_ned[2])
-        climb = np.array([here[0], here[1], climb_z])
+        self._take_off(run, here, np.array([here[0], here[1], climb_z]), yaw0, start_pitch)
+        self._transit(run, start_ned, float(start_yaw))
+        run.phase = "ready"
+        while not self.go.is_set():
+            if self.abort.is_set():
+                raise Abort()
+            time.sleep(0.01)
+        # its references end early: it leaves mid-mission (a planned leave)
+        run.ends_early = float(run.ref["t"][-1]) < self.end - 1e-6
+        self._follow(run)
+
+    def _wait_fleet(self) -> None:
+        while not all(r.prepared for r in self.runs):
+            if self.abort.is_set():
+                raise Abort()
+            time.sleep(0.02)
+
+    def _take_off(self, run: VehicleRun, here: np.ndarray, climb: np.ndarray, yaw0: float,
+                  pitch: float) -> None:
+        """Arm and climb from here to climb (local NED m)."""
+        o, link = self.opt, run.link
+        ground_ned = run.rest_ned if run.rest_ned is not None else here
         deadline = time.monotonic() + o.arm_timeout
         run.phase = "arming"
         if link.autopilot == "px4":
@@ -846,30 +1037,36 @@ class Flight:
             self._command(run, MAV.MAV_CMD_NAV_TAKEOFF,
                           (0, 0, 0, 0, 0, 0, float(ground_ned[2] - climb[2])), "takeoff",
                           deadline)
-        self.aim(run, start_pitch)
+        self.aim(run, pitch)
         self._wait(lambda: link.pos_ned is not None and abs(link.pos_ned[2] - climb[2]) < 0.15,
                    o.arm_timeout, f"the climb to {ground_ned[2] - climb[2]:.1f} m", run)
-        self._transit(run, start_ned, float(start_yaw))
-        run.phase = "ready"
-        while not self.go.is_set():
-            if self.abort.is_set():
-                raise Abort()
-            time.sleep(0.01)
+
+    def _follow(self, run: VehicleRun) -> None:
+        """Stream the references (those in force: a reconfiguration switches them), hold the
+        final poses, then on_finish; a vehicle that leaves the team returns at once."""
+        o, link = self.opt, run.link
         run.phase = "stream"
-        own_end = float(run.ref["t"][-1])
-        leaves = own_end < self.end - 1e-6  # its references end early: it leaves mid-mission
-        while time.monotonic() - self.t0 < (own_end if leaves else self.end):
-            if self.abort.is_set():
-                raise Abort()
-            time.sleep(0.01)
-        run.phase = "hold"
         shot = not o.capture
-        while not leaves and time.monotonic() - self.t0 < self.end + o.hold:
+        seen = run.switches
+        while True:
             if self.abort.is_set():
                 raise Abort()
-            if not shot and time.monotonic() - self.t0 > self.end + min(1.0, o.hold / 2):
-                shot = True
-                self._capture(run)
+            if run.left:
+                return
+            tm = self.clock()
+            if run.switches != seen:  # new final poses: trigger the camera again there
+                seen, shot = run.switches, not o.capture
+            if run.ends_early and run.pending is None and tm >= float(run.ref["t"][-1]):
+                break  # a planned leave: on_finish when its references end
+            if self.busy or run.pending is not None or tm < self.end:
+                run.phase = "stream"
+            elif tm < self.end + o.hold:
+                run.phase = "hold"
+                if not shot and tm > self.end + min(1.0, o.hold / 2):
+                    shot = True
+                    self._capture(run)
+            else:
+                break
             time.sleep(0.01)
         meas = run.position_enu()
         if meas is not None:
@@ -887,6 +1084,47 @@ class Flight:
             self._wait(lambda: not link.armed, o.finish_timeout, f"{o.on_finish} and disarm", run)
         run.status = "completed"
         run.phase = "done"
+
+    def _members_done(self) -> bool:
+        return all(r.left or r.phase in ("done", "aborted") for r in self.runs
+                   if r.role == "member")
+
+    def _fly_spare(self, run: VehicleRun) -> None:
+        """Prepared with the fleet; on the ground until called, then take off where it is,
+        hold there and join the team (a join reconfiguration), then fly as a member."""
+        o, link = self.opt, run.link
+        self._prepare(run, o.ready_timeout)
+        run.prepared = True
+        run.status = "spare"
+        run.phase = "spare"
+        self._wait_fleet()
+        while not run.called:
+            if self.abort.is_set():
+                raise Abort()
+            if self._members_done():
+                run.phase = "done"
+                return
+            time.sleep(0.02)
+        here = link.pos_ned.copy()
+        yaw0 = link.yaw_ned
+        ground_ned = run.rest_ned if run.rest_ned is not None else here
+        climb = np.array([here[0], here[1], min(here[2], ground_ned[2] - o.takeoff_altitude)])
+        self._take_off(run, here, climb, yaw0, 0.0)
+        yaw_w = float(run.frame.yaw_to_world(yaw_ned_to_enu(yaw0)))
+        self._transit(run, climb, yaw_w)
+        run.ref = hold_ref(run.frame.to_world(ned_to_enu(climb)), yaw_w, 0.0, self.clock())
+        run.phase = "joining"
+        if run.left:
+            return
+        run.join_queued = True
+        self._enqueue(("join", run.name, "spare joins", self.clock()), count=False)
+        while run.joined_at is None:
+            if self.abort.is_set():
+                raise Abort()
+            if run.left:
+                return
+            time.sleep(0.01)
+        self._follow(run)
 
     def _transit(self, run: VehicleRun, start_ned: np.ndarray, start_yaw: float) -> None:
         """To the start at transit_speed; done when within start_tolerance and slower than
@@ -942,6 +1180,10 @@ class Flight:
             link = VehicleLink(name, self.connections[name], self.opt.gcs_sysid,
                                self.opt.gcs_compid)
             self.runs.append(VehicleRun(name, link, self.vehicles.get(name), self.traj.agents[name]))
+        for name, conn in self.spares.items():
+            link = VehicleLink(name, conn, self.opt.gcs_sysid, self.opt.gcs_compid)
+            self.runs.append(VehicleRun(name, link, self.spare_specs.get(name),
+                                        hold_ref(np.zeros(3), 0.0, 0.0, 0.0), role="spare"))
         end = time.monotonic() + self.opt.connect_timeout
         for run in self.runs:
             while run.link.last_hb < 0 and time.monotonic() < end:
@@ -1007,10 +1249,14 @@ class Flight:
             done.set()
 
     def run(self) -> FlightResult:
-        self.connect()
+        if self.replan is not None and self.opt.on_vehicle_loss == "reconfigure":
+            self.replanner = Replanner(self.replan)  # spawned and warmed while we connect
+        worker = threading.Thread(target=self._worker, daemon=True, name="reconfigure")
+        worker.start()
         pilots = []
         streams = []
         try:
+            self.connect()
             for run in self.runs:
                 s = threading.Thread(target=self._stream, args=(run,), daemon=True,
                                      name=f"stream-{run.name}")
@@ -1029,50 +1275,109 @@ class Flight:
             for p in pilots:
                 p.join(timeout=5)
             for run in self.runs:
-                if run.phase != "done":
+                if run.phase != "done" and not run.left:
                     run.phase = "aborted" if self.abort.is_set() else run.phase
+            self.closing.set()
             for s in streams:
                 s.join(timeout=2)
+            self._queue.put(None)
+            worker.join(timeout=2)
+            if self.replanner is not None:
+                self.replanner.close()
             self.close()
-        completed = not self.abort.is_set() and all(r.status == "completed" for r in self.runs)
+        members = [r for r in self.runs if r.role == "member" or r.joined_at is not None]
+        completed = not self.abort.is_set() and all(
+            r.status in ("completed", "left") for r in members) and \
+            any(r.status == "completed" for r in members)
         return FlightResult(self.runs, completed, self.abort_reason or "completed",
-                            self.traj.rate)
+                            self.traj.rate, reconfigurations=self.reconfigurations,
+                            on_vehicle_loss=self.opt.on_vehicle_loss)
 
     def _abort(self, reason: str) -> None:
         if not self.abort.is_set():
             self.abort_reason = reason
             self.abort.set()
 
+    def _loss(self, run: VehicleRun) -> tuple[str, str | None, str, str] | None:
+        """Why run is lost to the flight, if it is: (reason for the team's record, the action
+        to send it or None, the abort message of on_vehicle_loss = abort, run.reason then)."""
+        o, link = self.opt, run.link
+        flying = ("takeoff", "transit", "ready", "stream", "hold", "joining")
+        age = link.heartbeat_age()
+        if age > o.link_timeout:
+            return (f"link lost (no heartbeat for {age:.1f} s)", None,
+                    f"vehicle '{run.name}' lost (no heartbeat for {age:.1f} s)",
+                    f"lost: no heartbeat for {age:.1f} s")
+        p = link.pos_ned
+        if p is not None and not np.all(np.isfinite(p)) and run.phase in flying + ("arming",
+                                                                                    "finish"):
+            return ("position not a number", "land",
+                    f"vehicle '{run.name}' lost (its local position is not a number: "
+                    f"{p.tolist()})", "lost: position not a number")
+        if run.expect_mode and link.mode == run.expect_mode:
+            run.mode_seen = True
+        if run.expect_mode and run.mode_seen and run.phase in flying \
+                and link.mode != run.expect_mode:
+            who = "autopilot" if link.mode in ("RTL", "LAND") else "pilot"
+            low = o.battery_reserve is not None and link.battery < o.battery_reserve
+            why = f"battery {link.battery:.0f}%, " if low else ""
+            return (f"{who} took over ({why}mode {link.mode})", None,
+                    f"vehicle '{run.name}' left {run.expect_mode} (now {link.mode})"
+                    f"{self._texts(run)}", f"mode {link.mode} taken over {run.expect_mode}")
+        if o.battery_reserve is not None and run.phase in flying and \
+                link.battery < o.battery_reserve:
+            why = f"battery {link.battery:.0f}% < reserve {o.battery_reserve:g}%"
+            return (why, o.on_leave, f"vehicle '{run.name}': {why}", why)
+        return None
+
+    def _can_leave(self, run: VehicleRun) -> bool:
+        return (self.opt.on_vehicle_loss == "reconfigure" and self.go.is_set()
+                and not self.abort.is_set() and self.replanner is not None
+                and (run.name not in self.team or len(self.team) > 1))
+
     def _watch(self, pilots: list[threading.Thread]) -> None:
         o = self.opt
         last_status = 0.0
-        flying = ("takeoff", "transit", "ready", "stream", "hold")
         while True:
             now = time.monotonic()
+            while not self._removals.empty():
+                name = self._removals.get()
+                run = next((r for r in self.runs if r.name == name), None)
+                if run is None or run.left or run.phase == "done":
+                    self.events.append(f"remove {name}: no such vehicle in the flight")
+                elif self._can_leave(run):
+                    self._leave(run, "removed by operator", o.on_leave)
+                else:
+                    run.reason = "removed by operator"
+                    self._abort(f"vehicle '{name}' removed by the operator")
+                    return
             for run in self.runs:
+                if run.left or run.phase == "done":
+                    continue
+                if run.role == "spare" and not run.called:
+                    if run.failure is not None or run.link.heartbeat_age() > o.link_timeout:
+                        if not self.go.is_set():  # prepared with the fleet, or nobody flies
+                            why = str(run.failure) if run.failure is not None else \
+                                f"spare '{run.name}' lost (no heartbeat)"
+                            run.reason = why
+                            self._abort(why)
+                            return
+                        self._leave(run, "spare lost before it was needed", None)
+                    continue
                 if run.failure is not None:
+                    if run.role == "spare" and self._can_leave(run):
+                        self._leave(run, f"failed: {run.failure}", o.on_leave)
+                        continue
                     self._abort(str(run.failure))
                     run.reason = str(run.failure)
                     return
-                age = run.link.heartbeat_age()
-                if age > o.link_timeout and run.phase not in ("done",):
-                    run.reason = f"lost: no heartbeat for {age:.1f} s"
-                    self._abort(f"vehicle '{run.name}' lost (no heartbeat for {age:.1f} s)")
-                    return
-                p = run.link.pos_ned
-                if p is not None and not np.all(np.isfinite(p)) and \
-                        run.phase in flying + ("arming", "finish"):
-                    run.reason = "lost: position not a number"
-                    self._abort(f"vehicle '{run.name}' lost (its local position is not a "
-                                f"number: {p.tolist()})")
-                    return
-                if run.expect_mode and run.link.mode == run.expect_mode:
-                    run.mode_seen = True
-                if run.expect_mode and run.mode_seen and run.phase in flying \
-                        and run.link.mode != run.expect_mode:
-                    run.reason = f"mode {run.link.mode} taken over {run.expect_mode}"
-                    self._abort(f"vehicle '{run.name}' left {run.expect_mode} (now "
-                                f"{run.link.mode}){self._texts(run)}")
+                loss = self._loss(run)
+                if loss is not None:
+                    if self._can_leave(run):
+                        self._leave(run, loss[0], loss[1])
+                        continue
+                    run.reason = loss[3]
+                    self._abort(loss[2])
                     return
                 if run.phase == "stream" and not run.error <= o.max_error \
                         and not math.isnan(run.error):
@@ -1080,7 +1385,8 @@ class Flight:
                     self._abort(f"vehicle '{run.name}' is {run.error:.2f} m off its reference "
                                 f"(max_error {o.max_error:g} m)")
                     return
-            if not self.go.is_set() and all(r.phase == "ready" for r in self.runs):
+            if not self.go.is_set() and all(r.phase == "ready" for r in self.runs
+                                            if r.role == "member"):
                 self.t0 = time.monotonic() + 0.5
                 self.go.set()
             if self.on_status is not None and now - last_status > 0.25:
@@ -1092,10 +1398,173 @@ class Flight:
                 return
             time.sleep(0.05)
 
+    # ------------------------------------------------------------------ reconfiguration
+    def _leave(self, run: VehicleRun, reason: str, send: str | None) -> None:
+        """run leaves the team: no more setpoints (its autopilot, its pilot or ``send`` has it
+        now), the others re-plan without it, a spare is called."""
+        t = self.clock()
+        run.left, run.left_at, run.status, run.reason = True, t, "left", reason
+        run.phase = "left"
+        run.expect_mode = ""
+        run.target = None
+        run.pitch_target = None
+        run.pending = None
+        self.events.append(f"{t:.1f} s: {run.name} left: {reason}")
+        if send is not None:
+            threading.Thread(target=self._send_mode, args=(run, send), daemon=True).start()
+        with self.lock:
+            if run.name in self.team:
+                self.team.remove(run.name)
+                self._enqueue(("leave", run.name, reason, t))
+                self._call_spare()
+            elif run.role == "spare" and run.called and not run.join_queued:
+                self._busy -= 1  # its join will not come
+
+    def _call_spare(self) -> None:
+        for r in self.runs:
+            if r.role == "spare" and r.prepared and not r.called and not r.left and \
+                    r.link.heartbeat_age() < self.opt.link_timeout:
+                r.called = True
+                self._busy += 1  # the team waits for it
+                self.events.append(f"{self.clock():.1f} s: spare {r.name} called")
+                return
+
+    def _send_mode(self, run: VehicleRun, action: str) -> None:
+        name = mv.SAFE_MODE.get(run.link.autopilot, mv.SAFE_MODE["px4"])[action]
+        params = mv.mode_command_params(run.link.autopilot, name)
+        for _ in range(3):
+            if run.link.command(MAV.MAV_CMD_DO_SET_MODE, params, 0.5) == MAV.MAV_RESULT_ACCEPTED:
+                return
+        run.warnings.append(f"vehicle '{run.name}': mode {name} ({action}) after it left: "
+                            "no ACCEPTED answer")
+
+    def _enqueue(self, item: tuple, count: bool = True) -> None:
+        if count:
+            self._busy += 1
+        self._queue.put(item)
+
+    def _worker(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            try:
+                self._reconfigure(*item)
+            except Exception as exc:  # the team keeps (holds) its references; recorded
+                kind, name, reason, t = item
+                msg = f"re-planning after {name} {'joined' if kind == 'join' else 'left'} " \
+                    f"failed: {type(exc).__name__}: {exc}"
+                self.events.append(f"{self.clock():.1f} s: {msg}")
+                self.reconfigurations.append({
+                    "t": round(float(t), 3), "t_switch": None,
+                    "left": [name] if kind == "leave" else [],
+                    "joined": [name] if kind == "join" else [], "reason": reason,
+                    "applied": False, "error": msg, "team": list(self.team)})
+            finally:
+                with self.lock:
+                    self._busy -= 1
+
+    def _state(self, run: VehicleRun, t_switch: float) -> object:
+        """run as covplan.fly.replan.MemberState: measured pose, velocity and camera now; the
+        references in force at t_switch (ENU world)."""
+        from covplan.fly.replan import MemberState
+
+        pend = run.pending
+        refs = pend[1] if pend is not None and pend[0] <= t_switch + 1e-9 else run.ref
+        p, v, yaw, a, _, pitch = ref_at(refs, t_switch, self.traj.rate)
+        meas = run.position_enu()
+        pos = p if meas is None or not np.all(np.isfinite(meas)) else meas
+        link = run.link
+        vel = run.frame.vec_to_world(ned_to_enu(link.vel_ned))
+        yaw_m = float(run.frame.yaw_to_world(yaw_ned_to_enu(link.yaw_ned)))
+        pm = link.gimbal_pitch if run.gimbal != "none" and np.isfinite(link.gimbal_pitch) \
+            else pitch
+        u = np.array([math.cos(pm) * math.cos(yaw_m), math.cos(pm) * math.sin(yaw_m),
+                      math.sin(pm)])
+        return MemberState(run.name, np.array(pos, dtype=float), np.array(vel, dtype=float), u,
+                           np.array(p, dtype=float), np.array(v, dtype=float),
+                           np.array(a, dtype=float), float(yaw))
+
+    def _reconfigure(self, kind: str, name: str, reason: str, t: float) -> None:
+        """One team change: re-plan (worker process) while everybody streams what it has,
+        retime when the switch time was missed, check, then hand out the new references."""
+        o, rate = self.opt, self.traj.rate
+        by = {r.name: r for r in self.runs}
+        assert self.replanner is not None and self.replan is not None
+        t_switch = max(t, self.clock()) + o.reconfigure_lead
+        with self.lock:
+            team = [n for n in self.team if not by[n].left]
+        if kind == "join" and by[name].left:
+            return
+        states = [self._state(by[n], t_switch) for n in team]
+        joined = [self._state(by[name], t_switch)] if kind == "join" else []
+        left = [name] if kind == "leave" else []
+        owners = {n: np.asarray(v) for n, v in self.owners.items()}
+        wall = time.monotonic()
+        r = self.replanner.call("reconfigure", owners, states, left, joined, t, t_switch, rate,
+                                reason=reason)
+        retimed = 0
+        while self.clock() > r.t_switch - o.switch_margin and retimed < 3:
+            t2 = self.clock() + max(o.switch_margin * 2, 0.2)
+            r = self.replanner.call("retime", r, [self._state(by[n], t2) for n in r.names],
+                                    t2, rate)
+            retimed += 1
+        wall = time.monotonic() - wall
+        problem = self._check(r)
+        rec = {"t": round(float(r.t), 3), "t_switch": round(float(r.t_switch), 3),
+               "left": list(r.left), "joined": list(r.joined), "reason": r.reason or reason,
+               "replan_wall_s": round(float(r.wall_s), 3), "wall_s": round(wall, 3),
+               "retimed": retimed, "certificate": _plain(r.certificate),
+               "cov_before": sig(r.cov_before, 6), "cov_after": sig(r.cov_after, 6),
+               "min_separation": sig(r.min_separation, 4), "team": list(r.names),
+               "applied": not problem}
+        if problem:
+            rec["error"] = problem
+            self.reconfigurations.append(rec)
+            self.events.append(f"{self.clock():.1f} s: new references refused: {problem}")
+            return
+        with self.lock:
+            for n, refs in r.references.items():
+                run = by.get(n)
+                if run is None or run.left:
+                    continue
+                run.pending = (float(r.t_switch), {k: np.asarray(v) for k, v in refs.items()})
+                run.ends_early = False
+                if run.role == "spare" and n not in self.team:
+                    self.team.append(n)
+                    run.joined_at = float(r.t_switch)
+            self.owners = {n: np.asarray(v) for n, v in r.owners.items()}
+            self.end = max(float(refs["t"][-1]) for n, refs in r.references.items()
+                           if n in by and not by[n].left)
+        self.reconfigurations.append(rec)
+        who = ", ".join([f"-{n}" for n in r.left] + [f"+{n}" for n in r.joined])
+        self.events.append(f"{self.clock():.1f} s: team {' '.join(self.team)} ({who}): new "
+                           f"references from {r.t_switch:.1f} s, re-planned in {wall:.2f} s")
+
+    def _check(self, r: object) -> str:
+        """What is wrong with a reconfiguration's references ('' when nothing): a pair closer
+        than rho, a reference outside planner.bounds or not a number, a jump at the switch."""
+        rho = float(self.replan.mission.collision.rho)  # type: ignore[union-attr]
+        if r.min_separation < rho - 1e-6:  # type: ignore[attr-defined]
+            return f"two vehicles would come {r.min_separation:.2f} m apart (collision.rho " \
+                f"{rho:g} m)"  # type: ignore[attr-defined]
+        lo = hi = None
+        if self.bounds is not None:
+            lo, hi = np.asarray(self.bounds.min, dtype=float), np.asarray(self.bounds.max, dtype=float)
+        for n, refs in r.references.items():  # type: ignore[attr-defined]
+            cols = [np.asarray(refs[k], dtype=float) for k in ("t", "pos", "vel", "acc", "yaw",
+                                                               "yaw_rate", "pitch")]
+            if not all(np.all(np.isfinite(c)) for c in cols):
+                return f"the references of {n} are not all numbers"
+            if lo is not None and (np.any(cols[1] < lo - 1e-6) or np.any(cols[1] > hi + 1e-6)):
+                return f"the references of {n} leave planner.bounds"
+        return ""
+
     def _safe_action(self) -> None:
-        """on_abort for every vehicle that may be in the air."""
+        """on_abort for every vehicle that may be in the air (not those that left the team:
+        they were sent to on_leave, or their pilot or autopilot has them)."""
         for run in self.runs:
-            if run.status == "completed":
+            if run.status == "completed" or run.left:
                 continue
             if run.status == "flying" or run.link.armed:
                 run.status = "aborted"
@@ -1115,6 +1584,23 @@ class Flight:
     def close(self) -> None:
         for run in self.runs:
             run.link.close()
+
+
+def _plain(x: object) -> object:
+    """numpy scalars and arrays inside a record as plain YAML values."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(sig(float(x), 6)) if math.isfinite(float(x)) else None
+    return x
 
 
 def frame_doc(fc: FrameChoice) -> dict:

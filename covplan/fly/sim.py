@@ -39,6 +39,18 @@ listed in the README, "Simulated fleet"):
 - Parameters the ground station may read (PARAM_REQUEST_READ -> PARAM_VALUE): the position
   controller's limits (see ``_mavlink.LIMIT_PARAMS``), overridable with ``params``.
 - LAND descends and disarms on the ground; RTL climbs, returns and lands.
+- A battery (BATTERY_STATUS, SYS_STATUS: battery_remaining %) that drains while armed
+  (``battery_drain`` %/s, changeable mid-flight) and the autopilot's own battery failsafe at its
+  levels (PX4 commander's failsafe.cpp: "Low battery" at BAT_LOW_THR warns only, at BAT_CRIT_THR
+  / BAT_EMERGEN_THR COM_LOW_BAT_ACT 2 lands, 3 returns then lands, 0 (PX4's default) warns;
+  ArduPilot AP_BattMonitor: "Battery 1 is low ..." below BATT_LOW_MAH / BATT_CRT_MAH remaining
+  (0 = off, the defaults), then BATT_FS_LOW_ACT / BATT_FS_CRT_ACT 1 Land, 2 RTL, 3 SmartRTL or
+  RTL, 4 SmartRTL or Land, 7 Brake or Land; 0 = none, the default).
+- A pilot's mode switch (``pilot``): the vehicle leaves OFFBOARD / GUIDED for the pilot's mode.
+
+Every SET_POSITION_TARGET_LOCAL_NED a vehicle receives is timed (``sp_rx``) and the fleet
+keeps the true positions (``track``), so that tests can measure setpoint gaps and separation
+where the vehicles are.
 
 Everything a vehicle is told goes to its ``log``.
 """
@@ -48,6 +60,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,10 +77,16 @@ PX4_PARAMS = {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN
               "MPC_TILTMAX_AIR": 45.0, "MC_YAWRATE_MAX": 200.0, "MPC_XY_P": 0.95,
               "MPC_Z_P": 1.0, "MPC_XY_VEL_P_ACC": 1.8, "MPC_Z_VEL_P_ACC": 4.0,
               "MPC_XY_VEL_I_ACC": 0.4, "MPC_Z_VEL_I_ACC": 2.0, "MC_YAW_P": 2.8,
-              "COM_OF_LOSS_T": 1.0}
+              "COM_OF_LOSS_T": 1.0, "BAT_LOW_THR": 0.15, "BAT_CRIT_THR": 0.07,
+              "BAT_EMERGEN_THR": 0.05, "COM_LOW_BAT_ACT": 0.0}
 ARDU_PARAMS = {"WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0,
                "WPNAV_ACCEL": 250.0, "WPNAV_ACCEL_Z": 100.0, "MNT1_PITCH_MIN": -90.0,
-               "MNT1_PITCH_MAX": 20.0}
+               "MNT1_PITCH_MAX": 20.0, "BATT_CAPACITY": 3300.0, "BATT_LOW_MAH": 0.0,
+               "BATT_CRT_MAH": 0.0, "BATT_FS_LOW_ACT": 0.0, "BATT_FS_CRT_ACT": 0.0}
+# ArduCopter's battery failsafe actions (BATT_FS_LOW_ACT / BATT_FS_CRT_ACT) as the modes this
+# fleet has: SmartRTL falls back as its name says, Brake or Land lands; 5 (terminate) and 6
+# (DO_LAND_START) are not modelled
+ARDU_BATT_ACTIONS = {1: "LAND", 2: "RTL", 3: "RTL", 4: "LAND", 7: "LAND"}
 # PX4's default rates on a normal (GCS) link, mavlink_main.cpp MAVLINK_MODE_NORMAL (Hz)
 PX4_UNASKED = {mv.MSG_LOCAL_POSITION_NED: 1.0, mv.MSG_ATTITUDE: 15.0,
                mv.MSG_EXTENDED_SYS_STATE: 1.0, mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: 5.0,
@@ -85,7 +104,8 @@ class SimOptions:
     unasked: PX4 flavour streams at PX4's default GCS-link rates before being asked.
     intervals: SET_MESSAGE_INTERVAL supported (else UNSUPPORTED). gimbal: v2 | mount | none
     (None: v2); gimbal_pitch deg (min, max); gimbal_rate deg/s. lag s: the PX4 flavour's
-    attitude-loop time constant. params: overrides of the autopilot's parameters."""
+    attitude-loop time constant. params: overrides of the autopilot's parameters. battery %:
+    the charge at boot; battery_drain %/s while armed (0.05: about 30 min of flight)."""
 
     autopilot: str = "px4"
     ready_delay: float = 1.0
@@ -106,6 +126,8 @@ class SimOptions:
     gimbal_rate: float = 90.0
     lag: float = 0.08
     params: tuple[tuple[str, float], ...] = ()
+    battery: float = 100.0
+    battery_drain: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -203,6 +225,12 @@ class SimVehicle:
         self.settling = 0.3 if self.px4 else 0.0
         self.at_mode: dict[str, tuple[float, float, float, float]] = {}
         self.mission: Any = None  # covplan.fly.sim_mission.attach: mission protocol and AUTO
+        self.battery = float(o.battery)  # % remaining
+        self.battery_drain = float(o.battery_drain)  # %/s while armed
+        self.battery_level = 0  # the failsafe level reached: PX4 0-3, ArduPilot 0-2
+        self.battery_level_at_arming = 0
+        # when each SET_POSITION_TARGET_LOCAL_NED arrived (s; the last 20 min at 50 Hz)
+        self.sp_rx: deque[float] = deque(maxlen=60000)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -292,6 +320,7 @@ class SimVehicle:
     def setpoint(self, msg) -> None:  # type: ignore[no-untyped-def]
         mask = int(msg.type_mask)
         t = self.now()
+        self.sp_rx.append(t)
         if not self.px4 and (self.mode != "GUIDED" or self.landed or not self.armed):
             return  # ArduPilot ignores position targets outside GUIDED and while landed
         if int(msg.coordinate_frame) != MAV.MAV_FRAME_LOCAL_NED:
@@ -387,6 +416,7 @@ class SimVehicle:
             self.ack(cmd, refused)
         else:
             self.armed = True
+            self.battery_level_at_arming = self.battery_level
             self.hold_at = self.p.copy()
             self.vel_int[:] = 0.0
             self.note("armed")
@@ -461,6 +491,59 @@ class SimVehicle:
         if name == "GUIDED":
             self.sp_pos = None
 
+    def pilot(self, mode: str) -> None:
+        """A pilot flips the RC mode switch: the vehicle takes that mode at once, whatever the
+        ground station streams (PX4: POSCTL / ALTCTL / MANUAL ...; ArduPilot: LOITER ...)."""
+        self.note(f"pilot switch: {mode}")
+        self.enter(mode)
+
+    # ------------------------------------------------------------------ battery
+    def battery_step(self, dt: float) -> None:
+        """Drain while armed; the autopilot's own failsafe when a level is crossed."""
+        if not self.armed:
+            return
+        self.battery = max(0.0, self.battery - self.battery_drain * dt)
+        pr = self.params
+        if self.px4:  # commander: warning levels from the state of charge (BAT_*_THR)
+            frac = self.battery / 100.0
+            level = 3 if frac < pr["BAT_EMERGEN_THR"] else 2 if frac < pr["BAT_CRIT_THR"] else \
+                1 if frac < pr["BAT_LOW_THR"] else 0
+            if level <= self.battery_level:
+                return
+            self.battery_level = level
+            self.statustext(("Low battery", "Critical battery", "Emergency battery level")[level - 1],
+                            2)
+            act = int(pr["COM_LOW_BAT_ACT"]) if level > self.battery_level_at_arming else 0
+            mode = None
+            if level == 2:
+                mode = {1: "RTL", 3: "RTL", 2: "LAND"}.get(act)
+            elif level == 3:
+                mode = {1: "RTL", 2: "LAND", 3: "LAND"}.get(act)
+            if mode is not None and not self.landed and self.mode != mode and \
+                    not (mode == "RTL" and self.mode == "LAND"):  # landing is the severer
+                self.statustext(f"Failsafe activated: battery {('', '', 'critical', 'emergency')[level]}, "
+                                f"{'returning' if mode == 'RTL' else 'landing'}")
+                self.enter(mode)
+            return
+        # ArduPilot AP_BattMonitor: capacity thresholds in mAh remaining (0 = off)
+        cap = pr["BATT_CAPACITY"]
+        remaining = cap * self.battery / 100.0
+        level = 2 if 0 < remaining < pr["BATT_CRT_MAH"] else \
+            1 if 0 < remaining < pr["BATT_LOW_MAH"] else 0
+        if level <= self.battery_level:
+            return
+        self.battery_level = level
+        self.statustext(f"Battery 1 is {('', 'low', 'critical')[level]} {self.voltage():.2f}V "
+                        f"used {cap - remaining:.0f} mAh")
+        act = int(pr["BATT_FS_CRT_ACT" if level == 2 else "BATT_FS_LOW_ACT"])
+        mode = ARDU_BATT_ACTIONS.get(act)
+        if mode is not None and not self.landed and self.mode != mode:
+            self.enter(mode)
+
+    def voltage(self) -> float:
+        """A 4S pack: 3.5 V per cell empty, 4.2 V full (V)."""
+        return 4 * (3.5 + 0.7 * self.battery / 100.0)
+
     # ------------------------------------------------------------------ streams
     def available(self, mid: int) -> bool:
         """A message this vehicle can send now."""
@@ -474,6 +557,8 @@ class SimVehicle:
             return True
         if mid == mv.MSG_HOME_POSITION:
             return self.home_set
+        if mid in (mv.MSG_BATTERY_STATUS, mv.MSG_SYS_STATUS):
+            return True
         if mid == mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS:
             return self.gimbal is not None and self.gimbal.kind == "v2"
         if mid == mv.MSG_MOUNT_STATUS:
@@ -554,6 +639,13 @@ class SimVehicle:
         elif mid == mv.MSG_MOUNT_STATUS and self.gimbal is not None:
             m.mount_status_send(0, 0, int(round(math.degrees(self.gimbal.pitch) * 100)), 0, 0,
                                 MAV.MAV_MOUNT_MODE_MAVLINK_TARGETING)
+        elif mid == mv.MSG_BATTERY_STATUS:
+            cells = [int(self.voltage() / 4 * 1000)] * 4 + [65535] * 6
+            m.battery_status_send(0, MAV.MAV_BATTERY_FUNCTION_ALL, MAV.MAV_BATTERY_TYPE_LIPO,
+                                  32767, cells, 1000, -1, -1, int(round(self.battery)))
+        elif mid == mv.MSG_SYS_STATUS:
+            m.sys_status_send(0, 0, 0, 0, int(self.voltage() * 1000), 1000,
+                              int(round(self.battery)), 0, 0, 0, 0, 0, 0)
         elif mid == mv.MSG_GIMBAL_MANAGER_INFORMATION and self.gimbal is not None:
             m.gimbal_manager_information_send(ms, 0, 1, 0.0, 0.0, self.gimbal.lo, self.gimbal.hi,
                                               -math.pi, math.pi)
@@ -738,6 +830,9 @@ class SimFleet:
             v.hold_at = v.p.copy()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        # the true positions (m, each vehicle's NED frame with the ground under its spawn at
+        # z = 0) every 5th physics step: (time s since start, {name: p})
+        self.track: deque[tuple[float, dict[str, np.ndarray]]] = deque(maxlen=24000)  # 20 min
 
     def start(self) -> SimFleet:
         self._thread = threading.Thread(target=self.run, name="covplan-sim", daemon=True)
@@ -771,11 +866,14 @@ class SimFleet:
                 v.poll()
                 v.estimator()
                 v.step(dt)
+                v.battery_step(dt)
                 if v.mission is not None:
                     v.mission.update()
                 if k % int(self.opt.rate) == 0:
                     v.send_heartbeat()
                 v.send_streams()
+            if k % 5 == 0:
+                self.track.append((k * dt, {n: v.p.copy() for n, v in self.vehicles.items()}))
             k += 1
             next_t += dt
             delay = next_t - time.monotonic()
