@@ -58,6 +58,7 @@ from covplan.smooth.folder import Trajectories
 MAV = mv.MAV
 RETRY_RESULTS = (MAV.MAV_RESULT_TEMPORARILY_REJECTED, MAV.MAV_RESULT_FAILED)
 G = 9.80665
+STALE_POSITION = 0.5  # s: a local position older than this is not tracked against
 
 
 class FlightError(CovplanError):
@@ -723,6 +724,10 @@ class Flight:
                 run.target = run.to_ned(p, v, yaw, a if self.opt.accel_ff else None, w)
                 self.aim(run, pitch)
                 meas = run.position_enu()
+                heard = run.link.seen.get(mv.MSG_LOCAL_POSITION_NED, -np.inf)
+                if meas is not None and time.monotonic() - heard > STALE_POSITION:
+                    meas = None  # not heard lately (a dying link): no error, no row
+                    run.error = float("nan")
                 if meas is not None:
                     run.error = float(np.linalg.norm(meas - p))
                     if run.phase == "stream":

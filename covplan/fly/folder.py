@@ -12,7 +12,7 @@
                  and after, closest pair, the team after)
 
 A vehicle that left the team has no flight.csv rows after it left; a spare has rows from the
-time its references took over (it joined).
+moment the team took it in (holding where it climbed to until its references take over).
 """
 
 from __future__ import annotations

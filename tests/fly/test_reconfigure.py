@@ -1,0 +1,192 @@
+"""`covplan fly` with fly.on_vehicle_loss: reconfigure, on the simulated fleet over real UDP.
+
+paper_sim (4 PX4-flavoured vehicles) is planned and smoothed once; each flight loses a vehicle
+mid-flight and the others must re-plan without a gap in their setpoints (timed where the
+simulated vehicles receive them), keep rho between every pair (their true positions) and end
+holding the new tessellation. Every fleet and process a test starts is stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from cp_helpers import ROOT
+from test_fly import _when, fleet
+from typer.testing import CliRunner
+
+from covplan.cli import app
+from covplan.cli.sim import free_udp_ports
+from covplan.fly.frames import ned_to_enu
+from covplan.smooth.folder import read_trajectories
+
+runner = CliRunner()
+PAPER = ROOT / "missions" / "paper_sim.yaml"
+RATE = 50.0  # Hz, fly.stream_rate of these flights
+NAMES = ["uav1", "uav2", "uav3", "uav4"]
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory) -> Path:
+    """paper_sim planned and smoothed: DIR/plan, DIR/traj."""
+    d = tmp_path_factory.mktemp("paper")
+    r = runner.invoke(app, ["plan", str(PAPER), "-o", str(d / "plan")])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["smooth", str(d / "plan"), "-o", str(d / "traj"), "--mission",
+                            str(PAPER)])
+    assert r.exit_code == 0, r.output
+    return d
+
+
+def mission(path: Path, ports: dict[str, int], spares: dict[str, int] | None = None,
+            **fly) -> Path:
+    """paper_sim with these vehicles' connections and fly settings (reconfigure)."""
+    raw = yaml.safe_load(PAPER.read_text())
+    raw["structure"]["path"] = str((PAPER.parent / raw["structure"]["path"]).resolve())
+    raw["fly"] = {"stream_rate": RATE, "hold": 1.0, "link_timeout": 1.5,
+                  "on_vehicle_loss": "reconfigure", **fly,
+                  "vehicles": {n: {"connection": f"udpin:127.0.0.1:{p}"} for n, p in ports.items()}}
+    if spares:
+        raw["fly"]["spares"] = {n: {"connection": f"udpin:127.0.0.1:{p}"}
+                                for n, p in spares.items()}
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def streaming(f, name: str) -> bool:
+    """The simulated vehicle flies its references: in OFFBOARD, in the air and 0.3 m
+    (horizontally) from where it took off."""
+    v = f.vehicles[name]
+    return v.mode == "OFFBOARD" and v.p[2] < -0.3 and np.linalg.norm(v.p[:2] - v.home[:2]) > 0.3
+
+
+def max_gap(v, t_from: float, t_to: float) -> float:
+    """The longest time (s) between two setpoints vehicle v received in [t_from, t_to] (its
+    own clock)."""
+    rx = np.array([t for t in v.sp_rx if t_from <= t <= t_to])
+    assert len(rx) > 10, (v.name, t_from, t_to)
+    return float(np.diff(rx).max())
+
+
+def closest_pair(f, names: list[str], t_from: float = 0.0) -> float:
+    """The closest two of these vehicles came (m, true positions) while both were in the air,
+    from fleet time t_from on."""
+    best = np.inf
+    for t, ps in f.track:
+        if t < t_from:
+            continue
+        up = [ned_to_enu(ps[n]) for n in names if ps[n][2] < -0.2]
+        for i in range(len(up)):
+            for j in range(i + 1, len(up)):
+                best = min(best, float(np.linalg.norm(up[i] - up[j])))
+    return best
+
+
+def flight_rows(folder: Path) -> dict[str, np.ndarray]:
+    with open(folder / "flight.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    return {n: np.array([float(r["t"]) for r in rows if r["agent"] == n]) for n in
+            {r["agent"] for r in rows}}
+
+
+def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tmp_path):
+    """uav2's link dies 1 s into the stream: the other three re-plan from where they are,
+    switch on the common clock without a setpoint gap, keep rho and end on the new poses."""
+    traj = read_trajectories(paper / "traj")
+    starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
+    ports = dict(zip(NAMES, free_udp_ports(4), strict=True))
+    m = mission(tmp_path / "m.yaml", ports)
+    killed = {}
+    with fleet(starts, ports, ready_delay=0.2) as f:
+        def kill() -> None:
+            _when(lambda: all(streaming(f, n) for n in ("uav2",)), timeout=60)
+            time.sleep(0.5)
+            killed["t"] = f.vehicles["uav2"].now()
+            f.vehicles["uav2"].muted = True
+
+        threading.Thread(target=kill, daemon=True).start()
+        r = runner.invoke(app, ["fly", str(paper / "traj"), "-m", str(m), "-o",
+                                str(tmp_path / "flight")], env={"COLUMNS": "200"})
+        assert r.exit_code == 0, r.output
+        assert "uav2 left" in r.output and "link lost" in r.output
+        doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+        team = ["uav1", "uav3", "uav4"]
+        for n in team:  # the setpoints never stopped for more than 3 periods
+            v = f.vehicles[n]
+            assert max_gap(v, killed["t"], _land_time(v)) <= 3 / RATE, n
+        assert closest_pair(f, team) >= 0.5 - 1e-3
+    assert doc["outcome"] == "completed" and doc["on_vehicle_loss"] == "reconfigure"
+    (rec,) = doc["reconfigurations"]
+    assert rec["left"] == ["uav2"] and rec["joined"] == [] and rec["applied"], rec
+    assert rec["reason"].startswith("link lost") and rec["team"] == team
+    assert rec["t_switch"] > rec["t"]
+    by = {v["name"]: v for v in doc["vehicles"]}
+    assert by["uav2"]["status"] == "left" and by["uav2"]["left_at"] == pytest.approx(rec["t"])
+    for n in team:
+        assert by[n]["status"] == "completed" and by[n]["final_error"] < 0.15, by[n]
+    rows = flight_rows(tmp_path / "flight")
+    assert rows["uav2"].max() <= by["uav2"]["left_at"] + 0.05  # no rows after it left
+    assert all(rows[n].max() > rec["t_switch"] for n in team)
+
+
+def _land_time(v) -> float:
+    return next(t for t, text in v.log if text == "mode LAND")
+
+
+def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
+    """uav3's battery drains below fly.battery_reserve mid-flight: it is sent to LAND (before
+    its own failsafe, COM_LOW_BAT_ACT 3 at 7%, would), the other three re-plan, and the spare,
+    prepared on the ground from the start, takes off where it is and joins them: four again."""
+    traj = read_trajectories(paper / "traj")
+    starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
+    starts["spare1"] = (-3.5, 0.0, 0.0)
+    ports = dict(zip([*NAMES, "spare1"], free_udp_ports(5), strict=True))
+    m = mission(tmp_path / "m.yaml", {n: ports[n] for n in NAMES}, {"spare1": ports["spare1"]},
+                battery_reserve=20)
+    per = {"uav3": {"battery": 24.0, "params": (("COM_LOW_BAT_ACT", 3.0),)}}
+    with fleet(starts, ports, per, ready_delay=0.2) as f:
+        drained = {}
+
+        def drain() -> None:
+            _when(lambda: streaming(f, "uav3"), timeout=60)
+            drained["t"] = f.vehicles["uav3"].now()
+            f.vehicles["uav3"].battery_drain = 3.0  # %/s: below 20% within 1.5 s
+
+        threading.Thread(target=drain, daemon=True).start()
+        r = runner.invoke(app, ["fly", str(paper / "traj"), "-m", str(m), "-o",
+                                str(tmp_path / "flight")], env={"COLUMNS": "200"})
+        assert r.exit_code == 0, r.output
+        doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+        uav3 = f.vehicles["uav3"]
+        texts = [t for _, t in uav3.log]
+        assert "mode LAND" in texts and "landed and disarmed" in texts, texts
+        assert uav3.at_mode["LAND"] and "mode RTL" not in texts  # covplan's LAND came first
+        team = ["uav1", "uav2", "uav4", "spare1"]
+        spare = f.vehicles["spare1"]
+        assert not any(t == "armed" for t in [x for _, x in spare.log][:1])
+        t_called = next(t for t, text in spare.log if text == "arm requested")
+        assert t_called > drained["t"]  # it stayed on the ground until uav3 left
+        for n in ["uav1", "uav2", "uav4"]:
+            v = f.vehicles[n]
+            assert max_gap(v, drained["t"], _land_time(v)) <= 3 / RATE, n
+        assert max_gap(spare, t_called + 2.0, _land_time(spare)) <= 3 / RATE
+        assert closest_pair(f, team) >= 0.5 - 1e-3
+    assert doc["outcome"] == "completed"
+    leave, join = doc["reconfigurations"]
+    assert leave["left"] == ["uav3"] and leave["applied"], leave
+    assert leave["reason"].startswith("battery ") and "< reserve 20%" in leave["reason"]
+    assert leave["team"] == ["uav1", "uav2", "uav4"]
+    assert join["joined"] == ["spare1"] and join["applied"] and join["team"] == team, join
+    assert join["t"] > leave["t_switch"]
+    by = {v["name"]: v for v in doc["vehicles"]}
+    assert by["uav3"]["status"] == "left" and by["uav3"]["battery"] < 20
+    assert by["spare1"]["role"] == "spare" and by["spare1"]["joined_at"] == join["t_switch"]
+    for n in team:
+        assert by[n]["status"] == "completed" and by[n]["final_error"] < 0.15, by[n]
+    rows = flight_rows(tmp_path / "flight")
+    assert join["t"] <= rows["spare1"].min() < join["t_switch"]  # from its join on
