@@ -100,7 +100,8 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
                 g += " [{:.0f}, {:.0f}] deg".format(*r["gimbal_limits_deg"])
             fr = "" if r["frame"] is None else \
                 f"{r['frame']['source']} z{r['frame']['ground_offset']:+.2f}"
-            t.add_row(r["name"], r["connection"], r["autopilot"], r["mode"], str(r["armed"]),
+            name = r["name"] + (" (spare)" if r["role"] == "spare" else "")
+            t.add_row(name, r["connection"], r["autopilot"], r["mode"], str(r["armed"]),
                       wait, pos, d, "yes" if r["reachable"] else "[red]no[/]", g, fr)
         out.print(t)
         for r in res.report:

@@ -1215,9 +1215,11 @@ class Flight:
                 ok = pos is not None and bool(np.all(np.isfinite(pos)))
                 dist = float(np.linalg.norm(start - pos)) if ok else None
                 reachable = dist is not None and dist <= self.opt.max_transit and start[2] > 0.2
+                if run.role == "spare":  # it takes off where it is
+                    start, dist, reachable = pos if ok else start, 0.0 if ok else None, ok
                 fc = run.frame_choice
                 report.append({
-                    "name": run.name, "connection": run.link.conn_str,
+                    "name": run.name, "role": run.role, "connection": run.link.conn_str,
                     "autopilot": run.link.autopilot, "mode": run.link.mode,
                     "armed": run.link.armed,
                     "waiting_for": run.waiting_for or None,
