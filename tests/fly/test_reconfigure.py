@@ -17,11 +17,13 @@ import numpy as np
 import pytest
 import yaml
 from cp_helpers import ROOT
-from test_fly import _when, fleet
+from test_fly import _when, fleet, make_traj
 from typer.testing import CliRunner
 
 from covplan.cli import app
 from covplan.cli.sim import free_udp_ports
+from covplan.fly import _mavlink as mv
+from covplan.fly.fly import Flight, FlyOptions, VehicleLink, VehicleRun
 from covplan.fly.frames import ned_to_enu
 from covplan.smooth.folder import read_trajectories
 
@@ -190,3 +192,38 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
         assert by[n]["status"] == "completed" and by[n]["final_error"] < 0.15, by[n]
     rows = flight_rows(tmp_path / "flight")
     assert join["t"] <= rows["spare1"].min() < join["t_switch"]  # from its join on
+
+
+def test_why_a_vehicle_leaves(tmp_path):
+    """The watchdog's reasons from a real link's state (a socket, no vehicle behind it): a
+    pilot's mode, the autopilot's own RTL on a low battery, covplan's battery reserve (the
+    vehicle is sent to on_leave), a lost link, a position that is not a number (LAND)."""
+    make_traj(tmp_path / "traj", 1)
+    traj = read_trajectories(tmp_path / "traj")
+    port = free_udp_ports(1)[0]
+    opt = FlyOptions(battery_reserve=20.0, on_leave="rtl", link_timeout=1.5)
+    flight = Flight(traj, {"v0": f"udpin:127.0.0.1:{port}"}, opt)
+    link = VehicleLink("v0", f"udpin:127.0.0.1:{port}", 255)
+    try:
+        run = VehicleRun("v0", link, None, traj.agents["v0"], phase="stream",
+                         expect_mode="OFFBOARD", mode_seen=True)
+        link.autopilot, link.last_hb = "px4", time.monotonic()
+        link.pos_ned, link.battery = np.zeros(3), 50.0
+        link.custom_mode = mv.px4_custom_mode("OFFBOARD")
+        assert flight._loss(run) is None
+        link.custom_mode = mv.px4_custom_mode("POSCTL")
+        assert flight._loss(run)[:2] == ("pilot took over (mode POSCTL)", None)
+        link.custom_mode, link.battery = mv.px4_custom_mode("RTL"), 6.0
+        assert flight._loss(run)[:2] == ("autopilot took over (battery 6%, mode RTL)", None)
+        link.custom_mode, link.battery = mv.px4_custom_mode("OFFBOARD"), 19.0
+        assert flight._loss(run)[:2] == ("battery 19% < reserve 20%", "rtl")
+        link.battery = float("nan")  # not reported: not watched
+        assert flight._loss(run) is None
+        link.pos_ned = np.array([np.nan, 0.0, 0.0])
+        assert flight._loss(run)[:2] == ("position not a number", "land")
+        link.last_hb = time.monotonic() - 2.0
+        reason, send, abort_msg, _ = flight._loss(run)
+        assert reason.startswith("link lost (no heartbeat for 2.") and send is None
+        assert abort_msg.startswith("vehicle 'v0' lost (no heartbeat")  # policy abort: as before
+    finally:
+        link.close()
