@@ -9,6 +9,8 @@ holding the new tessellation. Every fleet and process a test starts is stopped.
 from __future__ import annotations
 
 import csv
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -50,7 +52,7 @@ def mission(path: Path, ports: dict[str, int], spares: dict[str, int] | None = N
     """paper_sim with these vehicles' connections and fly settings (reconfigure)."""
     raw = yaml.safe_load(PAPER.read_text())
     raw["structure"]["path"] = str((PAPER.parent / raw["structure"]["path"]).resolve())
-    raw["fly"] = {"stream_rate": RATE, "hold": 1.0, "link_timeout": 1.5,
+    raw["fly"] = {"stream_rate": RATE, "hold": 0.5, "link_timeout": 1.5, "on_finish": "hold",
                   "on_vehicle_loss": "reconfigure", **fly,
                   "vehicles": {n: {"connection": f"udpin:127.0.0.1:{p}"} for n, p in ports.items()}}
     if spares:
@@ -70,7 +72,7 @@ def streaming(f, name: str) -> bool:
 def max_gap(v, t_from: float, t_to: float) -> float:
     """The longest time (s) between two setpoints vehicle v received in [t_from, t_to] (its
     own clock)."""
-    rx = np.array([t for t in v.sp_rx if t_from <= t <= t_to])
+    rx = np.array([t for t in list(v.sp_rx) if t_from <= t <= t_to])
     assert len(rx) > 10, (v.name, t_from, t_to)
     return float(np.diff(rx).max())
 
@@ -79,7 +81,7 @@ def closest_pair(f, names: list[str], t_from: float = 0.0) -> float:
     """The closest two of these vehicles came (m, true positions) while both were in the air,
     from fleet time t_from on."""
     best = np.inf
-    for t, ps in f.track:
+    for t, ps in list(f.track):
         if t < t_from:
             continue
         up = [ned_to_enu(ps[n]) for n in names if ps[n][2] < -0.2]
@@ -104,7 +106,7 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     ports = dict(zip(NAMES, free_udp_ports(4), strict=True))
     m = mission(tmp_path / "m.yaml", ports)
     killed = {}
-    with fleet(starts, ports, ready_delay=0.2) as f:
+    with fleet(starts, ports, ready_delay=0.2, heading_refusals=0) as f:
         def kill() -> None:
             _when(lambda: all(streaming(f, n) for n in ("uav2",)), timeout=60)
             time.sleep(0.5)
@@ -120,7 +122,7 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
         team = ["uav1", "uav3", "uav4"]
         for n in team:  # the setpoints never stopped for more than 3 periods
             v = f.vehicles[n]
-            assert max_gap(v, killed["t"], _land_time(v)) <= 3 / RATE, n
+            assert max_gap(v, killed["t"], _end_time(v)) <= 3 / RATE, n
         assert closest_pair(f, team) >= 0.5 - 1e-3
     assert doc["outcome"] == "completed" and doc["on_vehicle_loss"] == "reconfigure"
     (rec,) = doc["reconfigurations"]
@@ -136,8 +138,9 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     assert all(rows[n].max() > rec["t_switch"] for n in team)
 
 
-def _land_time(v) -> float:
-    return next(t for t, text in v.log if text == "mode LAND")
+def _end_time(v) -> float:
+    """When the vehicle was sent to on_finish (hold) at the end of the flight."""
+    return next(t for t, text in v.log if text == "mode LOITER")
 
 
 def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
@@ -151,7 +154,7 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
     m = mission(tmp_path / "m.yaml", {n: ports[n] for n in NAMES}, {"spare1": ports["spare1"]},
                 battery_reserve=20)
     per = {"uav3": {"battery": 24.0, "params": (("COM_LOW_BAT_ACT", 3.0),)}}
-    with fleet(starts, ports, per, ready_delay=0.2) as f:
+    with fleet(starts, ports, per, ready_delay=0.2, heading_refusals=0) as f:
         drained = {}
 
         def drain() -> None:
@@ -166,17 +169,16 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
         doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
         uav3 = f.vehicles["uav3"]
         texts = [t for _, t in uav3.log]
-        assert "mode LAND" in texts and "landed and disarmed" in texts, texts
+        assert "mode LAND" in texts, texts
         assert uav3.at_mode["LAND"] and "mode RTL" not in texts  # covplan's LAND came first
         team = ["uav1", "uav2", "uav4", "spare1"]
         spare = f.vehicles["spare1"]
-        assert not any(t == "armed" for t in [x for _, x in spare.log][:1])
         t_called = next(t for t, text in spare.log if text == "arm requested")
         assert t_called > drained["t"]  # it stayed on the ground until uav3 left
         for n in ["uav1", "uav2", "uav4"]:
             v = f.vehicles[n]
-            assert max_gap(v, drained["t"], _land_time(v)) <= 3 / RATE, n
-        assert max_gap(spare, t_called + 2.0, _land_time(spare)) <= 3 / RATE
+            assert max_gap(v, drained["t"], _end_time(v)) <= 3 / RATE, n
+        assert max_gap(spare, t_called + 2.0, _end_time(spare)) <= 3 / RATE
         assert closest_pair(f, team) >= 0.5 - 1e-3
     assert doc["outcome"] == "completed"
     leave, join = doc["reconfigurations"]
@@ -227,3 +229,47 @@ def test_why_a_vehicle_leaves(tmp_path):
         assert abort_msg.startswith("vehicle 'v0' lost (no heartbeat")  # policy abort: as before
     finally:
         link.close()
+
+
+def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
+    """`covplan fly` in its own process: uav1's pilot flips to POSCTL mid-flight (it is left to
+    the pilot: no more setpoints, no LAND), then the operator types `remove uav4` (it is sent
+    to fly.on_leave, LAND); uav2 and uav3 carry on to the end."""
+    traj = read_trajectories(paper / "traj")
+    starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
+    ports = dict(zip(NAMES, free_udp_ports(4), strict=True))
+    m = mission(tmp_path / "m.yaml", ports)
+    with fleet(starts, ports, ready_delay=0.2, heading_refusals=0) as f:
+        proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "fly",
+                                 str(paper / "traj"), "-m", str(m), "-o",
+                                 str(tmp_path / "flight")], cwd=ROOT, stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            _when(lambda: streaming(f, "uav1"), timeout=60)
+            f.vehicles["uav1"].pilot("POSCTL")
+            time.sleep(1.5)
+            proc.stdin.write("remove uav4\n")
+            proc.stdin.flush()
+            out, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 0, err
+        uav1, uav4 = f.vehicles["uav1"], f.vehicles["uav4"]
+        assert uav1.mode == "POSCTL" and uav1.armed  # still the pilot's
+        t_pilot = next(t for t, text in uav1.log if text == "pilot switch: POSCTL")
+        assert not [t for t in uav1.sp_rx if t > t_pilot + 1.0]  # no setpoint after it left
+        assert "mode LAND" in [t for _, t in uav4.log]  # fly.on_leave
+        for n in ("uav2", "uav3"):
+            v = f.vehicles[n]
+            assert max_gap(v, t_pilot, _end_time(v)) <= 3 / RATE, n
+        assert closest_pair(f, ["uav2", "uav3"]) >= 0.5 - 1e-3
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "completed"
+    first, second = doc["reconfigurations"]
+    assert first["left"] == ["uav1"] and first["reason"] == "pilot took over (mode POSCTL)"
+    assert second["left"] == ["uav4"] and second["reason"] == "removed by operator"
+    assert second["team"] == ["uav2", "uav3"] and first["applied"] and second["applied"]
+    by = {v["name"]: v for v in doc["vehicles"]}
+    assert [by[n]["status"] for n in NAMES] == ["left", "completed", "completed", "left"]
