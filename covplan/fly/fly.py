@@ -39,6 +39,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import os
 import queue
 import threading
 import time
@@ -59,6 +60,7 @@ MAV = mv.MAV
 RETRY_RESULTS = (MAV.MAV_RESULT_TEMPORARILY_REJECTED, MAV.MAV_RESULT_FAILED)
 G = 9.80665
 STALE_POSITION = 0.5  # s: a local position older than this is not tracked against
+REPLAN_NICE = 10  # the re-planning process's niceness (lower priority than the flight)
 
 
 class FlightError(CovplanError):
@@ -566,8 +568,14 @@ def _worker_main(conn: object, mission: object, landmarks: object, options: obje
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the flight's, not ours
+    with contextlib.suppress(OSError):
+        os.nice(REPLAN_NICE)  # the setpoint streams and the links come first
     from covplan.fly import replan
+    from covplan.plan import _numba
     from covplan.plan.planner import warm_up
+
+    # leave a core to the flight's own process
+    _numba.set_num_threads(max(1, min(_numba.max_threads(), (os.cpu_count() or 1) - 1)))
 
     warm_up()
     while True:
