@@ -305,7 +305,7 @@ class Fly:
     on_vehicle_loss: str = "abort"
     battery_reserve: float | None = None
     on_leave: str = "land"
-    reconfigure_lead: float = 1.0
+    reconfigure_lead: float = 1.5
     spares: dict[str, Vehicle] = field(default_factory=dict)
 
 
@@ -931,7 +931,7 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         v.choice(d, "on_vehicle_loss", w, "abort", LOSS_POLICIES),
         v.number(d, "battery_reserve", w, None, lo=0.0, hi=100.0, optional=True),
         v.choice(d, "on_leave", w, "land", SAFE_ACTIONS),
-        v.number(d, "reconfigure_lead", w, 1.0, lo=0.0, lo_open=True),
+        v.number(d, "reconfigure_lead", w, 1.5, lo=0.0, lo_open=True),
         spares)
 
 

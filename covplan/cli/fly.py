@@ -69,7 +69,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         raise InputError("--spare / fly.spares: spares join a streamed flight; not with --auto")
     replan = None
     if opt.on_vehicle_loss == "reconfigure" and not auto:
-        replan = _replan_context(m, traj_dir, traj.doc, plan)
+        replan = _replan_context(m, traj_dir, traj.doc, plan, opt.reconfigure_lead)
     if output is not None and not dry_run:
         check_output_folder(output, "flight", [traj_dir, mission_path], force)
     shown = shown or output
@@ -153,7 +153,8 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
                           f"({opt.on_abort}); the log is in {shown}", code)
 
 
-def _replan_context(m, traj_dir: Path, doc: dict, plan_dir: Path | None):  # type: ignore[no-untyped-def]
+def _replan_context(m, traj_dir: Path, doc: dict, plan_dir: Path | None,  # type: ignore[no-untyped-def]
+                    lead: float):
     """What re-planning in flight needs, from the plan the trajectories came from (--plan, else
     the folder beside them that smooth.yaml names): its landmarks and final assignment."""
     import numpy as np
@@ -170,7 +171,7 @@ def _replan_context(m, traj_dir: Path, doc: dict, plan_dir: Path | None):  # typ
                              "in its smooth.yaml) is not a plan folder; give --plan PLAN_DIR")
     plan = read_plan(plan_dir)
     owners = {n: np.nonzero(plan.owner == k)[0] for k, n in enumerate(plan.names)}
-    return ReplanContext(m, plan.landmarks, owners, ReplanOptions())
+    return ReplanContext(m, plan.landmarks, owners, ReplanOptions(lead=lead))
 
 
 def _read_commands(flight, live) -> None:  # type: ignore[no-untyped-def]

@@ -1127,6 +1127,15 @@ class Flight:
         self._transit(run, climb, yaw_w)
         run.ref = hold_ref(run.frame.to_world(ned_to_enu(climb)), yaw_w, 0.0, self.clock())
         run.phase = "joining"
+        # join a settled team, as the planner's join event does: once the references in force
+        # have ended and no other change is being re-planned (its own call aside)
+        while self.clock() < self.end or self._busy > 1 or self._queue.qsize() or any(
+                r.pending is not None for r in self.runs):
+            if self.abort.is_set():
+                raise Abort()
+            if run.left:
+                return
+            time.sleep(0.02)
         if run.left:
             return
         run.join_queued = True
@@ -1480,25 +1489,21 @@ class Flight:
                     self._busy -= 1
 
     def _state(self, run: VehicleRun, t_switch: float) -> object:
-        """run as covplan.fly.replan.MemberState: measured pose, velocity and camera now; the
-        references in force at t_switch (ENU world)."""
+        """run as covplan.fly.replan.MemberState at t_switch: the planner starts it at the pose
+        of the references in force then (deterministic: the offline plan's "same state"), the
+        new references start on them (position, velocity, yaw, yaw rate, camera pitch); its
+        measured velocity is recorded."""
         from covplan.fly.replan import MemberState
 
         pend = run.pending
         refs = pend[1] if pend is not None and pend[0] <= t_switch + 1e-9 else run.ref
-        p, v, yaw, a, _, pitch = ref_at(refs, t_switch, self.traj.rate)
-        meas = run.position_enu()
-        pos = p if meas is None or not np.all(np.isfinite(meas)) else meas
-        link = run.link
-        vel = run.frame.vec_to_world(ned_to_enu(link.vel_ned))
-        yaw_m = float(run.frame.yaw_to_world(yaw_ned_to_enu(link.yaw_ned)))
-        pm = link.gimbal_pitch if run.gimbal != "none" and np.isfinite(link.gimbal_pitch) \
-            else pitch
-        u = np.array([math.cos(pm) * math.cos(yaw_m), math.cos(pm) * math.sin(yaw_m),
-                      math.sin(pm)])
-        return MemberState(run.name, np.array(pos, dtype=float), np.array(vel, dtype=float), u,
+        p, v, yaw, a, w, pitch = ref_at(refs, t_switch, self.traj.rate)
+        u = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw),
+                      math.sin(pitch)])
+        vel = run.frame.vec_to_world(ned_to_enu(run.link.vel_ned))
+        return MemberState(run.name, np.array(p, dtype=float), np.array(vel, dtype=float), u,
                            np.array(p, dtype=float), np.array(v, dtype=float),
-                           np.array(a, dtype=float), float(yaw))
+                           np.array(a, dtype=float), float(yaw), float(w), float(pitch))
 
     def _reconfigure(self, kind: str, name: str, reason: str, t: float) -> None:
         """One team change: re-plan (worker process) while everybody streams what it has,
@@ -1507,12 +1512,13 @@ class Flight:
         by = {r.name: r for r in self.runs}
         assert self.replanner is not None and self.replan is not None
         t_switch = max(t, self.clock()) + o.reconfigure_lead
-        with self.lock:
-            team = [n for n in self.team if not by[n].left]
+        with self.lock:  # every member before the change (owners' keys), leavers included
+            team = [n for n in self.owners if n in by]
         if kind == "join" and by[name].left:
             return
         states = [self._state(by[n], t_switch) for n in team]
         joined = [self._state(by[name], t_switch)] if kind == "join" else []
+        # the leaver of this event, and any member lost meanwhile whose own event is queued
         left = [name] if kind == "leave" else []
         owners = {n: np.asarray(v) for n, v in self.owners.items()}
         wall = time.monotonic()
@@ -1532,7 +1538,10 @@ class Flight:
                "retimed": retimed, "certificate": _plain(r.certificate),
                "cov_before": sig(r.cov_before, 6), "cov_after": sig(r.cov_after, 6),
                "min_separation": sig(r.min_separation, 4), "team": list(r.names),
-               "applied": not problem}
+               "converged": bool(r.converged), "applied": not problem,
+               "joined_pose": {s.name: {"position": [sig(x, 6) for x in s.position],
+                                        "direction": [sig(x, 6) for x in s.direction]}
+                               for s in joined}}
         if problem:
             rec["error"] = problem
             self.reconfigurations.append(rec)

@@ -26,7 +26,10 @@ from covplan.cli import app
 from covplan.cli.sim import free_udp_ports
 from covplan.fly import _mavlink as mv
 from covplan.fly.fly import Flight, FlyOptions, VehicleLink, VehicleRun
-from covplan.fly.frames import ned_to_enu
+from covplan.fly.frames import enu_to_ned, ned_to_enu
+from covplan.mission import parse_mission
+from covplan.plan.folder import read_plan
+from covplan.plan.planner import plan
 from covplan.smooth.folder import read_trajectories
 
 runner = CliRunner()
@@ -35,14 +38,27 @@ RATE = 50.0  # Hz, fly.stream_rate of these flights
 NAMES = ["uav1", "uav2", "uav3", "uav4"]
 
 
+# paper_sim's references twice as fast as the mission's smooth section (1 m/s, 2 m/s^2, at
+# the stream rate): the same plan and tessellations, half the flight time
+SMOOTH = {"speed": 1.0, "accel": 2.0, "yaw_rate": 2.0, "rate": RATE}
+
+
+def paper_raw() -> dict:
+    raw = yaml.safe_load(PAPER.read_text())
+    raw["structure"]["path"] = str((PAPER.parent / raw["structure"]["path"]).resolve())
+    raw["smooth"] = SMOOTH
+    return raw
+
+
 @pytest.fixture(scope="module")
 def paper(tmp_path_factory) -> Path:
     """paper_sim planned and smoothed: DIR/plan, DIR/traj."""
     d = tmp_path_factory.mktemp("paper")
-    r = runner.invoke(app, ["plan", str(PAPER), "-o", str(d / "plan")])
+    (d / "m.yaml").write_text(yaml.safe_dump(paper_raw()))
+    r = runner.invoke(app, ["plan", str(d / "m.yaml"), "-o", str(d / "plan")])
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["smooth", str(d / "plan"), "-o", str(d / "traj"), "--mission",
-                            str(PAPER)])
+                            str(d / "m.yaml")])
     assert r.exit_code == 0, r.output
     return d
 
@@ -50,8 +66,7 @@ def paper(tmp_path_factory) -> Path:
 def mission(path: Path, ports: dict[str, int], spares: dict[str, int] | None = None,
             **fly) -> Path:
     """paper_sim with these vehicles' connections and fly settings (reconfigure)."""
-    raw = yaml.safe_load(PAPER.read_text())
-    raw["structure"]["path"] = str((PAPER.parent / raw["structure"]["path"]).resolve())
+    raw = paper_raw()
     raw["fly"] = {"stream_rate": RATE, "hold": 0.5, "link_timeout": 1.5, "on_finish": "hold",
                   "on_vehicle_loss": "reconfigure", **fly,
                   "vehicles": {n: {"connection": f"udpin:127.0.0.1:{p}"} for n, p in ports.items()}}
@@ -91,6 +106,27 @@ def closest_pair(f, names: list[str], t_from: float = 0.0) -> float:
     return best
 
 
+def holding(f, name: str, traj) -> bool:
+    """The simulated vehicle holds its planned final pose (within 5 cm, nearly still)."""
+    v = f.vehicles[name]
+    final = enu_to_ned(traj.agents[name]["pos"][-1])
+    return v.mode == "OFFBOARD" and np.linalg.norm(v.p - final) < 0.05 and \
+        np.linalg.norm(v.v) < 0.05
+
+
+def offline_cov(paper: Path, events: list[dict]) -> float:
+    """The final Cov of `covplan plan`'s planner on paper_sim with these events (times after
+    the plan converged: the planner holds the converged team until them) from the same
+    landmarks: the reference of a reconfiguration of a team holding the plan's final
+    tessellation (covplan.fly.replan, "same state")."""
+    raw = paper_raw()
+    raw["events"] = events
+    raw["planner"]["duration"] = max(e["t"] for e in events) + 100.0
+    res = plan(parse_mission(raw, PAPER), read_plan(paper / "plan").landmarks)
+    assert res.converged
+    return float(res.total)
+
+
 def flight_rows(folder: Path) -> dict[str, np.ndarray]:
     with open(folder / "flight.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -99,17 +135,18 @@ def flight_rows(folder: Path) -> dict[str, np.ndarray]:
 
 
 def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tmp_path):
-    """uav2's link dies 1 s into the stream: the other three re-plan from where they are,
-    switch on the common clock without a setpoint gap, keep rho and end on the new poses."""
+    """uav2's link dies while the team surveys from the plan's tessellation: the other three
+    re-plan from there, switch on the common clock without a setpoint gap, keep rho, and hold
+    a certified tessellation whose Cov is the offline planner's with the same leave."""
     traj = read_trajectories(paper / "traj")
     starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
     ports = dict(zip(NAMES, free_udp_ports(4), strict=True))
-    m = mission(tmp_path / "m.yaml", ports)
+    m = mission(tmp_path / "m.yaml", ports, hold=3.0)
     killed = {}
     with fleet(starts, ports, ready_delay=0.2, heading_refusals=0) as f:
         def kill() -> None:
-            _when(lambda: all(streaming(f, n) for n in ("uav2",)), timeout=60)
-            time.sleep(0.5)
+            _when(lambda: streaming(f, "uav2"), timeout=60)
+            _when(lambda: all(holding(f, n, traj) for n in NAMES), timeout=30)
             killed["t"] = f.vehicles["uav2"].now()
             f.vehicles["uav2"].muted = True
 
@@ -128,7 +165,10 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     (rec,) = doc["reconfigurations"]
     assert rec["left"] == ["uav2"] and rec["joined"] == [] and rec["applied"], rec
     assert rec["reason"].startswith("link lost") and rec["team"] == team
-    assert rec["t_switch"] > rec["t"]
+    assert rec["t_switch"] > rec["t"] and rec["converged"] and rec["certificate"]["passed"]
+    t_end = yaml.safe_load((paper / "plan" / "plan.yaml").read_text())["t_end"]
+    want = offline_cov(paper, [{"t": t_end + 1.0, "leave": "uav2"}])
+    assert abs(rec["cov_after"] - want) <= 0.01 * abs(want), (rec["cov_after"], want)
     by = {v["name"]: v for v in doc["vehicles"]}
     assert by["uav2"]["status"] == "left" and by["uav2"]["left_at"] == pytest.approx(rec["t"])
     for n in team:
@@ -149,16 +189,17 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
     prepared on the ground from the start, takes off where it is and joins them: four again."""
     traj = read_trajectories(paper / "traj")
     starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
-    starts["spare1"] = (-3.5, 0.0, 0.0)
+    starts["spare1"] = (3.5, 0.0, 0.0)  # on the ground beside uav3's side of the structure
     ports = dict(zip([*NAMES, "spare1"], free_udp_ports(5), strict=True))
     m = mission(tmp_path / "m.yaml", {n: ports[n] for n in NAMES}, {"spare1": ports["spare1"]},
-                battery_reserve=20)
+                battery_reserve=20, hold=3.0)
     per = {"uav3": {"battery": 24.0, "params": (("COM_LOW_BAT_ACT", 3.0),)}}
     with fleet(starts, ports, per, ready_delay=0.2, heading_refusals=0) as f:
         drained = {}
 
         def drain() -> None:
             _when(lambda: streaming(f, "uav3"), timeout=60)
+            _when(lambda: all(holding(f, n, traj) for n in NAMES), timeout=30)
             drained["t"] = f.vehicles["uav3"].now()
             f.vehicles["uav3"].battery_drain = 3.0  # %/s: below 20% within 1.5 s
 
@@ -187,6 +228,15 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
     assert leave["team"] == ["uav1", "uav2", "uav4"]
     assert join["joined"] == ["spare1"] and join["applied"] and join["team"] == team, join
     assert join["t"] > leave["t_switch"]
+    t_end = yaml.safe_load((paper / "plan" / "plan.yaml").read_text())["t_end"]
+    for rec in (leave, join):
+        assert rec["converged"] and rec["certificate"]["passed"], rec
+    want = offline_cov(paper, [{"t": t_end + 1.0, "leave": "uav3"}])
+    assert abs(leave["cov_after"] - want) <= 0.01 * abs(want), (leave["cov_after"], want)
+    pose = join["joined_pose"]["spare1"]
+    want = offline_cov(paper, [{"t": t_end + 1.0, "leave": "uav3"},
+                               {"t": t_end + 60.0, "join": {"name": "spare1", **pose}}])
+    assert abs(join["cov_after"] - want) <= 0.01 * abs(want), (join["cov_after"], want)
     by = {v["name"]: v for v in doc["vehicles"]}
     assert by["uav3"]["status"] == "left" and by["uav3"]["battery"] < 20
     assert by["spare1"]["role"] == "spare" and by["spare1"]["joined_at"] == join["t_switch"]
