@@ -1484,6 +1484,7 @@ class Flight:
                     "left": [name] if kind == "leave" else [],
                     "joined": [name] if kind == "join" else [], "reason": reason,
                     "applied": False, "error": msg, "team": list(self.team)})
+                self._join_failed(kind, name, msg)
             finally:
                 with self.lock:
                     self._busy -= 1
@@ -1546,6 +1547,7 @@ class Flight:
             rec["error"] = problem
             self.reconfigurations.append(rec)
             self.events.append(f"{self.clock():.1f} s: new references refused: {problem}")
+            self._join_failed(kind, name, problem)
             return
         with self.lock:
             for n, refs in r.references.items():
@@ -1564,6 +1566,13 @@ class Flight:
         who = ", ".join([f"-{n}" for n in r.left] + [f"+{n}" for n in r.joined])
         self.events.append(f"{self.clock():.1f} s: team {' '.join(self.team)} ({who}): new "
                            f"references from {r.t_switch:.1f} s, re-planned in {wall:.2f} s")
+
+    def _join_failed(self, kind: str, name: str, why: str) -> None:
+        """A spare whose join could not be re-planned drops out (the watchdog sends it to
+        on_leave); the team flies on without it."""
+        run = next((r for r in self.runs if r.name == name), None)
+        if kind == "join" and run is not None and not run.left:
+            run.failure = FlightError(f"spare '{name}' could not join: {why}")
 
     def _check(self, r: object) -> str:
         """What is wrong with a reconfiguration's references ('' when nothing): a pair closer

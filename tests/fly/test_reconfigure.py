@@ -189,7 +189,7 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
     prepared on the ground from the start, takes off where it is and joins them: four again."""
     traj = read_trajectories(paper / "traj")
     starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
-    starts["spare1"] = (3.5, 0.0, 0.0)  # on the ground beside uav3's side of the structure
+    starts["spare1"] = (-3.5, 0.0, 0.0)  # on the ground where nobody flies
     ports = dict(zip([*NAMES, "spare1"], free_udp_ports(5), strict=True))
     m = mission(tmp_path / "m.yaml", {n: ports[n] for n in NAMES}, {"spare1": ports["spare1"]},
                 battery_reserve=20, hold=3.0)
