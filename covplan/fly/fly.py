@@ -578,6 +578,7 @@ def _worker_main(conn: object, mission: object, landmarks: object, options: obje
     _numba.set_num_threads(max(1, min(_numba.max_threads(), (os.cpu_count() or 1) - 1)))
 
     warm_up()
+    last = None
     while True:
         try:
             msg = conn.recv()  # type: ignore[attr-defined]
@@ -589,9 +590,12 @@ def _worker_main(conn: object, mission: object, landmarks: object, options: obje
         try:
             if fn == "reconfigure":
                 out = replan.reconfigure(mission, landmarks, *args, options=options, **kwargs)
-            else:
-                out = getattr(replan, fn)(*args, **kwargs)
-            conn.send((True, out))  # type: ignore[attr-defined]
+            else:  # retime: of the full result kept here (the flight got it without its plan)
+                out = getattr(replan, fn)(last, *args[1:], **kwargs)
+            last = out
+            # the continued plan stays here: unpickling it in the flight's process would hold
+            # the interpreter lock the setpoint threads need
+            conn.send((True, dataclasses.replace(out, plan=None)))  # type: ignore[attr-defined]
         except Exception as exc:  # reported to the flight, which records it
             conn.send((False, f"{type(exc).__name__}: {exc}"))  # type: ignore[attr-defined]
 

@@ -35,6 +35,9 @@ from covplan.smooth.folder import read_trajectories
 runner = CliRunner()
 PAPER = ROOT / "missions" / "paper_sim.yaml"
 RATE = 50.0  # Hz, fly.stream_rate of these flights
+# the longest setpoint gap allowed: 3 stream periods, plus the simulator's own step (it reads
+# its socket once per physics step, 100 Hz: that is when it timestamps a setpoint)
+GAP = 3 / RATE + 1 / 100.0
 NAMES = ["uav1", "uav2", "uav3", "uav4"]
 
 
@@ -159,7 +162,7 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
         team = ["uav1", "uav3", "uav4"]
         for n in team:  # the setpoints never stopped for more than 3 periods
             v = f.vehicles[n]
-            assert max_gap(v, killed["t"], _end_time(v)) <= 3 / RATE, n
+            assert max_gap(v, killed["t"], _end_time(v)) <= GAP, n
         assert closest_pair(f, team) >= 0.5 - 1e-3
     assert doc["outcome"] == "completed" and doc["on_vehicle_loss"] == "reconfigure"
     (rec,) = doc["reconfigurations"]
@@ -218,8 +221,8 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
         assert t_called > drained["t"]  # it stayed on the ground until uav3 left
         for n in ["uav1", "uav2", "uav4"]:
             v = f.vehicles[n]
-            assert max_gap(v, drained["t"], _end_time(v)) <= 3 / RATE, n
-        assert max_gap(spare, t_called + 2.0, _end_time(spare)) <= 3 / RATE
+            assert max_gap(v, drained["t"], _end_time(v)) <= GAP, n
+        assert max_gap(spare, t_called + 2.0, _end_time(spare)) <= GAP
         assert closest_pair(f, team) >= 0.5 - 1e-3
     assert doc["outcome"] == "completed"
     leave, join = doc["reconfigurations"]
@@ -313,7 +316,7 @@ def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
         assert "mode LAND" in [t for _, t in uav4.log]  # fly.on_leave
         for n in ("uav2", "uav3"):
             v = f.vehicles[n]
-            assert max_gap(v, t_pilot, _end_time(v)) <= 3 / RATE, n
+            assert max_gap(v, t_pilot, _end_time(v)) <= GAP, n
         assert closest_pair(f, ["uav2", "uav3"]) >= 0.5 - 1e-3
     doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
     assert doc["outcome"] == "completed"
