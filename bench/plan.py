@@ -162,22 +162,46 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="smaller sizes, no long runs")
     ap.add_argument("--long", type=float, default=1800.0,
                     help="simulated s of the reference run of (b) (min_gain 0)")
+    ap.add_argument("--only", default="acdbe",
+                    help="which parts to run, e.g. 'b' or 'acd' (default: all)")
+    ap.add_argument("--b-runs", type=int, default=1, help="runs of (b) (the median is printed)")
+    ap.add_argument("--rr-reference", action="store_true",
+                    help="(b): also run the round-robin schedule (min_gain 0) as a reference")
     args = ap.parse_args()
+    only = set(args.only)
     print(f"uptime: {os.popen('uptime').read().strip()}")
     warm_up()
     paper_sim()
     runs = 3
 
-    # (a)
-    wall_a, vals = median_of(runs, lambda: paper_sim()[0])
+    wall_a = integ_c = 0.0
+    if "a" in only or "d" in only:
+        wall_a, vals = median_of(runs, lambda: paper_sim()[0])
+    if "a" in only:
+        _print_a(wall_a, vals, runs)
+    steps = 300 if args.quick else 1000
+    if "c" in only or "d" in only:
+        integ_c, vals = median_of(runs, lambda: integration(100_000, 16, steps)[0])
+    if "c" in only:
+        _print_c(integ_c, vals, runs, steps)
+    if "d" in only:
+        _part_d(integ_c, wall_a, runs, steps)
+    if "b" in only and not args.quick:
+        _part_b(args)
+    if "e" in only:
+        _part_e(args)
+    print(f"uptime: {os.popen('uptime').read().strip()}")
+
+
+def _print_a(wall_a: float, vals: list, runs: int) -> None:
     r = paper_sim()[1]
     print(f"(a) paper_sim: {'converged' if r.converged else 'NOT converged'} at t={r.t_end:.2f} s, "
           f"{r.steps} steps, {len(r.exchanges)} exchanges: {wall_a:.3f} s wall, median of {runs} "
           f"({' '.join(f'{v:.3f}' for v in vals)}); goal < 0.1 s")
 
-    # (c) integration and whole process
-    steps = 300 if args.quick else 1000
-    integ_c, vals = median_of(runs, lambda: integration(100_000, 16, steps)[0])
+
+
+def _print_c(integ_c: float, vals: list, runs: int, steps: int) -> None:
     print(f"(c) integration, 100k x 16, {steps} steps: {integ_c:.1f} M landmark-steps/s, median "
           f"of {runs} ({' '.join(f'{v:.0f}' for v in vals)}); goal >= 150 M/s")
     with tempfile.TemporaryDirectory() as tmp:
@@ -187,7 +211,9 @@ def main() -> None:
           f"-> {100_000 * steps / w / 1e6:.1f} M landmark-steps/s (median of {runs}: "
           f"{' '.join(f'{v:.2f}' for v in whole)})")
 
-    # (d) busy machine
+
+
+def _part_d(integ_c: float, wall_a: float, runs: int, steps: int) -> None:
     busy = spinner()
     try:
         time.sleep(0.5)
@@ -201,29 +227,43 @@ def main() -> None:
           f"({' '.join(f'{v:.3f}' for v in vals_a)}) -> slowdown x{wall_d / wall_a:.2f} "
           f"(goal <= 2)")
 
-    # (b) convergence
-    if not args.quick:
-        lm = tower_landmarks(100_000)
+
+
+def _part_b(args: argparse.Namespace) -> None:
+    lm = tower_landmarks(100_000)
+    walls = []
+    for _ in range(max(1, args.b_runs)):
         t = time.perf_counter()
         r = plan(ring_mission(16, 1500.0, exchanges=True), lm, record_every=50)
-        wall = time.perf_counter() - t
-        moving = sum(1 for e in r.exchanges if e.moved)
-        print(f"(b) 100k x 16, min_gain {r.params['planner']['exchange']['min_gain']}: "
-              f"{'converged' if r.converged else 'NOT converged'} at t={r.t_end:.1f} s simulated,"
-              f" {wall:.1f} s wall (goal < 60 s); {len(r.exchanges)} exchanges, {moving} moved "
-              f"landmarks; integrate {r.seconds['integrate']:.1f} s, exchanges "
-              f"{r.seconds['exchanges']:.1f} s; final Cov {r.total:.1f}")
-        if not r.converged:
-            print(f"    why: {r.reason}")
+        walls.append(time.perf_counter() - t)
+    wall = float(np.median(walls))
+    moving = sum(1 for e in r.exchanges if e.moved)
+    ex = r.params['planner']['exchange']
+    print(f"(b) 100k x 16, partner {ex['partner']} (round_robin_every "
+          f"{ex['round_robin_every']}), min_gain {ex['min_gain']}: "
+          f"{'converged' if r.converged else 'NOT converged'} at t={r.t_end:.1f} s simulated, "
+          f"{wall:.1f} s wall, median of {len(walls)} ({' '.join(f'{w:.1f}' for w in walls)}) "
+          f"(goal < 60 s); {len(r.exchanges)} exchanges, {moving} moved landmarks; integrate "
+          f"{r.seconds['integrate']:.1f} s, exchanges {r.seconds['exchanges']:.1f} s, "
+          f"certificates {r.seconds['certificate']:.2f} s; final Cov {r.total:.1f}")
+    if not r.converged:
+        print(f"    why: {r.reason}")
+    refs = [("the same schedule", {})]
+    if args.rr_reference:
+        refs.append(("partner round-robin", {"partner": "round-robin"}))
+    for what, kw in refs:
         t = time.perf_counter()
-        ref = plan(ring_mission(16, args.long, exchanges=True, min_gain=0.0), lm,
+        ref = plan(ring_mission(16, args.long, exchanges=True, min_gain=0.0, **kw), lm,
                    record_every=500)
         best = float(np.nanmax(np.nansum(ref.cov_agents, axis=1)))
-        print(f"    reference: min_gain 0 for {args.long:g} s simulated "
-              f"({'converged' if ref.converged else 'not converged'}, "
-              f"{time.perf_counter() - t:.0f} s wall): best Cov {best:.1f}; (b)'s final Cov is "
-              f"{100 * (best - r.total) / abs(best):.3f} % below it (goal <= 0.1 %)")
+        state = f"converged at t={ref.t_end:.1f} s" if ref.converged else "not converged"
+        print(f"    reference, {what}, min_gain 0 for up to {args.long:g} s simulated ({state}, "
+              f"{time.perf_counter() - t:.0f} s wall): best Cov {best:.1f}; (b)'s final Cov "
+              f"{r.total:.1f} is {100 * (best - r.total) / abs(best):.3f} % below it "
+              f"(goal <= 0.1 %)")
 
+
+def _part_e(args: argparse.Namespace) -> None:
     print()
     print(f"{'(e) scaling':<14} {'landmarks':>9} {'N':>3} {'steps':>6} {'wall':>10} {'integ.':>7}"
           f"     {'per step':>8} {'memory':>8} {'numpy':>11}  {'x':>6}")
@@ -236,7 +276,6 @@ def main() -> None:
           "gradient is the next step's); a halved step costs one more pass for that agent. At "
           "small sizes the fixed cost per step (collision terms, saturation, acceptance) "
           "dominates.")
-    print(f"uptime: {os.popen('uptime').read().strip()}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Benchmark `covplan report` on 1,000,000 landmarks (goals: < 60 s, < 1 GB, page <= ~100k points).
 
-    python bench/report.py [--landmarks 1000000]
+    python bench/report.py [--landmarks 1000000] [--runs 3]
 
 Plans 16 agents round a tower of M landmarks for 2 s simulated (a plan folder of M
 landmarks), then runs `covplan report` on it in a fresh process: wall time (whole
@@ -34,6 +34,7 @@ from covplan.io.landmarks import write_landmarks  # noqa: E402
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--landmarks", type=int, default=1_000_000)
+    ap.add_argument("--runs", type=int, default=3, help="report runs (the median is printed)")
     args = ap.parse_args()
     print(f"uptime: {os.popen('uptime').read().strip()}")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -46,16 +47,21 @@ def main() -> None:
         subprocess.run([sys.executable, "-m", "covplan.cli", "plan", str(d / "m.yaml"), "-o",
                         str(d / "plan")], check=True, env=env, stdout=subprocess.DEVNULL,
                        stderr=subprocess.DEVNULL)
-        t = time.perf_counter()
-        p = subprocess.run([sys.executable, "-m", "covplan.cli", "report", str(d / "plan"),
-                            "-o", str(d / "rep")], env=env, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.PIPE, text=True)
-        wall = time.perf_counter() - t
+        walls = []
+        for k in range(args.runs):
+            out = d / ("rep" if k == 0 else f"rep{k}")
+            t = time.perf_counter()
+            p = subprocess.run([sys.executable, "-m", "covplan.cli", "report", str(d / "plan"),
+                                "-o", str(out)], env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True)
+            walls.append(time.perf_counter() - t)
+        wall = sorted(walls)[len(walls) // 2]
         rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # MB (max child)
         page = (d / "rep" / "report.html").read_text() if p.returncode == 0 else ""
         note = [ln for ln in page.split("<p>") if "The 3-D view draws" in ln]
         print(f"report of {args.landmarks:,} landmarks x 16 agents: exit {p.returncode}, "
-              f"{wall:.1f} s whole process (goal < 60 s), peak RSS {rss:.0f} MB (largest child "
+              f"{wall:.1f} s whole process, median of {len(walls)} "
+              f"({' '.join(f'{w:.1f}' for w in walls)}) (goal < 60 s), peak RSS {rss:.0f} MB (largest child "
               "process; goal < 1024 MB), report.html "
               f"{(d / 'rep' / 'report.html').stat().st_size / 1e6 if page else 0:.1f} MB")
         print(f"    page: {note[0].split('</p>')[0] if note else '(no decimation note)'}")

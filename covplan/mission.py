@@ -21,7 +21,7 @@ from covplan.errors import InputError
 from covplan.io.files import CSV_COLUMNS, NAME_PATTERN, kind_of, parse_yaml, read_text
 from covplan.io.geo import Geo
 
-PARTNER_POLICIES = ("round-robin", "random", "nearest")
+PARTNER_POLICIES = ("border", "round-robin", "random", "nearest")
 INITIAL_ASSIGNMENTS = ("best", "nearest", "first")
 SAFE_ACTIONS = ("hold", "land", "rtl")
 LAYOUTS = ("ring", "shell")
@@ -171,7 +171,18 @@ class Exchange:
     speed_below: m/s, an agent slower than this may open an exchange.
     min_interval: s, least time between two exchanges opened by the same agent.
     max_interval: s, an agent opens one at the latest after this (Assumption 1).
-    partner: round-robin | random (seeded) | nearest.
+    partner: who an agent talks to at an exchange. Every policy meets each reachable
+        partner within a bounded time (Assumption 1 of the paper: the way the communication
+        times are generated is otherwise irrelevant to Theorem 1).
+        border (default): round-robin among the partners that would take some of the
+        agent's landmarks now (vis better by more than the tolerance: its neighbours across
+        a Voronoi border); every ``round_robin_every``-th exchange, and whenever no partner
+        would take anything, the reachable partner it has not met for the longest time. A
+        pair therefore
+        meets at least every round_robin_every x (N - 1) exchanges of the agent, i.e. within
+        round_robin_every x (N - 1) x max_interval seconds.
+        round-robin: by index over all reachable partners (each every N - 1 exchanges).
+        random (seeded) / nearest (nearest first): cycle through all before repeating one.
     range: m, only agents within this distance can talk; None = unlimited.
     min_gain: the tolerance of an exchange, in units of vis (m^2, as f of eq. 15): a
         landmark moves only when the partner's vis exceeds the owner's by more than
@@ -181,15 +192,19 @@ class Exchange:
         many moves: the run converges in finite time. The certificate's condition 1 is
         held to the same tolerance.
     min_gain_rel: the relative part (a fraction, 0.001 = 0.1 %).
+    round_robin_every: exchanges (a whole number >= 1), border policy only: every this
+        many exchanges an agent opens, one goes to the partner it has not met for the
+        longest time whatever the borders say (1: always that one). It sets the Assumption-1 bound above.
     """
 
     speed_below: float = 0.05
     min_interval: float = 1.0
     max_interval: float = 5.0
-    partner: str = "round-robin"
+    partner: str = "border"
     range: float | None = None
     min_gain: float = 0.01
     min_gain_rel: float = 0.0
+    round_robin_every: int = 4
 
 
 @dataclass(frozen=True)
@@ -776,7 +791,7 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
                            "exchange", "line_of_sight"))
     ed = v.mapping(d.get("exchange"), "planner.exchange",
                    ("speed_below", "min_interval", "max_interval", "partner", "range",
-                    "min_gain"))
+                    "min_gain", "round_robin_every"))
     we = "planner.exchange"
     min_iv = v.number(ed, "min_interval", we, 1.0, lo=0.0)
     max_iv = v.number(ed, "max_interval", we, max(5.0, min_iv), lo=0.0, lo_open=True)
@@ -785,9 +800,11 @@ def _parse_planner(v: _V, raw: Any) -> Planner:
                      f"expected max_interval >= min_interval ({min_iv:g}), got {max_iv:g}")
     exchange = Exchange(
         v.number(ed, "speed_below", we, 0.05, lo=0.0, lo_open=True), min_iv, max_iv,
-        v.choice(ed, "partner", we, "round-robin", PARTNER_POLICIES),
+        v.choice(ed, "partner", we, Exchange.partner, PARTNER_POLICIES),
         v.number(ed, "range", we, None, lo=0.0, lo_open=True, optional=True),
-        *_parse_min_gain(v, ed.get("min_gain", Exchange.min_gain), f"{we}.min_gain"))
+        *_parse_min_gain(v, ed.get("min_gain", Exchange.min_gain), f"{we}.min_gain"),
+        v.number(ed, "round_robin_every", we, Exchange.round_robin_every, lo=1, hi=10_000,
+                 integer=True))
     bounds = None
     if d.get("bounds") is not None:
         bd = v.mapping(d["bounds"], "planner.bounds", ("min", "max"), required=("min", "max"))

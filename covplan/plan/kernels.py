@@ -167,6 +167,21 @@ def collision_agents(i, p, P, present, rho):  # pragma: no cover - compiled
     return val, g0, g1, g2
 
 
+@njit(cache=True, inline="always")
+def _alone(i, P, present, rho, reach):  # pragma: no cover - compiled
+    """No other present agent within ``reach`` of agent i (always, without collisions)."""
+    if rho <= 0.0:
+        return True
+    r2 = reach * reach
+    for j in range(P.shape[0]):
+        if j == i or not present[j]:
+            continue
+        dx, dy, dz = P[i, 0] - P[j, 0], P[i, 1] - P[j, 1], P[i, 2] - P[j, 2]
+        if dx * dx + dy * dy + dz * dz <= r2:
+            return False
+    return True
+
+
 @njit(cache=True)
 def collision_static(p, rho, SB, s_origin, s_dims, s_keys, s_start, s_end, s_order):  # pragma: no cover
     """sum over static bodies within rho of phi(p, b), and its gradient."""
@@ -287,7 +302,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             vmax, wmax, kv, kw, dt, lo, hi, has_bounds, pmin, pmax,
             step0, max_steps, last_ex, min_iv_steps, max_iv_steps, speed_below,
             cache, cache_valid, speed, turn,
-            rec_every, rec_step, rec_P, rec_U, rec_cov, max_halvings):  # pragma: no cover
+            rec_every, rec_step, rec_P, rec_U, rec_cov, max_halvings, hold):  # pragma: no cover
     """Integrate the saturated gradient ascent of every agent for up to ``max_steps``.
 
     Each agent's step is accepted only if its own cov does not decrease (others at their
@@ -296,6 +311,12 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     ascent of covplan.plan.model on each agent's pitch limits pmin, pmax (N,) rad (-inf/inf:
     free); a candidate's pitch is clamped back into them. Stops early when an agent's
     exchange is due (STOP_TRIGGER; ``trig`` says whose) or the record buffer is full.
+
+    hold (N,) bool, kept across calls: the agent's last trial failed at every halving. Its
+    next trial would be the very same numbers (same pose, same cached landmark sums, no
+    other agent within rho + vmax dt so no collision term) and fail again, so it is skipped
+    until its cache is dropped (its landmarks changed) or another agent comes that close:
+    the path is bitwise the same, near convergence at a fraction of the passes.
 
     Returns (steps done, stop reason, trig (N,) bool, records written).
     """
@@ -351,6 +372,10 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                 vel[i, c3] = 0.0
                 dU[i, c3] = 0.0
             if not movable[i]:
+                continue
+            if need[i]:
+                hold[i] = False
+            if hold[i] and _alone(i, P, present, rho, rho + vmax * dt):
                 continue
             c = float(count[i])
             ph, q0, q1, q2 = collision_agents(i, P[i], P, present, rho)
@@ -428,8 +453,12 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                     for c4 in range(4):
                         stat[i, c4] = stat_c[i, c4]
                     pending[i] = False
+                    hold[i] = False
                 else:
                     scale[i] *= 0.5
+        for i in range(n):
+            if pending[i]:  # every halving failed: the agent holds
+                hold[i] = True
         for i in range(n):
             dx = P[i, 0] - oldP[i, 0]
             dy = P[i, 1] - oldP[i, 1]
@@ -555,9 +584,11 @@ def footprint_values(p, u, fp, LP, LV, idx):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def group_by_owner(owner, n_agents, LP, LV):  # pragma: no cover - compiled
+def group_by_owner(owner, n_agents, LP, LV, order, LPs, LVs):  # pragma: no cover - compiled
     """Landmarks in owner order (a counting sort, stable: by landmark index within an
-    agent): order (M,) int, LP and LV in that order (M, 3), count per agent (N,)."""
+    agent), written into order (M,) int and LPs, LVs (M, 3) (buffers reused from one
+    exchange to the next: fresh ones would cost page faults each time); returns the count
+    per agent (N,)."""
     m = owner.shape[0]
     count = np.zeros(n_agents, dtype=np.int64)
     for j in range(m):
@@ -565,9 +596,6 @@ def group_by_owner(owner, n_agents, LP, LV):  # pragma: no cover - compiled
     nxt = np.zeros(n_agents, dtype=np.int64)
     for i in range(1, n_agents):
         nxt[i] = nxt[i - 1] + count[i - 1]
-    order = np.empty(m, dtype=np.int64)
-    LPs = np.empty((m, 3))
-    LVs = np.empty((m, 3))
     for j in range(m):
         q = nxt[owner[j]]
         nxt[owner[j]] += 1
@@ -575,4 +603,28 @@ def group_by_owner(owner, n_agents, LP, LV):  # pragma: no cover - compiled
         for c in range(3):
             LPs[q, c] = LP[j, c]
             LVs[q, c] = LV[j, c]
-    return order, LPs, LVs, count
+    return count
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def partner_gains(P, U, FP, phi_agent, cand, LP, LV, idx, need):  # pragma: no cover
+    """What each candidate partner would gain from an agent's landmarks idx: per agent j
+    (N,), the sum over l in idx of max(0, vis(j, l) - need[l]) where need = the owner's vis
+    plus the exchange tolerance (so > 0 exactly for the landmarks an exchange with j would
+    move), 0 where not cand[j]. vis(j, l) = f of (15) + phi_agent[j]. One thread: it runs
+    beside an exchange (a few thousand landmarks)."""
+    n = P.shape[0]
+    out = np.zeros(n)
+    for j in range(n):
+        if not cand[j]:
+            continue
+        s = 0.0
+        for q in range(idx.shape[0]):
+            k = idx[q]
+            v = _f_one(P[j, 0], P[j, 1], P[j, 2], U[j, 0], U[j, 1], U[j, 2], FP[j, 0], FP[j, 1],
+                       FP[j, 2], FP[j, 3], LP[k, 0], LP[k, 1], LP[k, 2], LV[k, 0], LV[k, 1],
+                       LV[k, 2]) + phi_agent[j] - need[q]
+            if v > 0.0:
+                s += v
+        out[j] = s
+    return out

@@ -206,12 +206,17 @@ class _State:
         self.rng = np.random.default_rng(seed)
         self.last_ex = np.zeros(n, dtype=np.int64)
         self.rr_next = np.zeros(n, dtype=np.int64)
+        self.met = np.full((n, n), -1, dtype=np.int64)  # step of i's last exchange with j
+        self.opened = np.zeros(n, dtype=np.int64)  # exchanges each agent has opened
         self.quiet = np.zeros((n, n), dtype=np.bool_)
         self.cycle: list[set[int]] = [set() for _ in range(n)]  # partners met this cycle
         self.changes: list[OwnerChange] = []
         self.owner = np.zeros(len(lm), dtype=np.int64)
         self.cache = np.zeros((n, 7))
         self.cache_valid = np.zeros(n, dtype=np.bool_)
+        self.hold = np.zeros(n, dtype=np.bool_)  # last trial failed at every halving (advance)
+        self._phi_key = b""
+        self._phi = np.zeros(n)
         self.speed = np.full(n, np.inf)
         self.turn = np.full(n, np.inf)
         self.regroup()
@@ -232,10 +237,45 @@ class _State:
 
     def phi_sum(self, i: int) -> float:
         """sum over B_i of phi(p_i, b): the collision part of every vis of agent i."""
-        return float(phi(self.P[i], self.bodies(i), self.rho).sum())
+        return float(self.phi_all()[i]) if self.present[i] else \
+            float(phi(self.P[i], self.bodies(i), self.rho).sum())
 
     def phi_all(self) -> np.ndarray:
-        return np.array([self.phi_sum(i) if self.present[i] else 0.0 for i in range(len(self.P))])
+        """(N,) phi_sum of every present agent (0 where absent), kept until a pose or the
+        team changes (an exchange round asks for it many times at the same poses)."""
+        key = self.P.tobytes() + self.present.tobytes()
+        if self._phi_key != key:
+            self._phi = np.array([float(phi(self.P[i], self.bodies(i), self.rho).sum())
+                                  if self.present[i] else 0.0 for i in range(len(self.P))])
+            self._phi_key = key
+        return self._phi
+
+    def own(self, i: int) -> np.ndarray:
+        """Agent i's landmarks (indices, ascending): its slice of the owner-ordered layout,
+        or a scan of the owners once an exchange has moved some since the last regroup."""
+        if self.stale:
+            return np.flatnonzero(self.owner == i)
+        return self.order[self.starts[i]:self.starts[i] + self.count[i]].copy()
+
+    def covs_now(self) -> np.ndarray:
+        """(N,) cov_i (NaN where absent) from the integrator's cached landmark sums,
+        evaluating (and caching) only the agents whose landmark sets changed: what a record
+        holds, without a pass over every landmark after each exchange."""
+        out = np.full(len(self.P), np.nan)
+        phis = self.phi_all()
+        for i in np.flatnonzero(self.present):
+            c = int(self.count[i])
+            if c == 0:
+                out[i] = 0.0
+                continue
+            if not self.cache_valid[i]:
+                s = int(self.starts[i])
+                f, gp, gu = kernels.agent_sum(self.P[i], self.U[i], self.FP[i],
+                                              self.LPs[s:s + c], self.LVs[s:s + c])
+                self.cache[i] = [f, *gp, *gu]
+                self.cache_valid[i] = True
+            out[i] = self.cache[i, 0] + c * phis[i]
+        return out
 
     def sees(self, i: int, idx: np.ndarray | None = None) -> np.ndarray:
         """(K,) bool: landmarks idx (default all) in sight of agent i (all True without
@@ -275,9 +315,12 @@ class _State:
         landmark sets changed (default all): only their cached sums are dropped (the
         others' blocks hold the same landmarks in the same order, so the same sums)."""
         n = len(self.P)
-        self.order, self.LPs, self.LVs, self.count = kernels.group_by_owner(
-            self.owner, n, self.LP, self.LV)
-        starts = np.concatenate([[0], np.cumsum(self.count)[:-1]])
+        if not hasattr(self, "LPs"):
+            self.order = np.empty(len(self.LP), dtype=np.int64)
+            self.LPs, self.LVs = np.empty_like(self.LP), np.empty_like(self.LV)
+        self.count = kernels.group_by_owner(self.owner, n, self.LP, self.LV, self.order,
+                                            self.LPs, self.LVs)
+        self.starts = starts = np.concatenate([[0], np.cumsum(self.count)[:-1]])
         nblk = -(-self.count // kernels.BLOCK)  # blocks per agent (ceil)
         self.blk_agent = np.repeat(np.arange(n, dtype=np.int64), nblk)
         first = np.repeat(np.cumsum(nblk) - nblk, nblk)
@@ -285,10 +328,13 @@ class _State:
         self.blk_start = (starts[self.blk_agent] + k * kernels.BLOCK).astype(np.int64)
         self.blk_end = np.minimum(self.blk_start + kernels.BLOCK,
                                   (starts + self.count)[self.blk_agent]).astype(np.int64)
+        self.stale = False
         if changed is None:
             self.cache_valid[:] = False
+            self.hold[:] = False
         else:
             self.cache_valid[changed] = False
+            self.hold[changed] = False
 
     def reachable(self, i: int, rng_limit: float | None) -> list[int]:
         out = []
@@ -443,7 +489,7 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
 
     def snapshot(step: int) -> None:
         chunks.append((np.array([step * dt]), st.P[None].copy(), st.U[None].copy(),
-                       st.present[None].copy(), st.covs()[None]))
+                       st.present[None].copy(), st.covs_now()[None]))
 
     step = 0
     snapshot(0)
@@ -463,7 +509,7 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
                 S[4], S[5], pl.max_speed, pl.max_turn_rate, pl.gain_v, pl.gain_w, dt, lo, hi,
                 has_bounds, st.pmin, st.pmax, step, n_call, st.last_ex, min_iv, max_iv,
                 ex.speed_below, st.cache, st.cache_valid, st.speed, st.turn, record_every, rec_step, rec_P,
-                rec_U, rec_cov, MAX_HALVINGS)
+                rec_U, rec_cov, MAX_HALVINGS, st.hold)
             pacer.done(done, time.perf_counter() - t_mark)
             clock["integrate"] += time.perf_counter() - t_mark
             t_mark = time.perf_counter()
@@ -585,21 +631,42 @@ def _quiet_round(st: _State, rng_limit: float | None) -> bool:
     return True
 
 
-def _pick_partner(st: _State, i: int, policy: str, rng_limit: float | None) -> int | None:
-    """The next partner of agent i. Every policy cycles through all reachable partners, so
-    each is contacted within a bounded interval (Assumption 1); within a cycle, round-robin
-    goes by index, random by a seeded shuffle, nearest by distance."""
-    cands = st.reachable(i, rng_limit)
+def _pick_partner(st: _State, i: int, ex: Exchange, idx: np.ndarray, vi: np.ndarray
+                  ) -> tuple[int | None, bool]:
+    """The next partner of agent i, and whether i knows that no reachable partner would take
+    any of its landmarks idx (vis vi) now (only ``border`` looks: then it is as if i had
+    talked to all of them without a move).
+
+    Every policy contacts each reachable partner within a bounded number of i's exchanges
+    (Assumption 1): round-robin goes by index; random (seeded shuffle) and nearest
+    (nearest first) cycle through all before repeating one; border takes the partner that
+    goes round-robin among the partners that would take some of i's landmarks now (its
+    neighbours across a Voronoi border), and every ``round_robin_every``-th exchange, or
+    when nobody would take anything, to the reachable partner i has not contacted for the
+    longest time (``_stalest``): each such pick contacts a partner not met since any given
+    instant while j is not, so j comes within (partners) picks; i contacts each reachable
+    partner at least once every round_robin_every x (partners) of its exchanges, so within
+    round_robin_every x (partners) x max_interval seconds."""
+    cands = st.reachable(i, ex.range)
     if not cands:
-        return None
+        return None, False
+    policy = ex.partner
+    if policy == "border":
+        k = int(st.opened[i])
+        st.opened[i] += 1
+        if (k + 1) % ex.round_robin_every != 0 and len(idx):
+            mask = np.zeros(len(st.P), dtype=np.bool_)
+            mask[cands] = True
+            need = vi + tolerance(ex, vi)
+            gains = kernels.partner_gains(st.P, st.U, st.FP, st.phi_all(), mask, st.LP, st.LV,
+                                          idx, need)
+            if gains.max() > 0.0:
+                return _round_robin(st.rr_next, i, [int(j) for j in np.flatnonzero(gains > 0)],
+                                    len(st.P)), False
+            return _stalest(st, i, cands), True
+        return _stalest(st, i, cands), False
     if policy == "round-robin":
-        n = len(st.P)
-        for off in range(1, n + 1):
-            j = (int(st.rr_next[i]) + off) % n
-            if j in cands:
-                st.rr_next[i] = j
-                return j
-        return None
+        return _round_robin(st.rr_next, i, cands, len(st.P)), False
     left = [j for j in cands if j not in st.cycle[i]]
     if not left:
         st.cycle[i] = set()
@@ -610,7 +677,27 @@ def _pick_partner(st: _State, i: int, policy: str, rng_limit: float | None) -> i
         d = [float(np.linalg.norm(st.P[k] - st.P[i])) for k in left]
         j = int(left[int(np.argmin(d))])
     st.cycle[i].add(j)
+    return j, False
+
+
+def _stalest(st: _State, i: int, cands: list[int]) -> int:
+    """The reachable partner i has not contacted for the longest time (lowest index first
+    on ties): each contact sends the partner to the back, so a partner waits behind at
+    most the others, and is contacted within (partners) such picks."""
+    c = np.asarray(cands)
+    j = int(c[np.argmin(st.met[i, c])])
+    st.rr_next[i] = j
     return j
+
+
+def _round_robin(last: np.ndarray, i: int, cands: list[int], n: int) -> int:
+    """The first of cands after last[i] in cyclic index order (and it becomes last[i])."""
+    for off in range(1, n + 1):
+        j = (int(last[i]) + off) % n
+        if j in cands:
+            last[i] = j
+            return j
+    raise AssertionError("a reachable partner exists")  # cands is not empty
 
 
 def tolerance(ex: Exchange, own: np.ndarray) -> np.ndarray:
@@ -623,13 +710,14 @@ def _exchange(st: _State, i: int, step: int, dt: float, ex: Exchange,
               log: list[ExchangeRecord]) -> int | None:
     """Algorithm 1: agent i passes to its partner every landmark the partner sees better by
     more than the exchange tolerance (min_gain). Returns the partner if any landmark moved."""
-    j = _pick_partner(st, i, ex.partner, ex.range)
+    idx = st.own(i)
+    vi = st.vis_of(i, idx) if len(idx) else np.zeros(0)
+    j, nobody = _pick_partner(st, i, ex, idx, vi)
     if j is None:
         return None
-    idx = np.flatnonzero(st.owner == i)
+    st.met[i, j] = step
     moved = 0
     if len(idx):
-        vi = st.vis_of(i, idx)
         vj = st.vis_of(j, idx)
         better = vj - vi > tolerance(ex, vi)
         if st.sight is not None:  # kappa = (in sight, vis), lexicographic
@@ -638,9 +726,12 @@ def _exchange(st: _State, i: int, step: int, dt: float, ex: Exchange,
         moved = int(better.sum())
         if moved:
             st.owner[idx[better]] = j
+            st.stale = True
             st.changes += [OwnerChange(step * dt, int(k), st.names[i], st.names[j])
                            for k in idx[better]]
     st.quiet[i, j] = moved == 0
+    if nobody and not moved:  # i looked at every reachable partner: none takes a landmark
+        st.quiet[i, st.reachable(i, ex.range)] = True
     log.append(ExchangeRecord(step * dt, st.names[i], st.names[j], moved))
     return j if moved else None
 
@@ -781,6 +872,7 @@ def _effective_params(m: Mission, seed: int, duration: float) -> dict:
                                  "min_interval": pl.exchange.min_interval,
                                  "max_interval": pl.exchange.max_interval,
                                  "partner": pl.exchange.partner, "range": pl.exchange.range,
+                                 "round_robin_every": pl.exchange.round_robin_every,
                                  "min_gain": pl.exchange.min_gain
                                  if pl.exchange.min_gain_rel == 0.0
                                  else f"{pl.exchange.min_gain_rel * 100:g}%"}},

@@ -167,7 +167,7 @@ BAD = [
                                              "agents.0.position": [0.6, 0.0, 1.0]}, None,
      "inside the collision radius"),
     ("unknown partner policy", {"planner.exchange.partner": "closest"}, None,
-     "planner.exchange.partner: expected one of round-robin, random, nearest"),
+     "planner.exchange.partner: expected one of border, round-robin, random, nearest"),
     ("start outside the gimbal", {"camera": {"pitch": [-90, -10]}}, None,
      "agents[0].direction: agent 'uav1' starts looking at pitch 0 deg, outside its camera's "
      "pitch limits [-90, -10] deg"),

@@ -68,8 +68,8 @@ def _check_tessellation(m, lm, r):
 
 
 @settings(max_examples=12, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.integers(2, 4), st.sampled_from(["round-robin", "random",
-                                                                       "nearest"]))
+@given(st.integers(0, 2**31 - 1), st.integers(2, 4), st.sampled_from(["border", "round-robin",
+                                                                       "random", "nearest"]))
 def test_total_coverage_never_decreases_without_collisions(seed, n_agents, partner):
     rng = np.random.default_rng(seed)
     lm = sphere_landmarks(int(rng.integers(20, 200)), r=float(rng.uniform(0.5, 2)), seed=seed)
@@ -94,8 +94,9 @@ def test_total_coverage_never_decreases_without_collisions(seed, n_agents, partn
 def test_an_exchange_never_lowers_cov_and_moves_only_above_the_tolerance(seed, min_gain):
     rng = np.random.default_rng(seed)
     lm = sphere_landmarks(150, seed=seed)
-    agents = [(rng.uniform(-4, 4, 3) + [0, 0, 6 * k], rng.normal(size=3)) for k in range(3)]
-    m = mission(agents, rho=1.0, planner={"exchange": {"min_gain": min_gain}})
+    agents = [(rng.uniform(-4, 4, 3) + [0, 0, 9 * k], rng.normal(size=3)) for k in range(3)]
+    m = mission(agents, rho=1.0, planner={"exchange": {"min_gain": min_gain,
+                                                       "partner": "round-robin"}})
     st_ = _State(m, lm, 0)
     st_.owner[:] = rng.integers(0, 3, size=len(lm))
     st_.regroup()
@@ -259,3 +260,38 @@ def test_results_do_not_depend_on_threads_or_call_length(monkeypatch):
         assert np.array_equal(r.owner, runs[0].owner)
         assert np.array_equal(r.path_P, runs[0].path_P)
         assert r.total == runs[0].total
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(2, 5), st.integers(1, 4))
+def test_the_border_schedule_meets_every_pair_within_its_bound(seed, n_agents, every):
+    """Assumption 1 for partner: border: agent i opens an exchange with each partner j at
+    least every round_robin_every x (N - 1) of its exchanges, so within that many
+    max_interval seconds, from the start to the end of the run."""
+    rng = np.random.default_rng(seed)
+    lm = sphere_landmarks(int(rng.integers(40, 160)), r=1.5, seed=seed)
+    starts = []
+    while len(starts) < n_agents:
+        p = rng.uniform(-5, 5, size=3)
+        if np.linalg.norm(p) > 3 and all(np.linalg.norm(p - q) > 1 for q, _ in starts):
+            starts.append((p, rng.normal(size=3)))
+    max_iv = 0.2
+    m = mission(starts, rho=0.5, planner={
+        "duration": 12, "dt": 0.02,
+        "exchange": {"partner": "border", "round_robin_every": every, "min_interval": 0.1,
+                     "max_interval": max_iv, "min_gain": 0.0}})
+    r = plan(m, lm)
+    bound = every * (n_agents - 1) * max_iv + 1e-6
+    names = r.names
+    for a in names:
+        mine = [e for e in r.exchanges if e.initiator == a]
+        gaps = np.diff([0.0] + [e.t for e in mine])
+        assert (gaps <= max_iv + 1e-6).all()  # an agent opens one at least every max_interval
+        for b in names:
+            if b == a:
+                continue
+            t = [0.0] + [e.t for e in mine if e.partner == b] + [r.t_end]
+            assert np.diff(t)[:-1].max(initial=0.0) <= bound, (a, b, t)
+            if r.t_end - t[-2] > bound:  # not met for longer than the bound before the end
+                raise AssertionError((a, b, t[-2], r.t_end))
+    assert r.present[r.owner].all()

@@ -20,8 +20,8 @@ parameters:
     bounds:
       min: [-3.0, -3.0, 0.3]
       max: [3.0, 3.0, 2.5]
-    exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null,
-      min_gain: 0.01}
+    exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: border, range: null,
+      round_robin_every: 4, min_gain: 0.01}
 converged: true
 reason: 'Voronoi tessellation at t=12.66 s: every agent still and a full round of exchanges moved no landmark'
 t_end: 12.66

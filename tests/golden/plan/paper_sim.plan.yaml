@@ -21,7 +21,7 @@ parameters:
       min: [-10.0, -10.0, 0.5]
       max: [10.0, 10.0, 10.0]
     exchange: {speed_below: 0.05, min_interval: 1.0, max_interval: 5.0, partner: round-robin, range: null,
-      min_gain: 0.01}
+      round_robin_every: 4, min_gain: 0.01}
 converged: true
 reason: 'Voronoi tessellation at t=36.40 s: every agent still and a full round of exchanges moved no landmark'
 t_end: 36.4
