@@ -1,11 +1,13 @@
 """Benchmark `covplan plan`: every figure of issue 12 beside its goal, in one run.
 
-    python bench/plan.py [--quick] [--long SECONDS]
+    python bench/plan.py [--quick] [--long SECONDS] [--only acdbe] [--b-runs N] [--rr-reference]
 
 (a) missions/paper_sim.yaml to convergence: wall time (goal < 0.1 s).
-(b) 100,000 landmarks x 16 agents (a tower, bench/ring) to convergence (limit 1500 s) with the default
-    exchange tolerance: wall time (goal < 60 s) and final Cov beside the best Cov of a much
-    longer run with min_gain 0 (goal: within 0.1 %).
+(b) 100,000 landmarks x 16 agents (a tower, bench/ring) to convergence (limit 1500 s) with the
+    default exchange schedule and tolerance: wall time (goal < 60 s; median of --b-runs) and
+    final Cov beside the best Cov of a run with min_gain 0 for up to --long s (goal: within
+    0.1 %); --rr-reference adds the same reference with partner round-robin, to show the
+    schedule does not settle in a worse tessellation.
 (c) integration throughput at 1e5 landmarks x 16 agents, 1000 steps, no exchanges
     (landmarks summed over agents x steps / integration wall time; goal >= 150 M/s on 2
     cores), beside the whole-process throughput of the same run as `covplan plan` in a
@@ -13,7 +15,8 @@
 (d) (c) and (a) again with a CPU-bound process spinning on one core: slowdown (goals <= 2.5x
     and <= 2x).
 (e) scaling 10^3 .. 10^6 landmarks x 4 agents, and a straightforward numpy step beside it.
-Figures only: nothing is asserted. Compiled kernels are loaded before timing. Other
+--only runs some parts (each quiet measurement stays under 10 minutes). Figures only:
+nothing is asserted. Compiled kernels are loaded before timing. Other
 processes on a shared machine change absolute figures: compare ratios within one run.
 """
 
