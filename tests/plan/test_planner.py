@@ -271,7 +271,10 @@ def test_continue_plan_applies_the_leave_and_join_as_events_do_then_converges():
 
     lm = sphere_landmarks(240, r=1.0, seed=5)
     agents = [((0, 0, 3.5), (0, 0, -1)), ((0, 0, -3.5), (0, 0, 1)), ((3.5, 0, 0), (-1, 0, 0))]
-    m = mission(agents, rho=0.5, planner={"duration": 40, "dt": 0.02})
+    # round-robin, as paper_sim flies: with the border schedule this team converges too,
+    # but later (t = 45 s) and to a lower Cov (-1089.9 against -1145.1)
+    m = mission(agents, rho=0.5, planner={"duration": 40, "dt": 0.02,
+                                          "exchange": {"partner": "round-robin"}})
     rng = np.random.default_rng(0)
     owner = rng.integers(0, 3, size=len(lm))
     join = dataclasses.replace(m.agents[0], name="j", position=(-3.5, 0.0, 0.0),
