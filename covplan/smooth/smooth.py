@@ -323,6 +323,10 @@ class MovingStart:
 AT_REST = 1e-3  # m/s: a start slower than this starts from rest (its velocity is dropped)
 MAX_YAW_SLOPE = 10.0  # rad/m: a start yaw rate over this times its speed is not continued
 BLENDS = 4  # attempts: straight leads of 1.25, 2.5, 5, 10 stopping distances
+# A start at the speed bound (a vehicle cruising on TOPPRA's own references) leaves TOPPRA no
+# room under the bound for the samples between its gridpoints; its path speed starts this
+# fraction under the bound (the first step's velocity change grows by at most that).
+SPEED_ROOM = 1e-3
 
 
 def _blend(w0: np.ndarray, direction: np.ndarray, slope: float, W: np.ndarray, lead: float,
@@ -416,7 +420,7 @@ def smooth_from(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray, start: M
         result = _sampled(name, W, opt)
         tangent, sd0 = None, 0.0
     else:
-        sd0 = min(speed, opt.speed * (1 - 1e-6))
+        sd0 = min(speed, opt.speed * (1 - SPEED_ROOM))
         slope = start.yaw_rate / speed
         slope = slope if abs(slope) <= MAX_YAW_SLOPE else 0.0
         lim = opt.yaw_rate * (1 - 1e-6) / sd0
