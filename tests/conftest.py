@@ -19,3 +19,16 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 @pytest.fixture
 def update_golden(request: pytest.FixtureRequest) -> bool:
     return bool(request.config.getoption("--update-golden"))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """Compile the planner's kernels into numba's on-disk cache once per test process, as any
+    installed covplan has them after its first plan. On a fresh clone the cache is empty, and
+    the first test to plan would otherwise pay the compilation inside its own timing: a
+    flight test's re-planning worker process compiling for tens of seconds beside the 50 Hz
+    setpoint streams, or a sweep's workers still compiling when a test kills one."""
+    from covplan.plan.planner import warm_up
+
+    warm_up()
+
