@@ -269,8 +269,14 @@ def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mi
         def done(finished: int, total: int) -> None:
             if killed or finished == 0 or finished >= total - 1:
                 return
-            holding = {a: len(keys) for a, keys in watch.processing().items() if keys}
-            if not holding:
+            # A run just finished: its worker may be between runs for a moment, so look for
+            # up to 2 s for one that holds a run (the others keep running meanwhile).
+            for _ in range(100):
+                holding = {a: len(keys) for a, keys in watch.processing().items() if keys}
+                if holding:
+                    break
+                time.sleep(0.02)
+            else:
                 return
             victim = max(holding, key=lambda a: holding[a])
             proc = next(p for p in workers if int(victim.rsplit(":", 1)[1]) in listening(p))
