@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import queue
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -102,6 +103,24 @@ class MissionClient:
         except queue.Empty:
             return None
 
+    def _ask(self, send: Callable[[], None], match: Callable[[Any], Any], fail: str) -> Any:
+        """``send()``, then wait for the first message that ``match`` turns into something
+        other than None (it may raise), sending again after each silent ``opt.timeout``; after
+        ``opt.retries`` of those, MissionError(``fail``)."""
+        send()
+        tries = 0
+        while True:
+            msg = self._next(time.monotonic() + self.opt.timeout)
+            if msg is None:
+                tries += 1
+                if tries > self.opt.retries:
+                    raise MissionError(fail)
+                send()
+                continue
+            got = match(msg)
+            if got is not None:
+                return got
+
     @property
     def _target(self) -> tuple[int, int]:
         return self.link.sysid or 1, self.link.compid
@@ -176,36 +195,26 @@ class MissionClient:
         what = self._what(mission_type)
         self._drain()
 
-        def await_(kind: str, seq: int | None, resend: Any) -> Any:
-            tries = 0
-            while True:
-                msg = self._next(time.monotonic() + self.opt.timeout)
-                if msg is None:
-                    tries += 1
-                    if tries > self.opt.retries:
-                        raise MissionError(f"{what} download: no {kind} after "
-                                           f"{self.opt.retries} retries")
-                    resend()
-                    continue
+        def answer(kind: str, seq: int | None) -> Callable[[Any], Any]:
+            def match(msg: Any) -> Any:
                 if getattr(msg, "mission_type", 0) != mission_type:
-                    continue
+                    return None
                 if msg.get_type() == "MISSION_ACK" and int(msg.type) != MAV.MAV_MISSION_ACCEPTED:
                     raise MissionError(f"{what} download refused: {result_name(int(msg.type))}")
                 if msg.get_type() == kind and (seq is None or int(msg.seq) == seq):
                     return msg
+                return None
+            return match
 
-        def ask_list() -> None:
-            self._send("mission_request_list_send", mission_type)
+        def fail(kind: str) -> str:
+            return f"{what} download: no {kind} after {self.opt.retries} retries"
 
-        ask_list()
-        count = int(await_("MISSION_COUNT", None, ask_list).count)
+        count = int(self._ask(lambda: self._send("mission_request_list_send", mission_type),
+                              answer("MISSION_COUNT", None), fail("MISSION_COUNT")).count)
         out = []
         for seq in range(count):
-            def ask(seq: int = seq) -> None:
-                self._send("mission_request_int_send", seq, mission_type)
-
-            ask()
-            m = await_("MISSION_ITEM_INT", seq, ask)
+            m = self._ask(lambda seq=seq: self._send("mission_request_int_send", seq, mission_type),
+                          answer("MISSION_ITEM_INT", seq), fail("MISSION_ITEM_INT"))
             out.append(from_wire(m.command, m.frame, (m.param1, m.param2, m.param3, m.param4),
                                  m.x, m.y, m.z, m.autocontinue))
         self._send("mission_ack_send", MAV.MAV_MISSION_ACCEPTED, mission_type)
@@ -217,25 +226,17 @@ class MissionClient:
         PARAM_VALUE of it, sending again on a timeout; returns the value the vehicle reports."""
         self._drain()
 
-        def send() -> None:
-            self._send("param_set_send", name.encode(), float(value), MAV.MAV_PARAM_TYPE_REAL32)
-
-        send()
-        tries = 0
-        while True:
-            msg = self._next(time.monotonic() + self.opt.timeout)
-            if msg is None:
-                tries += 1
-                if tries > self.opt.retries:
-                    raise MissionError(f"vehicle '{self.link.name}': no PARAM_VALUE for {name} "
-                                       f"after {self.opt.retries} retries (does it have it?)")
-                send()
-                continue
+        def reported(msg: Any) -> float | None:
             pid = msg.param_id if msg.get_type() == "PARAM_VALUE" else None
             if isinstance(pid, bytes):
                 pid = pid.decode(errors="replace")
-            if pid is not None and pid.rstrip("\x00") == name:
-                return float(msg.param_value)
+            return float(msg.param_value) if pid is not None and pid.rstrip("\x00") == name else None
+
+        return self._ask(
+            lambda: self._send("param_set_send", name.encode(), float(value),
+                               MAV.MAV_PARAM_TYPE_REAL32),
+            reported, f"vehicle '{self.link.name}': no PARAM_VALUE for {name} after "
+            f"{self.opt.retries} retries (does it have it?)")
 
     def _texts(self) -> str:
         t = self.link.statustexts[-2:]
