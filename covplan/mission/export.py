@@ -1,0 +1,45 @@
+"""``export:``: the settings of ``covplan export`` (autopilot missions)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from covplan.mission.validate import _V
+
+AUTOPILOTS = ("px4", "ardupilot")
+
+
+@dataclass(frozen=True)
+class Export:
+    """Settings of ``covplan export`` (autopilot missions for QGroundControl and friends).
+
+    autopilot: px4 | ardupilot, the firmware the missions are written for (its gimbal and yaw
+        commands, its home item). tolerance: m, the largest deviation of the waypoint path from
+        the smoothed trajectory. yaw_tolerance: deg, the largest deviation of the heading or
+        the camera pitch between waypoints. speed: m/s of the waypoint legs; None = each
+        vehicle's mean speed along its trajectory. acceptance_radius: m, a waypoint counts as
+        reached within this distance. capture: a camera capture at the final pose.
+        stagger: s, vehicle k (in mission order) starts k * stagger later.
+    """
+
+    autopilot: str = "px4"
+    tolerance: float = 0.1
+    yaw_tolerance: float = 10.0
+    speed: float | None = None
+    acceptance_radius: float = 0.3
+    capture: bool = False
+    stagger: float = 0.0
+
+
+def _parse_export(v: _V, raw: Any) -> Export:
+    w = "export"
+    d = v.mapping(raw, w, ("autopilot", "tolerance", "yaw_tolerance", "speed", "acceptance_radius",
+                           "capture", "stagger"))
+    return Export(v.choice(d, "autopilot", w, "px4", AUTOPILOTS),
+                  v.number(d, "tolerance", w, 0.1, lo=0.0, lo_open=True),
+                  v.number(d, "yaw_tolerance", w, 10.0, lo=0.0, lo_open=True, hi=180.0),
+                  v.number(d, "speed", w, None, lo=0.0, lo_open=True, optional=True),
+                  v.number(d, "acceptance_radius", w, 0.3, lo=0.0, lo_open=True),
+                  v.boolean(d, "capture", w, False),
+                  v.number(d, "stagger", w, 0.0, lo=0.0))

@@ -1,0 +1,124 @@
+"""``fly:``: the settings of ``covplan fly`` and the vehicles (and spares) of the fleet."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+from covplan.io.files import CSV_COLUMNS, NAME_PATTERN, kind_of
+from covplan.mission.validate import _V
+
+SAFE_ACTIONS = ("hold", "land", "rtl")
+LOSS_POLICIES = ("abort", "reconfigure")
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A vehicle's MAVLink connection string; the origin of its local frame (m, world; a
+    motion-capture frame: wins over geo and ground alignment); gimbal: auto | v2 | mount | none
+    (auto: gimbal manager v2 when the vehicle has one, else ArduPilot's mount); ground: auto |
+    none (auto: the world's z = 0 is the ground under the vehicle where it rests)."""
+
+    connection: str
+    origin: tuple[float, float, float] | None = None
+    gimbal: str = "auto"
+    ground: str = "auto"
+
+
+@dataclass(frozen=True)
+class Fly:
+    """Settings of ``covplan fly``: stream_rate Hz, takeoff_altitude m, link_timeout s,
+    max_error m, hold s, on_abort/on_finish hold|land|rtl, vehicles by agent name;
+    ready_timeout s to wait for each vehicle's estimator (a local position); start_tolerance m:
+    the transit ends within this of the start, nearly still, for 1 s; start_timeout s beyond
+    the planned transit time; capture: trigger each camera once during the final hold;
+    ground_tolerance m: with geo, the largest disagreement between the EKF origin's altitude
+    and the rest height that passes without a warning; still_speed m/s: "nearly still" at the
+    start (a GPS-estimated vehicle hovers with 0.1-0.3 m/s of estimator wander).
+
+    on_vehicle_loss: abort | reconfigure: what a lost vehicle (no heartbeat, a battery below
+    the reserve, its mode taken, removed by the operator) does to the flight: abort sends every
+    vehicle to on_abort (as before); reconfigure takes it out of the team and re-plans the
+    others from where they are (covplan.fly.replan). battery_reserve: percent of the battery
+    (BATTERY_STATUS / SYS_STATUS remaining) below which a vehicle leaves (None: not watched).
+    on_leave: land | rtl | hold, where a vehicle that leaves and still listens is sent.
+    reconfigure_lead s: the new references take over this long after the loss is detected.
+    spares: vehicles connected and prepared at the start that take off and join when one
+    leaves (reconfigure), by name."""
+
+    stream_rate: float = 50.0
+    takeoff_altitude: float = 1.0
+    link_timeout: float = 2.0
+    max_error: float = 1.0
+    hold: float = 5.0
+    on_abort: str = "hold"
+    on_finish: str = "land"
+    vehicles: dict[str, Vehicle] = field(default_factory=dict)
+    ready_timeout: float = 120.0
+    start_tolerance: float = 0.1
+    start_timeout: float = 30.0
+    capture: bool = False
+    ground_tolerance: float = 0.5
+    still_speed: float = 0.1
+    on_vehicle_loss: str = "abort"
+    battery_reserve: float | None = None
+    on_leave: str = "land"
+    reconfigure_lead: float = 1.5
+    spares: dict[str, Vehicle] = field(default_factory=dict)
+
+
+def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
+    w = "fly"
+    d = v.mapping(raw, w, ("stream_rate", "takeoff_altitude", "link_timeout", "max_error", "hold",
+                           "on_abort", "on_finish", "vehicles", "ready_timeout",
+                           "start_tolerance", "start_timeout", "capture", "ground_tolerance",
+                           "still_speed", "on_vehicle_loss", "battery_reserve", "on_leave",
+                           "reconfigure_lead", "spares"))
+    vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
+    vehicles = {nm: _parse_vehicle(v, spec, f"fly.vehicles.{nm}") for nm, spec in vd.items()}
+    raw_spares = d.get("spares")
+    if raw_spares is None:
+        raw_spares = {}
+    if not isinstance(raw_spares, dict):
+        raise v.fail("fly.spares", f"expected a mapping of name: {{connection: ...}}, got "
+                     f"{kind_of(raw_spares)}")
+    spares = {}
+    for nm, spec in raw_spares.items():
+        sw = f"fly.spares.{nm}"
+        if not isinstance(nm, str) or not re.fullmatch(NAME_PATTERN, nm) or \
+                nm.lower() in CSV_COLUMNS:
+            raise v.fail(sw, "expected a spare's name of letters, digits, '_', '-' or '.' "
+                         "(1-64, starting with a letter or digit; not a CSV column name)")
+        if nm in names:
+            raise v.fail(sw, f"'{nm}' is already an agent of the mission")
+        spares[nm] = _parse_vehicle(v, spec, sw)
+    return Fly(
+        v.number(d, "stream_rate", w, 50.0, lo=0.0, lo_open=True),
+        v.number(d, "takeoff_altitude", w, 1.0, lo=0.0, lo_open=True),
+        v.number(d, "link_timeout", w, 2.0, lo=0.0, lo_open=True),
+        v.number(d, "max_error", w, 1.0, lo=0.0, lo_open=True),
+        v.number(d, "hold", w, 5.0, lo=0.0),
+        v.choice(d, "on_abort", w, "hold", SAFE_ACTIONS),
+        v.choice(d, "on_finish", w, "land", SAFE_ACTIONS),
+        vehicles,
+        v.number(d, "ready_timeout", w, 120.0, lo=0.0, lo_open=True),
+        v.number(d, "start_tolerance", w, 0.1, lo=0.0, lo_open=True),
+        v.number(d, "start_timeout", w, 30.0, lo=0.0, lo_open=True),
+        v.boolean(d, "capture", w, False),
+        v.number(d, "ground_tolerance", w, 0.5, lo=0.0, lo_open=True),
+        v.number(d, "still_speed", w, 0.1, lo=0.0, lo_open=True),
+        v.choice(d, "on_vehicle_loss", w, "abort", LOSS_POLICIES),
+        v.number(d, "battery_reserve", w, None, lo=0.0, hi=100.0, optional=True),
+        v.choice(d, "on_leave", w, "land", SAFE_ACTIONS),
+        v.number(d, "reconfigure_lead", w, 1.5, lo=0.0, lo_open=True),
+        spares)
+
+
+def _parse_vehicle(v: _V, spec: Any, sw: str) -> Vehicle:
+    sd = v.mapping(spec, sw, ("connection", "origin", "gimbal", "ground"),
+                   required=("connection",))
+    origin = v.vector(sd["origin"], f"{sw}.origin") if sd.get("origin") is not None else None
+    return Vehicle(v.string(sd, "connection", sw), origin,  # type: ignore[arg-type]
+                   v.choice(sd, "gimbal", sw, "auto", ("auto", "v2", "mount", "none")),
+                   v.choice(sd, "ground", sw, "auto", ("auto", "none")))
