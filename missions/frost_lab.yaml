@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../covplan/mission/mission.schema.json
 # Sec. VIII of the paper: two drones in the FROST lab around a 0.165 m x 1 m cylinder.
 # Landmarks kept between 0.5 m and 1.1 m height (ground effect, ceiling). The paper starts
 # both agents at one point; here they start apart.

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../covplan/mission/mission.schema.json
 # Sec. VII of the paper: 4 simulated camera drones around a cylinder.
 # The paper's printed starts repeat one point (coincident agents make the collision term
 # infinite), so the four starts here are distinct. They sit at 0.5-1.5 m, not 0-1 m, and a

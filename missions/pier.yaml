@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../covplan/mission/mission.schema.json
 # A bridge pier from a survey: the LAZ scan in ETRS89 / UTM 32N (EPSG:25832), building class
 # only, the pier's foot as the local origin, the world frame anchored on Earth by the scan's
 # CRS. Three drones, a 3 m stand-off; the hammerhead's underside (8 m up) is inspected, the

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../covplan/mission/mission.schema.json
 # A U-shaped building round a courtyard (24 x 18 m, 10 m tall): six drones, a 5 m stand-off,
 # kept off the walls and above 2 m.
 name: u-building

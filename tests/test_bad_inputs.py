@@ -436,8 +436,12 @@ def test_negative_and_repeated_assignment_indices(real, tmp_path):
             "assignment.csv", "assigned twice")
 
 
-@pytest.mark.parametrize("name", ["t", "total", "T", "agent", "x", "yaw_ref", "a/b", "../up",
-                                  "-x", "a b", "a,b", "uav1.", ""])
+#: Agent names covplan refuses: CSV column names (any case) and what is no safe file name.
+BAD_NAMES = ["t", "total", "T", "agent", "x", "yaw_ref", "a/b", "../up", "-x", "a b", "a,b",
+             "uav1.", ""]
+
+
+@pytest.mark.parametrize("name", BAD_NAMES)
 def test_agent_names_that_collide_or_are_no_file_names(tmp_path, name):
     m = mission(tmp_path, **{"agents.1.name": name})
     refused(runner.invoke(app, ["plan", str(m), "-o", str(tmp_path / "p")]), "agents[1].name")

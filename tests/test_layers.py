@@ -86,3 +86,42 @@ def test_the_checker_sees_a_violation(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("from covplan import __version__, io\n\ndef g():\n    from covplan.cli import app\n")
     assert sorted(imports_of(f)) == [(1, "covplan"), (1, "covplan.io"), (4, "covplan.cli")]
+
+
+# Inside covplan.mission: the shared checks and the key metadata at the bottom, a section
+# imports only lower ranks, the top level reads the sections, the schema writer reads all of it
+# and nothing in the package reads the writer (covplan schema and the tests do).
+MISSION_RANKS = {
+    "covplan.mission.validate": 0, "covplan.mission.keys": 0,
+    "covplan.mission.footprint": 1, "covplan.mission.collision": 1, "covplan.mission.camera": 1,
+    "covplan.mission.structure": 1, "covplan.mission.planner": 1, "covplan.mission.smooth": 1,
+    "covplan.mission.fly": 1, "covplan.mission.export": 1, "covplan.mission.geo": 1,
+    "covplan.mission.agents": 2, "covplan.mission.events": 3, "covplan.mission.mission": 4,
+    "covplan.mission.schema": 5, "covplan.mission": 6,
+}
+MAX_MODULE_LINES = 500
+MAX_CLASS_LINES = 300
+
+
+def test_the_mission_sections_import_downwards():
+    bad = []
+    for path in sorted((PACKAGE / "mission").rglob("*.py")):
+        me = module_name(path)
+        assert me in MISSION_RANKS, f"{path}: no rank for {me} in MISSION_RANKS"
+        for line, target in imports_of(path):
+            if target.startswith("covplan.mission") and MISSION_RANKS[target] >= MISSION_RANKS[me]:
+                bad.append(f"{path.relative_to(ROOT)}:{line} ({me}) imports {target}")
+    assert not bad, "\n".join(bad)
+
+
+def test_no_mission_module_or_class_is_too_long():
+    bad = []
+    for path in sorted((PACKAGE / "mission").rglob("*.py")):
+        text = path.read_text()
+        if len(text.splitlines()) > MAX_MODULE_LINES:
+            bad.append(f"{path.relative_to(ROOT)}: {len(text.splitlines())} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > MAX_CLASS_LINES:
+                bad.append(f"{path.relative_to(ROOT)}: class {node.name} "
+                           f"{node.end_lineno - node.lineno + 1} lines")
+    assert not bad, "\n".join(bad)

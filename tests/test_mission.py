@@ -200,12 +200,15 @@ def test_geo_is_parsed_with_defaults(tmp_path):
     assert load_mission(_geo_mission(tmp_path, "")).geo is None
 
 
-@pytest.mark.parametrize("geo, message", [
+GEO_CASES = [
     ("geo: {lat: 95, lon: 8}", "geo.lat: expected a number <= 90"),
     ("geo: {lat: 47, lon: 8, heading: 360}", "geo.heading: expected degrees in [0, 360)"),
     ("geo: {lat: 47}", "geo.lon: missing required key"),
     ("geo: {lat: 47, lon: 8, hdg: 3}", "geo.hdg: unknown key (did you mean 'heading'?)"),
-])
+]
+
+
+@pytest.mark.parametrize("geo, message", GEO_CASES)
 def test_geo_errors_name_the_key(tmp_path, geo, message):
     with pytest.raises(InputError, match=re.escape(message)):
         load_mission(_geo_mission(tmp_path, geo + "\n"))

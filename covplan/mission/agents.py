@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -12,6 +12,7 @@ from covplan.io.files import CSV_COLUMNS, NAME_PATTERN, kind_of
 from covplan.mission.camera import Camera, _check_start_pitch, parse_camera
 from covplan.mission.collision import Collision, _check_separation
 from covplan.mission.footprint import Footprint, parse_footprint
+from covplan.mission.keys import key
 from covplan.mission.validate import _V, _join
 
 LAYOUTS = ("ring", "shell")
@@ -22,11 +23,14 @@ class Agent:
     """One camera drone: name, start position (3,) m ENU, unit view direction (3,), its
     footprint and camera (the mission's, merged with the agent's own keys)."""
 
-    name: str
-    position: tuple[float, float, float]
-    direction: tuple[float, float, float]
-    footprint: Footprint
-    camera: Camera = field(default_factory=Camera)
+    name: str = key("the agent's name", required=True, schema={"$ref": "name"})
+    position: tuple[float, float, float] = key("[x, y, z] m, ENU, the start", required=True)
+    direction: tuple[float, float, float] = key(
+        "[x, y, z], the start's view direction (any non-zero length; normalised)",
+        yaml_default=[1, 0, 0], schema={"$ref": "vector3", "not": {"items": {"const": 0}}})
+    footprint: Footprint = key("this agent's footprint: the mission's, with these keys changed")
+    camera: Camera = key("this agent's camera: the mission's, with these keys changed",
+                         factory=Camera)
 
 
 @dataclass(frozen=True)
@@ -44,11 +48,15 @@ class AgentLayout:
     names: prefix of the agents' names: ``<names>1`` .. ``<names>N``.
     """
 
-    count: int
-    layout: str = "ring"
-    standoff: float | None = None
-    altitude: tuple[float, float] | None = None
-    names: str = "uav"
+    count: int = key("number of agents", required=True, ge=1)
+    layout: str = key("ring: stacked horizontal rings round the structure; shell: spread over its "
+                      "surface, standoff out along the outward normals", "ring", enum=LAYOUTS)
+    standoff: float | None = key("m, distance from the structure, above collision.rho (null: "
+                                 "footprint.D)", None, gt=0)
+    altitude: tuple[float, float] | None = key(
+        "[min, max] m, the z range of the starts, min <= max (null: the structure's z range, "
+        "within planner.bounds)", None)
+    names: str = key("prefix of the agents' names: <names>1 .. <names>N", "uav")
 
     def agent_names(self) -> list[str]:
         return [f"{self.names}{k + 1}" for k in range(self.count)]

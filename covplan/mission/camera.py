@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from covplan.io.files import kind_of
+from covplan.mission.keys import key
 from covplan.mission.validate import _V, _join
 
 
@@ -24,9 +25,18 @@ class Camera:
     of the view direction above the horizontal (positive up).
     """
 
-    fov_deg: float = 90.0
-    range: tuple[float, float] | None = None
-    pitch: tuple[float, float] | None = None
+    fov_deg: float = key("deg, full field of view (audits)", 90.0, gt=0, le=180)
+    range: tuple[float, float] | None = key(
+        "[min, max] m, the audit's distance band, 0 <= min < max (null: [0.5 D, 1.5 D])", None,
+        schema={"type": "array", "minItems": 2, "maxItems": 2,
+                "items": {"type": "number", "minimum": 0}})
+    pitch: tuple[float, float] | None = key(
+        "deg above the horizontal the camera can look: [min, max] (a gimbal), one number (a fixed "
+        "camera) or null (free on the whole sphere)", None,
+        schema={"anyOf": [
+            {"type": "number", "minimum": -90, "maximum": 90},
+            {"type": "array", "minItems": 2, "maxItems": 2,
+             "items": {"type": "number", "minimum": -90, "maximum": 90}}]})
 
     def pitch_rad(self) -> tuple[float, float]:
         """(min, max) pitch in rad; (-pi/2, pi/2) when free."""

@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from covplan.io.files import kind_of
+from covplan.mission.keys import key
 from covplan.mission.validate import _V
 
-if TYPE_CHECKING:
-    from covplan.mission.agents import Agent
+
+class Placed(Protocol):
+    """What the separation checks read of an agent (covplan.mission.agents.Agent)."""
+
+    name: str
+    position: tuple[float, float, float]
 
 
 MIN_START_SEPARATION = 0.01  # m: closer starts make the collision term infinite
@@ -22,8 +27,8 @@ class Collision:
     """Collision avoidance of eq. (9): rho, m, radius of influence (0 disables it);
     structure: the landmarks are bodies to avoid too."""
 
-    rho: float = 0.5
-    structure: bool = False
+    rho: float = key("m, radius of influence of the collision term (9); 0 disables it", 0.5, ge=0)
+    structure: bool = key("the landmarks are bodies to keep rho away from too", False)
 
 
 def parse_collision(v: _V, raw: Any) -> Collision:
@@ -37,7 +42,7 @@ def required_separation(rho: float) -> float:
     return max(MIN_START_SEPARATION, rho)
 
 
-def _check_separation(v: _V, poses: list[tuple[str, Agent]], rho: float, when: str = "start"
+def _check_separation(v: _V, poses: list[tuple[str, Placed]], rho: float, when: str = "start"
                       ) -> None:
     """Every two of ``poses`` ((mission key, agent)) at least max(1 cm, rho) apart."""
     if len(poses) < 2:
@@ -56,7 +61,7 @@ def _check_separation(v: _V, poses: list[tuple[str, Agent]], rho: float, when: s
                      f"{dist[i, j]:.3g} m apart; expected at least {need:g} m ({why})")
 
 
-def _check_obstacles(v: _V, poses: list[tuple[str, Agent]], obstacles: np.ndarray, rho: float
+def _check_obstacles(v: _V, poses: list[tuple[str, Placed]], obstacles: np.ndarray, rho: float
                      ) -> None:
     """Every start and join at least max(1 cm, rho) from every obstacle."""
     if len(obstacles) == 0:

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from covplan.io.files import kind_of
 from covplan.mission.agents import Agent, _parse_agent
 from covplan.mission.camera import Camera
 from covplan.mission.footprint import Footprint
+from covplan.mission.keys import key
 from covplan.mission.planner import Planner
 from covplan.mission.validate import _V
 
@@ -18,9 +19,12 @@ from covplan.mission.validate import _V
 class Event:
     """A team change at time t (s): ``leave`` names an agent, or ``join`` brings a new one."""
 
-    t: float
-    leave: str | None = None
-    join: Agent | None = None
+    t: float = key("s, when the team changes; events in time order", required=True, ge=0)
+    leave: str | None = key("the name of an agent present then, which leaves", None,
+                            nullable=False, schema={"type": "string", "minLength": 1})
+    join: Agent | None = key("a new agent, which joins", None, nullable=False)
+
+    SCHEMA: ClassVar[dict[str, Any]] = {"oneOf": [{"required": ["leave"]}, {"required": ["join"]}]}
 
 
 def _parse_events(v: _V, raw: Any, fp: Footprint, camera: Camera, names: list[str],

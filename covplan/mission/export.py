@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from covplan.mission.keys import key
 from covplan.mission.validate import _V
 
 AUTOPILOTS = ("px4", "ardupilot")
@@ -23,13 +24,17 @@ class Export:
         stagger: s, vehicle k (in mission order) starts k * stagger later.
     """
 
-    autopilot: str = "px4"
-    tolerance: float = 0.1
-    yaw_tolerance: float = 10.0
-    speed: float | None = None
-    acceptance_radius: float = 0.3
-    capture: bool = False
-    stagger: float = 0.0
+    autopilot: str = key("the firmware the missions are written for", "px4", enum=AUTOPILOTS)
+    tolerance: float = key("m, the largest deviation of the waypoint path from the smoothed "
+                           "trajectory", 0.1, gt=0)
+    yaw_tolerance: float = key("deg, the largest deviation of the heading or the camera pitch "
+                               "between waypoints", 10.0, gt=0, le=180)
+    speed: float | None = key("m/s of the waypoint legs (null: each vehicle's mean speed)", None,
+                              gt=0)
+    acceptance_radius: float = key("m, a waypoint counts as reached within this distance", 0.3,
+                                   gt=0)
+    capture: bool = key("a camera capture at the final pose", False)
+    stagger: float = key("s, vehicle k (in mission order) starts k * stagger later", 0.0, ge=0)
 
 
 def _parse_export(v: _V, raw: Any) -> Export:

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from covplan.io.files import CSV_COLUMNS, NAME_PATTERN, kind_of
+from covplan.mission.keys import key
 from covplan.mission.validate import _V
 
 SAFE_ACTIONS = ("hold", "land", "rtl")
 LOSS_POLICIES = ("abort", "reconfigure")
+GIMBALS = ("auto", "v2", "mount", "none")
+GROUNDS = ("auto", "none")
 
 
 @dataclass(frozen=True)
@@ -20,10 +23,15 @@ class Vehicle:
     (auto: gimbal manager v2 when the vehicle has one, else ArduPilot's mount); ground: auto |
     none (auto: the world's z = 0 is the ground under the vehicle where it rests)."""
 
-    connection: str
-    origin: tuple[float, float, float] | None = None
-    gimbal: str = "auto"
-    ground: str = "auto"
+    connection: str = key("the vehicle's MAVLink connection string, e.g. udpin:0.0.0.0:14540",
+                          required=True, schema={"type": "string", "minLength": 1})
+    origin: tuple[float, float, float] | None = key(
+        "[x, y, z] m, world, the origin of the vehicle's local frame (a motion-capture frame: "
+        "wins over geo and ground alignment)", None)
+    gimbal: str = key("auto: gimbal manager v2 when the vehicle has one, else ArduPilot's mount; "
+                      "v2, mount or none", "auto", enum=GIMBALS)
+    ground: str = key("auto: the world's z = 0 is the ground under the vehicle where it rests; "
+                      "none", "auto", enum=GROUNDS)
 
 
 @dataclass(frozen=True)
@@ -47,25 +55,36 @@ class Fly:
     spares: vehicles connected and prepared at the start that take off and join when one
     leaves (reconfigure), by name."""
 
-    stream_rate: float = 50.0
-    takeoff_altitude: float = 1.0
-    link_timeout: float = 2.0
-    max_error: float = 1.0
-    hold: float = 5.0
-    on_abort: str = "hold"
-    on_finish: str = "land"
-    vehicles: dict[str, Vehicle] = field(default_factory=dict)
-    ready_timeout: float = 120.0
-    start_tolerance: float = 0.1
-    start_timeout: float = 30.0
-    capture: bool = False
-    ground_tolerance: float = 0.5
-    still_speed: float = 0.1
-    on_vehicle_loss: str = "abort"
-    battery_reserve: float | None = None
-    on_leave: str = "land"
-    reconfigure_lead: float = 1.5
-    spares: dict[str, Vehicle] = field(default_factory=dict)
+    stream_rate: float = key("Hz, rate of the setpoints sent to each vehicle", 50.0, gt=0)
+    takeoff_altitude: float = key("m, height of the takeoff", 1.0, gt=0)
+    link_timeout: float = key("s, a vehicle silent this long is lost", 2.0, gt=0)
+    max_error: float = key("m, the largest tracking error before the flight aborts", 1.0, gt=0)
+    hold: float = key("s, the final hold", 5.0, ge=0)
+    on_abort: str = key("what every vehicle does on an abort", "hold", enum=SAFE_ACTIONS)
+    on_finish: str = key("what every vehicle does at the end", "land", enum=SAFE_ACTIONS)
+    vehicles: dict[str, Vehicle] = key("the vehicle of each agent, by agent name", factory=dict)
+    ready_timeout: float = key("s, wait for each vehicle's estimator (a local position)", 120.0,
+                               gt=0)
+    start_tolerance: float = key("m, the transit ends within this of the start, nearly still, "
+                                 "for 1 s", 0.1, gt=0)
+    start_timeout: float = key("s, allowed beyond the planned transit time", 30.0, gt=0)
+    capture: bool = key("trigger each camera once during the final hold", False)
+    ground_tolerance: float = key("m, with geo: the largest disagreement between the EKF "
+                                  "origin's altitude and the rest height without a warning", 0.5,
+                                  gt=0)
+    still_speed: float = key("m/s, nearly still at the start", 0.1, gt=0)
+    on_vehicle_loss: str = key("abort: every vehicle to on_abort; reconfigure: the others are "
+                               "re-planned from where they are", "abort", enum=LOSS_POLICIES)
+    battery_reserve: float | None = key("percent of the battery below which a vehicle leaves "
+                                        "(null: not watched)", None, ge=0, le=100)
+    on_leave: str = key("where a vehicle that leaves and still listens is sent", "land",
+                        enum=SAFE_ACTIONS)
+    reconfigure_lead: float = key("s, the new references take over this long after a loss",
+                                  1.5, gt=0)
+    spares: dict[str, Vehicle] = key("vehicles prepared at the start that take off and join when "
+                                     "one leaves (reconfigure), by name", factory=dict,
+                                     schema={"type": "object", "propertyNames": {"$ref": "name"},
+                                             "additionalProperties": {"$ref": Vehicle}})
 
 
 def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
@@ -120,5 +139,5 @@ def _parse_vehicle(v: _V, spec: Any, sw: str) -> Vehicle:
                    required=("connection",))
     origin = v.vector(sd["origin"], f"{sw}.origin") if sd.get("origin") is not None else None
     return Vehicle(v.string(sd, "connection", sw), origin,  # type: ignore[arg-type]
-                   v.choice(sd, "gimbal", sw, "auto", ("auto", "v2", "mount", "none")),
-                   v.choice(sd, "ground", sw, "auto", ("auto", "none")))
+                   v.choice(sd, "gimbal", sw, "auto", GIMBALS),
+                   v.choice(sd, "ground", sw, "auto", GROUNDS))

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from covplan.mission.keys import key
 from covplan.mission.validate import _V, _join
 
 
@@ -16,10 +17,10 @@ class Footprint:
     gamma: weight of the normal-alignment term (>= 0).
     """
 
-    D: float = 2.5
-    alpha: float = 0.515
-    beta: float = 0.485
-    gamma: float = 1.0
+    D: float = key("m, optimal viewing distance", 2.5, gt=0)
+    alpha: float = key("shape of the footprint (15); alpha > beta", 0.515, gt=0)
+    beta: float = key("shape of the footprint (15); below alpha", 0.485, ge=0)
+    gamma: float = key("weight of the normal-alignment term", 1.0, ge=0)
 
 
 def parse_footprint(v: _V, raw: Any, where: str, base: Footprint) -> Footprint:

@@ -5,7 +5,17 @@ from __future__ import annotations
 from typing import Any
 
 from covplan.io.geo import Geo
+from covplan.mission.keys import meta
 from covplan.mission.validate import _V
+
+#: The keys of ``geo:`` (the dataclass lives in covplan.io.geo, below the mission schema).
+GEO_KEYS = {
+    "lat": meta("deg, WGS84 latitude of the world origin", required=True, ge=-90, le=90),
+    "lon": meta("deg, WGS84 longitude of the world origin", required=True, ge=-180, le=180),
+    "alt": meta("m above mean sea level of the world origin (z = 0)"),
+    "heading": meta("deg clockwise from true north of the world's +x axis (90: +x is east, ENU)",
+                    ge=0, lt=360),
+}
 
 
 def _parse_geo(v: _V, raw: Any) -> Geo | None:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -25,6 +25,7 @@ from covplan.mission.export import Export, _parse_export
 from covplan.mission.fly import Fly, _parse_fly
 from covplan.mission.footprint import Footprint, parse_footprint
 from covplan.mission.geo import _parse_geo
+from covplan.mission.keys import key
 from covplan.mission.planner import Planner, _parse_planner
 from covplan.mission.smooth import Smooth, parse_smooth
 from covplan.mission.structure import Structure, parse_structure
@@ -40,25 +41,49 @@ class Mission:
     layout: the spec of generated starts (``agents:`` given as a mapping), else None.
     """
 
-    name: str
-    source: Path
-    structure: Structure | None
-    landmarks: Path | None
-    footprint: Footprint
-    collision: Collision
-    agents: tuple[Agent, ...]
-    planner: Planner
-    smooth: Smooth
-    fly: Fly
-    camera: Camera
-    events: tuple[Event, ...]
-    obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    geo: Geo | None = None  # where the world frame is on Earth (outdoor fleets, export)
+    name: str = key("the mission's name (default: the file's name without .yaml)",
+                    schema={"type": "string", "minLength": 1})
+    source: Path = key("the mission file", yaml=False)
+    structure: Structure | None = key("the structure to cover: a mesh or cloud and how landmarks "
+                                      "are extracted from it")
+    landmarks: Path | None = key("a landmark file (.ply) to plan on instead of extracting them, "
+                                 "relative to the mission file", schema={"type": "string",
+                                                                         "minLength": 1})
+    footprint: Footprint = key("the camera footprint of eq. (15), every agent's unless it has "
+                               "its own")
+    collision: Collision = key("collision avoidance, eq. (9)")
+    agents: tuple[Agent, ...] = key(
+        "the starting team: a list of agents, or a layout generated for a fleet of any size",
+        required=True, nullable=False,
+        schema={"anyOf": [{"type": "array", "minItems": 1, "items": {"$ref": Agent}},
+                          {"$ref": AgentLayout}]})
+    planner: Planner = key("the settings of covplan plan")
+    smooth: Smooth = key("the settings of covplan smooth")
+    fly: Fly = key("the settings of covplan fly")
+    camera: Camera = key("the drones' camera, every agent's unless it has its own")
+    events: tuple[Event, ...] = key("team changes in time (leave or join)", nullable=True)
+    obstacles: np.ndarray = key(
+        "fixed points agents keep rho away from: a list of [x, y, z] m, ENU, or a point file "
+        "(.ply, or text with x y z columns) relative to the mission file",
+        factory=lambda: np.zeros((0, 3)), nullable=True,
+        schema={"anyOf": [{"type": "array", "items": {"$ref": "vector3"}},
+                          {"type": "string", "minLength": 1}]})
+    geo: Geo | None = key(  # where the world frame is on Earth (outdoor fleets, export)
+        "where the world frame is on Earth: a WGS84 anchor, or from-structure (the structure's "
+        "recorded CRS and offset)", None,
+        schema={"anyOf": [{"$ref": Geo}, {"const": "from-structure"}]})
     # ``geo: from-structure``: the anchor is the structure's recorded CRS and offset; resolved
     # once the landmarks are known (covplan.extract.extract.resolve_geo), then set in ``geo``
-    geo_from_structure: bool = False
-    layout: AgentLayout | None = None
-    export: Export = field(default_factory=Export)
+    geo_from_structure: bool = key("geo: from-structure, not yet resolved", False, yaml=False)
+    layout: AgentLayout | None = key("the spec of generated starts", None, yaml=False)
+    export: Export = key("the settings of covplan export", factory=Export)
+
+    SCHEMA: ClassVar[dict[str, Any]] = {  # geo: from-structure needs something to take it from
+        "if": {"properties": {"geo": {"const": "from-structure"}}, "required": ["geo"]},
+        "then": {"anyOf": [{"properties": {"structure": {"type": "object"}},
+                            "required": ["structure"]},
+                           {"properties": {"landmarks": {"type": "string"}},
+                            "required": ["landmarks"]}]}}
 
     def agent_names(self) -> list[str]:
         """The names of the starting team (known before a layout is generated)."""

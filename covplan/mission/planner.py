@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from covplan.io.files import kind_of
+from covplan.mission.keys import key
 from covplan.mission.validate import _V
 
 PARTNER_POLICIES = ("border", "round-robin", "random", "nearest")
@@ -47,22 +48,35 @@ class Exchange:
         longest time whatever the borders say (1: always that one). It sets the Assumption-1 bound above.
     """
 
-    speed_below: float = 0.05
-    min_interval: float = 1.0
-    max_interval: float = 5.0
-    partner: str = "border"
-    range: float | None = None
-    min_gain: float = 0.01
-    min_gain_rel: float = 0.0
-    round_robin_every: int = 4
+    speed_below: float = key("m/s, an agent slower than this may open an exchange", 0.05, gt=0)
+    min_interval: float = key("s, least time between two exchanges opened by one agent", 1.0,
+                              ge=0)
+    max_interval: float = key("s, an agent opens one at the latest after this (Assumption 1); "
+                              "at least min_interval (default: max(5, min_interval))", 5.0, gt=0)
+    partner: str = key("whom an agent talks to: border (neighbours across a Voronoi border, and "
+                       "every round_robin_every-th the longest unmet), round-robin, random "
+                       "(seeded), nearest", "border", enum=PARTNER_POLICIES)
+    range: float | None = key("m, only agents within this distance can talk (null: unlimited)",
+                              None, gt=0)
+    min_gain: float = key(
+        "the tolerance of an exchange: a number >= 0 in units of vis (m^2, absolute) or a "
+        "percentage \"P%\" with 0 <= P < 100 of the owner's vis (relative)", 0.01,
+        schema={"anyOf": [{"type": "number", "minimum": 0},
+                          {"type": "string", "pattern": r"^\s*\+?(\d{1,2}(\.\d*)?|\.\d+)\s*%\s*$"}]})
+    min_gain_rel: float = key("the relative part of min_gain (a fraction)", 0.0, yaml=False)
+    round_robin_every: int = key("exchanges, border policy only: every this many an agent "
+                                 "opens, one goes to the partner unmet the longest", 4, ge=1,
+                                 le=10_000)
 
 
 @dataclass(frozen=True)
 class Bounds:
     """Keep-in box for agent positions, m, ENU."""
 
-    min: tuple[float, float, float]
-    max: tuple[float, float, float]
+    min: tuple[float, float, float] = key("[x, y, z] m, ENU, the box's low corner",
+                                          required=True)
+    max: tuple[float, float, float] = key("[x, y, z] m, ENU, the box's high corner, above min "
+                                          "on every axis", required=True)
 
 
 @dataclass(frozen=True)
@@ -84,19 +98,27 @@ class Planner:
         that can see it (faces it, ray unobstructed by the structure); see the planner.
     """
 
-    duration: float = 100.0
-    dt: float = 0.01
-    max_speed: float = 0.5
-    max_turn_rate: float = 1.0
-    gain_v: float = 1.0
-    gain_w: float = 1.0
-    turn_below: float = 0.05
-    grad_tol: float = 0.01
-    seed: int = 0
-    initial_assignment: str = "best"
-    bounds: Bounds | None = None
-    exchange: Exchange = field(default_factory=Exchange)
-    line_of_sight: bool = False
+    duration: float = key("s, simulated time limit", 100.0, gt=0)
+    dt: float = key("s, integration step, at most duration (and duration / dt <= 1e8 steps)",
+                    0.01, gt=0)
+    max_speed: float = key("m/s, saturation of the linear velocity (7)", 0.5, gt=0)
+    max_turn_rate: float = key("rad/s, saturation of the angular velocity (8)", 1.0, gt=0)
+    gain_v: float = key("1/s, k_v of (7), on the gradient divided by the landmark count", 1.0,
+                        gt=0)
+    gain_w: float = key("1/(m s), k_w of (8), same normalisation", 1.0, gt=0)
+    turn_below: float = key("rad/s, an agent turning slower than this counts as still", 0.05,
+                            gt=0)
+    grad_tol: float = key("per-landmark gradient norm under which an agent counts as at a local "
+                          "maximum (the Voronoi certificate)", 0.01, gt=0)
+    seed: int = key("seed of every random choice (the random partner policy)", 0, ge=0,
+                    le=2**32 - 1)
+    initial_assignment: str = key("how landmarks are first shared: best, nearest or first",
+                                  "best", enum=INITIAL_ASSIGNMENTS)
+    bounds: Bounds | None = key("keep-in box for agent positions, m, ENU (null: none)", None)
+    exchange: Exchange = key("when and with whom agents exchange landmarks (Algorithm 1)",
+                             factory=Exchange)
+    line_of_sight: bool = key("a landmark is only handed to an agent that can see it (faces it, "
+                              "ray unobstructed by the structure)", False)
 
 
 def _parse_planner(v: _V, raw: Any) -> Planner:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from covplan.mission.keys import key
 from covplan.mission.validate import _V
 
 
@@ -13,10 +14,10 @@ class Smooth:
     """Settings of ``covplan smooth``: speed m/s (norm bound), accel m/s^2, yaw_rate rad/s,
     rate Hz (sampling of the references)."""
 
-    speed: float = 0.5
-    accel: float = 1.0
-    yaw_rate: float = 1.0
-    rate: float = 200.0
+    speed: float = key("m/s, bound on the norm of the velocity", 0.5, gt=0)
+    accel: float = key("m/s^2, bound on the acceleration", 1.0, gt=0)
+    yaw_rate: float = key("rad/s, bound on the yaw rate", 1.0, gt=0)
+    rate: float = key("Hz, sampling of the references", 200.0, gt=0)
 
 
 def parse_smooth(v: _V, raw: Any) -> Smooth:

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from covplan.io.files import kind_of
+from covplan.mission.keys import key
 from covplan.mission.validate import _V, _join
 
 
@@ -14,12 +15,12 @@ from covplan.mission.validate import _V, _join
 class Crop:
     """Axis-aligned keep box for landmarks, m, ENU; ``None`` leaves that side open."""
 
-    x_min: float | None = None
-    x_max: float | None = None
-    y_min: float | None = None
-    y_max: float | None = None
-    z_min: float | None = None
-    z_max: float | None = None
+    x_min: float | None = key("m, keep landmarks with x >= this (null: open)", None)
+    x_max: float | None = key("m, keep landmarks with x <= this; above x_min (null: open)", None)
+    y_min: float | None = key("m, keep landmarks with y >= this (null: open)", None)
+    y_max: float | None = key("m, keep landmarks with y <= this; above y_min (null: open)", None)
+    z_min: float | None = key("m, keep landmarks with z >= this (null: open)", None)
+    z_max: float | None = key("m, keep landmarks with z <= this; above z_min (null: open)", None)
 
     def is_empty(self) -> bool:
         return all(getattr(self, k) is None for k in _CROP_KEYS)
@@ -45,21 +46,33 @@ class ExtractOptions:
       which no drone sees).
     """
 
-    voxel: float = 0.1
-    k: int = 10
-    crop: Crop = field(default_factory=Crop)
-    max_landmarks: int | None = None
-    offset: tuple[float, float, float] | None = None
-    classes: tuple[int, ...] | None = None
-    drop_underside: bool = True
+    voxel: float = key("m, edge of the voxel grid: one landmark per occupied voxel", 0.1, gt=0)
+    k: int = key("neighbours for the PCA normal of each landmark (eq. 13-14)", 10, ge=3)
+    crop: Crop = key("axis-aligned keep box (m, ENU) applied after extraction", factory=Crop)
+    max_landmarks: int | None = key("refuse to write more landmarks than this (null: no guard)",
+                                    None, ge=1)
+    offset: tuple[float, float, float] | None = key(
+        "[x, y, z] m, the local origin subtracted from the input's coordinates; auto: the "
+        "bounding-box minimum, each axis rounded towards zero to 100 m", None, yaml_default="auto",
+        nullable=False,
+        schema={"anyOf": [{"const": "auto"}, {"$ref": "vector3"}]})
+    classes: tuple[int, ...] | None = key(
+        "keep only points of these ASPRS classes (LAS/LAZ; 6 = building); null: all", None,
+        schema={"type": "array", "minItems": 1,
+                "items": {"type": "integer", "minimum": 0, "maximum": 255}})
+    drop_underside: bool = key("drop the structure's ground face (landmarks facing more than 60 "
+                               "deg down within one voxel of its lowest point)", True)
 
 
 @dataclass(frozen=True)
 class Structure:
     """What extract reads: ``path`` (mesh or cloud) and its extraction settings."""
 
-    path: Path
-    options: ExtractOptions
+    path: Path = key("the mesh (.ply, .obj, .stl) or cloud (.ply, .las, .laz, .e57) to extract "
+                     "landmarks from, relative to the mission file", required=True,
+                     schema={"type": "string", "minLength": 1})
+    options: ExtractOptions = key("the extraction settings: keys of the same mapping",
+                                  schema={"flatten": ExtractOptions})
 
 
 def parse_extract_options(v: _V, d: dict[str, Any], where: str) -> ExtractOptions:
