@@ -30,7 +30,7 @@ from covplan.mission import parse_mission
 from covplan.mission.schema import SHIPPED, mission_schema, schema_text, shipped_text
 
 SCHEMA = mission_schema()
-VALIDATOR = jsonschema.Draft202012Validator(SCHEMA)
+VALIDATOR = jsonschema.Draft7Validator(SCHEMA)
 SRC = Path("/nowhere/m.yaml")
 
 #: Bundled missions: every YAML of missions/ and examples/.
@@ -49,8 +49,26 @@ def test_the_shipped_schema_is_the_generated_one(update_golden):
         "covplan/mission/mission.schema.json is stale: pytest tests/test_schema.py --update-golden"
 
 
-def test_the_schema_is_a_draft_2020_12_schema():
-    jsonschema.Draft202012Validator.check_schema(json.loads(shipped_text()))
+def test_the_schema_is_a_draft_07_schema_with_nothing_beside_a_ref():
+    # draft-07: what editors' YAML support validates; it ignores keywords beside a $ref
+    doc = json.loads(shipped_text())
+    jsonschema.Draft7Validator.check_schema(doc)
+    assert doc["$schema"] == "http://json-schema.org/draft-07/schema#"
+
+    def refs(node):
+        if isinstance(node, dict):
+            if "$ref" in node:
+                assert set(node) == {"$ref"}, node
+                yield node["$ref"]
+            for v in node.values():
+                yield from refs(v)
+        elif isinstance(node, list):
+            for v in node:
+                yield from refs(v)
+
+    targets = set(refs(doc))
+    assert targets and all(r.startswith("#/definitions/") for r in targets)
+    assert {r.rsplit("/", 1)[1] for r in targets} == set(doc["definitions"])
 
 
 def test_covplan_schema_prints_the_shipped_file():
@@ -216,11 +234,14 @@ CROSS_FIELD = ("expected alpha > beta", "expected max_interval >= min_interval",
 
 
 def _deref(s: dict[str, Any]) -> tuple[dict[str, Any], str | None]:
+    """A reference (bare, or the one member of an allOf beside other keywords) resolved."""
+    if "allOf" in s and len(s["allOf"]) == 1:
+        s = {**s["allOf"][0], **{k: v for k, v in s.items() if k != "allOf"}}
     ref = s.get("$ref")
     if ref is None:
         return s, None
     name = ref.rsplit("/", 1)[1]
-    target = SCHEMA["$defs"][name]
+    target = SCHEMA["definitions"][name]
     return {**target, **{k: v for k, v in s.items() if k != "$ref"}}, name
 
 
@@ -324,7 +345,7 @@ def test_the_probe_missions_parse_and_validate(doc):
 def test_every_key_of_the_schema_is_probed():
     seen = {(owner, key) for _, _, _, _, owner, key in _probes() if key is not None}
     keys = {("Mission", k) for k in SCHEMA["properties"]}
-    for name, d in SCHEMA["$defs"].items():
+    for name, d in SCHEMA["definitions"].items():
         keys |= {(name, k) for k in d.get("properties", {})}
     assert keys - seen == set(), "add these keys to FULL or LAYOUT"
 
@@ -382,7 +403,10 @@ def test_the_choices_are_the_parsers():
         for choice in b["enum"]:
             _agree_accept(_put(doc, path, choice), where, choice)
             n += 1
-        _agree_refuse(_put(doc, path, "zz-no-such-choice"), where, "a wrong choice")
+        wrong = _put(doc, path, "zz-no-such-choice")
+        _agree_refuse(wrong, where, "a wrong choice")
+        listed = re.search(r"expected one of (.*), got 'zz-no-such-choice'", _refusal(wrong))
+        assert listed and set(listed.group(1).split(", ")) == set(b["enum"]), (where, listed)
     assert n > 15
 
 

@@ -9,7 +9,7 @@ from covplan.cli._app import app, errors
 
 @app.command("schema")
 def schema_cmd() -> None:
-    """Print the JSON Schema (draft 2020-12) of mission files.
+    """Print the JSON Schema (draft-07) of mission files.
 
     Editors with YAML support (VS Code's YAML extension, anything on yaml-language-server)
     complete, document and check a mission against it: save it and name it on the mission's

@@ -1,12 +1,16 @@
 """The JSON Schema of the mission format, written from the section dataclasses.
 
-Each dataclass is a ``$defs`` entry: its fields' type hints give the JSON types (float: number,
+Each dataclass is a ``definitions`` entry: its fields' type hints give the JSON types (float: number,
 int: integer, bool, str, tuples: arrays of fixed or any length, ``X | None``: null allowed,
 another dataclass: a reference, ``dict[str, X]``: a mapping), and the metadata of
 :func:`covplan.mission.keys.key` gives the descriptions, bounds, choices, defaults and the
 shapes a hint does not tell. The schema ships as ``mission.schema.json`` next to this module
 (``covplan schema`` prints it); ``tests/test_schema.py`` checks that the shipped file is this
 generation (``--update-golden`` rewrites it) and that it agrees with the parsers.
+
+The dialect is draft-07, the newest that editors' YAML support (yaml-language-server, hence
+VS Code's YAML extension) validates: ``definitions``, and no keyword beside a ``$ref`` (draft-07
+ignores them), so a reference with a description or a constraint is wrapped in ``allOf``.
 
 What a JSON Schema cannot say stays with the parsers alone: separations between starts, joins
 and obstacles, the cross-field checks (alpha > beta, min < max, dt <= duration, time order of
@@ -27,7 +31,8 @@ from covplan.mission.geo import GEO_KEYS
 from covplan.mission.keys import META, MISSING, SHARED
 from covplan.mission.mission import Mission
 
-DIALECT = "https://json-schema.org/draft/2020-12/schema"
+DIALECT = "http://json-schema.org/draft-07/schema#"
+DEFS = "#/definitions/"
 FILE = "mission.schema.json"
 SHIPPED = Path(__file__).with_name(FILE)
 
@@ -45,7 +50,7 @@ class _Writer:
         if name not in self.defs:
             self.defs[name] = None  # reserve: recursive references end here
             self.defs[name] = self.object(cls)
-        return {"$ref": f"#/$defs/{name}"}
+        return {"$ref": f"{DEFS}{name}"}
 
     def resolve(self, frag: Any) -> Any:
         """A metadata fragment with its dataclasses and shared names made references."""
@@ -57,7 +62,7 @@ class _Writer:
                     return {**self.ref(target), **rest}
                 if target in SHARED:
                     self.shared.add(target)
-                    return {"$ref": f"#/$defs/{target}", **rest}
+                    return {"$ref": f"{DEFS}{target}", **rest}
             return {k: self.resolve(v) for k, v in frag.items()}
         if isinstance(frag, list):
             return [self.resolve(v) for v in frag]
@@ -133,7 +138,7 @@ class _Writer:
                 return {"type": "array", "items": self.type(args[0])}
             if args == (float, float, float):
                 self.shared.add("vector3")
-                return {"$ref": "#/$defs/vector3"}
+                return {"$ref": f"{DEFS}vector3"}
             return {"type": "array", "minItems": len(args), "maxItems": len(args),
                     "items": self.type(args[0])}
         if origin is dict and args[0] is str:
@@ -153,13 +158,27 @@ def _unwrap(hint: Any) -> tuple[Any, bool]:
 
 
 def mission_schema() -> dict[str, Any]:
-    """The JSON Schema (draft 2020-12) of a mission file."""
+    """The JSON Schema (draft-07) of a mission file."""
     w = _Writer()
     top = w.object(Mission)
     top["description"] = ("A covplan mission: a structure, a fleet and the settings of every "
                           "stage. Paths are relative to the mission file.")
     defs = {**{k: SHARED[k] for k in sorted(w.shared)}, **dict(sorted(w.defs.items()))}
-    return {"$schema": DIALECT, "title": "covplan mission", **top, "$defs": defs}
+    return _no_ref_siblings({"$schema": DIALECT, "title": "covplan mission", **top,
+                             "definitions": defs})
+
+
+def _no_ref_siblings(node: Any) -> Any:
+    """``{"$ref": r, k: v}`` as ``{"allOf": [{"$ref": r}], k: v}`` (draft-07 ignores the k)."""
+    if isinstance(node, list):
+        return [_no_ref_siblings(v) for v in node]
+    if not isinstance(node, dict):
+        return node
+    out = {k: _no_ref_siblings(v) for k, v in node.items()}
+    if "$ref" in out and len(out) > 1:
+        ref = out.pop("$ref")
+        out = {"allOf": [{"$ref": ref}], **out}
+    return out
 
 
 def schema_text() -> str:
