@@ -2,8 +2,9 @@
 
 ``key(doc, default, ...)`` is :func:`dataclasses.field` plus the key's description (units
 included), its range or choices and, where the type hint does not tell the YAML's shape, a
-JSON Schema fragment. :mod:`covplan.mission.schema` writes the schema from the dataclasses'
-type hints and this metadata; nothing of it is written by hand.
+JSON Schema fragment. A dataclass's ``SCHEMA`` class variable adds keywords to its object
+(``Event``: exactly one of leave and join). :mod:`covplan.mission.schema` writes the schema
+from the dataclasses' type hints and this metadata; no part of the file is written by hand.
 
 The parsers keep their own checks and error texts; ``tests/test_schema.py`` probes every key,
 bound and choice of the generated schema against them, so the two cannot drift apart.

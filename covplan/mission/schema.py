@@ -41,6 +41,8 @@ FOREIGN: dict[type, dict[str, dict[str, Any]]] = {Geo: GEO_KEYS}
 
 
 class _Writer:
+    """One generation: the definitions written so far and the shared shapes referred to."""
+
     def __init__(self) -> None:
         self.defs: dict[str, Any] = {}
         self.shared: set[str] = set()
