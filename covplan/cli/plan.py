@@ -22,6 +22,8 @@ from covplan.cli._app import (
     progress_bar,
     stages,
 )
+from covplan.cli._cluster import Insecure, check_cluster
+from covplan.cli._cluster import Security as SweepSecurity
 from covplan.cli.extract import load_landmarks_for, mission_inputs, mission_with_geo
 from covplan.errors import NotConvergedError
 
@@ -45,8 +47,10 @@ def plan_cmd(
         help="Best of K runs: run 0 from the mission's starts, runs 1..K-1 from seeded "
         "perturbations of them; keeps the highest total Cov (runs on Dask).", min=1)] = 1,
     scheduler: Annotated[str | None, typer.Option(
-        help="With --starts: address of a running dask scheduler (default: an embedded "
-        "cluster).")] = None,
+        help="With --starts: address of a running dask scheduler, e.g. tls://host:8786 with "
+        "--security (default: an embedded cluster).")] = None,
+    security: SweepSecurity = None,
+    insecure: Insecure = False,
     workers: Annotated[int | None, typer.Option(
         help="With --starts: worker processes of the embedded cluster (default: one per "
         "core).", min=1)] = None,
@@ -67,6 +71,7 @@ def plan_cmd(
     with errors():
         check_number("--duration", duration, lo=0.0, lo_open=True)  # its work: budget.py
         check_number("--seed", seed, lo=0, hi=2**32 - 1)
+        tls = check_cluster(scheduler, security, insecure) if starts > 1 else None
         # The compiled kernels load (about a second of compiler work that no signal can
         # interrupt) on a thread while the inputs are read; the planner's modules are
         # imported there, and here only once it is done.
@@ -90,8 +95,8 @@ def plan_cmd(
 
             validate(m, lm)  # a bad start is one line, before the planner's progress
         if starts > 1:
-            result = best_of_k(m, lm, source, output, starts, seed, duration, every, scheduler,
-                               workers, inputs, force)
+            result = best_of_k(m, lm, source, output, starts, seed, duration, every,
+                               (scheduler, workers, tls, insecure), inputs, force)
             if strict and not result.converged:
                 raise NotConvergedError(f"{mission}: the best of {starts} starts did not converge "
                                         f"({result.reason}); the plan was written to {output}")
@@ -119,9 +124,10 @@ def plan_cmd(
 
 
 def best_of_k(m, lm, source: str, output: Path, starts: int, seed: int | None,  # type: ignore[no-untyped-def]
-              duration: float | None, record_every: int, scheduler: str | None,
-              workers: int | None, inputs: list, force: bool):  # type: ignore[no-untyped-def]
-    """`covplan plan --starts K`: K runs as Dask tasks, the best one written."""
+              duration: float | None, record_every: int, where: tuple,
+              inputs: list, force: bool):  # type: ignore[no-untyped-def]
+    """`covplan plan --starts K`: K runs as Dask tasks, the best one written. ``where``: the
+    fields of the :class:`covplan.sweep.sweep.Cluster` to run them on."""
     from covplan.cli.sweep import run_progress
     from covplan.io.folders import write_folder
     from covplan.plan.folder import plan_files
@@ -132,7 +138,7 @@ def best_of_k(m, lm, source: str, output: Path, starts: int, seed: int | None,  
     bar, done = run_progress("plan --starts")
     with bar:
         res = best_of_starts(m, lm, starts, seed=seed, duration=duration,
-                             record_every=record_every, cluster=Cluster(scheduler, workers),
+                             record_every=record_every, cluster=Cluster(*where),
                              done=done)
     wall = time.perf_counter() - t0
     best = res.best

@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from covplan.cli._app import Force, app, check_output_folder, err, errors, out, stages
+from covplan.cli._cluster import Insecure, Security, check_cluster
 from covplan.cli.extract import load_landmarks_for
 from covplan.errors import InputError
 
@@ -81,8 +82,11 @@ def sweep_cmd(
     landmarks: Annotated[Path | None, typer.Option(
         help="Landmark PLY (default: the mission's landmarks, else extract).")] = None,
     scheduler: Annotated[str | None, typer.Option(
-        help="Address of a running dask scheduler, e.g. tcp://host:8786 (default: an embedded "
-        "cluster on this machine).")] = None,
+        help="Address of a running dask scheduler, e.g. tls://host:8786 with --security "
+        "(tcp:// only on this machine unless --insecure; default: an embedded cluster on this "
+        "machine).")] = None,
+    security: Security = None,
+    insecure: Insecure = False,
     workers: Annotated[int | None, typer.Option(
         help="Worker processes of the embedded cluster (default: one per core); with "
         "--scheduler, how many workers to wait for.", min=1)] = None,
@@ -103,6 +107,7 @@ def sweep_cmd(
     from covplan.sweep.sweep import Cluster, SweepOptions, sweep
 
     with errors():
+        tls = check_cluster(scheduler, security, insecure)
         m = load_mission(mission)
         counts = parse_counts(agents)
         Ds = parse_floats(D, "--D") if D is not None else None
@@ -113,7 +118,7 @@ def sweep_cmd(
         options = SweepOptions(counts, seeds, Ds, target_seen, duration)
         bar, done = run_progress("sweep")
         with bar:
-            res = sweep(m, lm, options, Cluster(scheduler, workers), done,
+            res = sweep(m, lm, options, Cluster(scheduler, workers, tls, insecure), done,
                         started=lambda where: err.print(f"sweep: {where}"))
         write_sweep(output, res, m, lm, source, inputs, force)
         print_sweep_summary(res, output)

@@ -4,8 +4,12 @@
   unless told), started here and closed on the way out. Each worker process gets
   ``NUMBA_NUM_THREADS=1`` (and ``OMP_NUM_THREADS=1``) in its environment before it imports
   anything, so the planner's parallel kernels do not fight the other workers for cores.
-- An address (``tcp://host:8786``): a client of an existing scheduler; its workers need
-  covplan installed (the task function is imported there by name).
+- An address: a client of an existing scheduler; its workers need covplan installed (the
+  task function is imported there by name). ``tls://host:8786`` with a :class:`Tls` identity
+  (a CA, a certificate and its key, read by :func:`read_security`): mutual TLS through
+  ``distributed.Security`` with ``require_encryption``. Plain ``tcp://`` only on loopback
+  unless ``insecure`` (:func:`check_scheduler`, before any connection): whoever reaches an
+  unauthenticated scheduler runs arbitrary Python on every worker.
 - The data every task shares is scattered once to every worker (``broadcast=True``); each
   task then gets the future, not a copy.
 - A task returns only what the client needs of every run; the bulky value (a plan: paths
@@ -21,12 +25,18 @@
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import os
+import socket
+import ssl
 import threading
 from collections.abc import Callable, Hashable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from covplan.errors import CovplanError, DependencyError, InputError
+from covplan.io.files import kind_of, yaml_mapping
 
 RETRIES = 2  # re-runs of a task that raised (a lost worker is the scheduler's to reschedule)
 CONNECT_TIMEOUT = 20.0  # s, to reach an existing scheduler
@@ -46,6 +56,169 @@ def _distributed() -> Any:
     return distributed
 
 
+# ------------------------------------------------------------------ who may talk to whom
+SECURITY_KEYS = ("ca", "cert", "key")
+DEFAULT_PORT = 8786  # dask's, when an address names none
+
+
+@dataclass(frozen=True)
+class Tls:
+    """This client's TLS identity on a cluster, as PEM files.
+
+    ca: the certificate(s) of the cluster's certificate authority: the scheduler's
+    certificate must be signed by it (and ours is, for the scheduler to accept us);
+    cert: this client's certificate; key: its unencrypted private key. source: the
+    security file that named them (for messages), None when given directly."""
+
+    ca: Path
+    cert: Path
+    key: Path
+    source: Path | None = None
+
+    def security(self) -> Any:
+        """The ``distributed.Security`` of this identity: TLS on every connection, the
+        peer's certificate required and checked against ``ca`` (no host name check: a
+        cluster's own CA signs only the cluster's machines)."""
+        return _distributed().Security(tls_ca_file=str(self.ca), tls_client_cert=str(self.cert),
+                                       tls_client_key=str(self.key), require_encryption=True)
+
+
+def _no_password() -> bytes:
+    raise _EncryptedKey
+
+
+class _EncryptedKey(Exception):
+    pass
+
+
+def check_tls(tls: Tls) -> None:
+    """Every file of ``tls`` readable and what it should be (PEM certificates, the key of the
+    certificate), or a one-line InputError naming the file, its key and what was expected."""
+    where = f"{tls.source}: " if tls.source is not None else ""
+    for name in SECURITY_KEYS:
+        f: Path = getattr(tls, name)
+        if "\n" in str(f):  # distributed takes a value with a newline as PEM text
+            raise InputError(f"{where}{name}: {str(f)!r}: expected a file name")
+        if f.is_dir():
+            raise InputError(f"{where}{name}: {f} is a folder; expected a PEM file")
+        try:
+            f.read_bytes()
+        except FileNotFoundError:
+            raise InputError(f"{where}{name}: {f}: no such file") from None
+        except OSError as exc:
+            raise InputError(f"{where}{name}: {f}: cannot read ({exc.strerror})") from None
+    for name in ("ca", "cert"):
+        try:
+            ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT).load_verify_locations(
+                cafile=str(getattr(tls, name)))
+        except ssl.SSLError as exc:
+            raise InputError(f"{where}{name}: {getattr(tls, name)}: expected a PEM certificate "
+                             f"(-----BEGIN CERTIFICATE-----), found none ({exc.reason})") from None
+    try:
+        ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT).load_cert_chain(str(tls.cert), str(tls.key),
+                                                                password=_no_password)
+    except _EncryptedKey:
+        raise InputError(f"{where}key: {tls.key}: an encrypted key; expected an unencrypted "
+                         "one (a worker cannot ask for a passphrase): keep it readable by its "
+                         "owner only instead") from None
+    except ssl.SSLError as exc:
+        what = ("a private key that does not belong to the certificate "
+                f"{tls.cert}" if "MISMATCH" in str(exc) else "no PEM private key")
+        raise InputError(f"{where}key: {tls.key}: {what}; expected the unencrypted private key "
+                         f"of cert ({exc.reason})") from None
+
+
+def read_security(path: Path) -> Tls:
+    """A security file: a YAML mapping of ``ca``, ``cert`` and ``key`` to PEM files (paths
+    relative to the file), checked by :func:`check_tls`."""
+    path = Path(path)
+    doc = yaml_mapping(path, "security file (ca, cert, key)", SECURITY_KEYS)
+    extra = sorted(str(k) for k in doc if k not in SECURITY_KEYS)
+    if extra:
+        raise InputError(f"{path}: {extra[0]}: unknown key; expected only ca, cert and key")
+    files = {}
+    for name in SECURITY_KEYS:
+        v = doc[name]
+        if not isinstance(v, str) or not v.strip():
+            raise InputError(f"{path}: {name}: expected the path of a PEM file, got {kind_of(v)}")
+        files[name] = path.parent / Path(v).expanduser()
+    tls = Tls(files["ca"], files["cert"], files["key"], path)
+    check_tls(tls)
+    return tls
+
+
+def _loopback(host: str, port: int) -> bool:
+    """Whether every address ``host`` resolves to is this machine's loopback."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        ips = [ipaddress.ip_address(host.split("%", 1)[0])]
+    except ValueError:
+        try:
+            infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+        except (OSError, UnicodeError):
+            return False
+        ips = [ipaddress.ip_address(str(i[4][0]).split("%", 1)[0]) for i in infos]
+    for i, ip in enumerate(ips):
+        if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
+            ips[i] = ip.ipv4_mapped
+    return bool(ips) and all(ip.is_loopback for ip in ips)
+
+
+def check_scheduler(address: str, tls: Tls | None, insecure: bool = False) -> bool:
+    """Refuse, before any connection, a scheduler address covplan must not talk to: anything
+    but ``tls://`` or ``tcp://``; ``tls://`` without an identity; an identity with a plain
+    ``tcp://`` address; plain ``tcp://`` to a host that is not loopback unless ``insecure``.
+    One-line InputErrors that say why. True when the address is accepted only because of
+    ``insecure``."""
+    from distributed.comm import parse_address, parse_host_port
+
+    try:
+        scheme, loc = parse_address(address)
+        host, port = parse_host_port(loc, DEFAULT_PORT)
+    except ValueError:
+        host, scheme = "", ""
+    if scheme not in ("tcp", "tls") or not host:
+        raise InputError(f"--scheduler: {address!r}: expected the address of a dask scheduler, "
+                         "tls://host:port (or tcp://host:port on this machine)")
+    if scheme == "tls":
+        if tls is None:
+            raise InputError(f"--scheduler {address}: a tls:// scheduler needs --security FILE "
+                             "(the cluster's CA, this client's certificate and key)")
+        return False
+    if tls is not None:
+        raise InputError(f"--security: the scheduler {address} is plain tcp://; expected its "
+                         "tls:// address (TLS is required on every connection)")
+    if _loopback(host, port):
+        return False
+    if not insecure:
+        raise InputError(
+            f"--scheduler {address}: refused: plain tcp:// to {host}, which is not this "
+            "machine's loopback: anyone who can reach that port can run arbitrary Python on "
+            "every worker (and read every run); use a tls:// scheduler with --security FILE, "
+            "or --insecure on a network where you trust everyone")
+    return True
+
+
+def _tls_refusal(exc: BaseException, tls: Tls) -> str | None:
+    """What a failed TLS connection says about the certificates, if it does."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    text = ""
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        text += f" {e}".upper()
+        e = e.__cause__ or e.__context__
+    if "CERTIFICATE_VERIFY_FAILED" in text:
+        return f"the scheduler's certificate is not signed by ca {tls.ca}"
+    if any(w in text for w in ("UNKNOWN_CA", "BAD_CERTIFICATE", "CERTIFICATE_REQUIRED",
+                               "CERTIFICATE_UNKNOWN", "CERTIFICATE UNKNOWN")):
+        return f"the scheduler refused our certificate {tls.cert} (not signed by its CA)"
+    if "WRONG_VERSION_NUMBER" in text or "RECORD_LAYER_FAILURE" in text:
+        return "the other end does not speak TLS"
+    return None
+
+
 # The terminal's Ctrl-C goes to the whole foreground process group, the embedded workers
 # too. The client handles it (it cancels the pending runs and fetches the best plans from
 # the workers before it closes the cluster), so its workers ignore it; closing the cluster
@@ -55,12 +228,20 @@ IGNORE_SIGINT = "import signal\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n"
 
 @contextlib.contextmanager
 def client(scheduler: str | None, workers: int | None,
-           warm: Callable[[], Any] | None = None) -> Iterator[Any]:
+           warm: Callable[[], Any] | None = None, tls: Tls | None = None,
+           insecure: bool = False) -> Iterator[Any]:
     """A dask client: of an embedded LocalCluster (``workers`` processes, default one per
-    core) when ``scheduler`` is None, else of the scheduler at that address. ``warm`` runs
-    once on every worker before the client is handed out (imports, compiled kernels), so
-    no run pays for it."""
+    core) when ``scheduler`` is None, else of the scheduler at that address (checked by
+    :func:`check_scheduler`; over TLS with ``tls``). ``warm`` runs once on every worker
+    before the client is handed out (imports, compiled kernels), so no run pays for it."""
     dd = _distributed()
+    if scheduler is not None:
+        check_scheduler(scheduler, tls, insecure)
+        if tls is not None:
+            check_tls(tls)
+    elif tls is not None:
+        raise InputError("--security: needs --scheduler tls://host:port (the embedded "
+                         "cluster runs on this machine only)")
     import dask
 
     # no dashboard (a CLI run does not look at it); its HTTP server takes any free port, so
@@ -80,11 +261,15 @@ def client(scheduler: str | None, workers: int | None,
                 env=WORKER_ENV, silence_logs=50, preload=[IGNORE_SIGINT]))
             c = stack.enter_context(dd.Client(cluster))
         else:
+            security = tls.security() if tls is not None else None
             try:
-                c = dd.Client(scheduler, timeout=CONNECT_TIMEOUT)
+                c = dd.Client(scheduler, timeout=CONNECT_TIMEOUT, security=security)
             except (OSError, TimeoutError) as exc:
+                refusal = _tls_refusal(exc, tls) if tls is not None else None
+                if refusal is not None:
+                    raise InputError(f"--scheduler {scheduler}: TLS refused: {refusal}") from None
                 raise InputError(f"--scheduler: cannot reach a dask scheduler at {scheduler} "
-                                 f"({exc}); expected e.g. tcp://host:8786 of a running "
+                                 f"({exc}); expected e.g. tls://host:8786 of a running "
                                  "`dask scheduler`") from None
             stack.enter_context(c)
             if workers is not None:

@@ -63,10 +63,14 @@ class SweepOptions:
 class Cluster:
     """Where the runs go: scheduler, the address of an existing dask scheduler (None = an
     embedded LocalCluster); workers, processes of that LocalCluster (None = one per core),
-    or how many workers to wait for on an existing scheduler."""
+    or how many workers to wait for on an existing scheduler; tls, this client's identity
+    for a ``tls://`` scheduler; insecure, whether a plain ``tcp://`` scheduler off this
+    machine is accepted (see :func:`covplan.sweep._dask.check_scheduler`)."""
 
     scheduler: str | None = None
     workers: int | None = None
+    tls: _dask.Tls | None = None
+    insecure: bool = False
 
 
 @dataclass(frozen=True)
@@ -309,7 +313,8 @@ def execute(runs: list[Run], shared: Shared, cluster: Cluster, options: SweepOpt
     worker. Ctrl-C (KeyboardInterrupt) cancels the pending runs and returns what finished,
     marked ``interrupted``, with the best plans of the finished runs."""
     out = SweepResult(options, runs)
-    with _dask.client(cluster.scheduler, cluster.workers, warm=_warm) as c, \
+    with _dask.client(cluster.scheduler, cluster.workers, warm=_warm,
+                      tls=cluster.tls, insecure=cluster.insecure) as c, \
             _dask.session(c, shared, f"covplan-{uuid.uuid4().hex}") as s:
         out.where = _dask.describe(c)
         if started is not None:
