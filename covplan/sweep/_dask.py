@@ -200,15 +200,20 @@ def check_scheduler(address: str, tls: Tls | None, insecure: bool = False) -> bo
     return True
 
 
-def _tls_refusal(exc: BaseException, tls: Tls) -> str | None:
-    """What a failed TLS connection says about the certificates, if it does."""
+def _chain(exc: BaseException) -> str:
+    """The messages of an exception and its causes, upper case."""
     seen: set[int] = set()
     e: BaseException | None = exc
     text = ""
     while e is not None and id(e) not in seen:
         seen.add(id(e))
-        text += f" {e}".upper()
+        text += f" {type(e).__name__}: {e}".upper()
         e = e.__cause__ or e.__context__
+    return text
+
+
+def _refusal(text: str, tls: Tls) -> str | None:
+    """Which certificate an (upper case) TLS error says was refused, if it says."""
     if "CERTIFICATE_VERIFY_FAILED" in text:
         return f"the scheduler's certificate is not signed by ca {tls.ca}"
     if any(w in text for w in ("UNKNOWN_CA", "BAD_CERTIFICATE", "CERTIFICATE_REQUIRED",
@@ -217,6 +222,48 @@ def _tls_refusal(exc: BaseException, tls: Tls) -> str | None:
     if "WRONG_VERSION_NUMBER" in text or "RECORD_LAYER_FAILURE" in text:
         return "the other end does not speak TLS"
     return None
+
+
+PROBE_TIMEOUT = 10.0  # s, of the handshake that tells why a TLS connection failed
+
+
+def _tls_probe(address: str, tls: Tls) -> str | None:
+    """After a failed TLS connection to ``address``: one handshake of our own, nothing sent
+    after it, to tell which side refused which certificate (dask's own connection writes
+    at once, and a refusal then races with the scheduler closing: the alert may be lost).
+    None when it cannot tell (the scheduler took us, or is not there)."""
+    from distributed.comm import parse_address, parse_host_port
+
+    host, port = parse_host_port(parse_address(address)[1], DEFAULT_PORT)
+    ctx = ssl.create_default_context(ssl.Purpose.SERVER_AUTH, cafile=str(tls.ca))
+    ctx.check_hostname = False  # as distributed: the CA is the cluster's own
+    ctx.verify_flags &= ~ssl.VERIFY_X509_STRICT
+    ctx.load_cert_chain(str(tls.cert), str(tls.key))
+    closed = (f"the scheduler closed the connection after the handshake, as it does with a "
+              f"certificate not signed by its CA ({tls.cert})")
+    try:
+        with socket.create_connection((host, port), timeout=PROBE_TIMEOUT) as raw, \
+                ctx.wrap_socket(raw) as s:
+            try:
+                got = s.recv(1)  # a scheduler that takes us sends its greeting first
+            except ssl.SSLError as exc:
+                return _refusal(_chain(exc), tls) or closed
+            except OSError:
+                return closed
+            return closed if got == b"" else None
+    except ssl.SSLError as exc:
+        return _refusal(_chain(exc), tls)
+    except OSError:
+        return None
+
+
+def _tls_refusal(exc: BaseException, tls: Tls, address: str) -> str | None:
+    """What a failed TLS connection says about the certificates, if it does."""
+    text = _chain(exc)
+    said = _refusal(text, tls)
+    if said is None and ("SSL" in text or "TLS" in text):
+        said = _tls_probe(address, tls)
+    return said
 
 
 # The terminal's Ctrl-C goes to the whole foreground process group, the embedded workers
@@ -265,7 +312,7 @@ def client(scheduler: str | None, workers: int | None,
             try:
                 c = dd.Client(scheduler, timeout=CONNECT_TIMEOUT, security=security)
             except (OSError, TimeoutError) as exc:
-                refusal = _tls_refusal(exc, tls) if tls is not None else None
+                refusal = _tls_refusal(exc, tls, scheduler) if tls is not None else None
                 if refusal is not None:
                     raise InputError(f"--scheduler {scheduler}: TLS refused: {refusal}") from None
                 raise InputError(f"--scheduler: cannot reach a dask scheduler at {scheduler} "

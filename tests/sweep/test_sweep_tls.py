@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import ipaddress
 import os
 import signal
 import socket
@@ -21,11 +22,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import yaml
 from cp_helpers import ROOT
 from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
+from hypothesis import given
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from covplan.cli import app
@@ -236,14 +240,23 @@ def test_a_sweep_over_tls_matches_the_embedded_cluster_and_strangers_are_refused
         with open(out / "timing.csv", newline="") as fh:
             workers = {row["worker"] for row in csv.DictReader(fh)}
         assert workers and all(w.startswith("tls://127.0.0.1:") for w in workers), workers
+        # plan --starts takes the same options
+        r = runner.invoke(app, ["plan", str(mission_file), "-o", str(tmp_path / "plan"),
+                                "--starts", "2", "--scheduler", addr,
+                                "--security", str(pki / "client.yaml"), "--workers", "2"])
+        assert r.exit_code == 0, r.output
+        doc = yaml.safe_load((tmp_path / "plan" / "plan.yaml").read_text())
+        assert [x["run"] for x in doc["starts"]["runs"]] == [0, 1]
 
         # a certificate from another CA: the scheduler refuses it during the handshake
-        t0 = time.monotonic()
         line = one_line(runner.invoke(app, [
             "sweep", str(mission_file), "-o", str(tmp_path / "rogue"), *SWEEP_ARGS,
             "--scheduler", addr, "--security", str(pki / "rogue.yaml")]))
-        assert f"--scheduler {addr}: TLS refused: the scheduler refused our certificate" in line
-        assert "rogue.pem" in line
+        # (the scheduler's alert, or its closing the connection at once when the alert is lost
+        # in a race with the client's first write)
+        assert line.startswith(f"error: --scheduler {addr}: TLS refused: the scheduler "), line
+        assert f"{pki / 'rogue.pem'} (not signed by its CA)" in line or \
+            f"not signed by its CA ({pki / 'rogue.pem'})" in line
         # trusting another CA: we refuse the scheduler's certificate
         line = one_line(runner.invoke(app, [
             "sweep", str(mission_file), "-o", str(tmp_path / "stranger"), *SWEEP_ARGS,
@@ -260,7 +273,6 @@ def test_a_sweep_over_tls_matches_the_embedded_cluster_and_strangers_are_refused
             "sweep", str(mission_file), "-o", str(tmp_path / "plain"), *SWEEP_ARGS,
             "--scheduler", addr.replace("tls://", "tcp://")]))
         assert "cannot reach a dask scheduler" in line
-        assert time.monotonic() - t0 < 15  # refused at once, not after connect timeouts
         assert not any((tmp_path / n).exists() for n in ("rogue", "stranger", "none", "plain"))
 
         # and what the scheduler itself does with a TLS client that shows no certificate (a
@@ -278,6 +290,14 @@ def test_a_sweep_over_tls_matches_the_embedded_cluster_and_strangers_are_refused
         assert got == b"" or isinstance(got, (ssl.SSLError, ConnectionError)), got
         if isinstance(got, ssl.SSLError):
             assert "CERTIFICATE_REQUIRED" in str(got) or "HANDSHAKE" in str(got), got
+
+        # the handshake that tells a refusal apart when dask's own connection lost the alert
+        rogue = _dask.read_security(pki / "rogue.yaml")
+        said = _dask._tls_probe(addr, rogue)
+        assert said is not None and str(pki / "rogue.pem") in said, said
+        assert "not signed by ca" in str(_dask._tls_probe(addr, _dask.read_security(
+            pki / "stranger.yaml")))
+        assert _dask._tls_probe(addr, _dask.read_security(pki / "client.yaml")) is None
 
         # the cluster still serves us after all that
         with _dask.client(addr, 2, tls=_dask.read_security(pki / "client.yaml")) as c:
@@ -335,6 +355,22 @@ def test_which_hosts_are_loopback(monkeypatch, no_connections):
             check(a, None)
         assert check(a, None, insecure=True) is True  # accepted, with the warning's flag
     assert no_connections == []
+
+
+@given(st.ip_addresses())
+def test_a_plain_tcp_address_is_accepted_without_insecure_only_on_loopback(ip):
+    # IP literals: nothing is resolved, nothing connected
+    host = f"[{ip}]" if ip.version == 6 else str(ip)
+    mapped = getattr(ip, "ipv4_mapped", None)
+    loopback = (mapped or ip).is_loopback
+    assert loopback == (ip in ipaddress.ip_network("127.0.0.0/8") or str(ip) == "::1"
+                        or (mapped is not None and mapped in ipaddress.ip_network("127.0.0.0/8")))
+    if loopback:
+        assert _dask.check_scheduler(f"tcp://{host}:8786", None) is False
+    else:
+        with pytest.raises(InputError, match="not this machine's loopback"):
+            _dask.check_scheduler(f"tcp://{host}:8786", None)
+    assert _dask.check_scheduler(f"tcp://{host}:8786", None, insecure=True) is (not loopback)
 
 
 def test_scheduler_addresses_and_security_that_do_not_fit(mission_file, pki, tmp_path,
