@@ -4,7 +4,7 @@ the embedded cluster's sweep.csv; a client whose certificate is not the cluster 
 without any, is refused; a plain tcp:// scheduler off loopback is refused before any
 connection unless --insecure; a bad security file is one line.
 
-Small on purpose: the paper's cylinder at a 0.25 m voxel (120 landmarks), two 20 s runs."""
+Small on purpose: the paper's cylinder at a 0.25 m voxel (120 landmarks), two 10 s runs."""
 
 from __future__ import annotations
 
@@ -37,7 +37,8 @@ from covplan.errors import InputError
 from covplan.sweep import _dask
 
 BIN = Path(sys.executable).parent
-SWEEP_ARGS = ["--agents", "2:3", "--seeds", "1", "--D", "2.5", "--target-seen", "0.9"]
+SWEEP_ARGS = ["--agents", "2:3", "--seeds", "1", "--D", "2.5", "--target-seen", "0.9",
+              "--duration", "10"]
 MISSION = f"""
 name: small
 structure: {{path: {ROOT / 'examples' / 'sim_cylinder.ply'}, voxel: 0.25, k: 10}}
@@ -242,7 +243,7 @@ def test_a_sweep_over_tls_matches_the_embedded_cluster_and_strangers_are_refused
         assert workers and all(w.startswith("tls://127.0.0.1:") for w in workers), workers
         # plan --starts takes the same options
         r = runner.invoke(app, ["plan", str(mission_file), "-o", str(tmp_path / "plan"),
-                                "--starts", "2", "--scheduler", addr,
+                                "--starts", "2", "--duration", "10", "--scheduler", addr,
                                 "--security", str(pki / "client.yaml"), "--workers", "2"])
         assert r.exit_code == 0, r.output
         doc = yaml.safe_load((tmp_path / "plan" / "plan.yaml").read_text())
