@@ -440,3 +440,14 @@ def test_security_paths_are_relative_to_the_file_and_unreadable_files_are_one_li
                         "key: {pki}/client.key/k\n")
     with pytest.raises(InputError, match=r"sec.yaml: key: .*client.key/k: cannot read \(Not a "):
         _dask.read_security(sec)
+
+
+def test_insecure_accepts_plain_tcp_off_loopback_with_a_warning(capsys, no_connections):
+    from covplan.cli._cluster import check_cluster
+
+    assert check_cluster("tcp://10.255.255.1:8786", None, True) is None
+    said = capsys.readouterr().err
+    assert "warning: --insecure: plain tcp:// to tcp://10.255.255.1:8786" in said
+    assert check_cluster("tcp://127.0.0.1:8786", None, True) is None  # loopback: no warning
+    assert capsys.readouterr().err == ""
+    assert no_connections == []
