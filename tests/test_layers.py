@@ -3,6 +3,11 @@
     io  <-  mission  <-  plan  <-  extract, smooth  <-  fly, report  <-  sweep, export  <-  cli
 
 Every import in every module is checked, the ones inside functions too, by walking the AST.
+
+Inside covplan.fly the same rule holds between its rooms (FLY_LEVELS): a module imports only
+lower ones, so the pilot and the supervisor (one level) never import each other, the flight
+composes them, and the simulated fleet knows nothing of the flight; and the rooms that are
+the single place of something stay so (the link reads the datagrams, the supervisor aborts).
 """
 
 from __future__ import annotations
@@ -86,3 +91,85 @@ def test_the_checker_sees_a_violation(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("from covplan import __version__, io\n\ndef g():\n    from covplan.cli import app\n")
     assert sorted(imports_of(f)) == [(1, "covplan"), (1, "covplan.io"), (4, "covplan.cli")]
+
+
+# The rooms of covplan.fly and their levels: a module may import only lower levels.
+FLY_LEVELS = {
+    "_mavlink": 0, "frames": 0,  # pymavlink behind one module; frame conversions
+    "options": 1, "replan": 1,  # the options and errors; the re-planning core (numerical)
+    "sim": 1, "sim_vehicle": 1, "sim_link": 1, "sim_mission": 1, "sim_mission_transfer": 1,
+    "link": 2, "replan_worker": 2,  # a vehicle's MAVLink session; the re-planning process
+    "state": 3, "mission_protocol": 3,  # what the parts share; the mission protocol
+    "prepare": 4, "folder": 4,  # a vehicle's preparation; the records
+    "stream": 5, "reconfigure": 5,  # the setpoint streams; the team's re-planning
+    "pilot": 6, "supervisor": 6,  # a vehicle's phases; the fleet's watchdog
+    "fly": 7,  # the composition
+    "auto": 8,  # fly --auto
+}
+
+
+def fly_imports(path: Path) -> list[tuple[int, str]]:
+    """The covplan.fly modules ``path`` imports (their names in the package), with lines."""
+    found = []
+    for line, target in imports_of(path):
+        if target.startswith("covplan.fly."):
+            found.append((line, target.split(".")[2]))
+    tree = ast.parse(path.read_text(), filename=str(path))
+    for node in ast.walk(tree):  # from covplan.fly import _mavlink
+        if isinstance(node, ast.ImportFrom) and node.module == "covplan.fly":
+            found += [(node.lineno, a.name) for a in node.names]
+    return found
+
+
+def test_every_fly_module_has_a_level():
+    names = {p.stem for p in (PACKAGE / "fly").glob("*.py")} - {"__init__"}
+    assert names - set(FLY_LEVELS) == set(), "place the new module in FLY_LEVELS"
+
+
+def test_no_fly_module_imports_its_level_or_above():
+    bad = []
+    for path in sorted((PACKAGE / "fly").glob("*.py")):
+        me = path.stem
+        if me == "__init__":
+            continue
+        for line, other in fly_imports(path):
+            if other not in FLY_LEVELS:
+                bad.append(f"{path.relative_to(ROOT)}:{line} imports unknown covplan.fly.{other}")
+            elif other != me and FLY_LEVELS[other] >= FLY_LEVELS[me]:
+                bad.append(f"{path.relative_to(ROOT)}:{line} ({me}, level {FLY_LEVELS[me]}) "
+                           f"imports covplan.fly.{other} (level {FLY_LEVELS[other]})")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_fly_checker_sees_a_violation(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text("from covplan.fly import _mavlink as mv, link\n\ndef g():\n"
+                 "    from covplan.fly.supervisor import Supervisor\n")
+    assert sorted(fly_imports(f)) == [(1, "_mavlink"), (1, "link"), (4, "supervisor")]
+
+
+def uses(attr: str) -> set[str]:
+    """The covplan.fly modules whose code calls ``<something>.<attr>(``."""
+    out = set()
+    for path in (PACKAGE / "fly").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and \
+                    node.func.attr == attr:
+                out.add(path.stem)
+    return out
+
+
+def test_the_single_places_of_the_flight():
+    """The link is the one place that reads a vehicle's datagrams (recv_match: the simulated
+    fleet reads its own side); the supervisor the one place that aborts the flight (sets
+    the fleet's abort Event, which everybody else only waits on)."""
+    flight_side = {m for m in FLY_LEVELS if not m.startswith("sim")}
+    assert uses("recv_match") & flight_side == {"link"}
+    setters = set()
+    for path in (PACKAGE / "fly").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and \
+                    node.func.attr == "set" and isinstance(node.func.value, ast.Attribute) and \
+                    node.func.value.attr == "abort":
+                setters.add(path.stem)
+    assert setters == {"supervisor"}

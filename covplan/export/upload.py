@@ -20,8 +20,9 @@ import yaml
 
 from covplan.errors import InputError
 from covplan.export.qgc import PlanFile, read_plan
-from covplan.fly.fly import FlightError, VehicleLink
+from covplan.fly.link import VehicleLink
 from covplan.fly.mission_protocol import MissionClient, ProtocolOptions, TransferStats, compare
+from covplan.fly.options import FlightError
 from covplan.io import mavitems as mi
 from covplan.io.mavitems import MavItem
 

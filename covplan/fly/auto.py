@@ -8,8 +8,8 @@ flies the mission on its own; we follow MISSION_CURRENT / MISSION_ITEM_REACHED a
 measured poses against the smoothed references on the common clock (informative only: a
 mission follows waypoints at a speed, not that clock, so no tracking-error abort). The final
 error is taken when the mission leaves its last waypoint's hold (or when that hold ends, for a
-mission without a land or RTL item). The watchdog of :class:`covplan.fly.fly.Flight` still sends
-everybody to ``on_abort`` on a lost vehicle, a mode taken away, a refusal or Ctrl-C.
+mission without a land or RTL item). The flight's supervisor (covplan.fly.supervisor) still
+sends everybody to ``on_abort`` on a lost vehicle, a mode taken away, a refusal or Ctrl-C.
 """
 
 from __future__ import annotations
@@ -21,26 +21,24 @@ import time
 import numpy as np
 
 from covplan.fly import _mavlink as mv
-from covplan.fly.fly import Abort, Flight, FlightError, VehicleRun
+from covplan.fly.fly import Flight
 from covplan.fly.mission_protocol import MissionClient, MissionError
+from covplan.fly.options import Abort, FlightError, FlyOptions
+from covplan.fly.pilot import Pilot
+from covplan.fly.state import VehicleRun
 from covplan.io import mavitems as mi
 
 MAV = mv.MAV
 MISSION_TIMEOUT = 900.0  # s, the longest a mission may take before we give up waiting
 
 
-class AutoFlight(Flight):
-    """A Flight whose pilots start the uploaded missions instead of streaming setpoints."""
-
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        """Flight's arguments; the tracking-error abort is off (max_error: infinite)."""
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
-        self.opt = dataclasses.replace(self.opt, max_error=math.inf)
+class AutoPilot(Pilot):
+    """A pilot that starts the vehicle's uploaded mission instead of streaming setpoints."""
 
     def _fly(self, run: VehicleRun) -> None:
         o = self.opt
         link = run.link
-        self._prepare(run, o.ready_timeout)  # telemetry, estimator, frame (as Flight does)
+        self.prep.prepare(run, o.ready_timeout)  # telemetry, estimator, frame (as Flight does)
         run.prepared = True
         run.gimbal = "none"  # the mission's own gimbal items aim the camera, not a stream
         client = MissionClient(link, o.gcs_sysid)
@@ -63,8 +61,8 @@ class AutoFlight(Flight):
         run.phase = "arming"
         self._set_mode(run, "MISSION" if px4 else "GUIDED", deadline)
         run.phase = "ready"
-        while not self.go.is_set():
-            if self.abort.is_set():
+        while not self.fleet.go.is_set():
+            if self.fleet.abort.is_set():
                 raise Abort()
             time.sleep(0.01)
         deadline = time.monotonic() + o.arm_timeout
@@ -100,3 +98,15 @@ class AutoFlight(Flight):
                        "landing and disarm", run)
         run.status = "completed"
         run.phase = "done"
+
+
+class AutoFlight(Flight):
+    """A Flight whose pilots start the uploaded missions instead of streaming setpoints."""
+
+    pilot_class = AutoPilot
+
+    def __init__(self, traj: object, connections: dict[str, str], opt: FlyOptions,
+                 *args: object, **kwargs: object) -> None:
+        """Flight's arguments; the tracking-error abort is off (max_error: infinite)."""
+        opt = dataclasses.replace(opt, max_error=math.inf)
+        super().__init__(traj, connections, opt, *args, **kwargs)  # type: ignore[arg-type]

@@ -36,589 +36,37 @@ vehicle that refuses to fly, or Ctrl-C. The log is kept in every case.
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
-import math
-import os
-import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from covplan.errors import CovplanError
-from covplan.fly import _mavlink as mv
-from covplan.fly.frames import enu_to_ned, ned_to_enu, wrap_pi, yaw_enu_to_ned, yaw_ned_to_enu
-from covplan.io.folders import sig
-from covplan.io.geo import Geo, LocalFrame, geo_local_frame
-from covplan.mission import Bounds, Fly, Vehicle
+from covplan.fly.folder import FlightResult, dry_report, frame_doc
+from covplan.fly.link import VehicleLink
+from covplan.fly.options import Abort, FlightError, FlyOptions
+from covplan.fly.pilot import Pilot
+from covplan.fly.prepare import (
+    Preparation,
+    bounds_violation,
+    check_fleet,
+    limit_violations,
+    trajectory_demands,
+    vehicle_frame,
+)
+from covplan.fly.reconfigure import Reconfigurer
+from covplan.fly.replan_worker import ReplanContext, Replanner
+from covplan.fly.state import Fleet, FrameChoice, VehicleRun, hold_ref, ref_at
+from covplan.fly.stream import SetpointStream
+from covplan.fly.supervisor import Supervisor
+from covplan.io.geo import Geo
+from covplan.mission import Bounds, Vehicle
 from covplan.smooth.folder import Trajectories
 
-MAV = mv.MAV
-RETRY_RESULTS = (MAV.MAV_RESULT_TEMPORARILY_REJECTED, MAV.MAV_RESULT_FAILED)
-G = 9.80665
-STALE_POSITION = 0.5  # s: a local position older than this is not tracked against
-REPLAN_NICE = 10  # the re-planning process's niceness (lower priority than the flight)
-
-
-class FlightError(CovplanError):
-    """A flight that could not start, or was aborted (exit 4; 130 after Ctrl-C)."""
-
-    exit_code = 4
-
-    def __init__(self, message: str, exit_code: int = 4) -> None:
-        super().__init__(message)
-        self.exit_code = exit_code
-
-
-class Abort(Exception):
-    """Raised inside pilot threads when the flight is being aborted."""
-
-
-@dataclass(frozen=True)
-class FlyOptions:
-    """stream_rate Hz; takeoff_altitude m (climb to at least this); link_timeout s (no
-    heartbeat for this long: the vehicle is lost); max_error m (tracking error that aborts);
-    hold s at the final poses; on_abort / on_finish: hold | land | rtl; connect_timeout s
-    for the first heartbeat; ready_timeout s for the estimator's local position; arm_timeout s
-    to get a vehicle armed and off the ground once it has a position; ack_timeout s per
-    command; transit_speed m/s to the trajectory start; start_tolerance m and still_speed m/s:
-    the start is reached within this distance and below this speed for still_time s;
-    start_timeout s beyond the planned transit time; finish_timeout s to wait for the final
-    action; accel_ff: send the acceleration feed-forward (type_mask 0) besides position,
-    velocity, yaw and yaw rate (448); gcs_sysid / gcs_compid: our ids; max_transit m: a start
-    farther than this from the vehicle is "not reachable" (dry run); telemetry_rate Hz of the
-    attitude and local position asked for; gimbal_rate Hz of the gimbal commands; capture:
-    trigger each camera once during the hold; ground_tolerance m; dry_wait s the dry run waits
-    for positions; rerequest_after s: a stream silent this long (heartbeat alive) is asked for
-    again. on_vehicle_loss: abort | reconfigure (a lost vehicle, a battery below
-    battery_reserve %, a mode taken or an operator's removal ends the flight, or takes the
-    vehicle out of the team and re-plans the others); on_leave: hold | land | rtl, where a
-    vehicle that leaves and still listens is sent; reconfigure_lead s: the new references take
-    over this long after the loss was detected; switch_margin s: a switch time closer than this
-    when the new references are ready is missed (they are retimed)."""
-
-    stream_rate: float = Fly.stream_rate  # the mission's fly section holds the defaults
-    takeoff_altitude: float = Fly.takeoff_altitude
-    link_timeout: float = Fly.link_timeout
-    max_error: float = Fly.max_error
-    hold: float = Fly.hold
-    on_abort: str = Fly.on_abort
-    on_finish: str = Fly.on_finish
-    ready_timeout: float = Fly.ready_timeout
-    start_tolerance: float = Fly.start_tolerance
-    start_timeout: float = Fly.start_timeout
-    capture: bool = Fly.capture
-    ground_tolerance: float = Fly.ground_tolerance
-    still_speed: float = Fly.still_speed
-    connect_timeout: float = 10.0
-    arm_timeout: float = 60.0
-    ack_timeout: float = 1.0
-    transit_speed: float = 1.0
-    still_time: float = 1.0
-    finish_timeout: float = 30.0
-    accel_ff: bool = True
-    gcs_sysid: int = 255
-    gcs_compid: int = MAV.MAV_COMP_ID_MISSIONPLANNER
-    max_transit: float = 100.0
-    telemetry_rate: float = 50.0
-    gimbal_rate: float = 10.0
-    dry_wait: float = 3.0
-    rerequest_after: float = 2.0
-    on_vehicle_loss: str = Fly.on_vehicle_loss
-    battery_reserve: float | None = Fly.battery_reserve
-    on_leave: str = Fly.on_leave
-    reconfigure_lead: float = Fly.reconfigure_lead
-    switch_margin: float = 0.1
-
-    @classmethod
-    def from_mission(cls, fly: Fly, **overrides: object) -> FlyOptions:
-        """The options of a mission's fly section (and the fields it does not set)."""
-        shared = {f.name: getattr(fly, f.name) for f in dataclasses.fields(cls)
-                  if hasattr(fly, f.name)}
-        return cls(**{**shared, **overrides})  # type: ignore[arg-type]
-
-
-class VehicleLink:
-    """A MAVLink connection to one vehicle, its reader thread and what it has heard."""
-
-    def __init__(self, name: str, conn: str, gcs_sysid: int,
-                 gcs_compid: int = MAV.MAV_COMP_ID_MISSIONPLANNER) -> None:
-        self.name = name
-        self.conn_str = conn
-        try:
-            self.conn = mv.connect(conn, gcs_sysid, gcs_compid)
-        except Exception as exc:  # pymavlink raises many kinds on a bad device string
-            raise FlightError(f"vehicle '{name}': cannot open connection '{conn}' ({exc})",
-                              2) from None
-        self.lock = threading.Lock()
-        self.acks: dict[int, tuple[int, float]] = {}
-        self.ack_cv = threading.Condition()
-        self.sysid: int | None = None
-        self.compid = 1
-        self.autopilot = ""
-        self.custom_mode = 0
-        self.armed = False
-        self.system_status = 0  # HEARTBEAT.system_status (MAV_STATE)
-        self.last_hb = -1.0
-        self.pos_ned: np.ndarray | None = None
-        self.vel_ned = np.zeros(3)
-        self.yaw_ned = 0.0
-        self.landed_state = 0
-        self.statustexts: list[str] = []
-        # further readers of this vehicle's messages (the mission protocol, fly --auto)
-        self.listeners: list[Callable[[object], None]] = []
-        self.seen: dict[int, float] = {}  # message id -> monotonic time last heard
-        self.origin_lla: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN
-        self.home_lla: tuple[float, float, float] | None = None  # HOME_POSITION
-        self.home_ned: np.ndarray | None = None
-        self.params: dict[str, float] = {}
-        self.gimbal_limits: tuple[float, float] | None = None  # rad, GIMBAL_MANAGER_INFORMATION
-        self.gimbal_pitch = float("nan")  # rad, measured
-        self.ekf_flags: int | None = None  # ESTIMATOR_STATUS / EKF_STATUS_REPORT flags
-        self.ekf_good_since: float | None = None  # monotonic s since the flags were usable
-        self.battery = float("nan")  # % remaining (BATTERY_STATUS of battery 0, else SYS_STATUS)
-        self.battery_from = ""  # the message it came from
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read, name=f"mav-{name}", daemon=True)
-        self._thread.start()
-
-    @property
-    def mode(self) -> str:
-        return mv.mode_name(self.autopilot, self.custom_mode) if self.autopilot else ""
-
-    def heartbeat_age(self) -> float:
-        return np.inf if self.last_hb < 0 else time.monotonic() - self.last_hb
-
-    def _read(self) -> None:
-        while not self._stop.is_set():
-            try:
-                msg = self.conn.recv_match(blocking=True, timeout=0.1)
-            except Exception:  # a closed socket while stopping
-                if self._stop.is_set():
-                    return
-                continue
-            if msg is None or msg.get_type() == "BAD_DATA":
-                continue
-            src = msg.get_srcSystem()
-            kind = msg.get_type()
-            if kind == "HEARTBEAT":
-                if msg.type == MAV.MAV_TYPE_GCS or msg.autopilot == MAV.MAV_AUTOPILOT_INVALID:
-                    continue
-                if self.sysid is None:
-                    self.sysid, self.compid = src, msg.get_srcComponent()
-                if src != self.sysid:
-                    continue
-                self.autopilot = mv.AUTOPILOT_NAMES.get(msg.autopilot, f"autopilot{msg.autopilot}")
-                self.custom_mode = int(msg.custom_mode)
-                self.armed = bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
-                self.system_status = int(msg.system_status)
-                self.last_hb = time.monotonic()
-                continue
-            if self.sysid is None or src != self.sysid:
-                continue  # filtered by system id
-            self.seen[msg.get_msgId()] = time.monotonic()
-            for listen in self.listeners:
-                listen(msg)
-            if kind == "LOCAL_POSITION_NED":
-                self.pos_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-                self.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-            elif kind == "ATTITUDE":
-                self.yaw_ned = float(msg.yaw)
-            elif kind == "EXTENDED_SYS_STATE":
-                self.landed_state = int(msg.landed_state)
-            elif kind == "GPS_GLOBAL_ORIGIN":
-                self.origin_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-            elif kind == "HOME_POSITION":
-                self.home_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-                self.home_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-            elif kind == "PARAM_VALUE":
-                pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-                self.params[pid.rstrip("\x00")] = float(msg.param_value)
-            elif kind == "GIMBAL_MANAGER_INFORMATION":
-                self.gimbal_limits = (float(msg.pitch_min), float(msg.pitch_max))
-            elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
-                w, x, y, z = (float(c) for c in msg.q)
-                self.gimbal_pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-            elif kind in ("ESTIMATOR_STATUS", "EKF_STATUS_REPORT"):
-                self.ekf_flags = int(msg.flags)
-                bad = mv.EKF_BAD_PX4 if kind == "ESTIMATOR_STATUS" else mv.EKF_BAD
-                good = (self.ekf_flags & mv.EKF_USABLE) == mv.EKF_USABLE and \
-                    not self.ekf_flags & bad
-                if not good:
-                    self.ekf_good_since = None
-                elif self.ekf_good_since is None:
-                    self.ekf_good_since = time.monotonic()
-            elif kind == "BATTERY_STATUS":
-                if int(msg.id) == 0 and int(msg.battery_remaining) >= 0:
-                    self.battery = float(msg.battery_remaining)
-                    self.battery_from = "BATTERY_STATUS"
-            elif kind == "SYS_STATUS":
-                if int(msg.battery_remaining) >= 0 and self.battery_from != "BATTERY_STATUS":
-                    self.battery = float(msg.battery_remaining)
-                    self.battery_from = "SYS_STATUS"
-            elif kind == "MOUNT_STATUS":
-                self.gimbal_pitch = math.radians(msg.pointing_a / 100.0)
-            elif kind == "STATUSTEXT":
-                text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-                self.statustexts.append(text.rstrip("\x00"))
-            elif kind == "COMMAND_ACK":
-                with self.ack_cv:
-                    self.acks[int(msg.command)] = (int(msg.result), time.monotonic())
-                    self.ack_cv.notify_all()
-
-    def wait_heartbeat(self, timeout: float) -> None:
-        end = time.monotonic() + timeout
-        while self.last_hb < 0:
-            if time.monotonic() > end:
-                raise FlightError(f"vehicle '{self.name}': no heartbeat on '{self.conn_str}' within "
-                                  f"{timeout:g} s (is it powered and is the connection right?)")
-            time.sleep(0.02)
-
-    def send(self, fn: Callable[..., None], *args: object) -> None:
-        with self.lock:
-            fn(*args)
-
-    def gcs_heartbeat(self) -> None:
-        self.send(self.conn.mav.heartbeat_send, MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
-                  MAV.MAV_STATE_ACTIVE)
-
-    def setpoint(self, p_ned: np.ndarray, v_ned: np.ndarray, yaw_ned: float,
-                 a_ned: np.ndarray | None = None, yaw_rate_ned: float = 0.0) -> None:
-        mask = mv.TYPE_MASK_PVY if a_ned is None else mv.TYPE_MASK_PVAY
-        a = np.zeros(3) if a_ned is None else a_ned
-        ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
-        self.send(self.conn.mav.set_position_target_local_ned_send, ms, self.sysid or 1,
-                  self.compid, MAV.MAV_FRAME_LOCAL_NED, mask, *map(float, p_ned),
-                  *map(float, v_ned), *map(float, a), float(yaw_ned), float(yaw_rate_ned))
-
-    def command_nowait(self, cmd: int, params: tuple[float, ...]) -> None:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.send(self.conn.mav.command_long_send, self.sysid or 1, self.compid, cmd, 0, *p)
-
-    def command(self, cmd: int, params: tuple[float, ...], timeout: float) -> int | None:
-        """Send COMMAND_LONG and wait for the COMMAND_ACK of that command; None: no answer."""
-        with self.ack_cv:
-            self.acks.pop(cmd, None)
-        sent = time.monotonic()
-        self.command_nowait(cmd, params)
-        with self.ack_cv:
-            while True:
-                got = self.acks.get(cmd)
-                if got is not None and got[1] >= sent:
-                    return got[0]
-                left = sent + timeout - time.monotonic()
-                if left <= 0:
-                    return None
-                self.ack_cv.wait(left)
-
-    def request_interval(self, mid: int, hz: float, timeout: float) -> int | None:
-        return self.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, (float(mid), 1e6 / hz), timeout)
-
-    def request_data_stream(self, stream: int, hz: float) -> None:
-        self.send(self.conn.mav.request_data_stream_send, self.sysid or 1, self.compid, stream,
-                  max(1, int(round(hz))), 1)
-
-    def read_params(self, names: list[str], timeout: float) -> None:
-        """PARAM_REQUEST_READ each name (twice, UDP may drop) and wait for the answers."""
-        end = time.monotonic() + timeout
-        for attempt in range(2):
-            for n in names:
-                if n not in self.params:
-                    self.send(self.conn.mav.param_request_read_send, self.sysid or 1, self.compid,
-                              n.encode(), -1)
-            half = time.monotonic() + timeout / 2 if attempt == 0 else end
-            while time.monotonic() < half and not all(n in self.params for n in names):
-                time.sleep(0.02)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2)
-        with contextlib.suppress(Exception):
-            self.conn.close()
-
-
-# ---------------------------------------------------------------------------- pure helpers
-
-
-@dataclass(frozen=True)
-class FrameChoice:
-    """How a vehicle's local frame sits in the world: ``frame``; ``source``: origin | geo |
-    ground | none; ``ground_offset`` m added to the frame's origin z to put the ground under
-    the resting vehicle at z = 0 (0 when not aligned); ``warning``: a disagreement to report."""
-
-    frame: LocalFrame
-    source: str
-    ground_offset: float = 0.0
-    warning: str = ""
-
-
-def vehicle_frame(name: str, rest_ned: np.ndarray, spec: Vehicle | None, geo: Geo | None,
-                  origin_lla: tuple[float, float, float] | None, in_air: bool,
-                  tolerance: float) -> FrameChoice:
-    """The local frame of a vehicle resting at ``rest_ned`` (m, its local NED frame).
-
-    A mocap ``origin`` wins (pure offset); with ``geo`` the frame comes from the vehicle's EKF
-    origin (rotation + offset) and, with ground alignment, its z from the rest height (a GPS
-    altitude is worse than the ground), the disagreement between both beyond ``tolerance``
-    being reported; without geo, the world's z = 0 is the ground under the vehicle."""
-    ground = spec.ground if spec is not None else "auto"
-    if spec is not None and spec.origin is not None:
-        return FrameChoice(LocalFrame(tuple(float(x) for x in spec.origin)), "origin")
-    rest_enu = ned_to_enu(rest_ned)
-    if geo is not None and origin_lla is not None:
-        frame = geo_local_frame(geo, origin_lla)
-        rest_world = frame.to_world(rest_enu)
-        if ground == "none" or in_air:
-            return FrameChoice(frame, "geo")
-        dz = -float(rest_world[2])
-        warn = "" if abs(dz) <= tolerance else (
-            f"vehicle '{name}': its EKF origin's altitude puts it {rest_world[2]:+.2f} m above "
-            f"the world's ground where it rests (ground_tolerance {tolerance:g} m); flying with "
-            "the ground under it at z = 0")
-        o = frame.origin
-        return FrameChoice(LocalFrame((o[0], o[1], o[2] + dz), frame.yaw), "geo", dz, warn)
-    if ground == "none" or in_air:
-        return FrameChoice(LocalFrame(), "none")
-    dz = -float(rest_enu[2])
-    return FrameChoice(LocalFrame((0.0, 0.0, dz)), "ground", dz)
-
-
-def trajectory_demands(ref: dict[str, np.ndarray]) -> dict[str, float]:
-    """The largest horizontal speed, climb and descent speed (m/s), horizontal and vertical
-    acceleration (m/s^2) and yaw rate (rad/s) a trajectory asks for."""
-    v, a = ref["vel"], ref["acc"]
-    return {"speed_xy": float(np.linalg.norm(v[:, :2], axis=1).max(initial=0.0)),
-            "speed_up": float(max(v[:, 2].max(initial=0.0), 0.0)),
-            "speed_down": float(max(-v[:, 2].min(initial=0.0), 0.0)),
-            "accel_xy": float(np.linalg.norm(a[:, :2], axis=1).max(initial=0.0)),
-            "accel_z": float(np.abs(a[:, 2]).max(initial=0.0)),
-            "yaw_rate": float(np.abs(ref["yaw_rate"]).max(initial=0.0))}
-
-
-def limit_violations(autopilot: str, params: dict[str, float],
-                     demands: dict[str, float]) -> list[str]:
-    """What a trajectory asks beyond the limits the vehicle's parameters give (readable)."""
-    out = []
-    for key, (pname, scale) in mv.LIMIT_PARAMS.get(autopilot, {}).items():
-        if pname not in params:
-            continue
-        raw = params[pname]
-        if key == "tilt":
-            lim, want, what, unit = G * math.tan(math.radians(raw)), demands["accel_xy"], \
-                "horizontal acceleration", "m/s^2"
-            shown = f"{pname} {raw:g} deg -> {lim:.2f} {unit}"
-        elif key == "yaw_rate":
-            lim, want, what, unit = math.radians(raw), demands["yaw_rate"], "yaw rate", "rad/s"
-            shown = f"{pname} {raw:g} deg/s"
-        else:
-            lim, want = raw * scale, demands[key]
-            what = {"speed_xy": "horizontal speed", "speed_up": "climb speed",
-                    "speed_down": "descent speed", "accel_xy": "horizontal acceleration",
-                    "accel_z": "vertical acceleration"}[key]
-            unit = "m/s^2" if key.startswith("accel") else "m/s"
-            shown = f"{pname} {raw:g}"
-        if want > lim * (1 + 1e-6):
-            out.append(f"{what} {want:.2f} {unit} > {shown}")
-    return out
-
-
-def bounds_violation(traj: Trajectories, bounds: Bounds | None) -> str:
-    """The first reference outside the planner's keep-in box, described; '' when none."""
-    if bounds is None:
-        return ""
-    lo, hi = np.asarray(bounds.min, dtype=float), np.asarray(bounds.max, dtype=float)
-    for name, r in traj.agents.items():
-        bad = np.nonzero(((r["pos"] < lo - 1e-6) | (r["pos"] > hi + 1e-6)).any(axis=1))[0]
-        if len(bad):
-            k = int(bad[0])
-            p = r["pos"][k]
-            return (f"agent '{name}' at t = {r['t'][k]:.3f} s is at ({p[0]:.3f}, {p[1]:.3f}, "
-                    f"{p[2]:.3f}) m, outside planner.bounds {list(lo)} .. {list(hi)}")
-    return ""
-
-
-# ---------------------------------------------------------------------------- a flight
-
-
-@dataclass
-class VehicleRun:
-    """One vehicle's part in a flight: its link, references (mission clock) and state."""
-
-    name: str
-    link: VehicleLink
-    spec: Vehicle | None
-    ref: dict[str, np.ndarray]  # trajectories.csv columns of this agent
-    frame: LocalFrame = field(default_factory=LocalFrame)  # local ENU frame in the world
-    frame_choice: FrameChoice | None = None
-    rest_ned: np.ndarray | None = None
-    phase: str = "connecting"
-    status: str = "not flown"
-    reason: str = ""
-    waiting_for: str = ""
-    target: tuple | None = None  # NED: position, velocity, yaw, acceleration, yaw rate
-    pitch_target: float | None = None  # rad, clamped, for the gimbal
-    gimbal: str = "none"  # v2 | mount | none: what is commanded
-    gimbal_limits: tuple[float, float] | None = None  # rad
-    clamped: int = 0  # gimbal references clamped to the limits
-    expect_mode: str = ""
-    mode_seen: bool = False  # the vehicle has reported expect_mode: leaving it now is a fault
-    error: float = float("nan")
-    start_distance: float = float("nan")
-    errors: list[float] = field(default_factory=list)
-    rows: list[tuple] = field(default_factory=list)
-    failure: BaseException | None = None
-    final_error: float = float("nan")  # m, at the end of the hold, before on_finish
-    final_pitch_error: float = float("nan")  # rad, measured gimbal pitch vs reference
-    requested: dict[int, float] = field(default_factory=dict)  # message id -> Hz asked
-    fallback: list[str] = field(default_factory=list)  # messages asked by REQUEST_DATA_STREAM
-    rerequests: int = 0
-    last_request: dict[int, float] = field(default_factory=dict)
-    violations: list[str] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
-    captures: list[str] = field(default_factory=list)
-    prepared: bool = False  # telemetry, estimator, frame, limits and gimbal done
-    role: str = "member"  # member: flies references from the start | spare: joins when called
-    left: bool = False  # it left the team (lost, battery, mode taken, removed)
-    left_at: float | None = None  # s, mission clock
-    pending: tuple[float, dict[str, np.ndarray]] | None = None  # new references from t (s)
-    switches: int = 0  # reference sets switched to in flight
-    ends_early: bool = False  # its references end before the fleet's (a planned leave)
-    called: bool = False  # spare: asked to take off and join
-    join_queued: bool = False
-    joined_at: float | None = None  # s, mission clock (spares)
-
-    def position_enu(self) -> np.ndarray | None:
-        p = self.link.pos_ned
-        return None if p is None else self.frame.to_world(ned_to_enu(p))
-
-    def to_ned(self, p: np.ndarray, v: np.ndarray, yaw: float, a: np.ndarray | None,
-               yaw_rate: float = 0.0) -> tuple:
-        f = self.frame
-        return (enu_to_ned(f.to_local(p)), enu_to_ned(f.vec_to_local(v)),
-                float(yaw_enu_to_ned(f.yaw_to_local(yaw))),
-                None if a is None else enu_to_ned(f.vec_to_local(a)), -float(yaw_rate))
-
-    def last_text(self) -> str:
-        t = self.link.statustexts
-        return t[-1] if t else ""
-
-
-@dataclass
-class FlightResult:
-    vehicles: list[VehicleRun]
-    completed: bool
-    reason: str
-    rate: float
-    dry_run: bool = False
-    report: list[dict] = field(default_factory=list)
-    reconfigurations: list[dict] = field(default_factory=list)  # flight.yaml's records
-    on_vehicle_loss: str = "abort"
-
-
-@dataclass(frozen=True)
-class ReplanContext:
-    """What re-planning in flight needs: the mission, its landmarks (covplan.io.landmarks
-    Landmarks), the landmark indices each agent holds when the flight starts (the plan's final
-    assignment: the tessellation the team flies to) and covplan.fly.replan.ReplanOptions."""
-
-    mission: object
-    landmarks: object
-    owners: dict[str, np.ndarray]
-    options: object
-
-
-class Replanner:
-    """covplan.fly.replan run in one worker PROCESS (spawned and warmed up when the flight
-    starts, calls served one at a time): the planner's compiled kernels hold the interpreter
-    lock for whole integration chunks, which in a thread would starve the setpoint streams."""
-
-    def __init__(self, ctx: ReplanContext) -> None:
-        import multiprocessing
-
-        mp = multiprocessing.get_context("spawn")
-        self.conn, child = mp.Pipe()
-        self.proc = mp.Process(target=_worker_main, name="covplan-replan", daemon=True,
-                               args=(child, ctx.mission, ctx.landmarks, ctx.options))
-        self.proc.start()
-        child.close()
-        self.lock = threading.Lock()
-
-    def call(self, fn: str, *args: object, **kwargs: object) -> object:
-        with self.lock:
-            self.conn.send((fn, args, kwargs))
-            ok, value = self.conn.recv()
-        if not ok:
-            raise FlightError(str(value))
-        return value
-
-    def close(self) -> None:
-        with contextlib.suppress(Exception):
-            self.conn.send(None)
-        self.proc.join(timeout=2)
-        if self.proc.is_alive():
-            self.proc.terminate()
-            self.proc.join(timeout=2)
-        self.conn.close()
-
-
-def _worker_main(conn: object, mission: object, landmarks: object, options: object) -> None:
-    """The re-planning process: load the compiled code, then serve calls until None."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the flight's, not ours
-    with contextlib.suppress(OSError):
-        os.nice(REPLAN_NICE)  # the setpoint streams and the links come first
-    from covplan.fly import replan
-    from covplan.plan import _numba
-    from covplan.plan.planner import warm_up
-
-    # leave a core to the flight's own process
-    _numba.set_num_threads(max(1, min(_numba.max_threads(), (os.cpu_count() or 1) - 1)))
-
-    warm_up()
-    last = None
-    while True:
-        try:
-            msg = conn.recv()  # type: ignore[attr-defined]
-        except EOFError:
-            return
-        if msg is None:
-            return
-        fn, args, kwargs = msg
-        try:
-            if fn == "reconfigure":
-                out = replan.reconfigure(mission, landmarks, *args, options=options, **kwargs)
-            else:  # retime: of the full result kept here (the flight got it without its plan)
-                out = getattr(replan, fn)(last, *args[1:], **kwargs)
-            last = out
-            # the continued plan stays here: unpickling it in the flight's process would hold
-            # the interpreter lock the setpoint threads need
-            conn.send((True, dataclasses.replace(out, plan=None)))  # type: ignore[attr-defined]
-        except Exception as exc:  # reported to the flight, which records it
-            conn.send((False, f"{type(exc).__name__}: {exc}"))  # type: ignore[attr-defined]
-
-
-def hold_ref(p: np.ndarray, yaw: float, pitch: float, t: float) -> dict[str, np.ndarray]:
-    """References holding one pose (ENU m, rad) from mission time t (s)."""
-    return {"t": np.array([t]), "pos": np.asarray(p, dtype=float).reshape(1, 3),
-            "vel": np.zeros((1, 3)), "acc": np.zeros((1, 3)), "yaw": np.array([float(yaw)]),
-            "yaw_rate": np.zeros(1), "pitch": np.array([float(pitch)])}
-
-
-def ref_at(r: dict[str, np.ndarray], tm: float, rate: float) -> tuple[
-        np.ndarray, np.ndarray, float, np.ndarray, float, float]:
-    """ENU position, velocity, yaw, acceleration, yaw rate and camera pitch of references r
-    (sampled at rate Hz) at mission time tm; outside their span, the end pose held still."""
-    k = int(round((tm - r["t"][0]) * rate))
-    k = min(max(k, 0), len(r["t"]) - 1)
-    moving = 0 <= (tm - r["t"][0]) <= r["t"][-1] - r["t"][0]
-    v = r["vel"][k] if moving else np.zeros(3)
-    a = r["acc"][k] if moving else np.zeros(3)
-    w = float(r["yaw_rate"][k]) if moving else 0.0
-    return r["pos"][k], v, float(r["yaw"][k]), a, w, float(r["pitch"][k])
+__all__ = ["Abort", "Flight", "FlightError", "FlightResult", "FlyOptions", "FrameChoice",
+           "ReplanContext", "Replanner", "VehicleLink", "VehicleRun", "bounds_violation",
+           "frame_doc", "hold_ref", "limit_violations", "ref_at", "trajectory_demands",
+           "vehicle_frame"]
 
 
 class Flight:
@@ -629,7 +77,15 @@ class Flight:
     keep-in box (references outside it are refused before anything is armed). spares: name ->
     connection of vehicles that are prepared at the start and take off to join the team when
     one leaves (spare_specs: their settings); replan: what on_vehicle_loss = reconfigure
-    re-plans with."""
+    re-plans with.
+
+    The flight is its parts, sharing the fleet's state (covplan.fly.state.Fleet): per vehicle
+    a link (covplan.fly.link), a pilot thread (covplan.fly.pilot, which prepares it first:
+    covplan.fly.prepare) and a setpoint stream thread (covplan.fly.stream); for the fleet the
+    supervisor (covplan.fly.supervisor, in the calling thread) and the team's re-planning
+    (covplan.fly.reconfigure, a thread and a worker process)."""
+
+    pilot_class: type[Pilot] = Pilot  # covplan.fly.auto flies uploaded missions instead
 
     def __init__(self, traj: Trajectories, connections: dict[str, str], opt: FlyOptions,
                  vehicles: dict[str, Vehicle] | None = None, geo: Geo | None = None,
@@ -638,581 +94,55 @@ class Flight:
                  spares: dict[str, str] | None = None,
                  spare_specs: dict[str, Vehicle] | None = None,
                  replan: ReplanContext | None = None) -> None:
-        missing = [n for n in traj.names if n not in connections]
-        if missing:
-            raise FlightError(f"no connection for vehicle(s) {', '.join(missing)}: give "
-                              "fly.vehicles.<name>.connection in the mission or --vehicle "
-                              "NAME=CONNECTION", 2)
-        bad = bounds_violation(traj, bounds)
-        if bad:
-            raise FlightError(f"{traj.folder / 'trajectories.csv'}: {bad}; refusing to fly it", 2)
         spares = spares or {}
-        clash = sorted(set(spares) & set(traj.names))
-        if clash:
-            raise FlightError(f"spare(s) {', '.join(clash)}: already agents of the trajectories; "
-                              "a spare needs its own name", 2)
-        if opt.on_vehicle_loss == "reconfigure" and replan is None:
-            raise FlightError("fly.on_vehicle_loss = reconfigure needs the plan the trajectories "
-                              "came from (its landmarks and assignment)", 2)
-        if spares and opt.on_vehicle_loss != "reconfigure":
-            raise FlightError(f"spare(s) {', '.join(sorted(spares))}: a spare joins only when the "
-                              "team reconfigures; set fly.on_vehicle_loss: reconfigure", 2)
-        self.traj = traj
-        self.connections = connections
-        self.vehicles = vehicles or {}
-        self.spares = spares
-        self.spare_specs = spare_specs or {}
-        self.bounds = bounds
-        self.geo = geo
-        self.opt = opt
-        self.on_status = on_status
-        self.replan = replan
-        self.replanner: Replanner | None = None
-        self.abort = threading.Event()
-        self.go = threading.Event()
-        self.closing = threading.Event()
-        self.t0 = 0.0
-        self.runs: list[VehicleRun] = []
-        self.end = max(float(a["t"][-1]) for a in traj.agents.values())
-        self.abort_reason = ""
-        self.team: list[str] = list(traj.names)  # who flies the mission now
-        self.owners: dict[str, np.ndarray] = dict(replan.owners) if replan is not None else {}
-        self.reconfigurations: list[dict] = []
-        self.events: list[str] = []  # what the operator is shown: who left or joined, why
-        self.lock = threading.Lock()
-        self._busy = 0  # reconfigurations queued or running, spares called and not joined
-        self._queue: queue.Queue = queue.Queue()
-        self._removals: queue.SimpleQueue = queue.SimpleQueue()
+        check_fleet(traj, connections, opt, bounds, spares, replan)
+        self.traj, self.opt = traj, opt
+        self.connections, self.vehicles = connections, vehicles or {}
+        self.spares, self.spare_specs = spares, spare_specs or {}
+        self.fleet = Fleet(traj, opt, geo, bounds)
+        self.prep = Preparation(opt, geo, self.fleet.abort)
+        self.reconf = Reconfigurer(self.fleet, replan)
+        self.pilot = self.pilot_class(self.fleet, self.prep, self.reconf)
+        self.stream = SetpointStream(self.fleet, self.prep)
+        self.supervisor = Supervisor(self.fleet, self.reconf, on_status)
 
-    def clock(self) -> float:
-        """Mission time (s) on the common clock."""
-        return time.monotonic() - self.t0
+    @property
+    def team(self) -> list[str]:
+        """Who flies the mission now."""
+        return self.fleet.team
+
+    @property
+    def events(self) -> list[str]:
+        """What the operator is shown: who left or joined, and why."""
+        return self.fleet.events
 
     @property
     def busy(self) -> bool:
         """A reconfiguration is pending: nobody finishes meanwhile."""
-        return self._busy > 0
+        return self.reconf.busy
 
     def remove(self, name: str) -> None:
         """The operator takes vehicle ``name`` out of the team (thread-safe; the watchdog acts
         on it: with reconfigure it leaves and is sent to on_leave, with abort the flight ends)."""
-        self._removals.put(name)
+        self.supervisor.remove(name)
 
-    # ------------------------------------------------------------------ references
-    def reference(self, run: VehicleRun, tm: float) -> tuple[np.ndarray, np.ndarray, float,
-                                                              np.ndarray, float, float]:
-        """ENU position, velocity, yaw, acceleration, yaw rate and camera pitch of run's
-        references at mission time tm; new references take over at their first time."""
-        pend = run.pending
-        if pend is not None and tm >= pend[0] - 0.5 / self.traj.rate:
-            run.ref = pend[1]
-            run.pending = None
-            run.switches += 1
-        return ref_at(run.ref, tm, self.traj.rate)
+    def _loss(self, run: VehicleRun) -> tuple[str, str | None, str, str] | None:
+        return self.supervisor.loss(run)  # what the supervisor would decide of run now
 
-    def aim(self, run: VehicleRun, pitch: float) -> None:
-        """The gimbal's pitch target (rad), clamped to the gimbal's own limits."""
-        if run.gimbal == "none":
-            return
-        lim = run.gimbal_limits
-        if lim is not None and not lim[0] - 1e-9 <= pitch <= lim[1] + 1e-9:
-            run.clamped += 1
-            pitch = min(max(pitch, lim[0]), lim[1])
-        run.pitch_target = pitch
-
-    # ------------------------------------------------------------------ threads
-    def _stream(self, run: VehicleRun) -> None:
-        dt = 1.0 / self.opt.stream_rate
-        k = 0
-        nxt = time.monotonic()
-        every_s = int(max(1, self.opt.stream_rate))
-        gimbal_every = int(max(1, round(self.opt.stream_rate / self.opt.gimbal_rate)))
-        while run.phase not in ("done", "aborted") and not self.closing.is_set():
-            if k % every_s == 0:
-                run.link.gcs_heartbeat()
-                self._rerequest(run)
-            if run.phase in ("stream", "hold"):
-                tm = time.monotonic() - self.t0
-                p, v, yaw, a, w, pitch = self.reference(run, tm)
-                run.target = run.to_ned(p, v, yaw, a if self.opt.accel_ff else None, w)
-                self.aim(run, pitch)
-                meas = run.position_enu()
-                heard = run.link.seen.get(mv.MSG_LOCAL_POSITION_NED, -np.inf)
-                if meas is not None and time.monotonic() - heard > STALE_POSITION:
-                    meas = None  # not heard lately (a dying link): no error, no row
-                    run.error = float("nan")
-                if meas is not None:
-                    run.error = float(np.linalg.norm(meas - p))
-                    if run.phase == "stream":
-                        run.errors.append(run.error)
-                    yaw_m = float(wrap_pi(run.frame.yaw_to_world(yaw_ned_to_enu(run.link.yaw_ned))))
-                    run.rows.append((round(tm, 4), *p, float(wrap_pi(yaw)), pitch, *meas, yaw_m,
-                                     run.link.gimbal_pitch))
-            if run.target is not None and not self.abort.is_set():
-                p_ned, v_ned, yaw_ned, a_ned, w_ned = run.target
-                run.link.setpoint(p_ned, v_ned, yaw_ned, a_ned, w_ned)
-            if run.pitch_target is not None and k % gimbal_every == 0 and not self.abort.is_set():
-                self._gimbal_send(run, run.pitch_target)
-            k += 1
-            nxt += dt
-            time.sleep(max(0.0, nxt - time.monotonic()))
-
-    def _gimbal_send(self, run: VehicleRun, pitch: float) -> None:
-        deg = math.degrees(pitch)
-        if run.gimbal == "v2":  # pitch, yaw (deg, yaw 0: along the vehicle), rates NaN, flags
-            run.link.command_nowait(MAV.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
-                                    (deg, 0.0, math.nan, math.nan, 0.0, 0.0, 0.0))
-        elif run.gimbal == "mount":  # pitch, roll, yaw (deg), ..., mode MAVLINK_TARGETING
-            run.link.command_nowait(MAV.MAV_CMD_DO_MOUNT_CONTROL,
-                                    (deg, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                     float(MAV.MAV_MOUNT_MODE_MAVLINK_TARGETING)))
-
-    def _rerequest(self, run: VehicleRun) -> None:
-        """Ask again for a stream that stopped while the heartbeat goes on."""
-        link, now = run.link, time.monotonic()
-        if link.heartbeat_age() > 1.5:
-            return
-        for mid, hz in run.requested.items():
-            last = link.seen.get(mid)
-            if last is None:
-                continue  # never sent yet (e.g. no position before the estimator is ready)
-            silent = now - last
-            if silent > max(self.opt.rerequest_after, 5.0 / hz) and \
-                    now - run.last_request.get(mid, 0.0) > self.opt.rerequest_after:
-                run.last_request[mid] = now
-                run.rerequests += 1
-                name = mv.MSG_NAMES.get(mid, str(mid))
-                if name in run.fallback and mid in mv.DATA_STREAM_OF:
-                    link.request_data_stream(mv.DATA_STREAM_OF[mid], hz)
-                else:
-                    link.command_nowait(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, (float(mid), 1e6 / hz))
-
-    def _wait(self, cond: Callable[[], bool], timeout: float, what: str, run: VehicleRun) -> None:
-        end = time.monotonic() + timeout
-        while not cond():
-            if self.abort.is_set():
-                raise Abort()
-            if time.monotonic() > end:
-                raise FlightError(f"vehicle '{run.name}': {what} did not happen within "
-                                  f"{timeout:g} s{self._texts(run)}")
-            time.sleep(0.02)
-
-    def _texts(self, run: VehicleRun) -> str:
-        t = run.link.statustexts[-3:]
-        return f" (autopilot says: {' | '.join(t)})" if t else ""
-
-    def _command(self, run: VehicleRun, cmd: int, params: tuple[float, ...], what: str,
-                 deadline: float) -> None:
-        """A command, retried while the autopilot answers TEMPORARILY_REJECTED or FAILED
-        (not ready yet) or not at all, until ``deadline``; DENIED or UNSUPPORTED fail."""
-        while True:
-            if self.abort.is_set():
-                raise Abort()
-            res = run.link.command(cmd, params, self.opt.ack_timeout)
-            if res == MAV.MAV_RESULT_ACCEPTED:
-                return
-            if res is not None and res not in RETRY_RESULTS:
-                raise FlightError(f"vehicle '{run.name}': {what} {mv.RESULT_NAMES.get(res, res)}"
-                                  f"{self._texts(run)}")
-            if time.monotonic() > deadline:
-                name = "no answer" if res is None else mv.RESULT_NAMES.get(res, res)
-                raise FlightError(f"vehicle '{run.name}': {what} still {name} after "
-                                  f"{self.opt.arm_timeout:g} s{self._texts(run)}")
-            time.sleep(0.5)
-
-    def _set_mode(self, run: VehicleRun, name: str, deadline: float) -> None:
-        params = mv.mode_command_params(run.link.autopilot, name)
-        self._command(run, MAV.MAV_CMD_DO_SET_MODE, params, f"mode {name}", deadline)
-
-    def _pilot(self, run: VehicleRun) -> None:
-        try:
-            self._fly(run)
-        except Abort:
-            pass
-        except BaseException as exc:  # reported by the watchdog
-            run.failure = exc
-
-    # ------------------------------------------------------------------ preparation
-    def _telemetry(self, run: VehicleRun) -> None:
-        """Ask for every stream fly reads; fall back to REQUEST_DATA_STREAM where the vehicle
-        answers UNSUPPORTED or not at all."""
-        link, o = run.link, self.opt
-        run.phase = "requesting telemetry"
-        fast = min(o.telemetry_rate, max(o.stream_rate, 10.0))
-        wanted = {mv.MSG_LOCAL_POSITION_NED: fast, mv.MSG_ATTITUDE: fast,
-                  mv.MSG_EXTENDED_SYS_STATE: 2.0, mv.MSG_HOME_POSITION: 1.0,
-                  mv.MSG_GPS_GLOBAL_ORIGIN: 1.0, mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: 10.0,
-                  (mv.MSG_ESTIMATOR_STATUS if link.autopilot == "px4" else
-                   mv.MSG_EKF_STATUS_REPORT): 2.0,
-                  mv.MSG_BATTERY_STATUS: 1.0, mv.MSG_SYS_STATUS: 1.0}
-        spec = run.spec
-        if link.autopilot == "ardupilot" and spec is not None and spec.gimbal == "mount":
-            wanted[mv.MSG_MOUNT_STATUS] = wanted.pop(mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS)
-        streams: dict[int, float] = {}
-        for mid, hz in wanted.items():
-            res = link.request_interval(mid, hz, o.ack_timeout)
-            if res is None:  # UDP may drop a command: once more before falling back
-                res = link.request_interval(mid, hz, o.ack_timeout)
-            if res == MAV.MAV_RESULT_ACCEPTED:
-                run.requested[mid] = hz
-            elif res in (None, MAV.MAV_RESULT_UNSUPPORTED) and mid in mv.DATA_STREAM_OF:
-                s = mv.DATA_STREAM_OF[mid]
-                streams[s] = max(streams.get(s, 0.0), hz)
-                run.requested[mid] = hz
-                run.fallback.append(mv.MSG_NAMES[mid])
-        for s, hz in streams.items():
-            link.request_data_stream(s, hz)
-        if link.autopilot == "ardupilot" and run.fallback:
-            # home and origin have no stream group: ask for them once
-            for mid in (mv.MSG_GPS_GLOBAL_ORIGIN, mv.MSG_HOME_POSITION):
-                link.command_nowait(MAV.MAV_CMD_REQUEST_MESSAGE, (float(mid),))
-
-    def _waiting_for(self, run: VehicleRun) -> str:
-        link = run.link
-        if link.last_hb < 0:
-            return "heartbeat"
-        if link.pos_ned is None:
-            return "position (estimator: no LOCAL_POSITION_NED yet)"
-        if link.autopilot == "px4" and link.system_status < MAV.MAV_STATE_STANDBY and not (
-                link.ekf_good_since is not None and time.monotonic() - link.ekf_good_since > 2.0):
-            # PX4 streams its local position before the estimator is usable: wait for its
-            # heartbeat's STANDBY (commander's preflight checks pass) or for 2 s of usable
-            # ESTIMATOR_STATUS flags (a vehicle left in OFFBOARD without a stream stays UNINIT)
-            return "position (estimator not ready: PX4 heartbeat not STANDBY, ESTIMATOR_STATUS " \
-                "flags not usable for 2 s)"
-        if link.autopilot == "ardupilot" and link.ekf_flags is not None and \
-                link.ekf_good_since is None:
-            return f"position (EKF_STATUS_REPORT flags {link.ekf_flags:#x} not usable yet)"
-        if self.geo is not None and (run.spec is None or run.spec.origin is None) and \
-                link.origin_lla is None and link.home_lla is None:
-            return "EKF origin (GPS_GLOBAL_ORIGIN / HOME_POSITION)"
-        return ""
-
-    def _ready(self, run: VehicleRun, timeout: float, fail: bool = True) -> None:
-        run.phase = "waiting for position"
-        end = time.monotonic() + timeout
-        while True:
-            run.waiting_for = self._waiting_for(run)
-            if not run.waiting_for:
-                break
-            if self.abort.is_set():
-                raise Abort()
-            if time.monotonic() > end:
-                if not fail:
-                    return
-                raise FlightError(f"vehicle '{run.name}': no usable {run.waiting_for} within "
-                                  f"fly.ready_timeout = {timeout:g} s{self._texts(run)}")
-            time.sleep(0.05)
-
-    def _rest_and_frame(self, run: VehicleRun) -> None:
-        """Where the vehicle rests (median of 0.5 s of positions) and its frame in the world."""
-        link = run.link
-        samples = []
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
-            if link.pos_ned is not None:
-                samples.append(link.pos_ned.copy())
-            time.sleep(0.02)
-        rest = np.median(np.array(samples), axis=0)
-        if not np.all(np.isfinite(rest)):
-            raise FlightError(f"vehicle '{run.name}': its local position is not a number "
-                              f"({rest.tolist()}){self._texts(run)}")
-        run.rest_ned = rest
-        origin = link.origin_lla or link.home_lla
-        if link.origin_lla is None and link.home_lla is not None and link.home_ned is not None:
-            # HOME_POSITION gives the home's WGS84 point and its local position: the origin is
-            # that point moved back by the local offset (up only: x, y offsets are small and
-            # would need a geodetic step; the home is set where the EKF origin is, near boot)
-            h = link.home_lla
-            origin = (h[0], h[1], h[2] + float(link.home_ned[2]))
-        choice = vehicle_frame(run.name, rest, run.spec, self.geo, origin,
-                               link.landed_state == MAV.MAV_LANDED_STATE_IN_AIR,
-                               self.opt.ground_tolerance)
-        run.frame_choice = choice
-        run.frame = choice.frame
-        if choice.warning:
-            run.warnings.append(choice.warning)
-
-    def _limits(self, run: VehicleRun) -> None:
-        names = [p for p, _ in mv.LIMIT_PARAMS.get(run.link.autopilot, {}).values()]
-        if run.link.autopilot == "ardupilot":
-            names += list(mv.MOUNT_PITCH_PARAMS)
-        run.link.read_params(names, 1.0)
-        run.violations = limit_violations(run.link.autopilot, run.link.params,
-                                          trajectory_demands(run.ref))
-
-    def _find_gimbal(self, run: VehicleRun) -> None:
-        link, want = run.link, (run.spec.gimbal if run.spec is not None else "auto")
-        if want == "none":
-            return
-        if want in ("auto", "v2"):
-            link.command(MAV.MAV_CMD_REQUEST_MESSAGE, (float(mv.MSG_GIMBAL_MANAGER_INFORMATION),),
-                         self.opt.ack_timeout)
-            end = time.monotonic() + 0.5
-            while link.gimbal_limits is None and time.monotonic() < end:
-                time.sleep(0.02)
-            if link.gimbal_limits is not None or want == "v2":
-                run.gimbal = "v2"
-                run.gimbal_limits = link.gimbal_limits
-                # take primary control of the gimbal manager (PX4 denies others' commands)
-                res = link.command(MAV.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
-                                   (float(self.opt.gcs_sysid), float(self.opt.gcs_compid), -1.0,
-                                    -1.0, 0.0, 0.0, 0.0), self.opt.ack_timeout)
-                if res != MAV.MAV_RESULT_ACCEPTED:
-                    run.warnings.append(f"vehicle '{run.name}': gimbal manager configure "
-                                        f"{mv.RESULT_NAMES.get(res, 'no answer')}")
-                return
-        if want == "mount" or (want == "auto" and link.autopilot == "ardupilot"):
-            run.gimbal = "mount"
-            lo, hi = (link.params.get(n) for n in mv.MOUNT_PITCH_PARAMS)
-            if lo is not None and hi is not None:
-                run.gimbal_limits = (math.radians(lo), math.radians(hi))
-            if mv.MSG_MOUNT_STATUS not in run.requested and \
-                    link.request_interval(mv.MSG_MOUNT_STATUS, 10.0, self.opt.ack_timeout) == \
-                    MAV.MAV_RESULT_ACCEPTED:  # an older mount reports MOUNT_STATUS instead
-                run.requested[mv.MSG_MOUNT_STATUS] = 10.0
-
-    def _prepare(self, run: VehicleRun, ready_timeout: float, fail: bool = True) -> None:
-        self._telemetry(run)
-        self._ready(run, ready_timeout, fail)
-        if run.waiting_for:
-            return
-        run.phase = "resting"
-        self._limits(run)
-        self._rest_and_frame(run)
-        self._find_gimbal(run)
-        pitches = run.ref["pitch"]
-        if run.gimbal != "none" and run.gimbal_limits is not None:
-            lo, hi = run.gimbal_limits
-            n = int(np.count_nonzero((pitches < lo - 1e-9) | (pitches > hi + 1e-9)))
-            if n:
-                run.warnings.append(
-                    f"vehicle '{run.name}': {n} of {len(pitches)} camera pitch references lie "
-                    f"outside its gimbal's limits [{math.degrees(lo):.0f}, "
-                    f"{math.degrees(hi):.0f}] deg and will be clamped")
-        if run.violations:
-            run.warnings.append(f"vehicle '{run.name}': the trajectory asks more than its "
-                                f"position controller allows: {'; '.join(run.violations)}")
-
-    # ------------------------------------------------------------------ one vehicle
-    def _fly(self, run: VehicleRun) -> None:
-        if run.role == "spare":
-            self._fly_spare(run)
-            return
-        o = self.opt
-        link = run.link
-        self._prepare(run, o.ready_timeout)
-        run.prepared = True
-        run.phase = "waiting for the fleet"  # nobody arms before every vehicle has a position
-        self._wait_fleet()
-        here = link.pos_ned.copy()
-        yaw0 = link.yaw_ned
-        start_enu, _, start_yaw, _, _, start_pitch = self.reference(run, float(run.ref["t"][0]))
-        start_ned = enu_to_ned(run.frame.to_local(start_enu))
-        ground_ned = run.rest_ned if run.rest_ned is not None else here
-        # NED z is down: climb to the highest of here, takeoff_altitude above the ground and
-        # the start
-        climb_z = min(here[2], ground_ned[2] - o.takeoff_altitude, start_ned[2])
-        self._take_off(run, here, np.array([here[0], here[1], climb_z]), yaw0, start_pitch)
-        self._transit(run, start_ned, float(start_yaw))
-        run.phase = "ready"
-        while not self.go.is_set():
-            if self.abort.is_set():
-                raise Abort()
-            time.sleep(0.01)
-        # its references end early: it leaves mid-mission (a planned leave)
-        run.ends_early = float(run.ref["t"][-1]) < self.end - 1e-6
-        self._follow(run)
-
-    def _wait_fleet(self) -> None:
-        while not all(r.prepared for r in self.runs):
-            if self.abort.is_set():
-                raise Abort()
-            time.sleep(0.02)
-
-    def _take_off(self, run: VehicleRun, here: np.ndarray, climb: np.ndarray, yaw0: float,
-                  pitch: float) -> None:
-        """Arm and climb from here to climb (local NED m)."""
-        o, link = self.opt, run.link
-        ground_ned = run.rest_ned if run.rest_ned is not None else here
-        deadline = time.monotonic() + o.arm_timeout
-        run.phase = "arming"
-        if link.autopilot == "px4":
-            run.target = (here.copy(), np.zeros(3), yaw0, None, 0.0)  # the stream PX4 needs
-            time.sleep(1.2)
-            run.expect_mode = "OFFBOARD"
-            self._set_mode(run, "OFFBOARD", deadline)
-            self._command(run, MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arming", deadline)
-            run.status = "flying"
-            run.phase = "takeoff"
-            run.target = (climb, np.zeros(3), yaw0, None, 0.0)
-        else:
-            self._set_mode(run, "GUIDED", deadline)
-            run.expect_mode = "GUIDED"
-            self._command(run, MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arming", deadline)
-            run.status = "flying"
-            run.phase = "takeoff"
-            self._command(run, MAV.MAV_CMD_NAV_TAKEOFF,
-                          (0, 0, 0, 0, 0, 0, float(ground_ned[2] - climb[2])), "takeoff",
-                          deadline)
-        self.aim(run, pitch)
-        self._wait(lambda: link.pos_ned is not None and abs(link.pos_ned[2] - climb[2]) < 0.15,
-                   o.arm_timeout, f"the climb to {ground_ned[2] - climb[2]:.1f} m", run)
-
-    def _follow(self, run: VehicleRun) -> None:
-        """Stream the references (those in force: a reconfiguration switches them), hold the
-        final poses, then on_finish; a vehicle that leaves the team returns at once."""
-        o, link = self.opt, run.link
-        run.phase = "stream"
-        shot = not o.capture
-        seen = run.switches
-        while True:
-            if self.abort.is_set():
-                raise Abort()
-            if run.left:
-                return
-            tm = self.clock()
-            if run.switches != seen:  # new final poses: trigger the camera again there
-                seen, shot = run.switches, not o.capture
-            if run.ends_early and run.pending is None and tm >= float(run.ref["t"][-1]):
-                break  # a planned leave: on_finish when its references end
-            if self.busy or run.pending is not None or tm < self.end:
-                run.phase = "stream"
-            elif tm < self.end + o.hold:
-                run.phase = "hold"
-                if not shot and tm > self.end + min(1.0, o.hold / 2):
-                    shot = True
-                    self._capture(run)
-            else:
-                break
-            time.sleep(0.01)
-        meas = run.position_enu()
-        if meas is not None:
-            run.final_error = float(np.linalg.norm(meas - run.ref["pos"][-1]))
-        if run.gimbal != "none" and np.isfinite(link.gimbal_pitch):
-            run.final_pitch_error = abs(link.gimbal_pitch - float(run.ref["pitch"][-1]))
-        run.phase = "finish"
-        run.expect_mode = ""
-        run.mode_seen = False
-        action = mv.SAFE_MODE.get(link.autopilot, mv.SAFE_MODE["px4"])[o.on_finish]
-        self._set_mode(run, action, time.monotonic() + 10.0)
-        run.target = None
-        run.pitch_target = None
-        if o.on_finish != "hold":
-            self._wait(lambda: not link.armed, o.finish_timeout, f"{o.on_finish} and disarm", run)
-        run.status = "completed"
-        run.phase = "done"
-
-    def _members_done(self) -> bool:
-        return all(r.left or r.phase in ("done", "aborted") for r in self.runs
-                   if r.role == "member")
-
-    def _fly_spare(self, run: VehicleRun) -> None:
-        """Prepared with the fleet; on the ground until called, then take off where it is,
-        hold there and join the team (a join reconfiguration), then fly as a member."""
-        o, link = self.opt, run.link
-        self._prepare(run, o.ready_timeout)
-        run.prepared = True
-        run.status = "spare"
-        run.phase = "spare"
-        self._wait_fleet()
-        while not run.called:
-            if self.abort.is_set():
-                raise Abort()
-            if self._members_done():
-                run.phase = "done"
-                return
-            time.sleep(0.02)
-        here = link.pos_ned.copy()
-        yaw0 = link.yaw_ned
-        ground_ned = run.rest_ned if run.rest_ned is not None else here
-        climb = np.array([here[0], here[1], min(here[2], ground_ned[2] - o.takeoff_altitude)])
-        self._take_off(run, here, climb, yaw0, 0.0)
-        yaw_w = float(run.frame.yaw_to_world(yaw_ned_to_enu(yaw0)))
-        self._transit(run, climb, yaw_w)
-        run.ref = hold_ref(run.frame.to_world(ned_to_enu(climb)), yaw_w, 0.0, self.clock())
-        run.phase = "joining"
-        # join a settled team, as the planner's join event does: once the references in force
-        # have ended and no other change is being re-planned (its own call aside)
-        while self.clock() < self.end or self._busy > 1 or self._queue.qsize() or any(
-                r.pending is not None for r in self.runs):
-            if self.abort.is_set():
-                raise Abort()
-            if run.left:
-                return
-            time.sleep(0.02)
-        if run.left:
-            return
-        run.join_queued = True
-        self._enqueue(("join", run.name, "spare joins", self.clock()), count=False)
-        while run.joined_at is None:
-            if self.abort.is_set():
-                raise Abort()
-            if run.left:
-                return
-            time.sleep(0.01)
-        self._follow(run)
-
-    def _transit(self, run: VehicleRun, start_ned: np.ndarray, start_yaw: float) -> None:
-        """To the start at transit_speed; done when within start_tolerance and slower than
-        still_speed for still_time, else a clear error after the planned time + start_timeout."""
-        o, link = self.opt, run.link
-        run.phase = "transit"
-        a = link.pos_ned.copy()
-        dist = float(np.linalg.norm(start_ned - a))
-        t_go = time.monotonic()
-        dur = dist / o.transit_speed
-        yaw_start = float(yaw_enu_to_ned(run.frame.yaw_to_local(start_yaw)))
-        still_since: float | None = None
-        while True:
-            if self.abort.is_set():
-                raise Abort()
-            now = time.monotonic()
-            s = 1.0 if dur <= 0 else min(1.0, (now - t_go) / dur)
-            vel = np.zeros(3) if s >= 1.0 or dist == 0 else (start_ned - a) / dur
-            run.target = (a + s * (start_ned - a), vel, yaw_start, None, 0.0)
-            d = float(np.linalg.norm(link.pos_ned - start_ned))
-            run.start_distance = d
-            if s >= 1.0 and d < o.start_tolerance and \
-                    float(np.linalg.norm(link.vel_ned)) < o.still_speed:
-                still_since = now if still_since is None else still_since
-                if now - still_since >= o.still_time:
-                    return
-            else:
-                still_since = None
-            if now - t_go > dur + o.start_timeout:
-                speed = float(np.linalg.norm(link.vel_ned))
-                raise FlightError(
-                    f"vehicle '{run.name}': did not reach its start: {d:.2f} m away at "
-                    f"{speed:.2f} m/s after {now - t_go:.1f} s (fly.start_tolerance "
-                    f"{o.start_tolerance:g} m, nearly still for {o.still_time:g} s; planned "
-                    f"transit {dur:.1f} s + fly.start_timeout {o.start_timeout:g} s)"
-                    f"{self._texts(run)}")
-            time.sleep(0.02)
-
-    def _capture(self, run: VehicleRun) -> None:
-        link = run.link
-        if link.autopilot == "ardupilot":  # DO_DIGICAM_CONTROL param5 = 1: shoot
-            cmd, params, name = MAV.MAV_CMD_DO_DIGICAM_CONTROL, (0, 0, 0, 0, 1.0), \
-                "DO_DIGICAM_CONTROL"
-        else:  # IMAGE_START_CAPTURE: camera id 0 (all), interval 0, 1 image
-            cmd, params, name = MAV.MAV_CMD_IMAGE_START_CAPTURE, (0, 0, 1.0), \
-                "IMAGE_START_CAPTURE"
-        res = link.command(cmd, params, self.opt.ack_timeout)
-        run.captures.append(f"{name} {mv.RESULT_NAMES.get(res, 'no answer')}")
-
-    # ------------------------------------------------------------------ the flight
     def connect(self) -> None:
+        """A link to every vehicle (the members, then the spares), each heard within
+        connect_timeout s."""
+        runs = self.fleet.runs
         for name in self.traj.names:
             link = VehicleLink(name, self.connections[name], self.opt.gcs_sysid,
                                self.opt.gcs_compid)
-            self.runs.append(VehicleRun(name, link, self.vehicles.get(name), self.traj.agents[name]))
+            runs.append(VehicleRun(name, link, self.vehicles.get(name), self.traj.agents[name]))
         for name, conn in self.spares.items():
             link = VehicleLink(name, conn, self.opt.gcs_sysid, self.opt.gcs_compid)
-            self.runs.append(VehicleRun(name, link, self.spare_specs.get(name),
-                                        hold_ref(np.zeros(3), 0.0, 0.0, 0.0), role="spare"))
+            runs.append(VehicleRun(name, link, self.spare_specs.get(name),
+                                   hold_ref(np.zeros(3), 0.0, 0.0, 0.0), role="spare"))
         end = time.monotonic() + self.opt.connect_timeout
-        for run in self.runs:
+        for run in runs:
             while run.link.last_hb < 0 and time.monotonic() < end:
                 run.link.gcs_heartbeat()
                 time.sleep(0.05)
@@ -1220,45 +150,21 @@ class Flight:
             run.phase = "connected"
 
     def dry_run(self) -> FlightResult:
+        """Connect and prepare every vehicle (for at most dry_wait s), arm nothing: report."""
         try:
             self.connect()
             threads = [threading.Thread(target=self._dry_prepare, args=(run,), daemon=True)
-                       for run in self.runs]
+                       for run in self.fleet.runs]
             for t in threads:
                 t.start()
             for t in threads:
                 t.join()
-            report = []
-            for run in self.runs:
+            for run in self.fleet.runs:
                 if run.failure is not None:
                     raise run.failure
-                pos = run.position_enu()
-                start = run.ref["pos"][0]
-                ok = pos is not None and bool(np.all(np.isfinite(pos)))
-                dist = float(np.linalg.norm(start - pos)) if ok else None
-                reachable = dist is not None and dist <= self.opt.max_transit and start[2] > 0.2
-                if run.role == "spare":  # it takes off where it is
-                    start, dist, reachable = pos if ok else start, 0.0 if ok else None, ok
-                fc = run.frame_choice
-                report.append({
-                    "name": run.name, "role": run.role, "connection": run.link.conn_str,
-                    "autopilot": run.link.autopilot, "mode": run.link.mode,
-                    "armed": run.link.armed,
-                    "waiting_for": run.waiting_for or None,
-                    "autopilot_says": run.last_text() or None,
-                    "position": [round(float(x), 3) for x in pos] if ok else None,
-                    "start": [round(float(x), 3) for x in start],
-                    "distance_to_start": None if dist is None else round(dist, 3),
-                    "reachable": bool(reachable),
-                    "frame": None if fc is None else frame_doc(fc),
-                    "gimbal": run.gimbal,
-                    "gimbal_limits_deg": None if run.gimbal_limits is None else
-                    [round(math.degrees(x), 2) for x in run.gimbal_limits],
-                    "limits": {k: v for k, v in run.link.params.items()},
-                    "exceeds": run.violations, "warnings": run.warnings,
-                    "fallback_streams": run.fallback})
-            return FlightResult(self.runs, True, "dry run: nothing armed", self.traj.rate, True,
-                                report)
+            report = [dry_report(run, self.opt.max_transit) for run in self.fleet.runs]
+            return FlightResult(self.fleet.runs, True, "dry run: nothing armed", self.traj.rate,
+                                True, report)
         finally:
             self.close()
 
@@ -1271,378 +177,54 @@ class Flight:
 
         threading.Thread(target=beat, daemon=True).start()
         try:
-            self._prepare(run, self.opt.dry_wait, fail=False)
+            self.prep.prepare(run, self.opt.dry_wait, fail=False)
         except BaseException as exc:  # reported by dry_run
             run.failure = exc
         finally:
             done.set()
 
     def run(self) -> FlightResult:
-        if self.replan is not None and self.opt.on_vehicle_loss == "reconfigure":
-            self.replanner = Replanner(self.replan)  # spawned and warmed while we connect
-        worker = threading.Thread(target=self._worker, daemon=True, name="reconfigure")
-        worker.start()
+        """Fly: connect, a setpoint stream and a pilot thread per vehicle, supervised until
+        every pilot returns or the flight aborts (then the safe action); everything closed."""
+        fleet = self.fleet
+        self.reconf.start()  # the worker process is spawned and warmed while we connect
         pilots = []
         streams = []
         try:
             self.connect()
-            for run in self.runs:
-                s = threading.Thread(target=self._stream, args=(run,), daemon=True,
+            for run in fleet.runs:
+                s = threading.Thread(target=self.stream.run, args=(run,), daemon=True,
                                      name=f"stream-{run.name}")
-                p = threading.Thread(target=self._pilot, args=(run,), daemon=True,
+                p = threading.Thread(target=self.pilot.fly, args=(run,), daemon=True,
                                      name=f"pilot-{run.name}")
                 streams.append(s)
                 pilots.append(p)
                 s.start()
                 p.start()
-            self._watch(pilots)
+            self.supervisor.watch(pilots)
         except KeyboardInterrupt:
-            self._abort("interrupted (Ctrl-C)")
+            self.supervisor.abort("interrupted (Ctrl-C)")
         finally:
-            if self.abort.is_set():
-                self._safe_action()
+            if fleet.abort.is_set():
+                self.supervisor.safe_action()
             for p in pilots:
                 p.join(timeout=5)
-            for run in self.runs:
+            for run in fleet.runs:
                 if run.phase != "done" and not run.left:
-                    run.phase = "aborted" if self.abort.is_set() else run.phase
-            self.closing.set()
+                    run.phase = "aborted" if fleet.abort.is_set() else run.phase
+            fleet.closing.set()
             for s in streams:
                 s.join(timeout=2)
-            self._queue.put(None)
-            worker.join(timeout=2)
-            if self.replanner is not None:
-                self.replanner.close()
+            self.reconf.stop()
             self.close()
-        members = [r for r in self.runs if r.role == "member" or r.joined_at is not None]
-        completed = not self.abort.is_set() and all(
+        members = [r for r in fleet.runs if r.role == "member" or r.joined_at is not None]
+        completed = not fleet.abort.is_set() and all(
             r.status in ("completed", "left") for r in members) and \
             any(r.status == "completed" for r in members)
-        return FlightResult(self.runs, completed, self.abort_reason or "completed",
-                            self.traj.rate, reconfigurations=self.reconfigurations,
+        return FlightResult(fleet.runs, completed, fleet.abort_reason or "completed",
+                            self.traj.rate, reconfigurations=fleet.reconfigurations,
                             on_vehicle_loss=self.opt.on_vehicle_loss)
 
-    def _abort(self, reason: str) -> None:
-        if not self.abort.is_set():
-            self.abort_reason = reason
-            self.abort.set()
-
-    def _loss(self, run: VehicleRun) -> tuple[str, str | None, str, str] | None:
-        """Why run is lost to the flight, if it is: (reason for the team's record, the action
-        to send it or None, the abort message of on_vehicle_loss = abort, run.reason then)."""
-        o, link = self.opt, run.link
-        flying = ("takeoff", "transit", "ready", "stream", "hold", "joining")
-        age = link.heartbeat_age()
-        if age > o.link_timeout:
-            return (f"link lost (no heartbeat for {age:.1f} s)", None,
-                    f"vehicle '{run.name}' lost (no heartbeat for {age:.1f} s)",
-                    f"lost: no heartbeat for {age:.1f} s")
-        p = link.pos_ned
-        if p is not None and not np.all(np.isfinite(p)) and run.phase in flying + ("arming",
-                                                                                    "finish"):
-            return ("position not a number", "land",
-                    f"vehicle '{run.name}' lost (its local position is not a number: "
-                    f"{p.tolist()})", "lost: position not a number")
-        if run.expect_mode and link.mode == run.expect_mode:
-            run.mode_seen = True
-        if run.expect_mode and run.mode_seen and run.phase in flying \
-                and link.mode != run.expect_mode:
-            who = "autopilot" if link.mode in ("RTL", "LAND") else "pilot"
-            low = o.battery_reserve is not None and link.battery < o.battery_reserve
-            why = f"battery {link.battery:.0f}%, " if low else ""
-            return (f"{who} took over ({why}mode {link.mode})", None,
-                    f"vehicle '{run.name}' left {run.expect_mode} (now {link.mode})"
-                    f"{self._texts(run)}", f"mode {link.mode} taken over {run.expect_mode}")
-        if o.battery_reserve is not None and run.phase in flying and \
-                link.battery < o.battery_reserve:
-            why = f"battery {link.battery:.0f}% < reserve {o.battery_reserve:g}%"
-            return (why, o.on_leave, f"vehicle '{run.name}': {why}", why)
-        return None
-
-    def _can_leave(self, run: VehicleRun) -> bool:
-        return (self.opt.on_vehicle_loss == "reconfigure" and self.go.is_set()
-                and not self.abort.is_set() and self.replanner is not None
-                and (run.name not in self.team or len(self.team) > 1))
-
-    def _watch(self, pilots: list[threading.Thread]) -> None:
-        o = self.opt
-        last_status = 0.0
-        while True:
-            now = time.monotonic()
-            while not self._removals.empty():
-                name = self._removals.get()
-                run = next((r for r in self.runs if r.name == name), None)
-                if run is None or run.left or run.phase == "done":
-                    self.events.append(f"remove {name}: no such vehicle in the flight")
-                elif self._can_leave(run):
-                    self._leave(run, "removed by operator", o.on_leave)
-                else:
-                    run.reason = "removed by operator"
-                    self._abort(f"vehicle '{name}' removed by the operator")
-                    return
-            for run in self.runs:
-                if run.left or run.phase == "done":
-                    continue
-                if run.role == "spare" and not run.called:
-                    if run.failure is not None or run.link.heartbeat_age() > o.link_timeout:
-                        if not self.go.is_set():  # prepared with the fleet, or nobody flies
-                            why = str(run.failure) if run.failure is not None else \
-                                f"spare '{run.name}' lost (no heartbeat)"
-                            run.reason = why
-                            self._abort(why)
-                            return
-                        self._leave(run, "spare lost before it was needed", None)
-                    continue
-                if run.failure is not None:
-                    if run.role == "spare" and self._can_leave(run):
-                        self._leave(run, f"failed: {run.failure}", o.on_leave)
-                        continue
-                    self._abort(str(run.failure))
-                    run.reason = str(run.failure)
-                    return
-                loss = self._loss(run)
-                if loss is not None:
-                    if self._can_leave(run):
-                        self._leave(run, loss[0], loss[1])
-                        continue
-                    run.reason = loss[3]
-                    self._abort(loss[2])
-                    return
-                if run.phase == "stream" and not run.error <= o.max_error \
-                        and not math.isnan(run.error):
-                    run.reason = f"tracking error {run.error:.2f} m"
-                    self._abort(f"vehicle '{run.name}' is {run.error:.2f} m off its reference "
-                                f"(max_error {o.max_error:g} m)")
-                    return
-            if not self.go.is_set() and all(r.phase == "ready" for r in self.runs
-                                            if r.role == "member"):
-                self.t0 = time.monotonic() + 0.5
-                self.go.set()
-            if self.on_status is not None and now - last_status > 0.25:
-                self.on_status(self.runs)
-                last_status = now
-            if all(not p.is_alive() for p in pilots):
-                if self.on_status is not None:
-                    self.on_status(self.runs)
-                return
-            time.sleep(0.05)
-
-    # ------------------------------------------------------------------ reconfiguration
-    def _leave(self, run: VehicleRun, reason: str, send: str | None) -> None:
-        """run leaves the team: no more setpoints (its autopilot, its pilot or ``send`` has it
-        now), the others re-plan without it, a spare is called."""
-        t = self.clock()
-        run.left, run.left_at, run.status, run.reason = True, t, "left", reason
-        run.phase = "left"
-        run.expect_mode = ""
-        run.target = None
-        run.pitch_target = None
-        run.pending = None
-        self.events.append(f"{t:.1f} s: {run.name} left: {reason}")
-        if send is not None:
-            threading.Thread(target=self._send_mode, args=(run, send), daemon=True).start()
-        with self.lock:
-            if run.name in self.team:
-                self.team.remove(run.name)
-                self._enqueue(("leave", run.name, reason, t))
-                self._call_spare()
-            elif run.role == "spare" and run.called and not run.join_queued:
-                self._busy -= 1  # its join will not come
-
-    def _call_spare(self) -> None:
-        for r in self.runs:
-            if r.role == "spare" and r.prepared and not r.called and not r.left and \
-                    r.link.heartbeat_age() < self.opt.link_timeout:
-                r.called = True
-                self._busy += 1  # the team waits for it
-                self.events.append(f"{self.clock():.1f} s: spare {r.name} called")
-                return
-
-    def _send_mode(self, run: VehicleRun, action: str) -> None:
-        name = mv.SAFE_MODE.get(run.link.autopilot, mv.SAFE_MODE["px4"])[action]
-        params = mv.mode_command_params(run.link.autopilot, name)
-        for _ in range(3):
-            if run.link.command(MAV.MAV_CMD_DO_SET_MODE, params, 0.5) == MAV.MAV_RESULT_ACCEPTED:
-                return
-        run.warnings.append(f"vehicle '{run.name}': mode {name} ({action}) after it left: "
-                            "no ACCEPTED answer")
-
-    def _enqueue(self, item: tuple, count: bool = True) -> None:
-        if count:
-            self._busy += 1
-        self._queue.put(item)
-
-    def _worker(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            try:
-                self._reconfigure(*item)
-            except Exception as exc:  # the team keeps (holds) its references; recorded
-                kind, name, reason, t = item
-                msg = f"re-planning after {name} {'joined' if kind == 'join' else 'left'} " \
-                    f"failed: {type(exc).__name__}: {exc}"
-                self.events.append(f"{self.clock():.1f} s: {msg}")
-                self.reconfigurations.append({
-                    "t": round(float(t), 3), "t_switch": None,
-                    "left": [name] if kind == "leave" else [],
-                    "joined": [name] if kind == "join" else [], "reason": reason,
-                    "applied": False, "error": msg, "team": list(self.team)})
-                self._join_failed(kind, name, msg)
-            finally:
-                with self.lock:
-                    self._busy -= 1
-
-    def _state(self, run: VehicleRun, t_switch: float) -> object:
-        """run as covplan.fly.replan.MemberState at t_switch: the planner starts it at the pose
-        of the references in force then (deterministic: the offline plan's "same state"), the
-        new references start on them (position, velocity, yaw, yaw rate, camera pitch); its
-        measured velocity is recorded."""
-        from covplan.fly.replan import MemberState
-
-        pend = run.pending
-        refs = pend[1] if pend is not None and pend[0] <= t_switch + 1e-9 else run.ref
-        p, v, yaw, a, w, pitch = ref_at(refs, t_switch, self.traj.rate)
-        u = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw),
-                      math.sin(pitch)])
-        vel = run.frame.vec_to_world(ned_to_enu(run.link.vel_ned))
-        return MemberState(run.name, np.array(p, dtype=float), np.array(vel, dtype=float), u,
-                           np.array(p, dtype=float), np.array(v, dtype=float),
-                           np.array(a, dtype=float), float(yaw), float(w), float(pitch))
-
-    def _reconfigure(self, kind: str, name: str, reason: str, t: float) -> None:
-        """One team change: re-plan (worker process) while everybody streams what it has,
-        retime when the switch time was missed, check, then hand out the new references."""
-        o, rate = self.opt, self.traj.rate
-        by = {r.name: r for r in self.runs}
-        assert self.replanner is not None and self.replan is not None
-        t_switch = max(t, self.clock()) + o.reconfigure_lead
-        with self.lock:  # every member before the change (owners' keys), leavers included
-            team = [n for n in self.owners if n in by]
-        if kind == "join" and by[name].left:
-            return
-        states = [self._state(by[n], t_switch) for n in team]
-        joined = [self._state(by[name], t_switch)] if kind == "join" else []
-        # the leaver of this event, and any member lost meanwhile whose own event is queued
-        left = [name] if kind == "leave" else []
-        owners = {n: np.asarray(v) for n, v in self.owners.items()}
-        wall = time.monotonic()
-        r = self.replanner.call("reconfigure", owners, states, left, joined, t, t_switch, rate,
-                                reason=reason)
-        retimed = 0
-        while self.clock() > r.t_switch - o.switch_margin and retimed < 3:
-            t2 = self.clock() + max(o.switch_margin * 2, 0.2)
-            r = self.replanner.call("retime", r, [self._state(by[n], t2) for n in r.names],
-                                    t2, rate)
-            retimed += 1
-        wall = time.monotonic() - wall
-        problem = self._check(r)
-        rec = {"t": round(float(r.t), 3), "t_switch": round(float(r.t_switch), 3),
-               "left": list(r.left), "joined": list(r.joined), "reason": r.reason or reason,
-               "replan_wall_s": round(float(r.wall_s), 3), "wall_s": round(wall, 3),
-               "retimed": retimed, "certificate": _plain(r.certificate),
-               "cov_before": sig(r.cov_before, 6), "cov_after": sig(r.cov_after, 6),
-               "min_separation": sig(r.min_separation, 4), "team": list(r.names),
-               "converged": bool(r.converged), "applied": not problem,
-               "joined_pose": {s.name: {"position": [sig(x, 6) for x in s.position],
-                                        "direction": [sig(x, 6) for x in s.direction]}
-                               for s in joined}}
-        if problem:
-            rec["error"] = problem
-            self.reconfigurations.append(rec)
-            self.events.append(f"{self.clock():.1f} s: new references refused: {problem}")
-            self._join_failed(kind, name, problem)
-            return
-        with self.lock:
-            for n, refs in r.references.items():
-                run = by.get(n)
-                if run is None or run.left:
-                    continue
-                run.pending = (float(r.t_switch), {k: np.asarray(v) for k, v in refs.items()})
-                run.ends_early = False
-                if run.role == "spare" and n not in self.team:
-                    self.team.append(n)
-                    run.joined_at = float(r.t_switch)
-            self.owners = {n: np.asarray(v) for n, v in r.owners.items()}
-            self.end = max(float(refs["t"][-1]) for n, refs in r.references.items()
-                           if n in by and not by[n].left)
-        self.reconfigurations.append(rec)
-        who = ", ".join([f"-{n}" for n in r.left] + [f"+{n}" for n in r.joined])
-        self.events.append(f"{self.clock():.1f} s: team {' '.join(self.team)} ({who}): new "
-                           f"references from {r.t_switch:.1f} s, re-planned in {wall:.2f} s")
-
-    def _join_failed(self, kind: str, name: str, why: str) -> None:
-        """A spare whose join could not be re-planned drops out (the watchdog sends it to
-        on_leave); the team flies on without it."""
-        run = next((r for r in self.runs if r.name == name), None)
-        if kind == "join" and run is not None and not run.left:
-            run.failure = FlightError(f"spare '{name}' could not join: {why}")
-
-    def _check(self, r: object) -> str:
-        """What is wrong with a reconfiguration's references ('' when nothing): a pair closer
-        than rho, a reference outside planner.bounds or not a number, a jump at the switch."""
-        rho = float(self.replan.mission.collision.rho)  # type: ignore[union-attr]
-        if r.min_separation < rho - 1e-6:  # type: ignore[attr-defined]
-            return f"two vehicles would come {r.min_separation:.2f} m apart (collision.rho " \
-                f"{rho:g} m)"  # type: ignore[attr-defined]
-        lo = hi = None
-        if self.bounds is not None:
-            lo, hi = np.asarray(self.bounds.min, dtype=float), np.asarray(self.bounds.max, dtype=float)
-        for n, refs in r.references.items():  # type: ignore[attr-defined]
-            cols = [np.asarray(refs[k], dtype=float) for k in ("t", "pos", "vel", "acc", "yaw",
-                                                               "yaw_rate", "pitch")]
-            if not all(np.all(np.isfinite(c)) for c in cols):
-                return f"the references of {n} are not all numbers"
-            if lo is not None and (np.any(cols[1] < lo - 1e-6) or np.any(cols[1] > hi + 1e-6)):
-                return f"the references of {n} leave planner.bounds"
-        return ""
-
-    def _safe_action(self) -> None:
-        """on_abort for every vehicle that may be in the air (not those that left the team:
-        they were sent to on_leave, or their pilot or autopilot has them)."""
-        for run in self.runs:
-            if run.status == "completed" or run.left:
-                continue
-            if run.status == "flying" or run.link.armed:
-                run.status = "aborted"
-                run.reason = run.reason or self.abort_reason
-                action = mv.SAFE_MODE.get(run.link.autopilot, mv.SAFE_MODE["px4"])[
-                    self.opt.on_abort]
-                params = mv.mode_command_params(run.link.autopilot, action)
-                for _ in range(3):
-                    if run.link.command(MAV.MAV_CMD_DO_SET_MODE, params, 0.5) == \
-                            MAV.MAV_RESULT_ACCEPTED:
-                        break
-                run.target = None
-                run.pitch_target = None
-            elif run.status == "not flown":
-                run.reason = run.reason or f"not flown: {self.abort_reason}"
-
     def close(self) -> None:
-        for run in self.runs:
+        for run in self.fleet.runs:
             run.link.close()
-
-
-def _plain(x: object) -> object:
-    """numpy scalars and arrays inside a record as plain YAML values."""
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _plain(x.tolist())
-    if isinstance(x, (np.bool_, bool)):
-        return bool(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(sig(float(x), 6)) if math.isfinite(float(x)) else None
-    return x
-
-
-def frame_doc(fc: FrameChoice) -> dict:
-    """A vehicle's frame as recorded in flight.yaml and the dry run's report."""
-    return {"source": fc.source, "origin": [round(float(x), 4) for x in fc.frame.origin],
-            "yaw_deg": round(math.degrees(fc.frame.yaw), 4),
-            "ground_offset": round(fc.ground_offset, 4)}

@@ -1,4 +1,5 @@
-"""The flight folder: what `covplan fly` writes, also after an abort.
+"""What a flight records: its result (:class:`FlightResult`), the dry run's report of each
+vehicle, and the flight folder, what `covplan fly` writes, also after an abort:
 
     flight.csv   agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch
                  (mission clock s; world frame m, rad; pitch: the gimbal's measured pitch,
@@ -18,15 +19,88 @@ moment the team took it in (holding where it climbed to until its references tak
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 import yaml
 
 from covplan import __version__
-from covplan.fly.fly import FlightResult, FlyOptions, frame_doc
+from covplan.fly.options import FlyOptions
+from covplan.fly.state import FrameChoice, VehicleRun
 from covplan.io.folders import fmt, sig
 
 HEADER = "agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"
+
+
+@dataclass
+class FlightResult:
+    """What a flight ends with: every vehicle's run, whether it completed (else why not), the
+    references' rate (Hz); a dry run's report (dry_report of each vehicle); the team's
+    reconfigurations."""
+
+    vehicles: list[VehicleRun]
+    completed: bool
+    reason: str
+    rate: float
+    dry_run: bool = False
+    report: list[dict] = field(default_factory=list)
+    reconfigurations: list[dict] = field(default_factory=list)  # flight.yaml's records
+    on_vehicle_loss: str = "abort"
+
+
+def plain(x: object) -> object:
+    """numpy scalars and arrays inside a record as plain YAML values."""
+    if isinstance(x, dict):
+        return {str(k): plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return plain(x.tolist())
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(sig(float(x), 6)) if math.isfinite(float(x)) else None
+    return x
+
+
+def frame_doc(fc: FrameChoice) -> dict:
+    """A vehicle's frame as recorded in flight.yaml and the dry run's report."""
+    return {"source": fc.source, "origin": [round(float(x), 4) for x in fc.frame.origin],
+            "yaw_deg": round(math.degrees(fc.frame.yaw), 4),
+            "ground_offset": round(fc.ground_offset, 4)}
+
+
+def dry_report(run: VehicleRun, max_transit: float) -> dict:
+    """What the dry run reports of one prepared vehicle (nothing armed): where it is, how far
+    from its start and whether that is reachable (within max_transit m, the start above
+    0.2 m), its frame, gimbal, limits and warnings."""
+    pos = run.position_enu()
+    start = run.ref["pos"][0]
+    ok = pos is not None and bool(np.all(np.isfinite(pos)))
+    dist = float(np.linalg.norm(start - pos)) if ok else None
+    reachable = dist is not None and dist <= max_transit and start[2] > 0.2
+    if run.role == "spare":  # it takes off where it is
+        start, dist, reachable = pos if ok else start, 0.0 if ok else None, ok
+    fc = run.frame_choice
+    return {
+        "name": run.name, "role": run.role, "connection": run.link.conn_str,
+        "autopilot": run.link.autopilot, "mode": run.link.mode,
+        "armed": run.link.armed,
+        "waiting_for": run.waiting_for or None,
+        "autopilot_says": run.last_text() or None,
+        "position": [round(float(x), 3) for x in pos] if ok else None,
+        "start": [round(float(x), 3) for x in start],
+        "distance_to_start": None if dist is None else round(dist, 3),
+        "reachable": bool(reachable),
+        "frame": None if fc is None else frame_doc(fc),
+        "gimbal": run.gimbal,
+        "gimbal_limits_deg": None if run.gimbal_limits is None else
+        [round(math.degrees(x), 2) for x in run.gimbal_limits],
+        "limits": {k: v for k, v in run.link.params.items()},
+        "exceeds": run.violations, "warnings": run.warnings,
+        "fallback_streams": run.fallback}
 
 
 def flight_files(res: FlightResult, opt: FlyOptions, traj_name: str) -> dict[str, str]:

@@ -12,7 +12,7 @@ own too (PX4 every 250 ms, giving up after 5 s; ArduPilot every 1 s, giving up a
 MISSION_ACK OPERATION_CANCELLED), so an item may be asked for twice: every request is answered,
 and ArduPilot's MISSION_ACK INVALID_SEQUENCE for a duplicate item is not an error.
 
-Runs on a :class:`covplan.fly.fly.VehicleLink` (which reads the link and filters by system id);
+Runs on a :class:`covplan.fly.link.VehicleLink` (which reads the link and filters by system id);
 the client adds itself as a listener and keeps MISSION_CURRENT / MISSION_ITEM_REACHED too.
 """
 
@@ -71,7 +71,7 @@ class MissionClient:
     """The mission protocol on one vehicle link. ``current`` / ``reached``: the last
     MISSION_CURRENT and MISSION_ITEM_REACHED sequence numbers heard (-1: none)."""
 
-    link: Any  # covplan.fly.fly.VehicleLink
+    link: Any  # covplan.fly.link.VehicleLink
     gcs_sysid: int = 255
     opt: ProtocolOptions = field(default_factory=ProtocolOptions)
 

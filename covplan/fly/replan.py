@@ -1,6 +1,7 @@
 """In-flight reconfiguration: a vehicle leaves or joins, the team re-plans and flies on.
 
-The numerical core of issue 16 (no MAVLink here: covplan.fly.fly calls it from its loop).
+The numerical core of issue 16 (no MAVLink here: covplan.fly.reconfigure calls it, in the
+worker process of covplan.fly.replan_worker).
 
 - :func:`reconfigure`: from the team's state at the switch time (every member's pose and
   camera direction, its current references, the landmark sets), apply the leave and/or
