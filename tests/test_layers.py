@@ -97,7 +97,10 @@ def test_the_checker_sees_a_violation(tmp_path):
 FLY_LEVELS = {
     "_mavlink": 0, "frames": 0,  # pymavlink behind one module; frame conversions
     "options": 1, "replan": 1,  # the options and errors; the re-planning core (numerical)
-    "sim": 1, "sim_vehicle": 1, "sim_link": 1, "sim_mission": 1, "sim_mission_transfer": 1,
+    # the simulated fleet: the vehicle's MAVLink side, its autopilot's behaviour, the mission
+    # transfers; the vehicle model, the mission executor; the fleet
+    "sim_link": 1, "sim_autopilot": 1, "sim_mission_transfer": 1,
+    "sim_vehicle": 2, "sim_mission": 2, "sim": 3,
     "link": 2, "replan_worker": 2,  # a vehicle's MAVLink session; the re-planning process
     "state": 3, "mission_protocol": 3,  # what the parts share; the mission protocol
     "prepare": 4, "folder": 4,  # a vehicle's preparation; the records
@@ -138,6 +141,20 @@ def test_no_fly_module_imports_its_level_or_above():
             elif other != me and FLY_LEVELS[other] >= FLY_LEVELS[me]:
                 bad.append(f"{path.relative_to(ROOT)}:{line} ({me}, level {FLY_LEVELS[me]}) "
                            f"imports covplan.fly.{other} (level {FLY_LEVELS[other]})")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_simulated_fleet_and_the_flight_know_nothing_of_each_other():
+    """The built-in fleet speaks MAVLink as a vehicle would, built on _mavlink and frames only;
+    the flight never reaches into it (tests and `covplan sim` put them together)."""
+    bad = []
+    for path in sorted((PACKAGE / "fly").glob("*.py")):
+        sim_side = path.stem.startswith("sim")
+        for line, other in fly_imports(path):
+            if other in ("_mavlink", "frames"):
+                continue
+            if other.startswith("sim") != sim_side:
+                bad.append(f"{path.relative_to(ROOT)}:{line} imports covplan.fly.{other}")
     assert not bad, "\n".join(bad)
 
 
