@@ -7,14 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
 from covplan.mission import parse_mission
 from covplan.plan.model import FootprintParams, total_cov, vis
-from covplan.plan.planner import _exchange, _State, plan
+from covplan.plan.planner import _exchange, _State, plan, tolerance
 
 
 def mission(agents, *, rho=0.0, structure=False, planner=None, events=None, footprint=None):
@@ -52,7 +52,10 @@ def test_single_landmark_single_agent_converges_to_the_optimum():
 
 
 def _check_tessellation(m, lm, r):
-    """Recompute Definition 4 from the final poses with the reference model."""
+    """Recompute Definition 4 from the final poses with the reference model, condition 1 to
+    the exchange tolerance (``min_gain``, 0.01 by default): a landmark moves only when the
+    partner sees it better by more than that, so a converged run may leave a non-owner
+    seeing a landmark better by up to the tolerance, and the certificate allows exactly that."""
     fps = [FootprintParams(a.footprint.D, a.footprint.alpha, a.footprint.beta, a.footprint.gamma)
            for a in m.agents]
     ids = np.flatnonzero(r.present)
@@ -60,7 +63,11 @@ def _check_tessellation(m, lm, r):
     V = np.stack([vis(r.positions[i], r.directions[i], fps[i], lm.positions, lm.view_directions,
                       bodies[i], m.collision.rho) for i in ids])
     own = V[np.searchsorted(ids, r.owner), np.arange(len(lm))]
-    assert (V.max(axis=0) - own <= 1e-9).all(), "a landmark is better seen by a non-owner"
+    gap = V.max(axis=0) - own
+    assert (gap <= tolerance(m.planner.exchange, own) + 1e-9).all(), \
+        "a landmark is better seen by a non-owner by more than the exchange tolerance"
+    assert r.gap_within
+    np.testing.assert_allclose(r.max_vis_gap, max(0.0, gap.max()), rtol=1e-6, atol=1e-9)
     total, covs = total_cov(r.positions, r.directions, fps, lm.positions, lm.view_directions,
                             r.owner, bodies, m.collision.rho)
     np.testing.assert_allclose(total, r.total, rtol=1e-9)
@@ -71,6 +78,10 @@ def _check_tessellation(m, lm, r):
 @settings(max_examples=12, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.integers(2, 4), st.sampled_from(["border", "round-robin",
                                                                        "random", "nearest"]))
+# converged with a non-owner seeing a landmark better by 0.0031 (31) and 0.006 (153), both
+# within min_gain = 0.01: the smallest such seed, and the one CI found
+@example(31, 3, "border")
+@example(153, 2, "round-robin")
 def test_total_coverage_never_decreases_without_collisions(seed, n_agents, partner):
     rng = np.random.default_rng(seed)
     lm = sphere_landmarks(int(rng.integers(20, 200)), r=float(rng.uniform(0.5, 2)), seed=seed)
