@@ -248,11 +248,16 @@ def _sampled_moving(W: np.ndarray, opt: SmoothOptions, tangent: np.ndarray, sd_s
     sample. A moving start cannot be slowed by a uniform time-scale (its first velocity is
     given), so TOPPRA aims 3 % under the acceleration bound and, where the samples between
     its gridpoints still overshoot, runs again under bounds tightened by the overshoot
-    (twice on its 1 cm grid, then on the 2 mm one); the start's own speed and yaw rate are
-    always kept feasible. Raises ParameterizationError."""
+    (twice on its 1 cm grid, then on the 2 mm one); the start's own speed is always kept
+    feasible. Its yaw rate too, unless the yaw-rate bound must be tightened below it (a
+    start turning at the bound, a yaw overshoot elsewhere on the path): the start's yaw
+    slope tangent[3] is then lowered to fit under the tightened bound, and the references'
+    first yaw rate is that lowered one (the yaw itself stays continuous; a yaw rate over
+    the bound cannot be continued anyway). Returns ts (T,), q, q', q'' (T, 5) with
+    q'(0) = tangent * sd_start (yaw part as lowered). Raises ParameterizationError."""
     knots = _knots(W)
+    tangent = np.array(tangent, dtype=np.float64)
     v0 = float(np.linalg.norm(tangent[:3])) * sd_start
-    w0 = abs(float(tangent[3])) * sd_start
     tight = dataclasses.replace(opt, accel=opt.accel * MOVING_MARGIN)
     for attempt in range(6):
         grid = GRID_STEPS[0] if attempt < 2 else GRID_STEPS[-1]
@@ -262,13 +267,16 @@ def _sampled_moving(W: np.ndarray, opt: SmoothOptions, tangent: np.ndarray, sd_s
         ts = np.arange(n) / opt.rate
         q, qd, qdd = par.sample(ts)
         q[-1], qd[-1], qdd[-1] = W[-1], 0.0, 0.0
-        q[0] = W[0]
+        q[0], qd[0, 3] = W[0], tangent[3] * sd_start
         if _worst_ratio(qd, qdd, opt) <= 1.0:
             return ts, q, qd, qdd
         rs, ry, ra = (max(r, 1.0) * (1 + 1e-3) for r in _ratios(qd, qdd, opt))
+        yaw_rate = tight.yaw_rate / ry
+        w0 = abs(float(tangent[3])) * sd_start
+        if w0 * (1 + 1e-9) > yaw_rate:  # the start's yaw rate no longer fits: lower it
+            tangent[3] *= yaw_rate * (1 - 1e-6) / w0
         tight = dataclasses.replace(tight, speed=max(tight.speed / rs, v0 * (1 + 1e-9)),
-                                    yaw_rate=max(tight.yaw_rate / ry, w0 * (1 + 1e-9)),
-                                    accel=tight.accel / ra)
+                                    yaw_rate=yaw_rate, accel=tight.accel / ra)
     raise ParameterizationError("the samples between TOPPRA's gridpoints exceed a bound")
 
 
@@ -380,13 +388,14 @@ def smooth_from(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray, start: M
     spline is clamped to the tangent (v/|v|, yaw_rate/|v|, 0) at s = 0 and TOPPRA starts
     from the path velocity sd_start = |v|, so position and velocity are continuous at the
     start; the yaw rate too where |yaw_rate|/|v| <= 10 rad/m (else the yaw starts turning
-    from 0 rad/s). The path from the start (see _blend) goes straight along v for 1.25
-    stopping distances (v^2 / 2a, at least 3 ``thin``: room to slow down on before a turn;
-    in theory always enough, it can stop on it), then on a Bezier curve tangent to v into
-    the planner path two stopping distances further along it; where TOPPRA still finds
-    that infeasible, leads of 2.5, 5 and 10 stopping distances are tried (the lead is
-    where the old references were heading anyway, so it costs little when the new path
-    goes on ahead and is needed when it turns away or back).
+    from 0 rad/s) and TOPPRA can keep the yaw-rate bound on the rest of the path from it
+    (else it starts lower, see _sampled_moving). The path from the start (see _blend) goes
+    straight along v for 1.25 stopping distances (v^2 / 2a, at least 3 ``thin``: room to
+    slow down on before a turn; in theory always enough, it can stop on it), then on a
+    Bezier curve tangent to v into the planner path two stopping distances further along
+    it; where TOPPRA still finds that infeasible, leads of 2.5, 5 and 10 stopping distances
+    are tried (the lead is where the old references were heading anyway, so it costs little
+    when the new path goes on ahead and is needed when it turns away or back).
     The acceleration may jump at the start (within the bound: from the old
     references' to TOPPRA's). The result's start is t[0].
     Raises ParameterizationError (a CovplanError) when no attempt is feasible.
@@ -444,7 +453,7 @@ def smooth_from(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray, start: M
     if tangent is None:
         qd[0] = 0.0
     else:
-        qd[0, :3], qd[0, 3], qd[0, 4] = v, tangent[3] * sd0, 0.0
+        qd[0, :3], qd[0, 4] = v, 0.0  # qd[0, 3]: the start's yaw rate as continued
     length = float(np.sum(np.linalg.norm(np.diff(q[:, :3], axis=0), axis=1)))
     return AgentTrajectory(
         name, float(t[0]), 0.0, float(ts[-1]), length, len(keep), ts, q[:, :3].copy(),

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 from cp_helpers import ROOT, golden_table, golden_text
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -269,6 +269,11 @@ def test_a_many_agent_fleet_is_kept_apart_with_progress():
 @settings(max_examples=20, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.floats(0.0, 1.0), st.floats(0.3, 2.0),
        st.floats(-1.0, 1.0))
+# starts turning at the yaw-rate bound, with the yaw rate overshooting it between TOPPRA's
+# gridpoints just after the start (0) and near the path's end (1): no parameterization
+# until the start's yaw rate could be lowered under a tightened bound
+@example(0, 0.5, 1.0, 1.0)
+@example(1, 0.5, 1.0, -1.0)
 def test_a_moving_start_continues_its_motion_without_a_jump(seed, frac, accel, yaw_rate):
     """smooth_from (re-planning in flight): from any current velocity within the speed
     bound (any direction against the new path: on, across, back) the references start at
@@ -293,6 +298,9 @@ def test_a_moving_start_continues_its_motion_without_a_jump(seed, frac, accel, y
     moving = np.linalg.norm(v) >= 1e-3
     np.testing.assert_allclose(a.velocity[0], v if moving else 0.0, atol=1e-12)
     assert abs(a.yaw[0] - yaw0) < 1e-9  # on the start's branch of the unwrapped yaw
+    # the start's yaw rate continued, or lowered (towards 0, never reversed) to fit the bound
+    assert 0.0 <= a.yaw_rate[0] * np.sign(yaw_rate) <= abs(yaw_rate) + 1e-12 if moving \
+        else a.yaw_rate[0] == 0.0
     assert np.linalg.norm(a.velocity[1] - a.velocity[0]) <= accel * dt * TOL
     assert np.linalg.norm(np.diff(a.position[:3], axis=0) / dt
                           - 0.5 * (a.velocity[:2] + a.velocity[1:3]), axis=1).max() < 0.01
