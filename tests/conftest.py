@@ -3,12 +3,21 @@ from __future__ import annotations
 import os
 
 import pytest
+from hypothesis import settings
 
 # The CLI's rich consoles are made at import and take a COLUMNS/LINES found in the environment
 # as a fixed size; pytest-xdist's workers set them to 80x24. Without them the consoles read the
 # size when they print, so the tests that pass COLUMNS to CliRunner get it on any runner.
 os.environ.pop("COLUMNS", None)
 os.environ.pop("LINES", None)
+
+# Hypothesis: CI (CI=true in its environment) draws the same examples on every run (derandomize:
+# seeded from each test's name, no example database, as on a fresh machine), so a CI failure
+# reproduces locally with `CI=true pytest <test>`; it prints the failing example's blob for
+# @reproduce_failure. Local runs stay random (and keep their database) to keep finding bugs.
+settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True, database=None)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
