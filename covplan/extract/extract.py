@@ -34,7 +34,7 @@ from covplan.extract.geometry import (
     OrientationStats,
     build_grid,
     crop_mask,
-    edge_aware_normals,
+    edge_aware_normals_with_pca,
     orient_outward,
     orientation_cell,
     voxel_centroids,
@@ -331,13 +331,13 @@ def _extract_cloud(path: Path, pts: np.ndarray, options: ExtractOptions,
     t = time.perf_counter()
     if progress:
         progress(f"PCA normals over {options.k} neighbours of {len(centroids)} landmarks")
-    normals, refit = edge_aware_normals(centroids, options.k)
+    normals, refit, pca = edge_aware_normals_with_pca(centroids, options.k)
     sec["normals"] = time.perf_counter() - t
     t = time.perf_counter()
     if progress:
         progress("orienting normals outwards")
     grid = build_grid(pts, orientation_cell(pts, options.voxel))
-    normals, stats = orient_outward(centroids, normals, grid, progress)
+    normals, stats = orient_outward(centroids, normals, grid, progress, edge=refit, hint=pca)
     sec["orient"] = time.perf_counter() - t
     return centroids, normals, stats, sec, int(refit.sum())
 

@@ -300,24 +300,34 @@ def edge_aware_normals(points: np.ndarray, k: int, params: EdgeRefit | None = No
     than k keeps a chamfer plane (two rows of points, one from each face) from winning over
     a face.
     """
+    normals, refit, _ = edge_aware_normals_with_pca(points, k, params, tree)
+    return normals, refit
+
+
+def edge_aware_normals_with_pca(points: np.ndarray, k: int, params: EdgeRefit | None = None,
+                                tree: cKDTree | None = None
+                                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`edge_aware_normals` and the plain PCA normals (N, 3) it started from (the
+    orientation uses both: see :func:`orient_outward`'s ``edge``)."""
     prm = params or EdgeRefit()
     tree = tree or cKDTree(points)
     _, idx = tree.query(points, k=k, workers=-1)
     pts = np.ascontiguousarray(points, dtype=np.float64)
     idx = idx.astype(np.int64)
     normals, variation = _pca_kernel(pts, idx)
+    pca = normals.copy()
     threshold = max(prm.variation, prm.noise_factor * float(np.median(variation)))
     cand = np.flatnonzero(variation > threshold)
     refit = np.zeros(len(points), dtype=bool)
     if len(cand) == 0:
-        return normals, refit
+        return normals, refit, pca
     ke = min(max(2 * k, prm.neighbours), len(points))
     _, idx_e = tree.query(pts[cand], k=ke, workers=-1)
     sub, ok = _edge_kernel(pts, cand, idx_e.astype(np.int64), normals[cand], prm.tau,
                            min(ke, prm.candidates))
     normals[cand] = sub
     refit[cand] = ok
-    return normals, refit
+    return normals, refit, pca
 
 
 @dataclass(frozen=True)
@@ -501,8 +511,54 @@ def orientation_cell(points: np.ndarray, voxel: float, max_cells: float = 3.2e7)
     return float(max(2.0 * voxel, (np.prod(ext + 12 * voxel) / max_cells) ** (1 / 3)))
 
 
+#: Neighbours of an edge landmark whose exterior-test signs it takes (:func:`edge_signs`).
+EDGE_SIGN_NEIGHBOURS = 12
+#: |cos| between an edge landmark's normal and a neighbour's above which they lie on one face.
+EDGE_SAME_FACE_COS = 0.8
+
+
+def edge_signs(points: np.ndarray, normals: np.ndarray, decided: np.ndarray,
+               edge: np.ndarray, hint: np.ndarray | None, hint_score: np.ndarray | None,
+               reach: float) -> np.ndarray:
+    """(N,) float: +1 / -1, the sign the exterior test gives each ambiguous ``edge`` landmark
+    (0 where it gives none, or the landmark is no ambiguous edge landmark).
+
+    Next to an edge the exterior test often cannot decide (a probe lands in the dilated shell
+    of the other face) and ray escape splits nearly evenly, so a refit normal's sign would be a
+    toss-up. Two pieces of exterior-test evidence decide it instead: (1) the plain PCA normal
+    ``hint`` (N, 3), which blends the two faces and leans out of a convex edge, where its own
+    exterior score ``hint_score`` (N,) is decided; (2) else the landmarks of the same face
+    (normals within EDGE_SAME_FACE_COS, within ``reach`` m and within reach / 4 of the
+    landmark's plane, so not the far side of a thin part) among the EDGE_SIGN_NEIGHBOURS
+    nearest whose sign the exterior test decided, by their vote."""
+    out = np.zeros(len(points))
+    todo = np.flatnonzero(edge & ~decided)
+    if len(todo) == 0:
+        return out
+    if hint is not None and hint_score is not None:
+        d = np.einsum("ij,ij->i", normals[todo], hint[todo])
+        by_hint = (hint_score[todo] != 0) & (np.abs(d) > 1e-9)
+        out[todo[by_hint]] = np.sign(d[by_hint] * hint_score[todo[by_hint]])
+        todo = todo[~by_hint]
+    if len(todo) == 0 or not decided.any():
+        return out
+    src = np.flatnonzero(decided)
+    tree = cKDTree(points[src])
+    kk = min(EDGE_SIGN_NEIGHBOURS, len(src))
+    dist, nb = tree.query(points[todo], k=kk, workers=-1)
+    dist = np.asarray(dist).reshape(len(todo), kk)
+    nb = src[np.asarray(nb).reshape(len(todo), kk)]
+    cos = np.einsum("nkj,nj->nk", normals[nb], normals[todo])
+    off = np.abs(np.einsum("nkj,nj->nk", points[nb] - points[todo][:, None], normals[todo]))
+    same = (np.abs(cos) >= EDGE_SAME_FACE_COS) & (dist <= reach) & (off <= 0.25 * reach)
+    vote = (np.sign(cos) * same).sum(axis=1)
+    out[todo] = np.sign(vote)
+    return out
+
+
 def orient_outward(points: np.ndarray, normals: np.ndarray, grid: OccupancyGrid,
-                   progress: Progress | None = None) -> tuple[np.ndarray, OrientationStats]:
+                   progress: Progress | None = None, edge: np.ndarray | None = None,
+                   hint: np.ndarray | None = None) -> tuple[np.ndarray, OrientationStats]:
     """Give each unsigned normal its outward sign.
 
     1. Exterior test: the free space connected to the grid's sides and top is the exterior
@@ -512,6 +568,12 @@ def orient_outward(points: np.ndarray, normals: np.ndarray, grid: OccupancyGrid,
     2. Ray escape, for normals the exterior test cannot settle (a scan open at the top, a
        thin wall): the side from which more rays escape the structure is outside.
     3. Neighbour agreement for what is still open (rays tie: a flat sheet seen from both sides).
+
+    ``edge`` (N,) bool marks normals the edge-aware refit set and ``hint`` (N, 3) the plain
+    PCA normals they were refit from: an edge normal the exterior test leaves open takes the
+    sign the exterior test gives its PCA normal or its face (:func:`edge_signs`) before ray
+    escape is asked, so no refit normal takes a sign the exterior test contradicts (counted
+    in ``by_neighbours``).
     """
     normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     score = exterior_score(grid, points, normals)
@@ -519,18 +581,33 @@ def orient_outward(points: np.ndarray, normals: np.ndarray, grid: OccupancyGrid,
     normals[flip] *= -1
     decided = score != 0
     amb = np.flatnonzero(~decided)
+    by_edge = 0
+    if edge is not None and len(amb):
+        hint_score = None
+        if hint is not None:
+            hint = hint / np.maximum(np.linalg.norm(hint, axis=1, keepdims=True), 1e-12)
+            hint_score = np.zeros(len(points), dtype=np.int64)
+            sel = np.flatnonzero(edge & ~decided)
+            hint_score[sel] = exterior_score(grid, points[sel], hint[sel])
+        sign = edge_signs(points, normals, decided, edge, hint, hint_score, 2.0 * grid.cell)
+        normals[sign < 0] *= -1
+        by_edge = int((sign != 0).sum())
+        decided = decided | (sign != 0)
+        amb_rays = np.flatnonzero(~decided)
+    else:
+        amb_rays = amb
     by_rays = 0
-    if len(amb):
+    if len(amb_rays):
         if progress:
-            progress(f"ray escape for {len(amb)} ambiguous normals")
-        rs = ray_escape_score(grid, points[amb], normals[amb])
+            progress(f"ray escape for {len(amb_rays)} ambiguous normals")
+        rs = ray_escape_score(grid, points[amb_rays], normals[amb_rays])
         settled = np.abs(rs) >= 0.1
-        normals[amb[settled & (rs < 0)]] *= -1
-        decided[amb[settled]] = True
+        normals[amb_rays[settled & (rs < 0)]] *= -1
+        decided[amb_rays[settled]] = True
         by_rays = int(settled.sum())
     before = int(decided.sum())
     normals, decided = propagate_signs(points, normals, decided)
-    by_nb = int(decided.sum()) - before
+    by_nb = int(decided.sum()) - before + by_edge
     undecided = int((~decided).sum())
     return normals, OrientationStats(len(points), len(amb), by_rays, by_nb, undecided, grid.cell)
 
