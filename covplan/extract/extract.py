@@ -41,6 +41,7 @@ from covplan.extract.geometry import (
     voxel_keys,
 )
 from covplan.io import _o3d, survey
+from covplan.io.files import LIMITS, check_input_file
 from covplan.io.geo import Geo
 from covplan.io.landmarks import Landmarks
 from covplan.io.ply import check_integrity, read_header, read_vertices
@@ -89,10 +90,7 @@ class ExtractResult:
 def read_structure(path: Path) -> RawStructure:
     """Read a mesh or a cloud; tell them apart by content (faces present), not extension."""
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder; expected a mesh or point cloud file")
+    check_input_file(path, "mesh or point cloud file", LIMITS.structure)
     ext = path.suffix.lower()
     try:
         with open(path, "rb") as fh:

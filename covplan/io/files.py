@@ -11,7 +11,10 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
+import stat
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,18 +33,88 @@ CSV_COLUMNS = frozenset({
 NAME_PATTERN = r"[A-Za-z0-9](?:[A-Za-z0-9_.-]{0,62}[A-Za-z0-9_-])?"
 
 
-def read_text(path: Path, what: str = "file") -> str:
-    """The UTF-8 text of ``path``; a missing file, a folder, unreadable or undecodable bytes
-    are one-line InputErrors."""
+@dataclass(frozen=True)
+class ReadLimits:
+    """The largest input file covplan reads, in bytes, by kind. A file beyond its bound is
+    refused before it is read (one line giving its size and the bound), so that a mistake (a
+    link to /dev/zero's like, a log named as a mission) cannot fill the memory.
+
+    mission: a mission YAML file (hand-written: kilobytes).
+    text: any other YAML or CSV file covplan reads (a plan's paths.csv, a flight's logs;
+      hundreds of agents at 50 Hz over an hour stay below it).
+    structure: a structure or landmark file (a mesh, a LAS/LAZ/E57 survey, a PLY cloud).
+    """
+
+    mission: int = 16 * 2**20
+    text: int = 2 * 2**30
+    structure: int = 16 * 2**30
+
+
+LIMITS = ReadLimits()
+
+_KIND = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+         (stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISSOCK, "a socket"))
+
+
+def _size_text(n: int) -> str:
+    for unit, k in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= k:
+            return f"{n / k:.3g} {unit}"
+    return f"{n} bytes"
+
+
+def check_input_file(path: Path, what: str = "file", limit: int | None = None) -> int:
+    """Refuse, before opening it, anything at ``path`` but a regular file of at most ``limit``
+    bytes (symbolic links followed): missing, a folder, a device, a FIFO (which would block
+    the open) or a socket are one-line InputErrors naming ``path`` and what it is. Returns the
+    file's size in bytes."""
     path = Path(path)
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder; expected a {what}")
     try:
-        data = path.read_bytes()
+        st = os.stat(path)
     except FileNotFoundError:
         raise InputError(f"{path}: no such {what}") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{path}: is a folder; expected a {what}")
+    if not stat.S_ISREG(st.st_mode):
+        kind = next((k for test, k in _KIND if test(st.st_mode)), "not a regular file")
+        link = f" (a link to {os.path.realpath(path)})" if os.path.islink(path) else ""
+        raise InputError(f"{path}: is {kind}{link}, not a regular file; expected a {what}")
+    if limit is not None and st.st_size > limit:
+        raise InputError(f"{path}: is {_size_text(st.st_size)}; a {what} may be at most "
+                         f"{_size_text(limit)}")
+    return int(st.st_size)
+
+
+def read_bytes_bounded(path: Path, limit: int, what: str = "file") -> bytes:
+    """The bytes of the regular file ``path`` (see check_input_file), at most ``limit``; the
+    file is opened without blocking and checked again once open (it may have been replaced
+    since the check)."""
+    path = Path(path)
+    check_input_file(path, what, limit)
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise InputError(f"{path}: is not a regular file; expected a {what}")
+        try:
+            data = fh.read(limit + 1)
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    if len(data) > limit:
+        raise InputError(f"{path}: is over {_size_text(limit)}, the most a {what} may be")
+    return data
+
+
+def read_text(path: Path, what: str = "file", limit: int | None = None) -> str:
+    """The UTF-8 text of ``path`` (at most ``limit`` bytes, LIMITS.text by default); a
+    missing file, a folder, a device, FIFO or socket, a file over the bound, unreadable or
+    undecodable bytes are one-line InputErrors."""
+    path = Path(path)
+    data = read_bytes_bounded(path, LIMITS.text if limit is None else limit, what)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

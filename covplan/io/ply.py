@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from covplan.errors import InputError
+from covplan.io.files import LIMITS, check_input_file
 
 _TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -44,7 +45,9 @@ class PlyHeader:
 
 
 def read_header(path: Path) -> PlyHeader:
-    """Parse a PLY header; raise InputError naming the file on anything malformed."""
+    """Parse a PLY header; raise InputError naming the file on anything malformed (or on
+    anything but a regular file within covplan.io.files.LIMITS.structure)."""
+    check_input_file(path, "PLY file", LIMITS.structure)
     try:
         with open(path, "rb") as fh:
             head = fh.read(65536)
@@ -197,17 +200,46 @@ def _umask() -> int:
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    atomic_write_files([(path, data)])
+
+
+def atomic_write_files(items: list[tuple[Path, bytes]]) -> None:
+    """Write several files that belong together (a PLY and its sidecar): every one to a
+    temporary file beside it first, then the renames in the given order (put the file that
+    refers to the others last), so a failure while writing leaves every old file as it was."""
+    tmps: list[str] = []
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
+        for path, data in items:
+            folder = path.parent if str(path.parent) else Path(".")
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+            tmps.append(tmp)
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            os.chmod(tmp, 0o666 & ~_umask())
+        for (path, _), tmp in zip(items, tmps, strict=True):
+            os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        for tmp in tmps:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
         raise
+
+
+#: Longest header line a PLY covplan writes may have, in characters with its newline. RPly
+#: (the reader inside Open3D and others) refuses, or overflows its buffer on, lines of 1,024
+#: and more; keeping every line under 1,000 leaves a margin.
+HEADER_LINE_MAX = 999
+
+
+def header_comment(text: str) -> str:
+    """``text`` made safe as one PLY comment: ASCII (other characters as ``\\uXXXX``), no
+    line breaks or control characters, and cut (ending in "...") so that ``comment <text>``
+    fits HEADER_LINE_MAX with its newline. Comments that must survive whole (a CRS) are
+    shortened by their writer beforehand (see covplan.io.landmarks)."""
+    clean = "".join(c if " " <= c <= "~" else ("?" if ord(c) < 128 else f"\\u{ord(c):04x}")
+                    for c in text)
+    room = HEADER_LINE_MAX - len("comment \n")
+    return clean if len(clean) <= room else clean[: room - 3] + "..."
 
 
 def encode_vertices(columns: dict[str, np.ndarray], comments: list[str], ascii: bool) -> bytes:
@@ -216,7 +248,7 @@ def encode_vertices(columns: dict[str, np.ndarray], comments: list[str], ascii: 
     count = len(next(iter(columns.values()))) if columns else 0
     fmt = "ascii" if ascii else "binary_little_endian"
     lines = ["ply", f"format {fmt} 1.0"]
-    lines += [f"comment {c}" for c in comments]
+    lines += [f"comment {header_comment(c)}" for c in comments]
     lines.append(f"element vertex {count}")
     lines += [f"property float {n}" for n in names]
     lines.append("end_header")

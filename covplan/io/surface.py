@@ -54,6 +54,9 @@ def structure_surface(structure: Path | None, lm: Landmarks,
     A mesh is put in the landmarks' local frame as extract does: less ``offset`` (m), or
     the automatic offset of its vertices when None (covplan.io.survey.auto_offset)."""
     if structure is not None and Path(structure).exists():
+        from covplan.io.files import LIMITS, check_input_file
+
+        check_input_file(Path(structure), "structure file", LIMITS.structure)
         v, f = _o3d.read_mesh(str(structure))
         if len(v) and len(f):
             off = np.asarray(offset, dtype=np.float64) if offset is not None else auto_offset(v)

@@ -164,12 +164,14 @@ class Georef:
 
     offset: tuple[float, float, float]
     crs: str | None
+    crs_sidecar: str | None = None  # the sidecar holding the CRS, and why it was not read
 
 
 def georef_from_comments(comments: tuple[str, ...] | list[str]) -> Georef | None:
     """The offset and CRS recorded by :func:`georef_comments`, or None if there is none."""
     offset = None
     crs = None
+    missing = None
     for c in comments:
         if c.startswith("offset "):
             try:
@@ -180,9 +182,11 @@ def georef_from_comments(comments: tuple[str, ...] | list[str]) -> Georef | None
                 offset = (vals[0], vals[1], vals[2])
         elif c.startswith("crs "):
             crs = c[4:].strip() or None
+        elif c.startswith("crs_wkt "):  # a sidecar read_landmarks could not put back
+            missing = c[8:].strip()
     if offset is None:
         return None
-    return Georef(offset, crs)
+    return Georef(offset, crs, missing if crs is None else None)
 
 
 def geo_from_georef(ref: Georef, where: str) -> Geo:
@@ -195,6 +199,10 @@ def geo_from_georef(ref: Georef, where: str) -> Geo:
     import pymap3d
     import pyproj
 
+    if ref.crs is None and ref.crs_sidecar is not None:
+        raise InputError(f"{where}: geo: from-structure needs the structure's coordinate reference "
+                         f"system, which the landmark file keeps in its sidecar "
+                         f"{ref.crs_sidecar}; keep that file beside the PLY")
     if ref.crs is None:
         raise InputError(f"{where}: geo: from-structure needs the structure's coordinate reference "
                          "system, and the landmark file records none (a LAS file with a CRS "
