@@ -28,7 +28,7 @@ from rich.progress import (
 )
 
 from covplan import __version__
-from covplan.errors import CovplanError, InputError
+from covplan.errors import DISK_ERRNOS, CovplanError, DiskError, InputError, disk_error
 
 app = typer.Typer(
     name="covplan",
@@ -65,6 +65,15 @@ def errors() -> Iterator[None]:
         except CovplanError as exc:
             err.print(f"[bold red]error:[/] {rich_escape(str(exc))}", soft_wrap=True)
             raise typer.Exit(exc.exit_code) from None
+        except OSError as exc:
+            if exc.errno not in DISK_ERRNOS:
+                raise
+            # a full disk or an I/O error outside the output folders' own handling
+            failed = getattr(exc, "covplan_failed", None)
+            kept = f"the partial output is kept in {failed}" if failed else ""
+            line = str(disk_error(exc, str(exc.filename or "output"), kept))
+            err.print(f"[bold red]error:[/] {rich_escape(line)}", soft_wrap=True)
+            raise typer.Exit(DiskError.exit_code) from None
         except KeyboardInterrupt:
             err.print("[bold red]interrupted[/]")
             INTERRUPT_SAID.set()

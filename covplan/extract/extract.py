@@ -90,6 +90,8 @@ class ExtractResult:
 def read_structure(path: Path) -> RawStructure:
     """Read a mesh or a cloud; tell them apart by content (faces present), not extension."""
     path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
     check_input_file(path, "mesh or point cloud file", LIMITS.structure)
     ext = path.suffix.lower()
     try:

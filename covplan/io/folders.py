@@ -8,8 +8,10 @@ import csv
 import errno
 import io
 import os
+import re
 import shutil
 import tempfile
+import warnings
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,7 @@ import numpy as np
 import yaml
 
 from covplan import __version__
-from covplan.errors import CovplanError, InputError
+from covplan.errors import DISK_ERRNOS, CovplanError, DiskError, InputError, disk_error
 from covplan.io.landmarks import Landmarks, write_landmarks
 from covplan.io.ply import _umask
 
@@ -58,7 +60,14 @@ def fmt(x: float, decimals: int = 6) -> str:
 #     current directory or one of its parents (or the rename says EBUSY, a mount point), the
 #     folder itself cannot be renamed away: its *contents* are swapped instead (old entries
 #     into a hidden backup inside DIR, new entries in, backup removed), so `-o .` works;
-#   * writability (of DIR's parent, and of DIR for a content swap) is checked before any work.
+#   * writability (of DIR's parent, and of DIR for a content swap) is checked before any work;
+#   * every temporary name carries the writing process's id (``.DIR.new-<pid>-*``,
+#     ``.DIR.old-<pid>-*``, and inside DIR ``.covplan-new-<pid>-*``, ``.covplan-old-<pid>-*``),
+#     so the next command on DIR tells the leftovers of a killed one from a live one's work:
+#     it restores the old DIR when a kill between the swap's two renames left none, and
+#     removes the rest, naming each (recover_leftovers);
+#   * a full disk or an I/O error while writing is one DiskError line naming the file and
+#     what was kept.
 
 MARKER = ".covplan.yaml"
 FOLDER_FORMAT = 1
@@ -115,6 +124,118 @@ def check_inputs(target: Path, inputs: Iterable[Path | str | None], shown: Path 
                              "choose an output outside it")
 
 
+class LeftoverWarning(UserWarning):
+    """What recover_leftovers found and did (the CLI shows it as one warning line)."""
+
+
+_PID = re.compile(r"(?P<pid>\d+)-")
+
+
+def _pid_of(name: str, prefix: str) -> int | None:
+    m = _PID.match(name[len(prefix):])
+    return int(m.group("pid")) if m else None
+
+
+def _alive(pid: int | None) -> bool:
+    """Whether the process that made a temporary may still be working on it (a name
+    without a process id is from an older covplan: taken as dead)."""
+    if pid is None:
+        return False
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove(path: Path) -> bool:
+    shutil.rmtree(path, ignore_errors=True)
+    return not path.exists()
+
+
+def recover_leftovers(target: Path) -> list[str]:
+    """Find and undo what an interrupted earlier write of ``target`` left (a SIGKILL, a power
+    cut): returns one note per thing done, each also issued as a LeftoverWarning.
+
+    * ``.T.old-*`` holding the old folder while ``T`` is missing (killed between the swap's
+      two renames): the old folder is put back;
+    * ``.T.old-*`` beside a ``T`` (killed after the swap, before the old copy was removed)
+      and ``.T.new-*`` (an unfinished new folder): removed;
+    * inside ``T``, an interrupted content swap: its backup's entries put back (every entry
+      of the new folder that was already moved in taken out again), then removed.
+    Temporaries of a process still running are left alone."""
+    real = _resolve(target)
+    parent = real.parent
+    notes: list[str] = []
+    if not parent.is_dir():
+        return notes
+    new_p, old_p = f".{real.name}.new-", f".{real.name}.old-"
+    try:
+        found = sorted(e for e in parent.iterdir() if e.name.startswith((new_p, old_p)))
+    except OSError:
+        return notes
+    olds = [e for e in found if e.name.startswith(old_p) and not _alive(_pid_of(e.name, old_p))]
+    news = [e for e in found if e.name.startswith(new_p) and not _alive(_pid_of(e.name, new_p))]
+    shown = Path(target)
+    if not os.path.lexists(real):
+        keep = [e for e in olds if (e / "x").is_dir()]
+        if keep:
+            best = max(keep, key=lambda e: (e / "x").stat().st_mtime)
+            os.replace(best / "x", real)
+            olds.remove(best)
+            _remove(best)
+            notes.append(f"{shown}: restored the previous folder from {best.name} (an earlier "
+                         "command was stopped between the two renames of its swap)")
+    for e in olds:
+        if _remove(e):
+            notes.append(f"{shown}: removed {e.name}, the previous folder an interrupted "
+                         "command left behind")
+    for e in news:
+        if _remove(e):
+            notes.append(f"{shown}: removed {e.name}, the unfinished output of an interrupted "
+                         "command")
+    if real.is_dir():
+        notes += _recover_content_swap(real, shown)
+    for n in notes:
+        warnings.warn(n, LeftoverWarning, stacklevel=2)
+    return notes
+
+
+_DONE = ".covplan-moved-all"  # in a content swap's backup: every old entry is in it
+
+
+def _recover_content_swap(real: Path, shown: Path) -> list[str]:
+    notes: list[str] = []
+    try:
+        entries = list(real.iterdir())
+    except OSError:
+        return notes
+    def stale(prefix: str) -> list[Path]:
+        return sorted(e for e in entries if e.name.startswith(prefix) and e.is_dir()
+                      and not _alive(_pid_of(e.name, prefix)))
+    backups, news, dels = stale(".covplan-old-"), stale(".covplan-new-"), stale(".covplan-del-")
+    hidden = {e.name for e in backups + news + dels}
+    for backup in backups:
+        if (backup / _DONE).exists():  # every old entry was out: what is in real is new
+            for e in real.iterdir():
+                if e.name not in hidden:
+                    (shutil.rmtree if e.is_dir() and not e.is_symlink() else os.unlink)(e)
+        for e in backup.iterdir():
+            if e.name != _DONE:
+                os.replace(e, real / e.name)
+        _remove(backup)
+        notes.append(f"{shown}: put back the previous contents from {backup.name} (an earlier "
+                     "command was stopped while swapping this folder's contents)")
+    for e in news + dels:
+        if _remove(e):
+            notes.append(f"{shown}: removed {e.name}, left by an interrupted command")
+    return notes
+
+
 def staging_dir(target: Path) -> Path:
     """Where the new folder for ``target`` is built: beside it, or inside it when it holds
     the current directory (its contents are swapped then, see swap_into_place)."""
@@ -131,6 +252,11 @@ def check_folder_target(target: Path, kind: str = "output", inputs: Iterable[Pat
     if kind not in KINDS:
         raise ValueError(f"unknown folder kind {kind!r}; expected one of {KINDS}")
     target = Path(target)
+    try:
+        recover_leftovers(target)
+    except OSError as exc:
+        raise InputError(f"{target}: cannot clean up after an interrupted earlier command "
+                         f"({exc.strerror})") from None
     real = _resolve(target)
     parent = real.parent
     shown_parent = target.parent if str(target.parent) not in ("", ".") else parent
@@ -169,7 +295,7 @@ def check_folder_target(target: Path, kind: str = "output", inputs: Iterable[Pat
 def _swap_contents(tmp: Path, target: Path) -> None:
     """Replace the entries of ``target`` by those of ``tmp``, the old ones kept in a hidden
     backup inside ``target`` until every new one is in (for a folder that cannot be renamed)."""
-    backup = Path(tempfile.mkdtemp(prefix=".covplan-old-", dir=target))
+    backup = Path(tempfile.mkdtemp(prefix=f".covplan-old-{os.getpid()}-", dir=target))
     moved: list[str] = []
     placed: list[str] = []
     try:
@@ -177,6 +303,7 @@ def _swap_contents(tmp: Path, target: Path) -> None:
             if e != backup and e != tmp:
                 os.replace(e, backup / e.name)
                 moved.append(e.name)
+        (backup / _DONE).touch()  # from here on, recovery takes what is in target as new
         for e in sorted(tmp.iterdir()):
             os.replace(e, target / e.name)
             placed.append(e.name)
@@ -185,9 +312,13 @@ def _swap_contents(tmp: Path, target: Path) -> None:
             os.replace(target / name, tmp / name)
         for name in moved:
             os.replace(backup / name, target / name)
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(backup / _DONE)
         os.rmdir(backup)
         raise
-    shutil.rmtree(backup)
+    gone = backup.with_name(".covplan-del-" + backup.name[len(".covplan-old-"):])
+    os.replace(backup, gone)  # a kill while removing it leaves nothing recovery would put back
+    shutil.rmtree(gone)
     os.rmdir(tmp)
 
 
@@ -201,7 +332,7 @@ def swap_into_place(tmp: Path, target: Path) -> None:
     if _holds_cwd(real):
         _swap_contents(tmp, real)
         return
-    old = Path(tempfile.mkdtemp(prefix=f".{real.name}.old-", dir=real.parent))
+    old = Path(tempfile.mkdtemp(prefix=f".{real.name}.old-{os.getpid()}-", dir=real.parent))
     try:
         os.replace(real, old / "x")
     except OSError as exc:
@@ -221,7 +352,8 @@ def swap_into_place(tmp: Path, target: Path) -> None:
 
 def _make_stage(target: Path, stage: Path) -> Path:
     name = _resolve(target).name
-    prefix = ".covplan-new-" if stage == _resolve(target) else f".{name}.new-"
+    pid = os.getpid()
+    prefix = f".covplan-new-{pid}-" if stage == _resolve(target) else f".{name}.new-{pid}-"
     try:
         return Path(tempfile.mkdtemp(prefix=prefix, dir=stage))
     except OSError:
@@ -248,6 +380,7 @@ def atomic_folder(target: Path, kind: str | None = None, inputs: Iterable[Path |
     kind = kind or "output"
     inputs = list(inputs)
     tmp = _make_stage(target, check_folder_target(target, kind, inputs, force))
+    before = "is unchanged" if os.path.lexists(target) else "was not created"
     try:
         yield tmp
         (tmp / MARKER).write_text(marker_text(kind))
@@ -258,9 +391,41 @@ def atomic_folder(target: Path, kind: str | None = None, inputs: Iterable[Path |
         except OSError as exc:
             raise InputError(f"{target}: cannot put the new folder in place ({exc.strerror}); "
                              "the old one is unchanged") from None
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        disk = _as_disk_error(exc, tmp, target, f"{target} {before}")
+        if disk is not None:
+            raise disk from None
         raise
+
+
+def _shown_path(path: str | os.PathLike[str] | None, tmp: Path, target: Path) -> str:
+    """``path`` (a file in the temporary folder ``tmp``, or in a temporary folder inside it)
+    as the user knows it: under ``target``, each temporary name replaced by its folder's."""
+    if path is None:
+        return str(target)
+    p = Path(os.path.abspath(path))
+    try:
+        rel = p.relative_to(_resolve(tmp))
+    except ValueError:
+        return str(path)
+    parts = [m.group(1) if (m := re.fullmatch(r"\.(.+)\.new-.*", s)) else s for s in rel.parts]
+    return str(Path(target, *parts))
+
+
+def _as_disk_error(exc: BaseException, tmp: Path, target: Path, kept: str) -> DiskError | None:
+    """A failure of the disk while building ``tmp`` for ``target`` as one DiskError line
+    naming the file (as it would have been under ``target``) and ``kept``; None for others."""
+    if isinstance(exc, DiskError):
+        path = getattr(exc, "covplan_path", None)
+        why = getattr(exc, "covplan_why", str(exc))
+        shown = _shown_path(path, tmp, target)
+        out = DiskError(f"{shown}: {why}; {kept}" if kept else f"{shown}: {why}")
+        out.covplan_path, out.covplan_why = path, why  # type: ignore[attr-defined]
+        return out
+    if isinstance(exc, OSError) and exc.errno in DISK_ERRNOS:
+        return disk_error(exc, _shown_path(exc.filename, tmp, target), kept)
+    return None
 
 
 def failed_name(target: Path) -> Path:
@@ -305,6 +470,12 @@ def staged_folder(target: Path, kind: str, inputs: Iterable[Path | str | None] =
                 exc.covplan_failed = dest  # type: ignore[attr-defined]
             except OSError:
                 shutil.rmtree(tmp, ignore_errors=True)
+        disk = _as_disk_error(exc, tmp, target, "")
+        if disk is not None:  # the caller adds what was kept, as for any failure (cli/run.py)
+            failed = getattr(exc, "covplan_failed", None)
+            if failed is not None:
+                disk.covplan_failed = failed  # type: ignore[attr-defined]
+            raise disk from None
         raise
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from covplan import __version__
-from covplan.errors import InputError
+from covplan.errors import DISK_ERRNOS, InputError, disk_error
 from covplan.io.files import LIMITS, check_input_file, read_bytes_bounded
 from covplan.io.ply import (
     atomic_write_files,
@@ -86,9 +86,13 @@ def write_landmarks(path: Path, lm: Landmarks, comments: list[str] | None = None
         "nx": lm.normals[:, 0], "ny": lm.normals[:, 1], "nz": lm.normals[:, 2],
     }
     files.append((path, encode_vertices(cols, head, ascii)))
+    before = "is unchanged" if path.exists() else "was not written"
     try:
         atomic_write_files(files)
     except OSError as exc:
+        if exc.errno in DISK_ERRNOS:
+            exc.filename = exc.filename or str(path)
+            raise disk_error(exc, str(path), f"{path} {before}") from None
         raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None
 
 

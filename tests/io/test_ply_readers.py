@@ -178,4 +178,4 @@ def test_open3d_does_abort_on_a_long_header_line(tmp_path):
     p = tmp_path / "old.ply"
     p.write_text(head + body)
     r = _open3d_read(p)
-    assert r.returncode != 0 or json.loads(r.stdout.strip().splitlines()[-1])["points"] == []
+    assert r.returncode != 0 and "Line too long" in r.stderr
