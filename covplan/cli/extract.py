@@ -32,6 +32,9 @@ def extract_cmd(
     = None,
     max_landmarks: Annotated[int | None, typer.Option(
         help="Refuse to write more landmarks than this.")] = None,
+    units: Annotated[str | None, typer.Option(
+        help="Units of the input's coordinates: auto (the file's CRS; else m), m, ft or us-ft "
+        "(overrides the CRS; structure.units).")] = None,
     ascii: Annotated[bool, typer.Option("--ascii", help="Write a text PLY.")] = False,
     force: Force = False,
     stats: Annotated[bool, typer.Option(
@@ -73,6 +76,12 @@ def extract_cmd(
             changes["k"] = k
         if max_landmarks is not None:
             changes["max_landmarks"] = max_landmarks
+        if units is not None:
+            from covplan.mission.structure import UNITS
+
+            if units not in UNITS:
+                raise InputError(f"--units: expected one of {', '.join(UNITS)}, got {units!r}")
+            changes["units"] = units
         if z_min is not None or z_max is not None:
             crop = options.crop
             changes["crop"] = dataclasses.replace(
@@ -112,6 +121,7 @@ def print_extract_summary(src: Path, dst: Path, options, result) -> None:  # typ
         off = ", ".join(f"{x:.3f}" for x in result.offset)
         t.add_row("offset", f"[{off}] m subtracted" + (f" (crs {_short(result.crs)})"
                                                       if result.crs else ""))
+    t.add_row("units", _units_text(result.units))
     t.add_row("voxel / k", f"{options.voxel:g} m / {options.k}")
     if result.dropped_class:
         t.add_row("classes", f"{', '.join(map(str, options.classes))}: {result.dropped_class} "
@@ -127,6 +137,20 @@ def print_extract_summary(src: Path, dst: Path, options, result) -> None:  # typ
     out.print(t)
     for w in result.warnings:
         err.print(f"[yellow]warning:[/] {w}")
+
+
+_UNIT_SOURCE = {"crs": "from the CRS", "geotiff keys": "from the GeoTIFF keys",
+                "structure.units": "from structure.units", "default": "none named: metres"}
+
+
+def _units_text(u) -> str:  # type: ignore[no-untyped-def]
+    """The units converted from, e.g. "us-ft, converted to m (x, y 0.3048006096 m per unit,
+    z 0.3048006096 m per unit; from the CRS)"."""
+    where = _UNIT_SOURCE.get(u.source, u.source)
+    if u.is_metres():
+        return f"m ({where})"
+    return (f"{u.name}, converted to m (x, y {u.horizontal:.10g} m per unit, z "
+            f"{u.vertical:.10g} m per unit; {where})")
 
 
 def _short(text: str | None, n: int = 60) -> str:
@@ -151,6 +175,9 @@ def print_extract_stats(result) -> None:  # type: ignore[no-untyped-def]
         return f"{a / b:.1%}" if b else "-"
 
     t.add_row("landmarks", str(n), "", f"median spacing {landmark_spacing(result.landmarks.positions):.3f} m")
+    u = result.units
+    t.add_row("units", u.name, "", f"factor to metres: x, y {u.horizontal:.10g}, z "
+              f"{u.vertical:.10g} ({_UNIT_SOURCE.get(u.source, u.source)})")
     t.add_row("ambiguous normals", str(o.ambiguous), share(o.ambiguous, o.total),
               f"of {o.total} {unit} the exterior test could not settle")
     t.add_row("  settled by ray escape", str(o.by_rays), share(o.by_rays, o.ambiguous), "")

@@ -161,7 +161,11 @@ def sight_surface(m, lm):  # type: ignore[no-untyped-def]
         return None
     if m.structure is None:
         return structure_surface(None, lm)
-    return structure_surface(m.structure.path, lm, m.structure.options.offset)
+    from covplan.io.survey import UNIT_FACTORS
+
+    units = m.structure.options.units  # a mesh carries no CRS: structure.units or metres
+    return structure_surface(m.structure.path, lm, m.structure.options.offset,
+                             UNIT_FACTORS.get(units, 1.0))
 
 
 def print_plan_summary(result, output: Path, m: int, wall: float) -> None:  # type: ignore[no-untyped-def]

@@ -68,6 +68,8 @@ class RawStructure:
     triangles: np.ndarray | None = None
     crs: str | None = None
     classes: np.ndarray | None = None
+    units: survey.Units | None = None  # as read: what the file says; after local_structure:
+    # the units the points were converted from (they are metres then)
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,7 @@ class ExtractResult:
     dropped_class: int = 0  # input points left out by ``classes``
     dropped_underside: int = 0  # landmarks of the ground face (``drop_underside``)
     edge_refits: int = 0  # cloud landmarks whose normal the edge-aware refit set
+    units: survey.Units = field(default_factory=survey.Units)  # converted from, to metres
 
 
 def read_structure(path: Path) -> RawStructure:
@@ -102,7 +105,7 @@ def read_structure(path: Path) -> RawStructure:
     kind = survey.sniff(path)
     if kind is not None:
         sc = survey.read_las(path) if kind == "las" else survey.read_e57(path)
-        return RawStructure("cloud", sc.points, crs=sc.crs, classes=sc.classes)
+        return RawStructure("cloud", sc.points, crs=sc.crs, classes=sc.classes, units=sc.units)
     if ext in (".las", ".laz", ".e57"):
         raise InputError(f"{path}: not {'an' if ext == '.e57' else 'a'} {ext[1:].upper()} file (no "
                          f"{'ASTM-E57' if ext == '.e57' else 'LASF'} signature)")
@@ -238,7 +241,7 @@ def extract(path: Path, options: ExtractOptions, progress: Progress | None = Non
         f"voxel {options.voxel:g}",
         f"k {options.k}",
         f"covplan {__version__}",
-        *survey.georef_comments(offset, raw.crs),
+        *survey.georef_comments(offset, raw.crs, raw.units),
     ]
     if options.classes is not None:
         comments.append("classes " + " ".join(str(c) for c in options.classes))
@@ -252,7 +255,8 @@ def extract(path: Path, options: ExtractOptions, progress: Progress | None = Non
     seconds["total"] = time.perf_counter() - t0
     return ExtractResult(lm, raw.kind, count, stats, raw.points.min(axis=0),
                          raw.points.max(axis=0), seconds, warnings, offset, raw.crs,
-                         dropped_class, dropped_under, refits)
+                         dropped_class, dropped_under, refits,
+                         raw.units if raw.units is not None else survey.Units())
 
 
 def landmark_spacing(positions: np.ndarray) -> float:
@@ -265,10 +269,15 @@ def landmark_spacing(positions: np.ndarray) -> float:
 
 def local_structure(path: Path, options: ExtractOptions
                     ) -> tuple[RawStructure, np.ndarray, int]:
-    """Read ``path`` as extract sees it: only ``options.classes``, validated, and shifted by
-    the local origin (``options.offset`` or auto), in float64. Returns the structure, the
+    """Read ``path`` as extract sees it: in metres (see structure_units), only
+    ``options.classes``, validated, and shifted by the local origin (``options.offset`` or
+    auto), in float64. Returns the structure (its ``units`` the ones converted from), the
     (3,) m offset subtracted, and how many points the class filter left out."""
     raw = read_structure(path)
+    units = structure_units(raw, options)
+    if not units.is_metres():  # first of all, in float64
+        raw = dataclasses.replace(raw, points=raw.points * units.factors)
+    raw = dataclasses.replace(raw, units=units)
     raw, dropped_class = _keep_classes(path, raw, options.classes)
     _validate_points(path, raw.points, raw.kind)
     offset = (np.array(options.offset, dtype=np.float64) if options.offset is not None
@@ -276,6 +285,14 @@ def local_structure(path: Path, options: ExtractOptions
     if offset.any():  # in float64, before anything is cast to float32
         raw = dataclasses.replace(raw, points=raw.points - offset)
     return raw, offset, dropped_class
+
+
+def structure_units(raw: RawStructure, options: ExtractOptions) -> survey.Units:
+    """The units of a structure as read: ``structure.units`` when it names one (over what
+    the file says), else the file's CRS (or GeoTIFF keys), else metres."""
+    if options.units != "auto":
+        return survey.units_named(options.units, "structure.units")
+    return raw.units if raw.units is not None else survey.Units()
 
 
 def _keep_classes(path: Path, raw: RawStructure, classes: tuple[int, ...] | None

@@ -47,17 +47,20 @@ def sight_tolerance(lm: Landmarks) -> float:
 
 
 def structure_surface(structure: Path | None, lm: Landmarks,
-                      offset: tuple[float, float, float] | None = None) -> Surface:
+                      offset: tuple[float, float, float] | None = None,
+                      scale: float = 1.0) -> Surface:
     """The structure's own triangles if ``structure`` is a mesh file, else a surface
     reconstructed through the landmarks (ball pivoting at multiples of their spacing).
 
-    A mesh is put in the landmarks' local frame as extract does: less ``offset`` (m), or
-    the automatic offset of its vertices when None (covplan.io.survey.auto_offset)."""
+    A mesh is put in the landmarks' local frame as extract does: its coordinates times
+    ``scale`` (m per unit: ``structure.units``), less ``offset`` (m), or the automatic offset
+    of its vertices when None (covplan.io.survey.auto_offset)."""
     if structure is not None and Path(structure).exists():
         from covplan.io.files import LIMITS, check_input_file
 
         check_input_file(Path(structure), "structure file", LIMITS.structure)
         v, f = _o3d.read_mesh(str(structure))
+        v = v * scale if scale != 1.0 else v
         if len(v) and len(f):
             off = np.asarray(offset, dtype=np.float64) if offset is not None else auto_offset(v)
             return Surface(v - off, f, "mesh")

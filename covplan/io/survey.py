@@ -7,6 +7,14 @@ about seven significant digits (centimetres at 500 km). The offset and the scan'
 reference system are recorded in the landmark file's comments (:func:`georef_comments`) and read
 back by :func:`georef_from_comments`.
 
+Units: the CRS names the coordinates' linear units (pyproj's axis info; a compound CRS may
+give heights in another unit than eastings and northings, and a CRS with no vertical part
+gives heights in its horizontal unit, as LAS readers take them); GeoTIFF keys
+ProjLinearUnits / VerticalUnits fill in when the CRS says nothing. The points are converted
+to metres in float64 before anything else (:class:`Units`), and the factors are recorded with
+the offset, so that ``geo: from-structure`` converts the local origin back into the CRS's own
+units.
+
 Arrays: points (N, 3) float64 m, in the scan's frame (projected x = easting, y = northing,
 z = height) less ``offset``.
 """
@@ -25,6 +33,90 @@ from covplan.io.geo import Geo
 LAS_MAGIC = b"LASF"
 E57_MAGIC = b"ASTM-E57"
 AUTO_OFFSET_STEP = 100.0  # m: ``offset: auto`` rounds the bounding-box minimum to this
+#: metres per unit of the ``structure.units`` names
+UNIT_FACTORS = {"m": 1.0, "ft": 0.3048, "us-ft": 1200.0 / 3937.0}
+#: EPSG unit codes of GeoTIFF's ProjLinearUnits (3076) and VerticalUnits (4099) keys
+_EPSG_UNITS = {9001: "m", 9002: "ft", 9003: "us-ft"}
+
+
+@dataclass(frozen=True)
+class Units:
+    """The linear units of a structure's coordinates: ``horizontal`` and ``vertical`` in
+    metres per unit (1 for metres), ``name`` (m, ft, us-ft, or two names for a mix such as
+    "us-ft / m"), ``source`` what said so ("crs", "geotiff keys", "structure.units",
+    "default")."""
+
+    horizontal: float = 1.0
+    vertical: float = 1.0
+    name: str = "m"
+    source: str = "default"
+
+    @property
+    def factors(self) -> np.ndarray:
+        """(3,) metres per unit of x, y, z."""
+        return np.array([self.horizontal, self.horizontal, self.vertical])
+
+    def is_metres(self) -> bool:
+        return self.horizontal == 1.0 and self.vertical == 1.0
+
+
+def unit_name(factor: float) -> str:
+    """m, ft or us-ft for their factors (to 1e-9), else the factor as "<f> m"."""
+    for name, f in UNIT_FACTORS.items():
+        if abs(factor - f) <= 1e-9 * f:
+            return name
+    return f"{factor:.10g} m"
+
+
+def units_named(name: str, source: str) -> Units:
+    f = UNIT_FACTORS[name]
+    return Units(f, f, name, source)
+
+
+def _units_of(h: float | None, v: float | None, source: str) -> Units | None:
+    if h is None:
+        return None
+    v = h if v is None else v
+    name = unit_name(h) if abs(h - v) <= 1e-9 * h else f"{unit_name(h)} / {unit_name(v)}"
+    return Units(float(h), float(v), name, source)
+
+
+def crs_units(crs) -> Units | None:  # type: ignore[no-untyped-def]
+    """The linear units a pyproj CRS gives x, y (its projected axes) and z (its vertical
+    part, or a third "up" axis; the horizontal unit when it has neither); None when its
+    horizontal axes are not linear (a geographic CRS, in degrees)."""
+    def source(c):  # type: ignore[no-untyped-def]
+        return c.source_crs if getattr(c, "is_bound", False) and c.source_crs is not None else c
+
+    crs = source(crs)
+    parts = [source(c) for c in crs.sub_crs_list] if crs.is_compound else [crs]
+    h = v = None
+    for part in parts:
+        if part.is_geographic and not part.is_vertical:
+            return None
+        for ax in part.axis_info:
+            factor = ax.unit_conversion_factor
+            if not factor or not math.isfinite(factor) or factor <= 0:
+                continue
+            if part.is_vertical or ax.direction in ("up", "down"):
+                v = float(factor) if v is None else v
+            elif h is None:
+                h = float(factor)
+    return _units_of(h, v, "crs")
+
+
+def geotiff_units(header) -> Units | None:  # type: ignore[no-untyped-def]
+    """The ProjLinearUnits and VerticalUnits GeoTIFF keys of a LAS header, if it has them."""
+    keys: dict[int, int] = {}
+    for vlr in list(getattr(header, "vlrs", [])):
+        for key in getattr(vlr, "geo_keys", None) or []:
+            if key.tiff_tag_location == 0:  # the value is the key's own
+                keys[int(key.id)] = int(key.value_offset)
+    h = _EPSG_UNITS.get(keys.get(3076, 0))
+    v = _EPSG_UNITS.get(keys.get(4099, 0))
+    if h is None:
+        return None
+    return _units_of(UNIT_FACTORS[h], UNIT_FACTORS[v] if v else None, "geotiff keys")
 
 
 @dataclass(frozen=True)
@@ -37,6 +129,7 @@ class SurveyCloud:
     points: np.ndarray
     crs: str | None
     classes: np.ndarray | None
+    units: Units | None = None  # what the file says (None: nothing)
 
 
 def sniff(path: Path) -> str | None:
@@ -96,18 +189,25 @@ def read_las(path: Path) -> SurveyCloud:
     except Exception as exc:  # laspy and lazrs raise many types for corrupt files
         raise InputError(f"{path}: corrupt or unreadable LAS/LAZ file ({_first_line(exc)})") from None
     crs = None
+    units = None
     try:
         parsed = las.header.parse_crs()
     except Exception:  # an unparsable CRS record: the points are still good
         parsed = None
     if parsed is not None:
         crs = crs_text(parsed)
-    return SurveyCloud(pts, crs, classes)
+        units = crs_units(parsed)
+    if units is None:
+        units = geotiff_units(las.header)
+    return SurveyCloud(pts, crs, classes, units)
 
 
 def read_e57(path: Path) -> SurveyCloud:
-    """Read every scan of an E57 file, each placed by its pose (pye57 applies it)."""
+    """Read every scan of an E57 file, each placed by its pose (pye57 applies it, and the
+    scale and offset of coordinates stored as scaled integers). The file's CRS, when its
+    ``coordinateMetadata`` names one pyproj knows, gives the units (E57 itself says metres)."""
     import pye57
+    import pyproj
 
     try:
         e57 = pye57.E57(str(path))
@@ -117,12 +217,24 @@ def read_e57(path: Path) -> SurveyCloud:
             parts.append(np.column_stack([np.asarray(d["cartesianX"], dtype=np.float64),
                                           np.asarray(d["cartesianY"], dtype=np.float64),
                                           np.asarray(d["cartesianZ"], dtype=np.float64)]))
+        try:
+            meta = str(e57.root["coordinateMetadata"].value()).strip()
+        except Exception:  # the element is optional
+            meta = ""
         e57.close()
     except Exception as exc:  # libE57Format raises its own exception types
         raise InputError(f"{path}: corrupt or unreadable E57 file ({_first_line(exc)})") from None
     if not parts:
         raise InputError(f"{path}: E57 file has no scans")
-    return SurveyCloud(np.vstack(parts), None, None)
+    crs = units = None
+    if meta:
+        try:
+            parsed = pyproj.CRS.from_user_input(meta)
+        except pyproj.exceptions.CRSError:  # free text: no CRS
+            parsed = None
+        if parsed is not None:
+            crs, units = crs_text(parsed), crs_units(parsed)
+    return SurveyCloud(np.vstack(parts), crs, None, units)
 
 
 def _first_line(exc: Exception) -> str:
@@ -145,11 +257,16 @@ def auto_offset(points: np.ndarray) -> np.ndarray:
     return np.trunc(lo / AUTO_OFFSET_STEP) * AUTO_OFFSET_STEP + 0.0  # + 0.0: no -0.0
 
 
-def georef_comments(offset: np.ndarray, crs: str | None) -> list[str]:
-    """Landmark-file comment lines that record the local origin and the CRS."""
+def georef_comments(offset: np.ndarray, crs: str | None, units: Units | None = None
+                    ) -> list[str]:
+    """Landmark-file comment lines that record the local origin (m), the CRS and, when the
+    source was not in metres, its units (``units <name> <m per x, y unit> <m per z unit>``)."""
     lines = ["offset " + " ".join(_fmt(x) for x in offset)]
     if crs:
         lines.append(f"crs {crs}")
+    if units is not None and not units.is_metres():
+        lines.append(f"units {units.name.replace(' ', '')} {units.horizontal!r} "
+                     f"{units.vertical!r}")
     return lines
 
 
@@ -165,6 +282,8 @@ class Georef:
     offset: tuple[float, float, float]
     crs: str | None
     crs_sidecar: str | None = None  # the sidecar holding the CRS, and why it was not read
+    horizontal: float = 1.0  # m per unit of the CRS's x and y (see Units)
+    vertical: float = 1.0  # m per unit of its heights
 
 
 def georef_from_comments(comments: tuple[str, ...] | list[str]) -> Georef | None:
@@ -172,6 +291,7 @@ def georef_from_comments(comments: tuple[str, ...] | list[str]) -> Georef | None
     offset = None
     crs = None
     missing = None
+    h = v = 1.0
     for c in comments:
         if c.startswith("offset "):
             try:
@@ -184,9 +304,16 @@ def georef_from_comments(comments: tuple[str, ...] | list[str]) -> Georef | None
             crs = c[4:].strip() or None
         elif c.startswith("crs_wkt "):  # a sidecar read_landmarks could not put back
             missing = c[8:].strip()
+        elif c.startswith("units "):
+            try:
+                fh, fv = (float(x) for x in c.split()[2:4])
+            except ValueError:
+                continue
+            if math.isfinite(fh) and math.isfinite(fv) and fh > 0 and fv > 0:
+                h, v = fh, fv
     if offset is None:
         return None
-    return Georef(offset, crs, missing if crs is None else None)
+    return Georef(offset, crs, missing if crs is None else None, h, v)
 
 
 def geo_from_georef(ref: Georef, where: str) -> Geo:
@@ -213,12 +340,13 @@ def geo_from_georef(ref: Georef, where: str) -> Geo:
     except pyproj.exceptions.CRSError as exc:
         raise InputError(f"{where}: crs {ref.crs[:80]!r}: not a coordinate reference system "
                          f"pyproj knows ({_first_line(exc)})") from None
-    x, y, z = ref.offset
+    # the offset is in metres (extract converted the source's units); the CRS wants its own
+    x, y, z = ref.offset[0] / ref.horizontal, ref.offset[1] / ref.horizontal, ref.offset[2]
     if crs.is_geographic:
         raise InputError(f"{where}: crs {ref.crs[:80]!r} is geographic (degrees); geo: "
-                         "from-structure expects projected coordinates in metres")
+                         "from-structure expects projected coordinates")
     lon0, lat0 = to_wgs.transform(x, y)
-    lon1, lat1 = to_wgs.transform(x + 100.0, y)
+    lon1, lat1 = to_wgs.transform(x + 100.0 / ref.horizontal, y)
     if not all(math.isfinite(v) for v in (lon0, lat0, lon1, lat1)):
         raise InputError(f"{where}: offset {list(ref.offset)} lies outside crs {ref.crs[:80]!r}")
     az, _, _ = pymap3d.geodetic2aer(lat1, lon1, z, lat0, lon0, z)

@@ -77,6 +77,9 @@ def _parse_obstacles(v: _V, raw: Any) -> np.ndarray:
         p = v.path(raw, "obstacles")
         if not p.exists():
             raise v.fail("obstacles", f"no such point file {p}")
+        from covplan.io.files import LIMITS, check_input_file
+
+        check_input_file(p, "point file", LIMITS.text)
         if p.suffix.lower() == ".ply":
             from covplan.io.ply import read_vertices
 

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from covplan.errors import InputError
-from covplan.io.files import parse_yaml, read_text
+from covplan.io.files import LIMITS, parse_yaml, read_text
 from covplan.io.geo import Geo
 from covplan.mission.agents import Agent, AgentLayout, parse_agents
 from covplan.mission.camera import Camera, parse_camera
@@ -74,7 +74,7 @@ def load_mission(path: Path | str) -> Mission:
     src = Path(path)
     if not src.exists():
         raise InputError(f"{src}: no such mission file")
-    raw = parse_yaml(read_text(src, "mission file"), src)
+    raw = parse_yaml(read_text(src, "mission file", LIMITS.mission), src)
     return parse_mission(raw, src)
 
 

@@ -43,6 +43,10 @@ class ExtractOptions:
     drop_underside: drop landmarks whose outward normal points more than 60 deg below the
       horizon and that lie within one voxel of the structure's lowest point (its ground face,
       which no drone sees).
+    units: the linear unit of the input's coordinates: "auto" (a survey file's CRS says; m
+      when it names none, and for meshes), "m", "ft" (international foot, 0.3048 m) or
+      "us-ft" (US survey foot, 1200/3937 m), which overrides the CRS. Coordinates become
+      metres (float64) before anything else, so voxel, crop and offset are in metres.
     """
 
     voxel: float = 0.1
@@ -52,6 +56,11 @@ class ExtractOptions:
     offset: tuple[float, float, float] | None = None
     classes: tuple[int, ...] | None = None
     drop_underside: bool = True
+    units: str = "auto"
+
+
+#: the values of ``structure.units``
+UNITS = ("auto", "m", "ft", "us-ft")
 
 
 @dataclass(frozen=True)
@@ -91,7 +100,11 @@ def parse_extract_options(v: _V, d: dict[str, Any], where: str) -> ExtractOption
                              f"expected an ASPRS class number 0-255, got {kind_of(c)}")
         classes = tuple(sorted(set(raw_cls)))
     drop = v.boolean(d, "drop_underside", where, True)
-    return ExtractOptions(voxel, k, crop, max_lm, offset, classes, drop)
+    units = d.get("units", "auto")
+    if units not in UNITS:
+        raise v.fail(_join(where, "units"), f"expected one of {', '.join(UNITS)}, got "
+                     f"{kind_of(units)}")
+    return ExtractOptions(voxel, k, crop, max_lm, offset, classes, drop, units)
 
 
 def parse_structure(v: _V, raw: Any) -> Structure | None:
@@ -100,6 +113,6 @@ def parse_structure(v: _V, raw: Any) -> Structure | None:
         return None
     sd = v.mapping(raw, "structure",
                    ("path", "voxel", "k", "crop", "max_landmarks", "offset", "classes",
-                    "drop_underside"), required=("path",))
+                    "drop_underside", "units"), required=("path",))
     return Structure(v.path(sd["path"], "structure.path"),
                      parse_extract_options(v, sd, "structure"))
