@@ -424,7 +424,10 @@ def _as_disk_error(exc: BaseException, tmp: Path, target: Path, kept: str) -> Di
         out.covplan_path, out.covplan_why = path, why  # type: ignore[attr-defined]
         return out
     if isinstance(exc, OSError) and exc.errno in DISK_ERRNOS:
-        return disk_error(exc, _shown_path(exc.filename, tmp, target), kept)
+        out = disk_error(exc, _shown_path(exc.filename, tmp, target), kept)
+        if exc.filename is None:  # a write() says no file: the folder it went into
+            out.covplan_path = str(_resolve(target))  # type: ignore[attr-defined]
+        return out
     return None
 
 
