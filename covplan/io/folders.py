@@ -61,8 +61,8 @@ def fmt(x: float, decimals: int = 6) -> str:
 #     folder itself cannot be renamed away: its *contents* are swapped instead (old entries
 #     into a hidden backup inside DIR, new entries in, backup removed), so `-o .` works;
 #   * writability (of DIR's parent, and of DIR for a content swap) is checked before any work;
-#   * every temporary name carries the writing process's id (``.DIR.new-<pid>-*``,
-#     ``.DIR.old-<pid>-*``, and inside DIR ``.covplan-new-<pid>-*``, ``.covplan-old-<pid>-*``),
+#   * every temporary name carries the writing process's id and host (``.DIR.new-<pid>.<h>-*``,
+#     ``.DIR.old-<pid>.<h>-*``, inside DIR ``.covplan-new-<pid>.<h>-*``, ``.covplan-old-...``),
 #     so the next command on DIR tells the leftovers of a killed one from a live one's work:
 #     it restores the old DIR when a kill between the swap's two renames left none, and
 #     removes the rest, naming each (recover_leftovers);
@@ -128,12 +128,28 @@ class LeftoverWarning(UserWarning):
     """What recover_leftovers found and did (the CLI shows it as one warning line)."""
 
 
-_PID = re.compile(r"(?P<pid>\d+)-")
+_OWNER = re.compile(r"(?P<pid>\d+)\.(?P<host>[0-9a-f]{6})-")
+
+
+def _owner() -> str:
+    """``<pid>.<host>``: who makes a temporary (the host as 6 hex digits of a hash of its
+    name, so that a process of another machine sharing the folder is never taken as dead)."""
+    import hashlib
+    import socket
+
+    host = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:6]
+    return f"{os.getpid()}.{host}"
 
 
 def _pid_of(name: str, prefix: str) -> int | None:
-    m = _PID.match(name[len(prefix):])
-    return int(m.group("pid")) if m else None
+    """The process id a temporary's name carries; -1 for one of another host (alive, as far
+    as this one can tell); None for a name without one (an older covplan's)."""
+    m = _OWNER.match(name[len(prefix):])
+    if m is None:
+        return None
+    if m.group("host") != _owner().split(".")[1]:
+        return -1
+    return int(m.group("pid"))
 
 
 def _alive(pid: int | None) -> bool:
@@ -141,7 +157,7 @@ def _alive(pid: int | None) -> bool:
     without a process id is from an older covplan: taken as dead)."""
     if pid is None:
         return False
-    if pid == os.getpid():
+    if pid == -1 or pid == os.getpid():
         return True
     try:
         os.kill(pid, 0)
@@ -295,7 +311,7 @@ def check_folder_target(target: Path, kind: str = "output", inputs: Iterable[Pat
 def _swap_contents(tmp: Path, target: Path) -> None:
     """Replace the entries of ``target`` by those of ``tmp``, the old ones kept in a hidden
     backup inside ``target`` until every new one is in (for a folder that cannot be renamed)."""
-    backup = Path(tempfile.mkdtemp(prefix=f".covplan-old-{os.getpid()}-", dir=target))
+    backup = Path(tempfile.mkdtemp(prefix=f".covplan-old-{_owner()}-", dir=target))
     moved: list[str] = []
     placed: list[str] = []
     try:
@@ -332,7 +348,7 @@ def swap_into_place(tmp: Path, target: Path) -> None:
     if _holds_cwd(real):
         _swap_contents(tmp, real)
         return
-    old = Path(tempfile.mkdtemp(prefix=f".{real.name}.old-{os.getpid()}-", dir=real.parent))
+    old = Path(tempfile.mkdtemp(prefix=f".{real.name}.old-{_owner()}-", dir=real.parent))
     try:
         os.replace(real, old / "x")
     except OSError as exc:
@@ -352,8 +368,8 @@ def swap_into_place(tmp: Path, target: Path) -> None:
 
 def _make_stage(target: Path, stage: Path) -> Path:
     name = _resolve(target).name
-    pid = os.getpid()
-    prefix = f".covplan-new-{pid}-" if stage == _resolve(target) else f".{name}.new-{pid}-"
+    who = _owner()
+    prefix = f".covplan-new-{who}-" if stage == _resolve(target) else f".{name}.new-{who}-"
     try:
         return Path(tempfile.mkdtemp(prefix=prefix, dir=stage))
     except OSError:

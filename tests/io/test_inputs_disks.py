@@ -25,7 +25,13 @@ from typer.testing import CliRunner
 
 from covplan.cli import app
 from covplan.io.files import LIMITS
-from covplan.io.folders import MARKER, LeftoverWarning, recover_leftovers, write_folder
+from covplan.io.folders import (
+    MARKER,
+    LeftoverWarning,
+    _owner,
+    recover_leftovers,
+    write_folder,
+)
 
 runner = CliRunner()
 WT = str(ROOT)
@@ -336,12 +342,16 @@ def test_a_killed_content_swap_puts_the_old_contents_back(tmp_path):
     assert any("put back the previous contents" in n for n in notes)
 
 
-def test_temporaries_of_a_live_process_are_left_alone(tmp_path):
+def test_temporaries_of_a_live_process_or_another_host_are_left_alone(tmp_path):
     target = tmp_path / "plan"
     _old_plan(target)
-    live = tmp_path / f".plan.new-{os.getppid()}-abc"
-    live.mkdir()
-    assert recover_leftovers(target) == [] and live.exists()
+    host = _owner().split(".")[1]
+    other = "000000" if host != "000000" else "ffffff"
+    live = [tmp_path / f".plan.new-{os.getppid()}.{host}-abc",  # our parent: running
+            tmp_path / f".plan.new-1.{other}-abc", tmp_path / f".plan.old-1.{other}-abc"]
+    for p in live:
+        p.mkdir()
+    assert recover_leftovers(target) == [] and all(p.exists() for p in live)
 
 
 # ============================================================================ numba's cache
