@@ -268,8 +268,12 @@ def check_folder_target(target: Path, kind: str = "output", inputs: Iterable[Pat
     if kind not in KINDS:
         raise ValueError(f"unknown folder kind {kind!r}; expected one of {KINDS}")
     target = Path(target)
+    inputs = list(inputs)
     try:
         recover_leftovers(target)
+        for inp in inputs:  # an input folder a killed swap left only in its .X.old-* copy
+            if inp is not None and not os.path.lexists(inp):
+                recover_leftovers(Path(inp))
     except OSError as exc:
         raise InputError(f"{target}: cannot clean up after an interrupted earlier command "
                          f"({exc.strerror})") from None

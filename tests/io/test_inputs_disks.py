@@ -315,6 +315,19 @@ def test_the_next_command_names_what_it_recovered(tmp_path):
     assert (target / "paths.csv").exists() and not hidden(tmp_path)
 
 
+def test_an_input_folder_lost_to_a_kill_is_restored_before_it_is_read(outputs, tmp_path):
+    w, m = _copy(outputs, tmp_path)
+    plan = w / "plan"
+    before = tree(plan)
+    _killed_write(plan, "between")  # a plan command killed while replacing it
+    assert not plan.exists()
+    r = runner.invoke(app, ["smooth", str(plan), "-o", str(w / "traj"), "-m", str(m)])
+    assert r.exit_code == 0, r.output
+    assert any("restored the previous folder from .plan.old-" in ln
+               for ln in r.stderr.splitlines() if ln.startswith("warning: ")), r.stderr
+    assert tree(plan) == before and not hidden(w)
+
+
 @pytest.mark.parametrize("when", ["midway", "after"])
 def test_stale_temporaries_of_a_killed_write_are_removed(tmp_path, when):
     target = tmp_path / "plan"
