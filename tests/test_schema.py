@@ -189,7 +189,7 @@ FULL = {
                   "crop": {"x_min": -5, "x_max": 5, "y_min": -5, "y_max": 5, "z_min": 0,
                            "z_max": 5},
                   "max_landmarks": 1000, "offset": [0, 0, 0], "classes": [6],
-                  "drop_underside": True},
+                  "drop_underside": True, "units": "auto"},
     "footprint": {"D": 2.5, "alpha": 0.515, "beta": 0.485, "gamma": 1.0},
     "collision": {"rho": 0.5, "structure": False},
     "camera": {"fov_deg": 90, "range": [1, 4], "pitch": [-90, 90]},
