@@ -115,10 +115,7 @@ def parse_extract_options(v: _V, d: dict[str, Any], where: str) -> ExtractOption
                              f"expected an ASPRS class number 0-255, got {kind_of(c)}")
         classes = tuple(sorted(set(raw_cls)))
     drop = v.boolean(d, "drop_underside", where, True)
-    units = d.get("units", "auto")
-    if units not in UNITS:
-        raise v.fail(_join(where, "units"), f"expected one of {', '.join(UNITS)}, got "
-                     f"{kind_of(units)}")
+    units = v.choice(d, "units", where, "auto", UNITS)
     return ExtractOptions(voxel, k, crop, max_lm, offset, classes, drop, units)
 
 

@@ -213,7 +213,7 @@ def test_structure_units_overrides_and_fills_in(tmp_path):
     np.testing.assert_allclose(_extent(r_ft), _extent(r_m) * US_FT, rtol=1e-9)
     doc["structure"]["units"] = "feet"
     with pytest.raises(InputError, match=r"structure\.units: expected one of auto, m, ft, "
-                       r"us-ft, got a string \('feet'\)"):
+                       r"us-ft, got 'feet'"):
         parse_mission(doc, tmp_path / "m.yaml")
     res = runner.invoke(app, ["extract", str(ply), "-o", str(tmp_path / "o.ply"), "--units",
                               "yard"])
