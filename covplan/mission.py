@@ -83,16 +83,34 @@ class Structure:
 
 @dataclass(frozen=True)
 class Footprint:
-    """Camera footprint of eq. (15): f <= 0, closer to 0 is better.
+    """The sensor's footprint.
 
-    D: m, optimal viewing distance (> 0). alpha, beta: shape, alpha > beta >= 0.
-    gamma: weight of the normal-alignment term (>= 0).
+    model: paper (eq. (15): f <= 0, closer to 0 is better) | camera (a smooth footprint of
+        the mission's camera, high and flat where a landmark is photographed well; see the
+        README's model notes).
+    D: m, optimal viewing distance (> 0); for camera the stand-off its attraction pulls to.
+    alpha, beta: shape of (15), alpha > beta >= 0. gamma: weight of (15)'s normal-alignment
+        term (>= 0).
+    transition_deg: deg, camera only: half-width of the smooth edge of the view and incidence
+        angles (the footprint is 1 that far inside the camera's limits, 0 that far outside).
+    transition: m, camera only: the same for the distance band; None = 0.1 D.
+    attraction: camera only, dimensionless (> 0): weight of the pull towards landmarks out
+        of view (it acts only where a landmark is out of view, so it never outweighs one in
+        view).
     """
 
     D: float = 2.5
     alpha: float = 0.515
     beta: float = 0.485
     gamma: float = 1.0
+    model: str = "paper"
+    transition_deg: float = 3.0
+    transition: float | None = None
+    attraction: float = 0.1
+
+    def transition_m(self) -> float:
+        """m, the band's transition half-width."""
+        return 0.1 * self.D if self.transition is None else self.transition
 
 
 @dataclass(frozen=True)
@@ -108,8 +126,12 @@ class Collision:
 class Camera:
     """A drone's camera.
 
-    fov_deg: full field of view, degrees (audits). range: [min, max] m of the audit's
-    distance band (None = [0.5 D, 1.5 D]).
+    fov_deg: full field of view, degrees (the audit's, and the camera footprint's).
+    range: [min, max] m of the distance band (None = [0.5 D, 1.5 D]).
+    gsd_mm, image_px: a required ground sampling distance (mm per pixel) and the image
+        width (pixels across fov_deg): the band's far end is lowered to where it is met.
+    max_incidence_deg: the largest angle between the line of sight and the landmark's
+        outward normal (90 = the surface only has to face the camera).
     pitch: (min, max) degrees in [-90, 90] that the camera's pitch can take (a gimbal);
     min == max is a fixed camera (the body yaws, the camera does not pitch); None = the
     view direction is free on the whole sphere (the paper's simulation). Pitch is the angle
@@ -119,6 +141,23 @@ class Camera:
     fov_deg: float = 90.0
     range: tuple[float, float] | None = None
     pitch: tuple[float, float] | None = None
+    gsd_mm: float | None = None
+    image_px: int | None = None
+    max_incidence_deg: float = 90.0
+
+    def band(self, D: float) -> tuple[float, float]:
+        """(near, far) m: ``range`` (None = [0.5 D, 1.5 D]), its far end lowered to the
+        distance at which one pixel covers gsd_mm when that is given (image_px pixels across
+        fov_deg: far = gsd image_px / (2 tan(fov / 2)))."""
+        near, far = self.range if self.range is not None else (0.5 * D, 1.5 * D)
+        if self.gsd_mm is not None and self.image_px is not None:
+            far = min(far, self.gsd_far())
+        return near, far
+
+    def gsd_far(self) -> float:
+        """m, the farthest distance at which the image resolves gsd_mm per pixel."""
+        assert self.gsd_mm is not None and self.image_px is not None
+        return self.gsd_mm / 1000.0 * self.image_px / (2.0 * math.tan(math.radians(self.fov_deg) / 2))
 
     def pitch_rad(self) -> tuple[float, float]:
         """(min, max) pitch in rad; (-pi/2, pi/2) when free."""

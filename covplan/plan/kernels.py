@@ -4,7 +4,9 @@ Landmarks are held grouped by owner and cut into fixed blocks (agent, start, end
 most BLOCK landmarks. Every sum is taken block by block in a fixed order, so results do not
 depend on the number of threads.
 
-Agent state arrays: P (N, 3) m ENU, U (N, 3) unit, FP (N, 4) = D, alpha, beta, gamma.
+Agent state arrays: P (N, 3) m ENU, U (N, 3) unit, FP (N, 4) = D, alpha, beta, gamma (the
+paper's footprint (15)), or (N, NFP) rows of covplan.plan.model.FootprintParams.as_array,
+where column 4 = 1 selects the camera footprint for that agent (its numbers in 5..14).
 Landmarks: LP (M, 3) m, LV (M, 3) view directions (-normals), both stored in owner order
 (contiguous per agent, so that the block loops vectorise).
 """
@@ -41,8 +43,8 @@ def _bracket(zx, zy, zz, ux, uy, uz, a, b):  # pragma: no cover - compiled
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pragma: no cover
-    """Block k: sum of f, df/dp (3), df/du (3) over its landmarks, into out[k]."""
+def _eval_block_paper(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pragma: no cover
+    """_eval_block for an agent with the paper's footprint (15)."""
     if True:
         i = blk_agent[k]
         px, py, pz = P[i, 0], P[i, 1], P[i, 2]
@@ -78,6 +80,106 @@ def _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pra
         out[k, 6] = h2
 
 
+PI0 = 1.0 / 16.0  # as covplan.plan.model.PI0
+
+
+@njit(cache=True, inline="always")
+def _is_camera(FP, i):  # pragma: no cover - compiled
+    return FP.shape[1] > 4 and FP[i, 4] != 0.0
+
+
+@njit(cache=True, inline="always")
+def _smooth(t):  # pragma: no cover - compiled
+    """S(t) = 3t^2 - 2t^3 of t clamped to [0, 1], and t - t^2 (= dS/dt / 6)."""
+    t = t if t > 0.0 else 0.0
+    t = t if t < 1.0 else 1.0
+    t2 = t * t
+    return 3.0 * t2 - 2.0 * t2 * t, t - t2
+
+
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _cam_one(px, py, pz, ux, uy, uz, D, iD, mid, bhi, binv, coff, cinv, ioff, iinv, kap,
+             lx, ly, lz, vx, vy, vz):  # pragma: no cover - compiled
+    """The camera footprint of one landmark (covplan.plan.model._camera) divided by its scale
+    A: f / A, df/dp / A, and the scalar k_u with df/du / A = bc r^ (returned as bc) and
+    df/dp / A = k_u u + (the rest, returned): the caller sums k_u and multiplies u once.
+    Ramps as in camera_row: band t = bhi - |d - mid| binv, view t = c cinv + coff,
+    incidence t = e iinv + ioff."""
+    rx, ry, rz = lx - px, ly - py, lz - pz
+    d = max(np.sqrt(rx * rx + ry * ry + rz * rz), 1e-12)
+    idist = 1.0 / d
+    hx, hy, hz = rx * idist, ry * idist, rz * idist
+    c = ux * hx + uy * hy + uz * hz
+    e = vx * hx + vy * hy + vz * hz
+    dm = d - mid
+    Fc, Sc = _smooth(c * cinv + coff)
+    Fb, Sb = _smooth(bhi - abs(dm) * binv)
+    Fi, Si = _smooth(e * iinv + ioff)
+    Pci = Fc * Fi
+    Pi = Pci * Fb
+    x = (d - D) * iD
+    ax = abs(x)
+    am = min(ax, 1.0)
+    g = 2.0 - c - e + am * (ax - 0.5 * am)  # (1 - c) + (1 - e) + Huber((d - D) / D)
+    q = max(0.0, 1.0 - Pi * (1.0 / PI0))
+    kG = kap * q * q
+    s = 6.0 + (12.0 / PI0) * kap * g * q  # 6 (1 - kappa g dG/dPi): the 6 of dS/dt
+    f = Pi - kG * g
+    sb = s * Fb
+    bc = sb * Fi * (Sc * cinv) + kG
+    be = sb * Fc * (Si * iinv) + kG
+    bd = -(s * Pci * Sb * binv) * np.sign(dm) - kG * max(-1.0, min(1.0, x)) * iD
+    k_r = (bc * c + be * e) * idist - bd
+    k_v = -be * idist
+    return f, -bc * idist, k_v * vx + k_r * hx, k_v * vy + k_r * hy, k_v * vz + k_r * hz, \
+        bc * hx, bc * hy, bc * hz
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _eval_block_cam(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pragma: no cover
+    """_eval_block for an agent with the camera footprint. (error_model numpy: its divisor
+    is never 0 (d >= 1e-12), and without Python's zero-division check the loop
+    vectorises.)"""
+    i = blk_agent[k]
+    px, py, pz = P[i, 0], P[i, 1], P[i, 2]
+    ux, uy, uz = U[i, 0], U[i, 1], U[i, 2]
+    D, A = FP[i, 0], FP[i, 5]
+    iD = 1.0 / D
+    mid, bhi, binv = FP[i, 6], FP[i, 7], FP[i, 8]
+    coff, cinv, ioff, iinv, kap = FP[i, 10], FP[i, 11], FP[i, 12], FP[i, 13], FP[i, 14]
+    f = 0.0
+    ku = 0.0
+    g0 = g1 = g2 = 0.0
+    h0 = h1 = h2 = 0.0
+    for j in range(blk_start[k], blk_end[k]):
+        v, a, a0, a1, a2, b0, b1, b2 = _cam_one(px, py, pz, ux, uy, uz, D, iD, mid, bhi, binv,
+                                                coff, cinv, ioff, iinv, kap, LP[j, 0],
+                                                LP[j, 1], LP[j, 2], LV[j, 0], LV[j, 1],
+                                                LV[j, 2])
+        f += v
+        ku += a
+        g0 += a0
+        g1 += a1
+        g2 += a2
+        h0 += b0
+        h1 += b1
+        h2 += b2
+    out[k, 0] = A * f
+    out[k, 1] = A * (g0 + ku * ux)
+    out[k, 2] = A * (g1 + ku * uy)
+    out[k, 3] = A * (g2 + ku * uz)
+    out[k, 4] = A * h0
+    out[k, 5] = A * h1
+    out[k, 6] = A * h2
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pragma: no cover
+    """Block k: sum of f, df/dp (3), df/du (3) over its landmarks, into out[k]."""
+    if _is_camera(FP, blk_agent[k]):
+        _eval_block_cam(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
+    else:
+        _eval_block_paper(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
@@ -499,6 +601,17 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
+def _f_row(FP, i, px, py, pz, ux, uy, uz, lx, ly, lz, vx, vy, vz):  # pragma: no cover
+    """f of agent i's footprint (row i of FP: (15) or the camera's) for one landmark."""
+    if _is_camera(FP, i):
+        return FP[i, 5] * _cam_one(px, py, pz, ux, uy, uz, FP[i, 0], 1.0 / FP[i, 0], FP[i, 6],
+                                   FP[i, 7], FP[i, 8], FP[i, 10], FP[i, 11], FP[i, 12],
+                                   FP[i, 13], FP[i, 14], lx, ly, lz, vx, vy, vz)[0]
+    return _f_one(px, py, pz, ux, uy, uz, FP[i, 0], FP[i, 1], FP[i, 2], FP[i, 3], lx, ly, lz,
+                  vx, vy, vz)
+
+
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def _f_one(px, py, pz, ux, uy, uz, D, a, b, g, lx, ly, lz, vx, vy, vz):  # pragma: no cover
     """f of (15) for one sensor and one landmark (value only)."""
     zx = px + D * ux - lx
@@ -525,9 +638,8 @@ def best_visibility(P, U, FP, phi_agent, present, LP, LV):  # pragma: no cover -
         for i in range(P.shape[0]):
             if not present[i]:
                 continue
-            v = _f_one(P[i, 0], P[i, 1], P[i, 2], U[i, 0], U[i, 1], U[i, 2], FP[i, 0], FP[i, 1],
-                       FP[i, 2], FP[i, 3], LP[j, 0], LP[j, 1], LP[j, 2], LV[j, 0], LV[j, 1],
-                       LV[j, 2]) + phi_agent[i]
+            v = _f_row(FP, i, P[i, 0], P[i, 1], P[i, 2], U[i, 0], U[i, 1], U[i, 2], LP[j, 0],
+                       LP[j, 1], LP[j, 2], LV[j, 0], LV[j, 1], LV[j, 2]) + phi_agent[i]
             if v > best[j]:
                 best[j] = v
                 arg[j] = i
@@ -541,9 +653,8 @@ def owner_visibility(P, U, FP, phi_agent, owner, LP, LV):  # pragma: no cover - 
     out = np.empty(m)
     for j in prange(m):
         i = owner[j]
-        out[j] = _f_one(P[i, 0], P[i, 1], P[i, 2], U[i, 0], U[i, 1], U[i, 2], FP[i, 0], FP[i, 1],
-                        FP[i, 2], FP[i, 3], LP[j, 0], LP[j, 1], LP[j, 2], LV[j, 0], LV[j, 1],
-                        LV[j, 2]) + phi_agent[i]
+        out[j] = _f_row(FP, i, P[i, 0], P[i, 1], P[i, 2], U[i, 0], U[i, 1], U[i, 2], LP[j, 0],
+                        LP[j, 1], LP[j, 2], LV[j, 0], LV[j, 1], LV[j, 2]) + phi_agent[i]
     return out
 
 
@@ -555,7 +666,7 @@ def agent_sum(p, u, fp, LP, LV):  # pragma: no cover - compiled
     out = np.zeros((nblk, 7))
     P = p.reshape(1, 3)
     U = u.reshape(1, 3)
-    FP = fp.reshape(1, 4)
+    FP = fp.reshape(1, fp.shape[0])
     ba = np.zeros(nblk, dtype=np.int64)
     bs = np.empty(nblk, dtype=np.int64)
     be = np.empty(nblk, dtype=np.int64)
@@ -573,13 +684,14 @@ def agent_sum(p, u, fp, LP, LV):  # pragma: no cover - compiled
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def footprint_values(p, u, fp, LP, LV, idx):  # pragma: no cover - compiled
-    """f of (15) of one pose for the landmarks idx: (len(idx),)."""
+    """f of one pose (footprint row fp) for the landmarks idx: (len(idx),)."""
     m = idx.shape[0]
+    FP = fp.reshape(1, fp.shape[0])
     out = np.empty(m)
     for q in prange(m):
         j = idx[q]
-        out[q] = _f_one(p[0], p[1], p[2], u[0], u[1], u[2], fp[0], fp[1], fp[2], fp[3],
-                        LP[j, 0], LP[j, 1], LP[j, 2], LV[j, 0], LV[j, 1], LV[j, 2])
+        out[q] = _f_row(FP, 0, p[0], p[1], p[2], u[0], u[1], u[2], LP[j, 0], LP[j, 1],
+                        LP[j, 2], LV[j, 0], LV[j, 1], LV[j, 2])
     return out
 
 
@@ -611,7 +723,7 @@ def partner_gains(P, U, FP, phi_agent, cand, LP, LV, idx, need):  # pragma: no c
     """What each candidate partner would gain from an agent's landmarks idx: per agent j
     (N,), the sum over l in idx of max(0, vis(j, l) - need[l]) where need = the owner's vis
     plus the exchange tolerance (so > 0 exactly for the landmarks an exchange with j would
-    move), 0 where not cand[j]. vis(j, l) = f of (15) + phi_agent[j]. One thread: it runs
+    move), 0 where not cand[j]. vis(j, l) = f (agent j's footprint) + phi_agent[j]. One thread: it runs
     beside an exchange (a few thousand landmarks)."""
     n = P.shape[0]
     out = np.zeros(n)
@@ -621,9 +733,8 @@ def partner_gains(P, U, FP, phi_agent, cand, LP, LV, idx, need):  # pragma: no c
         s = 0.0
         for q in range(idx.shape[0]):
             k = idx[q]
-            v = _f_one(P[j, 0], P[j, 1], P[j, 2], U[j, 0], U[j, 1], U[j, 2], FP[j, 0], FP[j, 1],
-                       FP[j, 2], FP[j, 3], LP[k, 0], LP[k, 1], LP[k, 2], LV[k, 0], LV[k, 1],
-                       LV[k, 2]) + phi_agent[j] - need[q]
+            v = _f_row(FP, j, P[j, 0], P[j, 1], P[j, 2], U[j, 0], U[j, 1], U[j, 2], LP[k, 0],
+                       LP[k, 1], LP[k, 2], LV[k, 0], LV[k, 1], LV[k, 2]) + phi_agent[j] - need[q]
             if v > 0.0:
                 s += v
         out[j] = s

@@ -55,18 +55,118 @@ from dataclasses import dataclass
 
 import numpy as np
 
+NFP = 16  # width of a footprint's parameter row (``FootprintParams.as_array``)
+PI0 = 1.0 / 16.0  # the camera footprint's view level under which the attraction acts
+MODELS = ("paper", "camera")
+
 
 @dataclass(frozen=True)
 class FootprintParams:
-    """Footprint (15): D m (> 0), alpha > beta >= 0, gamma >= 0."""
+    """A sensor's footprint.
+
+    model "paper": (15) with D m (> 0), alpha > beta >= 0, gamma >= 0 (the other fields are
+    unused). model "camera": the camera footprint of the module docstring, built from
+    D (m, the stand-off the attraction pulls to), the distance band [near, far] m (near 0:
+    no near limit; far inf: none), the full field of view fov_deg (a cone), the largest
+    incidence angle max_incidence_deg (90: facing only), the transition half-widths
+    transition_deg (deg, of the view and incidence angles) and transition (m, of the band),
+    and the attraction weight kappa (dimensionless). Its scale is A = D^2 (m^2, as (15)).
+    """
 
     D: float
-    alpha: float
-    beta: float
-    gamma: float
+    alpha: float = 0.515
+    beta: float = 0.485
+    gamma: float = 1.0
+    model: str = "paper"
+    near: float = 0.0
+    far: float = float("inf")
+    fov_deg: float = 90.0
+    max_incidence_deg: float = 90.0
+    transition_deg: float = 3.0
+    transition: float = 0.5
+    kappa: float = 0.1
 
     def as_array(self) -> np.ndarray:
-        return np.array([self.D, self.alpha, self.beta, self.gamma], dtype=np.float64)
+        """(NFP,) the row the compiled kernels read: D, alpha, beta, gamma, model (0 paper,
+        1 camera), A, then the camera's ramps as (offset, inverse width) pairs: near
+        (d - lo) * inv, far (hi - d) * inv, view cos, incidence cos, then kappa."""
+        out = np.zeros(NFP)
+        out[:4] = [self.D, self.alpha, self.beta, self.gamma]
+        if self.model == "camera":
+            out[4:] = camera_row(self)
+        return out
+
+    @staticmethod
+    def from_array(row: np.ndarray) -> FootprintParams:
+        """The paper footprint of a row (the camera's derived numbers are not inverted)."""
+        return FootprintParams(*(float(x) for x in row[:4]))
+
+
+FAR_NONE = 1e6  # m: the far limit of a camera footprint without one
+
+
+def camera_row(fp: FootprintParams) -> np.ndarray:
+    """(12,) columns 4.. of ``as_array`` for a camera footprint: 1 (the model), A = D^2,
+    the band ramp (mid, bhi, binv: t = bhi - |d - mid| binv), 0, the view ramp (coff, cinv:
+    t = c cinv + coff), the incidence ramp (ioff, iinv: t = e iinv + ioff), kappa, 0."""
+    w = fp.transition
+    dl = np.radians(fp.transition_deg)
+    th = np.radians(fp.fov_deg) / 2
+    inc = np.radians(fp.max_incidence_deg)
+    far = fp.far if np.isfinite(fp.far) else FAR_NONE
+    mid, half = (fp.near + far) / 2, (far - fp.near) / 2
+    clo = np.cos(min(th + dl, np.pi))
+    cinv = 1.0 / (np.cos(th - dl) - clo)
+    ilo = np.cos(min(inc + dl, np.pi))
+    iinv = 1.0 / (np.cos(inc - dl) - ilo)
+    return np.array([1.0, fp.D * fp.D, mid, (half + w) / (2 * w), 1.0 / (2 * w), 0.0,
+                     -clo * cinv, cinv, -ilo * iinv, iinv, fp.kappa, 0.0])
+
+
+def _ramp(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The smoothstep S(t) = 3t^2 - 2t^3 of t clamped to [0, 1], and dS/dt (0 outside)."""
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3 - 2 * t), 6 * t * (1 - t)
+
+
+def camera_factors(p: np.ndarray, u: np.ndarray, P: np.ndarray, V: np.ndarray,
+                   fp: FootprintParams) -> dict[str, np.ndarray]:
+    """The camera footprint's view factors (M,) each in [0, 1]: view (the cone), band (the
+    distance band), incidence, and their product ``Pi``."""
+    return _camera(p, u, P, V, fp)[3]
+
+
+def _camera(p: np.ndarray, u: np.ndarray, P: np.ndarray, V: np.ndarray, fp: FootprintParams
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """f, df/dp, df/du of the camera footprint (module docstring) and its factors."""
+    row = camera_row(fp)
+    A, mid, bhi, binv, _, coff, cinv, ioff, iinv, kap = row[1:11]
+    D = fp.D
+    r = P - p
+    d = np.maximum(np.linalg.norm(r, axis=1), 1e-12)
+    idist = 1.0 / d
+    rh = r * idist[:, None]
+    c = rh @ u  # cos of the angle off the optical axis (u free: the ambient gradient)
+    e = np.einsum("ij,ij->i", V, rh)  # cos of the incidence angle (V = -n)
+    Fc, Sc = _ramp(c * cinv + coff)
+    Fb, Sb = _ramp(bhi - np.abs(d - mid) * binv)
+    Fi, Si = _ramp(e * iinv + ioff)
+    Sc, Sb, Si = Sc * cinv, -Sb * binv * np.sign(d - mid), Si * iinv  # d/dc, d/dd, d/de
+    Pi = Fc * Fb * Fi
+    ac, ad, ae = Sc * Fb * Fi, Fc * Sb * Fi, Fc * Fb * Si  # dPi/dc, dPi/dd, dPi/de
+    x = (d - D) / D
+    am = np.minimum(np.abs(x), 1.0)
+    g = 2.0 - c - e + am * (np.abs(x) - 0.5 * am)  # (1 - c) + (1 - e) + Huber((d - D) / D)
+    hub = np.clip(x, -1.0, 1.0) / D  # dHuber/dd
+    q = np.maximum(0.0, 1.0 - Pi / PI0)
+    G = q * q
+    s = 1.0 + 2.0 * kap * g * q / PI0  # 1 - kappa g dG/dPi
+    f = A * (Pi - kap * G * g)
+    bc, bd, be = s * ac + kap * G, s * ad - kap * G * hub, s * ae + kap * G
+    dfdp = A * (-(bc * idist)[:, None] * u - (be * idist)[:, None] * V
+                + ((bc * c + be * e) * idist - bd)[:, None] * rh)
+    dfdu = A * bc[:, None] * rh
+    return f, dfdp, dfdu, {"view": Fc, "band": Fb, "incidence": Fi, "Pi": Pi}
 
 
 def _bracket(z: np.ndarray, u: np.ndarray, a: float, b: float) -> tuple[np.ndarray, np.ndarray,
@@ -83,13 +183,16 @@ def _bracket(z: np.ndarray, u: np.ndarray, a: float, b: float) -> tuple[np.ndarr
 
 def footprint(p: np.ndarray, u: np.ndarray, P: np.ndarray, V: np.ndarray,
               fp: FootprintParams) -> np.ndarray:
-    """f of eq. (15) for one sensor (p, u) and landmarks (P, V): (M,), <= 0."""
+    """f of the sensor's footprint ((15), or the camera's) for one sensor (p, u) and
+    landmarks (P, V): (M,); (15) is <= 0, the camera's <= D^2."""
     return footprint_grad(p, u, P, V, fp)[0]
 
 
 def footprint_grad(p: np.ndarray, u: np.ndarray, P: np.ndarray, V: np.ndarray,
                    fp: FootprintParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """f (M,), df/dp (M, 3) and df/du (M, 3) (the ambient gradient in u)."""
+    if fp.model == "camera":
+        return _camera(p, u, P, V, fp)[:3]
     D, a, b, g = fp.D, fp.alpha, fp.beta, fp.gamma
     z = p + D * u - P
     w = p + D * V - P

@@ -51,7 +51,7 @@ from scipy.spatial import cKDTree
 from covplan.errors import InputError
 from covplan.io.landmarks import Landmarks
 from covplan.io.surface import Sight, Surface, sight_tolerance, structure_surface
-from covplan.mission import Agent, Event, Exchange, Mission, required_separation
+from covplan.mission import Agent, Camera, Event, Exchange, Footprint, Mission, required_separation
 from covplan.plan import _numba, kernels
 from covplan.plan.budget import recording
 from covplan.plan.layouts import resolve_agents
@@ -121,6 +121,23 @@ class PlanResult:
     seconds: dict = field(default_factory=dict)  # wall time: setup, integrate, exchanges, certificate
 
 
+def footprint_params(fp: Footprint, cam: Camera) -> FootprintParams:
+    """The model's footprint of a mission footprint and camera: (15), or with
+    ``footprint.model: camera`` the camera footprint of that camera (its field of view,
+    distance band ``Camera.band`` and largest incidence: the audit's own numbers)."""
+    if fp.model != "camera":
+        return FootprintParams(fp.D, fp.alpha, fp.beta, fp.gamma)
+    near, far = cam.band(fp.D)
+    return FootprintParams(fp.D, fp.alpha, fp.beta, fp.gamma, "camera", near, far, cam.fov_deg,
+                           cam.max_incidence_deg, fp.transition_deg, fp.transition_m(),
+                           fp.attraction)
+
+
+def agent_footprint(a: Agent) -> FootprintParams:
+    """An agent's footprint (its own footprint and camera, merged over the mission's)."""
+    return footprint_params(a.footprint, a.camera)
+
+
 class _Pacer:
     """How the integration is cut into kernel calls, and on how many threads they run.
 
@@ -181,9 +198,8 @@ class _State:
         self.names = [a.name for a in self.specs]
         self.P = np.array([a.position for a in self.specs], dtype=np.float64)
         self.U = np.array([a.direction for a in self.specs], dtype=np.float64)
-        self.FP = np.array([[a.footprint.D, a.footprint.alpha, a.footprint.beta,
-                             a.footprint.gamma] for a in self.specs], dtype=np.float64)
-        self.fps = [FootprintParams(*row) for row in self.FP]
+        self.fps = [agent_footprint(a) for a in self.specs]
+        self.FP = np.array([f.as_array() for f in self.fps], dtype=np.float64).reshape(n, -1)
         lims = np.array([pitch_limits(*a.camera.pitch_rad()) for a in self.specs],
                         dtype=np.float64).reshape(n, 2)
         self.pmin = np.ascontiguousarray(lims[:, 0])
