@@ -409,7 +409,8 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
 
     Each agent's step is accepted only if its own cov does not decrease (others at their
     current positions, updated in index order); otherwise the step is halved, up to
-    ``max_halvings`` times, after which the agent holds. Directions move by the projected
+    ``max_halvings`` times, after which the agent holds (an agent with the camera footprint
+    first tries its turn alone, halved as often: still an ascent step). Directions move by the projected
     ascent of covplan.plan.model on each agent's pitch limits pmin, pmax (N,) rad (-inf/inf:
     free); a candidate's pitch is clamped back into them. Stops early when an agent's
     exchange is due (STOP_TRIGGER; ``trig`` says whose) or the record buffer is full.
@@ -441,6 +442,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     Uc = U.copy()
     scale = np.ones(n)
     pending = np.zeros(n, dtype=np.bool_)
+    failed = np.zeros(n, dtype=np.bool_)
     movable = np.zeros(n, dtype=np.bool_)
     stat = np.zeros((n, 4))  # static-body collision part at the current position
     stat_c = np.zeros((n, 4))
@@ -508,7 +510,25 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             for c3 in range(3):
                 oldP[i, c3] = P[i, c3]
                 oldU[i, c3] = U[i, c3]
-        for _attempt in range(max_halvings + 1):
+        for i in range(n):
+            failed[i] = False
+        for _attempt in range(2 * (max_halvings + 1)):
+            if _attempt == max_halvings + 1:
+                # every halving failed: a camera-footprint agent tries turning alone (its
+                # position may rest on a kink, the edge of a collision radius, while its view
+                # can still improve); any other agent holds (the paper's path is unchanged)
+                for i in range(n):
+                    if pending[i]:
+                        w2 = dU[i, 0] ** 2 + dU[i, 1] ** 2 + dU[i, 2] ** 2
+                        if _is_camera(FP, i) and w2 > 0.0 and (vel[i, 0] != 0.0 or
+                                                               vel[i, 1] != 0.0 or
+                                                               vel[i, 2] != 0.0):
+                            for c3 in range(3):
+                                vel[i, c3] = 0.0
+                            scale[i] = 1.0
+                        else:
+                            pending[i] = False
+                            failed[i] = True
             any_p = False
             for i in range(n):
                 if not pending[i]:
@@ -559,7 +579,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                 else:
                     scale[i] *= 0.5
         for i in range(n):
-            if pending[i]:  # every halving failed: the agent holds
+            if pending[i] or failed[i]:  # every halving failed: the agent holds
                 hold[i] = True
         for i in range(n):
             dx = P[i, 0] - oldP[i, 0]
