@@ -73,6 +73,19 @@ CASES = [
     ("footprint.gamma", -1, "footprint.gamma: expected a number >= 0"),
     ("footprint.beta", float("nan"), "footprint.beta: expected a finite number"),
     ("footprint.dee", 1, "footprint.dee: unknown key (did you mean 'D'?)"),
+    ("footprint.model", "pinhole", "footprint.model: expected one of paper, camera"),
+    ("footprint.attraction", 0, "footprint.attraction: expected a number > 0"),
+    ("footprint.transition_deg", 45, "footprint.transition_deg: expected a number <= 30"),
+    ("footprint", {"model": "camera", "transition": 2.0},
+     "footprint.transition: expected the camera's distance band [1.25, 3.75] m wider than 4"),
+    ("agents.0", {"name": "a", "position": [0, 0, 0], "footprint": {"model": "camera"},
+                  "camera": {"fov_deg": 4}},
+     "agents[0].footprint.transition_deg: expected half the field of view (2 deg) between"),
+    ("camera.gsd_mm", 2.0, "camera.image_px: expected gsd_mm and image_px together"),
+    ("camera.image_px", 4000.5, "camera.image_px: expected a whole number"),
+    ("camera.max_incidence_deg", 95, "camera.max_incidence_deg: expected a number <= 90"),
+    ("camera", {"gsd_mm": 0.1, "image_px": 100, "range": [1, 4]},
+     "camera.gsd_mm: expected a ground sampling distance reached beyond range min (1 m)"),
     ("colision", {"rho": 1}, "colision: unknown key (did you mean 'collision'?)"),
     ("collision.rho", -0.1, "collision.rho: expected a number >= 0"),
     ("planner.exchange.partner", "closest", "planner.exchange.partner: expected one of"),
@@ -209,3 +222,23 @@ def test_geo_is_parsed_with_defaults(tmp_path):
 def test_geo_errors_name_the_key(tmp_path, geo, message):
     with pytest.raises(InputError, match=re.escape(message)):
         load_mission(_geo_mission(tmp_path, geo + "\n"))
+
+
+def test_camera_footprint_keys_and_the_band_they_share():
+    raw = copy.deepcopy(BASE)
+    raw["footprint"] = {"model": "camera", "D": 4.0, "transition": 0.3, "attraction": 0.2}
+    raw["camera"] = {"fov_deg": 60, "range": [1.0, 9.0], "gsd_mm": 2.0, "image_px": 4000,
+                     "max_incidence_deg": 70}
+    raw["agents"][1]["footprint"] = {"model": "paper"}
+    m = parse_mission(raw, Path("/virtual/x.yaml"))
+    fp, cam = m.footprint, m.camera
+    assert (fp.model, fp.D, fp.transition_m(), fp.attraction) == ("camera", 4.0, 0.3, 0.2)
+    assert m.agents[0].footprint.model == "camera" and m.agents[1].footprint.model == "paper"
+    # far = gsd image_px / (2 tan(fov/2)) = 0.002 * 4000 / (2 tan 30 deg) = 6.93 m < 9 m
+    near, far = cam.band(fp.D)
+    assert near == 1.0 and abs(far - 8.0 / (2 * 0.5773502691896257)) < 1e-9
+    assert cam.max_incidence_deg == 70
+    # the default: paper footprint, the band [0.5 D, 1.5 D], facing only
+    d = parse_mission(copy.deepcopy(BASE), Path("/virtual/x.yaml"))
+    assert d.footprint.model == "paper" and d.camera.band(2.0) == (1.0, 3.0)
+    assert d.camera.max_incidence_deg == 90.0

@@ -81,6 +81,11 @@ def _eval_block_paper(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out): 
 
 
 PI0 = 1.0 / 16.0  # as covplan.plan.model.PI0
+# Halvings of a camera-footprint agent's step before it turns alone, then holds: its footprint
+# is flat where it sees well, so it rests against a collision radius or the keep-in box more
+# often than (15) does; 24 halvings of a 4 cm step reach 2.4 nm, below the certificate's
+# smallest probe (PROBES), so it comes to rest on the kink instead of short of it.
+CAMERA_HALVINGS = 24
 
 
 @njit(cache=True, inline="always")
@@ -409,8 +414,9 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
 
     Each agent's step is accepted only if its own cov does not decrease (others at their
     current positions, updated in index order); otherwise the step is halved, up to
-    ``max_halvings`` times, after which the agent holds (an agent with the camera footprint
-    first tries its turn alone, halved as often: still an ascent step). Directions move by the projected
+    ``max_halvings`` times (CAMERA_HALVINGS for an agent with the camera footprint, which
+    then tries its turn alone, halved as often: still an ascent step), after which the agent
+    holds. Directions move by the projected
     ascent of covplan.plan.model on each agent's pitch limits pmin, pmax (N,) rad (-inf/inf:
     free); a candidate's pitch is clamped back into them. Stops early when an agent's
     exchange is due (STOP_TRIGGER; ``trig`` says whose) or the record buffer is full.
@@ -443,6 +449,8 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     scale = np.ones(n)
     pending = np.zeros(n, dtype=np.bool_)
     failed = np.zeros(n, dtype=np.bool_)
+    tries = np.zeros(n, dtype=np.int64)
+    alone_turn = np.zeros(n, dtype=np.bool_)
     movable = np.zeros(n, dtype=np.bool_)
     stat = np.zeros((n, 4))  # static-body collision part at the current position
     stat_c = np.zeros((n, 4))
@@ -512,23 +520,9 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                 oldU[i, c3] = U[i, c3]
         for i in range(n):
             failed[i] = False
-        for _attempt in range(2 * (max_halvings + 1)):
-            if _attempt == max_halvings + 1:
-                # every halving failed: a camera-footprint agent tries turning alone (its
-                # position may rest on a kink, the edge of a collision radius, while its view
-                # can still improve); any other agent holds (the paper's path is unchanged)
-                for i in range(n):
-                    if pending[i]:
-                        w2 = dU[i, 0] ** 2 + dU[i, 1] ** 2 + dU[i, 2] ** 2
-                        if _is_camera(FP, i) and w2 > 0.0 and (vel[i, 0] != 0.0 or
-                                                               vel[i, 1] != 0.0 or
-                                                               vel[i, 2] != 0.0):
-                            for c3 in range(3):
-                                vel[i, c3] = 0.0
-                            scale[i] = 1.0
-                        else:
-                            pending[i] = False
-                            failed[i] = True
+            tries[i] = 0
+            alone_turn[i] = False
+        for _attempt in range(4 * (CAMERA_HALVINGS + 1)):
             any_p = False
             for i in range(n):
                 if not pending[i]:
@@ -578,6 +572,23 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                     hold[i] = False
                 else:
                     scale[i] *= 0.5
+                    tries[i] += 1
+                    cam = _is_camera(FP, i)
+                    if tries[i] > (CAMERA_HALVINGS if cam else max_halvings):
+                        # every halving failed. A camera-footprint agent next tries its turn
+                        # alone (its position may rest on a kink, the edge of a collision
+                        # radius, while its view can still improve); then it holds, as any
+                        # other agent does at once (the paper's path is unchanged).
+                        w2 = dU[i, 0] ** 2 + dU[i, 1] ** 2 + dU[i, 2] ** 2
+                        if cam and not alone_turn[i] and w2 > 0.0:
+                            alone_turn[i] = True
+                            tries[i] = 0
+                            scale[i] = 1.0
+                            for c3 in range(3):
+                                vel[i, c3] = 0.0
+                        else:
+                            pending[i] = False
+                            failed[i] = True
         for i in range(n):
             if pending[i] or failed[i]:  # every halving failed: the agent holds
                 hold[i] = True

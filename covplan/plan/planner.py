@@ -924,9 +924,15 @@ def _agent_certificate(st: _State, i: int, idx: np.ndarray, lo: np.ndarray, hi: 
 
 def _effective_params(m: Mission, seed: int, duration: float) -> dict:
     pl = m.planner
+    fp = {"D": m.footprint.D, "alpha": m.footprint.alpha, "beta": m.footprint.beta,
+          "gamma": m.footprint.gamma}
+    if m.footprint.model == "camera":  # (a paper plan's parameters stay as they were)
+        c = footprint_params(m.footprint, m.camera)
+        fp["model"] = "camera"
+        fp["camera"] = [c.near, c.far, c.fov_deg, c.max_incidence_deg, c.transition_deg,
+                        c.transition, c.kappa]  # FootprintParams' camera fields, in order
     return {
-        "footprint": {"D": m.footprint.D, "alpha": m.footprint.alpha, "beta": m.footprint.beta,
-                      "gamma": m.footprint.gamma},
+        "footprint": fp,
         "collision": {"rho": m.collision.rho, "structure": m.collision.structure,
                       "obstacles": int(len(m.obstacles))},
         "planner": {"duration": duration, "dt": pl.dt, "max_speed": pl.max_speed,

@@ -2,9 +2,13 @@
 
 - visibility: a landmark is *seen* from a pose if it lies within the camera's field of view
   (angle between the view direction and the line of sight <= fov/2), within the distance
-  band [min, max], its surface faces the camera (outward normal towards it), and the line of
-  sight is free of the structure (first hit of the ray no nearer than the landmark, less a
-  tolerance);
+  band [min, max], its surface faces the camera at an incidence (angle between the line of
+  sight back to the camera and the outward normal) of at most max_incidence_deg (90: facing
+  it is enough), and the line of sight is free of the structure (first hit of the ray no
+  nearer than the landmark, less a tolerance). The camera footprint
+  (covplan.plan.model, ``footprint.model: camera``) is built on these very thresholds;
+- why not: each unseen landmark's first failing test, in the order out of view, too near,
+  too far, facing away (or at too steep an incidence), occluded (``unseen_reasons``);
 - per agent: landmarks held, stand-off distance to them against D, angle between the view
   direction and their inward normals;
 - safety: closest approach between agents and to the structure along a set of tracks.
@@ -19,28 +23,65 @@ from scipy.spatial import cKDTree
 
 from covplan.io import _o3d
 from covplan.io.surface import Surface
+from covplan.mission import Camera as MissionCamera
 
 
 @dataclass(frozen=True)
 class Camera:
-    """fov_deg: full field of view, degrees. range_min, range_max: m."""
+    """fov_deg: full field of view, degrees. range_min, range_max: m. max_incidence_deg:
+    the largest incidence angle, degrees (90: the surface only has to face the camera)."""
 
     fov_deg: float
     range_min: float
     range_max: float
+    max_incidence_deg: float = 90.0
+
+
+def audit_camera(cam: MissionCamera | None, D: float) -> Camera:
+    """The audit's camera of a mission camera (None: the defaults) for footprint D: its
+    field of view, its band (``Camera.band``: range or [0.5 D, 1.5 D], the far end lowered
+    by a required ground sampling distance) and its largest incidence."""
+    mc = cam if cam is not None else MissionCamera()
+    return Camera(mc.fov_deg, *mc.band(D), mc.max_incidence_deg)
+
+
+REASONS = ("out_of_view", "too_near", "too_far", "facing_away", "occluded")
+
+
+def unseen_reasons(seen: np.ndarray, why: dict[str, np.ndarray],
+                   among: np.ndarray | None = None) -> dict[str, int]:
+    """How many landmarks (of ``among``, default all; (M,) bool) are unseen and why: each
+    counted once, under its first failing test in the order of REASONS."""
+    sel = np.ones(len(seen), dtype=bool) if among is None else among
+    left = sel & ~seen
+    out = {}
+    for key, ok in (("out_of_view", why["in_fov"]), ("too_near", ~why["too_near"]),
+                    ("too_far", ~why["too_far"]), ("facing_away", why["facing"]),
+                    ("occluded", why["unoccluded"])):
+        hit = left & ~ok
+        out[key] = int(hit.sum())
+        left &= ok
+    return out
 
 
 def seen_mask(p: np.ndarray, u: np.ndarray, LP: np.ndarray, LN: np.ndarray, cam: Camera,
               surface: Surface | None, tol: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(M,) bool: landmarks (LP, outward normals LN) seen from pose (p, u), and the reasons
-    (in_fov, in_range, facing, unoccluded) as (M,) bool arrays."""
+    (in_fov, in_range, too_near, too_far, facing (within the largest incidence),
+    unoccluded) as (M,) bool arrays."""
     d = LP - p
     dist = np.linalg.norm(d, axis=1)
     safe = np.maximum(dist, 1e-12)
     los = d / safe[:, None]
     in_fov = los @ u >= np.cos(np.radians(cam.fov_deg) / 2)
-    in_range = (dist >= cam.range_min) & (dist <= cam.range_max)
-    facing = np.einsum("ij,ij->i", LN, -los) > 0
+    too_near = dist < cam.range_min
+    too_far = dist > cam.range_max
+    in_range = ~too_near & ~too_far
+    cos_inc = np.einsum("ij,ij->i", LN, -los)
+    if cam.max_incidence_deg >= 90.0:
+        facing = cos_inc > 0
+    else:
+        facing = cos_inc >= np.cos(np.radians(cam.max_incidence_deg))
     unocc = np.ones(len(LP), dtype=bool)
     cand = in_fov & in_range & facing
     if surface is not None and cand.any() and len(surface.triangles):
@@ -49,7 +90,8 @@ def seen_mask(p: np.ndarray, u: np.ndarray, LP: np.ndarray, LN: np.ndarray, cam:
                               np.repeat(p[None], len(idx), axis=0), los[idx])
         unocc[idx] = hit >= dist[idx] - tol
     seen = cand & unocc
-    return seen, {"in_fov": in_fov, "in_range": in_range, "facing": facing, "unoccluded": unocc}
+    return seen, {"in_fov": in_fov, "in_range": in_range, "too_near": too_near,
+                  "too_far": too_far, "facing": facing, "unoccluded": unocc}
 
 
 def angles_to_inward(u: np.ndarray, LN: np.ndarray) -> np.ndarray:

@@ -38,14 +38,17 @@ from covplan.mission import Mission  # noqa: E402
 from covplan.plan import kernels  # noqa: E402
 from covplan.plan.folder import PlanData, read_changes, read_exchanges, read_plan  # noqa: E402
 from covplan.plan.model import FootprintParams, footprint  # noqa: E402
+from covplan.plan.planner import agent_footprint  # noqa: E402
 from covplan.report import segments  # noqa: E402
 from covplan.report.audit import (  # noqa: E402
-    Camera,
+    REASONS,
     angles_to_inward,
+    audit_camera,
     camera_directions,
     closest_approach,
     directions_from_yaw_pitch,
     seen_mask,
+    unseen_reasons,
 )
 from covplan.smooth.folder import Trajectories, read_trajectories  # noqa: E402
 
@@ -262,13 +265,15 @@ def footprints(inp: Inputs, mission: Mission | None) -> dict[str, FootprintParam
     base = inp.plan.doc.get("parameters", {}).get("footprint", {})
     fp = FootprintParams(float(base.get("D", 2.5)), float(base.get("alpha", 0.515)),
                          float(base.get("beta", 0.485)), float(base.get("gamma", 1.0)))
+    if base.get("model") == "camera":  # as the plan recorded it (covplan.plan.planner)
+        c = base["camera"]
+        fp = FootprintParams(fp.D, fp.alpha, fp.beta, fp.gamma, "camera", *map(float, c))
     out = {n: fp for n in inp.plan.names}
     if mission is not None:
         specs = list(mission.agents) + [e.join for e in mission.events if e.join is not None]
         for a in specs:
             if a.name in out:
-                f = a.footprint
-                out[a.name] = FootprintParams(f.D, f.alpha, f.beta, f.gamma)
+                out[a.name] = agent_footprint(a)
     return out
 
 
@@ -512,7 +517,7 @@ def coverage_along(inp: Inputs, mission: Mission | None
         P = np.ascontiguousarray(P[::step], dtype=np.float64)
         U = np.ascontiguousarray(U[::step], dtype=np.float64)
         f = fps[name]
-        fp = np.array([f.D, f.alpha, f.beta, f.gamma])
+        fp = f.as_array()
         LP, LV = (np.ascontiguousarray(lm.positions[sel]),
                   np.ascontiguousarray(lm.view_directions[sel]))
         # the compiled sum of (15) (the planner's), not numpy temporaries of (M, 3) per pose
@@ -682,6 +687,7 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
     seen_flown = np.zeros(len(lm), dtype=bool) if inp.flight else None
     seen_any = np.zeros(len(lm), dtype=bool)
     seen_owner = np.zeros(len(lm), dtype=bool)
+    why_total = dict.fromkeys(REASONS, 0)
     per_agent = []
     for i, name in enumerate(names):
         a = agents_doc[name]
@@ -691,13 +697,14 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
         u = camera_directions(np.array(a["direction"])[None], *lims[name])[0]
         D = fps[name].D
         mc = cams.get(name, mission.camera if mission is not None else None)
-        fov = mc.fov_deg if mc is not None else 90.0
-        rng = mc.range if mc is not None else None
-        cam = Camera(fov, *(rng if rng is not None else (0.5 * D, 1.5 * D)))
-        seen, _ = seen_mask(p, u, lm.positions, lm.normals, cam, surface, tol)
+        cam = audit_camera(mc, D)
+        seen, why = seen_mask(p, u, lm.positions, lm.normals, cam, surface, tol)
         seen_any |= seen
         own = inp.plan.owner == i
         seen_owner |= seen & own
+        reasons = unseen_reasons(seen, why, own)
+        for k, c in reasons.items():
+            why_total[k] += c
         flown = {}
         if seen_flown is not None and inp.flight is not None and name in inp.flight:
             _, fP, fU = flown_or_planned(inp, name)
@@ -707,16 +714,23 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
             flown = {"seen_by_owner_flown": sig((fs & own).sum() / max(own.sum(), 1), 4)}
         dist = np.linalg.norm(lm.positions[own] - p, axis=1)
         ang = angles_to_inward(u, lm.normals[own])
+        med = float(np.median(dist)) if own.any() else None
+        outside = med is not None and not cam.range_min <= med <= cam.range_max
         per_agent.append({
             "name": name, "landmarks": int(own.sum()),
-            "standoff": {"D": D, "median": sig(np.median(dist), 4) if own.any() else None,
+            "standoff": {"D": D, "median": sig(med, 4) if med is not None else None,
                          "min": sig(dist.min(), 4) if own.any() else None,
-                         "max": sig(dist.max(), 4) if own.any() else None},
+                         "max": sig(dist.max(), 4) if own.any() else None,
+                         "outside_band": bool(outside)},
             "view_angle_deg": {"median": sig(np.median(ang), 4) if own.any() else None,
                                "p90": sig(np.percentile(ang, 90), 4) if own.any() else None},
             "seen_by_owner": sig((seen & own).sum() / max(own.sum(), 1), 4),
+            "unseen_why": reasons,
             **flown,
-            "camera": {"fov_deg": cam.fov_deg, "range": [cam.range_min, cam.range_max],
+            "footprint": fps[name].model,
+            "camera": {"fov_deg": cam.fov_deg, "range": [sig(cam.range_min, 6),
+                                                         sig(cam.range_max, 6)],
+                       "max_incidence_deg": cam.max_incidence_deg,
                        "pitch_deg": [sig(np.degrees(lims[name][0]), 6),
                                      sig(np.degrees(lims[name][1]), 6)],
                        "direction": [sig(x, 6) for x in u]},
@@ -749,7 +763,10 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
                      **({"seen_by_owner_flown": sig(seen_flown.mean(), 4)}
                         if seen_flown is not None else {}),
                      "seen_by_any": sig(seen_any.mean(), 4),
-                     "unseen": int((~seen_any).sum())},
+                     "unseen": int((~seen_any).sum()),
+                     "unseen_by_owner_why": why_total,
+                     "standoff_outside_band": [a["name"] for a in per_agent
+                                               if a["standoff"]["outside_band"]]},
         "safety": safety,
     }
     return doc, ~seen_any
@@ -800,9 +817,15 @@ def html_page(inp: Inputs, audit_doc: dict, images: dict[str, Path]) -> str:
                     'style="max-width:100%">')
     cov = audit_doc["coverage"]
     rows = "".join(
-        f"<tr><td>{a['name']}</td><td>{a['landmarks']}</td><td>{a['standoff']['median']}</td>"
+        f"<tr><td>{a['name']}</td><td>{a['landmarks']}</td><td>{a['standoff']['median']}"
+        f"{' &#9888; outside the band' if a['standoff'].get('outside_band') else ''}</td>"
         f"<td>{a['standoff']['D']}</td><td>{a['view_angle_deg']['median']}</td>"
-        f"<td>{a['seen_by_owner']}</td></tr>" for a in audit_doc["agents"])
+        f"<td>{a['seen_by_owner']}</td>"
+        + "".join(f"<td>{a.get('unseen_why', {}).get(k, '')}</td>" for k in REASONS)
+        + "</tr>" for a in audit_doc["agents"])
+    why = cov.get("unseen_by_owner_why", {})
+    why_line = ", ".join(f"{k.replace('_', ' ')} {why[k]}" for k in REASONS if k in why)
+    flagged = cov.get("standoff_outside_band", [])
     return (
         "<!DOCTYPE html><html><head><meta charset='utf-8'><title>covplan report</title>"
         "<style>body{font-family:sans-serif;margin:2em}td,th{padding:4px 10px;"
@@ -811,8 +834,14 @@ def html_page(inp: Inputs, audit_doc: dict, images: dict[str, Path]) -> str:
         f"<p>converged: {inp.plan.doc.get('converged')} ({inp.plan.doc.get('reason', '')})</p>"
         f"<p>landmarks {cov['landmarks']}: seen by their owner {cov['seen_by_owner']}, by any "
         f"agent {cov['seen_by_any']}, unseen {cov['unseen']}</p>"
-        "<table><tr><th>agent</th><th>landmarks</th><th>stand-off median (m)</th><th>D</th>"
-        f"<th>view angle median (deg)</th><th>seen by owner</th></tr>{rows}</table>"
+        + (f"<p>not seen by their owner, why (first failing test): {why_line}</p>"
+           if why_line else "")
+        + (f"<p>&#9888; median stand-off outside the camera's band: {', '.join(flagged)}</p>"
+           if flagged else "")
+        + "<table><tr><th>agent</th><th>landmarks</th><th>stand-off median (m)</th><th>D</th>"
+        "<th>view angle median (deg)</th><th>seen by owner</th>"
+        + "".join(f"<th>{k.replace('_', ' ')}</th>" for k in REASONS)
+        + f"</tr>{rows}</table>"
         + (f"<p>The 3-D view draws {int(drawn.sum()):,} of {len(lm):,} landmarks (evenly "
            "spread); the figures draw at most "
            f"{DRAW_POINTS:,}; the audit above uses every landmark.</p>"

@@ -130,7 +130,7 @@ def team_coverage(flight: dict[str, dict[str, np.ndarray]], initial: list[str],
     seg = teams(initial, recs)
     LP = np.ascontiguousarray(landmarks_p, dtype=np.float64)
     LV = np.ascontiguousarray(landmarks_v, dtype=np.float64)
-    FP = np.array([[fps[n].D, fps[n].alpha, fps[n].beta, fps[n].gamma] for n in names])
+    FP = np.array([fps[n].as_array() for n in names])
     share = np.full((len(grid), len(names)), np.nan)
     count = np.zeros((len(grid), len(names)), dtype=np.int64)
     for k, t in enumerate(grid):

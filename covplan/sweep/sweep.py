@@ -34,7 +34,7 @@ from covplan.io.surface import Surface
 from covplan.mission import AgentLayout, Mission
 from covplan.plan.layouts import generate_agents, perturb_agents
 from covplan.plan.planner import PlanResult, plan
-from covplan.report.audit import Camera, camera_directions, seen_mask
+from covplan.report.audit import audit_camera, camera_directions, seen_mask
 from covplan.sweep import _dask
 
 Done = Callable[[int, int], None]  # (finished runs, all runs)
@@ -256,8 +256,9 @@ def audit_tolerance(lm: Landmarks, surface: Surface | None) -> float:
 def seen_shares(res: PlanResult, m: Mission, lm: Landmarks, surface: Surface | None
                 ) -> tuple[np.ndarray, np.ndarray]:
     """(M,) bool twice: landmarks seen from their owner's final pose, and from any agent's,
-    with the audit's camera model: each agent's camera (field of view; range default
-    [0.5 D, 1.5 D]; its view direction within the camera's pitch limits)."""
+    with the audit's camera model: each agent's camera (field of view; band
+    ``Camera.band``, default [0.5 D, 1.5 D]; largest incidence; its view direction within
+    the camera's pitch limits)."""
     tol = audit_tolerance(lm, surface)
     specs = {a.name: a for a in m.agents}
     by_owner = np.zeros(len(lm), dtype=bool)
@@ -268,8 +269,7 @@ def seen_shares(res: PlanResult, m: Mission, lm: Landmarks, surface: Surface | N
         a = specs.get(name)
         D = a.footprint.D if a is not None else m.footprint.D
         mc = a.camera if a is not None else m.camera
-        rng = mc.range if mc.range is not None else (0.5 * D, 1.5 * D)
-        cam = Camera(mc.fov_deg, *rng)
+        cam = audit_camera(mc, D)
         u = camera_directions(res.directions[i][None], *mc.pitch_rad())[0]
         seen, _ = seen_mask(res.positions[i], u, lm.positions, lm.normals, cam, surface, tol)
         by_any |= seen
