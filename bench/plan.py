@@ -15,6 +15,9 @@
 (d) (c) and (a) again with a CPU-bound process spinning on one core: slowdown (goals <= 2.5x
     and <= 2x).
 (e) scaling 10^3 .. 10^6 landmarks x 4 agents, and a straightforward numpy step beside it.
+(f) (c) with the camera footprint (``footprint.model: camera``) beside the paper's, runs
+    alternating in the same process: integration throughput of each, median of 3, and the
+    ratio (goal >= 0.7).
 --only runs some parts (each quiet measurement stays under 10 minutes). Figures only:
 nothing is asserted. Compiled kernels are loaded before timing. Other
 processes on a shared machine change absolute figures: compare ratios within one run.
@@ -53,22 +56,24 @@ def tower_landmarks(m: int, seed: int = 0) -> Landmarks:
     return Landmarks(np.column_stack([10 * n[:, 0], 10 * n[:, 1], z]), n)
 
 
-def ring_raw(n_agents: int, duration: float, exchanges: bool = False) -> dict:
+def ring_raw(n_agents: int, duration: float, exchanges: bool = False,
+             model: str = "paper") -> dict:
     agents = []
     for k in range(n_agents):
         a = 2 * np.pi * k / n_agents
         agents.append({"name": f"a{k}", "position": [float(16 * np.cos(a)), float(16 * np.sin(a)),
                                                      5 + 30 * (k % 4) / 3],
                        "direction": [float(-np.cos(a)), float(-np.sin(a)), 0.0]})
-    return {"name": "bench", "footprint": {"D": 5.0}, "collision": {"rho": 1.0},
+    return {"name": "bench", "footprint": {"D": 5.0, "model": model}, "collision": {"rho": 1.0},
             "agents": agents, "planner": {"duration": duration, "dt": 0.02, "max_speed": 2.0,
                                           "exchange": {"min_interval": 1.0, "max_interval": 5.0}
                                           if exchanges else {"min_interval": 1e9,
                                                              "max_interval": 1e9}}}
 
 
-def ring_mission(n_agents: int, duration: float, exchanges: bool = False, **exchange):
-    raw = ring_raw(n_agents, duration, exchanges)
+def ring_mission(n_agents: int, duration: float, exchanges: bool = False, model: str = "paper",
+                 **exchange):
+    raw = ring_raw(n_agents, duration, exchanges, model)
     raw["planner"]["exchange"].update(exchange)
     return parse_mission(raw, ROOT / "bench" / "ring.yaml")
 
@@ -103,10 +108,10 @@ def median_of(runs: int, fn):  # type: ignore[no-untyped-def]
     return float(np.median(vals)), vals
 
 
-def integration(m: int, n_agents: int, steps: int) -> tuple[float, object]:
+def integration(m: int, n_agents: int, steps: int, model: str = "paper") -> tuple[float, object]:
     """M landmark-steps/s of integration alone over a fixed number of steps."""
     lm = tower_landmarks(m)
-    r = plan(ring_mission(n_agents, steps * 0.02), lm, record_every=steps)
+    r = plan(ring_mission(n_agents, steps * 0.02, model=model), lm, record_every=steps)
     return m * r.steps / r.seconds["integrate"] / 1e6, r
 
 
@@ -165,7 +170,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="smaller sizes, no long runs")
     ap.add_argument("--long", type=float, default=1800.0,
                     help="simulated s of the reference run of (b) (min_gain 0)")
-    ap.add_argument("--only", default="acdbe",
+    ap.add_argument("--only", default="acdbef",
                     help="which parts to run, e.g. 'b' or 'acd' (default: all)")
     ap.add_argument("--b-runs", type=int, default=1, help="runs of (b) (the median is printed)")
     ap.add_argument("--rr-reference", action="store_true",
@@ -193,6 +198,8 @@ def main() -> None:
         _part_b(args)
     if "e" in only:
         _part_e(args)
+    if "f" in only:
+        _part_f(runs, steps)
     print(f"uptime: {os.popen('uptime').read().strip()}")
 
 
@@ -230,6 +237,61 @@ def _part_d(integ_c: float, wall_a: float, runs: int, steps: int) -> None:
           f"({' '.join(f'{v:.3f}' for v in vals_a)}) -> slowdown x{wall_d / wall_a:.2f} "
           f"(goal <= 2)")
 
+
+
+def _part_f(runs: int, steps: int) -> None:
+    vals: dict[str, list[float]] = {"paper": [], "camera": []}
+    for _ in range(runs):
+        for model in vals:
+            vals[model].append(integration(100_000, 16, steps, model)[0])
+    med = {k: float(np.median(v)) for k, v in vals.items()}
+    kern = _kernel_only(runs)
+    print(f"(f) integration, 100k x 16, {steps} steps, alternating: paper {med['paper']:.1f} M/s "
+          f"({' '.join(f'{v:.0f}' for v in vals['paper'])}), camera {med['camera']:.1f} M/s "
+          f"({' '.join(f'{v:.0f}' for v in vals['camera'])}): camera / paper = "
+          f"{med['camera'] / med['paper']:.2f} (goal >= 0.7)")
+    print(f"    the landmark sums alone (kernels.eval_blocks, 1e5 landmarks of 16 agents, "
+          f"CPU time, one thread): paper {kern['paper']:.0f} M/s, camera {kern['camera']:.0f} "
+          f"M/s: {kern['camera'] / kern['paper']:.2f}")
+
+
+def _kernel_only(runs: int) -> dict[str, float]:
+    """M landmarks/s of kernels.eval_blocks per footprint (best of runs x 5 alternating
+    batches, process CPU time, one thread: the per-landmark cost without the integrator)."""
+    from covplan.plan import _numba, kernels
+
+    lm = tower_landmarks(100_000)
+    n = 16
+    owner = np.arange(len(lm)) * n // len(lm)
+    ang = 2 * np.pi * np.arange(n) / n
+    P = np.column_stack([16 * np.cos(ang), 16 * np.sin(ang), 5 + 30 * (np.arange(n) % 4) / 3])
+    U = -P / np.linalg.norm(P, axis=1, keepdims=True)
+    ba, bs, be = [], [], []
+    for i in range(n):
+        idx = np.flatnonzero(owner == i)
+        for st in range(idx[0], idx[-1] + 1, kernels.BLOCK):
+            ba.append(i)
+            bs.append(st)
+            be.append(min(st + kernels.BLOCK, idx[-1] + 1))
+    blocks = (np.array(ba), np.array(bs), np.array(be), np.ones(n, dtype=np.bool_))
+    fps = {"paper": FootprintParams(5.0),
+           "camera": FootprintParams(5.0, model="camera", near=2.5, far=7.5, transition=0.5)}
+    args = {k: (P, U, np.tile(f.as_array(), (n, 1)), lm.positions, lm.view_directions, *blocks)
+            for k, f in fps.items()}
+    before = _numba.get_num_threads()
+    _numba.set_num_threads(1)
+    best = dict.fromkeys(fps, np.inf)
+    try:
+        for _ in range(runs * 5):
+            for k, a in args.items():
+                kernels.eval_blocks(*a)
+                t = time.process_time()
+                for _ in range(5):
+                    kernels.eval_blocks(*a)
+                best[k] = min(best[k], time.process_time() - t)
+    finally:
+        _numba.set_num_threads(before)
+    return {k: 5 * len(lm) / v / 1e6 for k, v in best.items()}
 
 
 def _part_b(args: argparse.Namespace) -> None:
