@@ -753,3 +753,13 @@ def test_randomly_truncated_or_overwritten_files_never_give_a_traceback(real, re
     assert "Traceback" not in r.output
     if r.exit_code == 2:
         refused(r)
+
+
+def test_a_camera_footprint_without_room_for_its_edges_is_refused(tmp_path):
+    m = mission(tmp_path, footprint={"model": "camera", "D": 2.0, "transition": 0.6})
+    refused(runner.invoke(app, ["plan", str(m), "-o", str(tmp_path / "p")]),
+            "footprint.transition", "band [1, 3] m wider than 4 transitions")
+    assert not (tmp_path / "p").exists()
+    m = mission(tmp_path, "g.yaml", camera={"gsd_mm": 1.0})
+    refused(runner.invoke(app, ["plan", str(m), "-o", str(tmp_path / "p")]),
+            "camera.image_px", "gsd_mm and image_px together")
