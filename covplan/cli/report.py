@@ -62,6 +62,13 @@ def print_audit(doc: dict, output: Path, files: list[Path]) -> None:
     out.print(f"seen: {c['seen_by_owner']:.1%} of {c['landmarks']} landmarks by their owner, "
               f"{c['seen_by_any']:.1%} by any agent; {c['unseen']} unseen -> unseen.ply "
               f"(surface: {doc['surface']})")
+    why = c.get("unseen_by_owner_why")
+    if why:
+        out.print("not seen by their owner, why: " + ", ".join(
+            f"{k.replace('_', ' ')} {n}" for k, n in why.items()))
+    if c.get("standoff_outside_band"):
+        out.print(f"[yellow]median stand-off outside the camera's band:[/] "
+                  f"{', '.join(c['standoff_outside_band'])}")
     for kind in ("planned", "smoothed", "flown"):
         if kind in sf:
             k = sf[kind]

@@ -81,7 +81,16 @@ def test_report_figures_audit_and_html(request, tmp_path, which):
     assert (0 if unseen is None else len(unseen)) == doc["coverage"]["unseen"]
     assert doc["safety"]["passed"] is True
     assert ("flown" in doc["safety"]) == (which == "frost")
+    # why not seen: every landmark its owner does not see counted once, per agent and in total
+    cov = doc["coverage"]
+    per = [sum(a["unseen_why"].values()) for a in doc["agents"]]
+    assert sum(per) == sum(cov["unseen_by_owner_why"].values())
+    assert abs(sum(per) - (1 - cov["seen_by_owner"]) * cov["landmarks"]) <= 1
+    assert cov["standoff_outside_band"] == [a["name"] for a in doc["agents"]
+                                            if a["standoff"]["outside_band"]]
+    assert "not seen by their owner, why" in r.output
     html = (out / "report.html").read_text()
+    assert "out of view" in html and "too far" in html
     p = _Collect()
     p.feed(html)
     assert "html" in p.tags and "img" in p.tags
