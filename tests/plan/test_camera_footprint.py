@@ -261,3 +261,48 @@ def test_a_camera_team_converges_certified_with_a_gimbal_and_sees_its_landmarks(
                             lm.normals[sel], _audit_camera(fps[i]), None, 0.05)
         assert seen[F["Pi"] >= 1.0].all()
         assert seen.mean() > 0.3
+
+
+def test_fixed_camera_and_gimbal_limits_hold_under_the_camera_footprint():
+    """A fixed level camera only yaws and a gimbal stays in its limits; each agent's cov never
+    decreases along its motion."""
+    lm = _sphere(150, 1.0, 2)
+    starts = [((4.0, 0.0, 0.5), (-1, 0, 0)), ((-4.0, 0.0, 3.0), (0.9, 0.1, -0.4))]
+    raw = {"name": "t", "footprint": {"model": "camera", "D": 2.0}, "collision": {"rho": 0.5},
+           "camera": {"pitch": [-60, 10]},
+           "agents": [{"name": "fixed", "position": list(starts[0][0]),
+                       "direction": list(starts[0][1]), "camera": {"pitch": 0}},
+                      {"name": "gimbal", "position": list(starts[1][0]),
+                       "direction": list(starts[1][1])}],
+           "planner": {"duration": 20, "dt": 0.02}}
+    r = plan(parse_mission(raw, Path("/virtual/t.yaml")), lm)
+    pitch = np.degrees(np.arcsin(np.clip(r.path_U[:, :, 2], -1, 1)))
+    np.testing.assert_allclose(pitch[:, 0], 0.0, atol=1e-9)
+    assert (pitch[:, 1] >= -60 - 1e-6).all() and (pitch[:, 1] <= 10 + 1e-6).all()
+    moving = np.diff(r.cov_t) > 0
+    d = np.diff(r.cov_agents, axis=0)[moving]
+    assert (np.isnan(d) | (d >= -1e-9 * (np.abs(r.cov_agents[:-1][moving]) + 1))).all()
+
+
+def test_line_of_sight_with_the_camera_footprint():
+    """The agent behind a wall faces the landmarks' backs: the camera footprint already gives
+    them to the agent in front, and with line of sight none is left out of its owner's sight."""
+    from covplan.io.surface import Surface
+
+    v = np.array([[x, y, z] for z in (0.0, 2.0) for y in (-2.0, 2.0) for x in (-0.1, 0.1)])
+    v = v[[0, 1, 3, 2, 4, 5, 7, 6]]
+    f = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
+                  [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+    wall = Surface(v, f, "mesh")
+    rng = np.random.default_rng(0)
+    P = np.column_stack([np.full(30, 0.1), rng.uniform(-1.5, 1.5, 30), rng.uniform(0.3, 1.7, 30)])
+    lm = Landmarks(P, np.tile([1.0, 0.0, 0.0], (30, 1)))
+    raw = {"name": "wall", "footprint": {"model": "camera", "D": 2.0}, "collision": {"rho": 0.0},
+           "agents": [{"name": "behind", "position": [-3.0, 0.0, 1.0], "direction": [1, 0, 0]},
+                      {"name": "front", "position": [5.0, 0.0, 1.0], "direction": [-1, 0, 0]}],
+           "planner": {"duration": 30, "initial_assignment": "first", "line_of_sight": True}}
+    r = plan(parse_mission(raw, Path("/virtual/wall.yaml")), lm, surface=wall)
+    assert (r.owner == 1).all() and r.blocked is not None and r.blocked[1] == 0
+    assert r.converged, r.reason
+    d = np.linalg.norm(P - r.positions[1], axis=1)
+    assert ((d >= 1.0) & (d <= 3.0)).all()  # the band [0.5 D, 1.5 D]
