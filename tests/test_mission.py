@@ -83,6 +83,8 @@ CASES = [
      "agents[0].footprint.transition_deg: expected half the field of view (2 deg) between"),
     ("camera.gsd_mm", 2.0, "camera.image_px: expected gsd_mm and image_px together"),
     ("camera.image_px", 4000.5, "camera.image_px: expected a whole number"),
+    ("camera.fov_deg", [200, 50], "camera.fov_deg: expected [h, v] degrees each in (0, 180)"),
+    ("camera.fov_deg", [80, 50, 3], "camera.fov_deg: expected 2 numbers, got 3"),
     ("camera.max_incidence_deg", 95, "camera.max_incidence_deg: expected a number <= 90"),
     ("camera", {"gsd_mm": 0.1, "image_px": 100, "range": [1, 4]},
      "camera.gsd_mm: expected a ground sampling distance reached beyond range min (1 m)"),
@@ -237,7 +239,13 @@ def test_camera_footprint_keys_and_the_band_they_share():
     # far = gsd image_px / (2 tan(fov/2)) = 0.002 * 4000 / (2 tan 30 deg) = 6.93 m < 9 m
     near, far = cam.band(fp.D)
     assert near == 1.0 and abs(far - 8.0 / (2 * 0.5773502691896257)) < 1e-9
-    assert cam.max_incidence_deg == 70
+    assert cam.max_incidence_deg == 70 and cam.fov_v_deg is None
+    raw["camera"]["fov_deg"] = [80, 50]  # a rectangular sensor; an agent may go back to a cone
+    raw["agents"][2]["camera"] = {"fov_deg": 70}
+    m = parse_mission(raw, Path("/virtual/x.yaml"))
+    assert (m.camera.fov_deg, m.camera.fov_v_deg) == (80.0, 50.0)
+    assert (m.agents[0].camera.fov_deg, m.agents[0].camera.fov_v_deg) == (80.0, 50.0)
+    assert (m.agents[2].camera.fov_deg, m.agents[2].camera.fov_v_deg) == (70.0, None)
     # the default: paper footprint, the band [0.5 D, 1.5 D], facing only
     d = parse_mission(copy.deepcopy(BASE), Path("/virtual/x.yaml"))
     assert d.footprint.model == "paper" and d.camera.band(2.0) == (1.0, 3.0)

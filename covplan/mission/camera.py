@@ -16,7 +16,9 @@ from covplan.mission.validate import _V, _join
 class Camera:
     """A drone's camera.
 
-    fov_deg: full field of view, degrees (the audit's, and the camera footprint's).
+    fov_deg: full field of view, degrees (the audit's, and the camera footprint's); in the
+        mission a number (a cone) or [h, v] (a rectangular sensor: fov_deg = h, fov_v_deg =
+        v, on a level camera's axes, covplan.plan.model.camera_axes).
     range: [min, max] m of the distance band (None = [0.5 D, 1.5 D]).
     gsd_mm, image_px: a required ground sampling distance (mm per pixel) and the image
         width (pixels across fov_deg): the band's far end is lowered to where it is met
@@ -35,6 +37,7 @@ class Camera:
     gsd_mm: float | None = None
     image_px: int | None = None
     max_incidence_deg: float = 90.0
+    fov_v_deg: float | None = None
 
     def band(self, D: float) -> tuple[float, float]:
         """(near, far) m: ``range`` (None = [0.5 D, 1.5 D]) with its far end lowered to
@@ -89,7 +92,17 @@ def parse_camera(v: _V, raw: Any, where: str, base: Camera) -> Camera:
                 raise v.fail(w, f"expected -90 <= min <= max <= 90 degrees, got "
                              f"[{lo:g}, {hi:g}]")
             pitch = (lo, hi)
-    fov = v.number(cam, "fov_deg", where, base.fov_deg, lo=0.0, lo_open=True, hi=180.0)
+    fov_v = base.fov_v_deg
+    if isinstance(cam.get("fov_deg"), (list, tuple)):
+        fh, fv = v.vector(cam["fov_deg"], _join(where, "fov_deg"), 2)
+        if not (0 < fh < 180 and 0 < fv < 180):
+            raise v.fail(_join(where, "fov_deg"),
+                         f"expected [h, v] degrees each in (0, 180), got [{fh:g}, {fv:g}]")
+        fov, fov_v = fh, fv
+    else:
+        fov = v.number(cam, "fov_deg", where, base.fov_deg, lo=0.0, lo_open=True, hi=180.0)
+        if "fov_deg" in cam:
+            fov_v = None
     gsd = v.number(cam, "gsd_mm", where, base.gsd_mm, lo=0.0, lo_open=True, optional=True)
     px = v.number(cam, "image_px", where, base.image_px, lo=1, integer=True, optional=True)
     if (gsd is None) != (px is None):
@@ -99,7 +112,7 @@ def parse_camera(v: _V, raw: Any, where: str, base: Camera) -> Camera:
         raise v.fail(_join(where, "fov_deg"), "expected a field of view below 180 deg with gsd_mm")
     inc = v.number(cam, "max_incidence_deg", where, base.max_incidence_deg, lo=0.0,
                    lo_open=True, hi=90.0)
-    out = Camera(fov, crange, pitch, gsd, px, inc)
+    out = Camera(fov, crange, pitch, gsd, px, inc, fov_v)
     if gsd is not None and crange is not None and out.gsd_far() <= crange[0]:
         raise v.fail(_join(where, "gsd_mm"),
                      f"expected a ground sampling distance reached beyond range min "

@@ -83,11 +83,13 @@ def check_camera_footprint(v: _V, where: str, fp: Footprint, cam: Camera) -> Non
         raise v.fail(_join(where, "transition"),
                      f"expected the camera's distance band [{near:.4g}, {far:.4g}] m wider than 4 "
                      f"transitions, got transition {w:g} m (lower it, or widen camera.range)")
-    half = cam.fov_deg / 2
-    if not fp.transition_deg < half <= 90 - fp.transition_deg:
-        raise v.fail(_join(where, "transition_deg"),
-                     f"expected half the field of view ({half:g} deg) between transition_deg "
-                     f"and 90 - transition_deg, got transition_deg {fp.transition_deg:g}")
+    for full in (cam.fov_deg,) if cam.fov_v_deg is None else (cam.fov_deg, cam.fov_v_deg):
+        half = full / 2
+        if not fp.transition_deg < half <= 90 - fp.transition_deg:
+            raise v.fail(_join(where, "transition_deg"),
+                         f"expected half the field of view ({half:g} deg) between "
+                         f"transition_deg and 90 - transition_deg, got transition_deg "
+                         f"{fp.transition_deg:g}")
     if not fp.transition_deg < cam.max_incidence_deg:
         raise v.fail(_join(where, "transition_deg"),
                      f"expected transition_deg below camera.max_incidence_deg "

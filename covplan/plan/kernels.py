@@ -178,10 +178,126 @@ def _eval_block_cam(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  #
     out[k, 6] = A * h2
 
 
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _rect_one(px, py, pz, ux, uy, uz, erx, ery, eux, euy, euz, h, FP, i, lx, ly, lz, vx, vy,
+              vz):  # pragma: no cover - compiled
+    """The camera footprint with a rectangular field of view (covplan.plan.model._rect) of one
+    landmark, divided by A: f / A, df/dp / A (3), df/du / A (3). Camera axes e_r (erz = 0),
+    e_up and h = |(u_x, u_y)| per agent (covplan.plan.model.camera_axes); the rest from row i
+    of FP (fewer than 31 arguments: CPython passes more as a tuple, which numba cannot
+    inline)."""
+    D = FP[i, 0]
+    iD = 1.0 / D
+    mid, bhi, binv = FP[i, 6], FP[i, 7], FP[i, 8]
+    ioff, iinv, kap = FP[i, 12], FP[i, 13], FP[i, 14]
+    sh, ch, sv, cv, rinv = FP[i, 17], FP[i, 18], FP[i, 19], FP[i, 20], FP[i, 21]
+    rx, ry, rz = lx - px, ly - py, lz - pz
+    d = max(np.sqrt(rx * rx + ry * ry + rz * rz), 1e-12)
+    idist = 1.0 / d
+    hx, hy, hz = rx * idist, ry * idist, rz * idist
+    c = ux * hx + uy * hy + uz * hz
+    e = vx * hx + vy * hy + vz * hz
+    x = erx * hx + ery * hy
+    y = eux * hx + euy * hy + euz * hz
+    f1, s1 = _smooth((sh * c - ch * x) * rinv + 0.5)
+    f2, s2 = _smooth((sh * c + ch * x) * rinv + 0.5)
+    f3, s3 = _smooth((sv * c - cv * y) * rinv + 0.5)
+    f4, s4 = _smooth((sv * c + cv * y) * rinv + 0.5)
+    f12 = f1 * f2
+    f34 = f3 * f4
+    Fc = f12 * f34
+    r6 = 6.0 * rinv
+    o1 = f2 * f34 * s1 * r6
+    o2 = f1 * f34 * s2 * r6
+    o3 = f12 * f4 * s3 * r6
+    o4 = f12 * f3 * s4 * r6
+    Sc = (o1 + o2) * sh + (o3 + o4) * sv  # dF/dc
+    dFx = (o2 - o1) * ch
+    dFy = (o4 - o3) * cv
+    dm = d - mid
+    Fb, Sb = _smooth(bhi - abs(dm) * binv)
+    Fi, Si = _smooth(e * iinv + ioff)
+    Pci = Fc * Fi
+    Pi = Pci * Fb
+    xx = (d - D) * iD
+    ax = abs(xx)
+    am = min(ax, 1.0)
+    g = 2.0 - c - e + am * (ax - 0.5 * am)
+    q = max(0.0, 1.0 - Pi * (1.0 / PI0))
+    kG = kap * q * q
+    s = 1.0 + (2.0 / PI0) * kap * g * q
+    f = Pi - kG * g
+    sb = s * Fb
+    bc = sb * Fi * Sc + kG
+    be = sb * Fc * (6.0 * Si * iinv) + kG
+    bd = -(6.0 * s * Pci * Sb * binv) * np.sign(dm) - kG * max(-1.0, min(1.0, xx)) * iD
+    k_r = (bc * c + be * e) * idist - bd
+    k_u = -bc * idist
+    k_v = -be * idist
+    kk = sb * Fi  # s Fb Fi: the weight of the axes' part
+    grx = kk * (dFx * erx + dFy * eux)
+    gry = kk * (dFx * ery + dFy * euy)
+    grz = kk * dFy * euz
+    gdot = grx * hx + gry * hy + grz * hz
+    gx = k_u * ux + k_v * vx + k_r * hx - (grx - gdot * hx) * idist
+    gy = k_u * uy + k_v * vy + k_r * hy - (gry - gdot * hy) * idist
+    gz = k_u * uz + k_v * vz + k_r * hz - (grz - gdot * hz) * idist
+    ih = 1.0 / h
+    qq = hx * ux + hy * uy
+    ax_ = kk * dFx
+    ay_ = kk * dFy
+    bux = bc * hx + ax_ * (-hy * ih - x * ux * ih * ih) + ay_ * (
+        -hx * uz * ih + qq * uz * ux * ih * ih * ih + hz * ux * ih)
+    buy = bc * hy + ax_ * (hx * ih - x * uy * ih * ih) + ay_ * (
+        -hy * uz * ih + qq * uz * uy * ih * ih * ih + hz * uy * ih)
+    buz = bc * hz - ay_ * qq * ih
+    return f, gx, gy, gz, bux, buy, buz
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _eval_block_rect(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pragma: no cover
+    """_eval_block for an agent with a rectangular camera footprint."""
+    i = blk_agent[k]
+    px, py, pz = P[i, 0], P[i, 1], P[i, 2]
+    ux, uy, uz = U[i, 0], U[i, 1], U[i, 2]
+    h = max(np.sqrt(ux * ux + uy * uy), 1e-9)
+    erx, ery = uy / h, -ux / h
+    eux, euy, euz = -ux * uz / h, -uy * uz / h, h
+    A = FP[i, 5]
+    f = 0.0
+    g0 = g1 = g2 = 0.0
+    h0 = h1 = h2 = 0.0
+    for j in range(blk_start[k], blk_end[k]):
+        v, a0, a1, a2, b0, b1, b2 = _rect_one(
+            px, py, pz, ux, uy, uz, erx, ery, eux, euy, euz, h, FP, i, LP[j, 0], LP[j, 1],
+            LP[j, 2], LV[j, 0], LV[j, 1], LV[j, 2])
+        f += v
+        g0 += a0
+        g1 += a1
+        g2 += a2
+        h0 += b0
+        h1 += b1
+        h2 += b2
+    out[k, 0] = A * f
+    out[k, 1] = A * g0
+    out[k, 2] = A * g1
+    out[k, 3] = A * g2
+    out[k, 4] = A * h0
+    out[k, 5] = A * h1
+    out[k, 6] = A * h2
+
+
+@njit(cache=True, inline="always")
+def _is_rect(FP, i):  # pragma: no cover - compiled
+    return FP.shape[1] > 16 and FP[i, 16] != 0.0
+
+
 @njit(cache=True, fastmath=FASTMATH)
 def _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pragma: no cover
     """Block k: sum of f, df/dp (3), df/du (3) over its landmarks, into out[k]."""
-    if _is_camera(FP, blk_agent[k]):
+    if _is_rect(FP, blk_agent[k]):
+        _eval_block_rect(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
+    elif _is_camera(FP, blk_agent[k]):
         _eval_block_cam(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
     else:
         _eval_block_paper(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
@@ -634,6 +750,11 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
 @njit(cache=True, inline="always", fastmath=FASTMATH)
 def _f_row(FP, i, px, py, pz, ux, uy, uz, lx, ly, lz, vx, vy, vz):  # pragma: no cover
     """f of agent i's footprint (row i of FP: (15) or the camera's) for one landmark."""
+    if _is_rect(FP, i):
+        h = max(np.sqrt(ux * ux + uy * uy), 1e-9)
+        return FP[i, 5] * _rect_one(
+            px, py, pz, ux, uy, uz, uy / h, -ux / h, -ux * uz / h, -uy * uz / h, h, h, FP, i,
+            lx, ly, lz, vx, vy, vz)[0]
     if _is_camera(FP, i):
         return FP[i, 5] * _cam_one(px, py, pz, ux, uy, uz, FP[i, 0], 1.0 / FP[i, 0], FP[i, 6],
                                    FP[i, 7], FP[i, 8], FP[i, 10], FP[i, 11], FP[i, 12],

@@ -55,7 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-NFP = 16  # width of a footprint's parameter row (``FootprintParams.as_array``)
+NFP = 24  # width of a footprint's parameter row (``FootprintParams.as_array``)
 PI0 = 1.0 / 16.0  # the camera footprint's view level under which the attraction acts
 MODELS = ("paper", "camera")
 
@@ -68,7 +68,9 @@ class FootprintParams:
     unused). model "camera": the camera footprint of the module docstring, built from
     D (m, the stand-off the attraction pulls to), the distance band [near, far] m (near 0:
     no near limit; far inf: none), the full field of view fov_deg (a cone), the largest
-    incidence angle max_incidence_deg (90: facing only), the transition half-widths
+    incidence angle max_incidence_deg (90: facing only), or a rectangular field of view
+    fov_deg wide and fov_v_deg high (a level camera: its horizontal axis u x z; the
+    module docstring), the transition half-widths
     transition_deg (deg, of the view and incidence angles) and transition (m, of the band),
     and the attraction weight kappa (dimensionless). Its scale is A = D^2 (m^2, as (15)).
     """
@@ -85,6 +87,7 @@ class FootprintParams:
     transition_deg: float = 3.0
     transition: float = 0.5
     kappa: float = 0.1
+    fov_v_deg: float | None = None
 
     def as_array(self) -> np.ndarray:
         """(NFP,) the row the compiled kernels read: D, alpha, beta, gamma, model (0 paper,
@@ -93,7 +96,9 @@ class FootprintParams:
         out = np.zeros(NFP)
         out[:4] = [self.D, self.alpha, self.beta, self.gamma]
         if self.model == "camera":
-            out[4:] = camera_row(self)
+            out[4:16] = camera_row(self)
+            if self.fov_v_deg is not None:
+                out[16:22] = rect_row(self)
         return out
 
     @staticmethod
@@ -123,6 +128,63 @@ def camera_row(fp: FootprintParams) -> np.ndarray:
                      -clo * cinv, cinv, -ilo * iinv, iinv, fp.kappa, 0.0])
 
 
+def rect_row(fp: FootprintParams) -> np.ndarray:
+    """(6,) columns 16..21 of ``as_array`` for a rectangular field of view: 1, sin and cos of
+    the half-angles (horizontal, vertical), and 1 / (2 sin transition_deg) (each edge's ramp
+    is t = m / (2 sin dl) + 1/2 on its margin m)."""
+    assert fp.fov_v_deg is not None
+    ah, av = np.radians(fp.fov_deg) / 2, np.radians(fp.fov_v_deg) / 2
+    return np.array([1.0, np.sin(ah), np.cos(ah), np.sin(av), np.cos(av),
+                     1.0 / (2 * np.sin(np.radians(fp.transition_deg)))])
+
+
+def camera_axes(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """A level camera's horizontal (right) and vertical (up) axes for view u (3,): e_r =
+    (u_y, -u_x, 0) / h and e_up = (-u_x u_z / h, -u_y u_z / h, h), h = |(u_x, u_y)| (at least
+    1e-9: looking straight up or down the image's orientation is that of the last heading)."""
+    h = max(float(np.hypot(u[0], u[1])), 1e-9)
+    return (np.array([u[1], -u[0], 0.0]) / h, np.array([-u[0] * u[2] / h, -u[1] * u[2] / h, h]),
+            h)
+
+
+def _rect(u: np.ndarray, rh: np.ndarray, c: np.ndarray, row: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The rectangular view factor F (M,), dF/dc, dF/d(r^) at fixed u (M, 3, through the
+    camera axes) and dF/du at fixed r^ (M, 3), for unit rows r^ and c = u . r^."""
+    _, sh, ch, sv, cv, rinv = row
+    er, eu, h = camera_axes(u)
+    x, y = rh @ er, rh @ eu
+    F = np.ones(len(rh))
+    parts = []
+    for mc, mx, my in ((sh, -ch, 0.0), (sh, ch, 0.0), (sv, 0.0, -cv), (sv, 0.0, cv)):
+        t = (mc * c + mx * x + my * y) * rinv + 0.5
+        f, sp = _ramp(t)
+        parts.append((f, sp * rinv, mc, mx, my))
+        F = F * f
+    dc = np.zeros(len(rh))
+    dx = np.zeros(len(rh))
+    dy = np.zeros(len(rh))
+    for k, (_f, dfk, mc, mx, my) in enumerate(parts):
+        others = np.ones(len(rh))
+        for j, (fj, *_rest) in enumerate(parts):
+            if j != k:
+                others = others * fj
+        dc += others * dfk * mc
+        dx += others * dfk * mx
+        dy += others * dfk * my
+    # x = r^ . e_r(u), y = r^ . e_up(u): their u-gradients at fixed r^
+    ux, uy, uz = u
+    q = rh[:, 0] * ux + rh[:, 1] * uy
+    dxdu = np.column_stack([-rh[:, 1] / h - x * ux / h**2, rh[:, 0] / h - x * uy / h**2,
+                            np.zeros(len(rh))])
+    dydu = np.column_stack([-rh[:, 0] * uz / h + q * uz * ux / h**3 + rh[:, 2] * ux / h,
+                            -rh[:, 1] * uz / h + q * uz * uy / h**3 + rh[:, 2] * uy / h,
+                            -q / h])
+    dFdr = dx[:, None] * er + dy[:, None] * eu
+    dFdu = dx[:, None] * dxdu + dy[:, None] * dydu
+    return F, dc, dFdr, dFdu
+
+
 def _ramp(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The smoothstep S(t) = 3t^2 - 2t^3 of t clamped to [0, 1], and dS/dt (0 outside)."""
     t = np.clip(t, 0.0, 1.0)
@@ -148,10 +210,15 @@ def _camera(p: np.ndarray, u: np.ndarray, P: np.ndarray, V: np.ndarray, fp: Foot
     rh = r * idist[:, None]
     c = rh @ u  # cos of the angle off the optical axis (u free: the ambient gradient)
     e = np.einsum("ij,ij->i", V, rh)  # cos of the incidence angle (V = -n)
-    Fc, Sc = _ramp(c * cinv + coff)
+    if fp.fov_v_deg is None:
+        Fc, Sc = _ramp(c * cinv + coff)
+        Sc = Sc * cinv
+        dFr = dFu = np.zeros((len(P), 3))
+    else:  # the rectangle: F_c (M,) and its derivatives in c, in r^ (the axes) and in u
+        Fc, Sc, dFr, dFu = _rect(u, rh, c, rect_row(fp))
     Fb, Sb = _ramp(bhi - np.abs(d - mid) * binv)
     Fi, Si = _ramp(e * iinv + ioff)
-    Sc, Sb, Si = Sc * cinv, -Sb * binv * np.sign(d - mid), Si * iinv  # d/dc, d/dd, d/de
+    Sb, Si = -Sb * binv * np.sign(d - mid), Si * iinv  # d/dd, d/de
     Pi = Fc * Fb * Fi
     ac, ad, ae = Sc * Fb * Fi, Fc * Sb * Fi, Fc * Fb * Si  # dPi/dc, dPi/dd, dPi/de
     x = (d - D) / D
@@ -166,6 +233,11 @@ def _camera(p: np.ndarray, u: np.ndarray, P: np.ndarray, V: np.ndarray, fp: Foot
     dfdp = A * (-(bc * idist)[:, None] * u - (be * idist)[:, None] * V
                 + ((bc * c + be * e) * idist - bd)[:, None] * rh)
     dfdu = A * bc[:, None] * rh
+    if fp.fov_v_deg is not None:  # the axes' part: dF_c/dr^ at fixed c, through r^(p)
+        k = (s * Fb * Fi)[:, None]
+        gr = k * dFr  # d f / d r^ / A
+        dfdp -= A * (gr - np.einsum("ij,ij->i", gr, rh)[:, None] * rh) * idist[:, None]
+        dfdu += A * k * dFu
     return f, dfdp, dfdu, {"view": Fc, "band": Fb, "incidence": Fi, "Pi": Pi}
 
 

@@ -130,7 +130,7 @@ def footprint_params(fp: Footprint, cam: Camera) -> FootprintParams:
     near, far = cam.band(fp.D)
     return FootprintParams(fp.D, fp.alpha, fp.beta, fp.gamma, "camera", near, far, cam.fov_deg,
                            cam.max_incidence_deg, fp.transition_deg, fp.transition_m(),
-                           fp.attraction)
+                           fp.attraction, cam.fov_v_deg)
 
 
 def agent_footprint(a: Agent) -> FootprintParams:
@@ -931,6 +931,8 @@ def _effective_params(m: Mission, seed: int, duration: float) -> dict:
         fp["model"] = "camera"
         fp["camera"] = [c.near, c.far, c.fov_deg, c.max_incidence_deg, c.transition_deg,
                         c.transition, c.kappa]  # FootprintParams' camera fields, in order
+        if c.fov_v_deg is not None:
+            fp["camera"].append(c.fov_v_deg)
     return {
         "footprint": fp,
         "collision": {"rho": m.collision.rho, "structure": m.collision.structure,

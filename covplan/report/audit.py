@@ -24,17 +24,21 @@ from scipy.spatial import cKDTree
 from covplan.io import _o3d
 from covplan.io.surface import Surface
 from covplan.mission import Camera as MissionCamera
+from covplan.plan.model import camera_axes
 
 
 @dataclass(frozen=True)
 class Camera:
-    """fov_deg: full field of view, degrees. range_min, range_max: m. max_incidence_deg:
-    the largest incidence angle, degrees (90: the surface only has to face the camera)."""
+    """fov_deg: full field of view, degrees (the width of a rectangular one). range_min,
+    range_max: m. max_incidence_deg: the largest incidence angle, degrees (90: the surface
+    only has to face the camera). fov_v_deg: None (a cone) or the height of a rectangular
+    field of view, degrees, on the axes of covplan.plan.model.camera_axes."""
 
     fov_deg: float
     range_min: float
     range_max: float
     max_incidence_deg: float = 90.0
+    fov_v_deg: float | None = None  # a rectangle fov_deg wide and this high (a level camera)
 
 
 def audit_camera(cam: MissionCamera | None, D: float) -> Camera:
@@ -42,7 +46,7 @@ def audit_camera(cam: MissionCamera | None, D: float) -> Camera:
     field of view, its band (``Camera.band``: range or [0.5 D, 1.5 D], the far end lowered
     by a required ground sampling distance) and its largest incidence."""
     mc = cam if cam is not None else MissionCamera()
-    return Camera(mc.fov_deg, *mc.band(D), mc.max_incidence_deg)
+    return Camera(mc.fov_deg, *mc.band(D), mc.max_incidence_deg, mc.fov_v_deg)
 
 
 REASONS = ("out_of_view", "too_near", "too_far", "facing_away", "occluded")
@@ -73,7 +77,14 @@ def seen_mask(p: np.ndarray, u: np.ndarray, LP: np.ndarray, LN: np.ndarray, cam:
     dist = np.linalg.norm(d, axis=1)
     safe = np.maximum(dist, 1e-12)
     los = d / safe[:, None]
-    in_fov = los @ u >= np.cos(np.radians(cam.fov_deg) / 2)
+    if cam.fov_v_deg is None:
+        in_fov = los @ u >= np.cos(np.radians(cam.fov_deg) / 2)
+    else:  # |x| <= z tan(h/2) and |y| <= z tan(v/2) in the camera's axes
+        er, eu, _ = camera_axes(u)
+        z = los @ u
+        ah, av = np.radians(cam.fov_deg) / 2, np.radians(cam.fov_v_deg) / 2
+        in_fov = ((z * np.sin(ah) - np.abs(los @ er) * np.cos(ah) >= 0)
+                  & (z * np.sin(av) - np.abs(los @ eu) * np.cos(av) >= 0))
     too_near = dist < cam.range_min
     too_far = dist > cam.range_max
     in_range = ~too_near & ~too_far

@@ -16,6 +16,7 @@ from covplan.plan.model import (
     PI0,
     FootprintParams,
     agent_cov,
+    camera_axes,
     camera_factors,
     footprint,
     footprint_grad,
@@ -31,6 +32,8 @@ CAMERAS = [
                     transition=0.2, transition_deg=2.0, kappa=0.5),
     FootprintParams(3.0, model="camera", near=1.0, far=9.0, fov_deg=120, max_incidence_deg=45,
                     transition=0.4, transition_deg=5.0, kappa=0.05),
+    FootprintParams(4.0, model="camera", near=1.5, far=7.0, fov_deg=80, fov_v_deg=50,
+                    max_incidence_deg=75, transition=0.3, transition_deg=2.5),  # a rectangle
 ]
 cam_st = st.sampled_from(CAMERAS)
 
@@ -81,7 +84,7 @@ def test_camera_kernels_equal_the_reference(seed, m):
     owner = np.sort(rng.integers(0, n, size=m))
     P = rng.normal(size=(n, 3)) * 4
     U = unit(rng.normal(size=(n, 3)))
-    fps = [CAMERAS[seed % 3], FootprintParams(2.5), CAMERAS[(seed + 1) % 3]]
+    fps = [CAMERAS[seed % 4], FootprintParams(2.5), CAMERAS[(seed + 1) % 4]]
     FP = np.array([f.as_array() for f in fps])
     ba, bs, be = [], [], []
     for i in range(n):
@@ -114,7 +117,22 @@ def test_camera_kernels_equal_the_reference(seed, m):
 
 
 def _audit_camera(fp: FootprintParams) -> Camera:
-    return Camera(fp.fov_deg, fp.near, fp.far, fp.max_incidence_deg)
+    return Camera(fp.fov_deg, fp.near, fp.far, fp.max_incidence_deg, fp.fov_v_deg)
+
+
+def _view_far_out(p, u, P, fp):
+    """(M,) bool: a transition or more outside the field of view (cone or rectangle)."""
+    los = unit(P - p)
+    dl = np.radians(fp.transition_deg)
+    if fp.fov_v_deg is None:
+        return np.arccos(np.clip(los @ u, -1, 1)) > np.radians(fp.fov_deg) / 2 + dl
+    er, eu, _ = camera_axes(u)
+    z = los @ u
+    out = np.zeros(len(P), dtype=bool)
+    for axis, full in ((er, fp.fov_deg), (eu, fp.fov_v_deg)):
+        a = np.radians(full) / 2
+        out |= z * np.sin(a) - np.abs(los @ axis) * np.cos(a) < -np.sin(dl)
+    return out
 
 
 @settings(max_examples=80, deadline=None)
@@ -130,15 +148,15 @@ def test_the_audit_and_the_camera_footprint_agree(seed, fp):
     level = PI0 * fp.D ** 2
     assert (f[seen] >= level - 1e-9).all()
     d = np.linalg.norm(P - p, axis=1)
-    off = np.degrees(np.arccos(np.clip(unit(P - p) @ u, -1, 1)))
     inc = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", N, unit(p - P)), -1, 1)))
     w, dl = fp.transition, fp.transition_deg
-    far_out = (off > fp.fov_deg / 2 + dl) | (d < fp.near - w) | (d > fp.far + w) | \
+    far_out = _view_far_out(p, u, P, fp) | (d < fp.near - w) | (d > fp.far + w) | \
         (inc > fp.max_incidence_deg + dl)
     assert (f[~seen & far_out] <= 0.0).all()
     # the audit's reasons are the footprint's factors at their own thresholds
     F = camera_factors(p, u, P, V, fp)
-    assert (F["view"][why["in_fov"]] >= 0.5 - 1e-9).all()
+    # (a rectangle's view factor is the product of its four edges': a corner is 1/4)
+    assert (F["view"][why["in_fov"]] >= (0.25 if fp.fov_v_deg else 0.5) - 1e-9).all()
     assert (F["band"][why["in_range"]] >= 0.5 - 1e-9).all()
     assert (F["incidence"][why["facing"]] >= 0.5 - 1e-9).all()
 
