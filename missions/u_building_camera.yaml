@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../covplan/mission/mission.schema.json
 # missions/u_building.yaml with the camera footprint: plans whose optimum is a usable photograph
 # (in the 90-degree view, in the band [2.5, 7.5] m, facing). Six drones listed; `covplan sweep`
 # sizes the fleet on ring starts. A U-shaped building round a courtyard (24 x 18 m, 10 m tall),

@@ -81,7 +81,7 @@ CASES = [
     ("agents.0", {"name": "a", "position": [0, 0, 0], "footprint": {"model": "camera"},
                   "camera": {"fov_deg": 4}},
      "agents[0].footprint.transition_deg: expected half the field of view (2 deg) between"),
-    ("camera.gsd_mm", 2.0, "camera.image_px: expected gsd_mm and image_px together"),
+    ("camera.gsd_mm", 2.0, "camera.image_px: expected image_px with gsd_mm"),
     ("camera.image_px", 4000.5, "camera.image_px: expected a whole number"),
     ("camera.fov_deg", [200, 50], "camera.fov_deg: expected [h, v] degrees each in (0, 180)"),
     ("camera.fov_deg", [80, 50, 3], "camera.fov_deg: expected 2 numbers, got 3"),
@@ -215,12 +215,15 @@ def test_geo_is_parsed_with_defaults(tmp_path):
     assert load_mission(_geo_mission(tmp_path, "")).geo is None
 
 
-@pytest.mark.parametrize("geo, message", [
+GEO_CASES = [
     ("geo: {lat: 95, lon: 8}", "geo.lat: expected a number <= 90"),
     ("geo: {lat: 47, lon: 8, heading: 360}", "geo.heading: expected degrees in [0, 360)"),
     ("geo: {lat: 47}", "geo.lon: missing required key"),
     ("geo: {lat: 47, lon: 8, hdg: 3}", "geo.hdg: unknown key (did you mean 'heading'?)"),
-])
+]
+
+
+@pytest.mark.parametrize("geo, message", GEO_CASES)
 def test_geo_errors_name_the_key(tmp_path, geo, message):
     with pytest.raises(InputError, match=re.escape(message)):
         load_mission(_geo_mission(tmp_path, geo + "\n"))

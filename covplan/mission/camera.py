@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from covplan.io.files import kind_of
+from covplan.mission.keys import key
 from covplan.mission.validate import _V, _join
 
 
@@ -22,7 +23,7 @@ class Camera:
     range: [min, max] m of the distance band (None = [0.5 D, 1.5 D]).
     gsd_mm, image_px: a required ground sampling distance (mm per pixel) and the image
         width (pixels across fov_deg): the band's far end is lowered to where it is met
-        (both or neither).
+        (gsd_mm needs image_px; image_px alone changes nothing).
     max_incidence_deg: the largest angle, deg, between the line of sight and a landmark's
         outward normal (90 = the surface only has to face the camera).
     pitch: (min, max) degrees in [-90, 90] that the camera's pitch can take (a gimbal);
@@ -31,13 +32,38 @@ class Camera:
     of the view direction above the horizontal (positive up).
     """
 
-    fov_deg: float = 90.0
-    range: tuple[float, float] | None = None
-    pitch: tuple[float, float] | None = None
-    gsd_mm: float | None = None
-    image_px: int | None = None
-    max_incidence_deg: float = 90.0
-    fov_v_deg: float | None = None
+    fov_deg: float = key(
+        "deg, full field of view of the audit and the camera footprint: a number (a cone) or "
+        "[h, v] (a rectangular sensor on a level camera's axes)", 90.0,
+        schema={"anyOf": [
+            {"type": "number", "exclusiveMinimum": 0, "maximum": 180},
+            {"type": "array", "minItems": 2, "maxItems": 2,
+             "items": {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 180}}]})
+    range: tuple[float, float] | None = key(
+        "[min, max] m, the distance band, 0 <= min < max (null: [0.5 D, 1.5 D])", None,
+        schema={"type": "array", "minItems": 2, "maxItems": 2,
+                "items": {"type": "number", "minimum": 0}})
+    pitch: tuple[float, float] | None = key(
+        "deg above the horizontal the camera can look: [min, max] (a gimbal), one number (a fixed "
+        "camera) or null (free on the whole sphere)", None,
+        schema={"anyOf": [
+            {"type": "number", "minimum": -90, "maximum": 90},
+            {"type": "array", "minItems": 2, "maxItems": 2,
+             "items": {"type": "number", "minimum": -90, "maximum": 90}}]})
+    gsd_mm: float | None = key(
+        "mm per pixel, a required ground sampling distance (with image_px): the band's far end "
+        "becomes gsd image_px / (2 tan(fov / 2)) where that is nearer", None, gt=0)
+    image_px: int | None = key("pixels across fov_deg, the image width (with gsd_mm)", None,
+                               ge=1)
+    max_incidence_deg: float = key(
+        "deg, the largest angle between the line of sight and a landmark's outward normal "
+        "(90: facing the camera is enough)", 90.0, gt=0, le=90)
+    fov_v_deg: float | None = key("deg, the height of a rectangular field of view (fov_deg: "
+                                  "[h, v])", None, yaml=False)
+    # a ground sampling distance needs the image width
+    SCHEMA: ClassVar[dict[str, Any]] = {
+        "if": {"properties": {"gsd_mm": {"type": "number"}}, "required": ["gsd_mm"]},
+        "then": {"properties": {"image_px": {"type": "integer"}}, "required": ["image_px"]}}
 
     def band(self, D: float) -> tuple[float, float]:
         """(near, far) m: ``range`` (None = [0.5 D, 1.5 D]) with its far end lowered to
@@ -105,9 +131,9 @@ def parse_camera(v: _V, raw: Any, where: str, base: Camera) -> Camera:
             fov_v = None
     gsd = v.number(cam, "gsd_mm", where, base.gsd_mm, lo=0.0, lo_open=True, optional=True)
     px = v.number(cam, "image_px", where, base.image_px, lo=1, integer=True, optional=True)
-    if (gsd is None) != (px is None):
-        raise v.fail(_join(where, "gsd_mm" if gsd is None else "image_px"),
-                     "expected gsd_mm and image_px together (the far limit needs both)")
+    if gsd is not None and px is None:
+        raise v.fail(_join(where, "image_px"),
+                     "expected image_px with gsd_mm (the far limit needs the image width)")
     if gsd is not None and fov >= 180.0:
         raise v.fail(_join(where, "fov_deg"), "expected a field of view below 180 deg with gsd_mm")
     inc = v.number(cam, "max_incidence_deg", where, base.max_incidence_deg, lo=0.0,

@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from covplan.mission.keys import key
 from covplan.mission.validate import _V, _join
 
 if TYPE_CHECKING:
@@ -34,14 +35,19 @@ class Footprint:
         of view (it acts only on landmarks out of view, so it never outweighs one in view).
     """
 
-    D: float = 2.5
-    alpha: float = 0.515
-    beta: float = 0.485
-    gamma: float = 1.0
-    model: str = "paper"
-    transition_deg: float = 3.0
-    transition: float | None = None
-    attraction: float = 0.1
+    D: float = key("m, optimal viewing distance (camera: the stand-off the attraction pulls to)",
+                   2.5, gt=0)
+    alpha: float = key("shape of the footprint (15); alpha > beta", 0.515, gt=0)
+    beta: float = key("shape of the footprint (15); below alpha", 0.485, ge=0)
+    gamma: float = key("weight of the normal-alignment term", 1.0, ge=0)
+    model: str = key("paper: eq. (15); camera: the camera footprint of the agent's camera "
+                     "(README: model notes)", "paper", enum=FOOTPRINT_MODELS)
+    transition_deg: float = key("deg, camera footprint: half-width of the smooth edge of the "
+                                "view and incidence angles", 3.0, gt=0, le=30)
+    transition: float | None = key("m, camera footprint: half-width of the distance band's "
+                                   "smooth edge (null: 0.1 D)", None, gt=0)
+    attraction: float = key("camera footprint: weight of the pull towards landmarks out of "
+                            "view", 0.1, gt=0)
 
     def transition_m(self) -> float:
         """m, the band's transition half-width."""
