@@ -19,7 +19,7 @@ agents:
   - {name: a5, position: [0.0, 16.0, 12.0], direction: [0, -1, -0.3]}
   - {name: a6, position: [-20.0, 15.0, 6.0], direction: [1, -1, 0]}
 planner:
-  duration: 1200.0
+  duration: 600.0   # the sweep records every step: 30000 steps x 32 agents stay within budget
   dt: 0.02
   max_speed: 2.0
   max_turn_rate: 1.0
