@@ -12,6 +12,13 @@ gamma.
     z = p + D u - p_l,   w = p + D v_l - p_l   (v_l = -n_l)
     f = -[a|z|^2 + b|z|(u.z)] - g[a|w|^2 + b|w|(v_l.w)]            (15), f <= 0
 
+The camera footprint (``FootprintParams.model == "camera"``; README, "Model notes"), with
+r = p_l - p, d = |r|, c = u.r/d (off-axis cos), e = v_l.r/d (incidence cos), smoothstep ramps
+F_c (view cone, or the four edges of a rectangle), F_b (distance band), F_i (incidence),
+Pi = F_c F_b F_i, g = (1 - c) + (1 - e) + Huber((d - D)/D), G = (1 - Pi/PI0)_+^2:
+
+    f = D^2 (Pi - kappa G g)   <= D^2, = D^2 exactly where every factor is 1
+
 Collision (9): phi(p, b) = 1/rho^2 - 1/|p-b|^2 inside rho, else 0.
 vis(i, l) = f_i(l) + sum_{b in B_i} phi(p_i, b)      (Definition 5)
 cov_i = sum_{l in L_i} vis(i, l);  Cov = sum_i cov_i   (11), (12)
