@@ -5,13 +5,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from covplan.mission.keys import key
 from covplan.mission.validate import _V, _join
-
-if TYPE_CHECKING:
-    from covplan.mission.camera import Camera
 
 FOOTPRINT_MODELS = ("paper", "camera")
 
@@ -77,10 +74,12 @@ def parse_footprint(v: _V, raw: Any, where: str, base: Footprint) -> Footprint:
     return Footprint(D, alpha, beta, gamma, model, tdeg, trans, attr)
 
 
-def check_camera_footprint(v: _V, where: str, fp: Footprint, cam: Camera) -> None:
+def check_camera_footprint(v: _V, where: str, fp: Footprint, cam: Any) -> None:
     """A camera footprint needs room for its smooth edges inside the camera's limits: the
     band wider than four transitions, half the field of view and the largest incidence more
-    than a transition_deg from 0 and 180 deg. ``where``: the footprint's key path."""
+    than a transition_deg from 0 and 180 deg. ``where``: the footprint's key path; ``cam``:
+    a covplan.mission.camera.Camera (not imported: the sections of one layer do not import
+    each other)."""
     if fp.model != "camera":
         return
     near, far = cam.band(fp.D)
