@@ -110,6 +110,12 @@ NOT_EXPRESSIBLE = {
     "fly.spares.a: 'a' is already an agent": "a spare's name against the team's",
     "agents.standoff: expected a stand-off above": "a comparison with collision.rho",
     "agents.altitude: expected [min, max]": "min <= max within a list",
+    "footprint.transition: expected the camera's distance band [1.25, 3.75] m wider than 4":
+        "the camera's band (camera, footprint.D) against footprint.transition",
+    "agents[0].footprint.transition_deg: expected half the field of view (2 deg) between":
+        "the camera's field of view against footprint.transition_deg",
+    "camera.gsd_mm: expected a ground sampling distance reached beyond range min (1 m)":
+        "gsd_mm, image_px and fov_deg against range",
 }
 
 
@@ -192,10 +198,13 @@ FULL = {
                   "drop_underside": True, "units": "auto"},
     "footprint": {"D": 2.5, "alpha": 0.515, "beta": 0.485, "gamma": 1.0},
     "collision": {"rho": 0.5, "structure": False},
-    "camera": {"fov_deg": 90, "range": [1, 4], "pitch": [-90, 90]},
+    "camera": {"fov_deg": 90, "range": [1, 4], "pitch": [-90, 90], "gsd_mm": 2.0,
+               "image_px": 4000, "max_incidence_deg": 80},
     "agents": [{"name": "a", "position": [0, 0, 1], "direction": [1, 0, 0],
-                "footprint": {"D": 2.0, "alpha": 0.6, "beta": 0.4, "gamma": 0.5},
-                "camera": {"fov_deg": 80, "range": [1, 3], "pitch": [-60, 30]}},
+                "footprint": {"D": 2.0, "alpha": 0.6, "beta": 0.4, "gamma": 0.5,
+                              "model": "camera", "transition_deg": 3.0, "transition": 0.2,
+                              "attraction": 0.1},
+                "camera": {"fov_deg": [80, 60], "range": [1, 3], "pitch": [-60, 30]}},
                {"name": "b", "position": [3, 0, 1]}],
     "planner": {"duration": 10, "dt": 0.01, "max_speed": 0.5, "max_turn_rate": 1, "gain_v": 1,
                 "gain_w": 1, "turn_below": 0.05, "grad_tol": 0.01, "seed": 0,
@@ -230,7 +239,11 @@ DOCS = [FULL, LAYOUT]
 #: together (the probe moved one of them past the other).
 CROSS_FIELD = ("expected alpha > beta", "expected max_interval >= min_interval",
                "expected dt <= duration", "min < max", "min <= max", "has a fixed camera",
-               "outside its camera's pitch limits", "expected a stand-off above", "time order")
+               "outside its camera's pitch limits", "expected a stand-off above", "time order",
+               "wider than 4 transitions", "expected half the field of view",
+               "expected transition_deg below camera.max_incidence_deg",
+               "expected a ground sampling distance reached beyond range min",
+               "expected a field of view below 180 deg with gsd_mm")
 
 
 def _deref(s: dict[str, Any]) -> tuple[dict[str, Any], str | None]:

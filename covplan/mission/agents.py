@@ -11,7 +11,7 @@ import numpy as np
 from covplan.io.files import CSV_COLUMNS, NAME_PATTERN, kind_of
 from covplan.mission.camera import Camera, _check_start_pitch, parse_camera
 from covplan.mission.collision import Collision, _check_separation
-from covplan.mission.footprint import Footprint, parse_footprint
+from covplan.mission.footprint import Footprint, check_camera_footprint, parse_footprint
 from covplan.mission.keys import key
 from covplan.mission.validate import _V, _join
 
@@ -81,6 +81,7 @@ def _parse_agent(v: _V, raw: Any, where: str, fp: Footprint, camera: Camera) -> 
     afp = parse_footprint(v, d.get("footprint"), _join(where, "footprint"), fp)
     cam = parse_camera(v, d.get("camera"), _join(where, "camera"), camera)
     _check_start_pitch(v, where, name, dirv, cam)
+    check_camera_footprint(v, _join(where, "footprint"), afp, cam)
     return Agent(name, pos, (float(dirv[0]), float(dirv[1]), float(dirv[2])), afp,  # type: ignore[arg-type]
                  cam)
 

@@ -23,7 +23,7 @@ from covplan.mission.collision import (
 from covplan.mission.events import Event, _parse_events
 from covplan.mission.export import Export, _parse_export
 from covplan.mission.fly import Fly, _parse_fly
-from covplan.mission.footprint import Footprint, parse_footprint
+from covplan.mission.footprint import Footprint, check_camera_footprint, parse_footprint
 from covplan.mission.geo import _parse_geo
 from covplan.mission.keys import key
 from covplan.mission.planner import Planner, _parse_planner
@@ -115,6 +115,7 @@ def parse_mission(raw: Any, src: Path) -> Mission:
     collision = parse_collision(v, top.get("collision"))
 
     camera = parse_camera(v, top.get("camera"), "camera", Camera())
+    check_camera_footprint(v, "footprint", fp, camera)
     layout, agents, names = parse_agents(v, top["agents"], fp, camera, collision)
 
     planner = _parse_planner(v, top.get("planner"))

@@ -107,7 +107,10 @@ class _V:
 def _nearest(word: str, options: tuple[str, ...]) -> str | None:
     """The option closest to ``word`` (case-insensitive), or None."""
     lower = {o.lower(): o for o in options}
-    near = difflib.get_close_matches(word.lower(), list(lower), n=1, cutoff=0.5)
+    w = word.lower()
+    scored = [(difflib.SequenceMatcher(None, w, o).ratio(), -k, o) for k, o in enumerate(lower)]
+    best = max(scored) if scored else (0.0, 0, "")
+    near = [best[2]] if best[0] >= 0.5 else []  # ties: the option listed first
     if not near:
         near = [o for o in lower if o[0] == word.lower()[:1]][:1]
     return lower[near[0]] if near else None

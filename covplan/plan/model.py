@@ -12,6 +12,13 @@ gamma.
     z = p + D u - p_l,   w = p + D v_l - p_l   (v_l = -n_l)
     f = -[a|z|^2 + b|z|(u.z)] - g[a|w|^2 + b|w|(v_l.w)]            (15), f <= 0
 
+The camera footprint (``FootprintParams.model == "camera"``; README, "Model notes"), with
+r = p_l - p, d = |r|, c = u.r/d (off-axis cos), e = v_l.r/d (incidence cos), smoothstep ramps
+F_c (view cone, or the four edges of a rectangle), F_b (distance band), F_i (incidence),
+Pi = F_c F_b F_i, g = (1 - c) + (1 - e) + Huber((d - D)/D), G = (1 - Pi/PI0)_+^2:
+
+    f = D^2 (Pi - kappa G g)   <= D^2, = D^2 exactly where every factor is 1
+
 Collision (9): phi(p, b) = 1/rho^2 - 1/|p-b|^2 inside rho, else 0.
 vis(i, l) = f_i(l) + sum_{b in B_i} phi(p_i, b)      (Definition 5)
 cov_i = sum_{l in L_i} vis(i, l);  Cov = sum_i cov_i   (11), (12)
@@ -55,18 +62,190 @@ from dataclasses import dataclass
 
 import numpy as np
 
+NFP = 24  # width of a footprint's parameter row (``FootprintParams.as_array``)
+PI0 = 1.0 / 16.0  # the camera footprint's view level under which the attraction acts
+MODELS = ("paper", "camera")
+
 
 @dataclass(frozen=True)
 class FootprintParams:
-    """Footprint (15): D m (> 0), alpha > beta >= 0, gamma >= 0."""
+    """A sensor's footprint.
+
+    model "paper": (15) with D m (> 0), alpha > beta >= 0, gamma >= 0 (the other fields are
+    unused). model "camera": the camera footprint of the module docstring, built from
+    D (m, the stand-off the attraction pulls to), the distance band [near, far] m (near 0:
+    no near limit; far inf: none), the full field of view fov_deg (a cone), the largest
+    incidence angle max_incidence_deg (90: facing only), or a rectangular field of view
+    fov_deg wide and fov_v_deg high (a level camera: its horizontal axis u x z; the
+    module docstring), the transition half-widths
+    transition_deg (deg, of the view and incidence angles) and transition (m, of the band),
+    and the attraction weight kappa (dimensionless). Its scale is A = D^2 (m^2, as (15)).
+    """
 
     D: float
-    alpha: float
-    beta: float
-    gamma: float
+    alpha: float = 0.515
+    beta: float = 0.485
+    gamma: float = 1.0
+    model: str = "paper"
+    near: float = 0.0
+    far: float = float("inf")
+    fov_deg: float = 90.0
+    max_incidence_deg: float = 90.0
+    transition_deg: float = 3.0
+    transition: float = 0.5
+    kappa: float = 0.1
+    fov_v_deg: float | None = None
 
     def as_array(self) -> np.ndarray:
-        return np.array([self.D, self.alpha, self.beta, self.gamma], dtype=np.float64)
+        """(NFP,) the row the compiled kernels read: D, alpha, beta, gamma, model (0 paper,
+        1 camera), A, then the camera's ramps as (offset, inverse width) pairs: near
+        (d - lo) * inv, far (hi - d) * inv, view cos, incidence cos, then kappa."""
+        out = np.zeros(NFP)
+        out[:4] = [self.D, self.alpha, self.beta, self.gamma]
+        if self.model == "camera":
+            out[4:16] = camera_row(self)
+            if self.fov_v_deg is not None:
+                out[16:22] = rect_row(self)
+        return out
+
+    @staticmethod
+    def from_array(row: np.ndarray) -> FootprintParams:
+        """The paper footprint of a row (the camera's derived numbers are not inverted)."""
+        return FootprintParams(*(float(x) for x in row[:4]))
+
+
+FAR_NONE = 1e6  # m: the far limit of a camera footprint without one
+
+
+def camera_row(fp: FootprintParams) -> np.ndarray:
+    """(12,) columns 4.. of ``as_array`` for a camera footprint: 1 (the model), A = D^2,
+    the band ramp (mid, bhi, binv: t = bhi - |d - mid| binv), 0, the view ramp (coff, cinv:
+    t = c cinv + coff), the incidence ramp (ioff, iinv: t = e iinv + ioff), kappa, 0."""
+    w = fp.transition
+    dl = np.radians(fp.transition_deg)
+    th = np.radians(fp.fov_deg) / 2
+    inc = np.radians(fp.max_incidence_deg)
+    far = fp.far if np.isfinite(fp.far) else FAR_NONE
+    mid, half = (fp.near + far) / 2, (far - fp.near) / 2
+    clo = np.cos(min(th + dl, np.pi))
+    cinv = 1.0 / (np.cos(th - dl) - clo)
+    ilo = np.cos(min(inc + dl, np.pi))
+    iinv = 1.0 / (np.cos(inc - dl) - ilo)
+    return np.array([1.0, fp.D * fp.D, mid, (half + w) / (2 * w), 1.0 / (2 * w), 0.0,
+                     -clo * cinv, cinv, -ilo * iinv, iinv, fp.kappa, 0.0])
+
+
+def rect_row(fp: FootprintParams) -> np.ndarray:
+    """(6,) columns 16..21 of ``as_array`` for a rectangular field of view: 1, sin and cos of
+    the half-angles (horizontal, vertical), and 1 / (2 sin transition_deg) (each edge's ramp
+    is t = m / (2 sin dl) + 1/2 on its margin m)."""
+    assert fp.fov_v_deg is not None
+    ah, av = np.radians(fp.fov_deg) / 2, np.radians(fp.fov_v_deg) / 2
+    return np.array([1.0, np.sin(ah), np.cos(ah), np.sin(av), np.cos(av),
+                     1.0 / (2 * np.sin(np.radians(fp.transition_deg)))])
+
+
+def camera_axes(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """A level camera's horizontal (right) and vertical (up) axes for view u (3,): e_r =
+    (u_y, -u_x, 0) / h and e_up = (-u_x u_z / h, -u_y u_z / h, h), h = |(u_x, u_y)| (at least
+    1e-9: looking straight up or down the image's orientation is that of the last heading)."""
+    h = max(float(np.hypot(u[0], u[1])), 1e-9)
+    return (np.array([u[1], -u[0], 0.0]) / h, np.array([-u[0] * u[2] / h, -u[1] * u[2] / h, h]),
+            h)
+
+
+def _rect(u: np.ndarray, rh: np.ndarray, c: np.ndarray, row: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The rectangular view factor F (M,), dF/dc, dF/d(r^) at fixed u (M, 3, through the
+    camera axes) and dF/du at fixed r^ (M, 3), for unit rows r^ and c = u . r^."""
+    _, sh, ch, sv, cv, rinv = row
+    er, eu, h = camera_axes(u)
+    x, y = rh @ er, rh @ eu
+    F = np.ones(len(rh))
+    parts = []
+    for mc, mx, my in ((sh, -ch, 0.0), (sh, ch, 0.0), (sv, 0.0, -cv), (sv, 0.0, cv)):
+        t = (mc * c + mx * x + my * y) * rinv + 0.5
+        f, sp = _ramp(t)
+        parts.append((f, sp * rinv, mc, mx, my))
+        F = F * f
+    dc = np.zeros(len(rh))
+    dx = np.zeros(len(rh))
+    dy = np.zeros(len(rh))
+    for k, (_f, dfk, mc, mx, my) in enumerate(parts):
+        others = np.ones(len(rh))
+        for j, (fj, *_rest) in enumerate(parts):
+            if j != k:
+                others = others * fj
+        dc += others * dfk * mc
+        dx += others * dfk * mx
+        dy += others * dfk * my
+    # x = r^ . e_r(u), y = r^ . e_up(u): their u-gradients at fixed r^
+    ux, uy, uz = u
+    q = rh[:, 0] * ux + rh[:, 1] * uy
+    dxdu = np.column_stack([-rh[:, 1] / h - x * ux / h**2, rh[:, 0] / h - x * uy / h**2,
+                            np.zeros(len(rh))])
+    dydu = np.column_stack([-rh[:, 0] * uz / h + q * uz * ux / h**3 + rh[:, 2] * ux / h,
+                            -rh[:, 1] * uz / h + q * uz * uy / h**3 + rh[:, 2] * uy / h,
+                            -q / h])
+    dFdr = dx[:, None] * er + dy[:, None] * eu
+    dFdu = dx[:, None] * dxdu + dy[:, None] * dydu
+    return F, dc, dFdr, dFdu
+
+
+def _ramp(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The smoothstep S(t) = 3t^2 - 2t^3 of t clamped to [0, 1], and dS/dt (0 outside)."""
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3 - 2 * t), 6 * t * (1 - t)
+
+
+def camera_factors(p: np.ndarray, u: np.ndarray, P: np.ndarray, V: np.ndarray,
+                   fp: FootprintParams) -> dict[str, np.ndarray]:
+    """The camera footprint's view factors (M,) each in [0, 1]: view (the cone), band (the
+    distance band), incidence, and their product ``Pi``."""
+    return _camera(p, u, P, V, fp)[3]
+
+
+def _camera(p: np.ndarray, u: np.ndarray, P: np.ndarray, V: np.ndarray, fp: FootprintParams
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """f, df/dp, df/du of the camera footprint (module docstring) and its factors."""
+    row = camera_row(fp)
+    A, mid, bhi, binv, _, coff, cinv, ioff, iinv, kap = row[1:11]
+    D = fp.D
+    r = P - p
+    d = np.maximum(np.linalg.norm(r, axis=1), 1e-12)
+    idist = 1.0 / d
+    rh = r * idist[:, None]
+    c = rh @ u  # cos of the angle off the optical axis (u free: the ambient gradient)
+    e = np.einsum("ij,ij->i", V, rh)  # cos of the incidence angle (V = -n)
+    if fp.fov_v_deg is None:
+        Fc, Sc = _ramp(c * cinv + coff)
+        Sc = Sc * cinv
+        dFr = dFu = np.zeros((len(P), 3))
+    else:  # the rectangle: F_c (M,) and its derivatives in c, in r^ (the axes) and in u
+        Fc, Sc, dFr, dFu = _rect(u, rh, c, rect_row(fp))
+    Fb, Sb = _ramp(bhi - np.abs(d - mid) * binv)
+    Fi, Si = _ramp(e * iinv + ioff)
+    Sb, Si = -Sb * binv * np.sign(d - mid), Si * iinv  # d/dd, d/de
+    Pi = Fc * Fb * Fi
+    ac, ad, ae = Sc * Fb * Fi, Fc * Sb * Fi, Fc * Fb * Si  # dPi/dc, dPi/dd, dPi/de
+    x = (d - D) / D
+    am = np.minimum(np.abs(x), 1.0)
+    g = 2.0 - c - e + am * (np.abs(x) - 0.5 * am)  # (1 - c) + (1 - e) + Huber((d - D) / D)
+    hub = np.clip(x, -1.0, 1.0) / D  # dHuber/dd
+    q = np.maximum(0.0, 1.0 - Pi / PI0)
+    G = q * q
+    s = 1.0 + 2.0 * kap * g * q / PI0  # 1 - kappa g dG/dPi
+    f = A * (Pi - kap * G * g)
+    bc, bd, be = s * ac + kap * G, s * ad - kap * G * hub, s * ae + kap * G
+    dfdp = A * (-(bc * idist)[:, None] * u - (be * idist)[:, None] * V
+                + ((bc * c + be * e) * idist - bd)[:, None] * rh)
+    dfdu = A * bc[:, None] * rh
+    if fp.fov_v_deg is not None:  # the axes' part: dF_c/dr^ at fixed c, through r^(p)
+        k = (s * Fb * Fi)[:, None]
+        gr = k * dFr  # d f / d r^ / A
+        dfdp -= A * (gr - np.einsum("ij,ij->i", gr, rh)[:, None] * rh) * idist[:, None]
+        dfdu += A * k * dFu
+    return f, dfdp, dfdu, {"view": Fc, "band": Fb, "incidence": Fi, "Pi": Pi}
 
 
 def _bracket(z: np.ndarray, u: np.ndarray, a: float, b: float) -> tuple[np.ndarray, np.ndarray,
@@ -83,13 +262,16 @@ def _bracket(z: np.ndarray, u: np.ndarray, a: float, b: float) -> tuple[np.ndarr
 
 def footprint(p: np.ndarray, u: np.ndarray, P: np.ndarray, V: np.ndarray,
               fp: FootprintParams) -> np.ndarray:
-    """f of eq. (15) for one sensor (p, u) and landmarks (P, V): (M,), <= 0."""
+    """f of the sensor's footprint ((15), or the camera's) for one sensor (p, u) and
+    landmarks (P, V): (M,); (15) is <= 0, the camera's <= D^2."""
     return footprint_grad(p, u, P, V, fp)[0]
 
 
 def footprint_grad(p: np.ndarray, u: np.ndarray, P: np.ndarray, V: np.ndarray,
                    fp: FootprintParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """f (M,), df/dp (M, 3) and df/du (M, 3) (the ambient gradient in u)."""
+    if fp.model == "camera":
+        return _camera(p, u, P, V, fp)[:3]
     D, a, b, g = fp.D, fp.alpha, fp.beta, fp.gamma
     z = p + D * u - P
     w = p + D * V - P
