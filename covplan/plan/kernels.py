@@ -307,7 +307,10 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
 
     Each agent's step is accepted only if its own cov does not decrease (others at their
     current positions, updated in index order); otherwise the step is halved, up to
-    ``max_halvings`` times, after which the agent holds. Directions move by the projected
+    ``max_halvings`` times; then, if it was to move and turn, the turn alone is tried from
+    a full step down (a pose on a collision kink blocks any move, never a turn: the coupled
+    step would hold an agent whose view can still improve), after which the agent holds.
+    Directions move by the projected
     ascent of covplan.plan.model on each agent's pitch limits pmin, pmax (N,) rad (-inf/inf:
     free); a candidate's pitch is clamped back into them. Stops early when an agent's
     exchange is due (STOP_TRIGGER; ``trig`` says whose) or the record buffer is full.
@@ -338,6 +341,8 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     Pc = P.copy()
     Uc = U.copy()
     scale = np.ones(n)
+    tries = np.zeros(n, dtype=np.int64)
+    turn_only = np.zeros(n, dtype=np.bool_)
     pending = np.zeros(n, dtype=np.bool_)
     movable = np.zeros(n, dtype=np.bool_)
     stat = np.zeros((n, 4))  # static-body collision part at the current position
@@ -402,11 +407,13 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             if sp > 1e-15 or w > 1e-15:
                 pending[i] = True
                 scale[i] = 1.0
+                tries[i] = 0
+                turn_only[i] = False
         for i in range(n):
             for c3 in range(3):
                 oldP[i, c3] = P[i, c3]
                 oldU[i, c3] = U[i, c3]
-        for _attempt in range(max_halvings + 1):
+        for _attempt in range(2 * (max_halvings + 1)):
             any_p = False
             for i in range(n):
                 if not pending[i]:
@@ -456,8 +463,20 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                     hold[i] = False
                 else:
                     scale[i] *= 0.5
+                    tries[i] += 1
+                    if tries[i] > max_halvings:  # every halving failed
+                        moves = vel[i, 0] != 0.0 or vel[i, 1] != 0.0 or vel[i, 2] != 0.0
+                        turns = dU[i, 0] != 0.0 or dU[i, 1] != 0.0 or dU[i, 2] != 0.0
+                        if moves and turns and not turn_only[i]:
+                            turn_only[i] = True  # the turn alone, from a full step
+                            vel[i, 0], vel[i, 1], vel[i, 2] = 0.0, 0.0, 0.0
+                            scale[i] = 1.0
+                            tries[i] = 0
+                        else:  # the agent holds
+                            pending[i] = False
+                            hold[i] = True
         for i in range(n):
-            if pending[i]:  # every halving failed: the agent holds
+            if pending[i]:  # (not reached: every agent accepts or holds above)
                 hold[i] = True
         for i in range(n):
             dx = P[i, 0] - oldP[i, 0]

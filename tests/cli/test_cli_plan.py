@@ -211,3 +211,20 @@ def test_line_of_sight_plan_records_blocked_landmarks_on_the_mesh(tmp_path):
         mine = np.flatnonzero(np.array(owner) == a["name"])
         assert a["blocked"] == int((~sight.in_sight(np.array(a["position"]), mine)).sum())
         assert a["pitch_deg"] == 0.0 and a["on_pitch_bound"] == "fixed"
+
+
+def test_pier_converges_with_an_agent_on_a_collision_kink(tmp_path):
+    """pier's p3 came to rest 1e-5 m inside rho of the hammerhead: every move there costs
+    more collision term than it gains, and the coupled move-and-turn step failed at every
+    halving although its view could still improve (gradient 0.95, not held, any duration).
+    The turn alone is now tried: the team settles into a certified tessellation."""
+    out = tmp_path / "plan"
+    r = runner.invoke(app, ["plan", str(ROOT / "missions/pier.yaml"), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    doc = yaml.safe_load((out / "plan.yaml").read_text())
+    assert doc["converged"] is True, doc["reason"]
+    assert doc["voronoi"]["passed"] is True
+    assert doc["t_end"] < doc["parameters"]["planner"]["duration"]
+    p3 = next(a for a in doc["agents"] if a["name"] == "p3")
+    assert p3["held"] or max(p3["gradient_p"], p3["gradient_u"]) <= \
+        doc["voronoi"]["gradient_tol"]
