@@ -132,3 +132,47 @@ def parameterize(knots: np.ndarray, waypoints: np.ndarray, speed: float, accel: 
     if traj is None:
         raise ParameterizationError("TOPPRA found no feasible time-parameterization")
     return Parameterized(float(traj.duration), traj)
+
+
+class _RowsConstraint(constraint.LinearConstraint):
+    """Half-planes rows[g] @ (u, x) <= bound[g] at every gridpoint g (u = s'', x = s'^2):
+    the canonical form with a = (1, 0), b = (0, 1), c = 0, so each row is given directly."""
+
+    def __init__(self, rows: np.ndarray, bound: np.ndarray) -> None:
+        super().__init__()
+        self.rows, self.bound = rows, bound
+        self.dof = 1
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):  # type: ignore[no-untyped-def]
+        n = len(gridpoints)
+        a = np.tile([1.0, 0.0], (n, 1))
+        b = np.tile([0.0, 1.0], (n, 1))
+        return a, b, np.zeros((n, 2)), self.rows, self.bound, None, None
+
+
+class _XConstraint(constraint.LinearConstraint):
+    """x = s'^2 <= xmax[g] at every gridpoint g."""
+
+    def __init__(self, xmax: np.ndarray) -> None:
+        super().__init__()
+        self.xmax = xmax
+        self.dof = 1
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):  # type: ignore[no-untyped-def]
+        xbound = np.column_stack([np.zeros(len(gridpoints)), self.xmax])
+        return None, None, None, None, None, None, xbound
+
+
+def parameterize_rows(grid: np.ndarray, rows: np.ndarray, bound: np.ndarray,
+                      xmax: np.ndarray) -> np.ndarray:
+    """Fastest s(t) over the gridpoints ``grid`` (G,) of a path parameter, from rest to rest,
+    under the half-planes rows (G, k, 2) @ (s'', s'^2) <= bound (G, k) and s'^2 <= xmax (G,)
+    at each gridpoint: the path velocities s' (G,) at the gridpoints (s'' is constant
+    between them: TOPPRA's own ParametrizeConstAccel). Raises ParameterizationError."""
+    path = toppra.SplineInterpolator(grid, np.zeros((len(grid), 1)))
+    inst = algo.TOPPRA([_XConstraint(xmax), _RowsConstraint(rows, bound)], path,
+                       gridpoints=grid, solver_wrapper="seidel")
+    _, sd, _ = inst.compute_parameterization(0.0, 0.0)[:3]
+    if sd is None or not np.isfinite(sd).all():
+        raise ParameterizationError("TOPPRA found no feasible time-parameterization")
+    return np.maximum(np.asarray(sd, dtype=np.float64), 0.0)

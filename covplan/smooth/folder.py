@@ -70,7 +70,11 @@ def traj_files(res: SmoothResult, opt: SmoothOptions, plan_folder: Path,
         "separation": {
             "min": sig(res.min_separation, 6) if np.isfinite(res.min_separation) else None,
             "pair": list(res.min_pair) if res.min_pair else None,
-            "t": sig(res.min_t, 6), "rho": res.rho, "required": sig(res.required_separation, 6)},
+            "t": sig(res.min_t, 6), "rho": res.rho, "required": sig(res.required_separation, 6),
+            "tolerance": opt.tolerance},
+        # how the team was put on one clock: smooth.sync's setting and what it chose
+        "sync": {"setting": opt.sync, "agents": res.synced,
+                 **({"reason": res.sync_reason} if res.sync_reason else {})},
         "resolutions": res.resolutions,
     }
     return {"trajectories.csv": "\n".join(lines) + "\n",

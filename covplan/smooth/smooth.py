@@ -6,10 +6,14 @@ or down), camera pitch = asin(u_z); time-parameterize with TOPPRA (speed norm, a
 norm and yaw rate bounded, at rest at both ends); sample at ``rate`` Hz.
 
 Then every agent is put on one mission clock (an agent departs at its planner start time,
-0 or its join time), the distance between every pair is checked along it, and a pair that
-comes closer than rho is resolved by delaying a departure; if no delay up to
-``max_delay`` resolves it, the error names the pair and the time. The separation required is
-rho and never less, also when the plan's own paths come closer.
+0 or its join time) and the distance between every pair is checked along it. The separation
+required is rho, to within SEPARATION_TOL (1 % of rho: what the planner's soft collision
+term holds), also when the plan's own paths come closer. Where independent retiming brings
+a pair closer (``sync``): in auto, when the plan itself keeps rho, the agents whose paths
+interact are retimed with one common time map (smooth_team), which keeps the plan's own
+separations by construction; with never (or a plan that does not keep rho) a departure is
+delayed instead, and if no delay up to ``max_delay`` resolves it, the error names the pair
+and the time; always retimes the whole team on one map.
 """
 
 from __future__ import annotations
@@ -20,13 +24,28 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.interpolate import Akima1DInterpolator
 from scipy.spatial import cKDTree
 
 from covplan.errors import InputError
 from covplan.mission import Smooth
-from covplan.smooth._toppra import ParameterizationError, parameterize
+from covplan.smooth._toppra import ParameterizationError, parameterize, parameterize_rows
 
 Progress = Callable[[str, float], None]  # (what, fraction done in [0, 1])
+
+
+# Share of rho by which a separation may fall short of rho and still keep it. The planner's
+# collision term (9) is a soft barrier: where an agent's coverage gradient per landmark
+# exceeds 2 / rho^3 it accepts steps a little inside rho, and crowded plans hold pairs at rho
+# to within a few millimetres (0.4974 m of 0.5 m among 200 agents round the tower; 0.49994 m
+# on the 32-agent ring). smooth requires rho (1 - SEPARATION_TOL) and report's safety
+# verdict fails under it.
+SEPARATION_TOL = 0.01
+
+
+def required_separation(rho: float, tolerance: float = SEPARATION_TOL) -> float:
+    """The least separation, m, that keeps rho (m) to within ``tolerance`` (share of rho)."""
+    return max(rho * (1.0 - tolerance), 0.0)
 
 
 @dataclass(frozen=True)
@@ -36,7 +55,13 @@ class SmoothOptions:
     closer than this to the last kept one. thin_angle: rad, but keep one whenever yaw or
     pitch turned this much. corner_passes: smoothing passes that round the planner's sharp
     turns (see round_corners). max_delay: s, the longest departure delay tried to keep the fleet
-    apart. delay_step: s, the delay increment."""
+    apart. delay_step: s, the delay increment. sync: auto | always | never, how the team is
+    put on one clock: never retimes each agent on its own (departure delays keep pairs
+    apart), always retimes the team with one common time map (see smooth_team), auto retimes
+    each agent on its own unless that brings a pair under the required separation and the
+    plan itself keeps it. tolerance: share of rho, a separation this much under rho still
+    keeps rho (SEPARATION_TOL: the planner's collision term holds pairs at rho only so
+    closely)."""
 
     speed: float = Smooth.speed  # the mission's smooth section holds the defaults
     accel: float = Smooth.accel
@@ -47,11 +72,14 @@ class SmoothOptions:
     max_delay: float = 120.0
     delay_step: float = 0.5
     corner_passes: int = 2
+    sync: str = "auto"
+    tolerance: float = SEPARATION_TOL
 
     @classmethod
     def from_mission(cls, sm: Smooth, **overrides: object) -> SmoothOptions:
         return cls(**{"speed": sm.speed, "accel": sm.accel, "yaw_rate": sm.yaw_rate,
-                      "rate": sm.rate, **overrides})  # type: ignore[arg-type]
+                      "rate": sm.rate, "sync": getattr(sm, "sync", "auto"),
+                      **overrides})  # type: ignore[arg-type]
 
 
 @dataclass
@@ -90,6 +118,8 @@ class SmoothResult:
     min_t: float
     resolutions: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    synced: list[str] = field(default_factory=list)  # agents retimed on one time map
+    sync_reason: str = ""  # why auto chose sync (the pair independent retiming brought close)
 
 
 YAW_HOLD = float(np.sin(np.radians(10.0)))  # |u_xy| under which the heading is held
@@ -452,6 +482,223 @@ def smooth_from(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray, start: M
         _deviation(q[:, :3], np.vstack([w0[None, :3], P])), False)
 
 
+SYNC_MODES = ("auto", "always", "never")
+FACETS = 12  # sides of the polygon inscribed in the acceleration disc of one agent (sync)
+SYNC_GRID = 4000  # most gridpoints of the team's TOPPRA problem (plan times), before
+REFINE = 3  # rounds of grid refinement where samples exceed a bound
+
+
+@dataclass(frozen=True)
+class _TeamPath:
+    """One agent's planner path as a function of plan time: knots t (K,) s, poses Q (K, 5)
+    (x, y, z m, yaw, pitch rad), positions P (K, 3) and the C1 piecewise cubic through them
+    (None: never moves). Akima's (modified) interpolant, not a C2 spline: where the
+    collision term kicks a pair apart in one step, a C2 spline overshoots by a millimetre
+    (closer than the plan had them); makima stays within 0.1 mm of the records' polyline."""
+
+    name: str
+    t: np.ndarray
+    Q: np.ndarray
+    P: np.ndarray
+    spline: Akima1DInterpolator | None
+
+    def at(self, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, q', q'' (T, 5) in mission time for plan times s (T,) with their first and
+        second mission-time derivatives sd, sdd (T,); held at its ends outside its span."""
+        inside = (s >= self.t[0]) & (s <= self.t[-1])
+        sc = np.clip(s, self.t[0], self.t[-1])
+        if self.spline is None:
+            return np.repeat(self.Q[:1], len(s), axis=0), np.zeros((len(s), 5)), \
+                np.zeros((len(s), 5))
+        q = self.spline(sc)
+        d1, d2 = self.spline(sc, 1), self.spline(sc, 2)
+        qd = d1 * sd[:, None]
+        qdd = d2 * (sd**2)[:, None] + d1 * sdd[:, None]
+        qd[~inside] = 0.0
+        qdd[~inside] = 0.0
+        return q, qd, qdd
+
+
+def _team_paths(todo: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+                opt: SmoothOptions) -> list[_TeamPath]:
+    out = []
+    for name in todo:
+        t, P, U = paths[name]
+        last = np.concatenate([np.diff(t) > 0, [True]])  # a repeated record: keep the last
+        t, P, U = t[last], P[last], U[last]
+        yaw, pitch = yaw_pitch(U)
+        Q = np.column_stack([P, yaw, pitch])
+        still = len(thin_path(P, yaw, pitch, opt.thin, opt.thin_angle)) < 2
+        spline = None if still or len(t) < 2 else Akima1DInterpolator(t, Q, axis=0,
+                                                                      method="makima")
+        out.append(_TeamPath(name, t, Q, P, spline))
+    return out
+
+
+def _team_problem(team: list[_TeamPath], opt: SmoothOptions, extra: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """TOPPRA's problem for one common time map s(t) (s: plan time): gridpoints (G,), rows
+    (G, k, 2) and bounds (G, k) of every moving agent's acceleration polygon, xmax (G,) from
+    every agent's speed and yaw rate (0 where an agent joins or leaves: the team is at rest
+    then, so that the joiner starts and the leaver ends at rest). ``extra``: plan times
+    added to the grid (refinement where samples between gridpoints exceeded a bound)."""
+    times = np.unique(np.concatenate([p.t for p in team]))
+    t0, t1 = times[0], times[-1]
+    events = np.unique([x for p in team if p.spline is not None for x in (p.t[0], p.t[-1])
+                        if t0 < x < t1])
+    if len(times) > SYNC_GRID:
+        times = times[np.unique(np.linspace(0, len(times) - 1, SYNC_GRID).round().astype(int))]
+    grid = np.unique(np.concatenate([times, events, extra]))
+    # the team rests at each event: a gridpoint on either side of it keeps two rests apart
+    k = np.searchsorted(grid, events)
+    grid = np.unique(np.concatenate([grid, 0.5 * (grid[k] + grid[np.maximum(k - 1, 0)]),
+                                     0.5 * (grid[k] + grid[np.minimum(k + 1, len(grid) - 1)])]))
+    moving = [p for p in team if p.spline is not None]
+    G = len(grid)
+    th = np.arange(FACETS) * (2 * np.pi / FACETS)
+    c, sn = np.cos(th), np.sin(th)
+    mF = max(len(moving), 1) * FACETS
+    right = np.zeros((G, mF, 2))  # rows with q'' just after each gridpoint
+    left = np.zeros((G, mF, 2))  # and just before it (the interpolant is C1: q'' jumps)
+    xmax = np.full(G, 1e12)
+    eps = 1e-9 * max(float(t1 - t0), 1.0)
+    for j, p in enumerate(moving):
+        act = (grid >= p.t[0]) & (grid <= p.t[-1])
+        g = grid[act]
+        d1 = p.spline(g, 1)  # type: ignore[misc]
+        v = np.linalg.norm(d1[:, :3], axis=1)
+        e1 = np.where(v[:, None] > 1e-12, d1[:, :3] / np.maximum(v, 1e-300)[:, None], 0.0)
+        for rows, off in ((left, -eps), (right, eps)):
+            d2 = p.spline(np.clip(g + off, p.t[0], p.t[-1]), 2)[:, :3]  # type: ignore[misc]
+            h = np.einsum("ij,ij->i", d2, e1)
+            w = np.linalg.norm(d2 - h[:, None] * e1, axis=1)
+            # acceleration = e1 (|q'| u + h x) + e2 (w x): inside the disc of radius accel
+            blk = np.empty((len(g), FACETS, 2))
+            blk[:, :, 0] = v[:, None] * c[None]
+            blk[:, :, 1] = h[:, None] * c[None] + w[:, None] * sn[None]
+            rows[act, j * FACETS:(j + 1) * FACETS] = blk
+        with np.errstate(divide="ignore", over="ignore"):
+            xs = np.minimum(np.where(v > 1e-9, opt.speed**2 / v**2, np.inf),
+                            np.where(np.abs(d1[:, 3]) > 1e-9, opt.yaw_rate**2 / d1[:, 3]**2,
+                                     np.inf))
+        xmax[act] = np.minimum(xmax[act], xs)
+    xmax[np.isin(grid, events)] = 0.0
+    # TOPPRA's u = s'' holds from gridpoint i to i+1, where x = x_i + 2 (s_i+1 - s_i) u:
+    # the segment's rows are those at its start (q'' after it) and, in (u, x_i), those at
+    # its end (q'' before it), so that the acceleration is bounded at both ends of each
+    # segment (TOPPRA's "interpolation" discretization, built here in two columns).
+    rows = np.empty((G, 2 * mF, 2))
+    rows[:, :mF] = right
+    ds = np.diff(grid)[:, None]
+    rows[:-1, mF:, 0] = left[1:, :, 0] + 2 * ds * left[1:, :, 1]
+    rows[:-1, mF:, 1] = left[1:, :, 1]
+    rows[-1, mF:] = left[-1]
+    bound = np.full(rows.shape[:2], opt.accel * np.cos(np.pi / FACETS))
+    return grid, rows, bound, xmax
+
+
+def _time_map(grid: np.ndarray, sd: np.ndarray) -> Callable[[np.ndarray],
+                                                            tuple[np.ndarray, ...]]:
+    """s(t), s'(t), s''(t) (plan time and its derivatives at mission times t (T,)) and the
+    mission time of each gridpoint, from the path velocities sd (G,) at the gridpoints
+    (s'' constant between gridpoints)."""
+    ds = np.diff(grid)
+    x = sd**2
+    u = (x[1:] - x[:-1]) / (2 * ds)
+    dt = 2 * ds / np.maximum(sd[:-1] + sd[1:], 1e-300)
+    tg = np.concatenate([[0.0], np.cumsum(dt)])
+
+    def at(t: np.ndarray) -> tuple[np.ndarray, ...]:
+        k = np.clip(np.searchsorted(tg, t, side="right") - 1, 0, len(grid) - 2)
+        tau = np.clip(t - tg[k], 0.0, dt[k])
+        s = grid[k] + sd[k] * tau + 0.5 * u[k] * tau**2
+        sdot = sd[k] + u[k] * tau
+        sdd = u[k].copy()
+        end = t >= tg[-1]
+        s[end], sdot[end], sdd[end] = grid[-1], 0.0, 0.0
+        return np.minimum(s, grid[-1]), np.maximum(sdot, 0.0), sdd, tg
+
+    return at
+
+
+def smooth_team(todo: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+                opt: SmoothOptions) -> list[AgentTrajectory]:
+    """Retime the whole team with one common monotone time map (``smooth.sync``).
+
+    Every agent follows its planner path as a function of plan time, a C1 piecewise cubic
+    through its records (exact at each); one TOPPRA problem finds the fastest plan time s(t) of the
+    mission clock, from rest to rest, under every moving agent's speed, acceleration and
+    yaw-rate bounds (the slowest agent sets the pace wherever it moves). At every mission
+    instant every agent is where the plan had it at the one plan time s(t), so every
+    distance between agents is one the plan had (to the spline's interpolation between
+    records). The team comes to rest where an agent joins or leaves. Between TOPPRA's
+    gridpoints the samples may exceed a bound by a hair: the map is then slowed uniformly by
+    the worst ratio until every bound holds (as for one agent)."""
+    team = _team_paths(todo, paths, opt)
+    extra = np.zeros(0)
+    for _ in range(REFINE + 1):
+        grid, rows, bound, xmax = _team_problem(team, opt, extra)
+        try:
+            sd = parameterize_rows(grid, rows, bound, xmax)
+        except ParameterizationError:
+            raise InputError(f"smooth.sync: TOPPRA found no common time map for the team of "
+                             f"{len(team)} agents under speed {opt.speed:g} m/s, accel "
+                             f"{opt.accel:g} m/s^2, yaw rate {opt.yaw_rate:g} rad/s") from None
+        smap = _time_map(grid, sd)
+        tg = smap(np.zeros(1))[3]
+        # where a sample between gridpoints exceeds a bound by over 2 %, the segments round
+        # it get their midpoints as gridpoints, and TOPPRA runs again (a finer grid there,
+        # not a slower team)
+        tc = np.arange(int(np.ceil(tg[-1] * opt.rate - 1e-9)) + 1) / opt.rate
+        s, sdot, sdd, _ = smap(tc)
+        over = np.zeros(len(tc), dtype=bool)
+        for p in team:
+            _, qd, qdd = p.at(s, sdot, sdd)
+            over |= ((np.linalg.norm(qd[:, :3], axis=1) > 1.02 * opt.speed)
+                     | (np.abs(qd[:, 3]) > 1.02 * opt.yaw_rate)
+                     | (np.linalg.norm(qdd[:, :3], axis=1) > 1.02 * opt.accel))
+        if not over.any():
+            break
+        k = np.clip(np.searchsorted(grid, s[over], side="right") - 1, 0, len(grid) - 2)
+        k = np.unique(np.concatenate([k - 1, k, k + 1]).clip(0, len(grid) - 2))
+        extra = np.concatenate([extra, 0.5 * (grid[k] + grid[k + 1])])
+    ratio = 1.0
+    for _ in range(8):
+        n = int(np.ceil(tg[-1] * ratio * opt.rate - 1e-9)) + 1
+        tc = np.arange(n) / opt.rate
+        s, sdot, sdd, _ = smap(tc / ratio)
+        sdot, sdd = sdot / ratio, sdd / ratio**2
+        sampled = [p.at(s, sdot, sdd) for p in team]
+        worst = max((_worst_ratio(qd, qdd, opt) for _, qd, qdd in sampled), default=0.0)
+        if worst <= 1.0:
+            break
+        ratio *= worst * (1 + 1e-6)
+    out = []
+    for p, (q, qd, qdd) in zip(team, sampled, strict=True):
+        if p.spline is None:
+            z3 = np.zeros((1, 3))
+            out.append(AgentTrajectory(p.name, float(p.t[0]), 0.0, 0.0, 0.0, 1, np.zeros(1),
+                                       p.Q[:1, :3].copy(), z3, z3.copy(), p.Q[:1, 3].copy(),
+                                       np.zeros(1), p.Q[:1, 4].copy(), 0.0, True))
+            continue
+        # its span on the mission clock: from its first record's instant to its last's
+        k0 = int(np.floor(np.interp(p.t[0], grid, tg) * ratio * opt.rate + 1e-9))
+        k1 = min(int(np.ceil(np.interp(p.t[-1], grid, tg) * ratio * opt.rate - 1e-9)), n - 1)
+        sl = slice(k0, k1 + 1)
+        pos, vel, acc = q[sl, :3].copy(), qd[sl, :3].copy(), qdd[sl, :3].copy()
+        yaw, yr, pitch = q[sl, 3].copy(), qd[sl, 3].copy(), q[sl, 4].copy()
+        pos[0], vel[0], yaw[0], yr[0], pitch[0] = p.Q[0, :3], 0.0, p.Q[0, 3], 0.0, p.Q[0, 4]
+        pos[-1], vel[-1], acc[-1] = p.Q[-1, :3], 0.0, 0.0
+        yaw[-1], yr[-1], pitch[-1] = p.Q[-1, 3], 0.0, p.Q[-1, 4]
+        ts = np.arange(k1 - k0 + 1) / opt.rate
+        length = float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
+        out.append(AgentTrajectory(p.name, k0 / opt.rate, 0.0, float(ts[-1]), length, len(p.t),
+                                   ts, pos, vel, acc, yaw, yr, pitch, _deviation(pos, p.P),
+                                   False))
+    return out
+
+
 def mission_clock(agents: list[AgentTrajectory], rate: float) -> tuple[np.ndarray, np.ndarray]:
     """Sample times (T,) of the common clock and positions (T, N, 3): each agent holds its
     start pose before departure and its final pose after arrival."""
@@ -560,6 +807,38 @@ def plan_closest_pair(names: list[str],
     return best
 
 
+def plan_min_pair(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+                  leavers: set[str]) -> tuple[float, tuple[str, str] | None, float]:
+    """The plan's own closest approach of two agents: (distance m, pair, t s) over every
+    record time of the plan (to 0.1 ms), each agent at its latest record then (from its
+    first record on; a leaver until its last), so that an agent resting at its last pose
+    counts there; one k-d tree per record time, O(T N log N)."""
+    have = [n for n in names if n in paths]
+    if len(have) < 2:
+        return np.inf, None, float("nan")
+    keys = {n: np.round(paths[n][0] * 1e4).astype(np.int64) for n in have}
+    times = np.unique(np.concatenate(list(keys.values())))
+    pos = np.full((len(times), len(have), 3), np.nan)
+    for k, n in enumerate(have):
+        kk = keys[n]
+        on = times >= kk[0]
+        if n in leavers:
+            on &= times <= kk[-1]
+        j = np.searchsorted(kk, times[on], side="right") - 1
+        pos[on, k] = paths[n][1][j]
+    best: tuple[float, tuple[str, str] | None, float] = (np.inf, None, float("nan"))
+    for r in range(len(times)):
+        ids = np.flatnonzero(~np.isnan(pos[r, :, 0]))
+        if len(ids) < 2:
+            continue
+        d, j = cKDTree(pos[r, ids]).query(pos[r, ids], k=2)
+        q = int(np.argmin(d[:, 1]))
+        if d[q, 1] < best[0]:
+            a, b = sorted((int(ids[q]), int(ids[j[q, 1]])))
+            best = (float(d[q, 1]), (have[a], have[b]), float(times[r]) / 1e4)
+    return best
+
+
 def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
            leavers: set[str], rho: float, plan_min_separation: float,
            opt: SmoothOptions, progress: Progress | None = None) -> SmoothResult:
@@ -570,30 +849,46 @@ def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.n
     (path starting after 0) is in the air from its departure. progress(text, fraction) is
     called per agent and along the separation checks.
 
-    The separation check takes one k-d tree per sample of the common clock; a conflict is
-    resolved by a departure delay searched on that pair alone, then only the delayed
-    agent's pairs are checked again; one last full check gives the closest pair.
+    The required separation is rho (1 - ``opt.tolerance``). The plan keeps rho when its own
+    closest approach is at least that. With ``opt.sync`` never (and in auto where the plan
+    does not keep rho), each agent is retimed on its own; the separation check takes one k-d
+    tree per sample of the common clock; a conflict is resolved by a departure delay
+    searched on that pair alone, then only the delayed agent's pairs are checked again; one
+    last full check gives the closest pair. With always, or in auto where independent
+    retiming brings a pair under the required separation and the plan keeps rho, the team
+    is retimed with one common time map (smooth_team), which keeps the plan's separations.
     """
+    if opt.sync not in SYNC_MODES:
+        raise InputError(f"smooth.sync: expected one of {', '.join(SYNC_MODES)}, got "
+                         f"{opt.sync!r}")
     t0 = time.perf_counter()
-    agents = []
     todo = [n for n in names if n in paths]
-    for k, name in enumerate(todo):
-        if progress:
-            progress(f"TOPPRA for {name} ({k + 1}/{len(todo)})", 0.7 * k / max(len(todo), 1))
-        t, P, U = paths[name]
-        agents.append(smooth_agent(name, t, P, U, opt))
-    # The fleet is held to rho, never less (a plan whose own paths come closer is retimed by
-    # the departure delays below where that helps, and fails naming the pair and the time
-    # where it does not, e.g. two agents starting at one point).
-    required = rho
+    required = required_separation(rho, opt.tolerance)
+    keeps = plan_min_separation >= required
     notes: list[str] = []
-    if plan_min_separation < rho:  # (the pair is looked up only then: it costs N^2 paths)
+    if not keeps:  # (the pair is looked up only then: it costs N^2 paths)
         d_plan, pair_plan, t_plan = plan_closest_pair(names, paths, leavers)
         d, (a, b), when = (d_plan, pair_plan, t_plan) if d_plan <= plan_min_separation else \
             (plan_min_separation, ("", ""), float("nan"))
         who = f" ({a}-{b} at t={when:.2f} s)" if a else ""
         notes.append(f"the plan itself brings agents {d:.3f} m apart{who}, under rho={rho:g} m: "
                      "the smoothed fleet is still held to rho")
+
+    def team(members: list[str], share: float) -> list[AgentTrajectory]:
+        if progress:
+            progress(f"TOPPRA for {len(members)} agents on one time map", share)
+        return smooth_team(members, paths, opt)
+
+    synced: list[str] = []
+    if opt.sync == "always":
+        agents, synced = team(todo, 0.0), list(todo)
+    else:
+        agents = []
+        for k, name in enumerate(todo):
+            if progress:
+                progress(f"TOPPRA for {name} ({k + 1}/{len(todo)})", 0.7 * k / max(len(todo), 1))
+            t, P, U = paths[name]
+            agents.append(smooth_agent(name, t, P, U, opt))
     anames = [a.name for a in agents]
 
     def active_mask(tc: np.ndarray) -> np.ndarray:
@@ -608,6 +903,40 @@ def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.n
         return closest_pair(tc, pos, anames, active_mask(tc), required, tick)
 
     d, pair, when, idx, close = check(0.15, 0.7)
+    why = ""
+    if close and opt.sync == "auto" and keeps and len(agents) > 1:
+        # plan.yaml's figure, checked on the paths themselves (a plan folder may lack it)
+        own = plan_min_pair(names, paths, leavers)
+        keeps = own[0] >= required
+        if not keeps and own[1]:
+            notes.append(f"the plan itself brings agents {own[0]:.3f} m apart ({own[1][0]}-"
+                         f"{own[1][1]} at t={own[2]:.2f} s), under rho={rho:g} m: the smoothed "
+                         "fleet is still held to rho")
+    if close and opt.sync == "auto" and keeps and len(agents) > 1:
+        # Where independent retiming brings agents together, they (and then every agent
+        # that the retimed group comes too close to) share one time map: within the group
+        # the plan's separations hold by construction; the rest keep their own timing.
+        why = (f"retimed on its own, each agent's path brings {pair[0]} and {pair[1]} {d:.3f} m "
+               f"apart at t={when:.2f} s, under {required:.4g} m; the plan keeps rho, so the "
+               "agents whose paths interact are retimed with one common time map")
+        group: set[int] = set()
+        while close:
+            new = {k for ab in close for k in ab} - group
+            if not new:
+                break  # a pair within the group: reported below
+            group |= new
+            synced = [anames[k] for k in sorted(group)]
+            retimed = dict(zip(synced, team(synced, 0.85), strict=True))
+            agents = [retimed.get(a.name, a) for a in agents]
+            d, pair, when, idx, close = check(0.1, 0.9)
+    if synced:
+        if close:
+            own = "" if keeps else " (the plan itself brings agents that close)"
+            raise InputError(f"agents '{pair[0]}' and '{pair[1]}' come {d:.3f} m apart at "
+                             f"t={when:.2f} s on the mission clock with smooth.sync, under "
+                             f"{required:.4g} m{own}")
+        return SmoothResult(agents, opt.rate, rho, required, d, pair, when, notes,
+                            time.perf_counter() - t0, synced, why)
     resolved = 0
     while close and required > 0:
         a, b = min(close)
@@ -630,13 +959,16 @@ def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.n
             agents[who].delay = base
         resolved += 1
         if best is None or resolved > 4 * len(agents):
+            hint = "" if opt.sync != "never" or not keeps else \
+                " (smooth.sync: auto or always retimes the team on one time map)"
             raise InputError(f"agents '{anames[a]}' and '{anames[b]}' come {d_ab:.3f} m apart "
-                             f"at t={t_ab:.2f} s on the mission clock, under {required:.3g} m, "
-                             f"and no departure delay up to {opt.max_delay:g} s keeps them apart")
+                             f"at t={t_ab:.2f} s on the mission clock, under {required:.4g} m, "
+                             f"and no departure delay up to {opt.max_delay:g} s keeps them "
+                             f"apart{hint}")
         notes.append(f"delayed {agents[best[0]].name} by {best[1]:g} s: {anames[a]} and "
                      f"{anames[b]} came {d_ab:.3f} m apart at t={t_ab:.2f} s")
         close |= _against_all(agents, best[0], opt.rate, leavers, required)
     if resolved:
         d, pair, when, idx, _ = check(0.15, 0.85)
     return SmoothResult(agents, opt.rate, rho, required, d, pair, when, notes,
-                        time.perf_counter() - t0)
+                        time.perf_counter() - t0, synced, why)
