@@ -68,4 +68,6 @@ def print_audit(doc: dict, output: Path, files: list[Path]) -> None:
             out.print(f"safety ({kind}): closest agents {k['between_agents']} m "
                       f"{k['pair'] or ''}, closest to the structure {k['to_structure']} m "
                       f"(rho {sf['rho']:g})")
+    out.print(f"safety: {'passed' if sf['passed'] else '[red]FAILED[/]'}"
+              + "".join(f"; {f}" for f in sf.get("failures", [])), soft_wrap=True)
     out.print("wrote " + ", ".join(f.name for f in files))

@@ -60,7 +60,8 @@ def angles_to_inward(u: np.ndarray, LN: np.ndarray) -> np.ndarray:
 def closest_approach(tracks: dict[str, tuple[np.ndarray, np.ndarray]], LP: np.ndarray
                      ) -> dict:
     """Tracks {agent: (t (T,), positions (T, 3))} sampled on one clock: the closest pair and
-    the closest approach to the landmarks (the structure's surface points)."""
+    the closest approach to the landmarks (the structure's surface points), which agent and
+    when."""
     names = list(tracks)
     best: dict = {"between_agents": None, "pair": None, "t": None}
     dmin = np.inf
@@ -84,8 +85,13 @@ def closest_approach(tracks: dict[str, tuple[np.ndarray, np.ndarray]], LP: np.nd
                 best = {"between_agents": dmin, "pair": [names[a], names[b]],
                         "t": float(grid[k])}
     tree = cKDTree(LP)
-    struct = min(float(tree.query(p)[0].min()) for _, p in tracks.values())
-    best["to_structure"] = struct
+    best.update({"to_structure": np.inf, "structure_agent": None, "structure_t": None})
+    for name, (t, p) in tracks.items():
+        d = tree.query(p)[0]
+        k = int(np.argmin(d))
+        if d[k] < best["to_structure"]:
+            best.update({"to_structure": float(d[k]), "structure_agent": name,
+                         "structure_t": float(t[k])})
     return best
 
 

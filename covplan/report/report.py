@@ -48,6 +48,7 @@ from covplan.report.audit import (  # noqa: E402
     seen_mask,
 )
 from covplan.smooth.folder import Trajectories, read_trajectories  # noqa: E402
+from covplan.smooth.smooth import SEPARATION_TOL, required_separation  # noqa: E402
 
 FIGURES = ("footprint", "snapshots", "coverage", "trajectories", "flight_coverage")
 DPI = 110
@@ -728,14 +729,7 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
         tracks["smoothed"] = {n: (a["t"], a["pos"]) for n, a in inp.traj.agents.items()}
     if inp.flight:
         tracks["flown"] = {n: (f["t"], f["pos"]) for n, f in inp.flight.items()}
-    ok = True
-    for kind, tr in tracks.items():
-        ca = closest_approach(tr, lm.positions)
-        ca = {k: (sig(v, 5) if isinstance(v, float) else v) for k, v in ca.items()}
-        if ca["between_agents"] is not None and kind != "planned":
-            ok &= ca["between_agents"] >= rho
-        safety[kind] = ca
-    safety["passed"] = bool(ok)
+    safety.update(safety_verdict(tracks, lm.positions, rho))
     vor = inp.plan.doc.get("voronoi", {})
     doc = {
         "covplan": __version__,
@@ -753,6 +747,36 @@ def audit(inp: Inputs, mission: Mission | None, surface: Surface | None) -> tupl
         "safety": safety,
     }
     return doc, ~seen_any
+
+
+def safety_verdict(tracks: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]],
+                   LP: np.ndarray, rho: float) -> dict:
+    """audit.yaml's safety section (less rho): per kind of track (planned, smoothed, flown)
+    the closest approach between agents and to the structure (its landmarks), and the
+    verdict: passed unless some agent comes closer than rho to another agent or to the
+    structure in any of them (to SEPARATION_TOL, 1 % of rho: what the planner's collision
+    term holds); ``failures`` says which, one line each."""
+    need = required_separation(rho)
+    out: dict = {}
+    failures = []
+    for kind, tr in tracks.items():
+        ca = closest_approach(tr, LP)
+        ca = {k: (sig(v, 5) if isinstance(v, float) else v) for k, v in ca.items()}
+        out[kind] = ca
+        if rho <= 0:
+            continue
+        if ca["between_agents"] is not None and ca["between_agents"] < need:
+            a, b = ca["pair"]
+            failures.append(f"{kind}: agents {a} and {b} come {ca['between_agents']:g} m "
+                            f"apart at t={ca['t']:g} s (rho {rho:g} m)")
+        if ca["to_structure"] < need:
+            failures.append(f"{kind}: agent {ca['structure_agent']} comes "
+                            f"{ca['to_structure']:g} m from the structure at "
+                            f"t={ca['structure_t']:g} s (rho {rho:g} m)")
+    out["tolerance"] = SEPARATION_TOL
+    out["passed"] = not failures
+    out["failures"] = failures
+    return out
 
 
 # ----------------------------------------------------------------------------- html
@@ -829,7 +853,8 @@ def make_report(path: Path, mission: Mission | None, out: Path, fmt: str = "png"
     plt.rcParams["svg.hashsalt"] = "covplan"
     inp = load_inputs(path)
     if mission is not None:
-        known = [a.name for a in mission.agents] + [e.join.name for e in mission.events if e.join]
+        # a mission that generates its starts (agents: {count, layout}) names them too
+        known = list(mission.agent_names()) + [e.join.name for e in mission.events if e.join]
         extra = [n for n in inp.plan.names if n not in known]
         if extra:
             raise InputError(f"{mission.source}: has no agent '{extra[0]}' of the plan "

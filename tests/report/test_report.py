@@ -286,3 +286,59 @@ def test_a_flight_with_a_leave_and_a_join_shows_its_segments(paper, tmp_path):
     before, after = total[np.searchsorted(t, 4.5) - 1], total[np.searchsorted(t, 4.5) + 1]
     assert after < before  # uav2's landmarks went to members that see them worse
     assert abs(total[-1] - r2.cov_after) <= 1e-3 * abs(r2.cov_after)
+
+
+def _mission_text(agents: str, rho: float = 0.5, duration: float = 2.0) -> str:
+    """paper_sim's cylinder with other agents and a short plan (not converged: cheap)."""
+    return f"""name: report-case
+structure: {{path: {ROOT / 'examples/sim_cylinder.ply'}, voxel: 0.2, k: 10}}
+footprint: {{D: 2.5, alpha: 0.515, beta: 0.485, gamma: 1.0}}
+collision: {{rho: {rho}, structure: false}}
+camera: {{}}
+agents: {agents}
+planner: {{duration: {duration}, dt: 0.02, max_speed: 0.5, seed: 0,
+          bounds: {{min: [-10, -10, 0.5], max: [10, 10, 10]}}}}
+"""
+
+
+def test_safety_fails_for_an_agent_closer_than_rho_to_the_structure(tmp_path):
+    """structure: false plans round the structure, not off it: an agent that starts 0.3 m
+    from the cylinder (rho 0.5 m) is under rho in the planned track, and the verdict says so
+    (audit.yaml used to pass it, the table showing 'closest to the structure 0.3 m')."""
+    mission = tmp_path / "m.yaml"
+    mission.write_text(_mission_text(
+        "[{name: near, position: [0.8, 0.0, 1.0], direction: [-1, 0, 0]}, "
+        "{name: far, position: [-2.5, 0.0, 1.0], direction: [1, 0, 0]}]", duration=0.2))
+    plan = tmp_path / "plan"
+    r = runner.invoke(app, ["plan", str(mission), "-o", str(plan)])
+    assert r.exit_code == 0, r.output
+    out = tmp_path / "report"
+    r = runner.invoke(app, ["report", str(plan), "-m", str(mission), "-o", str(out), "--no-html"])
+    assert r.exit_code == 0, r.output
+    sf = yaml.safe_load((out / "audit.yaml").read_text())["safety"]
+    assert sf["planned"]["to_structure"] < 0.5 and sf["planned"]["structure_agent"] == "near"
+    assert sf["passed"] is False
+    assert any(f.startswith("planned: agent near comes") and "from the structure" in f
+               for f in sf["failures"]), sf["failures"]
+    line = next(ln for ln in r.output.splitlines() if ln.startswith("safety: "))
+    assert "FAILED" in line and "agent near" in line
+
+
+def test_report_takes_a_mission_with_generated_starts(tmp_path):
+    """agents: {count, layout}: the plan's agents are the layout's (uav1..uavN); report -m
+    used to refuse with "has no agent 'uav1'"; a mission naming other agents still fails."""
+    mission = tmp_path / "m.yaml"
+    mission.write_text(_mission_text("{count: 3, layout: ring}", duration=0.2))
+    plan = tmp_path / "plan"
+    r = runner.invoke(app, ["plan", str(mission), "-o", str(plan)])
+    assert r.exit_code == 0, r.output
+    out = tmp_path / "report"
+    r = runner.invoke(app, ["report", str(plan), "-m", str(mission), "-o", str(out), "--no-html"])
+    assert r.exit_code == 0, r.output
+    doc = yaml.safe_load((out / "audit.yaml").read_text())
+    assert [a["name"] for a in doc["agents"]] == ["uav1", "uav2", "uav3"]
+    other = tmp_path / "other.yaml"
+    other.write_text(_mission_text("{count: 3, layout: ring, names: d}"))
+    r = runner.invoke(app, ["report", str(plan), "-m", str(other), "-o", str(tmp_path / "r2")])
+    assert r.exit_code == 2 and "has no agent 'uav1'" in r.output, r.output
+    assert len(r.output.strip().splitlines()) == 1
