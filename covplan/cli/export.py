@@ -74,6 +74,11 @@ def export_cmd(
         opt = ExportOptions.from_mission(m, autopilot=autopilot, tolerance=tolerance, speed=speed,
                                          stagger=stagger, capture=capture)
         traj = read_trajectories(traj_dir)
+        cert = traj.doc.get("plan_certificate")
+        if isinstance(cert, dict) and cert.get("passed") is False:
+            from covplan.cli.smooth import warn_uncertified
+
+            warn_uncertified(traj_dir, [str(f) for f in cert.get("failed") or []])
         if m.geo is None and m.geo_from_structure:
             m = geo_from_landmarks(m, traj)
         check_output_folder(output, "export", [traj_dir, mission], force)

@@ -12,7 +12,7 @@ from covplan.cli.extract import load_landmarks_for, mission_inputs, mission_with
 from covplan.cli.fly import fly_folder
 from covplan.cli.sim import free_udp_ports, sim_vehicles
 from covplan.cli.smooth import smooth_folder
-from covplan.errors import CovplanError, InputError
+from covplan.errors import CovplanError, InputError, NotConvergedError
 
 
 @app.command("run")
@@ -23,13 +23,18 @@ def run_cmd(
     = False,
     autopilot: Annotated[str, typer.Option(help="Simulated autopilot: px4 | ardupilot.")]
     = "px4",
+    strict: Annotated[bool, typer.Option("--strict", help="Exit 3 before smoothing if the "
+                                         "plan is not certified (a Voronoi tessellation).")]
+    = False,
     force: Force = False,
 ) -> None:
     """The whole pipeline: extract -> plan -> smooth -> fly, into OUT/{landmarks.ply, plan/,
     traj/, flight/}.
 
     The whole output is built in a temporary folder beside OUT and swapped in at the end: a
-    failed run leaves OUT as it was and its partial output in OUT.failed-N.
+    failed run leaves OUT as it was and its partial output in OUT.failed-N. A plan that is
+    not certified is a warning (recorded in traj/smooth.yaml), or with --strict stops the
+    run before smoothing (exit 3).
 
     Example:  covplan run missions/paper_sim.yaml -o out --sim
     """
@@ -43,7 +48,7 @@ def run_cmd(
         before = "is unchanged" if output.exists() else "was not created"
         try:
             with staged_folder(output, "run", mission_inputs(m), force) as tmp:
-                _run_into(tmp, output, m, mission, sim, autopilot)
+                _run_into(tmp, output, m, mission, sim, autopilot, strict)
         except CovplanError as exc:
             failed = getattr(exc, "covplan_failed", None)
             if failed is not None:
@@ -52,7 +57,8 @@ def run_cmd(
             raise
 
 
-def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: str) -> None:  # type: ignore[no-untyped-def]
+def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: str,  # type: ignore[no-untyped-def]
+              strict: bool = False) -> None:
     """The pipeline into ``tmp`` (the run folder being built); messages name ``output``."""
     from covplan.cli.plan import sight_surface
     from covplan.fly.sim import SimFleet, SimOptions
@@ -74,7 +80,16 @@ def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: s
         write_folder(tmp / "plan", plan_files(result, lm, m.name, m.source, source), "plan")
     out.print(f"plan: {'converged' if result.converged else 'NOT converged'} ({result.reason})"
               f" -> {output / 'plan'}")
-    res = smooth_folder(tmp / "plan", tmp / "traj", SmoothOptions.from_mission(m.smooth))
+    if strict:
+        from covplan.plan.folder import certificate_failures, read_plan_yaml
+
+        failed = certificate_failures(read_plan_yaml(tmp / "plan" / "plan.yaml")[0])
+        if failed:
+            raise NotConvergedError(f"{mission}: the plan is not certified (Voronoi "
+                                    f"certificate: {'; '.join(failed)}); --strict stops the "
+                                    "run before smoothing")
+    res = smooth_folder(tmp / "plan", tmp / "traj", SmoothOptions.from_mission(m.smooth),
+                        shown=output / "plan")
     out.print(f"smooth: {len(res.agents)} agents, closest pair {res.min_separation:.2f} m -> "
               f"{output / 'traj'}")
     overrides: dict[str, str] = {}

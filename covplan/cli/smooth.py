@@ -25,7 +25,11 @@ def smooth_cmd(
     accel: Annotated[float | None, typer.Option(help="Acceleration-norm bound, m/s^2 [1.0].")]
     = None,
     yaw_rate: Annotated[float | None, typer.Option(help="Yaw-rate bound, rad/s [1.0].")] = None,
-    rate: Annotated[float | None, typer.Option(help="Sampling rate of the references, Hz [200].")]
+    rate: Annotated[float | None, typer.Option(help="Sampling rate of the references, "
+                                               "10-1000 Hz [200].")] = None,
+    sync: Annotated[str | None, typer.Option(
+        help="auto | always | never: retime the agents whose paths interact with one common "
+        "time map (auto: where retiming each on its own brings a pair under rho) [auto].")]
     = None,
     force: Force = False,
 ) -> None:
@@ -38,6 +42,7 @@ def smooth_cmd(
     Example:  covplan smooth out/plan -o out/traj --mission missions/paper_sim.yaml
     """
     from covplan.mission import load_mission
+    from covplan.mission.smooth import RATE_RANGE, SYNC
     from covplan.smooth.smooth import SmoothOptions
 
     with errors():
@@ -50,22 +55,35 @@ def smooth_cmd(
                 if not 0 < val < float("inf"):
                     raise InputError(f"--{key.replace('_', '-')}: expected a value > 0, got {val:g}")
                 opt = dataclasses.replace(opt, **{key: val})
+        if rate is not None and not RATE_RANGE[0] <= rate <= RATE_RANGE[1]:
+            raise InputError(f"--rate: expected {RATE_RANGE[0]:g} to {RATE_RANGE[1]:g} Hz (the "
+                             f"rates a position controller takes references at), got {rate:g}")
+        if sync is not None:
+            if sync not in SYNC:
+                raise InputError(f"--sync: expected one of {', '.join(SYNC)}, got {sync!r}")
+            opt = dataclasses.replace(opt, sync=sync)
         inputs = [plan_dir, mission]
         check_output_folder(output, "traj", inputs, force)
         print_smooth_summary(smooth_folder(plan_dir, output, opt, inputs, force), output)
 
 
-def smooth_folder(plan_dir: Path, output: Path, opt, inputs=(), force: bool = False):  # type: ignore[no-untyped-def]
+def smooth_folder(plan_dir: Path, output: Path, opt, inputs=(), force: bool = False,  # type: ignore[no-untyped-def]
+                  shown: Path | None = None):
     """Read a plan folder, smooth it, write the trajectory folder; the SmoothResult.
-    ``inputs`` / ``force``: the output-folder rule (covplan.io.folders).
+    ``inputs`` / ``force``: the output-folder rule (covplan.io.folders). A plan that is not
+    certified gives one warning line (naming ``shown``, else ``plan_dir``) and is recorded
+    in smooth.yaml's plan_certificate.
 
     rho, the plan's own closest approach and the agents that left come from plan.yaml."""
     from covplan.io.folders import write_folder
-    from covplan.plan.folder import read_plan
+    from covplan.plan.folder import certificate_failures, read_plan
     from covplan.smooth.folder import traj_files
     from covplan.smooth.smooth import smooth
 
     plan = read_plan(plan_dir)
+    failed = certificate_failures(plan.doc)
+    if failed:
+        warn_uncertified(shown or plan_dir, failed)
     rho = float(plan.doc.get("parameters", {}).get("collision", {}).get("rho", 0.0))
     sep = plan.doc.get("separation", {}).get("min_between_agents")
     leavers = {a["name"] for a in plan.doc["agents"] if a.get("present") is False}
@@ -73,9 +91,15 @@ def smooth_folder(plan_dir: Path, output: Path, opt, inputs=(), force: bool = Fa
         res = smooth(plan.names, plan.paths, leavers, rho,
                      float("inf") if sep is None else float(sep), opt, update)
         update("writing", 1.0)
-        write_folder(output, traj_files(res, opt, plan_dir, leavers), "traj",
+        write_folder(output, traj_files(res, opt, plan_dir, leavers, failed), "traj",
                      [plan_dir, *inputs], force)
     return res
+
+
+def warn_uncertified(where: Path, failed: list[str]) -> None:
+    """One warning line: the plan at ``where`` is not certified, and which checks failed."""
+    err.print(f"[yellow]warning:[/] {where}: the plan is not certified (Voronoi "
+              f"certificate: {'; '.join(failed)})", soft_wrap=True)
 
 
 def print_smooth_summary(res, output: Path) -> None:  # type: ignore[no-untyped-def]

@@ -133,5 +133,7 @@ def _manifest(traj: Trajectories, m: Mission, opt: ExportOptions, formats: tuple
                            "where": place(c.where, m)} for c in sep.below],
             "suggested_stagger": suggestion,
         },
+        # the certificate of the plan the trajectories come from (smooth.yaml's record)
+        "plan_certificate": traj.doc.get("plan_certificate"),
     }
     return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)

@@ -128,6 +128,37 @@ def plan_files(result: PlanResult, landmarks: Landmarks, mission_name: str, miss
             "landmarks.ply": landmarks}
 
 
+def certificate_failures(doc: dict) -> list[str]:
+    """What keeps a plan (plan.yaml's ``doc``) from being certified, one phrase per failed
+    check of the Voronoi certificate (max vis gap over min_gain; agents whose gradient is
+    over gradient_tol and not held; landmarks out of their owner's sight); [] when
+    ``converged`` and ``voronoi.passed`` are both true."""
+    vor = doc.get("voronoi") if isinstance(doc.get("voronoi"), dict) else {}
+    if doc.get("converged") is True and vor.get("passed") is True:
+        return []
+    out = []
+    gap, gain = vor.get("max_vis_gap"), vor.get("min_gain")
+    if isinstance(gap, (int, float)) and isinstance(gain, (int, float)) and gap > gain:
+        out.append(f"max vis gap {gap:g} over min_gain {gain:g}")
+    tol = vor.get("gradient_tol")
+    if isinstance(tol, (int, float)):
+        stuck = []
+        for a in doc.get("agents", []):
+            g = max(float(a.get("gradient_p", 0.0)), float(a.get("gradient_u", 0.0)))
+            if a.get("present", True) and not a.get("held", False) and g > tol:
+                stuck.append((g, str(a.get("name"))))
+        stuck.sort(reverse=True)
+        if stuck:
+            names = ", ".join(f"{n} {g:.3g}" for g, n in stuck[:3])
+            more = f" and {len(stuck) - 3} more" if len(stuck) > 3 else ""
+            out.append(f"gradient over gradient_tol {tol:g}, not held: {names}{more}")
+    if vor.get("sight_violations"):
+        out.append(f"{vor['sight_violations']} landmarks out of their owner's sight")
+    if not out:
+        out.append(f"not converged ({doc.get('reason', 'no reason recorded')})")
+    return out
+
+
 BOUND_TOL = 1e-6  # rad: a pitch this close to a camera limit rests on it
 
 

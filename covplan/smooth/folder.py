@@ -29,7 +29,9 @@ COLUMNS = ["agent", "t", "x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az", "yaw
 
 
 def traj_files(res: SmoothResult, opt: SmoothOptions, plan_folder: Path,
-               leavers: set[str]) -> dict[str, str]:
+               leavers: set[str], uncertified: list[str] | None = None) -> dict[str, str]:
+    """trajectories.csv and smooth.yaml; ``uncertified``: the plan's failed certificate
+    checks (covplan.plan.folder.certificate_failures), recorded as plan_certificate."""
     end = max(a.start + a.delay + a.duration for a in res.agents)
     k_end = int(round(end * res.rate))
     lines = [",".join(COLUMNS)]
@@ -76,6 +78,7 @@ def traj_files(res: SmoothResult, opt: SmoothOptions, plan_folder: Path,
         "sync": {"setting": opt.sync, "agents": res.synced,
                  **({"reason": res.sync_reason} if res.sync_reason else {})},
         "resolutions": res.resolutions,
+        "plan_certificate": {"passed": not uncertified, "failed": list(uncertified or [])},
     }
     return {"trajectories.csv": "\n".join(lines) + "\n",
             "smooth.yaml": yaml.safe_dump(doc, sort_keys=False, default_flow_style=None,

@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 
 from covplan.errors import InputError
 from covplan.mission import Smooth
+from covplan.mission.smooth import SYNC
 from covplan.smooth._toppra import ParameterizationError, parameterize, parameterize_rows
 
 Progress = Callable[[str, float], None]  # (what, fraction done in [0, 1])
@@ -78,8 +79,7 @@ class SmoothOptions:
     @classmethod
     def from_mission(cls, sm: Smooth, **overrides: object) -> SmoothOptions:
         return cls(**{"speed": sm.speed, "accel": sm.accel, "yaw_rate": sm.yaw_rate,
-                      "rate": sm.rate, "sync": getattr(sm, "sync", "auto"),
-                      **overrides})  # type: ignore[arg-type]
+                      "rate": sm.rate, "sync": sm.sync, **overrides})  # type: ignore[arg-type]
 
 
 @dataclass
@@ -482,7 +482,7 @@ def smooth_from(name: str, t: np.ndarray, P: np.ndarray, U: np.ndarray, start: M
         _deviation(q[:, :3], np.vstack([w0[None, :3], P])), False)
 
 
-SYNC_MODES = ("auto", "always", "never")
+SYNC_MODES = SYNC
 FACETS = 12  # sides of the polygon inscribed in the acceleration disc of one agent (sync)
 SYNC_GRID = 4000  # most gridpoints of the team's TOPPRA problem (plan times), before
 REFINE = 3  # rounds of grid refinement where samples exceed a bound

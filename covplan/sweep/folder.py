@@ -142,14 +142,18 @@ def sweep_png(res: SweepResult, target: float) -> bytes:
 
 def team_mission_yaml(mission: Mission, r: RunResult, landmarks_file: str) -> str:
     """The mission of the team run ``r`` planned, as a mission file beside its plan: the
-    source mission with the agents listed, the run's D and seed, paths made absolute (the
+    source mission with the agents listed, the run's D, seed and duration (the settings that
+    produced the plan), paths made absolute (the
     landmarks: ``landmarks_file`` beside it), fly.vehicles kept for the agents it has."""
     raw = yaml.safe_load(mission.source.read_text()) or {}
     m = r.mission
     raw["agents"] = [{"name": a.name, "position": [sig(x) for x in a.position],
                       "direction": [sig(x) for x in a.direction]} for a in m.agents]
     raw["footprint"] = {**(raw.get("footprint") or {}), "D": float(m.footprint.D)}
-    raw["planner"] = {**(raw.get("planner") or {}), "seed": int(r.plan.params["planner"]["seed"])}
+    # the settings that produced the plan: its seed and its time limit (a sweep's --duration
+    # overrides planner.duration: the team's file must say so, or it replans differently)
+    raw["planner"] = {**(raw.get("planner") or {}), "seed": int(r.plan.params["planner"]["seed"]),
+                      "duration": float(r.plan.params["planner"]["duration"])}
     if raw.get("structure") is not None and m.structure is not None:
         raw["structure"] = {**raw["structure"], "path": str(m.structure.path.resolve())}
     raw["landmarks"] = landmarks_file

@@ -58,8 +58,9 @@ def mission_file(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def local_sweep(mission_file, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("local") / "sweep"
+    # --duration other than planner.duration (20 s): best/N/mission.yaml must record it
     r = runner.invoke(app, ["sweep", str(mission_file), "-o", str(out), *SWEEP_ARGS,
-                            "--workers", "2"])
+                            "--workers", "2", "--duration", "18"])
     assert r.exit_code == 0, r.output
     return out
 
@@ -106,6 +107,9 @@ def test_small_sweep_on_an_embedded_local_cluster(local_sweep, mission_file):
         assert pd.doc["total_cov"] == pytest.approx(float(top["total_cov"]), abs=1e-3)
         m = load_mission(folder / "mission.yaml")
         assert [a.name for a in m.agents] == pd.names and float(top["D"]) == m.footprint.D
+        # the settings that produced the plan: the sweep's --duration, not planner.duration
+        assert m.planner.duration == 18.0 == pd.doc["parameters"]["planner"]["duration"]
+        assert m.planner.seed == pd.doc["parameters"]["planner"]["seed"]
         inp = load_inputs(folder)
         doc_a, _ = audit(inp, m, structure_surface(inp, m))
         assert doc_a["coverage"]["seen_by_any"] == pytest.approx(float(top["seen_by_any"]),
