@@ -486,6 +486,9 @@ SYNC_MODES = SYNC
 FACETS = 12  # sides of the polygon inscribed in the acceleration disc of one agent (sync)
 SYNC_GRID = 4000  # most gridpoints of the team's TOPPRA problem (plan times), before
 REFINE = 3  # rounds of grid refinement where samples exceed a bound
+# Caps on s'^2 (plan seconds per mission second, squared) tried in turn: where every agent
+# is nearly still the plan may run 100 times faster than the mission clock, not more
+X_CAPS = (1e4, 1e3, 1e2)
 
 
 @dataclass(frozen=True)
@@ -588,13 +591,29 @@ def _team_problem(team: list[_TeamPath], opt: SmoothOptions, extra: np.ndarray
     # the segment's rows are those at its start (q'' after it) and, in (u, x_i), those at
     # its end (q'' before it), so that the acceleration is bounded at both ends of each
     # segment (TOPPRA's "interpolation" discretization, built here in two columns).
-    rows = np.empty((G, 2 * mF, 2))
+    rows = np.zeros((G, 2 * mF + 1, 2))
     rows[:, :mF] = right
     ds = np.diff(grid)[:, None]
-    rows[:-1, mF:, 0] = left[1:, :, 0] + 2 * ds * left[1:, :, 1]
-    rows[:-1, mF:, 1] = left[1:, :, 1]
-    rows[-1, mF:] = left[-1]
+    rows[:-1, mF:2 * mF, 0] = left[1:, :, 0] + 2 * ds * left[1:, :, 1]
+    rows[:-1, mF:2 * mF, 1] = left[1:, :, 1]
+    rows[-1, mF:2 * mF] = left[-1]
     bound = np.full(rows.shape[:2], opt.accel * np.cos(np.pi / FACETS))
+    # speed and yaw rate at each segment's middle too, x there = x_i + (s_i+1 - s_i) u: a
+    # heading that swings half a turn between two records (a view through the vertical)
+    # peaks between the gridpoints
+    mids = 0.5 * (grid[:-1] + grid[1:])
+    xmid = np.full(G - 1, X_CAPS[0])
+    for p in moving:
+        act = (mids >= p.t[0]) & (mids <= p.t[-1])
+        d1 = p.spline(mids[act], 1)  # type: ignore[misc]
+        v2, w2 = np.sum(d1[:, :3] ** 2, axis=1), d1[:, 3] ** 2
+        with np.errstate(divide="ignore", over="ignore"):
+            xs = np.minimum(np.where(v2 > 1e-18, opt.speed**2 / v2, np.inf),
+                            np.where(w2 > 1e-18, opt.yaw_rate**2 / w2, np.inf))
+        xmid[act] = np.minimum(xmid[act], xs)
+    rows[:-1, -1, 0], rows[:-1, -1, 1] = ds[:, 0], 1.0
+    bound[:-1, -1] = xmid
+    bound[-1, -1] = 1.0  # (no segment after the last gridpoint: 0 <= 1)
     return grid, rows, bound, xmax
 
 
@@ -639,12 +658,17 @@ def smooth_team(todo: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, 
     extra = np.zeros(0)
     for _ in range(REFINE + 1):
         grid, rows, bound, xmax = _team_problem(team, opt, extra)
-        try:
-            sd = parameterize_rows(grid, rows, bound, xmax)
-        except ParameterizationError:
+        sd = None
+        for cap in X_CAPS:  # TOPPRA's 2-D programs lose their footing on huge s'^2 bounds
+            try:
+                sd = parameterize_rows(grid, rows, bound, np.minimum(xmax, cap))
+                break
+            except ParameterizationError:
+                continue
+        if sd is None:
             raise InputError(f"smooth.sync: TOPPRA found no common time map for the team of "
                              f"{len(team)} agents under speed {opt.speed:g} m/s, accel "
-                             f"{opt.accel:g} m/s^2, yaw rate {opt.yaw_rate:g} rad/s") from None
+                             f"{opt.accel:g} m/s^2, yaw rate {opt.yaw_rate:g} rad/s")
         smap = _time_map(grid, sd)
         tg = smap(np.zeros(1))[3]
         # where a sample between gridpoints exceeds a bound by over 2 %, the segments round
