@@ -67,10 +67,12 @@ PROGRESS = re.compile(r".* \[\d+ s\]$")
 
 def refused(r, *needles: str) -> str:
     """Exit 2, exactly one line on stderr (an error naming ``needles``), no traceback; the
-    only other lines allowed are the progress lines of a long step before it."""
+    only other lines allowed are the progress lines of a long step before it and the
+    warnings of an earlier stage (a run's uncertified plan)."""
     assert r.exit_code == 2, r.output
     assert "Traceback" not in r.output, r.output
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not PROGRESS.fullmatch(ln)]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not PROGRESS.fullmatch(ln)
+             and not ln.startswith("warning: ")]
     assert len(lines) == 1, r.stderr
     assert lines[0].startswith("error: "), lines
     for n in needles:

@@ -82,8 +82,6 @@ def smooth_folder(plan_dir: Path, output: Path, opt, inputs=(), force: bool = Fa
 
     plan = read_plan(plan_dir)
     failed = certificate_failures(plan.doc)
-    if failed:
-        warn_uncertified(shown or plan_dir, failed)
     rho = float(plan.doc.get("parameters", {}).get("collision", {}).get("rho", 0.0))
     sep = plan.doc.get("separation", {}).get("min_between_agents")
     leavers = {a["name"] for a in plan.doc["agents"] if a.get("present") is False}
@@ -93,6 +91,8 @@ def smooth_folder(plan_dir: Path, output: Path, opt, inputs=(), force: bool = Fa
         update("writing", 1.0)
         write_folder(output, traj_files(res, opt, plan_dir, leavers, failed), "traj",
                      [plan_dir, *inputs], force)
+    if failed:  # (after the folder is in: a smooth that fails says only why)
+        warn_uncertified(shown or plan_dir, failed)
     return res
 
 

@@ -958,7 +958,7 @@ def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.n
             own = "" if keeps else " (the plan itself brings agents that close)"
             raise InputError(f"agents '{pair[0]}' and '{pair[1]}' come {d:.3f} m apart at "
                              f"t={when:.2f} s on the mission clock with smooth.sync, under "
-                             f"{required:.4g} m{own}")
+                             f"{rho:g} m (rho, to {opt.tolerance:.0%}: {required:.4g} m){own}")
         return SmoothResult(agents, opt.rate, rho, required, d, pair, when, notes,
                             time.perf_counter() - t0, synced, why)
     resolved = 0
@@ -986,9 +986,9 @@ def smooth(names: list[str], paths: dict[str, tuple[np.ndarray, np.ndarray, np.n
             hint = "" if opt.sync != "never" or not keeps else \
                 " (smooth.sync: auto or always retimes the team on one time map)"
             raise InputError(f"agents '{anames[a]}' and '{anames[b]}' come {d_ab:.3f} m apart "
-                             f"at t={t_ab:.2f} s on the mission clock, under {required:.4g} m, "
-                             f"and no departure delay up to {opt.max_delay:g} s keeps them "
-                             f"apart{hint}")
+                             f"at t={t_ab:.2f} s on the mission clock, under {rho:g} m (rho, to "
+                             f"{opt.tolerance:.0%}: {required:.4g} m), and no departure delay "
+                             f"up to {opt.max_delay:g} s keeps them apart{hint}")
         notes.append(f"delayed {agents[best[0]].name} by {best[1]:g} s: {anames[a]} and "
                      f"{anames[b]} came {d_ab:.3f} m apart at t={t_ab:.2f} s")
         close |= _against_all(agents, best[0], opt.rate, leavers, required)
