@@ -207,7 +207,7 @@ FULL = {
                 "line_of_sight": False},
     "events": [{"t": 1, "leave": "b"},
                {"t": 2, "join": {"name": "c", "position": [0, 3, 1], "direction": [0, 1, 0]}}],
-    "smooth": {"speed": 0.5, "accel": 1, "yaw_rate": 1, "rate": 50},
+    "smooth": {"speed": 0.5, "accel": 1, "yaw_rate": 1, "rate": 50, "sync": "always"},
     "fly": {"stream_rate": 50, "takeoff_altitude": 1, "link_timeout": 2, "max_error": 1,
             "hold": 5, "on_abort": "hold", "on_finish": "land",
             "vehicles": {"a": {"connection": "udpin:0.0.0.0:14540", "origin": [0, 0, 0],
