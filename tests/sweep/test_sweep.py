@@ -30,7 +30,9 @@ from covplan.plan.folder import read_plan
 from covplan.report.report import audit, load_inputs, structure_surface
 
 BIN = Path(sys.executable).parent
-SWEEP_ARGS = ["--agents", "2:3", "--seeds", "2", "--D", "2,2.5", "--target-seen", "0.9"]
+# --duration other than planner.duration (20 s): best/N/mission.yaml must record it
+SWEEP_ARGS = ["--agents", "2:3", "--seeds", "2", "--D", "2,2.5", "--target-seen", "0.9",
+              "--duration", "18"]
 MISSION = f"""
 name: small
 structure: {{path: {ROOT / 'examples' / 'sim_cylinder.ply'}, voxel: 0.25, k: 10}}
@@ -58,9 +60,8 @@ def mission_file(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def local_sweep(mission_file, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("local") / "sweep"
-    # --duration other than planner.duration (20 s): best/N/mission.yaml must record it
     r = runner.invoke(app, ["sweep", str(mission_file), "-o", str(out), *SWEEP_ARGS,
-                            "--workers", "2", "--duration", "18"])
+                            "--workers", "2"])
     assert r.exit_code == 0, r.output
     return out
 
