@@ -530,9 +530,11 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
 
     Each agent's step is accepted only if its own cov does not decrease (others at their
     current positions, updated in index order); otherwise the step is halved, up to
-    ``max_halvings`` times (CAMERA_HALVINGS for an agent with the camera footprint, which
-    then tries its turn alone, halved as often: still an ascent step), after which the agent
-    holds. Directions move by the projected
+    ``max_halvings`` times (CAMERA_HALVINGS for an agent with the camera footprint); then,
+    if it was to move and turn, the turn alone is tried from a full step down, halved as
+    often (a pose on a collision kink blocks any move, never a turn: the coupled step would
+    hold an agent whose view can still improve), after which the agent holds. Directions
+    move by the projected
     ascent of covplan.plan.model on each agent's pitch limits pmin, pmax (N,) rad (-inf/inf:
     free); a candidate's pitch is clamped back into them. Stops early when an agent's
     exchange is due (STOP_TRIGGER; ``trig`` says whose) or the record buffer is full.
@@ -630,6 +632,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             if sp > 1e-15 or w > 1e-15:
                 pending[i] = True
                 scale[i] = 1.0
+                tries[i] = 0
         for i in range(n):
             for c3 in range(3):
                 oldP[i, c3] = P[i, c3]
@@ -691,12 +694,13 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                     tries[i] += 1
                     cam = _is_camera(FP, i)
                     if tries[i] > (CAMERA_HALVINGS if cam else max_halvings):
-                        # every halving failed. A camera-footprint agent next tries its turn
-                        # alone (its position may rest on a kink, the edge of a collision
-                        # radius, while its view can still improve); then it holds, as any
-                        # other agent does at once (the paper's path is unchanged).
+                        # every halving failed. An agent that was to move and turn next tries
+                        # its turn alone (its position may rest on a kink, the edge of a
+                        # collision radius, while its view can still improve: pier's p3);
+                        # then it holds.
                         w2 = dU[i, 0] ** 2 + dU[i, 1] ** 2 + dU[i, 2] ** 2
-                        if cam and not alone_turn[i] and w2 > 0.0:
+                        moves = vel[i, 0] != 0.0 or vel[i, 1] != 0.0 or vel[i, 2] != 0.0
+                        if moves and not alone_turn[i] and w2 > 0.0:
                             alone_turn[i] = True
                             tries[i] = 0
                             scale[i] = 1.0

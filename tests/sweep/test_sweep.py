@@ -30,7 +30,9 @@ from covplan.plan.folder import read_plan
 from covplan.report.report import audit, load_inputs, structure_surface
 
 BIN = Path(sys.executable).parent
-SWEEP_ARGS = ["--agents", "2:3", "--seeds", "2", "--D", "2,2.5", "--target-seen", "0.9"]
+# --duration other than planner.duration (20 s): best/N/mission.yaml must record it
+SWEEP_ARGS = ["--agents", "2:3", "--seeds", "2", "--D", "2,2.5", "--target-seen", "0.9",
+              "--duration", "18"]
 MISSION = f"""
 name: small
 structure: {{path: {ROOT / 'examples' / 'sim_cylinder.ply'}, voxel: 0.25, k: 10}}
@@ -106,6 +108,9 @@ def test_small_sweep_on_an_embedded_local_cluster(local_sweep, mission_file):
         assert pd.doc["total_cov"] == pytest.approx(float(top["total_cov"]), abs=1e-3)
         m = load_mission(folder / "mission.yaml")
         assert [a.name for a in m.agents] == pd.names and float(top["D"]) == m.footprint.D
+        # the settings that produced the plan: the sweep's --duration, not planner.duration
+        assert m.planner.duration == 18.0 == pd.doc["parameters"]["planner"]["duration"]
+        assert m.planner.seed == pd.doc["parameters"]["planner"]["seed"]
         inp = load_inputs(folder)
         doc_a, _ = audit(inp, m, structure_surface(inp, m))
         assert doc_a["coverage"]["seen_by_any"] == pytest.approx(float(top["seen_by_any"]),
