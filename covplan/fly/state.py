@@ -77,6 +77,9 @@ class VehicleRun:
     called: bool = False  # spare: asked to take off and join
     join_queued: bool = False
     joined_at: float | None = None  # s, mission clock (spares)
+    # the abort: the hold its stream sends (NED, as target) until on_abort is answered
+    abort_hold: tuple | None = None
+    abort_answered: bool = False  # on_abort acknowledged (or given up): its stream stops
 
     def position_enu(self) -> np.ndarray | None:
         p = self.link.pos_ned

@@ -5,8 +5,10 @@ Each tick it sends what the vehicle is to do now (``run.target``, set by its pil
 stream and hold phases the references in force on the common clock), the gimbal's pitch
 (at ``gimbal_rate``), a GCS heartbeat and the re-requests of silent telemetry (at 1 Hz), and
 logs the references against the measured pose (flight.csv's rows, the tracking error the
-supervisor watches). It stops sending when the flight aborts: the supervisor's safe action
-has the vehicles then.
+supervisor watches). When the flight aborts, a vehicle that was being streamed to gets a hold
+where it is now, at the same rate, until its on_abort mode change is acknowledged (the
+supervisor's safe action sends them all at once): no autopilot falls into its own
+offboard-loss failsafe (PX4's COM_OF_LOSS_T, 1 s by default) before the abort arrives.
 """
 
 from __future__ import annotations
@@ -43,7 +45,10 @@ class SetpointStream:
             if k % every_s == 0:
                 run.link.gcs_heartbeat()
                 self.prep.rerequest(run)
-            if run.phase in ("stream", "hold"):
+            aborting = self.fleet.abort.is_set()
+            if aborting and run.abort_hold is None and run.target is not None:
+                run.abort_hold = abort_hold(run)
+            if run.phase in ("stream", "hold") and not aborting:
                 tm = time.monotonic() - self.fleet.t0
                 p, v, yaw, a, w, pitch = run.reference(tm, self.fleet.traj.rate)
                 run.target = run.to_ned(p, v, yaw, a if self.opt.accel_ff else None, w)
@@ -60,11 +65,12 @@ class SetpointStream:
                     yaw_m = float(wrap_pi(run.frame.yaw_to_world(yaw_ned_to_enu(run.link.yaw_ned))))
                     run.rows.append((round(tm, 4), *p, float(wrap_pi(yaw)), pitch, *meas, yaw_m,
                                      run.link.gimbal_pitch))
-            if run.target is not None and not self.fleet.abort.is_set():
-                p_ned, v_ned, yaw_ned, a_ned, w_ned = run.target
+            send = run.target if not aborting else \
+                (None if run.abort_answered else run.abort_hold)
+            if send is not None:
+                p_ned, v_ned, yaw_ned, a_ned, w_ned = send
                 run.link.setpoint(p_ned, v_ned, yaw_ned, a_ned, w_ned)
-            if run.pitch_target is not None and k % gimbal_every == 0 and \
-                    not self.fleet.abort.is_set():
+            if run.pitch_target is not None and k % gimbal_every == 0 and not aborting:
                 self._gimbal_send(run, run.pitch_target)
             k += 1
             nxt += dt
@@ -80,3 +86,13 @@ class SetpointStream:
                                     (deg, 0.0, 0.0, 0.0, 0.0, 0.0,
                                      float(MAV.MAV_MOUNT_MODE_MAVLINK_TARGETING)))
 
+
+
+def abort_hold(run: VehicleRun) -> tuple:
+    """The setpoint that holds run where it is now (local NED; its last target's position if
+    its own is not known or not a number), still, at its current yaw."""
+    p = run.link.pos_ned
+    if p is None or not np.all(np.isfinite(p)):
+        p = np.asarray(run.target[0], dtype=float)  # type: ignore[index]
+    yaw = run.link.yaw_ned if math.isfinite(run.link.yaw_ned) else float(run.target[2])  # type: ignore[index]
+    return (np.array(p, dtype=float), np.zeros(3), float(yaw), None, 0.0)

@@ -193,22 +193,38 @@ class Supervisor:
 
     def safe_action(self) -> None:
         """on_abort for every vehicle that may be in the air (not those that left the team:
-        they were sent to on_leave, or their pilot or autopilot has them)."""
+        they were sent to on_leave, or their pilot or autopilot has them), to all of them at
+        once: one thread per vehicle sends it (up to 3 tries of 0.5 s); meanwhile its stream
+        holds it where it was (covplan.fly.stream), until its answer."""
+        senders = []
         for run in self.fleet.runs:
             if run.status == "completed" or run.left:
+                run.abort_answered = True
                 continue
             if run.status == "flying" or run.link.armed:
                 run.status = "aborted"
                 run.reason = run.reason or self.fleet.abort_reason
-                action = mv.SAFE_MODE.get(run.link.autopilot, mv.SAFE_MODE["px4"])[
-                    self.opt.on_abort]
-                params = mv.mode_command_params(run.link.autopilot, action)
-                for _ in range(3):
-                    if run.link.command(MAV.MAV_CMD_DO_SET_MODE, params, 0.5) == \
-                            MAV.MAV_RESULT_ACCEPTED:
-                        break
-                run.target = None
-                run.pitch_target = None
-            elif run.status == "not flown":
-                run.reason = run.reason or f"not flown: {self.fleet.abort_reason}"
+                t = threading.Thread(target=self._abort_one, args=(run,), daemon=True,
+                                     name=f"abort-{run.name}")
+                senders.append(t)
+                t.start()
+            else:
+                run.abort_answered = True
+                if run.status == "not flown":
+                    run.reason = run.reason or f"not flown: {self.fleet.abort_reason}"
+        for t in senders:
+            t.join()
 
+    def _abort_one(self, run: VehicleRun) -> None:
+        action = mv.SAFE_MODE.get(run.link.autopilot, mv.SAFE_MODE["px4"])[self.opt.on_abort]
+        params = mv.mode_command_params(run.link.autopilot, action)
+        try:
+            for _ in range(3):
+                if run.link.command(MAV.MAV_CMD_DO_SET_MODE, params, 0.5) == \
+                        MAV.MAV_RESULT_ACCEPTED:
+                    return
+            run.warnings.append(f"vehicle '{run.name}': on_abort ({action}): no ACCEPTED answer")
+        finally:
+            run.abort_answered = True
+            run.target = None
+            run.pitch_target = None

@@ -279,6 +279,45 @@ def test_heartbeat_lost_mid_flight_sends_everybody_to_on_abort(tmp_path):
     assert len((tmp_path / "flight" / "flight.csv").read_text().splitlines()) > 1
 
 
+def setpoint_gap_until(v, t_end: float, span: float = 3.0) -> float:
+    """The longest time (s) simulated vehicle v went without a setpoint in the span s before
+    t_end (its time), t_end included."""
+    rx = [t for t in v.sp_rx if t_end - span <= t <= t_end] + [t_end]
+    return float(np.max(np.diff([t_end - span] + rx)))
+
+
+def test_an_abort_reaches_every_vehicle_before_its_offboard_loss_failsafe(tmp_path):
+    """A plain link loss of the middle vehicle of three: on_abort goes to the others at once,
+    and each keeps getting hold setpoints at the stream rate until its mode change is
+    acknowledged, so none falls into PX4's offboard-loss RTL (COM_OF_LOSS_T 1 s) first, even
+    though the lost one never answers (3 tries of 0.5 s)."""
+    starts = make_traj(tmp_path / "traj", 3, length=4.0)
+    ports = dict(zip(starts, free_udp_ports(3), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
+    with fleet(starts, ports, ready_delay=0.2) as f:
+        def kill():
+            _when(lambda: all(v.mode == "OFFBOARD" and abs(v.v[1]) > 0.05
+                              for v in f.vehicles.values()), 60)
+            f.vehicles["v1"].muted = True
+
+        threading.Thread(target=kill, daemon=True).start()
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 4, r.output
+        assert "lost" in r.output  # v1 (or, on a stalled machine, another first)
+        time.sleep(0.5)
+        gaps = {}
+        for name in ("v0", "v2"):
+            v = f.vehicles[name]
+            modes = [(t, text) for t, text in v.log if text.startswith("mode ")]
+            assert modes[-1][1] == "mode LOITER", modes  # on_abort: hold, no RTL before it
+            assert "mode RTL" not in [text for _, text in modes], modes
+            gaps[name] = setpoint_gap_until(v, modes[-1][0])
+        print("setpoint gap before the abort's mode change (s):", gaps)
+        for name, gap in gaps.items():
+            assert gap < f.vehicles[name].params["COM_OF_LOSS_T"], gaps
+
+
 def test_arm_denied_is_a_clear_error(tmp_path):
     starts, ports, mission = setup(tmp_path, 2)
     with fleet(starts, ports, deny_arm=True):
