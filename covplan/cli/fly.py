@@ -27,13 +27,88 @@ def mission_agent_names(m) -> list[str]:  # type: ignore[no-untyped-def]
     return [a.name for a in m.agents] + [e.join.name for e in m.events if e.join]
 
 
+class Signals:
+    """SIGTERM and SIGHUP taken as Ctrl-C is (a service manager, ``timeout``, a closed SSH
+    session), and one signal only: the first raises :class:`Interrupted` (SIGINT: a plain
+    KeyboardInterrupt) where the flight can take it (loading, or inside ``Flight.run`` before
+    its safe action), else it is kept for the exit code; any later one is ignored, so that
+    nothing cuts the abort commands or the flight folder short."""
+
+    NAMES = {"SIGINT": "Ctrl-C", "SIGTERM": "SIGTERM", "SIGHUP": "SIGHUP"}
+
+    def __init__(self) -> None:
+        self.got: int | None = None
+        self.flight = None  # the Flight under way, if any
+        self.loading = True
+        self._old: dict[int, object] = {}
+
+    def __enter__(self) -> Signals:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for name in self.NAMES:
+                sig = getattr(signal, name, None)
+                if sig is not None:
+                    self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)  # type: ignore[arg-type]
+
+    def what(self, signum: int) -> str:
+        import signal
+
+        return self.NAMES.get(signal.Signals(signum).name, signal.Signals(signum).name)
+
+    @property
+    def exit_code(self) -> int:
+        return 130 if self.got is None else 128 + self.got
+
+    def _handle(self, signum: int, frame: object) -> None:
+        from covplan.fly.options import Interrupted
+
+        if self.got is not None:
+            return  # a second signal: the first one's abort goes on
+        self.got = signum
+        f = self.flight
+        exc = KeyboardInterrupt() if self.what(signum) == "Ctrl-C" else \
+            Interrupted(signum, self.what(signum))
+        if self.loading or (f is not None and f.interruptible and not f.fleet.abort.is_set()):
+            raise exc
+        if f is not None and not f.ran and not f.interruptible:
+            f.pending_interrupt = exc  # between loading and the flight: it takes it at once
+
+
 def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
                dry_run: bool, accel_ff: bool = True,
                options: dict[str, object] | None = None, force: bool = False,
                shown: Path | None = None, auto: bool = False,
                spares: dict[str, str] | None = None, commands: bool = False,
                plan: Path | None = None) -> None:
-    """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort.
+    """Load, fly (or dry-run), write the flight folder, report (see :func:`_fly_folder`); a
+    SIGTERM or SIGHUP is taken as Ctrl-C (:class:`Signals`): on_abort to every vehicle, the
+    folder written, exit 143 / 129."""
+    from covplan.fly.options import FlightError, Interrupted
+
+    with Signals() as sig:
+        try:
+            _fly_folder(traj_dir, mission_path, output, overrides, dry_run, accel_ff, options,
+                        force, shown, auto, spares, commands, plan, sig)
+        except Interrupted as exc:  # before or after the flight: nothing was flown
+            raise FlightError(f"interrupted ({exc.what}); nothing was flown", exc.exit_code) \
+                from None
+
+
+def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
+                overrides: dict[str, str], dry_run: bool, accel_ff: bool,
+                options: dict[str, object] | None, force: bool, shown: Path | None, auto: bool,
+                spares: dict[str, str] | None, commands: bool, plan: Path | None,
+                sig: Signals) -> None:
+    """Load (or dry-run), write the flight folder, report; raises FlightError on abort.
     ``options``: FlyOptions fields overriding the mission's (benchmarks). ``force``: the
     output-folder rule (covplan.io.folders); ``shown``: the name to print for ``output``
     (run builds it in a temporary folder). ``auto``: fly the uploaded missions
@@ -83,6 +158,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         flight = Flight(traj, conns, opt, m.fly.vehicles, m.geo, m.planner.bounds,
                         on_status=live.update, spares=spare_conns,
                         spare_specs=dict(m.fly.spares), replan=replan)
+    sig.flight = flight
     if dry_run:
         res = flight.dry_run()
         t = Table(title="covplan fly --dry-run (nothing armed)", title_justify="left")
@@ -111,6 +187,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     live.flight = flight if not auto else None
     if commands and not auto:
         _read_commands(flight, live)
+    sig.loading = False  # from here a signal is the flight's (Flight.run) or kept for the end
     with live:
         res = flight.run()
     if output is not None:
@@ -148,9 +225,16 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         for text in run.link.statustexts:
             err.print(f"[dim]{run.name}: {text}[/]")
     if not res.completed:
-        code = 130 if "interrupted" in res.reason else 4
+        code = sig.exit_code if "interrupted" in res.reason or sig.got is not None else 4
+        if code == 130:  # said once, by this error (covplan.cli.main says nothing more)
+            from covplan.cli._app import INTERRUPT_SAID
+
+            INTERRUPT_SAID.set()
         raise FlightError(f"flight aborted: {res.reason}; every vehicle was sent on_abort "
                           f"({opt.on_abort}); the log is in {shown}", code)
+    if sig.got is not None:
+        raise FlightError(f"interrupted ({sig.what(sig.got)}) as the flight ended; it "
+                          f"completed, the log is in {shown}", sig.exit_code)
 
 
 def _replan_context(m, traj_dir: Path, doc: dict, plan_dir: Path | None,  # type: ignore[no-untyped-def]

@@ -86,6 +86,11 @@ class Flight:
     (covplan.fly.reconfigure, a thread and a worker process)."""
 
     pilot_class: type[Pilot] = Pilot  # covplan.fly.auto flies uploaded missions instead
+    #: run() is where an interrupt may be raised (before its safe action and clean-up)
+    interruptible: bool = False
+    #: an interrupt that came before run() could take it: raised as run() starts
+    pending_interrupt: KeyboardInterrupt | None = None
+    ran: bool = False  # run() has passed its safe action
 
     def __init__(self, traj: Trajectories, connections: dict[str, str], opt: FlyOptions,
                  vehicles: dict[str, Vehicle] | None = None, geo: Geo | None = None,
@@ -187,10 +192,13 @@ class Flight:
         """Fly: connect, a setpoint stream and a pilot thread per vehicle, supervised until
         every pilot returns or the flight aborts (then the safe action); everything closed."""
         fleet = self.fleet
-        self.reconf.start()  # the worker process is spawned and warmed while we connect
         pilots = []
         streams = []
         try:
+            self.interruptible = True  # a signal handler may raise here (covplan.cli.fly)
+            if self.pending_interrupt is not None:
+                raise self.pending_interrupt
+            self.reconf.start()  # the worker process is spawned and warmed while we connect
             self.connect()
             for run in fleet.runs:
                 s = threading.Thread(target=self.stream.run, args=(run,), daemon=True,
@@ -202,9 +210,11 @@ class Flight:
                 s.start()
                 p.start()
             self.supervisor.watch(pilots)
-        except KeyboardInterrupt:
-            self.supervisor.abort("interrupted (Ctrl-C)")
+        except KeyboardInterrupt as exc:  # Ctrl-C, or a signal taken as one (Interrupted)
+            self.supervisor.abort(f"interrupted ({getattr(exc, 'what', 'Ctrl-C')})")
         finally:
+            self.interruptible = False
+            self.ran = True
             if fleet.abort.is_set():
                 self.supervisor.safe_action()
             for p in pilots:

@@ -27,6 +27,17 @@ class Abort(Exception):
     """Raised inside pilot threads when the flight is being aborted."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """A termination signal (SIGTERM, SIGHUP) taken as Ctrl-C is: ``what`` names it,
+    ``exit_code`` is the shell's 128 + its number."""
+
+    def __init__(self, signum: int, what: str) -> None:
+        super().__init__(what)
+        self.signum = signum
+        self.what = what
+        self.exit_code = 128 + signum
+
+
 @dataclass(frozen=True)
 class FlyOptions:
     """stream_rate Hz; takeoff_altitude m (climb to at least this); link_timeout s (no

@@ -350,12 +350,60 @@ def test_sigint_during_streaming(tmp_path):
                 proc.kill()
                 proc.wait()
         assert proc.returncode == 130, stderr
-        assert "interrupted" in stderr
+        assert stderr.count("interrupted") == 1, stderr  # one message, not the error and a line
         time.sleep(0.3)
         for v in f.vehicles.values():
             assert v.mode == "LOITER", v.log
     doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
     assert doc["outcome"] == "aborted"
+
+
+PHASES = {  # what the simulated fleet shows in each phase of `fly`
+    "wait": lambda v: v.gcs_seen > 0 and not v.ready,  # connected, its estimator not ready
+    "takeoff": lambda v: v.armed and v.mode == "OFFBOARD" and v.v[2] < -0.05,
+    "stream": lambda v: v.mode == "OFFBOARD" and abs(v.v[1]) > 0.05,
+}
+
+
+@pytest.mark.parametrize("signame,phase", [("SIGTERM", "wait"), ("SIGHUP", "takeoff"),
+                                           ("SIGTERM", "stream"), ("SIGHUP", "stream")])
+def test_sigterm_and_sighup_abort_as_ctrl_c_does(tmp_path, signame, phase):
+    """A service manager's SIGTERM or a closed session's SIGHUP: on_abort to every vehicle in
+    the air, the flight folder written, exit 128 + the signal's number, one message; a second
+    signal sent at once does not cut the abort short."""
+    sig = getattr(signal, signame)
+    starts = make_traj(tmp_path / "traj", 2, length=4.0)
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports, ready_timeout=120.0)
+    with fleet(starts, ports, ready_delay=60.0 if phase == "wait" else 0.2) as f:
+        proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "fly",
+                                 str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                 str(tmp_path / "flight")], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            _when(lambda: all(PHASES[phase](v) for v in f.vehicles.values()), 90)
+            proc.send_signal(sig)
+            time.sleep(0.05)
+            proc.send_signal(sig)  # ignored until the abort commands are sent
+            _, stderr = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 128 + sig, stderr
+        assert stderr.count("interrupted") == 1, stderr
+        assert f"interrupted ({signame})" in stderr, stderr
+        assert "Traceback" not in stderr, stderr
+        time.sleep(0.3)
+        for v in f.vehicles.values():
+            if phase == "wait":
+                assert not v.armed and "armed" not in [t for _, t in v.log], v.log
+            else:
+                assert v.mode == "LOITER", v.log  # on_abort: hold
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "aborted" and signame in doc["reason"], doc["reason"]
+    want = {"not flown"} if phase == "wait" else {"aborted"}
+    assert {v["status"] for v in doc["vehicles"]} == want
 
 
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
