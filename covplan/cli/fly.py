@@ -183,6 +183,9 @@ def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
         for r in res.report:
             for w in r["warnings"]:
                 err.print(f"[yellow]warning:[/] {w}")
+        if res.problems:
+            raise FlightError("\n  ".join(["dry run: not every vehicle may fly:",
+                                           *res.problems]))
         return
     live.flight = flight if not auto else None
     if commands and not auto:
@@ -224,6 +227,8 @@ def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
                       "references were clamped to its limits")
         for text in run.link.statustexts:
             err.print(f"[dim]{run.name}: {text}[/]")
+    if not res.completed and res.reason.startswith("refused before arming"):
+        raise FlightError(f"{res.reason}\nnothing was armed; the log is in {shown}")
     if not res.completed:
         code = sig.exit_code if "interrupted" in res.reason or sig.got is not None else 4
         if code == 130:  # said once, by this error (covplan.cli.main says nothing more)

@@ -40,6 +40,7 @@ class AutoPilot(Pilot):
         link = run.link
         self.prep.prepare(run, o.ready_timeout)  # telemetry, estimator, frame (as Flight does)
         run.prepared = True
+        self._wait_fleet()  # nobody arms before every vehicle is prepared, or if one is refused
         run.gimbal = "none"  # the mission's own gimbal items aim the camera, not a stream
         client = MissionClient(link, o.gcs_sysid)
         try:

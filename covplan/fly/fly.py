@@ -134,9 +134,10 @@ class Flight:
     def _loss(self, run: VehicleRun) -> tuple[str, str | None, str, str] | None:
         return self.supervisor.loss(run)  # what the supervisor would decide of run now
 
-    def connect(self) -> None:
+    def connect(self, fail: bool = True) -> list[str]:
         """A link to every vehicle (the members, then the spares), each heard within
-        connect_timeout s."""
+        connect_timeout s; those not heard: one line each (raised as one error unless not
+        ``fail``)."""
         runs = self.fleet.runs
         for name in self.traj.names:
             link = VehicleLink(name, self.connections[name], self.opt.gcs_sysid,
@@ -147,29 +148,45 @@ class Flight:
             runs.append(VehicleRun(name, link, self.spare_specs.get(name),
                                    hold_ref(np.zeros(3), 0.0, 0.0, 0.0), role="spare"))
         end = time.monotonic() + self.opt.connect_timeout
+        while any(r.link.last_hb < 0 for r in runs) and time.monotonic() < end:
+            for run in runs:
+                if run.link.last_hb < 0:
+                    run.link.gcs_heartbeat()
+            time.sleep(0.05)
+        missing = []
         for run in runs:
-            while run.link.last_hb < 0 and time.monotonic() < end:
-                run.link.gcs_heartbeat()
-                time.sleep(0.05)
-            run.link.wait_heartbeat(0.0)
-            run.phase = "connected"
+            if run.link.last_hb < 0:
+                run.phase = "unreachable"
+                missing.append(f"vehicle '{run.name}': no heartbeat on '{run.link.conn_str}' "
+                               f"within {self.opt.connect_timeout:g} s (is it powered and is "
+                               "the connection right?)")
+            else:
+                run.phase = "connected"
+        if missing and fail:
+            raise FlightError("\n  ".join(["not every vehicle answers:", *missing]))
+        return missing
 
     def dry_run(self) -> FlightResult:
-        """Connect and prepare every vehicle (for at most dry_wait s), arm nothing: report."""
+        """Connect and prepare every vehicle (for at most dry_wait s), arm nothing: report.
+        ``problems`` of the result: one line per vehicle unreachable, not prepared, refused
+        or with a start it cannot reach (the CLI exits non-zero on any)."""
         try:
-            self.connect()
+            problems = self.connect(fail=False)
+            heard = [r for r in self.fleet.runs if r.link.last_hb >= 0]
             threads = [threading.Thread(target=self._dry_prepare, args=(run,), daemon=True)
-                       for run in self.fleet.runs]
+                       for run in heard]
             for t in threads:
                 t.start()
             for t in threads:
                 t.join()
+            report = []
             for run in self.fleet.runs:
                 if run.failure is not None:
-                    raise run.failure
-            report = [dry_report(run, self.opt.max_transit) for run in self.fleet.runs]
-            return FlightResult(self.fleet.runs, True, "dry run: nothing armed", self.traj.rate,
-                                True, report)
+                    problems.append(str(run.failure))
+                problems += run.refusals
+                report.append(dry_report(run, self.opt.max_transit))
+            return FlightResult(self.fleet.runs, True, "dry run: nothing armed",
+                                self.traj.rate, True, report, problems=problems)
         finally:
             self.close()
 

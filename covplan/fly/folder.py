@@ -46,6 +46,7 @@ class FlightResult:
     report: list[dict] = field(default_factory=list)
     reconfigurations: list[dict] = field(default_factory=list)  # flight.yaml's records
     on_vehicle_loss: str = "abort"
+    problems: list[str] = field(default_factory=list)  # a dry run's: one line per vehicle
 
 
 def plain(x: object) -> object:

@@ -81,10 +81,14 @@ class Pilot:
         self._follow(run)
 
     def _wait_fleet(self) -> None:
+        """Until every vehicle is prepared; none arms if one was refused (the supervisor
+        aborts the flight naming them all)."""
         while not all(r.prepared for r in self.fleet.runs):
             if self.fleet.abort.is_set():
                 raise Abort()
             time.sleep(0.02)
+        if any(r.refusals for r in self.fleet.runs):
+            raise Abort()
 
     def _take_off(self, run: VehicleRun, here: np.ndarray, climb: np.ndarray, yaw0: float,
                   pitch: float) -> None:

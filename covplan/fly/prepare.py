@@ -56,6 +56,35 @@ def vehicle_frame(name: str, rest_ned: np.ndarray, spec: Vehicle | None, geo: Ge
     return FrameChoice(LocalFrame((0.0, 0.0, dz)), "ground", dz)
 
 
+NOT_LANDED = {2: "in the air", 3: "taking off", 4: "landing"}  # EXTENDED_SYS_STATE landed_state
+
+
+def refusals(run: VehicleRun, max_transit: float) -> list[str]:
+    """Why run may not be armed, one line each ([] when it may): an autopilot other than the
+    mission's ``fly.vehicles.<name>.autopilot``; a vehicle not landed (EXTENDED_SYS_STATE) or
+    armed, unless its ``airborne_start``; a start farther than ``max_transit`` m from where it
+    rests (a member's; a spare takes off where it is)."""
+    link, spec, out = run.link, run.spec, []
+    if spec is not None and spec.autopilot is not None and link.autopilot != spec.autopilot:
+        out.append(f"vehicle '{run.name}': its autopilot is {link.autopilot or 'unknown'}, the "
+                   f"mission says {spec.autopilot} (fly.vehicles.{run.name}.autopilot)")
+    if not (spec is not None and spec.airborne_start):
+        state = NOT_LANDED.get(link.landed_state)
+        if state is not None or link.armed:
+            why = state if state is not None else "armed"
+            out.append(f"vehicle '{run.name}': not landed ({why}, mode {link.mode}); set "
+                       f"fly.vehicles.{run.name}.airborne_start: true to fly it from the air")
+    if run.role == "member" and run.rest_ned is not None:
+        rest = run.frame.to_world(ned_to_enu(run.rest_ned))
+        start = run.ref["pos"][0]
+        d = float(np.linalg.norm(start - rest))
+        if not d <= max_transit:
+            out.append(f"vehicle '{run.name}': its start is {d:.1f} m from where it rests "
+                       f"(fly.max_transit {max_transit:g} m): is the mission's geo or the "
+                       "vehicle's position right?")
+    return out
+
+
 def trajectory_demands(ref: dict[str, np.ndarray]) -> dict[str, float]:
     """The largest horizontal speed, climb and descent speed (m/s), horizontal and vertical
     acceleration (m/s^2) and yaw rate (rad/s) a trajectory asks for."""
@@ -154,6 +183,7 @@ class Preparation:
         run.phase = "resting"
         self._limits(run)
         self._rest_and_frame(run)
+        run.refusals = refusals(run, self.opt.max_transit)
         self._find_gimbal(run)
         pitches = run.ref["pitch"]
         if run.gimbal != "none" and run.gimbal_limits is not None:

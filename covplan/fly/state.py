@@ -79,6 +79,7 @@ class VehicleRun:
     joined_at: float | None = None  # s, mission clock (spares)
     # the abort: the hold its stream sends (NED, as target) until on_abort is answered
     abort_hold: tuple | None = None
+    refusals: list[str] = field(default_factory=list)  # why it may not be armed (prepare)
     abort_answered: bool = False  # on_abort acknowledged (or given up): its stream stops
 
     def position_enu(self) -> np.ndarray | None:

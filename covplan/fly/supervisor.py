@@ -37,6 +37,7 @@ class Supervisor:
         self.reconf = reconf
         self.on_status = on_status
         self._removals: SimpleQueue = SimpleQueue()
+        self.refused = False  # the flight ended before arming: a vehicle was refused
 
     def remove(self, name: str) -> None:
         """The operator takes vehicle ``name`` out of the team (thread-safe; the watchdog acts
@@ -96,6 +97,13 @@ class Supervisor:
                     self.abort(f"vehicle '{run.name}' is {run.error:.2f} m off its reference "
                                 f"(max_error {o.max_error:g} m)")
                     return
+            if all(r.prepared for r in self.fleet.runs) and any(r.refusals for r in self.fleet.runs):
+                self.refused = True  # nothing is armed, nobody commanded
+                for r in self.fleet.runs:
+                    r.reason = "; ".join(r.refusals) or "not flown: another vehicle was refused"
+                lines = [line for r in self.fleet.runs for line in r.refusals]
+                self.abort("refused before arming:\n  " + "\n  ".join(lines))
+                return
             if not self.fleet.go.is_set() and all(r.phase == "ready" for r in self.fleet.runs
                                                   if r.role == "member"):
                 self.fleet.t0 = time.monotonic() + 0.5
@@ -198,7 +206,7 @@ class Supervisor:
         holds it where it was (covplan.fly.stream), until its answer."""
         senders = []
         for run in self.fleet.runs:
-            if run.status == "completed" or run.left:
+            if self.refused or run.status == "completed" or run.left:
                 run.abort_answered = True
                 continue
             if run.status == "flying" or run.link.armed:

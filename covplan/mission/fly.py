@@ -14,6 +14,7 @@ SAFE_ACTIONS = ("hold", "land", "rtl")
 LOSS_POLICIES = ("abort", "reconfigure")
 GIMBALS = ("auto", "v2", "mount", "none")
 GROUNDS = ("auto", "none")
+AUTOPILOTS = ("px4", "ardupilot")
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,11 @@ class Vehicle:
                       "v2, mount or none", "auto", enum=GIMBALS)
     ground: str = key("auto: the world's z = 0 is the ground under the vehicle where it rests; "
                       "none", "auto", enum=GROUNDS)
+    airborne_start: bool = key("the vehicle may be in the air (not landed, or armed) when fly "
+                               "starts; otherwise such a vehicle is refused before arming",
+                               False)
+    autopilot: str | None = key("px4 or ardupilot: a vehicle of another autopilot is refused "
+                                "before arming (null: either)", None, enum=AUTOPILOTS)
 
 
 @dataclass(frozen=True)
@@ -85,6 +91,8 @@ class Fly:
                                      "one leaves (reconfigure), by name", factory=dict,
                                      schema={"type": "object", "propertyNames": {"$ref": "name"},
                                              "additionalProperties": {"$ref": Vehicle}})
+    max_transit: float = key("m, a start farther than this from where its vehicle rests is "
+                             "refused before arming", 100.0, gt=0)
 
 
 def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
@@ -93,7 +101,7 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
                            "on_abort", "on_finish", "vehicles", "ready_timeout",
                            "start_tolerance", "start_timeout", "capture", "ground_tolerance",
                            "still_speed", "on_vehicle_loss", "battery_reserve", "on_leave",
-                           "reconfigure_lead", "spares"))
+                           "reconfigure_lead", "spares", "max_transit"))
     vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
     vehicles = {nm: _parse_vehicle(v, spec, f"fly.vehicles.{nm}") for nm, spec in vd.items()}
     raw_spares = d.get("spares")
@@ -131,13 +139,17 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         v.number(d, "battery_reserve", w, None, lo=0.0, hi=100.0, optional=True),
         v.choice(d, "on_leave", w, "land", SAFE_ACTIONS),
         v.number(d, "reconfigure_lead", w, 1.5, lo=0.0, lo_open=True),
-        spares)
+        spares,
+        v.number(d, "max_transit", w, 100.0, lo=0.0, lo_open=True))
 
 
 def _parse_vehicle(v: _V, spec: Any, sw: str) -> Vehicle:
-    sd = v.mapping(spec, sw, ("connection", "origin", "gimbal", "ground"),
-                   required=("connection",))
+    sd = v.mapping(spec, sw, ("connection", "origin", "gimbal", "ground", "airborne_start",
+                              "autopilot"), required=("connection",))
     origin = v.vector(sd["origin"], f"{sw}.origin") if sd.get("origin") is not None else None
     return Vehicle(v.string(sd, "connection", sw), origin,  # type: ignore[arg-type]
                    v.choice(sd, "gimbal", sw, "auto", GIMBALS),
-                   v.choice(sd, "ground", sw, "auto", GROUNDS))
+                   v.choice(sd, "ground", sw, "auto", GROUNDS),
+                   v.boolean(sd, "airborne_start", sw, False),
+                   None if sd.get("autopilot") is None else
+                   v.choice(sd, "autopilot", sw, "px4", AUTOPILOTS))

@@ -318,6 +318,63 @@ def test_an_abort_reaches_every_vehicle_before_its_offboard_loss_failsafe(tmp_pa
             assert gap < f.vehicles[name].params["COM_OF_LOSS_T"], gaps
 
 
+def test_a_far_start_and_an_airborne_vehicle_are_refused_before_arming(tmp_path):
+    """v0 rests 150 m from its start (fly.max_transit 100 m), v1 is already hovering (armed,
+    EXTENDED_SYS_STATE in the air), v2 is fine: fly and its dry run refuse, one line for each
+    refused vehicle, and nothing is armed or commanded; with v1's airborne_start only v0 is
+    refused; a vehicle that does not answer is named by the dry run too."""
+    starts = make_traj(tmp_path / "traj", 3)
+    ports = dict(zip(starts, free_udp_ports(3), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports, ready_timeout=60.0)
+    spawn = dict(starts, v0=(starts["v0"][0] + 150.0, *starts["v0"][1:]))
+    with fleet(spawn, ports, ready_delay=0.2) as f:
+        v1 = f.vehicles["v1"]
+        with v1.lock:
+            v1.p = np.array([0.0, 0.0, -3.0])
+            v1.armed, v1.mode = True, "LOITER"
+            v1.hold_at = v1.p.copy()
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 4, r.output
+        assert "refused before arming" in r.output, r.output
+        assert "vehicle 'v0': its start is 150.0 m from where it rests" in r.output, r.output
+        assert "vehicle 'v1': not landed (in the air" in r.output, r.output
+        assert "vehicle 'v2'" not in r.output.split("refused before arming")[1].split(
+            "nothing was armed")[0]
+        for name in ("v0", "v2"):
+            assert not f.vehicles[name].armed
+            assert "armed" not in [t for _, t in f.vehicles[name].log]
+        assert v1.mode == "LOITER" and not [t for _, t in v1.log if t.startswith("mode")]
+        doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+        assert doc["outcome"] == "aborted" and "refused" in doc["reason"]
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v0': its start is" in r.output and "vehicle 'v1': not landed" in r.output
+
+        raw = yaml.safe_load(mission.read_text())
+        raw["fly"]["vehicles"]["v1"]["airborne_start"] = True
+        raw["fly"]["vehicles"]["v2"]["connection"] = f"udpin:127.0.0.1:{free_udp_ports(1)[0]}"
+        raw["fly"]["vehicles"]["v2"]["autopilot"] = "ardupilot"
+        mission.write_text(yaml.safe_dump(raw))
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v0': its start is" in r.output
+        assert "vehicle 'v1'" not in r.output.split("not every vehicle may fly")[1]
+        assert "vehicle 'v2': no heartbeat on" in r.output and "within 10 s" in r.output
+
+
+def test_a_vehicle_of_another_autopilot_is_refused(tmp_path):
+    starts, ports, mission = setup(tmp_path, 1)
+    raw = yaml.safe_load(mission.read_text())
+    raw["fly"]["vehicles"]["v0"]["autopilot"] = "ardupilot"
+    mission.write_text(yaml.safe_dump(raw))
+    with fleet(starts, ports, ready_delay=0.2) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v0': its autopilot is px4, the mission says ardupilot" in r.output
+        assert not f.vehicles["v0"].armed
+
+
 def test_arm_denied_is_a_clear_error(tmp_path):
     starts, ports, mission = setup(tmp_path, 2)
     with fleet(starts, ports, deny_arm=True):
