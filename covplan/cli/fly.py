@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape as rich_escape
 from rich.table import Table
 
 from covplan.cli._app import Force, app, check_output_folder, err, errors, out
@@ -171,6 +172,7 @@ def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
             wait = r["waiting_for"] or "nothing (ready)"
             if r["waiting_for"] and r["autopilot_says"]:
                 wait += f" - autopilot says: {r['autopilot_says']}"
+            wait = rich_escape(wait)
             g = r["gimbal"]
             if r["gimbal_limits_deg"]:
                 g += " [{:.0f}, {:.0f}] deg".format(*r["gimbal_limits_deg"])
@@ -182,7 +184,7 @@ def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
         out.print(t)
         for r in res.report:
             for w in r["warnings"]:
-                err.print(f"[yellow]warning:[/] {w}")
+                err.print(f"[yellow]warning:[/] {rich_escape(w)}")
         if res.problems:
             raise FlightError("\n  ".join(["dry run: not every vehicle may fly:",
                                            *res.problems]))
@@ -200,13 +202,15 @@ def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
     for col in ("vehicle", "autopilot", "status", "max error", "mean error", "final error",
                 "reason"):
         t.add_column(col)
+    from covplan.fly.state import kept_texts
+
     for run in res.vehicles:
         e = np.array(run.errors)
         t.add_row(run.name + (" (spare)" if run.role == "spare" else ""), run.link.autopilot,
                   run.status,
                   f"{e.max():.3f} m" if len(e) else "", f"{e.mean():.3f} m" if len(e) else "",
                   f"{run.final_error:.3f} m" if np.isfinite(run.final_error) else "",
-                  run.reason)
+                  rich_escape(run.reason))
     out.print(t)
     for rec in res.reconfigurations:
         who = ", ".join([f"{n} left" for n in rec["left"]] + [f"{n} joined" for n in rec["joined"]])
@@ -221,12 +225,15 @@ def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
     for run in res.vehicles:
         for w in run.warnings:
             if w not in live.shown:
-                err.print(f"[yellow]warning:[/] {w}")
+                err.print(f"[yellow]warning:[/] {rich_escape(w)}")
         if run.clamped:
             err.print(f"[yellow]warning:[/] vehicle '{run.name}': {run.clamped} gimbal pitch "
                       "references were clamped to its limits")
-        for text in run.link.statustexts:
-            err.print(f"[dim]{run.name}: {text}[/]")
+        texts, more = kept_texts(run.link.statustexts)
+        for text in texts:
+            err.print(f"[dim]{run.name}: {rich_escape(text)}[/]")
+        if more:
+            err.print(f"[dim]{run.name}: ... and {more} more texts (not kept)[/]")
     if not res.completed and res.reason.startswith("refused before arming"):
         raise FlightError(f"{res.reason}\nnothing was armed; the log is in {shown}")
     if not res.completed:
@@ -319,7 +326,7 @@ class LiveTable:
             for w in r.warnings:
                 if w not in self.shown:
                     self.shown.add(w)
-                    self.live.console.print(f"[yellow]warning:[/] {w}")
+                    self.live.console.print(f"[yellow]warning:[/] {rich_escape(w)}")
         flight = self.flight
         title = "covplan fly"
         if flight is not None and flight.opt.on_vehicle_loss == "reconfigure":
@@ -342,11 +349,12 @@ class LiveTable:
             if r.phase == "waiting for position" and r.waiting_for:
                 phase = f"waiting for {r.waiting_for}"
             if r.left:
-                phase = f"[red]left: {r.reason}[/]"
+                phase = f"[red]left: {rich_escape(r.reason)}[/]"
             bat = "" if math.isnan(r.link.battery) else f"{r.link.battery:.0f}%"
             name = r.name + (" (spare)" if r.role == "spare" else "")
             t.add_row(name, r.link.autopilot, r.link.mode, "yes" if r.link.armed else "no",
-                      phase, e, bat, "" if math.isinf(age) else f"{age:.1f} s", r.last_text())
+                      phase if r.left else rich_escape(phase), e, bat,
+                      "" if math.isinf(age) else f"{age:.1f} s", rich_escape(r.last_text()))
         self.live.update(t)
 
 

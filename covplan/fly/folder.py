@@ -26,7 +26,7 @@ import yaml
 
 from covplan import __version__
 from covplan.fly.options import FlyOptions
-from covplan.fly.state import FrameChoice, VehicleRun
+from covplan.fly.state import FrameChoice, VehicleRun, kept_texts
 from covplan.io.folders import fmt, sig
 
 HEADER = "agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"
@@ -136,7 +136,8 @@ def flight_files(res: FlightResult, opt: FlyOptions, traj_name: str) -> dict[str
             "fallback_streams": list(run.fallback),
             "stream_rerequests": run.rerequests,
             "warnings": list(run.warnings),
-            "statustexts": list(run.link.statustexts),
+            "statustexts": kept_texts(run.link.statustexts)[0],
+            "statustexts_not_kept": kept_texts(run.link.statustexts)[1],
         })
     doc = {
         "covplan": __version__,

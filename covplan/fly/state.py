@@ -94,12 +94,13 @@ class VehicleRun:
                 None if a is None else enu_to_ned(f.vec_to_local(a)), -float(yaw_rate))
 
     def last_text(self) -> str:
+        """The autopilot's latest STATUSTEXT, control characters escaped ('' if none)."""
         t = self.link.statustexts
-        return t[-1] if t else ""
+        return clean_text(t[-1]) if t else ""
 
     def texts(self) -> str:
         """The autopilot's last STATUSTEXTs, as a suffix for an error message ('' if none)."""
-        t = self.link.statustexts[-3:]
+        t = [clean_text(x) for x in self.link.statustexts[-3:]]
         return f" (autopilot says: {' | '.join(t)})" if t else ""
 
     def reference(self, tm: float, rate: float) -> tuple[np.ndarray, np.ndarray, float,
@@ -123,6 +124,32 @@ class VehicleRun:
             self.clamped += 1
             pitch = min(max(pitch, lim[0]), lim[1])
         self.pitch_target = pitch
+
+
+TEXTS_KEPT = 200  # STATUSTEXTs kept per vehicle in the flight folder and the summary
+TEXT_BYTES_KEPT = 16384  # bytes (UTF-8) of them at most
+
+
+def clean_text(text: str) -> str:
+    """A vehicle's text as data: every control character (C0, DEL, C1: a terminal's escape
+    sequences, a carriage return) written as its escape, e.g. ``\\x1b``. (Rich markup is
+    escaped where it is printed.)"""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii")
+                   for c in text)
+
+
+def kept_texts(texts: list[str]) -> tuple[list[str], int]:
+    """The first texts of a vehicle within TEXTS_KEPT and TEXT_BYTES_KEPT, cleaned, and how
+    many more there were (a flood is counted, not stored)."""
+    out: list[str] = []
+    size = 0
+    for t in list(texts):
+        c = clean_text(t)
+        size += len(c.encode())
+        if len(out) >= TEXTS_KEPT or size > TEXT_BYTES_KEPT:
+            break
+        out.append(c)
+    return out, len(texts) - len(out)
 
 
 def hold_ref(p: np.ndarray, yaw: float, pitch: float, t: float) -> dict[str, np.ndarray]:

@@ -375,6 +375,39 @@ def test_a_vehicle_of_another_autopilot_is_refused(tmp_path):
         assert not f.vehicles["v0"].armed
 
 
+def test_texts_from_the_vehicle_are_data(tmp_path):
+    """A STATUSTEXT with rich markup ([/]), one with terminal escapes, then a flood of 400:
+    the flight completes and its folder is written, every text is shown and kept escaped,
+    and no more than the bound is kept (the rest counted)."""
+    from covplan.fly.state import TEXTS_KEPT
+
+    starts, ports, mission = setup(tmp_path, 1)
+    with fleet(starts, ports, ready_delay=0.2) as f:
+        v = f.vehicles["v0"]
+
+        def talk():
+            _when(lambda: v.mode == "OFFBOARD" and v.armed, 60)
+            v.statustext("[/] closing [bold]nothing")
+            v.statustext("\x1b]0;pwned\x07\x1b[2J\rgone")
+            for k in range(400):
+                v.statustext(f"flood {k}")
+                time.sleep(0.002)
+
+        threading.Thread(target=talk, daemon=True).start()
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+    assert r.exit_code == 0, r.output
+    assert "MarkupError" not in r.output and "\x1b" not in r.output
+    assert "v0: [/] closing [bold]nothing" in r.output
+    assert "v0: \\x1b]0;pwned\\x07\\x1b[2J\\rgone" in r.output
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    texts = doc["vehicles"][0]["statustexts"]
+    assert "[/] closing [bold]nothing" in texts
+    assert "\\x1b]0;pwned\\x07\\x1b[2J\\rgone" in texts
+    assert len(texts) == TEXTS_KEPT and doc["vehicles"][0]["statustexts_not_kept"] > 100
+    assert "more texts (not kept)" in r.output
+
+
 def test_arm_denied_is_a_clear_error(tmp_path):
     starts, ports, mission = setup(tmp_path, 2)
     with fleet(starts, ports, deny_arm=True):
