@@ -103,7 +103,7 @@ def sim_cmd(
              "(repeatable; default 3).")] = None,
     spawn: Annotated[list[str] | None, typer.Option(
         help="NAME=LAT,LON,ALT: boot a vehicle there (deg, deg, m AMSL; repeatable). A geo "
-             "mission spawns each under its start by default.")] = None,
+             "mission (from-structure too) spawns each under its start by default.")] = None,
     drop_mission_item: Annotated[list[int] | None, typer.Option(
         "--drop-mission-item", help="Fault: lose the first MISSION_ITEM_INT of this seq "
         "(repeatable).")] = None,
@@ -148,6 +148,11 @@ def sim_cmd(
                              else base_port + k)
             origins = {n: v.origin for n, v in m.fly.vehicles.items()}
             geo = m.geo
+            if geo is None and m.geo_from_structure:  # as plan and export resolve it
+                from covplan.cli.extract import load_landmarks_for, mission_with_geo
+
+                lm, source = load_landmarks_for(m, None)
+                geo = mission_with_geo(m, lm, source).geo
         else:
             names = [f"uav{k + 1}" for k in range(vehicles or 0)]
             starts, ports, origins = {}, [base_port + k for k in range(len(names))], {}

@@ -600,6 +600,52 @@ def test_sim_command_runs_until_stopped(tmp_path):
     assert "uav1: sysid 1, ardupilot" in out and "uav2" in out
 
 
+def test_sim_boots_a_from_structure_mission_under_its_starts(tmp_path):
+    """`covplan sim --mission` with `geo: from-structure`: the anchor comes from the
+    landmarks' recorded offset and CRS, and each vehicle's EKF origin and home are under its
+    start (the GPS_GLOBAL_ORIGIN / HOME_POSITION it sends), not at the simulator's default."""
+    from covplan.cli.extract import mission_with_geo
+    from covplan.fly import _mavlink as mv
+    from covplan.io.geo import world_to_lla
+    from covplan.io.landmarks import Landmarks, read_landmarks, write_landmarks
+    from covplan.mission import load_mission
+
+    lm = tmp_path / "lm.ply"
+    write_landmarks(lm, Landmarks(np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0]]),
+                                  np.array([[1.0, 0, 0], [1.0, 0, 0]]),
+                                  ("offset 500300 5400200 0", "crs EPSG:25832")))
+    ports = free_udp_ports(2)
+    starts = {"a": [-5.0, -8.0, 3.0], "b": [5.0, 40.0, 5.0]}
+    m = tmp_path / "m.yaml"
+    m.write_text(yaml.safe_dump({
+        "landmarks": str(lm), "geo": "from-structure",
+        "agents": [{"name": n, "position": p} for n, p in starts.items()],
+        "fly": {"vehicles": {n: {"connection": f"udpin:127.0.0.1:{port}"}
+                             for n, port in zip(starts, ports, strict=True)}}}))
+    geo = mission_with_geo(load_mission(m), read_landmarks(lm), str(lm)).geo
+    listeners = [mv.connect(f"udpin:127.0.0.1:{port}", 255, 190) for port in ports]
+    proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "sim", "--mission", str(m),
+                             "--autopilot", "ardupilot", "--ready-delay", "0.5"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for name, link in zip(starts, listeners, strict=True):
+            want = world_to_lla(np.array([[starts[name][0], starts[name][1], 0.0]]), geo)[0]
+            for kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
+                msg = link.recv_match(type=kind, blocking=True, timeout=30)
+                assert msg is not None, (name, kind, proc.poll())
+                assert msg.latitude * 1e-7 == pytest.approx(want[0], abs=2e-7), (name, kind)
+                assert msg.longitude * 1e-7 == pytest.approx(want[1], abs=2e-7), (name, kind)
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for link in listeners:
+            link.close()
+    assert proc.returncode == 0
+
+
 def test_bad_references_are_refused_before_anything_flies(tmp_path):
     """A NaN in trajectories.csv, an agent the mission names but the folder lacks, and a
     reference outside planner.bounds: exit 2 naming the file, line and column or the value."""
