@@ -202,8 +202,6 @@ def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
     for col in ("vehicle", "autopilot", "status", "max error", "mean error", "final error",
                 "reason"):
         t.add_column(col)
-    from covplan.fly.state import kept_texts
-
     for run in res.vehicles:
         e = np.array(run.errors)
         t.add_row(run.name + (" (spare)" if run.role == "spare" else ""), run.link.autopilot,
@@ -229,11 +227,8 @@ def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
         if run.clamped:
             err.print(f"[yellow]warning:[/] vehicle '{run.name}': {run.clamped} gimbal pitch "
                       "references were clamped to its limits")
-        texts, more = kept_texts(run.link.statustexts)
-        for text in texts:
-            err.print(f"[dim]{run.name}: {rich_escape(text)}[/]")
-        if more:
-            err.print(f"[dim]{run.name}: ... and {more} more texts (not kept)[/]")
+        for line in text_summary(run, flight.fleet.t0 if flight.fleet.go.is_set() else None):
+            err.print(f"[dim]{rich_escape(line)}[/]")
     if not res.completed and res.reason.startswith("refused before arming"):
         raise FlightError(f"{res.reason}\nnothing was armed; the log is in {shown}")
     if not res.completed:
@@ -247,6 +242,34 @@ def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
     if sig.got is not None:
         raise FlightError(f"interrupted ({sig.what(sig.got)}) as the flight ended; it "
                           f"completed, the log is in {shown}", sig.exit_code)
+
+
+def text_summary(run, t0: float | None) -> list[str]:  # type: ignore[no-untyped-def]
+    """What the autopilot said during the flight, for the summary: each text once, with its
+    mission time (s on the common clock, negative before its start; "before the start" when
+    the clock never started, t0 None); the
+    refusals an accepted retry made moot counted in one line first, so that a completed flight
+    never ends on an old refusal; a flood counted past the bound."""
+    from covplan.fly.state import kept_texts
+
+    run.note_texts()
+    texts, more = kept_texts(run.link.statustexts)
+    out = []
+    moot = min(run.text_mark, len(texts))
+    if moot:
+        out.append(f"{run.name}: {moot} earlier text(s) before an accepted retry (in "
+                   "flight.yaml)")
+    seen: set[str] = set()
+    for k in range(moot, len(texts)):
+        if texts[k] in seen:
+            continue
+        seen.add(texts[k])
+        t = run.text_times[k] if k < len(run.text_times) else None
+        when = "before the start" if t is None or t0 is None else f"at {t - t0:.1f} s"
+        out.append(f"{run.name} {when}: {texts[k]}")
+    if more:
+        out.append(f"{run.name}: ... and {more} more texts (not kept)")
+    return out
 
 
 def _replan_context(m, traj_dir: Path, doc: dict, plan_dir: Path | None,  # type: ignore[no-untyped-def]
@@ -354,7 +377,7 @@ class LiveTable:
             name = r.name + (" (spare)" if r.role == "spare" else "")
             t.add_row(name, r.link.autopilot, r.link.mode, "yes" if r.link.armed else "no",
                       phase if r.left else rich_escape(phase), e, bat,
-                      "" if math.isinf(age) else f"{age:.1f} s", rich_escape(r.last_text()))
+                      "" if math.isinf(age) else f"{age:.1f} s", rich_escape(r.last_text(with_age=True)))
         self.live.update(t)
 
 

@@ -275,12 +275,16 @@ class Pilot:
                  deadline: float) -> None:
         """A command, retried while the autopilot answers TEMPORARILY_REJECTED or FAILED
         (not ready yet) or not at all, until ``deadline``; DENIED or UNSUPPORTED fail."""
+        refused = False
         while True:
             if self.fleet.abort.is_set():
                 raise Abort()
             res = run.link.command(cmd, params, self.opt.ack_timeout)
             if res == MAV.MAV_RESULT_ACCEPTED:
+                if refused:  # its refusal texts are moot now
+                    run.resolve_texts()
                 return
+            refused = True
             if res is not None and res not in RETRY_RESULTS:
                 raise FlightError(f"vehicle '{run.name}': {what} {mv.RESULT_NAMES.get(res, res)}"
                                   f"{run.texts()}")

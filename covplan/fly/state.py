@@ -80,6 +80,10 @@ class VehicleRun:
     # the abort: the hold its stream sends (NED, as target) until on_abort is answered
     abort_hold: tuple | None = None
     refusals: list[str] = field(default_factory=list)  # why it may not be armed (prepare)
+    # when each of link.statustexts was first seen (monotonic s; note_texts), and the index
+    # from which they are current (a retry the autopilot accepted makes older refusals moot)
+    text_times: list[float] = field(default_factory=list)
+    text_mark: int = 0
     abort_answered: bool = False  # on_abort acknowledged (or given up): its stream stops
 
     def position_enu(self) -> np.ndarray | None:
@@ -93,10 +97,28 @@ class VehicleRun:
                 float(yaw_enu_to_ned(f.yaw_to_local(yaw))),
                 None if a is None else enu_to_ned(f.vec_to_local(a)), -float(yaw_rate))
 
-    def last_text(self) -> str:
-        """The autopilot's latest STATUSTEXT, control characters escaped ('' if none)."""
+    def note_texts(self) -> None:
+        """Time the STATUSTEXTs heard since the last call (the supervisor calls it often)."""
+        n = len(self.link.statustexts)
+        now = time.monotonic()
+        while len(self.text_times) < n:
+            self.text_times.append(now)
+
+    def resolve_texts(self) -> None:
+        """The autopilot accepted what it refused: its texts so far are no longer current."""
+        self.note_texts()
+        self.text_mark = len(self.link.statustexts)
+
+    def last_text(self, with_age: bool = False) -> str:
+        """The autopilot's latest current STATUSTEXT, control characters escaped ('' if
+        none); with_age: followed by how long ago it came, e.g. ``(3 s ago)``."""
         t = self.link.statustexts
-        return clean_text(t[-1]) if t else ""
+        if len(t) <= self.text_mark:
+            return ""
+        text = clean_text(t[-1])
+        if with_age and len(self.text_times) >= len(t):
+            text += f" ({time.monotonic() - self.text_times[len(t) - 1]:.0f} s ago)"
+        return text
 
     def texts(self) -> str:
         """The autopilot's last STATUSTEXTs, as a suffix for an error message ('' if none)."""

@@ -64,6 +64,8 @@ class Supervisor:
                     self.abort(f"vehicle '{name}' removed by the operator")
                     return
             for run in self.fleet.runs:
+                run.note_texts()
+            for run in self.fleet.runs:
                 if run.left or run.phase == "done":
                     continue
                 if run.role == "spare" and not run.called:

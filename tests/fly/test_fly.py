@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import shutil
 import signal
 import subprocess
@@ -229,7 +230,11 @@ def test_arming_refused_for_a_while_then_accepted(tmp_path):
         assert r.exit_code == 0, r.output
     doc = check_completed(tmp_path, 1)
     assert any("PreArm" in t for t in doc["vehicles"][0]["statustexts"])
-    assert "PreArm" in r.output  # the autopilot's reasons are shown
+    # the refusals are in the log, but the completed flight's summary does not end on them:
+    # they are counted as resolved by the accepted retry, the later texts listed with times
+    assert "v0: 1 earlier text(s) before an accepted retry" in r.output or \
+        "earlier text(s) before an accepted retry" in r.output, r.output
+    assert "PreArm" not in r.output.split("earlier text(s)")[1], r.output
 
 
 def test_a_vehicle_that_never_answers(tmp_path):
@@ -398,8 +403,10 @@ def test_texts_from_the_vehicle_are_data(tmp_path):
                                 str(tmp_path / "flight")])
     assert r.exit_code == 0, r.output
     assert "MarkupError" not in r.output and "\x1b" not in r.output
-    assert "v0: [/] closing [bold]nothing" in r.output
-    assert "v0: \\x1b]0;pwned\\x07\\x1b[2J\\rgone" in r.output
+    assert ": [/] closing [bold]nothing" in r.output
+    assert ": \\x1b]0;pwned\\x07\\x1b[2J\\rgone" in r.output
+    assert r.output.count("flood 7\n") == 1  # each text once, with its mission time
+    assert re.search(r"v0 at -?\d+\.\d s: flood 7", r.output), r.output
     doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
     texts = doc["vehicles"][0]["statustexts"]
     assert "[/] closing [bold]nothing" in texts
@@ -814,3 +821,22 @@ def test_vehicle_frames_and_limits():
     assert "9.81 m/s^2" in v[1]
     v = limit_violations("ardupilot", {"WPNAV_SPEED": 150.0, "WPNAV_SPEED_UP": 100.0}, demands)
     assert v == ["horizontal speed 2.00 m/s > WPNAV_SPEED 150"]
+
+
+def test_the_latest_text_with_its_age_and_a_moot_refusal_cleared():
+    """The live table's "autopilot says": the latest text with its age, control characters
+    escaped; none once a retry was accepted, until the autopilot says something new."""
+    from types import SimpleNamespace
+
+    from covplan.fly.state import VehicleRun
+
+    link = SimpleNamespace(statustexts=["PreArm: AHRS: waiting for home"])
+    run = VehicleRun("v0", link, None, {})  # type: ignore[arg-type]
+    run.note_texts()
+    run.text_times[0] -= 7.0  # heard 7 s ago
+    assert run.last_text(with_age=True) == "PreArm: AHRS: waiting for home (7 s ago)"
+    run.resolve_texts()  # the arming was accepted
+    assert run.last_text(with_age=True) == ""
+    link.statustexts.append("EKF3 IMU0 is using GPS\x1b[2J")
+    run.note_texts()
+    assert run.last_text(with_age=True) == "EKF3 IMU0 is using GPS\\x1b[2J (0 s ago)"
