@@ -44,7 +44,9 @@ def upload_cmd(
                              f"(vehicles: {', '.join(plans)})")
         conns = {n: v.connection for n, v in m.fly.vehicles.items()}
         conns.update(overrides)
-        results = upload_fleet(export_dir, conns)
+        airborne = frozenset(n for n, v in m.fly.vehicles.items() if v.airborne_start)
+        results = upload_fleet(export_dir, conns, max_transit=m.fly.max_transit,
+                               airborne=airborne)
         t = Table(title=f"covplan upload {export_dir}", title_justify="left")
         for col in ("vehicle", "autopilot", "mission items", "fence items", "fence altitude",
                     "resent", "read back"):
@@ -62,6 +64,9 @@ def upload_cmd(
                 err.print(f"[dim]{r.name}: {text}[/]")
             for d in r.differences[:10]:
                 err.print(f"{r.name}: read-back differs: {d}")
+        refused = [line for r in results for line in r.refused]
+        if refused:
+            raise MissionError("\n  ".join(["upload refused (nothing sent to them):", *refused]))
         bad = [r for r in results if not r.ok]
         if bad:
             first = bad[0]

@@ -7,10 +7,16 @@ heartbeat, check the autopilot is the one the plan was exported for, upload the 
 GF_MAX_VER_DIST, ArduPilot FENCE_ALT_MAX: PARAM_SET, checked by the PARAM_VALUE it brings),
 download mission and fence and compare them item by item. Nothing is flown, and the fence's
 action (GF_ACTION, FENCE_ENABLE / FENCE_TYPE) is left as the vehicle has it.
+
+Refused before anything is sent (as ``fly`` refuses before arming): a vehicle that is not
+landed (EXTENDED_SYS_STATE) or armed, unless its ``airborne_start``; a plan whose home (its
+first start) is farther than ``fly.max_transit`` from the vehicle's home (HOME_POSITION, when
+the vehicle has one within ``connect_timeout``).
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -20,6 +26,7 @@ import yaml
 
 from covplan.errors import InputError
 from covplan.export.qgc import PlanFile, read_plan
+from covplan.fly import _mavlink as mv
 from covplan.fly.link import VehicleLink
 from covplan.fly.mission_protocol import MissionClient, ProtocolOptions, TransferStats, compare
 from covplan.fly.options import FlightError
@@ -41,6 +48,7 @@ class VehicleUpload:
     error: str | None = None
     fence_alt: tuple[str, float] | None = None  # the altitude parameter and the value it reads
     statustexts: list[str] = field(default_factory=list)
+    refused: list[str] = field(default_factory=list)  # why nothing was sent (refusals)
 
     @property
     def ok(self) -> bool:
@@ -69,8 +77,42 @@ def mission_items(plan: PlanFile) -> list[MavItem]:
     return (home if plan.autopilot == "ardupilot" else []) + plan.items
 
 
+def ground_distance(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """m between two WGS84 points (lat, lon deg) on the ground (a local equirectangular step:
+    good to well under 1 % at the distances max_transit is about)."""
+    r = 6371008.8
+    lat = math.radians((a[0] + b[0]) / 2)
+    dn = math.radians(b[0] - a[0]) * r
+    de = math.radians(b[1] - a[1]) * r * math.cos(lat)
+    return math.hypot(dn, de)
+
+
+def refusals(name: str, link: VehicleLink, plan: PlanFile, max_transit: float | None,
+             airborne_ok: bool, timeout: float) -> list[str]:
+    """Why the vehicle may not take the plan (one line each; [] when it may)."""
+    for mid, hz in ((mv.MSG_EXTENDED_SYS_STATE, 2.0), (mv.MSG_HOME_POSITION, 1.0)):
+        link.request_interval(mid, hz, 1.0)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and (link.home_lla is None or
+                                      mv.MSG_EXTENDED_SYS_STATE not in link.seen):
+        time.sleep(0.05)
+    out = []
+    state = {2: "in the air", 3: "taking off", 4: "landing"}.get(link.landed_state)
+    if not airborne_ok and (state is not None or link.armed):
+        out.append(f"vehicle '{name}': not landed ({state or 'armed'}, mode {link.mode}); set "
+                   f"fly.vehicles.{name}.airborne_start: true to upload to it in the air")
+    if max_transit is not None and link.home_lla is not None:
+        d = ground_distance(link.home_lla, plan.home)
+        if not d <= max_transit:
+            out.append(f"vehicle '{name}': the plan's home is {d:.1f} m from the vehicle's "
+                       f"(fly.max_transit {max_transit:g} m): is the mission's geo or the "
+                       "vehicle's position right?")
+    return out
+
+
 def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
-         opt: ProtocolOptions, connect_timeout: float, gcs_sysid: int) -> None:
+         opt: ProtocolOptions, connect_timeout: float, gcs_sysid: int,
+         max_transit: float | None = None, airborne_ok: bool = False) -> None:
     link = None
     try:
         link = VehicleLink(res.name, res.connection, gcs_sysid)
@@ -84,6 +126,10 @@ def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
             raise InputError(f"vehicle '{res.name}' runs {link.autopilot}, but {res.name}.plan "
                              f"was exported for {plan.autopilot} (export --autopilot "
                              f"{link.autopilot})")
+        refused = refusals(res.name, link, plan, max_transit, airborne_ok, connect_timeout)
+        if refused:
+            res.refused = refused
+            raise InputError("refused: " + "; ".join(refused))
         client = MissionClient(link, gcs_sysid, opt)
         items = mission_items(plan)
         res.mission = client.upload(items, mi.MISSION_TYPE_MISSION)
@@ -109,8 +155,12 @@ def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
 
 
 def upload_fleet(folder: Path, connections: dict[str, str], opt: ProtocolOptions | None = None,
-                 connect_timeout: float = 10.0, gcs_sysid: int = 255) -> list[VehicleUpload]:
-    """Upload every vehicle of an export folder; one VehicleUpload per vehicle, in order."""
+                 connect_timeout: float = 10.0, gcs_sysid: int = 255,
+                 max_transit: float | None = None,
+                 airborne: frozenset[str] = frozenset()) -> list[VehicleUpload]:
+    """Upload every vehicle of an export folder; one VehicleUpload per vehicle, in order.
+    max_transit m (None: not checked) and airborne (the names that may be in the air): the
+    refusals (:func:`refusals`)."""
     doc, plans = read_export(folder)
     fence = doc.get("fence") or {}
     alt = (str(fence["alt_max_parameter"]), float(fence["alt_max"])) \
@@ -122,7 +172,8 @@ def upload_fleet(folder: Path, connections: dict[str, str], opt: ProtocolOptions
     results = [VehicleUpload(n, connections[n]) for n in plans]
     threads = [threading.Thread(target=_one, args=(r, plans[r.name], alt,
                                                    opt or ProtocolOptions(), connect_timeout,
-                                                   gcs_sysid), daemon=True)
+                                                   gcs_sysid, max_transit,
+                                                   r.name in airborne), daemon=True)
                for r in results]
     for t in threads:
         t.start()

@@ -4,6 +4,7 @@ to their final poses. Every test picks free ports and stops every fleet it start
 
 from __future__ import annotations
 
+import time
 from contextlib import contextmanager
 
 import numpy as np
@@ -92,6 +93,42 @@ def test_an_export_for_the_other_autopilot_is_refused(smoothed, tmp_path):
         assert r.exit_code == 4
         assert "runs ardupilot, but" in r.output and "--autopilot ardupilot" in r.output
         assert all(not v.mission.items[mi.MISSION_TYPE_MISSION] for v in f.vehicles.values())
+
+
+def test_a_far_and_an_airborne_vehicle_are_refused(smoothed, tmp_path):
+    """The first vehicle boots 1.1 km north of its start (fly.max_transit 100 m), the second
+    is already flying: upload refuses both, one line each, and sends them nothing."""
+    import numpy as np
+
+    from covplan.io.geo import world_to_lla
+
+    names, ports, m = exported(smoothed, tmp_path, "px4")
+    mission = load_mission(m)
+    starts = {a.name: a.position for a in mission.agents}
+    x, y, _ = starts[names[0]]
+    lla = world_to_lla(np.array([[x, y, 0.0]]), mission.geo)[0]
+    far = {names[0]: (float(lla[0]) + 0.01, float(lla[1]), float(lla[2]))}
+    f = SimFleet(sim_vehicles(names, starts, [ports[n] for n in names], {}, mission.geo, far),
+                 SimOptions(autopilot="px4", ready_delay=0.3))
+    attach_missions(f, ())
+    f.start()
+    try:
+        v1 = f.vehicles[names[1]]
+        with v1.lock:
+            v1.p = v1.p + np.array([0.0, 0.0, -3.0])
+            v1.armed, v1.mode = True, "LOITER"
+            v1.hold_at = v1.p.copy()
+        time.sleep(1.0)  # the estimators ready, homes set
+        r = runner.invoke(app, ["upload", str(tmp_path / "export"), "-m", str(m)],
+                          env={"COLUMNS": "200"})
+        assert r.exit_code == 4, r.output
+        assert "upload refused" in r.output
+        assert f"vehicle '{names[0]}': the plan's home is 11" in r.output, r.output
+        assert f"vehicle '{names[1]}': not landed (in the air" in r.output, r.output
+        for n in names[:2]:
+            assert not f.vehicles[n].mission.items[mi.MISSION_TYPE_MISSION]
+    finally:
+        f.stop()
 
 
 def test_a_vehicle_that_refuses_an_item_fails_the_upload(smoothed, tmp_path):
