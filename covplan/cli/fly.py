@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape as rich_escape
 from rich.table import Table
 
 from covplan.cli._app import Force, app, check_output_folder, err, errors, out
@@ -27,13 +28,88 @@ def mission_agent_names(m) -> list[str]:  # type: ignore[no-untyped-def]
     return [a.name for a in m.agents] + [e.join.name for e in m.events if e.join]
 
 
+class Signals:
+    """SIGTERM and SIGHUP taken as Ctrl-C is (a service manager, ``timeout``, a closed SSH
+    session), and one signal only: the first raises :class:`Interrupted` (SIGINT: a plain
+    KeyboardInterrupt) where the flight can take it (loading, or inside ``Flight.run`` before
+    its safe action), else it is kept for the exit code; any later one is ignored, so that
+    nothing cuts the abort commands or the flight folder short."""
+
+    NAMES = {"SIGINT": "Ctrl-C", "SIGTERM": "SIGTERM", "SIGHUP": "SIGHUP"}
+
+    def __init__(self) -> None:
+        self.got: int | None = None
+        self.flight = None  # the Flight under way, if any
+        self.loading = True
+        self._old: dict[int, object] = {}
+
+    def __enter__(self) -> Signals:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for name in self.NAMES:
+                sig = getattr(signal, name, None)
+                if sig is not None:
+                    self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)  # type: ignore[arg-type]
+
+    def what(self, signum: int) -> str:
+        import signal
+
+        return self.NAMES.get(signal.Signals(signum).name, signal.Signals(signum).name)
+
+    @property
+    def exit_code(self) -> int:
+        return 130 if self.got is None else 128 + self.got
+
+    def _handle(self, signum: int, frame: object) -> None:
+        from covplan.fly.options import Interrupted
+
+        if self.got is not None:
+            return  # a second signal: the first one's abort goes on
+        self.got = signum
+        f = self.flight
+        exc = KeyboardInterrupt() if self.what(signum) == "Ctrl-C" else \
+            Interrupted(signum, self.what(signum))
+        if self.loading or (f is not None and f.interruptible and not f.fleet.abort.is_set()):
+            raise exc
+        if f is not None and not f.ran and not f.interruptible:
+            f.pending_interrupt = exc  # between loading and the flight: it takes it at once
+
+
 def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, overrides: dict[str, str],
                dry_run: bool, accel_ff: bool = True,
                options: dict[str, object] | None = None, force: bool = False,
                shown: Path | None = None, auto: bool = False,
                spares: dict[str, str] | None = None, commands: bool = False,
                plan: Path | None = None) -> None:
-    """Load, fly (or dry-run), write the flight folder, report; raises FlightError on abort.
+    """Load, fly (or dry-run), write the flight folder, report (see :func:`_fly_folder`); a
+    SIGTERM or SIGHUP is taken as Ctrl-C (:class:`Signals`): on_abort to every vehicle, the
+    folder written, exit 143 / 129."""
+    from covplan.fly.options import FlightError, Interrupted
+
+    with Signals() as sig:
+        try:
+            _fly_folder(traj_dir, mission_path, output, overrides, dry_run, accel_ff, options,
+                        force, shown, auto, spares, commands, plan, sig)
+        except Interrupted as exc:  # before or after the flight: nothing was flown
+            raise FlightError(f"interrupted ({exc.what}); nothing was flown", exc.exit_code) \
+                from None
+
+
+def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
+                overrides: dict[str, str], dry_run: bool, accel_ff: bool,
+                options: dict[str, object] | None, force: bool, shown: Path | None, auto: bool,
+                spares: dict[str, str] | None, commands: bool, plan: Path | None,
+                sig: Signals) -> None:
+    """Load (or dry-run), write the flight folder, report; raises FlightError on abort.
     ``options``: FlyOptions fields overriding the mission's (benchmarks). ``force``: the
     output-folder rule (covplan.io.folders); ``shown``: the name to print for ``output``
     (run builds it in a temporary folder). ``auto``: fly the uploaded missions
@@ -83,6 +159,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         flight = Flight(traj, conns, opt, m.fly.vehicles, m.geo, m.planner.bounds,
                         on_status=live.update, spares=spare_conns,
                         spare_specs=dict(m.fly.spares), replan=replan)
+    sig.flight = flight
     if dry_run:
         res = flight.dry_run()
         t = Table(title="covplan fly --dry-run (nothing armed)", title_justify="left")
@@ -95,6 +172,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
             wait = r["waiting_for"] or "nothing (ready)"
             if r["waiting_for"] and r["autopilot_says"]:
                 wait += f" - autopilot says: {r['autopilot_says']}"
+            wait = rich_escape(wait)
             g = r["gimbal"]
             if r["gimbal_limits_deg"]:
                 g += " [{:.0f}, {:.0f}] deg".format(*r["gimbal_limits_deg"])
@@ -106,11 +184,15 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
         out.print(t)
         for r in res.report:
             for w in r["warnings"]:
-                err.print(f"[yellow]warning:[/] {w}")
+                err.print(f"[yellow]warning:[/] {rich_escape(w)}")
+        if res.problems:
+            raise FlightError("\n  ".join(["dry run: not every vehicle may fly:",
+                                           *res.problems]))
         return
     live.flight = flight if not auto else None
     if commands and not auto:
         _read_commands(flight, live)
+    sig.loading = False  # from here a signal is the flight's (Flight.run) or kept for the end
     with live:
         res = flight.run()
     if output is not None:
@@ -126,7 +208,7 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
                   run.status,
                   f"{e.max():.3f} m" if len(e) else "", f"{e.mean():.3f} m" if len(e) else "",
                   f"{run.final_error:.3f} m" if np.isfinite(run.final_error) else "",
-                  run.reason)
+                  rich_escape(run.reason))
     out.print(t)
     for rec in res.reconfigurations:
         who = ", ".join([f"{n} left" for n in rec["left"]] + [f"{n} joined" for n in rec["joined"]])
@@ -141,16 +223,53 @@ def fly_folder(traj_dir: Path, mission_path: Path, output: Path | None, override
     for run in res.vehicles:
         for w in run.warnings:
             if w not in live.shown:
-                err.print(f"[yellow]warning:[/] {w}")
+                err.print(f"[yellow]warning:[/] {rich_escape(w)}")
         if run.clamped:
             err.print(f"[yellow]warning:[/] vehicle '{run.name}': {run.clamped} gimbal pitch "
                       "references were clamped to its limits")
-        for text in run.link.statustexts:
-            err.print(f"[dim]{run.name}: {text}[/]")
+        for line in text_summary(run, flight.fleet.t0 if flight.fleet.go.is_set() else None):
+            err.print(f"[dim]{rich_escape(line)}[/]")
+    if not res.completed and res.reason.startswith("refused before arming"):
+        raise FlightError(f"{res.reason}\nnothing was armed; the log is in {shown}")
     if not res.completed:
-        code = 130 if "interrupted" in res.reason else 4
+        code = sig.exit_code if "interrupted" in res.reason or sig.got is not None else 4
+        if code == 130:  # said once, by this error (covplan.cli.main says nothing more)
+            from covplan.cli._app import INTERRUPT_SAID
+
+            INTERRUPT_SAID.set()
         raise FlightError(f"flight aborted: {res.reason}; every vehicle was sent on_abort "
                           f"({opt.on_abort}); the log is in {shown}", code)
+    if sig.got is not None:
+        raise FlightError(f"interrupted ({sig.what(sig.got)}) as the flight ended; it "
+                          f"completed, the log is in {shown}", sig.exit_code)
+
+
+def text_summary(run, t0: float | None) -> list[str]:  # type: ignore[no-untyped-def]
+    """What the autopilot said during the flight, for the summary: each text once, with its
+    mission time (s on the common clock, negative before its start; "before the start" when
+    the clock never started, t0 None); the
+    refusals an accepted retry made moot counted in one line first, so that a completed flight
+    never ends on an old refusal; a flood counted past the bound."""
+    from covplan.fly.state import kept_texts
+
+    run.note_texts()
+    texts, more = kept_texts(run.link.statustexts)
+    out = []
+    moot = min(run.text_mark, len(texts))
+    if moot:
+        out.append(f"{run.name}: {moot} earlier text(s) before an accepted retry (in "
+                   "flight.yaml)")
+    seen: set[str] = set()
+    for k in range(moot, len(texts)):
+        if texts[k] in seen:
+            continue
+        seen.add(texts[k])
+        t = run.text_times[k] if k < len(run.text_times) else None
+        when = "before the start" if t is None or t0 is None else f"at {t - t0:.1f} s"
+        out.append(f"{run.name} {when}: {texts[k]}")
+    if more:
+        out.append(f"{run.name}: ... and {more} more texts (not kept)")
+    return out
 
 
 def _replan_context(m, traj_dir: Path, doc: dict, plan_dir: Path | None,  # type: ignore[no-untyped-def]
@@ -230,7 +349,7 @@ class LiveTable:
             for w in r.warnings:
                 if w not in self.shown:
                     self.shown.add(w)
-                    self.live.console.print(f"[yellow]warning:[/] {w}")
+                    self.live.console.print(f"[yellow]warning:[/] {rich_escape(w)}")
         flight = self.flight
         title = "covplan fly"
         if flight is not None and flight.opt.on_vehicle_loss == "reconfigure":
@@ -253,11 +372,12 @@ class LiveTable:
             if r.phase == "waiting for position" and r.waiting_for:
                 phase = f"waiting for {r.waiting_for}"
             if r.left:
-                phase = f"[red]left: {r.reason}[/]"
+                phase = f"[red]left: {rich_escape(r.reason)}[/]"
             bat = "" if math.isnan(r.link.battery) else f"{r.link.battery:.0f}%"
             name = r.name + (" (spare)" if r.role == "spare" else "")
             t.add_row(name, r.link.autopilot, r.link.mode, "yes" if r.link.armed else "no",
-                      phase, e, bat, "" if math.isinf(age) else f"{age:.1f} s", r.last_text())
+                      phase if r.left else rich_escape(phase), e, bat,
+                      "" if math.isinf(age) else f"{age:.1f} s", rich_escape(r.last_text(with_age=True)))
         self.live.update(t)
 
 

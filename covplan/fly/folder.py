@@ -26,7 +26,7 @@ import yaml
 
 from covplan import __version__
 from covplan.fly.options import FlyOptions
-from covplan.fly.state import FrameChoice, VehicleRun
+from covplan.fly.state import FrameChoice, VehicleRun, kept_texts
 from covplan.io.folders import fmt, sig
 
 HEADER = "agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"
@@ -46,6 +46,7 @@ class FlightResult:
     report: list[dict] = field(default_factory=list)
     reconfigurations: list[dict] = field(default_factory=list)  # flight.yaml's records
     on_vehicle_loss: str = "abort"
+    problems: list[str] = field(default_factory=list)  # a dry run's: one line per vehicle
 
 
 def plain(x: object) -> object:
@@ -135,7 +136,8 @@ def flight_files(res: FlightResult, opt: FlyOptions, traj_name: str) -> dict[str
             "fallback_streams": list(run.fallback),
             "stream_rerequests": run.rerequests,
             "warnings": list(run.warnings),
-            "statustexts": list(run.link.statustexts),
+            "statustexts": kept_texts(run.link.statustexts)[0],
+            "statustexts_not_kept": kept_texts(run.link.statustexts)[1],
         })
     doc = {
         "covplan": __version__,

@@ -81,10 +81,14 @@ class Pilot:
         self._follow(run)
 
     def _wait_fleet(self) -> None:
+        """Until every vehicle is prepared; none arms if one was refused (the supervisor
+        aborts the flight naming them all)."""
         while not all(r.prepared for r in self.fleet.runs):
             if self.fleet.abort.is_set():
                 raise Abort()
             time.sleep(0.02)
+        if any(r.refusals for r in self.fleet.runs):
+            raise Abort()
 
     def _take_off(self, run: VehicleRun, here: np.ndarray, climb: np.ndarray, yaw0: float,
                   pitch: float) -> None:
@@ -271,12 +275,16 @@ class Pilot:
                  deadline: float) -> None:
         """A command, retried while the autopilot answers TEMPORARILY_REJECTED or FAILED
         (not ready yet) or not at all, until ``deadline``; DENIED or UNSUPPORTED fail."""
+        refused = False
         while True:
             if self.fleet.abort.is_set():
                 raise Abort()
             res = run.link.command(cmd, params, self.opt.ack_timeout)
             if res == MAV.MAV_RESULT_ACCEPTED:
+                if refused:  # its refusal texts are moot now
+                    run.resolve_texts()
                 return
+            refused = True
             if res is not None and res not in RETRY_RESULTS:
                 raise FlightError(f"vehicle '{run.name}': {what} {mv.RESULT_NAMES.get(res, res)}"
                                   f"{run.texts()}")

@@ -77,6 +77,14 @@ class VehicleRun:
     called: bool = False  # spare: asked to take off and join
     join_queued: bool = False
     joined_at: float | None = None  # s, mission clock (spares)
+    # the abort: the hold its stream sends (NED, as target) until on_abort is answered
+    abort_hold: tuple | None = None
+    refusals: list[str] = field(default_factory=list)  # why it may not be armed (prepare)
+    # when each of link.statustexts was first seen (monotonic s; note_texts), and the index
+    # from which they are current (a retry the autopilot accepted makes older refusals moot)
+    text_times: list[float] = field(default_factory=list)
+    text_mark: int = 0
+    abort_answered: bool = False  # on_abort acknowledged (or given up): its stream stops
 
     def position_enu(self) -> np.ndarray | None:
         p = self.link.pos_ned
@@ -89,13 +97,32 @@ class VehicleRun:
                 float(yaw_enu_to_ned(f.yaw_to_local(yaw))),
                 None if a is None else enu_to_ned(f.vec_to_local(a)), -float(yaw_rate))
 
-    def last_text(self) -> str:
+    def note_texts(self) -> None:
+        """Time the STATUSTEXTs heard since the last call (the supervisor calls it often)."""
+        n = len(self.link.statustexts)
+        now = time.monotonic()
+        while len(self.text_times) < n:
+            self.text_times.append(now)
+
+    def resolve_texts(self) -> None:
+        """The autopilot accepted what it refused: its texts so far are no longer current."""
+        self.note_texts()
+        self.text_mark = len(self.link.statustexts)
+
+    def last_text(self, with_age: bool = False) -> str:
+        """The autopilot's latest current STATUSTEXT, control characters escaped ('' if
+        none); with_age: followed by how long ago it came, e.g. ``(3 s ago)``."""
         t = self.link.statustexts
-        return t[-1] if t else ""
+        if len(t) <= self.text_mark:
+            return ""
+        text = clean_text(t[-1])
+        if with_age and len(self.text_times) >= len(t):
+            text += f" ({time.monotonic() - self.text_times[len(t) - 1]:.0f} s ago)"
+        return text
 
     def texts(self) -> str:
         """The autopilot's last STATUSTEXTs, as a suffix for an error message ('' if none)."""
-        t = self.link.statustexts[-3:]
+        t = [clean_text(x) for x in self.link.statustexts[-3:]]
         return f" (autopilot says: {' | '.join(t)})" if t else ""
 
     def reference(self, tm: float, rate: float) -> tuple[np.ndarray, np.ndarray, float,
@@ -119,6 +146,32 @@ class VehicleRun:
             self.clamped += 1
             pitch = min(max(pitch, lim[0]), lim[1])
         self.pitch_target = pitch
+
+
+TEXTS_KEPT = 200  # STATUSTEXTs kept per vehicle in the flight folder and the summary
+TEXT_BYTES_KEPT = 16384  # bytes (UTF-8) of them at most
+
+
+def clean_text(text: str) -> str:
+    """A vehicle's text as data: every control character (C0, DEL, C1: a terminal's escape
+    sequences, a carriage return) written as its escape, e.g. ``\\x1b``. (Rich markup is
+    escaped where it is printed.)"""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii")
+                   for c in text)
+
+
+def kept_texts(texts: list[str]) -> tuple[list[str], int]:
+    """The first texts of a vehicle within TEXTS_KEPT and TEXT_BYTES_KEPT, cleaned, and how
+    many more there were (a flood is counted, not stored)."""
+    out: list[str] = []
+    size = 0
+    for t in list(texts):
+        c = clean_text(t)
+        size += len(c.encode())
+        if len(out) >= TEXTS_KEPT or size > TEXT_BYTES_KEPT:
+            break
+        out.append(c)
+    return out, len(texts) - len(out)
 
 
 def hold_ref(p: np.ndarray, yaw: float, pitch: float, t: float) -> dict[str, np.ndarray]:

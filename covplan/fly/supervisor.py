@@ -37,6 +37,7 @@ class Supervisor:
         self.reconf = reconf
         self.on_status = on_status
         self._removals: SimpleQueue = SimpleQueue()
+        self.refused = False  # the flight ended before arming: a vehicle was refused
 
     def remove(self, name: str) -> None:
         """The operator takes vehicle ``name`` out of the team (thread-safe; the watchdog acts
@@ -62,6 +63,8 @@ class Supervisor:
                     run.reason = "removed by operator"
                     self.abort(f"vehicle '{name}' removed by the operator")
                     return
+            for run in self.fleet.runs:
+                run.note_texts()
             for run in self.fleet.runs:
                 if run.left or run.phase == "done":
                     continue
@@ -96,6 +99,13 @@ class Supervisor:
                     self.abort(f"vehicle '{run.name}' is {run.error:.2f} m off its reference "
                                 f"(max_error {o.max_error:g} m)")
                     return
+            if all(r.prepared for r in self.fleet.runs) and any(r.refusals for r in self.fleet.runs):
+                self.refused = True  # nothing is armed, nobody commanded
+                for r in self.fleet.runs:
+                    r.reason = "; ".join(r.refusals) or "not flown: another vehicle was refused"
+                lines = [line for r in self.fleet.runs for line in r.refusals]
+                self.abort("refused before arming:\n  " + "\n  ".join(lines))
+                return
             if not self.fleet.go.is_set() and all(r.phase == "ready" for r in self.fleet.runs
                                                   if r.role == "member"):
                 self.fleet.t0 = time.monotonic() + 0.5
@@ -193,22 +203,38 @@ class Supervisor:
 
     def safe_action(self) -> None:
         """on_abort for every vehicle that may be in the air (not those that left the team:
-        they were sent to on_leave, or their pilot or autopilot has them)."""
+        they were sent to on_leave, or their pilot or autopilot has them), to all of them at
+        once: one thread per vehicle sends it (up to 3 tries of 0.5 s); meanwhile its stream
+        holds it where it was (covplan.fly.stream), until its answer."""
+        senders = []
         for run in self.fleet.runs:
-            if run.status == "completed" or run.left:
+            if self.refused or run.status == "completed" or run.left:
+                run.abort_answered = True
                 continue
             if run.status == "flying" or run.link.armed:
                 run.status = "aborted"
                 run.reason = run.reason or self.fleet.abort_reason
-                action = mv.SAFE_MODE.get(run.link.autopilot, mv.SAFE_MODE["px4"])[
-                    self.opt.on_abort]
-                params = mv.mode_command_params(run.link.autopilot, action)
-                for _ in range(3):
-                    if run.link.command(MAV.MAV_CMD_DO_SET_MODE, params, 0.5) == \
-                            MAV.MAV_RESULT_ACCEPTED:
-                        break
-                run.target = None
-                run.pitch_target = None
-            elif run.status == "not flown":
-                run.reason = run.reason or f"not flown: {self.fleet.abort_reason}"
+                t = threading.Thread(target=self._abort_one, args=(run,), daemon=True,
+                                     name=f"abort-{run.name}")
+                senders.append(t)
+                t.start()
+            else:
+                run.abort_answered = True
+                if run.status == "not flown":
+                    run.reason = run.reason or f"not flown: {self.fleet.abort_reason}"
+        for t in senders:
+            t.join()
 
+    def _abort_one(self, run: VehicleRun) -> None:
+        action = mv.SAFE_MODE.get(run.link.autopilot, mv.SAFE_MODE["px4"])[self.opt.on_abort]
+        params = mv.mode_command_params(run.link.autopilot, action)
+        try:
+            for _ in range(3):
+                if run.link.command(MAV.MAV_CMD_DO_SET_MODE, params, 0.5) == \
+                        MAV.MAV_RESULT_ACCEPTED:
+                    return
+            run.warnings.append(f"vehicle '{run.name}': on_abort ({action}): no ACCEPTED answer")
+        finally:
+            run.abort_answered = True
+            run.target = None
+            run.pitch_target = None

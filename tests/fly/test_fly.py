@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import shutil
 import signal
 import subprocess
@@ -229,7 +230,11 @@ def test_arming_refused_for_a_while_then_accepted(tmp_path):
         assert r.exit_code == 0, r.output
     doc = check_completed(tmp_path, 1)
     assert any("PreArm" in t for t in doc["vehicles"][0]["statustexts"])
-    assert "PreArm" in r.output  # the autopilot's reasons are shown
+    # the refusals are in the log, but the completed flight's summary does not end on them:
+    # they are counted as resolved by the accepted retry, the later texts listed with times
+    assert "v0: 1 earlier text(s) before an accepted retry" in r.output or \
+        "earlier text(s) before an accepted retry" in r.output, r.output
+    assert "PreArm" not in r.output.split("earlier text(s)")[1], r.output
 
 
 def test_a_vehicle_that_never_answers(tmp_path):
@@ -279,6 +284,137 @@ def test_heartbeat_lost_mid_flight_sends_everybody_to_on_abort(tmp_path):
     assert len((tmp_path / "flight" / "flight.csv").read_text().splitlines()) > 1
 
 
+def setpoint_gap_until(v, t_end: float, span: float = 3.0) -> float:
+    """The longest time (s) simulated vehicle v went without a setpoint in the span s before
+    t_end (its time), t_end included."""
+    rx = [t for t in v.sp_rx if t_end - span <= t <= t_end] + [t_end]
+    return float(np.max(np.diff([t_end - span] + rx)))
+
+
+def test_an_abort_reaches_every_vehicle_before_its_offboard_loss_failsafe(tmp_path):
+    """A plain link loss of the middle vehicle of three: on_abort goes to the others at once,
+    and each keeps getting hold setpoints at the stream rate until its mode change is
+    acknowledged, so none falls into PX4's offboard-loss RTL (COM_OF_LOSS_T 1 s) first, even
+    though the lost one never answers (3 tries of 0.5 s)."""
+    starts = make_traj(tmp_path / "traj", 3, length=4.0)
+    ports = dict(zip(starts, free_udp_ports(3), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
+    with fleet(starts, ports, ready_delay=0.2) as f:
+        def kill():
+            _when(lambda: all(v.mode == "OFFBOARD" and abs(v.v[1]) > 0.05
+                              for v in f.vehicles.values()), 60)
+            f.vehicles["v1"].muted = True
+
+        threading.Thread(target=kill, daemon=True).start()
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 4, r.output
+        assert "lost" in r.output  # v1 (or, on a stalled machine, another first)
+        time.sleep(0.5)
+        gaps = {}
+        for name in ("v0", "v2"):
+            v = f.vehicles[name]
+            modes = [(t, text) for t, text in v.log if text.startswith("mode ")]
+            assert modes[-1][1] == "mode LOITER", modes  # on_abort: hold, no RTL before it
+            assert "mode RTL" not in [text for _, text in modes], modes
+            gaps[name] = setpoint_gap_until(v, modes[-1][0])
+        print("setpoint gap before the abort's mode change (s):", gaps)
+        for name, gap in gaps.items():
+            assert gap < f.vehicles[name].params["COM_OF_LOSS_T"], gaps
+
+
+def test_a_far_start_and_an_airborne_vehicle_are_refused_before_arming(tmp_path):
+    """v0 rests 150 m from its start (fly.max_transit 100 m), v1 is already hovering (armed,
+    EXTENDED_SYS_STATE in the air), v2 is fine: fly and its dry run refuse, one line for each
+    refused vehicle, and nothing is armed or commanded; with v1's airborne_start only v0 is
+    refused; a vehicle that does not answer is named by the dry run too."""
+    starts = make_traj(tmp_path / "traj", 3)
+    ports = dict(zip(starts, free_udp_ports(3), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports, ready_timeout=60.0)
+    spawn = dict(starts, v0=(starts["v0"][0] + 150.0, *starts["v0"][1:]))
+    with fleet(spawn, ports, ready_delay=0.2) as f:
+        v1 = f.vehicles["v1"]
+        with v1.lock:
+            v1.p = np.array([0.0, 0.0, -3.0])
+            v1.armed, v1.mode = True, "LOITER"
+            v1.hold_at = v1.p.copy()
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+        assert r.exit_code == 4, r.output
+        assert "refused before arming" in r.output, r.output
+        assert "vehicle 'v0': its start is 150.0 m from where it rests" in r.output, r.output
+        assert "vehicle 'v1': not landed (in the air" in r.output, r.output
+        assert "vehicle 'v2'" not in r.output.split("refused before arming")[1].split(
+            "nothing was armed")[0]
+        for name in ("v0", "v2"):
+            assert not f.vehicles[name].armed
+            assert "armed" not in [t for _, t in f.vehicles[name].log]
+        assert v1.mode == "LOITER" and not [t for _, t in v1.log if t.startswith("mode")]
+        doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+        assert doc["outcome"] == "aborted" and "refused" in doc["reason"]
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v0': its start is" in r.output and "vehicle 'v1': not landed" in r.output
+
+        raw = yaml.safe_load(mission.read_text())
+        raw["fly"]["vehicles"]["v1"]["airborne_start"] = True
+        raw["fly"]["vehicles"]["v2"]["connection"] = f"udpin:127.0.0.1:{free_udp_ports(1)[0]}"
+        raw["fly"]["vehicles"]["v2"]["autopilot"] = "ardupilot"
+        mission.write_text(yaml.safe_dump(raw))
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v0': its start is" in r.output
+        assert "vehicle 'v1'" not in r.output.split("not every vehicle may fly")[1]
+        assert "vehicle 'v2': no heartbeat on" in r.output and "within 10 s" in r.output
+
+
+def test_a_vehicle_of_another_autopilot_is_refused(tmp_path):
+    starts, ports, mission = setup(tmp_path, 1)
+    raw = yaml.safe_load(mission.read_text())
+    raw["fly"]["vehicles"]["v0"]["autopilot"] = "ardupilot"
+    mission.write_text(yaml.safe_dump(raw))
+    with fleet(starts, ports, ready_delay=0.2) as f:
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "--dry-run"])
+        assert r.exit_code == 4, r.output
+        assert "vehicle 'v0': its autopilot is px4, the mission says ardupilot" in r.output
+        assert not f.vehicles["v0"].armed
+
+
+def test_texts_from_the_vehicle_are_data(tmp_path):
+    """A STATUSTEXT with rich markup ([/]), one with terminal escapes, then a flood of 400:
+    the flight completes and its folder is written, every text is shown and kept escaped,
+    and no more than the bound is kept (the rest counted)."""
+    from covplan.fly.state import TEXTS_KEPT
+
+    starts, ports, mission = setup(tmp_path, 1)
+    with fleet(starts, ports, ready_delay=0.2) as f:
+        v = f.vehicles["v0"]
+
+        def talk():
+            _when(lambda: v.mode == "OFFBOARD" and v.armed, 60)
+            v.statustext("[/] closing [bold]nothing")
+            v.statustext("\x1b]0;pwned\x07\x1b[2J\rgone")
+            for k in range(400):
+                v.statustext(f"flood {k}")
+                time.sleep(0.002)
+
+        threading.Thread(target=talk, daemon=True).start()
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")])
+    assert r.exit_code == 0, r.output
+    assert "MarkupError" not in r.output and "\x1b" not in r.output
+    assert ": [/] closing [bold]nothing" in r.output
+    assert ": \\x1b]0;pwned\\x07\\x1b[2J\\rgone" in r.output
+    assert r.output.count("flood 7\n") == 1  # each text once, with its mission time
+    assert re.search(r"v0 at -?\d+\.\d s: flood 7", r.output), r.output
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    texts = doc["vehicles"][0]["statustexts"]
+    assert "[/] closing [bold]nothing" in texts
+    assert "\\x1b]0;pwned\\x07\\x1b[2J\\rgone" in texts
+    assert len(texts) == TEXTS_KEPT and doc["vehicles"][0]["statustexts_not_kept"] > 100
+    assert "more texts (not kept)" in r.output
+
+
 def test_arm_denied_is_a_clear_error(tmp_path):
     starts, ports, mission = setup(tmp_path, 2)
     with fleet(starts, ports, deny_arm=True):
@@ -311,12 +447,60 @@ def test_sigint_during_streaming(tmp_path):
                 proc.kill()
                 proc.wait()
         assert proc.returncode == 130, stderr
-        assert "interrupted" in stderr
+        assert stderr.count("interrupted") == 1, stderr  # one message, not the error and a line
         time.sleep(0.3)
         for v in f.vehicles.values():
             assert v.mode == "LOITER", v.log
     doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
     assert doc["outcome"] == "aborted"
+
+
+PHASES = {  # what the simulated fleet shows in each phase of `fly`
+    "wait": lambda v: v.gcs_seen > 0 and not v.ready,  # connected, its estimator not ready
+    "takeoff": lambda v: v.armed and v.mode == "OFFBOARD" and v.v[2] < -0.05,
+    "stream": lambda v: v.mode == "OFFBOARD" and abs(v.v[1]) > 0.05,
+}
+
+
+@pytest.mark.parametrize("signame,phase", [("SIGTERM", "wait"), ("SIGHUP", "takeoff"),
+                                           ("SIGTERM", "stream"), ("SIGHUP", "stream")])
+def test_sigterm_and_sighup_abort_as_ctrl_c_does(tmp_path, signame, phase):
+    """A service manager's SIGTERM or a closed session's SIGHUP: on_abort to every vehicle in
+    the air, the flight folder written, exit 128 + the signal's number, one message; a second
+    signal sent at once does not cut the abort short."""
+    sig = getattr(signal, signame)
+    starts = make_traj(tmp_path / "traj", 2, length=4.0)
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports, ready_timeout=120.0)
+    with fleet(starts, ports, ready_delay=60.0 if phase == "wait" else 0.2) as f:
+        proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "fly",
+                                 str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                 str(tmp_path / "flight")], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            _when(lambda: all(PHASES[phase](v) for v in f.vehicles.values()), 90)
+            proc.send_signal(sig)
+            time.sleep(0.05)
+            proc.send_signal(sig)  # ignored until the abort commands are sent
+            _, stderr = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 128 + sig, stderr
+        assert stderr.count("interrupted") == 1, stderr
+        assert f"interrupted ({signame})" in stderr, stderr
+        assert "Traceback" not in stderr, stderr
+        time.sleep(0.3)
+        for v in f.vehicles.values():
+            if phase == "wait":
+                assert not v.armed and "armed" not in [t for _, t in v.log], v.log
+            else:
+                assert v.mode == "LOITER", v.log  # on_abort: hold
+    doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
+    assert doc["outcome"] == "aborted" and signame in doc["reason"], doc["reason"]
+    want = {"not flown"} if phase == "wait" else {"aborted"}
+    assert {v["status"] for v in doc["vehicles"]} == want
 
 
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
@@ -421,6 +605,52 @@ def test_sim_command_runs_until_stopped(tmp_path):
             link.close()
     assert proc.returncode == 0
     assert "uav1: sysid 1, ardupilot" in out and "uav2" in out
+
+
+def test_sim_boots_a_from_structure_mission_under_its_starts(tmp_path):
+    """`covplan sim --mission` with `geo: from-structure`: the anchor comes from the
+    landmarks' recorded offset and CRS, and each vehicle's EKF origin and home are under its
+    start (the GPS_GLOBAL_ORIGIN / HOME_POSITION it sends), not at the simulator's default."""
+    from covplan.cli.extract import mission_with_geo
+    from covplan.fly import _mavlink as mv
+    from covplan.io.geo import world_to_lla
+    from covplan.io.landmarks import Landmarks, read_landmarks, write_landmarks
+    from covplan.mission import load_mission
+
+    lm = tmp_path / "lm.ply"
+    write_landmarks(lm, Landmarks(np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0]]),
+                                  np.array([[1.0, 0, 0], [1.0, 0, 0]]),
+                                  ("offset 500300 5400200 0", "crs EPSG:25832")))
+    ports = free_udp_ports(2)
+    starts = {"a": [-5.0, -8.0, 3.0], "b": [5.0, 40.0, 5.0]}
+    m = tmp_path / "m.yaml"
+    m.write_text(yaml.safe_dump({
+        "landmarks": str(lm), "geo": "from-structure",
+        "agents": [{"name": n, "position": p} for n, p in starts.items()],
+        "fly": {"vehicles": {n: {"connection": f"udpin:127.0.0.1:{port}"}
+                             for n, port in zip(starts, ports, strict=True)}}}))
+    geo = mission_with_geo(load_mission(m), read_landmarks(lm), str(lm)).geo
+    listeners = [mv.connect(f"udpin:127.0.0.1:{port}", 255, 190) for port in ports]
+    proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "sim", "--mission", str(m),
+                             "--autopilot", "ardupilot", "--ready-delay", "0.5"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for name, link in zip(starts, listeners, strict=True):
+            want = world_to_lla(np.array([[starts[name][0], starts[name][1], 0.0]]), geo)[0]
+            for kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
+                msg = link.recv_match(type=kind, blocking=True, timeout=30)
+                assert msg is not None, (name, kind, proc.poll())
+                assert msg.latitude * 1e-7 == pytest.approx(want[0], abs=2e-7), (name, kind)
+                assert msg.longitude * 1e-7 == pytest.approx(want[1], abs=2e-7), (name, kind)
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for link in listeners:
+            link.close()
+    assert proc.returncode == 0
 
 
 def test_bad_references_are_refused_before_anything_flies(tmp_path):
@@ -591,3 +821,22 @@ def test_vehicle_frames_and_limits():
     assert "9.81 m/s^2" in v[1]
     v = limit_violations("ardupilot", {"WPNAV_SPEED": 150.0, "WPNAV_SPEED_UP": 100.0}, demands)
     assert v == ["horizontal speed 2.00 m/s > WPNAV_SPEED 150"]
+
+
+def test_the_latest_text_with_its_age_and_a_moot_refusal_cleared():
+    """The live table's "autopilot says": the latest text with its age, control characters
+    escaped; none once a retry was accepted, until the autopilot says something new."""
+    from types import SimpleNamespace
+
+    from covplan.fly.state import VehicleRun
+
+    link = SimpleNamespace(statustexts=["PreArm: AHRS: waiting for home"])
+    run = VehicleRun("v0", link, None, {})  # type: ignore[arg-type]
+    run.note_texts()
+    run.text_times[0] -= 7.0  # heard 7 s ago
+    assert run.last_text(with_age=True) == "PreArm: AHRS: waiting for home (7 s ago)"
+    run.resolve_texts()  # the arming was accepted
+    assert run.last_text(with_age=True) == ""
+    link.statustexts.append("EKF3 IMU0 is using GPS\x1b[2J")
+    run.note_texts()
+    assert run.last_text(with_age=True) == "EKF3 IMU0 is using GPS\\x1b[2J (0 s ago)"
