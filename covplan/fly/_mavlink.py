@@ -7,7 +7,11 @@ main << 16 | sub << 24; ArduPilot Copter custom_mode = its mode number.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
+import select
+import socket
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -125,3 +129,112 @@ def connect(conn: str, source_system: int, source_component: int) -> Any:
     return mavutil.mavlink_connection(conn, source_system=source_system,
                                       source_component=source_component, autoreconnect=True)
 
+
+
+# Components of a system that send heartbeats but are not its autopilot: their heartbeats never
+# name or change a link's vehicle.
+NOT_AUTOPILOT_TYPES = frozenset({
+    MAV.MAV_TYPE_GCS, MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_TYPE_GIMBAL, MAV.MAV_TYPE_CAMERA,
+    MAV.MAV_TYPE_ADSB, MAV.MAV_TYPE_ANTENNA_TRACKER, MAV.MAV_TYPE_FLARM, MAV.MAV_TYPE_SERVO,
+    MAV.MAV_TYPE_ODID, MAV.MAV_TYPE_BATTERY, MAV.MAV_TYPE_CHARGING_STATION,
+    MAV.MAV_TYPE_LOG, MAV.MAV_TYPE_OSD, MAV.MAV_TYPE_IMU, MAV.MAV_TYPE_GPS,
+    MAV.MAV_TYPE_WINCH, MAV.MAV_TYPE_GENERIC, MAV.MAV_TYPE_PARACHUTE})
+
+
+def is_autopilot_heartbeat(msg: Any) -> bool:
+    """A HEARTBEAT from a vehicle's autopilot: a real autopilot type, a vehicle type, and the
+    autopilot's component id (MAV_COMP_ID_AUTOPILOT1, as PX4 and ArduPilot send it)."""
+    return (msg.get_type() == "HEARTBEAT" and msg.autopilot != MAV.MAV_AUTOPILOT_INVALID
+            and msg.type not in NOT_AUTOPILOT_TYPES
+            and msg.get_srcComponent() == MAV.MAV_COMP_ID_AUTOPILOT1)
+
+
+class PortInUse(OSError):
+    """The UDP port of a udpin: connection is bound by another socket."""
+
+
+class UdpIn(mavutil.mavfile):
+    """A ``udpin:HOST:PORT`` connection that admits one peer.
+
+    pymavlink's own (mavutil.mavudp) sets SO_REUSEADDR, so a second process can bind the
+    port and take the datagrams; it parses UDP as one byte stream, so a datagram cut short
+    (one 0xFD byte) swallows the bytes of the next ones; and it sends to every address it ever
+    heard from. Here the port is bound exclusively (no SO_REUSEADDR; SO_EXCLUSIVEADDRUSE
+    where the platform has it), every datagram is parsed on its own (what is left of it is
+    dropped with it), and what is sent goes to ``peer`` only (nothing before it is set).
+    """
+
+    def __init__(self, host: str, port: int, source_system: int, source_component: int) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if hasattr(socket, "SO_EXCLUSIVEADDRUSE"):  # Windows
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_EXCLUSIVEADDRUSE, 1)
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            sock.close()
+            if exc.errno in (errno.EADDRINUSE, errno.EACCES):
+                raise PortInUse(exc.errno, f"port {port} is in use") from None
+            raise
+        sock.setblocking(False)
+        self.sock = sock
+        self.peer: tuple[str, int] | None = None
+        self._pending: list[tuple[tuple[str, int], Any]] = []
+        mavutil.mavfile.__init__(self, sock.fileno(), f"udpin:{host}:{port}",
+                                 source_system=source_system, source_component=source_component)
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def write(self, buf: bytes) -> None:
+        if self.peer is None:
+            return
+        with contextlib.suppress(OSError):
+            self.sock.sendto(buf, self.peer)
+
+    def _reset_parser(self) -> None:
+        m = self.mav
+        m.buf = bytearray()
+        m.buf_index = 0
+        m.expected_length = mavutil.mavlink.HEADER_LEN_V1 + 2
+        m.have_prefix_error = False
+
+    def parse_datagram(self, data: bytes) -> list[Any]:
+        """The messages of one datagram (BAD_DATA left out); a partial message is dropped."""
+        self._reset_parser()
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception:  # a malformed packet the parser does not turn into BAD_DATA
+            msgs = []
+        self._reset_parser()
+        return [m for m in msgs if m.get_type() != "BAD_DATA"]
+
+    def recv_datagram(self, timeout: float) -> tuple[tuple[str, int], list[Any]] | None:
+        """Wait up to timeout s for one datagram: (its sender's address, its messages)."""
+        ready, _, _ = select.select([self.sock], [], [], timeout)
+        if not ready:
+            return None
+        try:
+            data, addr = self.sock.recvfrom(65535)
+        except OSError:  # ECONNREFUSED from an earlier send, EAGAIN
+            return None
+        return addr, self.parse_datagram(data)
+
+    def recv_msg(self) -> Any:  # for recv_match: one message at a time, datagram by datagram
+        if not self._pending:
+            got = self.recv_datagram(0.0)
+            if got is None:
+                return None
+            self._pending = [(got[0], m) for m in got[1]]
+            if not self._pending:
+                return None
+        return self._pending.pop(0)[1]
+
+
+def connect_vehicle(conn: str, source_system: int, source_component: int) -> Any:
+    """The connection of a vehicle link: :class:`UdpIn` for ``udpin:``/``udp:`` (raises
+    :class:`PortInUse`), pymavlink's own for the others."""
+    kind, _, rest = conn.partition(":")
+    if kind in ("udpin", "udp") and rest.count(":") == 1:
+        host, port = rest.split(":")
+        return UdpIn(host, int(port), source_system, source_component)
+    return connect(conn, source_system, source_component)

@@ -143,6 +143,7 @@ class Flight:
                                    hold_ref(np.zeros(3), 0.0, 0.0, 0.0), role="spare"))
         end = time.monotonic() + self.opt.connect_timeout
         for run in runs:
+            run.link.set_bounds(self.fleet.bounds, lambda r=run: r.frame)
             while run.link.last_hb < 0 and time.monotonic() < end:
                 run.link.gcs_heartbeat()
                 time.sleep(0.05)

@@ -1,28 +1,76 @@
 """A vehicle's link: the MAVLink session with one vehicle.
 
 :class:`VehicleLink` is the one place that reads a vehicle's datagrams: its reader thread
-parses every message, keeps what ``fly`` watches (heartbeat, mode, position, estimator flags,
-battery, gimbal, parameters, STATUSTEXT, command answers) and drops what does not come from
-the vehicle's own system id (the first autopilot heartbeat heard names it); other readers
-(the mission protocol, ``fly --auto``) get the vehicle's messages through ``listeners``. Its
-methods are the session's requests: setpoints, commands (sent, or sent and answered),
-message intervals and data streams, parameter reads.
+parses every datagram on its own, keeps what ``fly`` watches (heartbeat, mode, position,
+estimator flags, battery, gimbal, parameters, STATUSTEXT, command answers) and admits one
+vehicle: the link is pinned to the address and the (sysid, compid, autopilot, vehicle type) of
+the first autopilot heartbeat it hears (:func:`_mavlink.is_autopilot_heartbeat`: not a GCS, a
+companion computer, a gimbal, nor MAV_AUTOPILOT_INVALID). What comes from another address or
+system, and heartbeats of the pinned component that claim another autopilot or vehicle type,
+are counted per source (``others``), logged once per source and ignored; another autopilot
+heard on the connection (``rival``) or another open link pinned to the same system id is an
+error at :meth:`VehicleLink.wait_heartbeat`. Setpoints and commands go to the pinned address
+only. Other readers (the mission protocol, ``fly --auto``) get the vehicle's messages through
+``listeners``. Its methods are the session's requests: setpoints, commands (sent, or sent and
+answered), message intervals and data streams, parameter reads.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import threading
 import time
+import weakref
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from covplan.fly import _mavlink as mv
+from covplan.fly.frames import ned_to_enu
 from covplan.fly.options import FlightError
+from covplan.io.geo import LocalFrame
+from covplan.mission import Bounds
 
 MAV = mv.MAV
+log = logging.getLogger(__name__)
+_OPEN: weakref.WeakSet[VehicleLink] = weakref.WeakSet()  # the links open in this process
+_OPEN_LOCK = threading.Lock()
+# telemetry fields that must be finite for the message to be kept (a LOCAL_POSITION_NED that
+# is not a number is kept: it is how a vehicle with a failed estimator is seen lost)
+_FINITE = {"ATTITUDE": ("roll", "pitch", "yaw", "yawspeed"),
+           "GIMBAL_DEVICE_ATTITUDE_STATUS": ("q",),
+           "GIMBAL_MANAGER_INFORMATION": ("pitch_min", "pitch_max"),
+           "MOUNT_STATUS": ("pointing_a",), "PARAM_VALUE": ("param_value",),
+           "HOME_POSITION": ("x", "y", "z")}
+BOUNDS_TOL = 1e-6  # m: a setpoint on planner.bounds' faces is inside
+
+
+@dataclass(frozen=True)
+class Pin:
+    """What a link admits: the sender of its first autopilot heartbeat. ``addr`` is the UDP
+    (host, port) it came from (None on connections without addresses: serial, TCP, udpout);
+    ``autopilot`` and ``vehicle_type`` are HEARTBEAT.autopilot (MAV_AUTOPILOT) and .type
+    (MAV_TYPE)."""
+
+    addr: tuple[str, int] | None
+    sysid: int
+    compid: int
+    autopilot: int
+    vehicle_type: int
+
+    def describe(self) -> str:
+        where = f"{self.addr[0]}:{self.addr[1]} " if self.addr else ""
+        ap = mv.AUTOPILOT_NAMES.get(self.autopilot, f"autopilot {self.autopilot}")
+        return f"{where}sysid {self.sysid} compid {self.compid} ({ap}, type {self.vehicle_type})"
+
+
+def _source(addr: tuple[str, int] | None, msg: Any) -> str:
+    where = f"{addr[0]}:{addr[1]} " if addr else ""
+    return f"{where}sysid {msg.get_srcSystem()} compid {msg.get_srcComponent()}"
 
 
 class VehicleLink:
@@ -33,7 +81,10 @@ class VehicleLink:
         self.name = name
         self.conn_str = conn
         try:
-            self.conn = mv.connect(conn, gcs_sysid, gcs_compid)
+            self.conn = mv.connect_vehicle(conn, gcs_sysid, gcs_compid)
+        except mv.PortInUse:
+            raise FlightError(f"vehicle '{name}': the port of '{conn}' is in use by another "
+                              "process (another `covplan fly` or dry run on it?)", 2) from None
         except Exception as exc:  # pymavlink raises many kinds on a bad device string
             raise FlightError(f"vehicle '{name}': cannot open connection '{conn}' ({exc})",
                               2) from None
@@ -41,6 +92,9 @@ class VehicleLink:
         self.acks: dict[int, tuple[int, float]] = {}
         self.ack_cv = threading.Condition()
         self.sysid: int | None = None
+        self.pin: Pin | None = None
+        self.others: dict[str, int] = {}  # source -> messages ignored from it
+        self.rival: str | None = None  # another autopilot heard on this connection
         self.compid = 1
         self.autopilot = ""
         self.custom_mode = 0
@@ -65,9 +119,16 @@ class VehicleLink:
         self.ekf_good_since: float | None = None  # monotonic s since the flags were usable
         self.battery = float("nan")  # % remaining (BATTERY_STATUS of battery 0, else SYS_STATUS)
         self.battery_from = ""  # the message it came from
+        # setpoints: finite and (with bounds) inside planner.bounds, else refused
+        self.bounds: Bounds | None = None
+        self.frame_of: Callable[[], LocalFrame] | None = None  # the vehicle's frame, when known
+        self.refused: dict[str, int] = {}  # reason -> setpoints/commands not sent
+        self.nonfinite: dict[str, int] = {}  # message type -> telemetry not stored (NaN, inf)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name=f"mav-{name}", daemon=True)
         self._thread.start()
+        with _OPEN_LOCK:
+            _OPEN.add(self)
 
     @property
     def mode(self) -> str:
@@ -76,90 +137,195 @@ class VehicleLink:
     def heartbeat_age(self) -> float:
         return np.inf if self.last_hb < 0 else time.monotonic() - self.last_hb
 
+    @property
+    def ignored(self) -> int:
+        """How many messages came from other sources than the pinned vehicle."""
+        return sum(self.others.values())
+
     def _read(self) -> None:
+        datagrams = hasattr(self.conn, "recv_datagram")
         while not self._stop.is_set():
             try:
-                msg = self.conn.recv_match(blocking=True, timeout=0.1)
+                if datagrams:
+                    got = self.conn.recv_datagram(0.1)
+                    if got is None:
+                        continue
+                    addr, msgs = got
+                else:
+                    msg = self.conn.recv_match(blocking=True, timeout=0.1)
+                    if msg is None or msg.get_type() == "BAD_DATA":
+                        continue
+                    addr, msgs = None, [msg]
             except Exception:  # a closed socket while stopping
                 if self._stop.is_set():
                     return
                 continue
-            if msg is None or msg.get_type() == "BAD_DATA":
-                continue
-            src = msg.get_srcSystem()
-            kind = msg.get_type()
-            if kind == "HEARTBEAT":
-                if msg.type == MAV.MAV_TYPE_GCS or msg.autopilot == MAV.MAV_AUTOPILOT_INVALID:
-                    continue
-                if self.sysid is None:
-                    self.sysid, self.compid = src, msg.get_srcComponent()
-                if src != self.sysid:
-                    continue
-                self.autopilot = mv.AUTOPILOT_NAMES.get(msg.autopilot, f"autopilot{msg.autopilot}")
-                self.custom_mode = int(msg.custom_mode)
-                self.armed = bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
-                self.system_status = int(msg.system_status)
-                self.last_hb = time.monotonic()
-                continue
-            if self.sysid is None or src != self.sysid:
-                continue  # filtered by system id
-            self.seen[msg.get_msgId()] = time.monotonic()
-            for listen in self.listeners:
-                listen(msg)
-            if kind == "LOCAL_POSITION_NED":
-                self.pos_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-                self.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-            elif kind == "ATTITUDE":
-                self.yaw_ned = float(msg.yaw)
-            elif kind == "EXTENDED_SYS_STATE":
-                self.landed_state = int(msg.landed_state)
-            elif kind == "GPS_GLOBAL_ORIGIN":
-                self.origin_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-            elif kind == "HOME_POSITION":
-                self.home_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-                self.home_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-            elif kind == "PARAM_VALUE":
-                pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-                self.params[pid.rstrip("\x00")] = float(msg.param_value)
-            elif kind == "GIMBAL_MANAGER_INFORMATION":
-                self.gimbal_limits = (float(msg.pitch_min), float(msg.pitch_max))
-            elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
-                w, x, y, z = (float(c) for c in msg.q)
-                self.gimbal_pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-            elif kind in ("ESTIMATOR_STATUS", "EKF_STATUS_REPORT"):
-                self.ekf_flags = int(msg.flags)
-                bad = mv.EKF_BAD_PX4 if kind == "ESTIMATOR_STATUS" else mv.EKF_BAD
-                good = (self.ekf_flags & mv.EKF_USABLE) == mv.EKF_USABLE and \
-                    not self.ekf_flags & bad
-                if not good:
-                    self.ekf_good_since = None
-                elif self.ekf_good_since is None:
-                    self.ekf_good_since = time.monotonic()
-            elif kind == "BATTERY_STATUS":
-                if int(msg.id) == 0 and int(msg.battery_remaining) >= 0:
-                    self.battery = float(msg.battery_remaining)
-                    self.battery_from = "BATTERY_STATUS"
-            elif kind == "SYS_STATUS":
-                if int(msg.battery_remaining) >= 0 and self.battery_from != "BATTERY_STATUS":
-                    self.battery = float(msg.battery_remaining)
-                    self.battery_from = "SYS_STATUS"
-            elif kind == "MOUNT_STATUS":
-                self.gimbal_pitch = math.radians(msg.pointing_a / 100.0)
-            elif kind == "STATUSTEXT":
-                text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-                self.statustexts.append(text.rstrip("\x00"))
-            elif kind == "COMMAND_ACK":
-                with self.ack_cv:
-                    self.acks[int(msg.command)] = (int(msg.result), time.monotonic())
-                    self.ack_cv.notify_all()
+            for msg in msgs:
+                self._handle(addr, msg)
+
+    def _ignore(self, addr: tuple[str, int] | None, msg: Any, why: str) -> None:
+        src = _source(addr, msg)
+        n = self.others.get(src, 0)
+        self.others[src] = n + 1
+        if n == 0:
+            log.warning("vehicle '%s': ignoring %s from %s (%s)", self.name, msg.get_type(), src,
+                        why)
+
+    def _handle(self, addr: tuple[str, int] | None, msg: Any) -> None:
+        kind = msg.get_type()
+        pin = self.pin
+        if kind == "HEARTBEAT":
+            if not mv.is_autopilot_heartbeat(msg):
+                if pin is None or addr != pin.addr or msg.get_srcSystem() != pin.sysid:
+                    self._ignore(addr, msg, "not an autopilot heartbeat")
+                return  # a GCS, companion computer, gimbal of the vehicle: never its autopilot
+            if pin is None:
+                pin = Pin(addr, msg.get_srcSystem(), msg.get_srcComponent(), int(msg.autopilot),
+                          int(msg.type))
+                self.pin = pin
+                self.sysid, self.compid = pin.sysid, pin.compid
+                self.autopilot = mv.AUTOPILOT_NAMES.get(pin.autopilot,
+                                                        f"autopilot{pin.autopilot}")
+                if addr is not None:
+                    self.conn.peer = addr
+            if (addr, msg.get_srcSystem(), msg.get_srcComponent(), int(msg.autopilot),
+                    int(msg.type)) != (pin.addr, pin.sysid, pin.compid, pin.autopilot,
+                                       pin.vehicle_type):
+                if self.rival is None:
+                    self.rival = _source(addr, msg) + \
+                        f" ({mv.AUTOPILOT_NAMES.get(msg.autopilot, msg.autopilot)})"
+                self._ignore(addr, msg, f"the link is pinned to {pin.describe()}")
+                return
+            self.custom_mode = int(msg.custom_mode)
+            self.armed = bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.system_status = int(msg.system_status)
+            self.last_hb = time.monotonic()
+            return
+        if pin is None or addr != pin.addr or msg.get_srcSystem() != pin.sysid:
+            self._ignore(addr, msg, "not the pinned vehicle" if pin else "before the vehicle's "
+                         "first heartbeat")
+            return
+        if kind == "COMMAND_ACK" and msg.get_srcComponent() != pin.compid:
+            self._ignore(addr, msg, "an answer from another component")
+            return
+        # the pinned vehicle (any of its components at its address)
+        fields = _FINITE.get(kind)
+        if fields and not all(math.isfinite(float(v)) for f in fields
+                              for v in np.ravel(getattr(msg, f))):
+            self._nonfinite(kind)  # never stored, nor seen, nor passed on
+            return
+        self.seen[msg.get_msgId()] = time.monotonic()
+        for listen in self.listeners:
+            listen(msg)
+        if kind == "LOCAL_POSITION_NED":
+            self.pos_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
+            self.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        elif kind == "ATTITUDE":
+            self.yaw_ned = float(msg.yaw)
+        elif kind == "EXTENDED_SYS_STATE":
+            self.landed_state = int(msg.landed_state)
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            self.origin_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        elif kind == "HOME_POSITION":
+            self.home_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+            self.home_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
+        elif kind == "PARAM_VALUE":
+            pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            self.params[pid.rstrip("\x00")] = float(msg.param_value)
+        elif kind == "GIMBAL_MANAGER_INFORMATION":
+            self.gimbal_limits = (float(msg.pitch_min), float(msg.pitch_max))
+        elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            w, x, y, z = (float(c) for c in msg.q)
+            self.gimbal_pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        elif kind in ("ESTIMATOR_STATUS", "EKF_STATUS_REPORT"):
+            self.ekf_flags = int(msg.flags)
+            bad = mv.EKF_BAD_PX4 if kind == "ESTIMATOR_STATUS" else mv.EKF_BAD
+            good = (self.ekf_flags & mv.EKF_USABLE) == mv.EKF_USABLE and \
+                not self.ekf_flags & bad
+            if not good:
+                self.ekf_good_since = None
+            elif self.ekf_good_since is None:
+                self.ekf_good_since = time.monotonic()
+        elif kind == "BATTERY_STATUS":
+            if int(msg.id) == 0 and int(msg.battery_remaining) >= 0:
+                self.battery = float(msg.battery_remaining)
+                self.battery_from = "BATTERY_STATUS"
+        elif kind == "SYS_STATUS":
+            if int(msg.battery_remaining) >= 0 and self.battery_from != "BATTERY_STATUS":
+                self.battery = float(msg.battery_remaining)
+                self.battery_from = "SYS_STATUS"
+        elif kind == "MOUNT_STATUS":
+            self.gimbal_pitch = math.radians(msg.pointing_a / 100.0)
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            self.statustexts.append(text.rstrip("\x00"))
+        elif kind == "COMMAND_ACK":
+            with self.ack_cv:
+                self.acks[int(msg.command)] = (int(msg.result), time.monotonic())
+                self.ack_cv.notify_all()
+
+    def _nonfinite(self, kind: str) -> None:
+        n = self.nonfinite.get(kind, 0)
+        self.nonfinite[kind] = n + 1
+        if n == 0:
+            log.warning("vehicle '%s': %s not a number: not stored", self.name, kind)
+
+    def _refuse(self, what: str, why: str) -> None:
+        key = f"{what}: {why}"
+        n = self.refused.get(key, 0)
+        self.refused[key] = n + 1
+        if n == 0:
+            log.warning("vehicle '%s': %s not sent (%s)", self.name, what, why)
+
+    def set_bounds(self, bounds: Bounds | None, frame_of: Callable[[], LocalFrame]) -> None:
+        """Refuse setpoints outside ``bounds`` (planner.bounds, world ENU m); ``frame_of``
+        gives the vehicle's local frame in the world (its current choice)."""
+        self.bounds, self.frame_of = bounds, frame_of
+
+    def outside(self, p_ned: np.ndarray) -> str:
+        """'' if the local NED position p_ned (m) is inside the bounds (or there are none),
+        else why not. Below the box, down to the ground (world z = 0), is inside: the vehicle
+        stands, arms and lands there."""
+        if self.bounds is None or self.frame_of is None:
+            return ""
+        w = self.frame_of().to_world(ned_to_enu(np.asarray(p_ned, dtype=float)))
+        lo = np.array(self.bounds.min, dtype=float)
+        hi = np.array(self.bounds.max, dtype=float)
+        lo[2] = min(lo[2], 0.0)
+        if np.all(w >= lo - BOUNDS_TOL) and np.all(w <= hi + BOUNDS_TOL):
+            return ""
+        return (f"({w[0]:.2f}, {w[1]:.2f}, {w[2]:.2f}) m is outside planner.bounds "
+                f"{list(self.bounds.min)} .. {list(self.bounds.max)}")
 
     def wait_heartbeat(self, timeout: float) -> None:
+        """Wait for the vehicle's first autopilot heartbeat; FlightError if none comes, if
+        another autopilot was heard on the connection, or if another open link is pinned to
+        the same system id."""
         end = time.monotonic() + timeout
         while self.last_hb < 0:
             if time.monotonic() > end:
                 raise FlightError(f"vehicle '{self.name}': no heartbeat on '{self.conn_str}' within "
                                   f"{timeout:g} s (is it powered and is the connection right?)")
             time.sleep(0.02)
+        self.check_sources()
+
+    def check_sources(self) -> None:
+        """FlightError if a second autopilot was heard on this connection or another open link
+        is pinned to the same system id (call it before arming)."""
+        pin = self.pin
+        if pin is None:
+            return
+        if self.rival is not None:
+            raise FlightError(f"vehicle '{self.name}': two autopilots on '{self.conn_str}': "
+                              f"{pin.describe()} and {self.rival}")
+        with _OPEN_LOCK:
+            others = [k for k in _OPEN if k is not self and not k._stop.is_set()]
+        for other in others:
+            if other.pin is not None and other.pin.sysid == pin.sysid:
+                raise FlightError(f"vehicles '{other.name}' and '{self.name}' have the same "
+                                  f"system id {pin.sysid}: {other.pin.describe()} on "
+                                  f"'{other.conn_str}' and {pin.describe()} on "
+                                  f"'{self.conn_str}'")
 
     def send(self, fn: Callable[..., None], *args: object) -> None:
         with self.lock:
@@ -171,14 +337,28 @@ class VehicleLink:
 
     def setpoint(self, p_ned: np.ndarray, v_ned: np.ndarray, yaw_ned: float,
                  a_ned: np.ndarray | None = None, yaw_rate_ned: float = 0.0) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (local NED m, m/s, m/s^2, rad, rad/s) to the pinned
+        vehicle; refused (not sent; counted in ``refused`` and logged once per reason) when a
+        number is not finite or the position is outside the bounds."""
         mask = mv.TYPE_MASK_PVY if a_ned is None else mv.TYPE_MASK_PVAY
         a = np.zeros(3) if a_ned is None else a_ned
+        values = np.concatenate([np.ravel(p_ned), np.ravel(v_ned), np.ravel(a),
+                                 [yaw_ned, yaw_rate_ned]]).astype(float)
+        if values.shape != (11,) or not np.all(np.isfinite(values)):
+            self._refuse("setpoint", "not a finite number")
+            return
+        why = self.outside(p_ned)
+        if why:
+            self._refuse("setpoint", why)
+            return
         ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
         self.send(self.conn.mav.set_position_target_local_ned_send, ms, self.sysid or 1,
                   self.compid, MAV.MAV_FRAME_LOCAL_NED, mask, *map(float, p_ned),
                   *map(float, v_ned), *map(float, a), float(yaw_ned), float(yaw_rate_ned))
 
     def command_nowait(self, cmd: int, params: tuple[float, ...]) -> None:
+        """COMMAND_LONG to the pinned vehicle (a NaN parameter is MAVLink's "no value", e.g.
+        DO_GIMBAL_MANAGER_PITCHYAW's rates; no command here carries a position)."""
         p = list(params) + [0.0] * (7 - len(params))
         self.send(self.conn.mav.command_long_send, self.sysid or 1, self.compid, cmd, 0, *p)
 
@@ -219,6 +399,8 @@ class VehicleLink:
 
     def close(self) -> None:
         self._stop.set()
+        with _OPEN_LOCK:
+            _OPEN.discard(self)
         self._thread.join(timeout=2)
         with contextlib.suppress(Exception):
             self.conn.close()
