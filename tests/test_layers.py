@@ -96,6 +96,7 @@ def test_the_checker_sees_a_violation(tmp_path):
 # The rooms of covplan.fly and their levels: a module may import only lower levels.
 FLY_LEVELS = {
     "_mavlink": 0, "frames": 0,  # pymavlink behind one module; frame conversions
+    "signing": 0,  # MAVLink 2 signing: keys, the check, the timestamps kept
     "options": 1, "replan": 1,  # the options and errors; the re-planning core (numerical)
     # the simulated fleet: the vehicle's MAVLink side, its autopilot's behaviour, the mission
     # transfers; the vehicle model, the mission executor; the fleet

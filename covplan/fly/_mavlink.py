@@ -12,6 +12,7 @@ import errno
 import os
 import select
 import socket
+import time
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -162,9 +163,15 @@ class UdpIn(mavutil.mavfile):
     heard from. Here the port is bound exclusively (no SO_REUSEADDR; SO_EXCLUSIVEADDRUSE
     where the platform has it), every datagram is parsed on its own (what is left of it is
     dropped with it), and what is sent goes to ``peer`` only (nothing before it is set).
+
+    With a ``verifier`` (covplan.fly.signing.Verifier) every outgoing message is signed with
+    its key and every incoming one must be signed with it (signature first, then timestamp;
+    RADIO_STATUS excepted, as the autopilots do); the others are counted in ``refused``
+    (reason -> count) and dropped.
     """
 
-    def __init__(self, host: str, port: int, source_system: int, source_component: int) -> None:
+    def __init__(self, host: str, port: int, source_system: int, source_component: int,
+                 verifier: Any = None) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         if hasattr(socket, "SO_EXCLUSIVEADDRUSE"):  # Windows
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_EXCLUSIVEADDRUSE, 1)
@@ -181,6 +188,22 @@ class UdpIn(mavutil.mavfile):
         self._pending: list[tuple[tuple[str, int], Any]] = []
         mavutil.mavfile.__init__(self, sock.fileno(), f"udpin:{host}:{port}",
                                  source_system=source_system, source_component=source_component)
+        self._parser = MAV.MAVLink(None)  # no key: the signature is checked by the verifier
+        self._parser.robust_parsing = True
+        self.verifier = verifier
+        self.refused: dict[str, int] = {}
+        if verifier is not None:
+            sg = self.mav.signing
+            sg.secret_key, sg.sign_outgoing, sg.link_id = verifier.key, True, 0
+            sg.timestamp = verifier.timestamp
+            plain_send = self.mav.send
+
+            def send(mavmsg: Any, force_mavlink1: bool = False) -> None:
+                # the clock moves on; never behind what we verified (nor earlier runs)
+                sg.timestamp = max(sg.timestamp, verifier.timestamp, _now_stamp())
+                plain_send(mavmsg, force_mavlink1=False)
+
+            self.mav.send = send  # type: ignore[method-assign]
 
     def close(self) -> None:
         self.sock.close()
@@ -192,7 +215,7 @@ class UdpIn(mavutil.mavfile):
             self.sock.sendto(buf, self.peer)
 
     def _reset_parser(self) -> None:
-        m = self.mav
+        m = self._parser
         m.buf = bytearray()
         m.buf_index = 0
         m.expected_length = mavutil.mavlink.HEADER_LEN_V1 + 2
@@ -202,11 +225,23 @@ class UdpIn(mavutil.mavfile):
         """The messages of one datagram (BAD_DATA left out); a partial message is dropped."""
         self._reset_parser()
         try:
-            msgs = self.mav.parse_buffer(data) or []
+            msgs = self._parser.parse_buffer(data) or []
         except Exception:  # a malformed packet the parser does not turn into BAD_DATA
             msgs = []
         self._reset_parser()
-        return [m for m in msgs if m.get_type() != "BAD_DATA"]
+        msgs = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        if self.verifier is None:
+            return msgs
+        kept = []
+        for m in msgs:
+            why = self.verifier.check(m.get_msgbuf())
+            if why == "unsigned" and m.get_type() == "RADIO_STATUS":
+                why = ""
+            if why:
+                self.refused[why] = self.refused.get(why, 0) + 1
+            else:
+                kept.append(m)
+        return kept
 
     def recv_datagram(self, timeout: float) -> tuple[tuple[str, int], list[Any]] | None:
         """Wait up to timeout s for one datagram: (its sender's address, its messages)."""
@@ -230,11 +265,24 @@ class UdpIn(mavutil.mavfile):
         return self._pending.pop(0)[1]
 
 
-def connect_vehicle(conn: str, source_system: int, source_component: int) -> Any:
+def _now_stamp() -> int:
+    """MAVLink's signing clock: 10 us units since 2015-01-01 UTC."""
+    return int((time.time() - 1420070400) * 100_000)
+
+
+class SigningUnsupported(ValueError):
+    """A signing key for a connection that is not udpin:."""
+
+
+def connect_vehicle(conn: str, source_system: int, source_component: int,
+                    verifier: Any = None) -> Any:
     """The connection of a vehicle link: :class:`UdpIn` for ``udpin:``/``udp:`` (raises
-    :class:`PortInUse`), pymavlink's own for the others."""
+    :class:`PortInUse`), pymavlink's own for the others (no signing there: raises
+    :class:`SigningUnsupported` with a verifier)."""
     kind, _, rest = conn.partition(":")
     if kind in ("udpin", "udp") and rest.count(":") == 1:
         host, port = rest.split(":")
-        return UdpIn(host, int(port), source_system, source_component)
+        return UdpIn(host, int(port), source_system, source_component, verifier)
+    if verifier is not None:
+        raise SigningUnsupported("signing is supported on udpin: connections only")
     return connect(conn, source_system, source_component)

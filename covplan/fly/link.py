@@ -25,11 +25,13 @@ import time
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from covplan.fly import _mavlink as mv
+from covplan.fly import signing
 from covplan.fly.frames import ned_to_enu
 from covplan.fly.options import FlightError
 from covplan.io.geo import LocalFrame
@@ -77,11 +79,21 @@ class VehicleLink:
     """A MAVLink connection to one vehicle, its reader thread and what it has heard."""
 
     def __init__(self, name: str, conn: str, gcs_sysid: int,
-                 gcs_compid: int = MAV.MAV_COMP_ID_MISSIONPLANNER) -> None:
+                 gcs_compid: int = MAV.MAV_COMP_ID_MISSIONPLANNER,
+                 signing_key: bytes | None = None, signing_state: Path | None = None) -> None:
+        """signing_key: the vehicle's 32-byte MAVLink 2 signing key (None: no signing; then
+        everything is signed and only what is signed with it is admitted); signing_state: the
+        file keeping its last timestamp across runs (default: signing.default_state_path())."""
         self.name = name
         self.conn_str = conn
+        self.verifier: signing.Verifier | None = None
+        if signing_key is not None:
+            self.verifier = signing.Verifier(signing_key,
+                                             signing_state or signing.default_state_path())
         try:
-            self.conn = mv.connect_vehicle(conn, gcs_sysid, gcs_compid)
+            self.conn = mv.connect_vehicle(conn, gcs_sysid, gcs_compid, self.verifier)
+        except mv.SigningUnsupported as exc:
+            raise FlightError(f"vehicle '{name}': {exc} (connection '{conn}')", 2) from None
         except mv.PortInUse:
             raise FlightError(f"vehicle '{name}': the port of '{conn}' is in use by another "
                               "process (another `covplan fly` or dry run on it?)", 2) from None
@@ -136,6 +148,11 @@ class VehicleLink:
 
     def heartbeat_age(self) -> float:
         return np.inf if self.last_hb < 0 else time.monotonic() - self.last_hb
+
+    @property
+    def signing_refused(self) -> dict[str, int]:
+        """Why incoming messages failed the signing check -> how many (empty: no signing)."""
+        return dict(getattr(self.conn, "refused", {}))
 
     @property
     def ignored(self) -> int:
@@ -304,6 +321,14 @@ class VehicleLink:
         end = time.monotonic() + timeout
         while self.last_hb < 0:
             if time.monotonic() > end:
+                refused = self.signing_refused
+                if refused:
+                    raise FlightError(
+                        f"vehicle '{self.name}': no signed heartbeat on '{self.conn_str}' within "
+                        f"{timeout:g} s ({sum(refused.values())} messages refused: "
+                        f"{', '.join(sorted(refused))}); give the vehicle the fleet's key "
+                        "(PX4: SETUP_SIGNING over USB and MAV_SIGN_CFG 1; ArduPilot: "
+                        "SETUP_SIGNING, e.g. MAVProxy's `signing setup`)")
                 raise FlightError(f"vehicle '{self.name}': no heartbeat on '{self.conn_str}' within "
                                   f"{timeout:g} s (is it powered and is the connection right?)")
             time.sleep(0.02)
@@ -401,6 +426,9 @@ class VehicleLink:
         self._stop.set()
         with _OPEN_LOCK:
             _OPEN.discard(self)
+        if self.verifier is not None:
+            with contextlib.suppress(OSError):
+                self.verifier.save(int(self.conn.mav.signing.timestamp))
         self._thread.join(timeout=2)
         with contextlib.suppress(Exception):
             self.conn.close()

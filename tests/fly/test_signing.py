@@ -1,0 +1,213 @@
+"""MAVLink 2 signing on a vehicle link: rogue peers over real UDP on loopback.
+
+The vehicle is a UDP socket signing with the key; the rogues send unsigned, wrongly signed,
+forged far-future and replayed packets from the vehicle's own address (the worst case: an
+attacker who can spoof it). Every link and socket is closed at the end of its test.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import struct
+import time
+
+import numpy as np
+import pytest
+from test_link import MAV, Peer, _until
+
+from covplan.cli.sim import free_udp_ports
+from covplan.fly import signing
+from covplan.fly.link import VehicleLink
+from covplan.fly.options import FlightError
+
+KEY = bytes(range(32))
+OTHER = bytes(range(1, 33))
+
+
+def signed_peer(port: int, key: bytes = KEY, stamp: int | None = None) -> Peer:
+    p = Peer(port)
+    sg = p.mav.signing
+    sg.secret_key, sg.sign_outgoing, sg.link_id = key, True, 1
+    sg.timestamp = signing.now_stamp() if stamp is None else stamp
+    return p
+
+
+def packet(peer: Peer, x: float) -> bytes:
+    """A LOCAL_POSITION_NED as the peer would send it (its signing state moves on)."""
+    return MAV.MAVLink_local_position_ned_message(0, x, 0, 0, 0, 0, 0).pack(peer.mav)
+
+
+def positions(link: VehicleLink) -> list[float]:
+    got: list[float] = []
+    link.listeners.append(lambda m: got.append(m.x) if m.get_type() ==
+                          "LOCAL_POSITION_NED" else None)
+    return got
+
+
+def make_link(port: int, tmp_path, key: bytes = KEY) -> VehicleLink:
+    return VehicleLink("v0", f"udpin:127.0.0.1:{port}", 255, 190, signing_key=key,
+                       signing_state=tmp_path / "signing.json")
+
+
+def test_only_what_is_signed_with_the_key_is_admitted(tmp_path):
+    port = free_udp_ports(1)[0]
+    link = make_link(port, tmp_path)
+    vehicle = signed_peer(port)
+    try:
+        got = positions(link)
+        vehicle.heartbeat()
+        link.wait_heartbeat(3.0)
+        vehicle.position(1.0)
+        # from the vehicle's own address: unsigned, signed with another key
+        vehicle.raw(MAV.MAVLink_local_position_ned_message(0, 30, 0, 0, 0, 0, 0).pack(
+            MAV.MAVLink(None, srcSystem=1, srcComponent=1)))
+        wrong = signed_peer(port, OTHER)
+        vehicle.raw(packet(wrong, 30.0))
+        vehicle.raw(MAV.MAVLink_radio_status_message(200, 190, 50, 40, 30, 0, 0).pack(
+            MAV.MAVLink(None, srcSystem=51, srcComponent=68)))  # a radio's, unsigned: kept
+        vehicle.position(2.0)
+        assert _until(lambda: got == [1.0, 2.0]), got
+        time.sleep(0.1)
+        assert got == [1.0, 2.0]
+        assert link.signing_refused == {"unsigned": 1, "bad signature": 1}
+        assert MAV.MAVLINK_MSG_ID_RADIO_STATUS in link.seen or link.others  # admitted by signing
+        # what the link sends is signed with the key
+        link.setpoint(np.zeros(3), np.zeros(3), 0.0)
+        link.command_nowait(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+        check = signing.Verifier(KEY)
+        check.timestamp = 0
+        raw = []
+        end = time.monotonic() + 1.0
+        while len(raw) < 2 and time.monotonic() < end:
+            with contextlib.suppress(TimeoutError):
+                raw.append(vehicle.sock.recvfrom(65535)[0])
+        assert len(raw) == 2 and all(check.check(r) == "" for r in raw)
+        wrong.close()
+    finally:
+        link.close()
+        vehicle.close()
+
+
+def test_a_forged_far_future_timestamp_does_not_lock_the_vehicle_out(tmp_path):
+    """A packet with a timestamp a year ahead and a bad signature: the vehicle's next packets
+    are still admitted (pymavlink's own check records the timestamp first and refuses them)."""
+    port = free_udp_ports(1)[0]
+    link = make_link(port, tmp_path)
+    vehicle = signed_peer(port)
+    try:
+        got = positions(link)
+        vehicle.heartbeat()
+        link.wait_heartbeat(3.0)
+        forger = signed_peer(port, OTHER, stamp=signing.now_stamp() + 365 * 86400 * 100_000)
+        forger.mav.signing.link_id = 1  # the vehicle's stream
+        forged = bytearray(packet(forger, 30.0))
+        vehicle.raw(bytes(forged))
+        vehicle.position(1.0)
+        vehicle.position(2.0)
+        assert _until(lambda: got == [1.0, 2.0]), got
+        assert link.signing_refused == {"bad signature": 1}
+        forger.close()
+    finally:
+        link.close()
+        vehicle.close()
+    # the same three packets through pymavlink's check
+    mav = MAV.MAVLink(None)
+    mav.signing.secret_key = KEY
+    forger = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+    forger.signing.secret_key, forger.signing.sign_outgoing = OTHER, True
+    forger.signing.link_id = 1
+    forger.signing.timestamp = signing.now_stamp() + 365 * 86400 * 100_000
+    real = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+    real.signing.secret_key, real.signing.sign_outgoing, real.signing.link_id = KEY, True, 1
+    real.signing.timestamp = signing.now_stamp()
+    bufs = [MAV.MAVLink_local_position_ned_message(0, x, 0, 0, 0, 0, 0).pack(m)
+            for m, x in ((real, 0.5), (forger, 30.0), (real, 1.0))]
+    kept = []
+    for b in bufs:
+        with contextlib.suppress(MAV.MAVError):  # pymavlink raises on a refused signature
+            kept += [m.x for m in mav.parse_buffer(b) or []]
+    assert kept == [0.5]  # locked out after the forged packet
+
+
+def test_replays_are_refused_within_and_across_runs(tmp_path):
+    port = free_udp_ports(1)[0]
+    vehicle = signed_peer(port)
+    link = make_link(port, tmp_path)
+    try:
+        got = positions(link)
+        vehicle.heartbeat()
+        link.wait_heartbeat(3.0)
+        recorded = packet(vehicle, 1.0)
+        vehicle.raw(recorded)
+        vehicle.raw(recorded)  # replayed at once
+        assert _until(lambda: got == [1.0])
+        time.sleep(0.1)
+        assert link.signing_refused == {"replayed (timestamp not newer than its stream's)": 1}
+    finally:
+        link.close()
+    state = (tmp_path / "signing.json").read_text()
+    assert KEY.hex() not in state and signing.fingerprint(KEY) in state
+    link = make_link(port, tmp_path)  # the next run
+    try:
+        got = positions(link)
+        vehicle.heartbeat()
+        link.wait_heartbeat(3.0)
+        vehicle.raw(recorded)
+        vehicle.position(3.0)
+        assert _until(lambda: got == [3.0]), got
+        assert sum(link.signing_refused.values()) == 1
+    finally:
+        link.close()
+        vehicle.close()
+
+
+def test_an_unsigned_vehicle_is_refused_saying_how_to_key_it(tmp_path):
+    port = free_udp_ports(1)[0]
+    link = make_link(port, tmp_path)
+    vehicle = Peer(port)
+    try:
+        for _ in range(3):
+            vehicle.heartbeat()
+        with pytest.raises(FlightError) as err:
+            link.wait_heartbeat(0.5)
+        msg = str(err.value)
+        assert "\n" not in msg and "no signed heartbeat" in msg and "SETUP_SIGNING" in msg
+        assert "MAV_SIGN_CFG" in msg and link.pin is None
+    finally:
+        link.close()
+        vehicle.close()
+
+
+def test_key_files(tmp_path):
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(KEY)
+    hexed = tmp_path / "hex.key"
+    hexed.write_text(KEY.hex() + "\n")
+    assert signing.read_key(raw, "fly.signing_key") == KEY
+    assert signing.read_key(hexed, "fly.signing_key") == KEY
+    short = tmp_path / "short.key"
+    short.write_bytes(b"secret")
+    for path, says in ((short, "holds 6 bytes"), (tmp_path / "none.key", "cannot read")):
+        with pytest.raises(signing.SigningKeyError) as err:
+            signing.read_key(path, "fly.vehicles.v0.signing_key")
+        msg = str(err.value)
+        assert says in msg and "fly.vehicles.v0.signing_key" in msg and str(path) in msg
+        assert "\n" not in msg
+
+
+def test_the_signature_block_is_what_the_spec_says():
+    """Independent of pymavlink: sha256(key + packet up to the timestamp)[:6]."""
+    enc = MAV.MAVLink(None, srcSystem=3, srcComponent=1)
+    enc.signing.secret_key, enc.signing.sign_outgoing = KEY, True
+    enc.signing.link_id, enc.signing.timestamp = 7, 123456789
+    buf = MAV.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(enc)
+    assert buf[2] & 1 and buf[-13] == 7
+    low, high = struct.unpack("<IH", buf[-12:-6])
+    assert low + (high << 32) == 123456789
+    assert signing.signature(KEY, buf[:-6]) == buf[-6:]
+    v = signing.Verifier(KEY)
+    v.timestamp = 0
+    assert v.check(buf) == ""
+    tampered = bytearray(buf)
+    tampered[12] ^= 1
+    assert v.check(bytes(tampered)) == "bad signature"
