@@ -43,7 +43,7 @@ from collections.abc import Callable
 import numpy as np
 
 from covplan.fly.folder import FlightResult, dry_report, frame_doc
-from covplan.fly.link import VehicleLink
+from covplan.fly.link import VehicleLink, signing_key_of
 from covplan.fly.options import Abort, FlightError, FlyOptions
 from covplan.fly.pilot import Pilot
 from covplan.fly.prepare import (
@@ -135,10 +135,11 @@ class Flight:
         runs = self.fleet.runs
         for name in self.traj.names:
             link = VehicleLink(name, self.connections[name], self.opt.gcs_sysid,
-                               self.opt.gcs_compid)
+                               self.opt.gcs_compid, signing_key_of(self.vehicles.get(name)))
             runs.append(VehicleRun(name, link, self.vehicles.get(name), self.traj.agents[name]))
         for name, conn in self.spares.items():
-            link = VehicleLink(name, conn, self.opt.gcs_sysid, self.opt.gcs_compid)
+            link = VehicleLink(name, conn, self.opt.gcs_sysid, self.opt.gcs_compid,
+                               signing_key_of(self.spare_specs.get(name)))
             runs.append(VehicleRun(name, link, self.spare_specs.get(name),
                                    hold_ref(np.zeros(3), 0.0, 0.0, 0.0), role="spare"))
         end = time.monotonic() + self.opt.connect_timeout

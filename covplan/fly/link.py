@@ -75,18 +75,28 @@ def _source(addr: tuple[str, int] | None, msg: Any) -> str:
     return f"{where}sysid {msg.get_srcSystem()} compid {msg.get_srcComponent()}"
 
 
+def signing_key_of(spec: object) -> Path | None:
+    """The signing key file of a vehicle's mission spec (covplan.mission.Vehicle), if any."""
+    key = getattr(spec, "signing_key", None)
+    return key if isinstance(key, Path) else None
+
+
 class VehicleLink:
     """A MAVLink connection to one vehicle, its reader thread and what it has heard."""
 
     def __init__(self, name: str, conn: str, gcs_sysid: int,
                  gcs_compid: int = MAV.MAV_COMP_ID_MISSIONPLANNER,
-                 signing_key: bytes | None = None, signing_state: Path | None = None) -> None:
-        """signing_key: the vehicle's 32-byte MAVLink 2 signing key (None: no signing; then
-        everything is signed and only what is signed with it is admitted); signing_state: the
+                 signing_key: bytes | Path | None = None,
+                 signing_state: Path | None = None) -> None:
+        """signing_key: the vehicle's 32-byte MAVLink 2 signing key, or the file holding it
+        (signing.read_key; None: no signing; with one, everything sent is signed and only what
+        is signed with it is admitted); signing_state: the
         file keeping its last timestamp across runs (default: signing.default_state_path())."""
         self.name = name
         self.conn_str = conn
         self.verifier: signing.Verifier | None = None
+        if isinstance(signing_key, Path):
+            signing_key = signing.read_key(signing_key, f"vehicle '{name}': signing_key")
         if signing_key is not None:
             self.verifier = signing.Verifier(signing_key,
                                              signing_state or signing.default_state_path())

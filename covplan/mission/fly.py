@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from covplan.io.files import CSV_COLUMNS, NAME_PATTERN, kind_of
@@ -32,6 +33,10 @@ class Vehicle:
                       "v2, mount or none", "auto", enum=GIMBALS)
     ground: str = key("auto: the world's z = 0 is the ground under the vehicle where it rests; "
                       "none", "auto", enum=GROUNDS)
+    signing_key: Path | None = key(
+        "a file holding the vehicle's 32-byte MAVLink 2 signing key (raw or 64 hex digits; "
+        "relative to the mission file): everything sent is signed, only what is signed with "
+        "it is admitted (null: fly.signing_key)", None, schema={"type": "string", "minLength": 1})
 
 
 @dataclass(frozen=True)
@@ -81,6 +86,9 @@ class Fly:
                         enum=SAFE_ACTIONS)
     reconfigure_lead: float = key("s, the new references take over this long after a loss",
                                   1.5, gt=0)
+    signing_key: Path | None = key(
+        "a file holding the fleet's 32-byte MAVLink 2 signing key, for every vehicle and spare "
+        "that gives none (null: no signing)", None, schema={"type": "string", "minLength": 1})
     spares: dict[str, Vehicle] = key("vehicles prepared at the start that take off and join when "
                                      "one leaves (reconfigure), by name", factory=dict,
                                      schema={"type": "object", "propertyNames": {"$ref": "name"},
@@ -93,9 +101,12 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
                            "on_abort", "on_finish", "vehicles", "ready_timeout",
                            "start_tolerance", "start_timeout", "capture", "ground_tolerance",
                            "still_speed", "on_vehicle_loss", "battery_reserve", "on_leave",
-                           "reconfigure_lead", "spares"))
+                           "reconfigure_lead", "spares", "signing_key"))
+    fleet_key = v.path(d["signing_key"], "fly.signing_key") \
+        if d.get("signing_key") is not None else None
     vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
-    vehicles = {nm: _parse_vehicle(v, spec, f"fly.vehicles.{nm}") for nm, spec in vd.items()}
+    vehicles = {nm: _parse_vehicle(v, spec, f"fly.vehicles.{nm}", fleet_key)
+                for nm, spec in vd.items()}
     raw_spares = d.get("spares")
     if raw_spares is None:
         raw_spares = {}
@@ -111,7 +122,7 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
                          "(1-64, starting with a letter or digit; not a CSV column name)")
         if nm in names:
             raise v.fail(sw, f"'{nm}' is already an agent of the mission")
-        spares[nm] = _parse_vehicle(v, spec, sw)
+        spares[nm] = _parse_vehicle(v, spec, sw, fleet_key)
     return Fly(
         v.number(d, "stream_rate", w, 50.0, lo=0.0, lo_open=True),
         v.number(d, "takeoff_altitude", w, 1.0, lo=0.0, lo_open=True),
@@ -131,13 +142,17 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         v.number(d, "battery_reserve", w, None, lo=0.0, hi=100.0, optional=True),
         v.choice(d, "on_leave", w, "land", SAFE_ACTIONS),
         v.number(d, "reconfigure_lead", w, 1.5, lo=0.0, lo_open=True),
-        spares)
+        fleet_key, spares)
 
 
-def _parse_vehicle(v: _V, spec: Any, sw: str) -> Vehicle:
-    sd = v.mapping(spec, sw, ("connection", "origin", "gimbal", "ground"),
+def _parse_vehicle(v: _V, spec: Any, sw: str, fleet_key: Path | None = None) -> Vehicle:
+    sd = v.mapping(spec, sw, ("connection", "origin", "gimbal", "ground", "signing_key"),
                    required=("connection",))
     origin = v.vector(sd["origin"], f"{sw}.origin") if sd.get("origin") is not None else None
-    return Vehicle(v.string(sd, "connection", sw), origin,  # type: ignore[arg-type]
-                   v.choice(sd, "gimbal", sw, "auto", GIMBALS),
-                   v.choice(sd, "ground", sw, "auto", GROUNDS))
+    own = v.path(sd["signing_key"], f"{sw}.signing_key") \
+        if sd.get("signing_key") is not None else None
+    veh = Vehicle(v.string(sd, "connection", sw), origin,  # type: ignore[arg-type]
+                  v.choice(sd, "gimbal", sw, "auto", GIMBALS),
+                  v.choice(sd, "ground", sw, "auto", GROUNDS))
+    key_file = own or fleet_key
+    return veh if key_file is None else replace(veh, signing_key=key_file)

@@ -211,3 +211,60 @@ def test_the_signature_block_is_what_the_spec_says():
     tampered = bytearray(buf)
     tampered[12] ^= 1
     assert v.check(bytes(tampered)) == "bad signature"
+
+
+def test_fly_with_a_key_refuses_a_fleet_that_does_not_sign(tmp_path):
+    """`covplan fly --dry-run` with fly.signing_key against the built-in fleet unsigned: the
+    vehicle is refused before anything is armed, saying how to key it; a key file that holds
+    no key is one line naming it. The key never appears in the output."""
+    import yaml
+    from test_fly import fleet, make_mission, make_traj
+    from typer.testing import CliRunner
+
+    from covplan.cli import app
+
+    starts = make_traj(tmp_path / "traj", 1)
+    port = free_udp_ports(1)[0]
+    mission = make_mission(tmp_path / "mission.yaml", starts, {"v0": port})
+    raw = yaml.safe_load(mission.read_text())
+    raw["fly"]["signing_key"] = "fleet.key"  # relative to the mission file
+    mission.write_text(yaml.safe_dump(raw))
+    (tmp_path / "fleet.key").write_text("ab" * 31 + "\n")  # 31 bytes
+    args = ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o", str(tmp_path / "flight"),
+            "--dry-run"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 2, r.output
+    assert "fleet.key" in r.output and "holds 63 bytes" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+    (tmp_path / "fleet.key").write_bytes(KEY)
+    with fleet(starts, {"v0": port}) as f:
+        r = CliRunner().invoke(app, args)
+        assert not any(v.armed for v in f.vehicles.values())
+    assert r.exit_code != 0, r.output
+    assert "no signed heartbeat" in r.output and "SETUP_SIGNING" in r.output, r.output
+    assert KEY.hex() not in r.output and "Traceback" not in r.output
+
+
+def test_mission_keys_resolve_per_vehicle(tmp_path):
+    """fly.vehicles.<name>.signing_key wins over fly.signing_key; both are relative to the
+    mission file; the key's content is not read by the mission."""
+    import yaml
+
+    from covplan.mission import load_mission
+
+    starts = {"a": (0.0, 0.0, 1.0), "b": (3.0, 0.0, 1.0)}
+    raw = {"name": "t", "agents": [{"name": n, "position": list(p)} for n, p in starts.items()],
+           "fly": {"signing_key": "keys/fleet.key",
+                   "vehicles": {"a": {"connection": "udpin:127.0.0.1:14540",
+                                      "signing_key": "/abs/a.key"},
+                                "b": {"connection": "udpin:127.0.0.1:14541"}},
+                   "spares": {"s": {"connection": "udpin:127.0.0.1:14542"}}}}
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(raw))
+    fly = load_mission(tmp_path / "m.yaml").fly
+    assert str(fly.vehicles["a"].signing_key) == "/abs/a.key"
+    assert fly.vehicles["b"].signing_key == tmp_path / "keys" / "fleet.key"
+    assert fly.spares["s"].signing_key == tmp_path / "keys" / "fleet.key"
+    assert fly.signing_key == tmp_path / "keys" / "fleet.key"
+    del raw["fly"]["signing_key"]
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(raw))
+    assert load_mission(tmp_path / "m.yaml").fly.vehicles["b"].signing_key is None
