@@ -107,6 +107,9 @@ def sim_cmd(
     drop_mission_item: Annotated[list[int] | None, typer.Option(
         "--drop-mission-item", help="Fault: lose the first MISSION_ITEM_INT of this seq "
         "(repeatable).")] = None,
+    signing_key: Annotated[Path | None, typer.Option(
+        "--signing-key", help="A file holding a 32-byte MAVLink 2 signing key: every vehicle "
+        "signs with it and admits only what is signed with it, as keyed autopilots do.")] = None,
 ) -> None:
     """Run a simulated fleet speaking MAVLink over UDP on 127.0.0.1 until stopped.
 
@@ -166,6 +169,11 @@ def sim_cmd(
                                {n: (v[0], v[1], v[2]) for n, v in spawns.items()}, options)
         fleet = SimFleet(spawned, base)
         attach_missions(fleet, tuple(drop_mission_item or ()))
+        if signing_key is not None:
+            from covplan.fly.signing import read_key
+            key = read_key(signing_key, "--signing-key")
+            for v in fleet.vehicles.values():
+                v.enable_signing(key)
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
         # A fleet thread that dies reports here as one line, not as a traceback on stderr.

@@ -13,12 +13,41 @@ import math
 import numpy as np
 
 from covplan.fly import _mavlink as mv
+from covplan.fly import signing
 
 MAV = mv.MAV
 
 
 class SimLink:
     """The MAVLink side of a SimVehicle: inbound (``poll``, ``handle``) and outbound."""
+
+    def enable_signing(self, key: bytes) -> None:
+        """Sign like a keyed autopilot (PX4 with MAV_SIGN_CFG, ArduPilot after SETUP_SIGNING):
+        everything sent is signed with ``key``; what comes in must be signed with it (hash
+        first, then the timestamp, as MAVLink's C library checks; RADIO_STATUS unsigned is
+        accepted); the rest is dropped and counted in ``signing_refused``."""
+        verifier = signing.Verifier(key)
+        sg = self.conn.mav.signing
+        sg.secret_key, sg.sign_outgoing, sg.link_id = key, True, 0
+        sg.timestamp = verifier.timestamp
+        self.signing_refused = 0
+
+        def check(buf: bytearray, src_system: int, src_component: int) -> bool:
+            ok = verifier.check(bytes(buf)) == ""
+            if ok:
+                sg.timestamp = max(sg.timestamp, verifier.timestamp)
+            else:
+                self.signing_refused += 1
+            return ok
+
+        def unsigned(mav: object, msg_id: int) -> bool:
+            if msg_id == MAV.MAVLINK_MSG_ID_RADIO_STATUS:
+                return True
+            self.signing_refused += 1
+            return False
+
+        self.conn.mav.check_signature = check  # pymavlink's records the timestamp first
+        sg.allow_unsigned_callback = unsigned
 
     def statustext(self, text: str, severity: int = 4) -> None:
         if self.px4 and self.now() - self.gcs_seen > 3.0:

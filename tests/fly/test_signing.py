@@ -268,3 +268,110 @@ def test_mission_keys_resolve_per_vehicle(tmp_path):
     del raw["fly"]["signing_key"]
     (tmp_path / "m.yaml").write_text(yaml.safe_dump(raw))
     assert load_mission(tmp_path / "m.yaml").fly.vehicles["b"].signing_key is None
+
+
+def test_a_signed_flight_on_the_built_in_fleet_completes_under_attack(tmp_path):
+    """Two PX4 vehicles keyed as `covplan sim --signing-key` keys them; a rogue floods the
+    ground station's ports with unsigned, wrongly signed, forged far-future and replayed
+    (old, correctly signed) heartbeats and positions with the vehicles' system ids: all are
+    refused, the flight completes, and the key is in neither the flight folder nor the
+    output."""
+    import threading
+
+    from test_fly import check_completed, fleet, setup
+    from typer.testing import CliRunner
+
+    from covplan.cli import app
+
+    starts, ports, mission = setup(tmp_path, 2, signing_key=str(tmp_path / "fleet.key"))
+    (tmp_path / "fleet.key").write_bytes(KEY)
+    stop = threading.Event()
+    counts = {"sent": 0}
+
+    def rogue() -> None:
+        year = 365 * 86400 * 100_000
+        peers = []
+        for k, port in enumerate(ports.values()):
+            kinds = [Peer(port, k + 1), signed_peer(port, OTHER),
+                     signed_peer(port, OTHER, stamp=signing.now_stamp() + year),
+                     signed_peer(port, KEY, stamp=signing.now_stamp() - 3600 * 100_000)]
+            for p in kinds:
+                p.mav.srcSystem = k + 1
+            peers += kinds
+        try:
+            while not stop.is_set():
+                for p in peers:
+                    p.heartbeat(custom_mode=mv.px4_custom_mode("POSCTL"),
+                                base_mode=MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+                    p.position(30.0)
+                    p.raw(b"\xfd")
+                    counts["sent"] += 3
+                    if p.mav.signing.sign_outgoing and p.mav.signing.secret_key == KEY:
+                        p.mav.signing.timestamp -= 2  # stays an old recording
+                time.sleep(0.05)
+        finally:
+            for p in peers:
+                p.close()
+
+    from covplan.fly import _mavlink as mv
+
+    with fleet(starts, ports) as f:
+        for v in f.vehicles.values():
+            v.enable_signing(KEY)
+        t = threading.Thread(target=rogue, daemon=True)
+        t.start()
+        try:
+            r = CliRunner().invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission),
+                                         "-o", str(tmp_path / "flight")])
+        finally:
+            stop.set()
+            t.join(timeout=5)
+        assert r.exit_code == 0, r.output
+        assert all(v.signing_refused == 0 for v in f.vehicles.values())
+    check_completed(tmp_path, 2)
+    assert counts["sent"] > 100
+    for path in (tmp_path / "flight").rglob("*"):
+        if path.is_file():
+            assert KEY not in path.read_bytes() and KEY.hex().encode() not in path.read_bytes()
+    assert KEY.hex() not in r.output
+
+
+def test_covplan_sim_signing_key(tmp_path):
+    """`covplan sim --signing-key`: the fleet signs (a link with the key hears it, one with
+    another key is refused saying how to key it) and a bad key file is one line."""
+    import signal
+    import subprocess
+    import sys
+
+    from cp_helpers import ROOT
+
+    (tmp_path / "k").write_bytes(KEY)
+    (tmp_path / "bad").write_bytes(b"123")
+    port = free_udp_ports(1)[0]
+    cmd = [sys.executable, "-m", "covplan.cli", "sim", "--vehicles", "1", "--base-port",
+           str(port)]
+    bad = subprocess.run(cmd + ["--signing-key", str(tmp_path / "bad")], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--signing-key" in bad.stderr + bad.stdout
+    assert "Traceback" not in bad.stderr
+    link = make_link(port, tmp_path)
+    proc = subprocess.Popen(cmd + ["--signing-key", str(tmp_path / "k")], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        link.wait_heartbeat(20.0)
+        assert link.autopilot == "px4" and link.signing_refused == {}
+        link.close()
+        other = make_link(port, tmp_path, OTHER)
+        try:
+            with pytest.raises(FlightError, match="no signed heartbeat"):
+                other.wait_heartbeat(2.0)
+            assert other.signing_refused.get("bad signature", 0) >= 1
+        finally:
+            other.close()
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=20)
+    finally:
+        link.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
