@@ -168,13 +168,14 @@ def test_no_fly_module_imports_its_level_or_above():
 
 
 def test_the_simulated_fleet_and_the_flight_know_nothing_of_each_other():
-    """The built-in fleet speaks MAVLink as a vehicle would, built on _mavlink and frames only;
-    the flight never reaches into it (tests and `covplan sim` put them together)."""
+    """The built-in fleet speaks MAVLink as a vehicle would, built on _mavlink, frames and
+    signing (the protocol's own signing, shared by both ends) only; the flight never reaches
+    into it (tests and `covplan sim` put them together)."""
     bad = []
     for path in sorted((PACKAGE / "fly").glob("*.py")):
         sim_side = path.stem.startswith("sim")
         for line, other in fly_imports(path):
-            if other in ("_mavlink", "frames"):
+            if other in ("_mavlink", "frames", "signing"):
                 continue
             if other.startswith("sim") != sim_side:
                 bad.append(f"{path.relative_to(ROOT)}:{line} imports covplan.fly.{other}")

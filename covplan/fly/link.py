@@ -81,6 +81,52 @@ def signing_key_of(spec: object) -> Path | None:
     return key if isinstance(key, Path) else None
 
 
+class SetpointGuard:
+    """What a setpoint must be to be sent: finite, and inside ``bounds`` (planner.bounds,
+    world ENU m; None: no bounds) seen through ``frame_of()`` (the vehicle's local frame in
+    the world). ``refused``: reason -> setpoints not sent (each reason logged once)."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.bounds: Bounds | None = None
+        self.frame_of: Callable[[], LocalFrame] | None = None
+        self.refused: dict[str, int] = {}
+
+    def _refuse(self, what: str, why: str) -> None:
+        key = f"{what}: {why}"
+        n = self.refused.get(key, 0)
+        self.refused[key] = n + 1
+        if n == 0:
+            log.warning("vehicle '%s': %s not sent (%s)", self.name, what, why)
+
+    def outside(self, p_ned: np.ndarray) -> str:
+        """'' if the local NED position p_ned (m) is inside the bounds (or there are none),
+        else why not. Below the box, down to the ground (world z = 0), is inside: the vehicle
+        stands, arms and lands there."""
+        if self.bounds is None or self.frame_of is None:
+            return ""
+        w = self.frame_of().to_world(ned_to_enu(np.asarray(p_ned, dtype=float)))
+        lo = np.array(self.bounds.min, dtype=float)
+        hi = np.array(self.bounds.max, dtype=float)
+        lo[2] = min(lo[2], 0.0)
+        if np.all(w >= lo - BOUNDS_TOL) and np.all(w <= hi + BOUNDS_TOL):
+            return ""
+        return (f"({w[0]:.2f}, {w[1]:.2f}, {w[2]:.2f}) m is outside planner.bounds "
+                f"{list(self.bounds.min)} .. {list(self.bounds.max)}")
+
+    def check(self, p_ned: np.ndarray, values: np.ndarray) -> bool:
+        """True if a setpoint at p_ned (local NED m) with all its numbers ``values`` may be
+        sent; else it is counted and logged."""
+        if values.shape != (11,) or not np.all(np.isfinite(values)):
+            self._refuse("setpoint", "not a finite number")
+            return False
+        why = self.outside(p_ned)
+        if why:
+            self._refuse("setpoint", why)
+            return False
+        return True
+
+
 class VehicleLink:
     """A MAVLink connection to one vehicle, its reader thread and what it has heard."""
 
@@ -141,10 +187,7 @@ class VehicleLink:
         self.ekf_good_since: float | None = None  # monotonic s since the flags were usable
         self.battery = float("nan")  # % remaining (BATTERY_STATUS of battery 0, else SYS_STATUS)
         self.battery_from = ""  # the message it came from
-        # setpoints: finite and (with bounds) inside planner.bounds, else refused
-        self.bounds: Bounds | None = None
-        self.frame_of: Callable[[], LocalFrame] | None = None  # the vehicle's frame, when known
-        self.refused: dict[str, int] = {}  # reason -> setpoints/commands not sent
+        self.guard = SetpointGuard(name)  # setpoints: finite and inside planner.bounds
         self.nonfinite: dict[str, int] = {}  # message type -> telemetry not stored (NaN, inf)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name=f"mav-{name}", daemon=True)
@@ -244,52 +287,7 @@ class VehicleLink:
         self.seen[msg.get_msgId()] = time.monotonic()
         for listen in self.listeners:
             listen(msg)
-        if kind == "LOCAL_POSITION_NED":
-            self.pos_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-            self.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-        elif kind == "ATTITUDE":
-            self.yaw_ned = float(msg.yaw)
-        elif kind == "EXTENDED_SYS_STATE":
-            self.landed_state = int(msg.landed_state)
-        elif kind == "GPS_GLOBAL_ORIGIN":
-            self.origin_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-        elif kind == "HOME_POSITION":
-            self.home_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-            self.home_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-        elif kind == "PARAM_VALUE":
-            pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            self.params[pid.rstrip("\x00")] = float(msg.param_value)
-        elif kind == "GIMBAL_MANAGER_INFORMATION":
-            self.gimbal_limits = (float(msg.pitch_min), float(msg.pitch_max))
-        elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
-            w, x, y, z = (float(c) for c in msg.q)
-            self.gimbal_pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-        elif kind in ("ESTIMATOR_STATUS", "EKF_STATUS_REPORT"):
-            self.ekf_flags = int(msg.flags)
-            bad = mv.EKF_BAD_PX4 if kind == "ESTIMATOR_STATUS" else mv.EKF_BAD
-            good = (self.ekf_flags & mv.EKF_USABLE) == mv.EKF_USABLE and \
-                not self.ekf_flags & bad
-            if not good:
-                self.ekf_good_since = None
-            elif self.ekf_good_since is None:
-                self.ekf_good_since = time.monotonic()
-        elif kind == "BATTERY_STATUS":
-            if int(msg.id) == 0 and int(msg.battery_remaining) >= 0:
-                self.battery = float(msg.battery_remaining)
-                self.battery_from = "BATTERY_STATUS"
-        elif kind == "SYS_STATUS":
-            if int(msg.battery_remaining) >= 0 and self.battery_from != "BATTERY_STATUS":
-                self.battery = float(msg.battery_remaining)
-                self.battery_from = "SYS_STATUS"
-        elif kind == "MOUNT_STATUS":
-            self.gimbal_pitch = math.radians(msg.pointing_a / 100.0)
-        elif kind == "STATUSTEXT":
-            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            self.statustexts.append(text.rstrip("\x00"))
-        elif kind == "COMMAND_ACK":
-            with self.ack_cv:
-                self.acks[int(msg.command)] = (int(msg.result), time.monotonic())
-                self.ack_cv.notify_all()
+        _store(self, kind, msg)
 
     def _nonfinite(self, kind: str) -> None:
         n = self.nonfinite.get(kind, 0)
@@ -297,32 +295,15 @@ class VehicleLink:
         if n == 0:
             log.warning("vehicle '%s': %s not a number: not stored", self.name, kind)
 
-    def _refuse(self, what: str, why: str) -> None:
-        key = f"{what}: {why}"
-        n = self.refused.get(key, 0)
-        self.refused[key] = n + 1
-        if n == 0:
-            log.warning("vehicle '%s': %s not sent (%s)", self.name, what, why)
-
     def set_bounds(self, bounds: Bounds | None, frame_of: Callable[[], LocalFrame]) -> None:
         """Refuse setpoints outside ``bounds`` (planner.bounds, world ENU m); ``frame_of``
         gives the vehicle's local frame in the world (its current choice)."""
-        self.bounds, self.frame_of = bounds, frame_of
+        self.guard.bounds, self.guard.frame_of = bounds, frame_of
 
-    def outside(self, p_ned: np.ndarray) -> str:
-        """'' if the local NED position p_ned (m) is inside the bounds (or there are none),
-        else why not. Below the box, down to the ground (world z = 0), is inside: the vehicle
-        stands, arms and lands there."""
-        if self.bounds is None or self.frame_of is None:
-            return ""
-        w = self.frame_of().to_world(ned_to_enu(np.asarray(p_ned, dtype=float)))
-        lo = np.array(self.bounds.min, dtype=float)
-        hi = np.array(self.bounds.max, dtype=float)
-        lo[2] = min(lo[2], 0.0)
-        if np.all(w >= lo - BOUNDS_TOL) and np.all(w <= hi + BOUNDS_TOL):
-            return ""
-        return (f"({w[0]:.2f}, {w[1]:.2f}, {w[2]:.2f}) m is outside planner.bounds "
-                f"{list(self.bounds.min)} .. {list(self.bounds.max)}")
+    @property
+    def refused(self) -> dict[str, int]:
+        """Why setpoints were not sent -> how many."""
+        return dict(self.guard.refused)
 
     def wait_heartbeat(self, timeout: float) -> None:
         """Wait for the vehicle's first autopilot heartbeat; FlightError if none comes, if
@@ -379,12 +360,7 @@ class VehicleLink:
         a = np.zeros(3) if a_ned is None else a_ned
         values = np.concatenate([np.ravel(p_ned), np.ravel(v_ned), np.ravel(a),
                                  [yaw_ned, yaw_rate_ned]]).astype(float)
-        if values.shape != (11,) or not np.all(np.isfinite(values)):
-            self._refuse("setpoint", "not a finite number")
-            return
-        why = self.outside(p_ned)
-        if why:
-            self._refuse("setpoint", why)
+        if not self.guard.check(p_ned, values):
             return
         ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
         self.send(self.conn.mav.set_position_target_local_ned_send, ms, self.sysid or 1,
@@ -442,3 +418,53 @@ class VehicleLink:
         self._thread.join(timeout=2)
         with contextlib.suppress(Exception):
             self.conn.close()
+
+
+def _store(link: VehicleLink, kind: str, msg: Any) -> None:
+    """Keep what ``fly`` watches of one message of the pinned vehicle."""
+    if kind == "LOCAL_POSITION_NED":
+        link.pos_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
+        link.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+    elif kind == "ATTITUDE":
+        link.yaw_ned = float(msg.yaw)
+    elif kind == "EXTENDED_SYS_STATE":
+        link.landed_state = int(msg.landed_state)
+    elif kind == "GPS_GLOBAL_ORIGIN":
+        link.origin_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+    elif kind == "HOME_POSITION":
+        link.home_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        link.home_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
+    elif kind == "PARAM_VALUE":
+        pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        link.params[pid.rstrip("\x00")] = float(msg.param_value)
+    elif kind == "GIMBAL_MANAGER_INFORMATION":
+        link.gimbal_limits = (float(msg.pitch_min), float(msg.pitch_max))
+    elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+        w, x, y, z = (float(c) for c in msg.q)
+        link.gimbal_pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    elif kind in ("ESTIMATOR_STATUS", "EKF_STATUS_REPORT"):
+        link.ekf_flags = int(msg.flags)
+        bad = mv.EKF_BAD_PX4 if kind == "ESTIMATOR_STATUS" else mv.EKF_BAD
+        good = (link.ekf_flags & mv.EKF_USABLE) == mv.EKF_USABLE and \
+            not link.ekf_flags & bad
+        if not good:
+            link.ekf_good_since = None
+        elif link.ekf_good_since is None:
+            link.ekf_good_since = time.monotonic()
+    elif kind == "BATTERY_STATUS":
+        if int(msg.id) == 0 and int(msg.battery_remaining) >= 0:
+            link.battery = float(msg.battery_remaining)
+            link.battery_from = "BATTERY_STATUS"
+    elif kind == "SYS_STATUS":
+        if int(msg.battery_remaining) >= 0 and link.battery_from != "BATTERY_STATUS":
+            link.battery = float(msg.battery_remaining)
+            link.battery_from = "SYS_STATUS"
+    elif kind == "MOUNT_STATUS":
+        link.gimbal_pitch = math.radians(msg.pointing_a / 100.0)
+    elif kind == "STATUSTEXT":
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+        link.statustexts.append(text.rstrip("\x00"))
+    elif kind == "COMMAND_ACK":
+        with link.ack_cv:
+            link.acks[int(msg.command)] = (int(msg.result), time.monotonic())
+            link.ack_cv.notify_all()

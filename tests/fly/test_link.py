@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from covplan.cli.sim import free_udp_ports
 from covplan.fly import _mavlink as mv
-from covplan.fly.link import VehicleLink
+from covplan.fly.link import SetpointGuard, VehicleLink
 from covplan.fly.options import FlightError
 
 MAV = mv.MAV
@@ -277,7 +277,7 @@ def test_outside_agrees_with_the_world_box(yaw, origin, frac):
 
     lo, hi = np.array([-2.0, -1.0, 0.5]), np.array([3.0, 2.0, 4.0])
     frame = LocalFrame(origin=origin, yaw=yaw)
-    link = VehicleLink.__new__(VehicleLink)  # the check alone, no connection
+    link = SetpointGuard("v0")  # the check alone, no connection
     link.bounds, link.frame_of = Bounds(tuple(lo), tuple(hi)), lambda: frame
     w = lo + np.array(frac) * (hi - lo)
     assert link.outside(enu_to_ned(frame.to_local(w))) == ""
