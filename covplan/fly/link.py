@@ -48,6 +48,7 @@ _FINITE = {"ATTITUDE": ("roll", "pitch", "yaw", "yawspeed"),
            "GIMBAL_MANAGER_INFORMATION": ("pitch_min", "pitch_max"),
            "MOUNT_STATUS": ("pointing_a",), "PARAM_VALUE": ("param_value",),
            "HOME_POSITION": ("x", "y", "z")}
+GROUND_MARGIN = 0.3  # m: a setpoint this far under the ground is the vehicle at rest (noise)
 BOUNDS_TOL = 1e-6  # m: a setpoint on planner.bounds' faces is inside
 
 
@@ -101,14 +102,14 @@ class SetpointGuard:
 
     def outside(self, p_ned: np.ndarray) -> str:
         """'' if the local NED position p_ned (m) is inside the bounds (or there are none),
-        else why not. Below the box, down to the ground (world z = 0), is inside: the vehicle
-        stands, arms and lands there."""
+        else why not. Below the box, down to the ground (world z = 0, less GROUND_MARGIN), is
+        inside: the vehicle stands, arms and lands there."""
         if self.bounds is None or self.frame_of is None:
             return ""
         w = self.frame_of().to_world(ned_to_enu(np.asarray(p_ned, dtype=float)))
         lo = np.array(self.bounds.min, dtype=float)
         hi = np.array(self.bounds.max, dtype=float)
-        lo[2] = min(lo[2], 0.0)
+        lo[2] = min(lo[2], -GROUND_MARGIN)
         if np.all(w >= lo - BOUNDS_TOL) and np.all(w <= hi + BOUNDS_TOL):
             return ""
         return (f"({w[0]:.2f}, {w[1]:.2f}, {w[2]:.2f}) m is outside planner.bounds "

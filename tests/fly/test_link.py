@@ -235,7 +235,7 @@ def test_setpoints_not_finite_or_outside_the_bounds_are_never_sent():
         link.setpoint(np.array([1.0, 0.5, -1.0]), z, 0.3, a_ned=np.array([0, 0, np.nan]))
         link.setpoint(np.array([1.0, 0.5, -1.0]), z, 0.3, yaw_rate_ned=np.nan)
         link.setpoint(np.array([1.0, 1.5, -1.0]), z, 0.3)  # world x 2.5: outside
-        link.setpoint(np.array([1.0, 0.5, 0.5]), z, 0.3)  # under the ground
+        link.setpoint(np.array([1.0, 0.5, 0.5]), z, 0.3)  # 0.5 m under the ground
         link.setpoint(np.array([1.0, 0.5, -2.5]), z, 0.3)  # above the box
         got = [m for m in vehicle.received() if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
         assert [(m.x, m.y, m.z) for m in got] == [(1.0, 0.5, -1.0), (1.0, 0.5, 0.0)]
