@@ -118,6 +118,7 @@ def test_the_mission_sections_import_downwards():
 # The rooms of covplan.fly and their levels: a module may import only lower levels.
 FLY_LEVELS = {
     "_mavlink": 0, "frames": 0,  # pymavlink behind one module; frame conversions
+    "signing": 0,  # MAVLink 2 signing: keys, the check, the timestamps kept
     "options": 1, "replan": 1,  # the options and errors; the re-planning core (numerical)
     # the simulated fleet: the vehicle's MAVLink side, its autopilot's behaviour, the mission
     # transfers; the vehicle model, the mission executor; the fleet
@@ -167,13 +168,14 @@ def test_no_fly_module_imports_its_level_or_above():
 
 
 def test_the_simulated_fleet_and_the_flight_know_nothing_of_each_other():
-    """The built-in fleet speaks MAVLink as a vehicle would, built on _mavlink and frames only;
-    the flight never reaches into it (tests and `covplan sim` put them together)."""
+    """The built-in fleet speaks MAVLink as a vehicle would, built on _mavlink, frames and
+    signing (the protocol's own signing, shared by both ends) only; the flight never reaches
+    into it (tests and `covplan sim` put them together)."""
     bad = []
     for path in sorted((PACKAGE / "fly").glob("*.py")):
         sim_side = path.stem.startswith("sim")
         for line, other in fly_imports(path):
-            if other in ("_mavlink", "frames"):
+            if other in ("_mavlink", "frames", "signing"):
                 continue
             if other.startswith("sim") != sim_side:
                 bad.append(f"{path.relative_to(ROOT)}:{line} imports covplan.fly.{other}")

@@ -43,7 +43,7 @@ from collections.abc import Callable
 import numpy as np
 
 from covplan.fly.folder import FlightResult, dry_report, frame_doc
-from covplan.fly.link import VehicleLink
+from covplan.fly.link import VehicleLink, signing_key_of
 from covplan.fly.options import Abort, FlightError, FlyOptions
 from covplan.fly.pilot import Pilot
 from covplan.fly.prepare import (
@@ -141,13 +141,16 @@ class Flight:
         runs = self.fleet.runs
         for name in self.traj.names:
             link = VehicleLink(name, self.connections[name], self.opt.gcs_sysid,
-                               self.opt.gcs_compid)
+                               self.opt.gcs_compid, signing_key_of(self.vehicles.get(name)))
             runs.append(VehicleRun(name, link, self.vehicles.get(name), self.traj.agents[name]))
         for name, conn in self.spares.items():
-            link = VehicleLink(name, conn, self.opt.gcs_sysid, self.opt.gcs_compid)
+            link = VehicleLink(name, conn, self.opt.gcs_sysid, self.opt.gcs_compid,
+                               signing_key_of(self.spare_specs.get(name)))
             runs.append(VehicleRun(name, link, self.spare_specs.get(name),
                                    hold_ref(np.zeros(3), 0.0, 0.0, 0.0), role="spare"))
         end = time.monotonic() + self.opt.connect_timeout
+        for run in runs:  # every setpoint finite and in planner.bounds, in the run's frame
+            run.link.set_bounds(self.fleet.bounds, lambda r=run: r.frame)
         while any(r.link.last_hb < 0 for r in runs) and time.monotonic() < end:
             for run in runs:
                 if run.link.last_hb < 0:
@@ -157,11 +160,19 @@ class Flight:
         for run in runs:
             if run.link.last_hb < 0:
                 run.phase = "unreachable"
-                missing.append(f"vehicle '{run.name}': no heartbeat on '{run.link.conn_str}' "
-                               f"within {self.opt.connect_timeout:g} s (is it powered and is "
-                               "the connection right?)")
-            else:
-                run.phase = "connected"
+                try:  # the link says why: a vehicle heard but not signed with our key, or silent
+                    run.link.wait_heartbeat(0.0)
+                except FlightError as e:
+                    missing.append(str(e).replace(" within 0 s", f" within "
+                                                  f"{self.opt.connect_timeout:g} s"))
+                continue
+            try:  # two autopilots on one connection, or two vehicles with one system id
+                run.link.check_sources()
+            except FlightError as e:
+                run.phase = "refused"
+                missing.append(str(e))
+                continue
+            run.phase = "connected"
         if missing and fail:
             raise FlightError("\n  ".join(["not every vehicle answers:", *missing]))
         return missing

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from covplan.io.files import CSV_COLUMNS, NAME_PATTERN, kind_of
@@ -38,6 +39,10 @@ class Vehicle:
                                False)
     autopilot: str | None = key("px4 or ardupilot: a vehicle of another autopilot is refused "
                                 "before arming (null: either)", None, enum=AUTOPILOTS)
+    signing_key: Path | None = key(
+        "a file holding the vehicle's 32-byte MAVLink 2 signing key (raw or 64 hex digits; "
+        "relative to the mission file): everything sent is signed, only what is signed with "
+        "it is admitted (null: fly.signing_key)", None, schema={"type": "string", "minLength": 1})
 
 
 @dataclass(frozen=True)
@@ -87,6 +92,9 @@ class Fly:
                         enum=SAFE_ACTIONS)
     reconfigure_lead: float = key("s, the new references take over this long after a loss",
                                   1.5, gt=0)
+    signing_key: Path | None = key(
+        "a file holding the fleet's 32-byte MAVLink 2 signing key, for every vehicle and spare "
+        "that gives none (null: no signing)", None, schema={"type": "string", "minLength": 1})
     spares: dict[str, Vehicle] = key("vehicles prepared at the start that take off and join when "
                                      "one leaves (reconfigure), by name", factory=dict,
                                      schema={"type": "object", "propertyNames": {"$ref": "name"},
@@ -101,9 +109,12 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
                            "on_abort", "on_finish", "vehicles", "ready_timeout",
                            "start_tolerance", "start_timeout", "capture", "ground_tolerance",
                            "still_speed", "on_vehicle_loss", "battery_reserve", "on_leave",
-                           "reconfigure_lead", "spares", "max_transit"))
+                           "reconfigure_lead", "spares", "max_transit", "signing_key"))
+    fleet_key = v.path(d["signing_key"], "fly.signing_key") \
+        if d.get("signing_key") is not None else None
     vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
-    vehicles = {nm: _parse_vehicle(v, spec, f"fly.vehicles.{nm}") for nm, spec in vd.items()}
+    vehicles = {nm: _parse_vehicle(v, spec, f"fly.vehicles.{nm}", fleet_key)
+                for nm, spec in vd.items()}
     raw_spares = d.get("spares")
     if raw_spares is None:
         raw_spares = {}
@@ -119,7 +130,7 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
                          "(1-64, starting with a letter or digit; not a CSV column name)")
         if nm in names:
             raise v.fail(sw, f"'{nm}' is already an agent of the mission")
-        spares[nm] = _parse_vehicle(v, spec, sw)
+        spares[nm] = _parse_vehicle(v, spec, sw, fleet_key)
     return Fly(
         v.number(d, "stream_rate", w, 50.0, lo=0.0, lo_open=True),
         v.number(d, "takeoff_altitude", w, 1.0, lo=0.0, lo_open=True),
@@ -139,17 +150,21 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         v.number(d, "battery_reserve", w, None, lo=0.0, hi=100.0, optional=True),
         v.choice(d, "on_leave", w, "land", SAFE_ACTIONS),
         v.number(d, "reconfigure_lead", w, 1.5, lo=0.0, lo_open=True),
-        spares,
+        fleet_key, spares,
         v.number(d, "max_transit", w, 100.0, lo=0.0, lo_open=True))
 
 
-def _parse_vehicle(v: _V, spec: Any, sw: str) -> Vehicle:
+def _parse_vehicle(v: _V, spec: Any, sw: str, fleet_key: Path | None = None) -> Vehicle:
     sd = v.mapping(spec, sw, ("connection", "origin", "gimbal", "ground", "airborne_start",
-                              "autopilot"), required=("connection",))
+                              "autopilot", "signing_key"), required=("connection",))
     origin = v.vector(sd["origin"], f"{sw}.origin") if sd.get("origin") is not None else None
-    return Vehicle(v.string(sd, "connection", sw), origin,  # type: ignore[arg-type]
-                   v.choice(sd, "gimbal", sw, "auto", GIMBALS),
-                   v.choice(sd, "ground", sw, "auto", GROUNDS),
-                   v.boolean(sd, "airborne_start", sw, False),
-                   None if sd.get("autopilot") is None else
-                   v.choice(sd, "autopilot", sw, "px4", AUTOPILOTS))
+    own = v.path(sd["signing_key"], f"{sw}.signing_key") \
+        if sd.get("signing_key") is not None else None
+    veh = Vehicle(v.string(sd, "connection", sw), origin,  # type: ignore[arg-type]
+                  v.choice(sd, "gimbal", sw, "auto", GIMBALS),
+                  v.choice(sd, "ground", sw, "auto", GROUNDS),
+                  v.boolean(sd, "airborne_start", sw, False),
+                  None if sd.get("autopilot") is None else
+                  v.choice(sd, "autopilot", sw, "px4", AUTOPILOTS))
+    key_file = own or fleet_key
+    return veh if key_file is None else replace(veh, signing_key=key_file)
