@@ -312,7 +312,9 @@ def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
         uav1, uav4 = f.vehicles["uav1"], f.vehicles["uav4"]
         assert uav1.mode == "POSCTL" and uav1.armed  # still the pilot's
         t_pilot = next(t for t, text in uav1.log if text == "pilot switch: POSCTL")
-        assert not [t for t in uav1.sp_rx if t > t_pilot + 1.0]  # no setpoint after it left
+        # the ground learns of the switch only from the next HEARTBEAT (1 Hz, as PX4 sends it),
+        # then the watchdog's 50 ms poll: no setpoint once that has had time to arrive
+        assert not [t for t in uav1.sp_rx if t > t_pilot + 1.5]
         assert "mode LAND" in [t for _, t in uav4.log]  # fly.on_leave
         # (the setpoint gaps are checked by the two flights above; here, with fly in its own
         # process and two re-plans in quick succession, up to ~90 ms were seen under load)
