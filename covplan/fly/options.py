@@ -59,7 +59,11 @@ class FlyOptions:
     vehicle out of the team and re-plans the others); on_leave: hold | land | rtl, where a
     vehicle that leaves and still listens is sent; reconfigure_lead s: the new references take
     over this long after the loss was detected; switch_margin s: a switch time closer than this
-    when the new references are ready is missed (they are retimed)."""
+    when the new references are ready is missed (they are retimed). rest_time s: a landed
+    vehicle's rest pose is the median of this long of its positions, refused when they spread
+    beyond rest_spread m around it or it lies more than home_tolerance m above or below the
+    home position; max_speed m/s: a position farther from the last than this speed allows
+    (plus rest_spread m) is a fault, not a pose (covplan.fly.telemetry)."""
 
     stream_rate: float = Fly.stream_rate  # the mission's fly section holds the defaults
     takeoff_altitude: float = Fly.takeoff_altitude
@@ -93,6 +97,10 @@ class FlyOptions:
     on_leave: str = Fly.on_leave
     reconfigure_lead: float = Fly.reconfigure_lead
     switch_margin: float = 0.1
+    rest_time: float = Fly.rest_time
+    rest_spread: float = Fly.rest_spread
+    home_tolerance: float = Fly.home_tolerance
+    max_speed: float = Fly.max_speed
 
     @classmethod
     def from_mission(cls, fly: Fly, **overrides: object) -> FlyOptions:

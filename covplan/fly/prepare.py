@@ -17,6 +17,7 @@ from covplan.fly import _mavlink as mv
 from covplan.fly.frames import ned_to_enu
 from covplan.fly.options import Abort, FlightError, FlyOptions
 from covplan.fly.state import FrameChoice, VehicleRun
+from covplan.fly.telemetry import RestPose, rest_pose
 from covplan.io.geo import Geo, LocalFrame, geo_local_frame
 from covplan.mission import Bounds, Vehicle
 from covplan.smooth.folder import Trajectories
@@ -60,11 +61,14 @@ NOT_LANDED = {2: "in the air", 3: "taking off", 4: "landing"}  # EXTENDED_SYS_ST
 
 
 def refusals(run: VehicleRun, max_transit: float) -> list[str]:
-    """Why run may not be armed, one line each ([] when it may): an autopilot other than the
+    """Why run may not be armed, one line each ([] when it may): its rest pose refused
+    (covplan.fly.telemetry.rest_pose); an autopilot other than the
     mission's ``fly.vehicles.<name>.autopilot``; a vehicle not landed (EXTENDED_SYS_STATE) or
     armed, unless its ``airborne_start``; a start farther than ``max_transit`` m from where it
     rests (a member's; a spare takes off where it is)."""
     link, spec, out = run.link, run.spec, []
+    if run.rest is not None and run.rest.refused:
+        out.append(run.rest.refused)
     if spec is not None and spec.autopilot is not None and link.autopilot != spec.autopilot:
         out.append(f"vehicle '{run.name}': its autopilot is {link.autopilot or 'unknown'}, the "
                    f"mission says {spec.autopilot} (fly.vehicles.{run.name}.autopilot)")
@@ -181,8 +185,11 @@ class Preparation:
         if run.waiting_for:
             return
         run.phase = "resting"
+        o = self.opt
+        rest_from = time.monotonic()  # the rest pose's positions come while the limits are read
+        run.link.gate.configure(o.max_speed, o.rest_spread, o.link_timeout)
         self._limits(run)
-        self._rest_and_frame(run)
+        self._rest_and_frame(run, rest_from)
         run.refusals = refusals(run, self.opt.max_transit)
         self._find_gimbal(run)
         pitches = run.ref["pitch"]
@@ -289,19 +296,33 @@ class Preparation:
                                   f"fly.ready_timeout = {timeout:g} s{run.texts()}")
             time.sleep(0.05)
 
-    def _rest_and_frame(self, run: VehicleRun) -> None:
-        """Where the vehicle rests (median of 0.5 s of positions) and its frame in the world."""
-        link = run.link
-        samples = []
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
-            if link.pos_ned is not None:
-                samples.append(link.pos_ned.copy())
+    def _rest_and_frame(self, run: VehicleRun, since: float) -> None:
+        """Where the vehicle rests and its frame in the world. Landed (and not armed): the
+        median of fly.rest_time s of positions from ``since`` (monotonic s), checked by
+        telemetry.rest_pose (a refusal is left in ``run.rest``); in the air: the median of
+        0.5 s, unchecked (the vehicle is refused unless its airborne_start)."""
+        link, o = run.link, self.opt
+        in_air = link.landed_state in NOT_LANDED or link.armed
+        seconds = 0.5 if in_air else o.rest_time
+        since = time.monotonic() if in_air else since
+        while time.monotonic() < since + seconds:
+            if self.abort.is_set():
+                raise Abort()
             time.sleep(0.02)
-        rest = np.median(np.array(samples), axis=0)
+        samples, faults = link.gate.since(since)
+        home_z = None if link.home_ned is None or in_air else float(link.home_ned[2])
+        pose = rest_pose(run.name, samples, faults, seconds, home_z, o.rest_spread,
+                         o.home_tolerance)
+        last = link.pos_ned
+        if pose.samples == 0 and last is not None and np.all(np.isfinite(last)):
+            pose = RestPose(last.copy(), 0, math.nan, pose.refused)  # a stream that stopped
+        if in_air:
+            pose = RestPose(pose.ned, pose.samples, pose.spread)
+        rest = pose.ned
         if not np.all(np.isfinite(rest)):
             raise FlightError(f"vehicle '{run.name}': its local position is not a number "
-                              f"({rest.tolist()}){run.texts()}")
+                              f"({None if last is None else last.tolist()}){run.texts()}")
+        run.rest = pose
         run.rest_ned = rest
         origin = link.origin_lla or link.home_lla
         if link.origin_lla is None and link.home_lla is not None and link.home_ned is not None:

@@ -13,6 +13,7 @@ import numpy as np
 from covplan.fly.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned
 from covplan.fly.link import VehicleLink
 from covplan.fly.options import FlyOptions
+from covplan.fly.telemetry import RestPose
 from covplan.io.geo import Geo, LocalFrame
 from covplan.mission import Bounds, Vehicle
 from covplan.smooth.folder import Trajectories
@@ -42,6 +43,7 @@ class VehicleRun:
     frame: LocalFrame = field(default_factory=LocalFrame)  # local ENU frame in the world
     frame_choice: FrameChoice | None = None
     rest_ned: np.ndarray | None = None
+    rest: RestPose | None = None  # how rest_ned was taken (samples, spread, a refusal)
     phase: str = "connecting"
     status: str = "not flown"
     reason: str = ""

@@ -64,7 +64,12 @@ class Fly:
     on_leave: land | rtl | hold, where a vehicle that leaves and still listens is sent.
     reconfigure_lead s: the new references take over this long after the loss is detected.
     spares: vehicles connected and prepared at the start that take off and join when one
-    leaves (reconfigure), by name."""
+    leaves (reconfigure), by name.
+
+    rest_time s: a landed vehicle's rest pose (its frame's ground) is the median of this long
+    of positions, refused when they spread beyond rest_spread m or its height differs from
+    the home position's by more than home_tolerance m; max_speed m/s: a position farther from
+    the last one than this speed allows (plus rest_spread m) is a fault, not a pose."""
 
     stream_rate: float = key("Hz, rate of the setpoints sent to each vehicle", 50.0, gt=0)
     takeoff_altitude: float = key("m, height of the takeoff", 1.0, gt=0)
@@ -101,6 +106,17 @@ class Fly:
                                              "additionalProperties": {"$ref": Vehicle}})
     max_transit: float = key("m, a start farther than this from where its vehicle rests is "
                              "refused before arming", 100.0, gt=0)
+    # telemetry that cannot steer (covplan.fly.telemetry): the rest pose and position jumps
+    rest_time: float = key("s, a landed vehicle's rest pose is the median of this long of its "
+                           "positions", 2.0, gt=0)
+    rest_spread: float = key("m, the largest distance of a resting vehicle's position from their "
+                             "median (else the rest pose is refused); also a position's noise "
+                             "in the jump test", 0.25, gt=0)
+    home_tolerance: float = key("m, the largest difference between the rest height and the "
+                                "home position's (HOME_POSITION) before the rest pose is "
+                                "refused", 1.0, gt=0)
+    max_speed: float = key("m/s, a position farther from the last one than this speed allows "
+                           "(plus rest_spread) is a fault, not a pose", 20.0, gt=0)
 
 
 def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
@@ -109,7 +125,8 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
                            "on_abort", "on_finish", "vehicles", "ready_timeout",
                            "start_tolerance", "start_timeout", "capture", "ground_tolerance",
                            "still_speed", "on_vehicle_loss", "battery_reserve", "on_leave",
-                           "reconfigure_lead", "spares", "max_transit", "signing_key"))
+                           "reconfigure_lead", "spares", "max_transit", "signing_key",
+                           "rest_time", "rest_spread", "home_tolerance", "max_speed"))
     fleet_key = v.path(d["signing_key"], "fly.signing_key") \
         if d.get("signing_key") is not None else None
     vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
@@ -151,7 +168,11 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         v.choice(d, "on_leave", w, "land", SAFE_ACTIONS),
         v.number(d, "reconfigure_lead", w, 1.5, lo=0.0, lo_open=True),
         fleet_key, spares,
-        v.number(d, "max_transit", w, 100.0, lo=0.0, lo_open=True))
+        v.number(d, "max_transit", w, 100.0, lo=0.0, lo_open=True),
+        v.number(d, "rest_time", w, 2.0, lo=0.0, lo_open=True),
+        v.number(d, "rest_spread", w, 0.25, lo=0.0, lo_open=True),
+        v.number(d, "home_tolerance", w, 1.0, lo=0.0, lo_open=True),
+        v.number(d, "max_speed", w, 20.0, lo=0.0, lo_open=True))
 
 
 def _parse_vehicle(v: _V, spec: Any, sw: str, fleet_key: Path | None = None) -> Vehicle:
