@@ -34,6 +34,7 @@ from covplan.fly import _mavlink as mv
 from covplan.fly import signing
 from covplan.fly.frames import ned_to_enu
 from covplan.fly.options import FlightError
+from covplan.fly.telemetry import PositionGate
 from covplan.io.geo import LocalFrame
 from covplan.mission import Bounds
 
@@ -189,6 +190,7 @@ class VehicleLink:
         self.battery = float("nan")  # % remaining (BATTERY_STATUS of battery 0, else SYS_STATUS)
         self.battery_from = ""  # the message it came from
         self.guard = SetpointGuard(name)  # setpoints: finite and inside planner.bounds
+        self.gate = PositionGate(name)  # positions that are poses (fly.max_speed)
         self.nonfinite: dict[str, int] = {}  # message type -> telemetry not stored (NaN, inf)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name=f"mav-{name}", daemon=True)
@@ -424,8 +426,10 @@ class VehicleLink:
 def _store(link: VehicleLink, kind: str, msg: Any) -> None:
     """Keep what ``fly`` watches of one message of the pinned vehicle."""
     if kind == "LOCAL_POSITION_NED":
-        link.pos_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-        link.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        p = link.gate.admit(np.array([msg.x, msg.y, msg.z], dtype=float), time.monotonic())
+        if p is not None:  # None: a jump, a fault (covplan.fly.telemetry)
+            link.pos_ned = p
+            link.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
     elif kind == "ATTITUDE":
         link.yaw_ned = float(msg.yaw)
     elif kind == "EXTENDED_SYS_STATE":
