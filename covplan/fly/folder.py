@@ -136,6 +136,7 @@ def flight_files(res: FlightResult, opt: FlyOptions, traj_name: str) -> dict[str
             "fallback_streams": list(run.fallback),
             "stream_rerequests": run.rerequests,
             "position_faults": run.link.gate.faults,  # positions refused as jumps
+            "signing_refused": dict(sorted(run.link.signing_refused.items())),  # why -> count
             "warnings": list(run.warnings),
             "statustexts": kept_texts(run.link.statustexts)[0],
             "statustexts_not_kept": kept_texts(run.link.statustexts)[1],
