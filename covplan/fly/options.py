@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 
 from covplan.errors import CovplanError
 from covplan.fly import _mavlink as mv
@@ -63,7 +64,9 @@ class FlyOptions:
     vehicle's rest pose is the median of this long of its positions, refused when they spread
     beyond rest_spread m around it or it lies more than home_tolerance m above or below the
     home position; max_speed m/s: a position farther from the last than this speed allows
-    (plus rest_spread m) is a fault, not a pose (covplan.fly.telemetry)."""
+    (plus rest_spread m) is a fault, not a pose (covplan.fly.telemetry). signing_key: the
+    fleet's key file (fly.signing_key), for a vehicle or spare named only on the command line
+    (a mission's vehicles and spares carry their own)."""
 
     stream_rate: float = Fly.stream_rate  # the mission's fly section holds the defaults
     takeoff_altitude: float = Fly.takeoff_altitude
@@ -101,6 +104,7 @@ class FlyOptions:
     rest_spread: float = Fly.rest_spread
     home_tolerance: float = Fly.home_tolerance
     max_speed: float = Fly.max_speed
+    signing_key: Path | None = Fly.signing_key  # the fleet's, for a vehicle without a spec
 
     @classmethod
     def from_mission(cls, fly: Fly, **overrides: object) -> FlyOptions:

@@ -25,6 +25,7 @@ import os
 import struct
 import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
 
 from covplan.errors import CovplanError
@@ -63,6 +64,16 @@ def read_key(path: str | Path, what: str) -> bytes:
     raise SigningKeyError(f"{what}: the signing key file '{p}' holds {len(data)} bytes; "
                           f"expected the {KEY_BYTES}-byte key (raw, or as {2 * KEY_BYTES} hex "
                           "digits)")
+
+
+def vehicle_keys(fly: object, names: Iterable[str]) -> dict[str, Path | None]:
+    """The signing key file of each named vehicle of a mission's ``fly`` section
+    (covplan.mission.Fly): its own (``fly.vehicles.<name>`` or ``fly.spares.<name>``, which
+    already fall back to the fleet's), else the fleet's ``fly.signing_key`` (a vehicle named
+    only on the command line, e.g. ``--vehicle NAME=CONN``); None: no signing."""
+    fleet = getattr(fly, "signing_key", None)
+    specs = {**getattr(fly, "spares", {}), **getattr(fly, "vehicles", {})}
+    return {n: (getattr(specs[n], "signing_key", None) if n in specs else fleet) for n in names}
 
 
 def fingerprint(key: bytes) -> str:

@@ -375,3 +375,40 @@ def test_covplan_sim_signing_key(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_a_vehicle_named_on_the_command_line_gets_the_fleets_key(tmp_path):
+    """fly.signing_key and no fly.vehicles: `--vehicle v0=udpin:...` is keyed too (it was
+    flown unsigned), so the unsigned built-in fleet is refused before anything is armed;
+    signing.vehicle_keys gives upload the same keys."""
+    import yaml
+    from test_fly import fleet, make_traj
+    from typer.testing import CliRunner
+
+    from covplan.cli import app
+    from covplan.mission import load_mission
+
+    starts = make_traj(tmp_path / "traj", 1)
+    port = free_udp_ports(1)[0]
+    raw = {"name": "t", "agents": [{"name": "v0", "position": list(starts["v0"])}],
+           "fly": {"hold": 1.0, "signing_key": "fleet.key"}}
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(raw))
+    (tmp_path / "fleet.key").write_bytes(KEY)
+    with fleet(starts, {"v0": port}) as f:
+        r = CliRunner().invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(tmp_path / "m.yaml"),
+                                     "--vehicle", f"v0=udpin:127.0.0.1:{port}", "--dry-run"],
+                               env={"XDG_STATE_HOME": str(tmp_path / "state")})
+        assert not f.vehicles["v0"].armed
+    assert r.exit_code != 0 and "no signed heartbeat" in r.output, r.output
+    fly = load_mission(tmp_path / "m.yaml").fly
+    assert signing.vehicle_keys(fly, ["v0"]) == {"v0": tmp_path / "fleet.key"}
+    raw["fly"]["vehicles"] = {"v0": {"connection": "udpin:127.0.0.1:1", "signing_key": "own.key"}}
+    raw["fly"]["spares"] = {"s": {"connection": "udpin:127.0.0.1:2"}}
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(raw))
+    fly = load_mission(tmp_path / "m.yaml").fly
+    assert signing.vehicle_keys(fly, ["v0", "s", "x"]) == {
+        "v0": tmp_path / "own.key", "s": tmp_path / "fleet.key", "x": tmp_path / "fleet.key"}
+    del raw["fly"]["signing_key"]
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(raw))
+    assert signing.vehicle_keys(load_mission(tmp_path / "m.yaml").fly, ["s", "x"]) == \
+        {"s": None, "x": None}
