@@ -141,11 +141,12 @@ class Flight:
         runs = self.fleet.runs
         for name in self.traj.names:
             link = VehicleLink(name, self.connections[name], self.opt.gcs_sysid,
-                               self.opt.gcs_compid, signing_key_of(self.vehicles.get(name)))
+                               self.opt.gcs_compid,
+                               signing_key_of(self.vehicles.get(name)) or self.opt.signing_key)
             runs.append(VehicleRun(name, link, self.vehicles.get(name), self.traj.agents[name]))
         for name, conn in self.spares.items():
             link = VehicleLink(name, conn, self.opt.gcs_sysid, self.opt.gcs_compid,
-                               signing_key_of(self.spare_specs.get(name)))
+                               signing_key_of(self.spare_specs.get(name)) or self.opt.signing_key)
             runs.append(VehicleRun(name, link, self.spare_specs.get(name),
                                    hold_ref(np.zeros(3), 0.0, 0.0, 0.0), role="spare"))
         end = time.monotonic() + self.opt.connect_timeout
