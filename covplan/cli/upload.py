@@ -32,6 +32,7 @@ def upload_cmd(
     from covplan.errors import InputError
     from covplan.export.upload import read_export, upload_fleet
     from covplan.fly.mission_protocol import MissionError
+    from covplan.fly.signing import vehicle_keys
     from covplan.mission import load_mission
 
     with errors():
@@ -46,7 +47,7 @@ def upload_cmd(
         conns.update(overrides)
         airborne = frozenset(n for n, v in m.fly.vehicles.items() if v.airborne_start)
         results = upload_fleet(export_dir, conns, max_transit=m.fly.max_transit,
-                               airborne=airborne)
+                               airborne=airborne, keys=vehicle_keys(m.fly, plans))
         t = Table(title=f"covplan upload {export_dir}", title_justify="left")
         for col in ("vehicle", "autopilot", "mission items", "fence items", "fence altitude",
                     "resent", "read back"):

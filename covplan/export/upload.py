@@ -112,10 +112,11 @@ def refusals(name: str, link: VehicleLink, plan: PlanFile, max_transit: float | 
 
 def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
          opt: ProtocolOptions, connect_timeout: float, gcs_sysid: int,
-         max_transit: float | None = None, airborne_ok: bool = False) -> None:
+         max_transit: float | None = None, airborne_ok: bool = False,
+         key: Path | None = None) -> None:
     link = None
     try:
-        link = VehicleLink(res.name, res.connection, gcs_sysid)
+        link = VehicleLink(res.name, res.connection, gcs_sysid, signing_key=key)
         end = time.monotonic() + connect_timeout
         while link.last_hb < 0 and time.monotonic() < end:
             link.gcs_heartbeat()
@@ -157,10 +158,13 @@ def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
 def upload_fleet(folder: Path, connections: dict[str, str], opt: ProtocolOptions | None = None,
                  connect_timeout: float = 10.0, gcs_sysid: int = 255,
                  max_transit: float | None = None,
-                 airborne: frozenset[str] = frozenset()) -> list[VehicleUpload]:
+                 airborne: frozenset[str] = frozenset(),
+                 keys: dict[str, Path | None] | None = None) -> list[VehicleUpload]:
     """Upload every vehicle of an export folder; one VehicleUpload per vehicle, in order.
     max_transit m (None: not checked) and airborne (the names that may be in the air): the
-    refusals (:func:`refusals`)."""
+    refusals (:func:`refusals`); keys: each vehicle's MAVLink 2 signing key file
+    (signing.vehicle_keys; a keyed link signs everything and refuses a vehicle that does
+    not sign, as fly's)."""
     doc, plans = read_export(folder)
     fence = doc.get("fence") or {}
     alt = (str(fence["alt_max_parameter"]), float(fence["alt_max"])) \
@@ -173,7 +177,8 @@ def upload_fleet(folder: Path, connections: dict[str, str], opt: ProtocolOptions
     threads = [threading.Thread(target=_one, args=(r, plans[r.name], alt,
                                                    opt or ProtocolOptions(), connect_timeout,
                                                    gcs_sysid, max_transit,
-                                                   r.name in airborne), daemon=True)
+                                                   r.name in airborne,
+                                                   (keys or {}).get(r.name)), daemon=True)
                for r in results]
     for t in threads:
         t.start()
