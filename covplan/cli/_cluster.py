@@ -15,16 +15,21 @@ from covplan.sweep._dask import Tls
 
 Security = Annotated[Path | None, typer.Option(
     help="With a tls:// --scheduler: a YAML file naming this client's TLS identity, `ca`, "
-    "`cert` and `key` (PEM files, paths relative to it); see the README's cluster recipe.")]
+    "`cert` and `key` (PEM files, paths relative to it); see the README's cluster recipe. "
+    "Default: the mission's sweep.security.")]
 Insecure = Annotated[bool, typer.Option(
     "--insecure", help="Accept a plain tcp:// --scheduler that is not on this machine (anyone "
     "who reaches it can run code on every worker).")]
 
 
-def check_cluster(scheduler: str | None, security: Path | None, insecure: bool) -> Tls | None:
-    """The TLS identity of ``--security`` (None without it), the file read and the
+def check_cluster(scheduler: str | None, security: Path | None, insecure: bool,
+                  mission_security: Path | None = None) -> Tls | None:
+    """The TLS identity of ``--security`` (else of the mission's ``sweep.security``,
+    ``mission_security``, with a ``--scheduler``; None without either), the file read and the
     ``--scheduler`` address checked before anything else is done, and before any
     connection: one line on bad input or a scheduler covplan must not talk to."""
+    if security is None and scheduler is not None:
+        security = mission_security  # the embedded cluster needs none: then it is not read
     if security is not None and scheduler is None:
         raise InputError("--security: needs --scheduler tls://host:port (the embedded cluster "
                          "runs on this machine only)")

@@ -7,7 +7,7 @@ Paths inside a mission are relative to the mission file.
 
 One module per section, the dataclass next to its parser (``structure``, ``footprint``,
 ``collision`` with ``obstacles``, ``camera``, ``agents``, ``planner``, ``events``, ``smooth``,
-``fly``, ``export``, ``geo``); ``mission`` holds the top level; ``validate`` the shared checks.
+``fly``, ``export``, ``sweep``, ``geo``); ``mission`` holds the top level; ``validate`` the shared checks.
 Callers import from ``covplan.mission`` itself.
 """
 
@@ -29,11 +29,12 @@ from covplan.mission.planner import (
 )
 from covplan.mission.smooth import Smooth
 from covplan.mission.structure import Crop, ExtractOptions, Structure
+from covplan.mission.sweep import Sweep
 
 __all__ = [
     "AUTOPILOTS", "CAMERA_KEYS", "INITIAL_ASSIGNMENTS", "LAYOUTS", "LOSS_POLICIES", "MAX_STEPS",
     "MIN_START_SEPARATION", "PARTNER_POLICIES", "PITCH_TOL_DEG", "SAFE_ACTIONS",
     "Agent", "AgentLayout", "Bounds", "Camera", "Collision", "Crop", "Event", "Exchange", "Export",
-    "ExtractOptions", "Fly", "Footprint", "Mission", "Planner", "Smooth", "Structure", "Vehicle",
+    "ExtractOptions", "Fly", "Footprint", "Mission", "Planner", "Smooth", "Structure", "Sweep", "Vehicle",
     "load_mission", "parse_mission", "required_separation",
 ]

@@ -29,6 +29,7 @@ from covplan.mission.keys import key
 from covplan.mission.planner import Planner, _parse_planner
 from covplan.mission.smooth import Smooth, parse_smooth
 from covplan.mission.structure import Structure, parse_structure
+from covplan.mission.sweep import Sweep, _parse_sweep
 from covplan.mission.validate import _V
 
 
@@ -77,6 +78,7 @@ class Mission:
     geo_from_structure: bool = key("geo: from-structure, not yet resolved", False, yaml=False)
     layout: AgentLayout | None = key("the spec of generated starts", None, yaml=False)
     export: Export = key("the settings of covplan export", factory=Export)
+    sweep: Sweep = key("the settings of covplan sweep (its cluster's TLS)", factory=Sweep)
 
     SCHEMA: ClassVar[dict[str, Any]] = {  # geo: from-structure needs something to take it from
         "if": {"properties": {"geo": {"const": "from-structure"}}, "required": ["geo"]},
@@ -91,7 +93,7 @@ class Mission:
 
 
 _TOP = ("name", "structure", "landmarks", "footprint", "collision", "agents", "planner",
-        "smooth", "fly", "camera", "events", "obstacles", "geo", "export")
+        "smooth", "fly", "camera", "events", "obstacles", "geo", "export", "sweep")
 
 
 def load_mission(path: Path | str) -> Mission:
@@ -150,4 +152,4 @@ def parse_mission(raw: Any, src: Path) -> Mission:
                          f"[{lo:g}, {hi:g}], got {list(layout.altitude)}")
     return Mission(name, src, structure, landmarks, fp, collision, tuple(agents), planner, smooth,
                    fly, camera, tuple(events), obstacles, geo, geo_from_structure, layout,
-                   _parse_export(v, top.get("export")))
+                   _parse_export(v, top.get("export")), _parse_sweep(v, top.get("sweep")))
