@@ -107,8 +107,8 @@ def sweep_cmd(
     from covplan.sweep.sweep import Cluster, SweepOptions, sweep
 
     with errors():
-        tls = check_cluster(scheduler, security, insecure)
         m = load_mission(mission)
+        tls = check_cluster(scheduler, security, insecure, m.sweep.security)
         counts = parse_counts(agents)
         Ds = parse_floats(D, "--D") if D is not None else None
         inputs = [mission, landmarks]
