@@ -101,6 +101,7 @@ MISSION_RANKS = {
     "covplan.mission.footprint": 1, "covplan.mission.collision": 1, "covplan.mission.camera": 1,
     "covplan.mission.structure": 1, "covplan.mission.planner": 1, "covplan.mission.smooth": 1,
     "covplan.mission.fly": 1, "covplan.mission.export": 1, "covplan.mission.geo": 1,
+    "covplan.mission.sweep": 1,
     "covplan.mission.agents": 2, "covplan.mission.events": 3, "covplan.mission.mission": 4,
     "covplan.mission.schema": 5, "covplan.mission": 6,
 }

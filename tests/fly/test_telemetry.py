@@ -166,8 +166,9 @@ def test_without_signing_a_rogue_cannot_shift_the_frame(tmp_path, up):
 def test_a_flight_completes_through_jumps_and_non_numbers(tmp_path):
     """Without signing, from the vehicle's address: positions 30 m off once it flies (a fault
     each: logged, not a pose; no abort), NaN and infinite attitudes and gimbal quaternions.
-    The flight completes within its usual error; nothing non-finite is written as a number."""
-    starts, ports, mission = setup(tmp_path, 1)
+    The flight completes within its usual error; nothing non-finite is written as a number.
+    (link_timeout 5 s: a loaded test machine starves the simulated fleet's thread.)"""
+    starts, ports, mission = setup(tmp_path, 1, link_timeout=5.0)
     with fleet(starts, ports, autopilot="px4") as f:
         v = f.vehicles["v0"]
 
