@@ -24,10 +24,11 @@ def report_cmd(
     html: Annotated[bool, typer.Option("--html/--no-html", help="Write report.html.")] = True,
     force: Force = False,
 ) -> None:
-    """See and trust a plan before anything flies: the paper's figures and a coverage audit.
+    """See and trust a plan before anything flies: verdicts, the paper's figures and an audit.
 
-    footprint (Fig. 1), snapshots (Fig. 2), coverage (Fig. 3), trajectories (Fig. 7),
-    flight_coverage (Fig. 8), report.html, audit.yaml and unseen.ply.
+    Leads with four verdicts (certificate, safety, tracking, seen), each green, amber or red
+    with its thresholds; then footprint (Fig. 1), snapshots (Fig. 2), coverage (Fig. 3),
+    trajectories (Fig. 7), flight_coverage (Fig. 8), report.html, audit.yaml and unseen.ply.
 
     Example:  covplan report out -m missions/paper_sim.yaml -o out/report
     """
@@ -46,35 +47,43 @@ def report_cmd(
         print_audit(doc, output, [output / f.name for f in files])
 
 
+LEVEL_STYLE = {"green": "bold green", "amber": "bold yellow", "red": "bold red",
+               "grey": "bold"}
+
+
 def print_audit(doc: dict, output: Path, files: list[Path]) -> None:
-    t = Table(title=f"covplan report -> {output}", title_justify="left")
-    for col in ("agent", "landmarks", "stand-off median (min-max)", "D", "view angle median/p90",
-                "seen by owner"):
-        t.add_column(col)
+    """The verdicts first (as report.html and audit.yaml's ``verdicts`` word them), then the
+    per-agent table, then what was written. Lines are never cut (soft wrap)."""
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.measure import Measurement
+
+    from covplan.report.verdicts import degrees, metres, pct
+
+    out.print(f"covplan report -> {output}", soft_wrap=True)
+    width = max(len(v["what"]) for v in doc["verdicts"])
+    for v in doc["verdicts"]:
+        lv = v["verdict"]
+        out.print(f"{v['what'].capitalize():<{width}}  [{LEVEL_STYLE[lv]}]{lv.upper():<5}[/]  "
+                  f"{escape(v['summary'])}", soft_wrap=True)
+        for d in v["details"]:
+            out.print(f"    {escape(d)}", soft_wrap=True)
+        out.print(f"    [dim]{escape(v['thresholds'])}[/]", soft_wrap=True)
+    t = Table(title="per agent", title_justify="left")
+    for col in ("agent", "landmarks", "stand-off median (min to max)", "D",
+                "view angle median / p90", "seen by owner"):
+        t.add_column(col, no_wrap=True)
     for a in doc["agents"]:
         s, v = a["standoff"], a["view_angle_deg"]
-        t.add_row(a["name"], str(a["landmarks"]), f"{s['median']} ({s['min']}-{s['max']}) m",
-                  f"{s['D']:g}", f"{v['median']} / {v['p90']} deg", f"{a['seen_by_owner']:.1%}")
-    out.print(t)
-    c, v, sf = doc["coverage"], doc["voronoi"], doc["safety"]
-    out.print(f"Voronoi certificate: {'passed' if v['passed'] else '[red]FAILED[/]'} (max vis gap "
-              f"{v['max_vis_gap']}, max gradient {v['max_gradient']})")
-    out.print(f"seen: {c['seen_by_owner']:.1%} of {c['landmarks']} landmarks by their owner, "
-              f"{c['seen_by_any']:.1%} by any agent; {c['unseen']} unseen -> unseen.ply "
-              f"(surface: {doc['surface']})")
-    why = c.get("unseen_by_owner_why")
-    if why:
-        out.print("not seen by their owner, why: " + ", ".join(
-            f"{k.replace('_', ' ')} {n}" for k, n in why.items()))
-    if c.get("standoff_outside_band"):
-        out.print(f"[yellow]median stand-off outside the camera's band:[/] "
-                  f"{', '.join(c['standoff_outside_band'])}")
-    for kind in ("planned", "smoothed", "flown"):
-        if kind in sf:
-            k = sf[kind]
-            out.print(f"safety ({kind}): closest agents {k['between_agents']} m "
-                      f"{k['pair'] or ''}, closest to the structure {k['to_structure']} m "
-                      f"(rho {sf['rho']:g})")
-    out.print(f"safety: {'passed' if sf['passed'] else '[red]FAILED[/]'}"
-              + "".join(f"; {f}" for f in sf.get("failures", [])), soft_wrap=True)
-    out.print("wrote " + ", ".join(f.name for f in files))
+        t.add_row(a["name"], str(a["landmarks"]),
+                  f"{metres(s['median'])} ({metres(s['min'])} to {metres(s['max'])})",
+                  metres(s["D"]), f"{degrees(v['median'])} / {degrees(v['p90'])}",
+                  pct(a["seen_by_owner"]))
+    # at its natural width, never cut to the console's (80 columns off a terminal)
+    natural = Measurement.get(out, out.options.update(max_width=1000), t).maximum
+    wide = Console(file=out.file, width=max(out.width, natural), highlight=False,
+                   force_terminal=out.is_terminal, no_color=out.no_color)
+    wide.print(t)
+    out.print(f"unseen by every agent: {doc['coverage']['unseen']} -> unseen.ply (surface: "
+              f"{doc['surface']})", soft_wrap=True)
+    out.print("wrote " + ", ".join(f.name for f in files), soft_wrap=True)

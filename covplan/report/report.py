@@ -16,7 +16,6 @@ are any: PATH may be a plan, trajectory or flight folder, or the output folder o
 
 from __future__ import annotations
 
-import base64
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,10 +35,17 @@ from covplan.io.landmarks import Landmarks  # noqa: E402
 from covplan.io.surface import Surface, landmark_spacing  # noqa: E402
 from covplan.mission import Mission  # noqa: E402
 from covplan.plan import kernels  # noqa: E402
-from covplan.plan.folder import PlanData, read_changes, read_exchanges, read_plan  # noqa: E402
+from covplan.plan.folder import (  # noqa: E402
+    PlanData,
+    certificate_failures,
+    read_changes,
+    read_exchanges,
+    read_plan,
+)
 from covplan.plan.model import FootprintParams, footprint  # noqa: E402
 from covplan.plan.planner import agent_footprint  # noqa: E402
 from covplan.report import segments  # noqa: E402
+from covplan.report import verdicts as vd  # noqa: E402
 from covplan.report.audit import (  # noqa: E402
     REASONS,
     angles_to_inward,
@@ -54,6 +60,9 @@ from covplan.smooth.folder import Trajectories, read_trajectories  # noqa: E402
 from covplan.smooth.smooth import SEPARATION_TOL, required_separation  # noqa: E402
 
 FIGURES = ("footprint", "snapshots", "coverage", "trajectories", "flight_coverage")
+FOOTPRINT_LABEL = {  # footprint.png's colour bar, per footprint model
+    "paper": "how well a landmark there is seen: f of (15), m² (0 is best)",
+    "camera": "how well a landmark there is seen: f of the camera model, m² (D² is best)"}
 DPI = 110
 # What the pictures draw; the audit always uses every landmark.
 DRAW_POINTS = 20_000  # landmarks per 3-D panel of a figure (a PNG shows no more)
@@ -168,6 +177,10 @@ def check_same_run(plan: PlanData, traj: Trajectories) -> None:
                                      "trajectories smoothed from that plan (a folder of "
                                      "another run?)")
 
+
+FLOWN_SPEED_NOTE = ("The bound holds for the references. The flown speed (dotted) may cross it:\n"
+                    "a vehicle lagging behind its reference speeds up to catch up, and\n"
+                    "position noise adds to a speed taken from positions 0.25 s apart.")
 
 FLIGHT_COLUMNS = ["agent", "t", "x_ref", "y_ref", "z_ref", "yaw_ref", "pitch_ref", "x", "y", "z",
                   "yaw", "pitch"]
@@ -335,7 +348,7 @@ def fig_footprint(inp: Inputs, mission: Mission | None):  # type: ignore[no-unty
         F = footprint(np.zeros(3), np.array([1.0, 0, 0]), pts, V, fp).reshape(X.shape)
         cs = ax.contourf(X, Y, F, levels=20, cmap="viridis")
         ax.contour(X, Y, F, levels=10, colors="k", linewidths=0.4)
-        fig.colorbar(cs, ax=ax, label="f (15)")
+        fig.colorbar(cs, ax=ax, label=FOOTPRINT_LABEL[fp.model])
         ax.plot([0], [0], "r^", ms=9, label="sensor")
         ax.annotate("", xy=(0.6 * fp.D, 0), xytext=(0, 0), arrowprops={"arrowstyle": "->",
                                                                          "color": "r"})
@@ -445,25 +458,32 @@ def fig_trajectories(inp: Inputs):  # type: ignore[no-untyped-def]
     names = inp.plan.names
     col = colors(len(names))
     LP = inp.plan.landmarks.positions
-    fig = plt.figure(figsize=(15, 6.5))
-    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    fig = plt.figure(figsize=(15, 7.5))
+    # drawn in the order given (planned last, on top): mplot3d's own depth sort would bury
+    # the planned lines under the smoothed ones that follow them closely
+    ax = fig.add_subplot(1, 2, 1, projection="3d", computed_zorder=False)
     LPd = LP[subset(len(LP), DRAW_POINTS)]
-    ax.scatter(*LPd.T, c="0.6", s=2, depthshade=False)
+    ax.scatter(*LPd.T, c="0.6", s=2, depthshade=False, zorder=1)
     pts = [LPd]
     for i, name in enumerate(names):
-        if name in inp.plan.paths:
-            P = inp.plan.paths[name][1]
-            ax.plot(*P.T, color=col[i], lw=0.8, ls="--", label=f"{name} planned")
-            pts.append(P)
         if inp.traj is not None and name in inp.traj.agents:
             R = inp.traj.agents[name]["pos"]
-            ax.plot(*R.T, color=col[i], lw=1.8, label=f"{name} smoothed")
+            ax.plot(*R.T, color=col[i], lw=3.0, alpha=0.45, zorder=2, label=f"{name} smoothed")
         if inp.flight is not None and name in inp.flight:
             F = inp.flight[name]["pos"]
-            ax.plot(*F[::5].T, color=col[i], lw=0, marker=".", ms=2, label=f"{name} flown")
+            ax.plot(*F[::5].T, color=col[i], lw=0, marker=".", ms=3, zorder=3,
+                    label=f"{name} flown")
+        if name in inp.plan.paths:
+            P = inp.plan.paths[name][1]
+            ax.plot(*P.T, color="k", lw=2.2, ls="-", zorder=4)  # a dark edge under the dashes
+            ax.plot(*P.T, color=col[i], lw=1.4, ls=(0, (4, 2)), zorder=5,
+                    label=f"{name} planned")
+            pts.append(P)
     set_equal_3d(ax, np.vstack(pts))
-    ax.set_title("Paths (Fig. 7): planned --, smoothed —, flown ·" + _drawn(len(LP), DRAW_POINTS))
-    ax.legend(fontsize=6, ncol=2)
+    ax.set_title("Paths (Fig. 7): planned (dashed, on top), smoothed (wide, pale), flown (dots)"
+                 + _drawn(len(LP), DRAW_POINTS), fontsize=10)
+    ax.legend(fontsize=9, ncol=min(3, 1 + (inp.traj is not None) + bool(inp.flight)),
+              loc="upper center", bbox_to_anchor=(0.5, -0.02), frameon=False)
     a2 = fig.add_subplot(1, 2, 2)
     if inp.traj is not None:
         bound = float(inp.traj.doc["parameters"]["speed"])
@@ -481,19 +501,24 @@ def fig_trajectories(inp: Inputs):  # type: ignore[no-untyped-def]
                     pg = np.column_stack([np.interp(tg, f["t"], f["pos"][:, c]) for c in range(3)])
                     v = np.linalg.norm(np.diff(pg, axis=0), axis=1) / 0.25
                     a2.plot(tg[1:] - 0.125, v, color=col[i], lw=0.8, alpha=0.6, ls=":")
-        a2.axhline(bound, color="r", ls="--", label=f"bound {bound:g} m/s")
-        a2.set_title("Speed of the references (dotted: flown) against the bound")
+        a2.axhline(bound, color="r", ls="--",
+                   label=f"speed bound {bound:g} m/s (smooth keeps the references under it)")
+        a2.set_title("Speed of the references (solid) and flown (dotted) against the bound")
+        if inp.flight:
+            a2.text(0.01, 0.01, FLOWN_SPEED_NOTE, transform=a2.transAxes, fontsize=8,
+                    va="bottom", ha="left", wrap=True, color="0.25")
     else:
         for i, name in enumerate(names):
             t, P, _ = inp.plan.paths[name]
             v = np.linalg.norm(np.diff(P, axis=0), axis=1) / np.maximum(np.diff(t), 1e-9)
             a2.plot(t[1:], v, color=col[i], label=name)
         bound = float(inp.plan.doc["parameters"]["planner"]["max_speed"])
-        a2.axhline(bound, color="r", ls="--", label=f"max_speed {bound:g} m/s")
+        a2.axhline(bound, color="r", ls="--",
+                   label=f"planner max_speed {bound:g} m/s (a step's speed stays under it)")
         a2.set_title("Planner speed (no trajectory folder)")
     a2.set_xlabel("t (s)")
     a2.set_ylabel("speed (m/s)")
-    a2.legend(fontsize=7)
+    a2.legend(fontsize=9)
     fig.tight_layout()
     return fig
 
@@ -799,15 +824,28 @@ def safety_verdict(tracks: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]],
 # ----------------------------------------------------------------------------- html
 
 
-def html_page(inp: Inputs, audit_doc: dict, images: dict[str, Path]) -> str:
+def scene_extent(inp: Inputs) -> float:
+    """The largest side (m) of the box around the landmarks and the planned paths."""
+    pts = [inp.plan.landmarks.positions] + [p[1] for p in inp.plan.paths.values()]
+    allp = np.vstack(pts)
+    return max(float((allp.max(axis=0) - allp.min(axis=0)).max()), 1e-3)
+
+
+CONE_SHARE = 0.06  # a final-pose cone is this share of the scene's extent long
+
+
+def view_3d(inp: Inputs) -> tuple[object, np.ndarray]:
+    """report.html's 3-D view (a plotly figure) and the (M,) mask of the landmarks it draws:
+    landmarks by owner, planned (and flown) paths, final poses as cones sized from the
+    scene's extent (CONE_SHARE of it), axes in metres."""
     import plotly.graph_objects as go
-    import plotly.io as pio
 
     names = inp.plan.names
     col = colors(len(names))
     lm = inp.plan.landmarks
     drawn = np.zeros(len(lm), dtype=bool)
     drawn[subset(len(lm), HTML_POINTS)] = True
+    cone = CONE_SHARE * scene_extent(inp)
     fig = go.Figure()
     for i, name in enumerate(names):
         own = inp.plan.owner == i
@@ -822,56 +860,68 @@ def html_page(inp: Inputs, audit_doc: dict, images: dict[str, Path]) -> str:
             P = inp.plan.paths[name][1][:: max(1, len(inp.plan.paths[name][1]) // 400)]
             fig.add_trace(go.Scatter3d(x=P[:, 0], y=P[:, 1], z=P[:, 2], mode="lines",
                                        line={"color": c, "width": 3}, name=f"{name} path"))
+        if inp.flight and name in inp.flight:
+            F = inp.flight[name]["pos"]
+            F = F[np.isfinite(F).all(axis=1)]
+            F = F[:: max(1, len(F) // 400)]
+            if len(F):
+                fig.add_trace(go.Scatter3d(x=F[:, 0], y=F[:, 1], z=F[:, 2], mode="lines",
+                                           line={"color": c, "width": 2, "dash": "dot"},
+                                           name=f"{name} flown"))
         a = next(x for x in inp.plan.doc["agents"] if x["name"] == name)
-        p, u = a["position"], a["direction"]
+        p = np.asarray(a["position"], dtype=float)
+        u = np.asarray(a["direction"], dtype=float)
+        u = cone * u / max(float(np.linalg.norm(u)), 1e-12)
+        # sizemode raw: the cone is as long as its vector, whatever the scale of the scene
         fig.add_trace(go.Cone(x=[p[0]], y=[p[1]], z=[p[2]], u=[u[0]], v=[u[1]], w=[u[2]],
-                              sizemode="absolute", sizeref=0.5, anchor="tail",
+                              sizemode="raw", sizeref=1.0, anchor="tail",
                               colorscale=[[0, c], [1, c]], showscale=False,
-                              name=f"{name} final pose"))
-    fig.update_layout(scene={"aspectmode": "data"}, height=700, margin={"l": 0, "r": 0, "t": 30,
-                                                                         "b": 0},
-                      title="Landmarks by owner, paths and final poses")
+                              name=f"{name} final pose", showlegend=True))
+    axis = {"title": {"text": ""}}
+    fig.update_layout(
+        scene={"aspectmode": "data",
+               "xaxis": {**axis, "title": {"text": "x (m)"}},
+               "yaxis": {**axis, "title": {"text": "y (m)"}},
+               "zaxis": {**axis, "title": {"text": "z (m)"}}},
+        height=700, margin={"l": 0, "r": 0, "t": 30, "b": 0},
+        title=f"Landmarks by owner, paths and final poses (cones {cone:.3g} m long)")
+    return fig, drawn
+
+
+def html_page(inp: Inputs, audit_doc: dict, images: dict[str, Path],
+              verdicts: list[vd.Verdict] | None = None) -> str:
+    import plotly.io as pio
+
+    from covplan.report import page
+
+    lm = inp.plan.landmarks
+    fig, drawn = view_3d(inp)
     plot = pio.to_html(fig, full_html=False, include_plotlyjs=True,
                        div_id="covplan-3d", config={"displaylogo": False})
-    imgs = []
-    for name, path in images.items():
-        data = base64.b64encode(path.read_bytes()).decode()
-        mime = "image/png" if path.suffix == ".png" else "image/svg+xml"
-        imgs.append(f'<h2>{name}</h2><img alt="{name}" src="data:{mime};base64,{data}" '
-                    'style="max-width:100%">')
-    cov = audit_doc["coverage"]
-    rows = "".join(
-        f"<tr><td>{a['name']}</td><td>{a['landmarks']}</td><td>{a['standoff']['median']}"
-        f"{' &#9888; outside the band' if a['standoff'].get('outside_band') else ''}</td>"
-        f"<td>{a['standoff']['D']}</td><td>{a['view_angle_deg']['median']}</td>"
-        f"<td>{a['seen_by_owner']}</td>"
-        + "".join(f"<td>{a.get('unseen_why', {}).get(k, '')}</td>" for k in REASONS)
-        + "</tr>" for a in audit_doc["agents"])
-    why = cov.get("unseen_by_owner_why", {})
-    why_line = ", ".join(f"{k.replace('_', ' ')} {why[k]}" for k in REASONS if k in why)
-    flagged = cov.get("standoff_outside_band", [])
-    return (
-        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>covplan report</title>"
-        "<style>body{font-family:sans-serif;margin:2em}td,th{padding:4px 10px;"
-        "border-bottom:1px solid #ddd}</style></head><body>"
-        f"<h1>covplan report: {inp.plan.doc.get('mission', {}).get('name', '')}</h1>"
-        f"<p>converged: {inp.plan.doc.get('converged')} ({inp.plan.doc.get('reason', '')})</p>"
-        f"<p>landmarks {cov['landmarks']}: seen by their owner {cov['seen_by_owner']}, by any "
-        f"agent {cov['seen_by_any']}, unseen {cov['unseen']}</p>"
-        + (f"<p>not seen by their owner, why (first failing test): {why_line}</p>"
-           if why_line else "")
-        + (f"<p>&#9888; median stand-off outside the camera's band: {', '.join(flagged)}</p>"
-           if flagged else "")
-        + "<table><tr><th>agent</th><th>landmarks</th><th>stand-off median (m)</th><th>D</th>"
-        "<th>view angle median (deg)</th><th>seen by owner</th>"
-        + "".join(f"<th>{k.replace('_', ' ')}</th>" for k in REASONS)
-        + f"</tr>{rows}</table>"
-        + (f"<p>The 3-D view draws {int(drawn.sum()):,} of {len(lm):,} landmarks (evenly "
-           "spread); the figures draw at most "
-           f"{DRAW_POINTS:,}; the audit above uses every landmark.</p>"
-           if len(lm) > HTML_POINTS else "")
-        + reconfiguration_rows(inp)
-        + f"{plot}{''.join(imgs)}</body></html>")
+    verdicts = verdicts if verdicts is not None else verdict_list(inp, audit_doc, None)
+    drawn_note = (f"<p>The 3-D view draws {int(drawn.sum()):,} of {len(lm):,} landmarks (evenly "
+                  "spread); the figures draw at most "
+                  f"{DRAW_POINTS:,}; the audit above uses every landmark.</p>"
+                  if len(lm) > HTML_POINTS else "")
+    body = (page.agent_table(audit_doc, REASONS) + drawn_note + reconfiguration_rows(inp)
+            + '<section id="view3d"><h2>The scene in 3-D: landmarks by owner, paths and final '
+              "poses</h2><p>Drag to turn, scroll to zoom; axes in metres.</p>"
+            + plot + "</section>" + page.figure_sections(images))
+    name = inp.plan.doc.get("mission", {}).get("name", "")
+    return page.page(f"covplan report: {name}", inp.found, verdicts, body)
+
+
+def verdict_list(inp: Inputs, audit_doc: dict, mission: Mission | None,
+                 opt: vd.VerdictOptions | None = None) -> list[vd.Verdict]:
+    """The four verdicts of the report (covplan.report.verdicts) on its inputs and audit."""
+    opt = opt or vd.VerdictOptions()
+    fps = footprints(inp, mission)
+    D = {n: f.D for n, f in fps.items()}
+    return [vd.certificate_verdict(inp.plan.doc, certificate_failures(inp.plan.doc),
+                                   inp.reconfigurations),
+            vd.safety_verdict(audit_doc["safety"], opt),
+            vd.tracking_verdict(vd.tracking_errors(inp.flight), D, opt),
+            vd.seen_verdict(audit_doc["coverage"], REASONS, opt)]
 
 
 def make_report(path: Path, mission: Mission | None, out: Path, fmt: str = "png",
@@ -907,8 +957,17 @@ def make_report(path: Path, mission: Mission | None, out: Path, fmt: str = "png"
         progress("audit: ray casting lines of sight")
     surface = structure_surface(inp, mission)
     doc, unseen = audit(inp, mission, surface)
-    (out / "audit.yaml").write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None,
-                                                   width=100))
+    verdicts = verdict_list(inp, doc, mission)
+    doc = {"verdicts": [v.as_doc() for v in verdicts], **doc}
+    if inp.flight:
+        doc["tracking"] = {n: {k: None if v is None else sig(v, 4) for k, v in e.items()}
+                           for n, e in vd.tracking_errors(inp.flight).items()}
+    # the verdicts in block style (a line per detail), the numbers in flow style as before
+    head = yaml.safe_dump({"verdicts": doc["verdicts"]}, sort_keys=False,
+                          default_flow_style=False, width=100, allow_unicode=True)
+    rest = yaml.safe_dump({k: v for k, v in doc.items() if k != "verdicts"}, sort_keys=False,
+                          default_flow_style=None, width=100, allow_unicode=True)
+    (out / "audit.yaml").write_text(head + rest, encoding="utf-8")
     written.append(out / "audit.yaml")
     from covplan.io.landmarks import write_landmarks
 
@@ -919,7 +978,8 @@ def make_report(path: Path, mission: Mission | None, out: Path, fmt: str = "png"
     if html:
         if progress:
             progress("report.html")
-        (out / "report.html").write_text(html_page(inp, doc, images))
+        (out / "report.html").write_text(html_page(inp, doc, images, verdicts),
+                                         encoding="utf-8")
         written.append(out / "report.html")
     return doc, written
 

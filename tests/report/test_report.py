@@ -88,7 +88,21 @@ def test_report_figures_audit_and_html(request, tmp_path, which):
     assert abs(sum(per) - (1 - cov["seen_by_owner"]) * cov["landmarks"]) <= 1
     assert cov["standoff_outside_band"] == [a["name"] for a in doc["agents"]
                                             if a["standoff"]["outside_band"]]
-    assert "not seen by their owner, why" in r.output
+    # the verdicts lead the output, as audit.yaml words them
+    assert [v["what"] for v in doc["verdicts"]] == ["certificate", "safety", "tracking", "seen"]
+    lines = r.output.splitlines()
+    for v in doc["verdicts"]:
+        line = next(ln for ln in lines if ln.startswith(v["what"].capitalize()))
+        assert v["verdict"].upper() in line and v["summary"] in line
+    tracking = next(v for v in doc["verdicts"] if v["what"] == "tracking")
+    if which == "paper":  # not flown
+        assert tracking["verdict"] == "grey" and "tracking" not in doc
+    else:
+        assert tracking["verdict"] in ("green", "amber", "red")
+        assert doc["tracking"]
+        for e in doc["tracking"].values():
+            assert 0 <= e["final"] <= e["max"] and 0 <= e["mean"] <= e["max"]
+    assert "converged: " not in r.output and "['" not in r.output
     html = (out / "report.html").read_text()
     assert "out of view" in html and "too far" in html
     p = _Collect()
@@ -329,8 +343,12 @@ def test_safety_fails_for_an_agent_closer_than_rho_to_the_structure(tmp_path):
     assert sf["passed"] is False
     assert any(f.startswith("planned: agent near comes") and "from the structure" in f
                for f in sf["failures"]), sf["failures"]
-    line = next(ln for ln in r.output.splitlines() if ln.startswith("safety: "))
-    assert "FAILED" in line and "agent near" in line
+    line = next(ln for ln in r.output.splitlines() if ln.startswith("Safety "))
+    assert "RED" in line and "failed:" in line
+    assert any(ln.strip().startswith("planned: agent near comes") for ln in r.output.splitlines())
+    v = next(v for v in yaml.safe_load((out / "audit.yaml").read_text())["verdicts"]
+             if v["what"] == "safety")
+    assert v["verdict"] == "red"
 
 
 def test_report_takes_a_mission_with_generated_starts(tmp_path):
