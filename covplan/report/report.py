@@ -61,8 +61,8 @@ from covplan.smooth.smooth import SEPARATION_TOL, required_separation  # noqa: E
 
 FIGURES = ("footprint", "snapshots", "coverage", "trajectories", "flight_coverage")
 FOOTPRINT_LABEL = {  # footprint.png's colour bar, per footprint model
-    "paper": "how well a landmark there is seen: f of (15), m² (0 is best)",
-    "camera": "how well a landmark there is seen: f of the camera model, m² (D² is best)"}
+    "paper": "how well a landmark there is seen\nf of (15), m² (0 is best)",
+    "camera": "how well a landmark there is seen\nf of the camera model, m² (D² is best)"}
 DPI = 110
 # What the pictures draw; the audit always uses every landmark.
 DRAW_POINTS = 20_000  # landmarks per 3-D panel of a figure (a PNG shows no more)
@@ -356,7 +356,7 @@ def fig_footprint(inp: Inputs, mission: Mission | None):  # type: ignore[no-unty
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.set_title(f"D={fp.D:g}, α={fp.alpha:g}, β={fp.beta:g}, γ={fp.gamma:g}\n"
+        ax.set_title(f"D = {fp.D:g} m, α = {fp.alpha:g}, β = {fp.beta:g}, γ = {fp.gamma:g}\n"
                      f"({', '.join(names[:4])}{'…' if len(names) > 4 else ''})", fontsize=9)
         ax.legend(loc="lower right", fontsize=7)
     fig.suptitle("Footprint (Fig. 1): landmark normal facing the sensor")
