@@ -38,6 +38,7 @@ FIGURE_TITLES = {
 STYLE = """
 body{font-family:sans-serif;margin:2em;max-width:1400px;color:#1f2328}
 td,th{padding:4px 10px;border-bottom:1px solid #ddd;text-align:left}
+td{white-space:nowrap}
 .verdicts{display:grid;grid-template-columns:repeat(auto-fit,minmax(300px,1fr));gap:12px}
 .verdict{border-radius:8px;padding:10px 14px;border:2px solid}
 .verdict h3{margin:0 0 6px 0;font-size:1.1em}
