@@ -1,6 +1,6 @@
 """The package map: a lower package never imports a higher one, nor a sibling stage.
 
-    io  <-  mission  <-  plan  <-  extract, smooth  <-  fly, report  <-  sweep, export  <-  cli
+    io  <-  mission  <-  plan  <-  extract, smooth  <-  fly, report  <-  sweep, export, agent  <-  cli
 
 Every import in every module is checked, the ones inside functions too, by walking the AST.
 
@@ -32,6 +32,7 @@ LAYERS = {
     "covplan.report": 5,
     "covplan.sweep": 6,
     "covplan.export": 6,
+    "covplan.agent": 6,  # one process per agent: the planner's kernels, the flight's code
     "covplan.cli": 9,
 }
 

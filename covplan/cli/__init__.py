@@ -21,6 +21,7 @@ def _load() -> Any:
     # isort: off
     # Importing the command modules registers their commands, in pipeline order for --help.
     from covplan.cli import extract, plan, smooth, fly, sim, run, report, sweep, export, upload, schema  # noqa: F401
+    from covplan.cli import agent, watch  # noqa: F401
     # isort: on
     from covplan.cli._app import app
 

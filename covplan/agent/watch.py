@@ -1,0 +1,248 @@
+"""The ground side of ``covplan agent`` teams (``covplan watch``): it only observes and
+commands. It hears every agent's pose and registers over Zenoh, merges the registers as
+the agents do (so its owner of each landmark is the team's), checks the ownership at every
+sample, and ends with a plan folder of what it saw (``covplan report`` reads it)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from covplan.agent import ledger
+from covplan.agent._zenoh import Bus, BusOptions
+from covplan.agent.agent import digest, prefix_of
+from covplan.agent.ledger import WireError, pack, unpack
+from covplan.io.landmarks import Landmarks
+from covplan.mission import Mission
+from covplan.plan.local import AgentModel, observed_result
+from covplan.plan.planner import ExchangeRecord, OwnerChange, PlanResult
+
+
+@dataclass(frozen=True)
+class WatchOptions:
+    """sample_period: wall s between samples (a path record and an ownership check each).
+    grace: s a departed agent may still hold landmarks (the agents' lease + settle, + 1 s)
+    before the sample counts them as held by no one. linger: wall s the team must stay
+    certified before ``certified`` is reported."""
+
+    sample_period: float = 0.1
+    grace: float = 2.2
+    linger: float = 0.5
+    prefix: str | None = None
+    bus: BusOptions = field(default_factory=BusOptions)
+
+
+@dataclass
+class Member:
+    alive: bool = False
+    seen: bool = False
+    gone_at: float | None = None
+    status: dict = field(default_factory=dict)
+    reg: np.ndarray | None = None
+    pose_at: float = 0.0
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One ownership check: t s (the team's time), landmarks held by a departed agent past
+    the grace ("by no one"), landmarks two live agents each claim in their own latest
+    registers (hand-overs in flight), present agents."""
+
+    t: float
+    wall: float
+    dead_held: int
+    doubles: int
+    present: int
+
+
+class Observer:
+    def __init__(self, mission: Mission, lm: Landmarks, opt: WatchOptions) -> None:
+        self.mission, self.lm, self.opt = mission, lm, opt
+        model = AgentModel(mission, lm, mission.agents[0].name)
+        self.names = model.names
+        self.n = len(self.names)
+        self.start_P = model.P.copy()
+        self.start_U = model.U.copy()
+        self.pfx = prefix_of(mission, opt.prefix)
+        self.reg = ledger.initial(model.initial_owner)
+        self.members = [Member() for _ in self.names]
+        self.lock = threading.Lock()
+        self.exchanges: list[ExchangeRecord] = []
+        self.changes: list[OwnerChange] = []
+        self.samples: list[Sample] = []
+        self.rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.t = 0.0
+        self.wall0 = time.monotonic()
+        self.bus: Bus | None = None
+        self.certified_since: float | None = None
+        self.events: list[str] = []
+
+    def start(self) -> None:
+        bus = self.bus = Bus(self.opt.bus)
+        bus.subscribe(f"{self.pfx}/*/pose", self.on_pose)
+        bus.subscribe(f"{self.pfx}/*/set", self.on_set)
+        bus.subscribe(f"{self.pfx}/*/exchange", self.on_exchange)
+        bus.watch_liveliness(f"{self.pfx}/alive/*", self.on_alive)
+
+    def close(self) -> None:
+        if self.bus is not None:
+            self.bus.close()
+
+    def _who(self, h: dict) -> int | None:
+        k = h.get("i")
+        return k if isinstance(k, int) and 0 <= k < self.n else None
+
+    def on_pose(self, key: str, data: bytes) -> None:
+        try:
+            h, _ = unpack(data)
+        except WireError:
+            return
+        k = self._who(h)
+        if k is None:
+            return
+        with self.lock:
+            self.members[k].status = h
+            self.members[k].pose_at = time.monotonic()
+
+    def on_set(self, key: str, data: bytes) -> None:
+        try:
+            h, (reg,) = unpack(data)
+        except (WireError, ValueError):
+            return
+        k = self._who(h)
+        if k is None or reg.shape != self.reg.shape:
+            return
+        with self.lock:
+            self.members[k].reg = reg
+            before = ledger.holder(self.reg)
+            ch = ledger.merge(self.reg, reg)
+            if ch.any():
+                after = ledger.holder(self.reg)
+                moved = np.flatnonzero(ch & (before != after))
+                self.changes += [OwnerChange(self.t, int(l_), self.names[int(before[l_])],
+                                             self.names[int(after[l_])]) for l_ in moved]
+
+    def on_exchange(self, key: str, data: bytes) -> None:
+        try:
+            h, _ = unpack(data)
+        except WireError:
+            return
+        k = self._who(h)
+        j = h.get("j")
+        if k is None or not isinstance(j, int) or not 0 <= j < self.n:
+            return
+        with self.lock:
+            self.exchanges.append(ExchangeRecord(float(h.get("t", 0.0)), self.names[k],
+                                                 self.names[j], int(h.get("moved", 0))))
+
+    def on_alive(self, key: str, alive: bool) -> None:
+        name = key.rsplit("/", 1)[-1]
+        if name not in self.names:
+            return
+        k = self.names.index(name)
+        with self.lock:
+            m = self.members[k]
+            m.alive = alive
+            m.seen = m.seen or alive
+            m.gone_at = None if alive else time.monotonic()
+            self.events.append(f"{name} {'joined' if alive else 'left'}")
+
+    # -- commands
+    def command(self, cmd: str, name: str | None = None) -> None:
+        assert self.bus is not None
+        self.bus.put(f"{self.pfx}/command", pack({"cmd": cmd, "name": name}))
+
+    # -- samples
+    def sample(self) -> Sample:
+        now = time.monotonic()
+        with self.lock:
+            P, U = self.start_P.copy(), self.start_U.copy()
+            cov = np.full(self.n, np.nan)
+            present = np.array([m.alive for m in self.members])
+            for k, m in enumerate(self.members):
+                s = m.status
+                if "p" in s:
+                    P[k], U[k] = s["p"], s["u"]
+                    self.t = max(self.t, float(s.get("t", 0.0)))
+                    if present[k]:
+                        cov[k] = float(s.get("cov", np.nan))
+            if self.rows:
+                last = self.rows[-1]
+                keep = ~present
+                P[keep], U[keep] = last[1][keep], last[2][keep]
+            hold = ledger.holder(self.reg)
+            dead = [k for k, m in enumerate(self.members) if not m.alive and m.seen and
+                    m.gone_at is not None and now - m.gone_at > self.opt.grace]
+            dead_held = int(np.isin(hold, dead).sum())
+            claims = np.zeros(len(self.reg), dtype=np.int64)
+            for k, m in enumerate(self.members):
+                if m.alive and m.reg is not None:
+                    claims += ledger.holder(m.reg) == k
+            doubles = int((claims > 1).sum())
+            self.rows.append((self.t, P, U, present, cov))
+            smp = Sample(self.t, now - self.wall0, dead_held, doubles, int(present.sum()))
+            self.samples.append(smp)
+        return smp
+
+    def all_gone(self) -> bool:
+        """Every agent seen has left (and one was seen)."""
+        with self.lock:
+            return any(m.seen for m in self.members) and not any(m.alive for m in self.members)
+
+    def team_certified(self) -> bool:
+        """Every live agent certifies itself on the registers the observer holds too."""
+        now = time.monotonic()
+        with self.lock:
+            alive = [m for m in self.members if m.alive]
+            d = digest(self.reg)
+            if any(m.status.get("done") and m.status.get("digest") == d for m in self.members):
+                return True  # an agent saw the team certified on these registers and ended
+            ok = bool(alive) and all(m.status.get("cert") and m.status.get("digest") == d and
+                                     now - m.pose_at < 1.0 for m in alive)
+        if not ok:
+            self.certified_since = None
+            return False
+        if self.certified_since is None:
+            self.certified_since = now
+        return now - self.certified_since >= self.opt.linger
+
+    def table(self) -> list[dict]:
+        """One row per agent for the live display."""
+        with self.lock:
+            counts = np.bincount(ledger.holder(self.reg), minlength=self.n)
+            rows = []
+            for k, m in enumerate(self.members):
+                s = m.status
+                rows.append({"agent": self.names[k],
+                             "state": "alive" if m.alive else ("gone" if m.seen else "-"),
+                             "p": s.get("p"), "cov": s.get("cov"), "owns": int(counts[k]),
+                             "exchanges": s.get("exchanges", 0), "moved": s.get("moved", 0),
+                             "cert": bool(s.get("cert")) if m.alive else None,
+                             "t": s.get("t")})
+            return rows
+
+    def result(self, reason: str) -> PlanResult:
+        """The plan result of what was observed (certificate re-checked on the last poses)."""
+        with self.lock:
+            rows = list(self.rows)
+            last = max((k for k, r in enumerate(rows) if r[3].any()), default=len(rows) - 1)
+            rows = rows[:last + 1]  # up to the last sample with anyone present
+            owner = ledger.holder(self.reg).astype(np.int64)
+            ex, ch = list(self.exchanges), list(self.changes)
+        t = np.array([r[0] for r in rows])
+        t = np.maximum.accumulate(t)
+        P = np.stack([r[1] for r in rows])
+        U = np.stack([r[2] for r in rows])
+        pr = np.stack([r[3] for r in rows])
+        cov = np.stack([r[4] for r in rows])
+        return observed_result(self.mission, self.lm, self.names, t, P, U, pr, cov, owner, ex,
+                               ch, reason)
+
+    def ownership_csv(self) -> str:
+        lines = ["t,wall,present,dead_held,doubles"]
+        lines += [f"{s.t:.4f},{s.wall:.4f},{s.present},{s.dead_held},{s.doubles}"
+                  for s in self.samples]
+        return "\n".join(lines) + "\n"

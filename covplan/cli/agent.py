@@ -1,0 +1,113 @@
+"""`covplan agent`: one agent of the team as its own process, over Eclipse Zenoh."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from covplan.cli._app import app, err, errors, out
+
+Mission = Annotated[Path, typer.Option("-m", "--mission", help="Mission YAML.",
+                                       show_default=False)]
+Landmarks = Annotated[Path | None, typer.Option(
+    help="Landmark PLY (default: the mission's landmarks, else extract).")]
+Listen = Annotated[list[str] | None, typer.Option(
+    help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).")]
+Connect = Annotated[list[str] | None, typer.Option(
+    help="Zenoh endpoint of a peer to connect to (repeatable; retried until it is up).")]
+User = Annotated[str | None, typer.Option(help="Zenoh user/password authentication: this "
+                                          "process's user (with --password, --credentials).")]
+Password = Annotated[str | None, typer.Option(help="The user's password.")]
+Credentials = Annotated[Path | None, typer.Option(
+    help="The team's credentials dictionary: a file of user:password lines.")]
+Lease = Annotated[float, typer.Option(help="s: the Zenoh lease (liveliness timeout) after which "
+                                      "a silent peer is gone.", min=0.1)]
+Prefix = Annotated[str | None, typer.Option(help="Zenoh key prefix of the team (default "
+                                            "covplan/<mission name>).")]
+Loss = Annotated[float, typer.Option(help="Fault injector: probability that a message this "
+                                     "process sends or a reply it receives is dropped.",
+                                     min=0.0, max=1.0)]
+Delay = Annotated[float, typer.Option(help="Fault injector: s added to every message sent.",
+                                      min=0.0)]
+
+
+def bus_options(listen, connect, user, password, credentials, lease, loss=0.0, delay=0.0,  # type: ignore[no-untyped-def]
+                seed=0):
+    from covplan.agent._zenoh import BusOptions, Faults
+    from covplan.errors import InputError
+
+    if user is not None and credentials is None:
+        raise InputError("--user: needs --credentials (the team's user:password file)")
+    if credentials is not None and not credentials.is_file():
+        raise InputError(f"{credentials}: no such credentials file; expected user:password lines")
+    return BusOptions(tuple(listen or ()), tuple(connect or ()), user, password, credentials,
+                      lease, Faults(loss, delay, seed))
+
+
+@app.command("agent")
+def agent_cmd(
+    mission: Mission,
+    name: Annotated[str, typer.Option("--name", help="This agent's name in the mission.",
+                                      show_default=False)],
+    vehicle: Annotated[str | None, typer.Option(
+        help="MAVLink connection of this agent's own vehicle (not yet: see the README).")] = None,
+    landmarks: Landmarks = None,
+    listen: Listen = None,
+    connect: Connect = None,
+    user: User = None,
+    password: Password = None,
+    credentials: Credentials = None,
+    lease: Lease = 3.0,
+    prefix: Prefix = None,
+    time_scale: Annotated[float, typer.Option(
+        help="Simulated s per wall s (1: real time, as flown).", min=0.001)] = 1.0,
+    duration: Annotated[float | None, typer.Option(
+        help="Simulated s after which the agent stops integrating (default: planner.duration).",
+        min=0.0)] = None,
+    exit_certified: Annotated[bool, typer.Option(
+        "--exit-certified", help="Exit once the team is certified (else hold until the "
+        "ground's stop, abort or remove, or Ctrl-C).")] = False,
+    start_timeout: Annotated[float, typer.Option(
+        help="s to wait for the mission's agents before starting without the missing.",
+        min=0.0)] = 30.0,
+    loss: Loss = 0.0,
+    delay: Delay = 0.0,
+    fault_seed: Annotated[int, typer.Option(help="Seed of the fault injector.")] = 0,
+) -> None:
+    """Run one agent of the team: its own pose, landmarks and control law (the planner's
+    kernels), exchanges with its peers over Zenoh (request/reply), membership by liveliness.
+
+    Example:  covplan agent -m missions/paper_sim.yaml --name uav1 --listen tcp/127.0.0.1:7447
+    --connect tcp/127.0.0.1:7448
+    """
+    with errors():
+        from covplan.agent.agent import Agent, AgentOptions
+        from covplan.cli.extract import load_landmarks_for
+        from covplan.errors import InputError
+        from covplan.mission import load_mission
+
+        if vehicle is not None:
+            raise InputError("--vehicle: flying from covplan agent is not built yet; run "
+                             "without --vehicle (see the README)")
+        m = load_mission(mission)
+        lm, _src = load_landmarks_for(m, landmarks)
+        opt = AgentOptions(time_scale=time_scale, duration=duration,
+                           exit_certified=exit_certified, start_timeout=start_timeout,
+                           prefix=prefix, bus=bus_options(listen, connect, user, password,
+                                                          credentials, lease, loss, delay,
+                                                          fault_seed))
+        t0 = time.monotonic()
+        a = Agent(m, lm, name, opt, say=lambda s: err.print(
+            f"{name} [{time.monotonic() - t0:.2f} s, t={a.model.t:.2f}]: {s}", soft_wrap=True))
+        try:
+            why = a.run()
+        except KeyboardInterrupt:
+            why = "interrupted"
+        mo = a.model
+        out.print(f"{name}: {why or 'stopped'}; t={mo.t:.2f} s, {len(mo.mine)} landmarks, "
+                  f"cov {mo.cov():.6g}, {a.exchanges} exchanges opened moved {a.moved}, "
+                  f"took {a.claimed} of departed agents; sent {a.bus.sent_messages} messages, "
+                  f"{a.bus.sent_bytes} bytes")

@@ -1,0 +1,174 @@
+"""`covplan watch`: the ground side of a `covplan agent` team: observe, command, record."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from covplan.cli._app import Force, app, check_output_folder, err, errors, out
+from covplan.cli.agent import (
+    Connect,
+    Credentials,
+    Landmarks,
+    Lease,
+    Listen,
+    Mission,
+    Password,
+    Prefix,
+    User,
+    bus_options,
+)
+
+
+def _render(obs, smp) -> str:  # type: ignore[no-untyped-def]
+    parts = []
+    for r in obs.table():
+        p = r["p"]
+        pos = "-" if p is None else f"{p[0]:.2f},{p[1]:.2f},{p[2]:.2f}"
+        cov = "-" if r["cov"] is None else f"{r['cov']:.4g}"
+        cert = {True: "cert", False: "", None: ""}[r["cert"]]
+        parts.append(f"{r['agent']}[{r['state']}] {pos} cov {cov} owns {r['owns']} "
+                     f"ex {r['exchanges']}/{r['moved']} {cert}".rstrip())
+    return (f"t={smp.t:.2f} s  " + " | ".join(parts) +
+            f"  | held by no one {smp.dead_held}, in flight {smp.doubles}")
+
+
+def _table(obs, smp):  # type: ignore[no-untyped-def]
+    from rich.table import Table
+
+    t = Table(title=f"covplan watch  t={smp.t:.2f} s  held by no one: {smp.dead_held}  "
+              f"hand-overs in flight: {smp.doubles}", title_justify="left")
+    for c in ("agent", "state", "position (m)", "cov", "owns", "exchanges/moved", "certified"):
+        t.add_column(c)
+    for r in obs.table():
+        p = r["p"]
+        t.add_row(r["agent"], r["state"], "-" if p is None else
+                  f"{p[0]:.2f} {p[1]:.2f} {p[2]:.2f}", "-" if r["cov"] is None else
+                  f"{r['cov']:.5g}", str(r["owns"]), f"{r['exchanges']}/{r['moved']}",
+                  "yes" if r["cert"] else "")
+    return t
+
+
+@app.command("watch")
+def watch_cmd(
+    mission: Mission,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Folder to write (a plan "
+                                         "folder of what was observed: covplan report reads "
+                                         "it).")] = Path("watch"),
+    landmarks: Landmarks = None,
+    listen: Listen = None,
+    connect: Connect = None,
+    user: User = None,
+    password: Password = None,
+    credentials: Credentials = None,
+    lease: Lease = 3.0,
+    prefix: Prefix = None,
+    timeout: Annotated[float | None, typer.Option(
+        help="Wall s after which to stop watching (default: until certified or abort).",
+        min=0.0)] = None,
+    stop_agents: Annotated[bool, typer.Option(
+        "--stop-agents", help="Once the team is certified, tell every agent to stop.")] = False,
+    keep_watching: Annotated[bool, typer.Option(
+        "--keep-watching", help="Do not end at the certificate (only at abort, timeout or "
+        "end of input).")] = False,
+    force: Force = False,
+) -> None:
+    """Observe a `covplan agent` team over Zenoh: the live table (poses, coverage, owners,
+    exchanges, certificate state); operator commands on stdin: `remove NAME`, `abort`, `stop`.
+    Ends at the team's certificate (or abort, timeout), writing a plan folder of what was
+    observed plus ownership.csv (the ownership check of every sample).
+
+    Example:  covplan watch -m missions/paper_sim.yaml -o out/watch --connect tcp/127.0.0.1:7447
+    """
+    with errors():
+        from covplan.agent.watch import Observer, WatchOptions
+        from covplan.cli.extract import load_landmarks_for
+        from covplan.io.folders import write_folder
+        from covplan.mission import load_mission
+        from covplan.plan.folder import plan_files
+
+        m = load_mission(mission)
+        check_output_folder(output, "plan", [mission, landmarks], force)
+        lm, source = load_landmarks_for(m, landmarks)
+        bus = bus_options(listen, connect, user, password, credentials, lease)
+        obs = Observer(m, lm, WatchOptions(prefix=prefix, grace=lease + 1.2, bus=bus))
+        obs.start()
+        said: list[str] = []
+        done = threading.Event()
+        reason = ["timeout"]
+
+        def commands() -> None:
+            for line in sys.stdin:
+                words = line.split()
+                if not words:
+                    continue
+                if words[0] == "remove" and len(words) == 2 and words[1] in obs.names:
+                    obs.command("remove", words[1])
+                    err.print(f"remove {words[1]} sent")
+                elif words[0] in ("abort", "stop") and len(words) == 1:
+                    obs.command(words[0])
+                    reason[0] = f"{words[0]} by the operator"
+                    done.set()
+                    return
+                else:
+                    err.print(f"unknown command {line.strip()!r}; expected remove NAME, abort "
+                              "or stop")
+
+        threading.Thread(target=commands, daemon=True).start()
+        t0 = time.monotonic()
+        next_line = 0.0
+        live = None
+        if out.is_terminal:
+            from rich.live import Live
+
+            live = Live(console=out, refresh_per_second=4)
+            live.start()
+        try:
+            while not done.is_set():
+                smp = obs.sample()
+                with obs.lock:
+                    new = obs.events[len(said):]
+                for e in new:
+                    said.append(e)
+                    err.print(f"{e} at t={smp.t:.2f} s")
+                now = time.monotonic()
+                if live is not None:
+                    live.update(_table(obs, smp))
+                elif now >= next_line:
+                    out.print(_render(obs, smp), soft_wrap=True)
+                    next_line = now + 1.0
+                if not keep_watching and obs.team_certified():
+                    reason[0] = f"team certified at t={smp.t:.2f} s"
+                    if stop_agents:
+                        obs.command("stop")
+                    break
+                if obs.all_gone():
+                    reason[0] = f"every agent left by t={smp.t:.2f} s"
+                    break
+                if timeout is not None and now - t0 > timeout:
+                    break
+                time.sleep(obs.opt.sample_period)
+        except KeyboardInterrupt:
+            reason[0] = "interrupted"
+        finally:
+            if live is not None:
+                live.stop()
+        time.sleep(0.2)  # the stop command leaves before the session closes
+        obs.close()
+        if not obs.rows:
+            from covplan.errors import InputError
+
+            raise InputError("watch: nothing observed; no folder written")
+        res = obs.result(reason[0])
+        files = plan_files(res, lm, m.name, m.source, source)
+        files["ownership.csv"] = obs.ownership_csv()
+        write_folder(output, files, "plan", [mission, landmarks], force)
+        worst = max(s.dead_held for s in obs.samples)
+        out.print(f"{reason[0]}; {'certified' if res.converged else 'not certified'} "
+                  f"({res.reason}); total Cov {res.total:.6g}; {len(obs.samples)} samples, "
+                  f"most landmarks held by no one {worst}; written to {output}")
