@@ -161,7 +161,8 @@ class Observer:
         with self.lock:
             P, U = self.start_P.copy(), self.start_U.copy()
             cov = np.full(self.n, np.nan)
-            present = np.array([m.alive for m in self.members])
+            # an agent that ended on the team's certificate still holds its landmarks there
+            present = np.array([m.alive or bool(m.status.get("done")) for m in self.members])
             for k, m in enumerate(self.members):
                 s = m.status
                 if "p" in s:
@@ -174,7 +175,7 @@ class Observer:
                 keep = ~present
                 P[keep], U[keep] = last[1][keep], last[2][keep]
             hold = ledger.holder(self.reg)
-            dead = [k for k, m in enumerate(self.members) if not m.alive and m.seen and
+            dead = [k for k, m in enumerate(self.members) if not present[k] and m.seen and
                     m.gone_at is not None and now - m.gone_at > self.opt.grace]
             dead_held = int(np.isin(hold, dead).sum())
             claims = np.zeros(len(self.reg), dtype=np.int64)

@@ -1,0 +1,85 @@
+"""Agent teams for the tests: each `covplan agent` its own process on loopback Zenoh (peer
+mode, explicit endpoints on 127.0.0.1, free ports, no multicast), every process stopped at
+the end."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+from cp_helpers import ROOT
+
+PAPER = ROOT / "missions" / "paper_sim.yaml"
+NAMES = ["uav1", "uav2", "uav3", "uav4"]
+
+
+def free_tcp_ports(n: int) -> list[int]:
+    socks, ports = [], []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+        ports.append(s.getsockname()[1])
+    for s in socks:
+        s.close()
+    return ports
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def covplan_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "covplan.cli", *args]
+
+
+def env() -> dict[str, str]:
+    e = dict(os.environ)
+    e["PYTHONPATH"] = str(ROOT)
+    e["NUMBA_NUM_THREADS"] = "1"
+    return e
+
+
+def agent_args(name: str, landmarks: Path, listen: int, team: list[int], *extra: str) -> list[str]:
+    args = ["agent", "-m", str(PAPER), "--name", name, "--landmarks", str(landmarks),
+            "--listen", endpoint(listen)]
+    for p in team:
+        args += ["--connect", endpoint(p)]
+    return covplan_cmd(*args, *extra)
+
+
+@contextlib.contextmanager
+def processes(cmds: list[list[str]], logs: Path, stdin: int | None = subprocess.DEVNULL
+              ) -> Iterator[list[subprocess.Popen]]:
+    """Start every command (its own process group, output to logs/<k>.log); kill whatever
+    is still running at the end."""
+    logs.mkdir(parents=True, exist_ok=True)
+    procs: list[subprocess.Popen] = []
+    files = []
+    try:
+        for k, c in enumerate(cmds):
+            f = open(logs / f"{k}.log", "wb")  # noqa: SIM115 - closed below
+            files.append(f)
+            procs.append(subprocess.Popen(c, stdout=f, stderr=subprocess.STDOUT, stdin=stdin,
+                                          env=env(), start_new_session=True))
+        yield procs
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+        for p in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=10)
+        for f in files:
+            f.close()
+
+
+def log(logs: Path, k: int) -> str:
+    return (logs / f"{k}.log").read_text(errors="replace")
