@@ -416,7 +416,9 @@ class Agent:
                                            self.peer_done()):
                     self.stop_reason = f"team certified at t={m.t:.2f} s"
                     self.done = True
-                    self.publish_pose()  # peers that hear it end too, and take nothing
+                    for _ in range(3):  # peers that hear it end too, and take nothing
+                        self.publish_pose()  # (three times: one may be lost)
+                        time.sleep(opt.pose_period)
                     break
             else:
                 self.certified_since = None

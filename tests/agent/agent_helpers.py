@@ -83,3 +83,24 @@ def processes(cmds: list[list[str]], logs: Path, stdin: int | None = subprocess.
 
 def log(logs: Path, k: int) -> str:
     return (logs / f"{k}.log").read_text(errors="replace")
+
+
+def watch_until(obs, deadline: float, on_sample=None, procs=()) -> bool:  # type: ignore[no-untyped-def]
+    """Sample the in-process observer every 0.1 s until the team is certified (True) or
+    ``deadline`` (time.monotonic()) passes or every process in procs has ended for 2 s
+    (False); on_sample(sample) after each."""
+    import time
+
+    ended = None
+    while time.monotonic() < deadline:
+        if procs and all(p.poll() is not None for p in procs):
+            ended = ended or time.monotonic()
+            if time.monotonic() - ended > 2.0:
+                return False
+        smp = obs.sample()
+        if on_sample is not None:
+            on_sample(smp)
+        if obs.team_certified():
+            return True
+        time.sleep(0.1)
+    return False
