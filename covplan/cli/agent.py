@@ -102,12 +102,14 @@ def agent_cmd(
         t0 = time.monotonic()
         a = Agent(m, lm, name, opt, say=lambda s: err.print(
             f"{name} [{time.monotonic() - t0:.2f} s, t={a.model.t:.2f}]: {s}", soft_wrap=True))
+        t_run = time.monotonic()
         try:
             why = a.run()
         except KeyboardInterrupt:
             why = "interrupted"
+        wall = time.monotonic() - t_run
         mo = a.model
         out.print(f"{name}: {why or 'stopped'}; t={mo.t:.2f} s, {len(mo.mine)} landmarks, "
                   f"cov {mo.cov():.6g}, {a.exchanges} exchanges opened moved {a.moved}, "
                   f"took {a.claimed} of departed agents; sent {a.bus.sent_messages} messages, "
-                  f"{a.bus.sent_bytes} bytes")
+                  f"{a.bus.sent_bytes} bytes in {wall:.2f} s")
