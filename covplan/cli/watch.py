@@ -160,10 +160,11 @@ def watch_cmd(
                 live.stop()
         time.sleep(0.2)  # the stop command leaves before the session closes
         obs.close()
-        if not obs.rows:
+        if not any(mb.seen for mb in obs.members):
             from covplan.errors import InputError
 
-            raise InputError("watch: nothing observed; no folder written")
+            raise InputError(f"watch: no agent of {m.name} was heard on "
+                             f"{', '.join(connect or []) or 'no endpoint'}; nothing written")
         res = obs.result(reason[0])
         files = plan_files(res, lm, m.name, m.source, source)
         files["ownership.csv"] = obs.ownership_csv()

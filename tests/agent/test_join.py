@@ -52,13 +52,26 @@ def test_a_joining_agent_gets_landmarks_and_the_team_certifies(paper, tmp_path):
                         certified = True
                         break
                     time.sleep(0.1)
+                res = obs.result("test")  # the five, certified
+                # the operator removes uav1: it ends, the others take its landmarks
+                obs.command("remove", "uav1")
+                assert procs[0].wait(timeout=60) == 0
+                gone = time.monotonic()
+                while time.monotonic() - gone < 30:
+                    obs.sample()
+                    with obs.lock:
+                        left = int((ledger.holder(obs.reg) == 0).sum())
+                    if not left:
+                        break
+                    time.sleep(0.1)
+                assert left == 0
                 obs.command("stop")
                 assert joiner.wait(timeout=60) == 0, log(tmp_path / "joiner", 0)
             for k, p in enumerate(procs):
                 assert p.wait(timeout=60) == 0, log(tmp_path / "logs", k)
+        assert "remove from the ground" in log(tmp_path / "logs", 0)
         j = log(tmp_path / "joiner", 0)
         assert certified, j
-        res = obs.result("test")
         assert res.converged, res.reason
         counts = np.bincount(res.owner, minlength=5)
         assert counts[4] > 0 and counts.sum() == len(lm), counts  # the joiner holds some

@@ -62,3 +62,14 @@ def test_an_agent_not_in_the_mission_is_one_line(paper):
                                  "--name", "uav9", "--start-timeout", "0"])
     assert r.exit_code != 0 and "uav9" in r.output and "Traceback" not in r.output
 
+
+
+def test_watch_takes_operator_commands_and_writes_nothing_without_a_team(paper, tmp_path):
+    _m, _lm, lm_path, _r = paper
+    (port,) = free_tcp_ports(1)
+    r = CliRunner().invoke(app, ["watch", "-m", str(PAPER), "--landmarks", str(lm_path),
+                                 "-o", str(tmp_path / "w"), "--listen", endpoint(port)],
+                           input="dance\nabort\n")
+    assert r.exit_code != 0
+    assert "unknown command 'dance'" in r.output and "no agent of paper-sim was heard" in r.output
+    assert not (tmp_path / "w").exists()
