@@ -184,17 +184,26 @@ def thin(points: np.ndarray, angles: np.ndarray, tol: float, ang_tol: float) -> 
 # --------------------------------------------------------------------------- legs -> items
 
 
+def _ardupilot_seconds(s: float) -> float:
+    """ArduPilot Copter keeps a waypoint's delay as whole seconds (uint16 cmd.p1 = param1,
+    truncated: AP_Mission.cpp:1099): rounded up here, so that no vehicle leaves earlier than
+    the separation model (which flies these holds) says."""
+    return float(math.ceil(s - 1e-9)) if s > 0 else 0.0
+
+
 def _legs(home: np.ndarray, wp: np.ndarray, yaw: np.ndarray, pitch: np.ndarray, speed: float,
           delay: float, opt: ExportOptions) -> list[Leg]:
     top = (float(home[0]), float(home[1]), float(max(opt.takeoff_altitude, wp[0, 2])))
     legs = [Leg("takeoff", top, float(yaw[0]), float(pitch[0]), speed=speed)]
+    whole = opt.autopilot == "ardupilot"  # whole-second holds (see ``_ardupilot_seconds``)
     if delay > 0:
         legs.append(Leg("waypoint", top, float(yaw[0]), float(pitch[0]), hold=delay))
     for k in range(len(wp)):
         legs.append(Leg("waypoint", tuple(float(x) for x in wp[k]), float(yaw[k]),  # type: ignore[arg-type]
                         float(pitch[k])))
     final = tuple(float(x) for x in wp[-1])
-    legs.append(Leg("waypoint", final, float(yaw[-1]), float(pitch[-1]), hold=opt.hold,  # type: ignore[arg-type]
+    hold = _ardupilot_seconds(opt.hold) if whole else opt.hold
+    legs.append(Leg("waypoint", final, float(yaw[-1]), float(pitch[-1]), hold=hold,  # type: ignore[arg-type]
                     capture=opt.capture))
     if opt.on_finish == "land":
         legs.append(Leg("land", (final[0], final[1], 0.0), float(yaw[-1])))
@@ -294,6 +303,8 @@ def vehicle_mission(name: str, agent: dict[str, np.ndarray], m: Mission, opt: Ex
     depart = round(max(float(agent["t"][idx[1] - 1]) if len(idx) > 1 else float(agent["t"][0]),
                        0.0), 3)
     delay = round(depart + delay, 3)
+    if opt.autopilot == "ardupilot":
+        delay = _ardupilot_seconds(delay)
     home = np.array([wp[0, 0], wp[0, 1], 0.0])
     home_lla = tuple(float(v) for v in world_to_lla(home[None], geo)[0])
     home_lla = (round(home_lla[0], 7), round(home_lla[1], 7), round(home_lla[2], 3))

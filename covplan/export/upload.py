@@ -5,7 +5,8 @@ heartbeat, check the autopilot is the one the plan was exported for, upload the 
 (ArduPilot: the plan's home as seq 0, as QGroundControl does) and the keep-in fence
 (MAV_MISSION_TYPE_FENCE) with the mission protocol, set the fence's altitude limit (PX4
 GF_MAX_VER_DIST, ArduPilot FENCE_ALT_MAX: PARAM_SET, checked by the PARAM_VALUE it brings),
-download mission and fence and compare them item by item. Nothing is flown, and the fence's
+download mission and fence and compare them item by item with what that autopilot keeps of
+each item, at the precision it keeps it (:func:`covplan.io.mavitems.kept`). Nothing is flown, and the fence's
 action (GF_ACTION, FENCE_ENABLE / FENCE_TYPE) is left as the vehicle has it.
 
 Refused before anything is sent (as ``fly`` refuses before arming): a vehicle that is not
@@ -140,10 +141,11 @@ def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
             if abs(got - alt[1]) > 1e-3:
                 res.differences.append(f"{alt[0]} reads {got:g}, {alt[1]:g} was set")
             res.fence_alt = (alt[0], got)
+        ap = plan.autopilot
         res.differences += compare(items, client.download(mi.MISSION_TYPE_MISSION),
-                                   skip_home=plan.autopilot == "ardupilot")
-        res.differences += [f"fence {d}" for d in
-                            compare(fence, client.download(mi.MISSION_TYPE_FENCE), False)]
+                                   ap == "ardupilot", ap, mi.MISSION_TYPE_MISSION)
+        res.differences += [f"fence {d}" for d in compare(
+            fence, client.download(mi.MISSION_TYPE_FENCE), False, ap, mi.MISSION_TYPE_FENCE)]
     except (FlightError, InputError) as exc:
         res.error = str(exc)
     except Exception as exc:  # a transfer failure (MissionError) or a link that broke

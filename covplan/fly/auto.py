@@ -81,7 +81,13 @@ class AutoPilot(Pilot):
             flown[0] = flown[0] or link.landed_state == MAV.MAV_LANDED_STATE_IN_AIR
             if flown[0] and link.landed_state == MAV.MAV_LANDED_STATE_ON_GROUND \
                     and not link.armed:
-                return True  # down already (a mission that ended early)
+                if client.current > hold_seq or (hold_seq in client.reached_at):
+                    return True  # down already, after the final hold
+                # down before its final pose (PX4's land detector, a failsafe, a pilot): the
+                # mission did not complete, whatever the autopilot's mode still says
+                raise FlightError(f"vehicle '{run.name}' landed and disarmed at item "
+                                  f"{client.current}, before its final hold (item {hold_seq})"
+                                  f"{run.texts()}")
             if client.current > hold_seq:
                 return True
             t = client.reached_at.get(hold_seq)

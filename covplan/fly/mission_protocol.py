@@ -27,7 +27,7 @@ from typing import Any
 from covplan.errors import CovplanError
 from covplan.fly import _mavlink as mv
 from covplan.io import mavitems as mi
-from covplan.io.mavitems import MavItem, differences, from_wire
+from covplan.io.mavitems import MavItem, differences, from_wire, kept
 
 MAV = mv.MAV
 TYPE_NAMES = {mi.MISSION_TYPE_MISSION: "mission", mi.MISSION_TYPE_FENCE: "fence"}
@@ -243,15 +243,19 @@ class MissionClient:
         return f" (autopilot says: {' | '.join(t)})" if t else ""
 
 
-def compare(sent: list[MavItem], got: list[MavItem], skip_home: bool) -> list[str]:
-    """Item-by-item differences between what was uploaded and what was read back; ArduPilot
-    answers seq 0 of a mission with its current home, so ``skip_home`` leaves it out."""
+def compare(sent: list[MavItem], got: list[MavItem], skip_home: bool, autopilot: str = "px4",
+            mission_type: int = mi.MISSION_TYPE_MISSION) -> list[str]:
+    """Item-by-item differences between what was uploaded, as ``autopilot`` keeps it
+    (:func:`covplan.io.mavitems.kept`: PX4 returns a fence vertex without autocontinue,
+    ArduPilot returns frame 0 for an item without a position and altitudes in whole
+    centimetres), and what was read back; ArduPilot answers seq 0 of a mission with its current
+    home, so ``skip_home`` leaves it out."""
     if len(sent) != len(got):
         return [f"{len(got)} items read back, {len(sent)} sent"]
     out = []
     for k, (a, b) in enumerate(zip(sent, got, strict=True)):
         if skip_home and k == 0:
             continue
-        for d in differences(a, b):
+        for d in differences(kept(a, autopilot, mission_type), b):
             out.append(f"item {k} ({a.name}): {d}")
     return out

@@ -152,7 +152,7 @@ class SimMission(MissionTransfer):
         elif kind == "SET_MODE":
             name = mv.mode_name(self.v.autopilot, int(msg.custom_mode))
             if name in ("MISSION", "AUTO"):
-                self._enter_auto(name, None)
+                self._enter_auto(name, None, msg.get_srcComponent())
                 return True
             return False
         else:
@@ -168,21 +168,36 @@ class SimMission(MissionTransfer):
             v.statustext("Arm: Mode not armable")
             v.ack(cmd, MAV.MAV_RESULT_FAILED)
             return True
+        if cmd == MAV.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 >= 0.5 and self.px4 \
+                and v.mode == "MISSION" and not v.armed and not self.has_mission():
+            # PX4: MISSION needs a valid mission to arm in (modeCheck.cpp:129-141, an event
+            # only); arm() then refuses (Commander.cpp:647-652), answered TEMPORARILY_REJECTED
+            # (Commander.cpp:1023-1024)
+            v.statustext("Arming denied: Resolve system health failures first")
+            v.ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED)
+            return True
         if cmd == MAV.MAV_CMD_DO_SET_MODE:
             number = ((int(msg.param2) << 16) | (int(msg.param3) << 24)) if self.px4 \
                 else int(msg.param2)
             name = mv.mode_name(v.autopilot, number)
             if name in ("MISSION", "AUTO"):
-                self._enter_auto(name, cmd)
+                self._enter_auto(name, cmd, msg.get_srcComponent())
                 return True
             return False
         if cmd == mi.MISSION_START:
             if not self.has_mission():
-                v.statustext("Missing mission")
-                v.ack(cmd, MAV.MAV_RESULT_FAILED)
-            elif self.px4:
+                if self.px4:  # Commander.cpp:1176-1199
+                    v.statustext("Mission start denied! No valid mission")
+                    v.ack(cmd, MAV.MAV_RESULT_DENIED)
+                else:
+                    v.statustext("Missing mission")
+                    v.ack(cmd, MAV.MAV_RESULT_FAILED)
+            elif self.px4:  # Commander.cpp:1185-1189: MISSION, and armed
                 self._enter_auto("MISSION", None)
-                v.ack(cmd, MAV.MAV_RESULT_ACCEPTED)
+                if v.armed:
+                    v.ack(cmd, MAV.MAV_RESULT_ACCEPTED)
+                else:
+                    v.arm_command(cmd, True)  # answers the command with the arming's result
             elif v.mode != "AUTO" or not v.armed:
                 v.ack(cmd, MAV.MAV_RESULT_FAILED)
             else:
@@ -191,14 +206,28 @@ class SimMission(MissionTransfer):
             return True
         return False
 
-    def _enter_auto(self, name: str, cmd: int | None) -> None:
+    def _enter_auto(self, name: str, cmd: int | None, source_compid: int = 0) -> None:
         v = self.v
-        if not self.has_mission():
-            v.statustext("Auto Mission: no valid mission" if self.px4 else
-                         "Mode change to AUTO failed: no mission")
+        if self.px4 and not v.armed:
+            # PX4 always allows a mode change while disarmed (UserModeIntention.cpp:54-55),
+            # a mission or not: the arming check refuses later (see _command)
+            v.enter(name)
+            self._reset_run()
             if cmd is not None:
-                v.ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED if self.px4 else
-                      MAV.MAV_RESULT_FAILED)
+                v.ack(cmd, MAV.MAV_RESULT_ACCEPTED)
+            return
+        if self.px4 and not self.has_mission():
+            # armed: the mode cannot run (modeCheck.cpp:141); Commander.cpp:962-978 answers
+            # TEMPORARILY_REJECTED and says so only to a mission planner (compid 190)
+            if source_compid == MAV.MAV_COMP_ID_MISSIONPLANNER:
+                v.statustext("Switching to Mission is currently not available")
+            if cmd is not None:
+                v.ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED)
+            return
+        if not self.has_mission():
+            v.statustext("Mode change to AUTO failed: no mission")
+            if cmd is not None:
+                v.ack(cmd, MAV.MAV_RESULT_FAILED)
             return
         v.enter(name)
         self._reset_run()
@@ -212,6 +241,8 @@ class SimMission(MissionTransfer):
         self.started = True
         self.done = False
         self.v.note("mission started")
+        if self.px4:
+            self.v.statustext("Executing Mission", 6)  # navigator/mission_base.cpp:442
         self._advance(0 if self.px4 else 1)
 
     def _is_nav(self, it: MavItem) -> bool:

@@ -7,11 +7,12 @@ A mixin of covplan.fly.sim_mission.SimMission, whose store and state it reads an
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from covplan.fly import _mavlink as mv
 from covplan.io import mavitems as mi
-from covplan.io.mavitems import MavItem, from_wire
+from covplan.io.mavitems import MavItem, from_wire, kept
 
 MAV = mv.MAV
 
@@ -81,6 +82,14 @@ class MissionTransfer:
     def _check(self, it: MavItem, mtype: int, seq: int, got: list[MavItem]) -> int:
         """MAV_MISSION_RESULT of storing this item (the autopilots' main checks)."""
         fence_cmd = it.command == mi.NAV_FENCE_POLYGON_VERTEX_INCLUSION
+        if not self.px4:
+            # AP_Mission::sanity_check_params (AP_Mission.cpp:1012-1056): no infinite param,
+            # and NaN only in param4 of a nav item
+            nan4 = it.command in mi.NAV_COMMANDS
+            for k, p in enumerate(it.params):
+                if math.isinf(p) or (math.isnan(p) and not (k == 3 and nan4)):
+                    return (MAV.MAV_MISSION_INVALID_PARAM1, MAV.MAV_MISSION_INVALID_PARAM2,
+                            MAV.MAV_MISSION_INVALID_PARAM3, MAV.MAV_MISSION_INVALID_PARAM4)[k]
         if mtype == mi.MISSION_TYPE_FENCE:
             if not fence_cmd:
                 return MAV.MAV_MISSION_UNSUPPORTED
@@ -131,7 +140,8 @@ class MissionTransfer:
             self._ack(partner, res, mtype)
             self.rx = None
             return
-        rx["items"].append(it)
+        # stored as the autopilot keeps it (covplan.io.mavitems.kept): a download returns that
+        rx["items"].append(kept(it, self.v.autopilot, mtype))
         rx["next"] += 1
         if rx["next"] < rx["count"]:
             self._ask(rx)
@@ -171,7 +181,7 @@ class MissionTransfer:
 
     def _served(self, mtype: int, seq: int) -> MavItem:
         if not self.px4 and mtype == mi.MISSION_TYPE_MISSION and seq == 0:
-            return self.home_item()
+            return kept(self.home_item(), "ardupilot")
         return self.items[mtype][seq]
 
     def _request(self, msg: Any) -> None:
@@ -204,7 +214,7 @@ class MissionTransfer:
             self._ack(partner, MAV.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
         it = self._served(mtype, seq)
-        frame, x, y, z = it.wire()
+        frame, x, y, z = it.wire(int_frames=self.px4)  # ArduPilot names the plain frame
         current = 1 if (mtype == mi.MISSION_TYPE_MISSION and seq == self.seq) else 0
         self._send("mission_item_int_send", partner[0], partner[1], seq, frame, it.command,
                    current, int(it.autocontinue), *it.params, x, y, z, mtype)

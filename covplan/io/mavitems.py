@@ -13,7 +13,9 @@ pymavlink, because files are written and read without a MAVLink connection.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+
+import numpy as np
 
 # MAV_FRAME
 FRAME_GLOBAL = 0  # altitude AMSL
@@ -75,11 +77,12 @@ class MavItem:
     def is_global(self) -> bool:
         return self.frame in GLOBAL_FRAMES
 
-    def wire(self) -> tuple[int, int, int, float]:
+    def wire(self, int_frames: bool = True) -> tuple[int, int, int, float]:
         """The MISSION_ITEM_INT encoding of frame, x, y, z: global frames become their _INT
-        variant with degrees * 1e7 as integers; other frames keep x, y as integers."""
+        variant (unless ``int_frames`` is False: ArduPilot names the plain frame in its
+        MISSION_ITEM_INT) with degrees * 1e7 as integers; other frames keep x, y as integers."""
         if self.is_global:
-            frame = INT_FRAMES.get(self.frame, self.frame)
+            frame = INT_FRAMES.get(self.frame, self.frame) if int_frames else self.frame
             return frame, int(round(self.x * 1e7)), int(round(self.y * 1e7)), float(self.z)
         return self.frame, int(round(self.x)), int(round(self.y)), float(self.z)
 
@@ -120,3 +123,119 @@ def differences(want: MavItem, got: MavItem) -> list[str]:
     if want.autocontinue != got.autocontinue:
         out.append(f"autocontinue {got.autocontinue} != {want.autocontinue}")
     return out
+
+
+# ---------------------------------------------------------------------- what each autopilot keeps
+# An autopilot does not store a mission item as it came: it converts it to its own record and
+# converts that back on a download. ``kept`` is that round trip, read from the autopilots'
+# source (PX4 at 02e73e3b6f, ArduPilot Copter at 2598e9d4b2), for the items covplan writes;
+# an upload's read-back is compared with ``kept(sent)``, and the simulated fleet stores
+# ``kept(received)``, so it answers a download as the real autopilot does.
+
+def _f32(x: float) -> float:
+    return float(np.float32(x))
+
+
+def _int(x: float, bits: int, signed: bool) -> float:
+    """A C float -> (u)intN_t conversion (truncation toward zero, then the width's wrap; NaN
+    is undefined in C and taken as 0)."""
+    if not math.isfinite(x):
+        return 0.0
+    v = int(math.trunc(x)) % (1 << bits)
+    if signed and v >= 1 << (bits - 1):
+        v -= 1 << bits
+    return float(v)
+
+
+def _px4_yaw(deg: float) -> float:
+    """PX4 keeps a yaw as float radians wrapped to [0, 2 pi) (wrap_2pi(radians(p4)),
+    mavlink_mission.cpp:1443) and returns math::degrees of it (:1780)."""
+    if not math.isfinite(deg):
+        return deg
+    r = np.float32(math.radians(deg))
+    two_pi = np.float32(2 * math.pi)
+    r = np.float32(r - two_pi * np.float32(math.floor(r / two_pi)))
+    return _f32(np.float32(r) * np.float32(180.0 / math.pi))
+
+
+def _ap_alt(z: float) -> float:
+    """ArduPilot keeps an altitude as int32 centimetres: ``packet.z * 100.0f`` truncated
+    (AP_Mission.cpp:1479, Location.alt), returned as ``alt * 0.01f`` (AP_Mission.cpp:1984)."""
+    cm = int(np.float32(z) * np.float32(100.0))
+    return _f32(np.float32(cm) * np.float32(0.01))
+
+
+def _kept_px4(it: MavItem, mission_type: int) -> MavItem:
+    p1, p2, p3, p4 = it.params
+    if mission_type == MISSION_TYPE_FENCE:
+        # mission_fence_point_s keeps nav_cmd, frame, lat, lon, alt and vertex_count only
+        # (mavlink_mission.cpp:1188-1212); a download builds a mission_item_s{} from it
+        # (:330-346), so autocontinue is 0 and the frame follows altitude_is_relative (false):
+        # MAV_FRAME_GLOBAL(_INT) (:1667-1772), param1 the vertex count (:1819-1822).
+        count = float(int(_f32(p1) + 0.5)) if it.command == NAV_FENCE_POLYGON_VERTEX_INCLUSION \
+            else _f32(p1)
+        return MavItem(it.command, FRAME_GLOBAL, (count, 0.0, 0.0, 0.0), it.x, it.y, _f32(it.z),
+                       False)
+    if not it.is_global:  # MAV_FRAME_MISSION: params[0..6] as sent (:1556-1580, :1675-1700)
+        return replace(it, params=tuple(_f32(p) for p in it.params),  # type: ignore[arg-type]
+                       x=float(round(it.x)), y=float(round(it.y)), z=_f32(it.z))
+    # a position item: lat/lon as double, altitude float, the frame's relative flag
+    # (:1399-1434); only some params survive (:1436-1472 in, :1775-1803 out)
+    if it.command == NAV_WAYPOINT:
+        params = (_f32(p1), _f32(p2), 0.0, _px4_yaw(p4))
+    elif it.command == NAV_LAND:
+        params = (0.0, _f32(p2), 0.0, _px4_yaw(p4))
+    elif it.command == NAV_TAKEOFF:
+        params = (0.0, 0.0, 0.0, _px4_yaw(p4))
+    else:
+        params = tuple(_f32(p) for p in it.params)  # type: ignore[assignment]
+    rel = it.frame in (FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT)
+    return MavItem(it.command, FRAME_GLOBAL_RELATIVE_ALT if rel else FRAME_GLOBAL,
+                   params, it.x, it.y, _f32(it.z), it.autocontinue)  # type: ignore[arg-type]
+
+
+def _kept_ardupilot(it: MavItem, mission_type: int) -> MavItem:
+    p1, p2, p3, p4 = it.params
+    if mission_type == MISSION_TYPE_FENCE:
+        # AC_PolyFenceItem: type, loc (lat/lon int32) and vertex_count; a download fills
+        # param1, x, y, seq, command, mission_type only (MissionItemProtocol_Fence.cpp:27-76):
+        # frame 0, autocontinue 0, z 0
+        return MavItem(it.command, FRAME_GLOBAL, (_int(p1, 8, False), 0.0, 0.0, 0.0), it.x,
+                       it.y, 0.0, False)
+    # mission_cmd_to_mavlink_int starts from {seq, command, autocontinue: 1}: frame 0, every
+    # other field 0 (AP_Mission.cpp:1600-1610), then fills what its Mission_Command keeps
+    c = it.command
+    x = y = z = 0.0
+    if c in (NAV_WAYPOINT, NAV_TAKEOFF):
+        # Copter keeps p1 (uint16) only: the waypoint's delay s (:1081-1100, :1617-1628), the
+        # takeoff's minimum pitch (:1152, :1669)
+        params = (_int(p1, 16, False), 0.0, 0.0, 0.0)
+    elif c == NAV_LAND:  # p1 (uint16) abort altitude; p4 the sign of the yaw direction
+        params = (_int(p1, 16, False), 0.0, 0.0, -1.0 if p4 < 0 else 1.0)  # (:1145, :1664)
+    elif c == CONDITION_YAW:  # float, float, int8, uint8 (AP_Mission.h Yaw_Command)
+        params = (_f32(p1), _f32(p2), _int(p3, 8, True), _int(p4, 8, False))
+    elif c == DO_CHANGE_SPEED:  # uint8, float, float (Change_Speed_Command)
+        params = (_int(p1, 8, False), _f32(p2), _f32(p3), 0.0)
+    elif c == DO_MOUNT_CONTROL:  # pitch, roll, yaw floats; z always MAVLINK_TARGETING (:1796)
+        params = (_f32(p1), _f32(p2), _f32(p3), 0.0)
+        z = float(MOUNT_MODE_MAVLINK_TARGETING)
+    elif c == DO_GIMBAL_MANAGER_PITCHYAW:  # int8, int16, int8, int8; x flags, z gimbal id
+        params = (_int(p1, 8, True), _int(p2, 16, True), _int(p3, 8, True), _int(p4, 8, True))
+        x, z = _int(it.x, 8, False), _int(it.z, 8, False)
+    elif c == IMAGE_START_CAPTURE:  # uint8, float, uint16, uint16 (image_start_capture_Command)
+        params = (_int(p1, 8, False), _f32(p2), _int(p3, 16, False), _int(p4, 16, False))
+    else:  # NAV_RETURN_TO_LAUNCH and anything else: nothing kept (:1661)
+        params = (0.0, 0.0, 0.0, 0.0)
+    if c in (NAV_WAYPOINT, NAV_TAKEOFF, NAV_LAND):  # stored_in_location (:897-925)
+        rel = it.frame in (FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT)
+        return MavItem(c, FRAME_GLOBAL_RELATIVE_ALT if rel else FRAME_GLOBAL, params,  # type: ignore[arg-type]
+                       it.x, it.y, _ap_alt(it.z), True)
+    return MavItem(c, FRAME_GLOBAL, params, x, y, z, True)  # type: ignore[arg-type]
+
+
+def kept(it: MavItem, autopilot: str, mission_type: int = MISSION_TYPE_MISSION) -> MavItem:
+    """The item as ``autopilot`` ("px4" or "ardupilot") stores it and returns it on a
+    download (see the comments above: the source lines of both)."""
+    if autopilot == "ardupilot":
+        return _kept_ardupilot(it, mission_type)
+    return _kept_px4(it, mission_type)

@@ -75,7 +75,9 @@ def test_upload_with_a_lost_item_retried_and_read_back(smoothed, tmp_path, autop
             stored = v.mission.items[mi.MISSION_TYPE_MISSION]
             want = mission_items(plan)
             assert len(stored) == len(want)
-            assert all(mi.differences(a, b) == [] for a, b in zip(want, stored, strict=True))
+            # stored as that autopilot keeps it (ArduPilot: home first, altitudes in cm, ...)
+            assert all(mi.differences(mi.kept(a, autopilot), b) == []
+                       for a, b in zip(want, stored, strict=True))
             fence = v.mission.items[mi.MISSION_TYPE_FENCE]
             assert [(round(x.x, 7), round(x.y, 7)) for x in fence] == \
                 [tuple(p) for p in plan.fences[0]]
@@ -235,7 +237,8 @@ def test_the_ground_side_sends_again_what_brings_no_answer(autopilot):
         assert stats.resent == 2 and [t for _, t in v.log].count("MISSION_COUNT lost") == 2
         stored = v.mission.items[mi.MISSION_TYPE_MISSION]
         assert len(stored) == len(items)
-        assert all(mi.differences(a, b) == [] for a, b in zip(items, stored, strict=True))
+        assert all(mi.differences(mi.kept(a, autopilot), b) == []
+                   for a, b in zip(items, stored, strict=True))
     with one_vehicle(autopilot, ignore_counts=99) as (v, link):
         client = MissionClient(link, 255, ProtocolOptions(timeout=0.2, retries=2))
         with pytest.raises(MissionError, match="mission upload: no answer to MISSION_COUNT "
