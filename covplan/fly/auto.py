@@ -77,21 +77,27 @@ class AutoPilot(Pilot):
 
         flown = [False]
 
+        # when the final hold ends: PX4 reports a waypoint reached on arrival and then holds
+        # param1 s (navigator/mission_block.cpp); ArduPilot Copter reports it once its delay is
+        # over (ArduCopter/mode_auto.cpp:2230-2254 verify_nav_wp, then AP_Mission's
+        # MISSION_ITEM_REACHED)
+        wait_after_reached = hold if px4 else 0.0
+
         def past_hold() -> bool:
             flown[0] = flown[0] or link.landed_state == MAV.MAV_LANDED_STATE_IN_AIR
+            t = client.reached_at.get(hold_seq)
+            if t is not None and time.monotonic() - t >= wait_after_reached:
+                return True
+            if client.current > hold_seq:
+                return True
             if flown[0] and link.landed_state == MAV.MAV_LANDED_STATE_ON_GROUND \
                     and not link.armed:
-                if client.current > hold_seq or (hold_seq in client.reached_at):
-                    return True  # down already, after the final hold
                 # down before its final pose (PX4's land detector, a failsafe, a pilot): the
                 # mission did not complete, whatever the autopilot's mode still says
                 raise FlightError(f"vehicle '{run.name}' landed and disarmed at item "
                                   f"{client.current}, before its final hold (item {hold_seq})"
                                   f"{run.texts()}")
-            if client.current > hold_seq:
-                return True
-            t = client.reached_at.get(hold_seq)
-            return not ends_on_ground and t is not None and time.monotonic() - t >= hold
+            return False
         self._wait(past_hold, MISSION_TIMEOUT,
                    f"the mission past its final hold (item {hold_seq})", run)
         meas = run.position_enu()
