@@ -232,3 +232,45 @@ def test_ardupilot_flavour_refuses_a_nan_param_as_ardupilot_does():
         c.upload([home, ok])
         with pytest.raises(MissionError, match="MAV_MISSION_INVALID_PARAM3"):
             c.upload([home, ok, bad])
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_held_waypoint_is_reported_reached_as_each_autopilot_does(autopilot):
+    """PX4 reports MISSION_ITEM_REACHED on arrival and then holds param1 s; ArduPilot Copter
+    reports it once the delay is over (ArduCopter/mode_auto.cpp:2230-2254): the next item
+    becomes current right after ArduPilot's report, a hold after PX4's."""
+    home = [MavItem(mi.NAV_WAYPOINT, mi.FRAME_GLOBAL, (0.0,) * 4, LAT, LON, 488.0)]
+    hold = 2.0
+    items = (home if autopilot == "ardupilot" else []) + [
+        MavItem(mi.NAV_TAKEOFF, mi.FRAME_GLOBAL_RELATIVE_ALT, (0.0,) * 4, LAT, LON, 0.5),
+        wp(0.5, hold, 0.0), wp(0.6, 0.0, 0.0)]
+    held = len(items) - 2
+    with one_vehicle(autopilot) as (v, link):
+        c = MissionClient(link, 255, ProtocolOptions(timeout=0.5, retries=4))
+        c.upload(items)
+        current_at: dict[int, float] = {}
+        link.listeners.append(lambda m: current_at.setdefault(int(m.seq), time.monotonic())
+                              if m.get_type() == "MISSION_CURRENT" else None)
+        px4 = autopilot == "px4"
+        if not px4:
+            link.command(MAV.MAV_CMD_DO_SET_MODE, mv.mode_command_params(autopilot, "GUIDED"), 2)
+        else:
+            link.command(MAV.MAV_CMD_DO_SET_MODE, mode_params("MISSION"), 2.0)
+        for _ in range(8):
+            if link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), 2.0) == \
+                    MAV.MAV_RESULT_ACCEPTED:
+                break
+            time.sleep(0.3)
+        if not px4:
+            link.command(MAV.MAV_CMD_DO_SET_MODE, mv.mode_command_params(autopilot, "AUTO"), 2)
+            assert link.command(mi.MISSION_START, (0.0, 0.0), 2.0) == MAV.MAV_RESULT_ACCEPTED
+        end = time.monotonic() + 20.0
+        while held + 1 not in current_at and time.monotonic() < end:
+            time.sleep(0.05)
+    reached = c.reached_at.get(held)
+    assert reached is not None and held + 1 in current_at, (c.reached_at, current_at)
+    gap = current_at[held + 1] - reached
+    if px4:
+        assert gap >= hold - 0.1, gap
+    else:
+        assert gap < 0.5, gap
