@@ -28,10 +28,12 @@ from rich.progress import (
 )
 
 from covplan import __version__
+from covplan.cli._usage import CovplanGroup
 from covplan.errors import DISK_ERRNOS, CovplanError, DiskError, InputError, disk_error
 
 app = typer.Typer(
     name="covplan",
+    cls=CovplanGroup,
     help="Plan and fly cooperative surveillance of 3D structures with a team of camera drones.\n\n"
     "Pipeline: extract (structure -> landmarks) -> plan (coverage) -> smooth (TOPPRA) -> fly.",
     context_settings={"help_option_names": ["-h", "--help"]},
@@ -221,6 +223,29 @@ def interruptible() -> Iterator[Callable[[], None]]:
 Force = Annotated[bool, typer.Option(
     "--force", help="Replace an existing output even if it is not a covplan output of this "
     "kind (never one of the command's inputs).")]
+
+
+#: The mission of a command, as ``-m/--mission`` (every command that takes one) ...
+MissionOption = Annotated[Path | None, typer.Option(
+    "--mission", "-m", help="Mission YAML.", show_default=False)]
+#: ... or as the first argument (plan, run, sweep: the form they had first)
+MissionArgument = Annotated[Path | None, typer.Argument(
+    help="Mission YAML (the same as -m MISSION).", show_default=False)]
+
+
+def pick_mission(positional: Path | None, option: Path | None) -> Path:
+    """The mission given as MISSION or as -m MISSION (one of them, once)."""
+    if positional is not None and option is not None and positional != option:
+        raise InputError(f"give the mission once: {positional} and -m {option}")
+    mission = option or positional
+    if mission is None:
+        raise InputError("give a mission: -m MISSION (e.g. -m missions/paper_sim.yaml)")
+    return mission
+
+
+def deprecated(old: str, new: str) -> None:
+    """One note line: ``old`` still works, ``new`` is its name now."""
+    err.print(f"[yellow]note:[/] {old} is deprecated; use {new}", soft_wrap=True)
 
 
 def check_output_file(path: Path, inputs: Iterable[Path | str | None] = (),

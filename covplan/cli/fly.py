@@ -387,7 +387,8 @@ def fly_cmd(
                                              show_default=False)],
     mission: Annotated[Path, typer.Option("--mission", "-m", help="Mission YAML (fly settings, "
                                           "vehicles).", show_default=False)],
-    output: Annotated[Path | None, typer.Option("-o", "--output", help="Flight folder to write.")]
+    output: Annotated[Path | None, typer.Option(
+        "-o", "--output", help="Flight folder to write; required, except with --dry-run.")]
     = None,
     vehicle: Annotated[list[str] | None, typer.Option(
         "--vehicle", help="NAME=CONNECTION, overriding the mission (repeatable).")] = None,
@@ -419,7 +420,7 @@ def fly_cmd(
     """
     with errors():
         if output is None and not dry_run:
-            raise InputError("fly: give -o FLIGHT_DIR (or --dry-run)")
+            raise InputError("fly: -o FLIGHT_DIR is required (or --dry-run)")
         fly_folder(traj_dir, mission, output, parse_vehicle_overrides(vehicle or []), dry_run,
                    accel_ff, force=force, auto=auto,
                    spares=parse_vehicle_overrides(spare or [], "--spare"), commands=True,

@@ -12,6 +12,8 @@ from rich.table import Table
 from covplan.cli._app import (
     Background,
     Force,
+    MissionArgument,
+    MissionOption,
     app,
     check_number,
     check_output_folder,
@@ -19,6 +21,7 @@ from covplan.cli._app import (
     errors,
     interruptible,
     out,
+    pick_mission,
     progress_bar,
     stages,
 )
@@ -30,7 +33,8 @@ from covplan.errors import NotConvergedError
 
 @app.command("plan")
 def plan_cmd(
-    mission: Annotated[Path, typer.Argument(help="Mission YAML.", show_default=False)],
+    mission_arg: MissionArgument = None,
+    mission_opt: MissionOption = None,
     output: Annotated[Path, typer.Option("-o", "--output", help="Plan folder to write.")]
     = Path("plan"),
     landmarks: Annotated[Path | None, typer.Option(
@@ -66,9 +70,10 @@ def plan_cmd(
     With --starts K the plan is the best of K runs; plan.yaml's `starts` lists every run's
     Cov and the one kept.
 
-    Example:  covplan plan missions/paper_sim.yaml -o out/plan --starts 8
+    Example:  covplan plan -m missions/paper_sim.yaml -o out/plan --starts 2
     """
     with errors():
+        mission = pick_mission(mission_arg, mission_opt)
         check_number("--duration", duration, lo=0.0, lo_open=True)  # its work: budget.py
         check_number("--seed", seed, lo=0, hi=2**32 - 1)
         tls = check_cluster(scheduler, security, insecure) if starts > 1 else None
@@ -153,8 +158,20 @@ def best_of_k(m, lm, source: str, output: Path, starts: int, seed: int | None,  
 
 
 def _load_planner() -> None:
+    """Load the planner's compiled kernels (run on a thread, beside the input reading). On a
+    cold cache (a fresh install) it says so on one line and compiles them first, in two
+    processes where there are two cores (covplan.plan._numba.compile_ahead)."""
+    import os
+
+    from covplan.plan import _numba, kernels
     from covplan.plan.planner import warm_up
 
+    if not _numba.cache_is_warm(kernels):
+        processes = min(2, os.cpu_count() or 1)
+        err.print(f"compiling the planner's kernels once, about "
+                  f"{_numba.compile_estimate(processes):.0f} s", soft_wrap=True)
+        if processes > 1:
+            _numba.compile_ahead(processes)
     warm_up()
 
 

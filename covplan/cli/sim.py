@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from covplan.cli._app import app, errors, out
+from covplan.cli._app import app, deprecated, err, errors, out
 from covplan.errors import InputError
 
 
@@ -91,13 +91,16 @@ def parse_named(items: list[str], what: str, n: int) -> tuple[list[float], dict[
 
 @app.command("sim")
 def sim_cmd(
-    mission: Annotated[Path | None, typer.Option("--mission", "-m", help="Spawn the mission's "
-                                                 "agents under their starts.")] = None,
-    vehicles: Annotated[int | None, typer.Option("--vehicles", help="Or this many vehicles.",
-                                                 min=1)] = None,
-    base_port: Annotated[int, typer.Option(help="Vehicle k sends to 127.0.0.1:base_port+k "
-                                           "(unless the mission gives its port).")] = 14540,
-    autopilot: Annotated[str, typer.Option(help="px4 | ardupilot")] = "px4",
+    mission: Annotated[Path | None, typer.Option(
+        "--mission", "-m", help="Mission YAML: spawn its agents under their starts.")] = None,
+    agents: Annotated[int | None, typer.Option(
+        "--agents", help="Or this many vehicles, uav1..uavN.", min=1)] = None,
+    base_port: Annotated[int | None, typer.Option(
+        help="Vehicle k sends to 127.0.0.1:PORT+k (default: 14540); a vehicle whose "
+        "connection in the mission's fly.vehicles names its port uses that port instead "
+        "(said when so).")] = None,
+    autopilot: Annotated[str, typer.Option(help="Simulated autopilot: px4 | ardupilot.")]
+    = "px4",
     ready_delay: Annotated[list[str] | None, typer.Option(
         help="Seconds before the estimator gives a local position, for all or NAME=SECONDS "
              "(repeatable; default 3).")] = None,
@@ -110,13 +113,14 @@ def sim_cmd(
     signing_key: Annotated[Path | None, typer.Option(
         "--signing-key", help="A file holding a 32-byte MAVLink 2 signing key: every vehicle "
         "signs with it and admits only what is signed with it, as keyed autopilots do.")] = None,
+    vehicles_old: Annotated[int | None, typer.Option("--vehicles", hidden=True, min=1)] = None,
 ) -> None:
     """Run a simulated fleet speaking MAVLink over UDP on 127.0.0.1 until stopped.
 
     Each vehicle has its own system id and behaves as PX4 or ArduPilot does where it
     matters (modes, arming checks, offboard/guided rules, ACKs, STATUSTEXT).
 
-    Example:  covplan sim --mission missions/paper_sim.yaml --autopilot ardupilot
+    Example:  covplan sim -m missions/paper_sim.yaml --autopilot ardupilot
     """
     import dataclasses
     import signal
@@ -126,6 +130,11 @@ def sim_cmd(
     from covplan.mission import load_mission
 
     with errors():
+        if vehicles_old is not None:
+            deprecated("--vehicles", "--agents")
+            agents = vehicles_old
+        given_port = base_port
+        base_port = 14540 if base_port is None else base_port
         delay, delays = parse_named(ready_delay or [], "ready-delay", 1)
         _, spawns = parse_named(spawn or [], "spawn", 3)
         base = SimOptions(autopilot=autopilot, ready_delay=delay[0] if delay else 3.0)
@@ -135,20 +144,27 @@ def sim_cmd(
         for d in [*delay, *(v[0] for v in delays.values())]:
             if not 0 <= d < float("inf"):
                 raise InputError(f"--ready-delay: expected a number of seconds >= 0, got {d:g}")
-        if (mission is None) == (vehicles is None):
-            raise InputError("sim: give exactly one of --mission or --vehicles")
+        if (mission is None) == (agents is None):
+            raise InputError("sim: give exactly one of --mission or --agents")
         if mission is not None:
             m = load_mission(mission)
             # a layout's starts need the landmarks: its vehicles spawn in a row instead
             names = m.agent_names() + [e.join.name for e in m.events if e.join]
             starts = {a.name: a.position for a in m.agents}
             starts.update({e.join.name: e.join.position for e in m.events if e.join})
-            ports = []
+            ports, listed = [], []
             for k, n in enumerate(names):
                 conn = m.fly.vehicles[n].connection if n in m.fly.vehicles else ""
                 tail = conn.rsplit(":", 1)[-1]
-                ports.append(int(tail) if conn.startswith(("udpin:", "udp:")) and tail.isdigit()
-                             else base_port + k)
+                if conn.startswith(("udpin:", "udp:")) and tail.isdigit():
+                    ports.append(int(tail))
+                    listed.append(f"{n} {tail}")
+                else:
+                    ports.append(base_port + k)
+            if given_port is not None and listed:
+                err.print(f"[yellow]note:[/] --base-port {given_port}: the mission's "
+                          f"fly.vehicles names these ports, which win: {', '.join(listed)}",
+                          soft_wrap=True)
             origins = {n: v.origin for n, v in m.fly.vehicles.items()}
             geo = m.geo
             if geo is None and m.geo_from_structure:  # as plan and export resolve it
@@ -157,7 +173,7 @@ def sim_cmd(
                 lm, source = load_landmarks_for(m, None)
                 geo = mission_with_geo(m, lm, source).geo
         else:
-            names = [f"uav{k + 1}" for k in range(vehicles or 0)]
+            names = [f"uav{k + 1}" for k in range(agents or 0)]
             starts, ports, origins = {}, [base_port + k for k in range(len(names))], {}
         for n, port in zip(names, ports, strict=True):
             if not 1 <= port <= 65535:

@@ -8,7 +8,19 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from covplan.cli._app import Force, app, check_output_folder, err, errors, out, stages
+from covplan.cli._app import (
+    Force,
+    MissionArgument,
+    MissionOption,
+    app,
+    check_output_folder,
+    deprecated,
+    err,
+    errors,
+    out,
+    pick_mission,
+    stages,
+)
 from covplan.cli._cluster import Insecure, Security, check_cluster
 from covplan.cli.extract import load_landmarks_for
 from covplan.errors import InputError
@@ -66,15 +78,17 @@ def run_progress(title: str):  # type: ignore[no-untyped-def]
 
 @app.command("sweep")
 def sweep_cmd(
-    mission: Annotated[Path, typer.Argument(help="Mission YAML.", show_default=False)],
+    mission_arg: MissionArgument = None,
+    mission_opt: MissionOption = None,
     output: Annotated[Path, typer.Option("-o", "--output", help="Sweep folder to write.")]
     = Path("sweep"),
     agents: Annotated[str, typer.Option(help="Fleet sizes: a range 2:12 (2:12:2) or a list 4,8.")]
     = "2:12",
-    seeds: Annotated[int, typer.Option(help="Seeds per combination (starts and planner).", min=1)]
-    = 4,
-    D: Annotated[str | None, typer.Option(
-        "--D", help="Stand-offs D in m, e.g. 3,4,5 (default: the mission's footprint.D).")] = None,
+    seed_count: Annotated[int, typer.Option(
+        "--seed-count", help="Seeds per combination (starts and planner).", min=1)] = 4,
+    standoff: Annotated[str | None, typer.Option(
+        "--standoff", help="Stand-offs D in m, e.g. 3,4,5 (default: the mission's "
+        "footprint.D).")] = None,
     target_seen: Annotated[float, typer.Option(
         help="Share of landmarks seen by any agent a fleet must reach.")] = 0.9,
     duration: Annotated[float | None, typer.Option(
@@ -91,6 +105,8 @@ def sweep_cmd(
         help="Worker processes of the embedded cluster (default: one per core); with "
         "--scheduler, how many workers to wait for.", min=1)] = None,
     force: Force = False,
+    seeds_old: Annotated[int | None, typer.Option("--seeds", hidden=True, min=1)] = None,
+    d_old: Annotated[str | None, typer.Option("--D", hidden=True)] = None,
 ) -> None:
     """Plan and audit every fleet size x stand-off x seed; recommend the smallest fleet
     that sees --target-seen of the structure.
@@ -100,22 +116,31 @@ def sweep_cmd(
     sweep.yaml, sweep.png and best/<n>/ (the best plan of each fleet size, with its
     mission.yaml) into the sweep folder. Ctrl-C keeps the finished runs.
 
-    Example:  covplan sweep missions/u_building.yaml -o sweep --agents 4:12:2 --D 4,5 --seeds 4
+    Example:  covplan sweep -m missions/u_building.yaml -o sweep --agents 4:12:2 --standoff 4,5 --seed-count 4
     """
     from covplan.mission import load_mission
     from covplan.sweep.folder import write_sweep
     from covplan.sweep.sweep import Cluster, SweepOptions, sweep
 
     with errors():
+        mission = pick_mission(mission_arg, mission_opt)
+        if seeds_old is not None:
+            deprecated("--seeds", "--seed-count")
+            seed_count = seeds_old
+        if d_old is not None:
+            deprecated("--D", "--standoff")
+            standoff = d_old
         tls = check_cluster(scheduler, security, insecure)
         m = load_mission(mission)
         counts = parse_counts(agents)
-        Ds = parse_floats(D, "--D") if D is not None else None
+        Ds = parse_floats(standoff, "--standoff") if standoff is not None else None
+        if Ds is not None and not all(0 < d < float("inf") for d in Ds):
+            raise InputError(f"--standoff: expected stand-offs > 0 m, got {standoff}")
         inputs = [mission, landmarks]
         check_output_folder(output, "sweep", inputs, force)
         with stages("sweep") as progress:
             lm, source = load_landmarks_for(m, landmarks, progress)
-        options = SweepOptions(counts, seeds, Ds, target_seen, duration)
+        options = SweepOptions(counts, seed_count, Ds, target_seen, duration)
         bar, done = run_progress("sweep")
         with bar:
             res = sweep(m, lm, options, Cluster(scheduler, workers, tls, insecure), done,

@@ -16,10 +16,13 @@ from __future__ import annotations
 
 import os
 import stat
+import sys
 import tempfile
+import types
 import warnings
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import numba
 
@@ -125,3 +128,146 @@ configure_cache()
 def max_threads() -> int:
     """Threads numba may use in this process (NUMBA_NUM_THREADS; the cores by default)."""
     return int(numba.config.NUMBA_NUM_THREADS)
+
+
+# -- compiling ahead: the first run's kernels, compiled in parallel processes --------------
+
+#: CPU seconds the planner's kernels take to compile once on one idle core (measured by
+#: bench/first_run.py on the 2-core reference machine); the first run's message scales it
+COMPILE_SECONDS = 40.0
+
+
+def compile_estimate(processes: int) -> float:
+    """The wall seconds compile_ahead(processes) should take here: COMPILE_SECONDS shared
+    by the processes, slowed by what else runs (the load average), to 5 s."""
+    cores = os.cpu_count() or 1
+    try:
+        busy = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        busy = 0.0
+    share = max(1, min(processes, cores))
+    slow = max(1.0, (busy + share) / cores)
+    return max(5.0, 5.0 * round(COMPILE_SECONDS / share * slow / 5.0))
+
+
+def _dispatchers(module: object) -> dict[str, Any]:
+    from numba.core.registry import CPUDispatcher
+
+    return {n: d for n, d in vars(module).items() if isinstance(d, CPUDispatcher)}
+
+
+def cache_is_warm(module: object) -> bool:
+    """Whether every cached kernel of ``module`` has a current entry in numba's cache (an
+    index whose source stamp matches: a fresh install, an emptied cache or an edited module
+    has none). Reads the index files only; compiles and loads nothing."""
+    if CACHE_MODE == "none":
+        return False
+    for d in _dispatchers(module).values():
+        cache = getattr(d, "_cache", None)
+        cache_file = getattr(cache, "_cache_file", None)
+        if cache_file is None:  # a kernel without cache=True
+            continue
+        try:
+            if not cache_file._load_index():
+                return False
+        except Exception:  # an unreadable index: numba recompiles, as do we
+            return False
+    return True
+
+
+def _closure(ds: dict[str, Any], name: str) -> set[str]:
+    """``name`` and every kernel it calls, transitively."""
+    seen, todo = set(), [name]
+    while todo:
+        n = todo.pop()
+        if n in seen or n not in ds:
+            continue
+        seen.add(n)
+        todo.extend(ds[n].py_func.__code__.co_names)
+    return seen
+
+
+def root_kernels(module: object) -> list[str]:
+    """The kernels of ``module`` that no other kernel calls (the ones Python calls): the
+    units of work compile_ahead shares between processes."""
+    ds = _dispatchers(module)
+    called = {name for d in ds.values() for name in d.py_func.__code__.co_names}
+    return sorted(n for n in ds if n not in called)
+
+
+def shares(module: object, count: int) -> list[list[str]]:
+    """The root kernels of ``module`` dealt into ``count`` shares of about equal compile
+    work. The work of a root: the bytecode of it and of every kernel it calls (inlined or
+    not: each compiles in the process that first needs it), less what its share already
+    compiles; the costliest root first, each to the share it leaves least loaded."""
+    ds = _dispatchers(module)
+    size = {n: len(d.py_func.__code__.co_code) for n, d in ds.items()}
+    closure = {n: _closure(ds, n) for n in root_kernels(module)}
+    out: list[list[str]] = [[] for _ in range(count)]
+    held: list[set[str]] = [set() for _ in range(count)]
+    load = [0] * count
+    for name in sorted(closure, key=lambda n: (-sum(size[c] for c in closure[n]), n)):
+        add = [sum(size[c] for c in closure[name] - held[k]) for k in range(count)]
+        k = min(range(count), key=lambda k: (load[k] + add[k], k))
+        out[k].append(name)
+        held[k] |= closure[name]
+        load[k] += add[k]
+    return out
+
+
+def _python_kernels(module: object, compiled: set[str]) -> types.ModuleType:
+    """A stand-in for ``module``: the kernels in ``compiled`` as they are (they compile on
+    their first call and go to the cache), every other one as plain Python (which runs the
+    tiny warm-up in a fraction of a second and compiles nothing)."""
+    g = dict(vars(module))
+    for name, d in _dispatchers(module).items():
+        f = d.py_func
+        g[name] = types.FunctionType(f.__code__, g, f.__name__, f.__defaults__, f.__closure__)
+    proxy = types.ModuleType(f"{module.__name__}-python")  # type: ignore[attr-defined]
+    proxy.__dict__.update(g)
+    for name in compiled:
+        setattr(proxy, name, getattr(module, name))
+    return proxy
+
+
+def _compile_share(index: int, count: int) -> None:
+    """A compile_ahead process: the planner's warm-up with only share ``index`` of
+    ``count`` of the root kernels compiled (and cached); the parent stops it by closing
+    stdin."""
+    import threading
+
+    from covplan.plan import kernels, planner
+
+    def watch() -> None:  # the parent gone (Ctrl-C, killed): stop at once
+        sys.stdin.read()
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+    mine = shares(kernels, count)[index]
+    planner.kernels = _python_kernels(kernels, set(mine))  # type: ignore[attr-defined]
+    planner.warm_up()
+
+
+def compile_ahead(processes: int) -> None:
+    """Compile the planner's kernels into numba's cache in ``processes`` processes at once,
+    each a share of the root kernels (numba compiles one function at a time per process, so
+    this is the only way to use more than one core for it). Returns when all have ended;
+    a process that fails only leaves its kernels to compile on first use."""
+    import subprocess
+
+    code = "import sys; from covplan.plan._numba import _compile_share; " \
+           "_compile_share(int(sys.argv[1]), int(sys.argv[2]))"
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(k), str(processes)],
+                              stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+             for k in range(processes)]
+    try:
+        for p in procs:
+            p.wait()
+    finally:
+        for p in procs:
+            if p.stdin is not None:
+                p.stdin.close()
+            if p.poll() is None:
+                p.kill()
+                p.wait()

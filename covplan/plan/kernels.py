@@ -318,9 +318,9 @@ def _eval_inline(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active, out): 
         if active[blk_agent[k]]:
             work += blk_end[k] - blk_start[k]
     if work >= PARALLEL_MIN_LANDMARKS and nb > 1:
-        for k in prange(nb):
+        for k in prange(nb):  # k is uint64 here: one int64 specialisation (compile time)
             if active[blk_agent[k]]:
-                _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
+                _eval_block(np.int64(k), P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
     else:
         for k in range(nb):
             if active[blk_agent[k]]:
@@ -830,7 +830,7 @@ def agent_sum(p, u, fp, LP, LV):  # pragma: no cover - compiled
         bs[k] = k * BLOCK
         be[k] = min(m, (k + 1) * BLOCK)
     for k in prange(nblk):
-        _eval_block(k, P, U, FP, LP, LV, ba, bs, be, out)
+        _eval_block(np.int64(k), P, U, FP, LP, LV, ba, bs, be, out)  # int64: one specialisation
     tot = np.zeros(7)
     for k in range(nblk):
         for c in range(7):

@@ -31,8 +31,9 @@ MISSION = {
 @pytest.mark.parametrize("args, events, message", [
     (["--agents", "5:2"], False, "--agents: expected a range like 2:12"),
     (["--agents", "0,3"], False, "--agents: expected fleet sizes >= 1"),
-    (["--D", "3,far"], False, "--D: expected numbers separated by commas"),
-    (["--D", "0"], False, "--D: expected stand-offs > 0 m"),
+    (["--standoff", "3,far"], False, "--standoff: expected numbers separated by commas"),
+    (["--standoff", "0"], False, "--standoff: expected stand-offs > 0 m"),
+    (["--D", "0"], False, "--standoff: expected stand-offs > 0 m"),  # the old spelling
     (["--target-seen", "1.5"], False, "--target-seen: expected a share in (0, 1]"),
     ([], True, "events: a sweep sizes a fixed team"),
 ])
