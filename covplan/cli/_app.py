@@ -41,8 +41,96 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-out = Console(highlight=False)
-err = Console(stderr=True, highlight=False)
+class _Log:
+    """``--log FILE`` / ``COVPLAN_LOG``: every line the commands print off a terminal, each
+    with its UTC time, whatever the terminal shows meanwhile (bars, the live table)."""
+
+    def __init__(self) -> None:
+        self.console: Console | None = None
+        self.file = None
+        self.lock = threading.Lock()
+
+    def open(self, path: str) -> None:
+        if self.file is not None:
+            return
+        try:
+            self.file = open(path, "a", encoding="utf-8")  # noqa: SIM115 - closed at exit
+        except OSError as exc:
+            raise InputError(f"--log {path}: cannot write it ({exc.strerror})") from None
+        self.console = Console(file=_Stamped(self), width=PLAIN_WIDTH, color_system=None,
+                               highlight=False, soft_wrap=True)
+
+    def write(self, text: str) -> None:
+        if self.file is not None:
+            with self.lock:
+                self.file.write(text)
+                self.file.flush()
+
+
+class _Stamped:
+    """A text stream that writes each line to the log with its time in front."""
+
+    def __init__(self, log: _Log) -> None:
+        self.log, self.part = log, ""
+
+    def write(self, text: str) -> int:
+        lines = (self.part + text).split("\n")
+        self.part = lines.pop()
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        self.log.write("".join(f"{stamp} {line.rstrip()}\n" for line in lines))
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return False
+
+
+LOG = _Log()
+
+#: the width of tables and lines off a terminal: wide enough that nothing is cut or wrapped
+PLAIN_WIDTH = 400
+
+
+class _Console(Console):
+    """A console that, off a terminal, draws tables at their natural width and wraps no
+    line (rich would cut both to 80 columns), and copies what it prints to the --log."""
+
+    @property
+    def size(self):  # type: ignore[no-untyped-def, override]
+        size = super().size
+        if not self.is_terminal and self._width is None:
+            return size.__class__(PLAIN_WIDTH, size.height)
+        return size
+
+    @size.setter
+    def size(self, new_size) -> None:  # type: ignore[no-untyped-def]
+        Console.size.fset(self, new_size)  # type: ignore[attr-defined]
+
+    def print(self, *objects, **kwargs) -> None:  # type: ignore[no-untyped-def, override]
+        super().print(*objects, **kwargs)
+        if LOG.console is not None:
+            LOG.console.print(*objects, **kwargs)
+
+
+out = _Console(highlight=False)
+err = _Console(stderr=True, highlight=False)
+
+
+def plain_lines() -> bool:
+    """Whether progress goes out as plain lines: off a terminal (no bar is drawn there), or
+    into a --log file."""
+    return not err.is_terminal or LOG.console is not None
+
+
+def say(line: str) -> None:
+    """One plain progress line: on stderr off a terminal (a terminal shows its bar or
+    table instead), and in the --log file."""
+    if not err.is_terminal:
+        err.print(line, markup=False, highlight=False, soft_wrap=True)
+    elif LOG.console is not None:
+        LOG.console.print(line, markup=False, highlight=False, soft_wrap=True)
 
 
 #: Warnings that are numerics' internals (a 0/0 in a masked lane, a deprecation in a
@@ -122,7 +210,7 @@ class _Lines:
     def _run(self) -> None:
         wait = self.FIRST_LINE
         while not self.stop.wait(wait):
-            err.print(self.line(), highlight=False, markup=False, soft_wrap=True)
+            say(self.line())
             wait = self.EVERY
 
 
@@ -131,7 +219,21 @@ def progress_bar(title: str, total: float | None = None) -> Iterator[Update]:
     """A progress display on stderr; yields ``update(text, completed=None)``.
 
     On a terminal: a rich bar (with ``total``) or spinner. Elsewhere (a pipe, a log file, a
-    CI job): stage lines from a background thread (see _Lines)."""
+    CI job): stage lines from a background thread (see _Lines); both with --log."""
+    lines = _Lines(title, total) if plain_lines() else None
+    if lines is not None:
+        lines.thread.start()
+    try:
+        with _bar(title, total, lines) as update:
+            yield update
+    finally:
+        if lines is not None:
+            lines.stop.set()
+            lines.thread.join()
+
+
+@contextlib.contextmanager
+def _bar(title: str, total: float | None, lines: _Lines | None) -> Iterator[Update]:
     if err.is_terminal:
         cols = [SpinnerColumn(), TextColumn(f"[bold]{title}")]
         if total:
@@ -142,16 +244,13 @@ def progress_bar(title: str, total: float | None = None) -> Iterator[Update]:
 
             def update(text: str = "", completed: float | None = None) -> None:
                 bar.update(task, description=text, completed=completed)
+                if lines is not None:
+                    lines.update(text, completed)
 
             yield update
         return
-    lines = _Lines(title, total)
-    lines.thread.start()
-    try:
-        yield lines.update
-    finally:
-        lines.stop.set()
-        lines.thread.join()
+    assert lines is not None
+    yield lines.update
 
 
 @contextlib.contextmanager
@@ -302,8 +401,15 @@ def _root(
     version: Annotated[bool, typer.Option("--version", callback=version_callback,
                                           is_eager=True, help="Print the version and exit.")]
     = False,
+    log: Annotated[Path | None, typer.Option(
+        "--log", envvar="COVPLAN_LOG", help="Also write every progress, phase and summary line, "
+        "each with its UTC time, to this file (appended; any command takes it: covplan plan "
+        "--log plan.log ...).", show_envvar=True)] = None,
 ) -> None:
     """covplan: cooperative coverage planning for 3D structures."""
+    if log is not None:
+        with errors():
+            LOG.open(str(log))
 
 
 def _written_by_covplan(path: Path) -> bool:

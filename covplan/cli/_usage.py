@@ -152,6 +152,27 @@ def usage_line(exc: cx.ClickException) -> str:
     return f"{text} (see {where} -h)"
 
 
+def hoist_log(args: list[str]) -> list[str]:
+    """``--log FILE`` anywhere before a ``--`` moved in front of the command, where the
+    app's own option takes it (so that every command takes it)."""
+    out, front, k = [], [], 0
+    while k < len(args):
+        a = args[k]
+        if a == "--":
+            out += args[k:]
+            break
+        if a == "--log" and k + 1 < len(args):
+            front += args[k:k + 2]
+            k += 2
+            continue
+        if a.startswith("--log="):
+            front.append(a)
+        else:
+            out.append(a)
+        k += 1
+    return front + out
+
+
 class CovplanGroup(TyperGroup):
     """The app's group: tidied --help of every command, one-line usage errors."""
 
@@ -175,6 +196,7 @@ class CovplanGroup(TyperGroup):
              **extra: Any) -> Any:
         from covplan.cli._app import err
 
+        args = hoist_log(list(sys.argv[1:] if args is None else args))
         try:
             rv = super().main(args=args, prog_name=prog_name or "covplan",
                               complete_var=complete_var, standalone_mode=False, **extra)

@@ -31,14 +31,16 @@ def export_cmd(
                                          show_default=False)],
     fmt: Annotated[str, typer.Option("--format", help="Comma-separated: qgc, mission, kml, "
                                      "geojson.")] = "qgc,mission,kml,geojson",
-    autopilot: Annotated[str | None, typer.Option(help="px4 | ardupilot [export.autopilot].")]
+    autopilot: Annotated[str | None, typer.Option(help="Autopilot of the missions: px4 | "
+                                                "ardupilot (default: export.autopilot).")]
     = None,
     tolerance: Annotated[float | None, typer.Option(help="Largest deviation of the waypoint path "
-                                                    "from the trajectory, m [0.1].")] = None,
-    speed: Annotated[float | None, typer.Option(help="Leg speed, m/s [each vehicle's mean].")]
+                                                    "from the trajectory, m (default: 0.1).")] = None,
+    speed: Annotated[float | None, typer.Option(help="Leg speed, m/s (default: each "
+                                                "vehicle's mean).")]
     = None,
     stagger: Annotated[float | None, typer.Option(help="Vehicle k starts k * STAGGER s later "
-                                                  "[0].")] = None,
+                                                  "(default: 0).")] = None,
     capture: Annotated[bool | None, typer.Option("--capture/--no-capture", help="A camera "
                                                  "capture at the final pose.")] = None,
     force: Force = False,
@@ -52,7 +54,7 @@ def export_cmd(
     not the TOPPRA clock): every place it falls below rho is reported, with a --stagger that
     restores it.
 
-    Example:  covplan export out/traj -m missions/site.yaml -o out/export
+    Example:  covplan export out/traj -m missions/pier.yaml -o out/export
     """
     from covplan.errors import InputError
     from covplan.export.export import export_fleet, parse_formats, place

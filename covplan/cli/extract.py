@@ -22,7 +22,7 @@ def extract_cmd(
     output: Annotated[Path, typer.Option("-o", "--output", help="Landmark PLY to write.")]
     = Path("landmarks.ply"),
     mission: Annotated[Path | None, typer.Option(
-        "--mission", "-m", help="Mission YAML whose structure settings to use.")] = None,
+        "--mission", "-m", help="Mission YAML: its structure settings.")] = None,
     voxel: Annotated[float | None, typer.Option(
         help="Voxel edge in m (level of detail).")] = None,
     k: Annotated[int | None, typer.Option(help="Neighbours for PCA normals.")] = None,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -9,7 +10,16 @@ import typer
 from rich.markup import escape as rich_escape
 from rich.table import Table
 
-from covplan.cli._app import Force, app, check_output_folder, err, errors, out
+from covplan.cli._app import (
+    Force,
+    app,
+    check_output_folder,
+    err,
+    errors,
+    out,
+    plain_lines,
+    say,
+)
 from covplan.errors import InputError
 
 
@@ -305,8 +315,8 @@ def _read_commands(flight, live) -> None:  # type: ignore[no-untyped-def]
             if len(words) == 2 and words[0] in ("remove", "r"):
                 flight.remove(words[1])
             elif words:
-                live.live.console.print(f"[yellow]unknown command {line.strip()!r}[/] (expected: "
-                                        "remove NAME)")
+                err.print(f"[yellow]unknown command {rich_escape(line.strip())!r}[/] (expected: "
+                          "remove NAME)")
 
     threading.Thread(target=read, daemon=True, name="commands").start()
 
@@ -325,60 +335,143 @@ def _geo_from_plan(m, mission_path: Path, traj_dir: Path, doc: dict):  # type: i
     return mission_with_geo(m, read_plan(plan_dir).landmarks, str(plan_dir))
 
 
+#: the live table's abbreviations, said once under it
+LEGEND = ("ap: autopilot (AP = ArduPilot); arm: armed; err: tracking error in m (->: to the "
+          "start); bat: battery %; link: heartbeat age in s")
+
+
 class LiveTable:
-    """The live rich table of a flight: vehicle, autopilot, mode, armed, phase, error, link."""
+    """A flight's progress. On a terminal: a live table that fits 80 x 24 for 8 vehicles
+    (narrow columns, the abbreviations explained once below it), the rows past what the
+    terminal holds summed up in one. Off a terminal and in the --log: plain lines, each
+    vehicle's phase changes as they happen and every EVERY s one line of every vehicle's
+    phase and error."""
+
+    EVERY = 5.0
 
     def __init__(self) -> None:
         from rich.live import Live
 
-        self.live = Live(Table(), console=err, refresh_per_second=4, transient=False)
+        self.live = Live(Table(), console=err, refresh_per_second=4, transient=False) \
+            if err.is_terminal else None
         self.shown: set[str] = set()  # warnings printed as they came (before arming)
         self.flight = None  # the Flight shown: its team and events
+        self.states: dict[str, str] = {}
+        self.events = 0
+        self.t0 = time.monotonic()
+        self.next_line = self.t0 + self.EVERY
 
     def __enter__(self) -> LiveTable:
-        self.live.__enter__()
+        if self.live is not None:
+            self.live.__enter__()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.live.__exit__(None, None, None)
+        if self.live is not None:
+            self.live.__exit__(None, None, None)
 
     def update(self, runs) -> None:  # type: ignore[no-untyped-def]
-        import math
-
         for r in runs:
             for w in r.warnings:
                 if w not in self.shown:
                     self.shown.add(w)
-                    self.live.console.print(f"[yellow]warning:[/] {rich_escape(w)}")
+                    err.print(f"[yellow]warning:[/] {rich_escape(w)}", soft_wrap=True)
+        if plain_lines():
+            self._lines(runs)
+        if self.live is not None:
+            self.live.update(self.table(runs, err.size.height, err.size.width))
+
+    def _lines(self, runs) -> None:  # type: ignore[no-untyped-def]
+        events = self.flight.events if self.flight is not None else []
+        for e in events[self.events:]:
+            say(f"fly: {e}")
+        self.events = len(events)
+        for r in runs:
+            state = f"{_phase(r)} (mode {r.link.mode or '-'}, " \
+                    f"{'armed' if r.link.armed else 'disarmed'})"
+            if self.states.get(r.name) != state:
+                self.states[r.name] = state
+                says = r.last_text()
+                say(f"fly {r.name}: {state}" + (f"; autopilot says: {says}" if says else ""))
+        now = time.monotonic()
+        if now >= self.next_line:
+            self.next_line = now + self.EVERY
+            say(f"fly [{now - self.t0:.0f} s] " + "; ".join(
+                f"{r.name} {_phase(r)} {_error(r) or '-'}" for r in runs))
+
+    def table(self, runs, height: int = 24, width: int = 80) -> Table:  # type: ignore[no-untyped-def]
+        """The live table: at most ``height`` lines (the rows that do not fit summed up in
+        the last), 80 columns for names of up to 8 characters."""
+        import math
+
         flight = self.flight
         title = "covplan fly"
         if flight is not None and flight.opt.on_vehicle_loss == "reconfigure":
             title += f" - team {' '.join(flight.team)}"
             if flight.busy:
                 title += " (reconfiguring)"
-        t = Table(title=title, title_justify="left",
-                  caption="\n".join(flight.events[-4:]) if flight is not None else None,
+        events = list(flight.events[-3:]) if flight is not None else []
+        t = Table(title=title, title_justify="left", box=None, padding=(0, 1, 0, 0),
+                  pad_edge=False, header_style="bold",
+                  caption="\n".join([*events, LEGEND]),
                   caption_justify="left")
-        for col in ("vehicle", "autopilot", "mode", "armed", "phase", "error / to start",
-                    "battery", "link age", "autopilot says"):
-            t.add_column(col)
-        for r in runs:
+        widths = {"vehicle": 8, "ap": 3, "mode": 8, "arm": 3, "phase": 12, "err": 5, "bat": 3,
+                  "link": 4}
+        says = max(10, width - sum(widths.values()) - len(widths) - 1)
+        for col, w in {**widths, "autopilot says": says}.items():
+            t.add_column(col, no_wrap=True, min_width=w, max_width=w,
+                         justify="right" if col in ("err", "bat", "link") else "left")
+        # title, header, caption (the events and the legend in two lines)
+        room = max(1, height - 4 - len(events))
+        rows = list(runs)
+        shown = rows if len(rows) <= room else rows[:room - 1]
+        for r in shown:
             age = r.link.heartbeat_age()
-            if r.phase == "transit":
-                e = "" if math.isnan(r.start_distance) else f"{r.start_distance:.2f} m to start"
-            else:
-                e = "" if math.isnan(r.error) else f"{r.error:.2f} m"
-            phase = r.phase
-            if r.phase == "waiting for position" and r.waiting_for:
-                phase = f"waiting for {r.waiting_for}"
-            if r.left:
-                phase = f"[red]left: {rich_escape(r.reason)}[/]"
-            bat = "" if math.isnan(r.link.battery) else f"{r.link.battery:.0f}%"
-            name = r.name + (" (spare)" if r.role == "spare" else "")
-            t.add_row(name, r.link.autopilot, r.link.mode, "yes" if r.link.armed else "no",
-                      phase if r.left else rich_escape(phase), e, bat,
-                      "" if math.isinf(age) else f"{age:.1f} s", rich_escape(r.last_text(with_age=True)))
-        self.live.update(t)
+            phase = _cut(_phase(r), widths["phase"])
+            bat = "" if math.isnan(r.link.battery) else f"{r.link.battery:.0f}"
+            name = r.name + ("*" if r.role == "spare" else "")
+            ap = {"px4": "PX4", "ardupilot": "AP"}.get(str(r.link.autopilot).lower(),
+                                                       str(r.link.autopilot))
+            t.add_row(rich_escape(_cut(name, 8)), _cut(ap, 3), rich_escape(_cut(r.link.mode, 8)),
+                      "y" if r.link.armed else "n",
+                      f"[red]{rich_escape(phase)}[/]" if r.left else rich_escape(phase),
+                      _error(r, short=True), bat, "" if math.isinf(age) else f"{age:.1f}",
+                      rich_escape(_cut(r.last_text(with_age=True), says)))
+        if len(shown) < len(rows):
+            rest = rows[len(shown):]
+            counts: dict[str, int] = {}
+            for r in rest:
+                counts[_phase(r)] = counts.get(_phase(r), 0) + 1
+            t.add_row(f"+{len(rest)}", "", "", "", _cut(", ".join(f"{k} {n}" for k, n in
+                                                             counts.items()), 13),
+                      "", "", "", "")
+        return t
+
+
+def _cut(text: str, n: int) -> str:
+    """``text`` in at most ``n`` characters (an ellipsis where it was cut)."""
+    text = str(text or "")
+    return text if len(text) <= n else text[:n - 1] + "…"
+
+
+def _phase(r) -> str:  # type: ignore[no-untyped-def]
+    if r.left:
+        return f"left: {r.reason}"
+    if r.phase == "waiting for position" and r.waiting_for:
+        return f"waiting for {r.waiting_for}"
+    return str(r.phase)
+
+
+def _error(r, short: bool = False) -> str:  # type: ignore[no-untyped-def]
+    import math
+
+    if r.phase == "transit":
+        if math.isnan(r.start_distance):
+            return ""
+        return f"->{r.start_distance:.2f}" if short else f"{r.start_distance:.2f} m to start"
+    if math.isnan(r.error):
+        return ""
+    return f"{r.error:.2f}" if short else f"error {r.error:.2f} m"
 
 
 @app.command("fly")

@@ -51,12 +51,12 @@ def plan_cmd(
         help="Best of K runs: run 0 from the mission's starts, runs 1..K-1 from seeded "
         "perturbations of them; keeps the highest total Cov (runs on Dask).", min=1)] = 1,
     scheduler: Annotated[str | None, typer.Option(
-        help="With --starts: address of a running dask scheduler, e.g. tls://host:8786 with "
+        help="Address of a running dask scheduler for --starts, e.g. tls://host:8786 with "
         "--security (default: an embedded cluster).")] = None,
     security: SweepSecurity = None,
     insecure: Insecure = False,
     workers: Annotated[int | None, typer.Option(
-        help="With --starts: worker processes of the embedded cluster (default: one per "
+        help="Worker processes of the embedded cluster for --starts (default: one per "
         "core).", min=1)] = None,
     force: Force = False,
 ) -> None:

@@ -20,7 +20,7 @@ def report_cmd(
     mission: Annotated[Path | None, typer.Option(
         "--mission", "-m", help="Mission YAML: per-agent footprints, camera, structure mesh.")]
     = None,
-    fmt: Annotated[str, typer.Option("--format", help="png | svg")] = "png",
+    fmt: Annotated[str, typer.Option("--format", help="Figure format: png | svg.")] = "png",
     html: Annotated[bool, typer.Option("--html/--no-html", help="Write report.html.")] = True,
     force: Force = False,
 ) -> None:

@@ -43,7 +43,8 @@ def run_cmd(
         help="Simulated time limit in s (default: planner.duration).")] = None,
     sim: Annotated[bool, typer.Option("--sim", help="Fly a simulated fleet started here.")]
     = False,
-    autopilot: Annotated[str, typer.Option(help="Simulated autopilot: px4 | ardupilot.")]
+    autopilot: Annotated[str, typer.Option(help="Autopilot to simulate (with --sim): px4 | "
+                                           "ardupilot.")]
     = "px4",
     strict: Annotated[bool, typer.Option("--strict", help="Exit 3 before smoothing if the "
                                          "plan is not certified (a Voronoi tessellation).")]

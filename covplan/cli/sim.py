@@ -99,7 +99,7 @@ def sim_cmd(
         help="Vehicle k sends to 127.0.0.1:PORT+k (default: 14540); a vehicle whose "
         "connection in the mission's fly.vehicles names its port uses that port instead "
         "(said when so).")] = None,
-    autopilot: Annotated[str, typer.Option(help="Simulated autopilot: px4 | ardupilot.")]
+    autopilot: Annotated[str, typer.Option(help="Autopilot to simulate: px4 | ardupilot.")]
     = "px4",
     ready_delay: Annotated[list[str] | None, typer.Option(
         help="Seconds before the estimator gives a local position, for all or NAME=SECONDS "

@@ -20,16 +20,17 @@ def smooth_cmd(
     output: Annotated[Path, typer.Option("-o", "--output", help="Trajectory folder to write.")]
     = Path("traj"),
     mission: Annotated[Path | None, typer.Option(
-        "--mission", "-m", help="Mission YAML whose `smooth` settings to use.")] = None,
-    speed: Annotated[float | None, typer.Option(help="Speed-norm bound, m/s [0.5].")] = None,
-    accel: Annotated[float | None, typer.Option(help="Acceleration-norm bound, m/s^2 [1.0].")]
+        "--mission", "-m", help="Mission YAML: its `smooth` settings.")] = None,
+    speed: Annotated[float | None, typer.Option(help="Speed-norm bound, m/s (default: 0.5).")] = None,
+    accel: Annotated[float | None, typer.Option(help="Acceleration-norm bound, m/s^2 (default: "
+                                                "1.0).")]
     = None,
-    yaw_rate: Annotated[float | None, typer.Option(help="Yaw-rate bound, rad/s [1.0].")] = None,
+    yaw_rate: Annotated[float | None, typer.Option(help="Yaw-rate bound, rad/s (default: 1.0).")] = None,
     rate: Annotated[float | None, typer.Option(help="Sampling rate of the references, "
-                                               "10-1000 Hz [200].")] = None,
+                                               "10-1000 Hz (default: 200).")] = None,
     sync: Annotated[str | None, typer.Option(
         help="auto | always | never: retime the agents whose paths interact with one common "
-        "time map (auto: where retiming each on its own brings a pair under rho) [auto].")]
+        "time map (auto: where retiming each on its own brings a pair under rho; default: auto).")]
     = None,
     force: Force = False,
 ) -> None:

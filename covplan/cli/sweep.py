@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -19,6 +20,8 @@ from covplan.cli._app import (
     errors,
     out,
     pick_mission,
+    plain_lines,
+    say,
     stages,
 )
 from covplan.cli._cluster import Insecure, Security, check_cluster
@@ -54,7 +57,8 @@ def parse_floats(text: str, option: str) -> tuple[float, ...]:
 
 
 def run_progress(title: str):  # type: ignore[no-untyped-def]
-    """A rich bar on stderr counting finished runs; yields (bar, done callback)."""
+    """A rich bar on stderr counting finished runs, and off a terminal (or into the --log)
+    a line at most every 5 s as runs finish; returns (bar, done callback)."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -69,9 +73,15 @@ def run_progress(title: str):  # type: ignore[no-untyped-def]
                    MofNCompleteColumn(), TextColumn("runs"), TimeElapsedColumn(),
                    TimeRemainingColumn(), console=err, transient=True)
     task = bar.add_task(title, total=None)
+    t0 = time.monotonic()
+    last = [t0]
 
     def done(finished: int, total: int) -> None:
         bar.update(task, completed=finished, total=total)
+        now = time.monotonic()
+        if plain_lines() and (finished == total or now - last[0] >= 5.0):  # off a terminal
+            last[0] = now
+            say(f"{title}: {finished} of {total} runs [{now - t0:.0f} s]")
 
     return bar, done
 
@@ -94,7 +104,8 @@ def sweep_cmd(
     duration: Annotated[float | None, typer.Option(
         help="Simulated time limit per run in s (default: planner.duration).")] = None,
     landmarks: Annotated[Path | None, typer.Option(
-        help="Landmark PLY (default: the mission's landmarks, else extract).")] = None,
+        help="Landmark PLY to plan on (default: the mission's landmarks, else extract).")]
+    = None,
     scheduler: Annotated[str | None, typer.Option(
         help="Address of a running dask scheduler, e.g. tls://host:8786 with --security "
         "(tcp:// only on this machine unless --insecure; default: an embedded cluster on this "
