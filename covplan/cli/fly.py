@@ -509,7 +509,7 @@ def fly_cmd(
     reconfigure a vehicle that is lost, low on battery, taken by its pilot or removed (type
     `remove NAME` and Enter while flying) leaves the team and the others re-plan.
 
-    Example:  covplan fly out/traj -m missions/paper_sim.yaml -o out/flight
+    Example:  covplan fly traj -m missions/paper_sim.yaml -o flight
     """
     with errors():
         if output is None and not dry_run:

@@ -70,7 +70,7 @@ def plan_cmd(
     With --starts K the plan is the best of K runs; plan.yaml's `starts` lists every run's
     Cov and the one kept.
 
-    Example:  covplan plan -m missions/paper_sim.yaml -o out/plan --starts 2
+    Example:  covplan plan -m missions/paper_sim.yaml -o plan --starts 2
     """
     with errors():
         mission = pick_mission(mission_arg, mission_opt)
@@ -166,7 +166,9 @@ def _load_planner() -> None:
     from covplan.plan import _numba, kernels
     from covplan.plan.planner import warm_up
 
-    if not _numba.cache_is_warm(kernels):
+    # every plan integrates (advance) and sums one pose's coverage (agent_sum): once those
+    # two are in the cache, so is what the warm-up compiles (they are in one source file)
+    if not _numba.cache_is_warm(kernels, ("advance", "agent_sum")):
         processes = min(2, os.cpu_count() or 1)
         err.print(f"compiling the planner's kernels once, about "
                   f"{_numba.compile_estimate(processes):.0f} s", soft_wrap=True)

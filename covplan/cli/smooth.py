@@ -40,7 +40,7 @@ def smooth_cmd(
     starts and ends at rest; all agents share one mission clock on which they are kept at
     least rho apart (departures are delayed where needed).
 
-    Example:  covplan smooth out/plan -o out/traj --mission missions/paper_sim.yaml
+    Example:  covplan smooth plan -o traj -m missions/paper_sim.yaml
     """
     from covplan.mission import load_mission
     from covplan.mission.smooth import RATE_RANGE, SYNC

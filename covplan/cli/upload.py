@@ -26,7 +26,7 @@ def upload_cmd(
     with retries and timeouts, for the mission and the fence (MAV_MISSION_TYPE_FENCE). Then
     `covplan fly --auto` starts them, or QGroundControl does.
 
-    Example:  covplan upload out/export -m missions/pier.yaml
+    Example:  covplan upload export -m missions/pier.yaml
     """
     from covplan.cli.fly import parse_vehicle_overrides
     from covplan.errors import InputError

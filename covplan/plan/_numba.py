@@ -156,13 +156,14 @@ def _dispatchers(module: object) -> dict[str, Any]:
     return {n: d for n, d in vars(module).items() if isinstance(d, CPUDispatcher)}
 
 
-def cache_is_warm(module: object) -> bool:
-    """Whether every cached kernel of ``module`` has a current entry in numba's cache (an
-    index whose source stamp matches: a fresh install, an emptied cache or an edited module
-    has none). Reads the index files only; compiles and loads nothing."""
+def cache_is_warm(module: object, names: Iterable[str] | None = None) -> bool:
+    """Whether the cached kernels ``names`` of ``module`` (default: all) have a current entry
+    in numba's cache (an index whose source stamp matches: a fresh install, an emptied cache
+    or an edited module has none). Reads the index files only; compiles and loads nothing."""
     if CACHE_MODE == "none":
         return False
-    for d in _dispatchers(module).values():
+    found = _dispatchers(module)
+    for d in (found.values() if names is None else [found[n] for n in names]):
         cache = getattr(d, "_cache", None)
         cache_file = getattr(cache, "_cache_file", None)
         if cache_file is None:  # a kernel without cache=True

@@ -268,4 +268,4 @@ def test_the_pipeline_examples_run_as_written(tmp_path, monkeypatch):
     for name in ("extract", "plan", "smooth", "schema"):
         r = runner.invoke(app, [name, *ex[name], *cheap.get(name, [])])
         assert r.exit_code == 0, (name, r.output)
-    assert (tmp_path / "out/traj/trajectories.csv").is_file()
+    assert (tmp_path / "traj/trajectories.csv").is_file()
