@@ -392,7 +392,7 @@ class LiveTable:
             if self.states.get(r.name) != state:
                 self.states[r.name] = state
                 says = r.last_text()
-                say(f"fly {r.name}: {state}" + (f"; autopilot says: {says}" if says else ""))
+                say(f"fly {r.name}: {state}" + (f'; autopilot says "{says}"' if says else ""))
         now = time.monotonic()
         if now >= self.next_line:
             self.next_line = now + self.EVERY

@@ -158,13 +158,21 @@ def best_of_k(m, lm, source: str, output: Path, starts: int, seed: int | None,  
 
 
 def _load_planner() -> None:
-    """Load the planner's compiled kernels (run on a thread, beside the input reading). On a
-    cold cache (a fresh install) it says so on one line and compiles them first, in two
-    processes where there are two cores (covplan.plan._numba.compile_ahead)."""
+    """Load the planner's compiled kernels (run on a thread, beside the input reading),
+    compiled first on a cold cache (compile_planner)."""
+    from covplan.plan.planner import warm_up
+
+    compile_planner()
+    warm_up()
+
+
+def compile_planner() -> None:
+    """On a cold cache (a fresh install): say so on one line and compile the planner's
+    kernels into the cache, in two processes where there are two cores
+    (covplan.plan._numba.compile_ahead). Runs nothing compiled in this process."""
     import os
 
     from covplan.plan import _numba, kernels
-    from covplan.plan.planner import warm_up
 
     # every plan integrates (advance) and sums one pose's coverage (agent_sum): once those
     # two are in the cache, so is what the warm-up compiles (they are in one source file)
@@ -174,7 +182,6 @@ def _load_planner() -> None:
                   f"{_numba.compile_estimate(processes):.0f} s", soft_wrap=True)
         if processes > 1:
             _numba.compile_ahead(processes)
-    warm_up()
 
 
 def sight_surface(m, lm):  # type: ignore[no-untyped-def]

@@ -25,7 +25,7 @@ from covplan.cli._app import (
 )
 from covplan.cli.extract import load_landmarks_for, mission_inputs, mission_with_geo
 from covplan.cli.fly import fly_folder
-from covplan.cli.plan import _load_planner
+from covplan.cli.plan import compile_planner
 from covplan.cli.sim import free_udp_ports, sim_vehicles
 from covplan.cli.smooth import smooth_folder
 from covplan.errors import CovplanError, InputError, NotConvergedError
@@ -68,7 +68,10 @@ def run_cmd(
         mission = pick_mission(mission_arg, mission_opt)
         check_number("--duration", duration, lo=0.0, lo_open=True)
         check_number("--seed", seed, lo=0, hi=2**32 - 1)
-        loading = Background(_load_planner)  # the kernels load (or compile) meanwhile
+        # a cold cache compiles meanwhile, in other processes: kernels run on this thread only
+        # (parallel kernels run from a second thread leave a second OpenMP team spinning
+        # beside the flight's links)
+        loading = Background(compile_planner)
 
         if autopilot not in ("px4", "ardupilot"):
             raise InputError(f"--autopilot: expected px4 or ardupilot, got {autopilot!r}")
@@ -122,7 +125,7 @@ def _run_into(tmp: Path, output: Path, m, mission: Path, sim: bool, autopilot: s
     total = m.planner.duration if given.duration is None else given.duration
     with progress_bar("plan", total) as update, interruptible() as check:
         if given.loading is not None:
-            update("loading the compiled kernels")
+            update("compiling the planner's kernels")
             given.loading.wait(check)
         from covplan.plan.planner import plan
 

@@ -123,8 +123,8 @@ def test_fly_off_a_terminal_says_phase_changes_and_errors(monkeypatch):
     live.update(runs)
     runs[0].phase = "track"
     live.update(runs)
-    assert "fly uav1: takeoff (mode OFFBOARD, armed); autopilot says: Takeoff detected and " \
-        "a long message that has to be cut" in said
+    assert 'fly uav1: takeoff (mode OFFBOARD, armed); autopilot says "Takeoff detected and ' \
+        'a long message that has to be cut"' in said
     assert any(line.startswith("fly uav1: track") for line in said)
     assert sum(line.startswith("fly uav2:") for line in said) == 1  # no change, no line
     assert any(re.match(r"fly \[\d+ s\] uav1 track 0\.04 m?", line) or
