@@ -556,9 +556,9 @@ def test_a_malformed_flight_csv_row(real, tmp_path, row):
     (["plan", "{m}", "-o", "{tmp}/p", "--seed", "-1"], "--seed"),
     (["smooth", "{tmp}", "-o", "{tmp}/t", "--speed", "inf"], "--speed"),
     (["smooth", "{tmp}", "-o", "{tmp}/t", "--rate", "nan"], "--rate"),
-    (["sim", "--vehicles", "2", "--base-port", "65535"], "port 65536"),
-    (["sim", "--vehicles", "1", "--base-port", "0"], "port 0"),
-    (["sim", "--vehicles", "1", "--ready-delay", "nan"], "--ready-delay"),
+    (["sim", "--agents", "2", "--base-port", "65535"], "port 65536"),
+    (["sim", "--agents", "1", "--base-port", "0"], "port 0"),
+    (["sim", "--agents", "1", "--ready-delay", "nan"], "--ready-delay"),
 ])
 def test_bad_numeric_options(tmp_path, args, needle):
     m = mission(tmp_path)
