@@ -31,7 +31,7 @@ from covplan.report.report import audit, load_inputs, structure_surface
 
 BIN = Path(sys.executable).parent
 # --duration other than planner.duration (20 s): best/N/mission.yaml must record it
-SWEEP_ARGS = ["--agents", "2:3", "--seeds", "2", "--D", "2,2.5", "--target-seen", "0.9",
+SWEEP_ARGS = ["--agents", "2:3", "--seed-count", "2", "--standoff", "2,2.5", "--target-seen", "0.9",
               "--duration", "18"]
 MISSION = f"""
 name: small
@@ -321,7 +321,7 @@ def test_a_worker_killed_mid_sweep_and_the_sweep_still_completes(local_sweep, mi
 def test_ctrl_c_keeps_a_consistent_partial_sweep(mission_file, tmp_path):
     out = tmp_path / "sweep"
     args = [str(BIN / "covplan"), "sweep", str(mission_file), "-o", str(out), "--agents", "2:9",
-            "--seeds", "20", "--D", "2,2.5", "--workers", "1", "--duration", "60"]
+            "--seed-count", "20", "--standoff", "2,2.5", "--workers", "1", "--duration", "60"]
     # the default SIGINT action even when pytest itself was started with SIGINT ignored (a
     # background job of a non-interactive shell): Python then installs its KeyboardInterrupt
     p = subprocess.Popen(args, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -37,7 +37,7 @@ from covplan.errors import InputError
 from covplan.sweep import _dask
 
 BIN = Path(sys.executable).parent
-SWEEP_ARGS = ["--agents", "2:3", "--seeds", "1", "--D", "2.5", "--target-seen", "0.9",
+SWEEP_ARGS = ["--agents", "2:3", "--seed-count", "1", "--standoff", "2.5", "--target-seen", "0.9",
               "--duration", "10"]
 MISSION = f"""
 name: small
