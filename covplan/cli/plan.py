@@ -12,6 +12,8 @@ from rich.table import Table
 from covplan.cli._app import (
     Background,
     Force,
+    MissionArgument,
+    MissionOption,
     app,
     check_number,
     check_output_folder,
@@ -19,6 +21,7 @@ from covplan.cli._app import (
     errors,
     interruptible,
     out,
+    pick_mission,
     progress_bar,
     stages,
 )
@@ -30,7 +33,8 @@ from covplan.errors import NotConvergedError
 
 @app.command("plan")
 def plan_cmd(
-    mission: Annotated[Path, typer.Argument(help="Mission YAML.", show_default=False)],
+    mission_arg: MissionArgument = None,
+    mission_opt: MissionOption = None,
     output: Annotated[Path, typer.Option("-o", "--output", help="Plan folder to write.")]
     = Path("plan"),
     landmarks: Annotated[Path | None, typer.Option(
@@ -47,12 +51,12 @@ def plan_cmd(
         help="Best of K runs: run 0 from the mission's starts, runs 1..K-1 from seeded "
         "perturbations of them; keeps the highest total Cov (runs on Dask).", min=1)] = 1,
     scheduler: Annotated[str | None, typer.Option(
-        help="With --starts: address of a running dask scheduler, e.g. tls://host:8786 with "
+        help="Address of a running dask scheduler for --starts, e.g. tls://host:8786 with "
         "--security (default: an embedded cluster).")] = None,
     security: SweepSecurity = None,
     insecure: Insecure = False,
     workers: Annotated[int | None, typer.Option(
-        help="With --starts: worker processes of the embedded cluster (default: one per "
+        help="Worker processes of the embedded cluster for --starts (default: one per "
         "core).", min=1)] = None,
     force: Force = False,
 ) -> None:
@@ -66,9 +70,10 @@ def plan_cmd(
     With --starts K the plan is the best of K runs; plan.yaml's `starts` lists every run's
     Cov and the one kept.
 
-    Example:  covplan plan missions/paper_sim.yaml -o out/plan --starts 8
+    Example:  covplan plan -m missions/paper_sim.yaml -o plan --starts 2
     """
     with errors():
+        mission = pick_mission(mission_arg, mission_opt)
         check_number("--duration", duration, lo=0.0, lo_open=True)  # its work: budget.py
         check_number("--seed", seed, lo=0, hi=2**32 - 1)
         tls = check_cluster(scheduler, security, insecure) if starts > 1 else None
@@ -153,9 +158,30 @@ def best_of_k(m, lm, source: str, output: Path, starts: int, seed: int | None,  
 
 
 def _load_planner() -> None:
+    """Load the planner's compiled kernels (run on a thread, beside the input reading),
+    compiled first on a cold cache (compile_planner)."""
     from covplan.plan.planner import warm_up
 
+    compile_planner()
     warm_up()
+
+
+def compile_planner() -> None:
+    """On a cold cache (a fresh install): say so on one line and compile the planner's
+    kernels into the cache, in two processes where there are two cores
+    (covplan.plan._numba.compile_ahead). Runs nothing compiled in this process."""
+    import os
+
+    from covplan.plan import _numba, kernels
+
+    # every plan integrates (advance) and sums one pose's coverage (agent_sum): once those
+    # two are in the cache, so is what the warm-up compiles (they are in one source file)
+    if not _numba.cache_is_warm(kernels, ("advance", "agent_sum")):
+        processes = min(2, os.cpu_count() or 1)
+        err.print(f"compiling the planner's kernels once, about "
+                  f"{_numba.compile_estimate(processes):.0f} s", soft_wrap=True)
+        if processes > 1:
+            _numba.compile_ahead(processes)
 
 
 def sight_surface(m, lm):  # type: ignore[no-untyped-def]
