@@ -127,6 +127,7 @@ FLY_LEVELS = {
     "link": 2, "replan_worker": 2,  # a vehicle's MAVLink session; the re-planning process
     "state": 3, "mission_protocol": 3,  # what the parts share; the mission protocol
     "prepare": 4, "folder": 4,  # a vehicle's preparation; the records
+    "stalls": 4,  # covplan's own stalls, told from the vehicles' losses
     "stream": 5, "reconfigure": 5,  # the setpoint streams; the team's re-planning
     "pilot": 6, "supervisor": 6,  # a vehicle's phases; the fleet's watchdog
     "fly": 7,  # the composition

@@ -220,6 +220,8 @@ def _fly_folder(traj_dir: Path, mission_path: Path, output: Path | None,
         else:
             err.print(f"[yellow]warning:[/] reconfiguration at {rec['t']:.1f} s ({who}) not "
                       f"applied: {rec.get('error')}")
+    for st in res.stalls:  # covplan's own, never a vehicle's loss (covplan.fly.stalls)
+        err.print(f"[yellow]warning:[/] {rich_escape(st['message'])}")
     for run in res.vehicles:
         for w in run.warnings:
             if w not in live.shown:

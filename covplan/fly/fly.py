@@ -29,7 +29,9 @@ A vehicle whose references end before the others' (an agent that leaves mid-miss
 references begin.
 
 A watchdog ends the flight for everybody (``on_abort`` to every vehicle) on a lost vehicle
-(no heartbeat for ``link_timeout``, or a position that is not a number), a tracking error over
+(no heartbeat for ``link_timeout`` while covplan listened and the others' links were heard: a
+stall of covplan itself is recorded as one, covplan.fly.stalls; or a position that is not a
+number), a tracking error over
 ``max_error``, a mode taken away (by a pilot's RC switch, or the autopilot's own failsafe), a
 vehicle that refuses to fly, or Ctrl-C. The log is kept in every case.
 """
@@ -261,7 +263,8 @@ class Flight:
             any(r.status == "completed" for r in members)
         return FlightResult(fleet.runs, completed, fleet.abort_reason or "completed",
                             self.traj.rate, reconfigurations=fleet.reconfigurations,
-                            on_vehicle_loss=self.opt.on_vehicle_loss)
+                            on_vehicle_loss=self.opt.on_vehicle_loss,
+                            stalls=list(self.supervisor.stalls.records))
 
     def close(self) -> None:
         for run in self.fleet.runs:

@@ -10,7 +10,9 @@ vehicle, and the flight folder, what `covplan fly` writes, also after an abort:
                  references, warnings, STATUSTEXTs, last battery %; the flight's outcome, its
                  on_vehicle_loss policy and every reconfiguration (who left or joined and
                  why, when, the switch time, re-planning wall time, certificate, Cov before
-                 and after, closest pair, the team after)
+                 and after, closest pair, the team after); every stall of covplan's own
+                 (t: mission s when it began, null before the common clock started;
+                 duration s; what stalled: the process, a receive thread, every link)
 
 A vehicle that left the team has no flight.csv rows after it left; a spare has rows from the
 moment the team took it in (holding where it climbed to until its references take over).
@@ -47,6 +49,7 @@ class FlightResult:
     reconfigurations: list[dict] = field(default_factory=list)  # flight.yaml's records
     on_vehicle_loss: str = "abort"
     problems: list[str] = field(default_factory=list)  # a dry run's: one line per vehicle
+    stalls: list[dict] = field(default_factory=list)  # covplan's own (covplan.fly.stalls)
 
 
 def plain(x: object) -> object:
@@ -154,6 +157,7 @@ def flight_files(res: FlightResult, opt: FlyOptions, traj_name: str) -> dict[str
                     "reconfigure_lead": opt.reconfigure_lead},
         "vehicles": vehicles,
         "reconfigurations": list(res.reconfigurations),
+        "stalls": [{k: v for k, v in st.items() if k != "message"} for st in res.stalls],
     }
     return {"flight.csv": "\n".join(lines) + "\n",
             "flight.yaml": yaml.safe_dump(doc, sort_keys=False, default_flow_style=None,

@@ -48,6 +48,13 @@ _FINITE = {"ATTITUDE": ("roll", "pitch", "yaw", "yawspeed"),
            "GIMBAL_MANAGER_INFORMATION": ("pitch_min", "pitch_max"),
            "MOUNT_STATUS": ("pointing_a",), "PARAM_VALUE": ("param_value",),
            "HOME_POSITION": ("x", "y", "z")}
+# what covplan flies: hovering rotorcraft (ArduCopter's helicopter frames fly position targets
+# as its multirotors do); a fixed wing, a VTOL (it may be in its fixed-wing mode), a rover ...
+# is refused before arming
+HOVERING = {MAV.MAV_TYPE_QUADROTOR, MAV.MAV_TYPE_COAXIAL, MAV.MAV_TYPE_HELICOPTER,
+            MAV.MAV_TYPE_HEXAROTOR, MAV.MAV_TYPE_OCTOROTOR, MAV.MAV_TYPE_TRICOPTER,
+            MAV.MAV_TYPE_DODECAROTOR, MAV.MAV_TYPE_DECAROTOR,
+            getattr(MAV, "MAV_TYPE_GENERIC_MULTIROTOR", 43)}
 GROUND_MARGIN = 0.3  # m: a setpoint this far under the ground is the vehicle at rest (noise)
 BOUNDS_TOL = 1e-6  # m: a setpoint on planner.bounds' faces is inside
 
@@ -74,6 +81,13 @@ class Pin:
 def _source(addr: tuple[str, int] | None, msg: Any) -> str:
     where = f"{addr[0]}:{addr[1]} " if addr else ""
     return f"{where}sysid {msg.get_srcSystem()} compid {msg.get_srcComponent()}"
+
+
+def type_name(vehicle_type: int) -> str:
+    """MAV_TYPE as a readable name, e.g. ``fixed wing (MAV_TYPE 1)``."""
+    e = MAV.enums["MAV_TYPE"].get(vehicle_type)
+    name = e.name.removeprefix("MAV_TYPE_").replace("_", " ").lower() if e else "unknown"
+    return f"{name} (MAV_TYPE {vehicle_type})"
 
 
 def signing_key_of(spec: object) -> Path | None:
@@ -190,6 +204,9 @@ class VehicleLink:
         self.battery_from = ""  # the message it came from
         self.guard = SetpointGuard(name)  # setpoints: finite and inside planner.bounds
         self.nonfinite: dict[str, int] = {}  # message type -> telemetry not stored (NaN, inf)
+        self.read_at = time.monotonic()  # when the reader thread last came round its loop
+        self.read_late = 0.5  # s: a longer round is a stall of the reader (read_gaps)
+        self.read_gaps: list[tuple[float, float]] = []  # (from, to) monotonic s, the last 50
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name=f"mav-{name}", daemon=True)
         self._thread.start()
@@ -216,6 +233,10 @@ class VehicleLink:
     def _read(self) -> None:
         datagrams = hasattr(self.conn, "recv_datagram")
         while not self._stop.is_set():
+            now = time.monotonic()
+            if now - self.read_at > self.read_late:  # this thread was not run (covplan stalled)
+                self.read_gaps = [*self.read_gaps[-49:], (self.read_at, now)]
+            self.read_at = now
             try:
                 if datagrams:
                     got = self.conn.recv_datagram(0.1)
@@ -307,31 +328,24 @@ class VehicleLink:
         return dict(self.guard.refused)
 
     def wait_heartbeat(self, timeout: float) -> None:
-        """Wait for the vehicle's first autopilot heartbeat; FlightError if none comes, if
-        another autopilot was heard on the connection, or if another open link is pinned to
-        the same system id."""
+        """Wait for the vehicle's first autopilot heartbeat; FlightError if none comes, or
+        from check_sources."""
         end = time.monotonic() + timeout
         while self.last_hb < 0:
             if time.monotonic() > end:
-                refused = self.signing_refused
-                if refused:
-                    raise FlightError(
-                        f"vehicle '{self.name}': no signed heartbeat on '{self.conn_str}' within "
-                        f"{timeout:g} s ({sum(refused.values())} messages refused: "
-                        f"{', '.join(sorted(refused))}); give the vehicle the fleet's key "
-                        "(PX4: SETUP_SIGNING over USB and MAV_SIGN_CFG 1; ArduPilot: "
-                        "SETUP_SIGNING, e.g. MAVProxy's `signing setup`)")
-                raise FlightError(f"vehicle '{self.name}': no heartbeat on '{self.conn_str}' within "
-                                  f"{timeout:g} s (is it powered and is the connection right?)")
+                raise _unheard(self, timeout)
             time.sleep(0.02)
         self.check_sources()
 
     def check_sources(self) -> None:
-        """FlightError if a second autopilot was heard on this connection or another open link
-        is pinned to the same system id (call it before arming)."""
+        """FlightError if the vehicle is not a multirotor (HEARTBEAT.type), a second autopilot
+        was heard on this connection or another open link has its system id (before arming)."""
         pin = self.pin
         if pin is None:
             return
+        if pin.vehicle_type not in HOVERING:
+            raise FlightError(f"vehicle '{self.name}' on '{self.conn_str}' is a "
+                              f"{type_name(pin.vehicle_type)}; covplan flies multirotors")
         if self.rival is not None:
             raise FlightError(f"vehicle '{self.name}': two autopilots on '{self.conn_str}': "
                               f"{pin.describe()} and {self.rival}")
@@ -419,6 +433,20 @@ class VehicleLink:
         self._thread.join(timeout=2)
         with contextlib.suppress(Exception):
             self.conn.close()
+
+
+def _unheard(link: VehicleLink, timeout: float) -> FlightError:
+    """The error of a vehicle not heard within timeout s: silent, or not signed with our key."""
+    refused = link.signing_refused
+    if refused:
+        return FlightError(
+            f"vehicle '{link.name}': no signed heartbeat on '{link.conn_str}' within "
+            f"{timeout:g} s ({sum(refused.values())} messages refused: "
+            f"{', '.join(sorted(refused))}); give the vehicle the fleet's key "
+            "(PX4: SETUP_SIGNING over USB and MAV_SIGN_CFG 1; ArduPilot: "
+            "SETUP_SIGNING, e.g. MAVProxy's `signing setup`)")
+    return FlightError(f"vehicle '{link.name}': no heartbeat on '{link.conn_str}' within "
+                       f"{timeout:g} s (is it powered and is the connection right?)")
 
 
 def _store(link: VehicleLink, kind: str, msg: Any) -> None:

@@ -59,7 +59,11 @@ class FlyOptions:
     vehicle out of the team and re-plans the others); on_leave: hold | land | rtl, where a
     vehicle that leaves and still listens is sent; reconfigure_lead s: the new references take
     over this long after the loss was detected; switch_margin s: a switch time closer than this
-    when the new references are ready is missed (they are retimed)."""
+    when the new references are ready is missed (they are retimed). stall_time s: covplan's
+    own process stalled (its supervisor's loop or a link's receive thread this late, or every
+    link silent at once): a stall, logged, never a vehicle's loss (its time does not count
+    towards link_timeout); silence_abort s: every link silent at once this long (the ground's
+    network or radio, or covplan itself) aborts the flight."""
 
     stream_rate: float = Fly.stream_rate  # the mission's fly section holds the defaults
     takeoff_altitude: float = Fly.takeoff_altitude
@@ -93,6 +97,8 @@ class FlyOptions:
     on_leave: str = Fly.on_leave
     reconfigure_lead: float = Fly.reconfigure_lead
     switch_margin: float = 0.1
+    stall_time: float = 0.5
+    silence_abort: float = 10.0
 
     @classmethod
     def from_mission(cls, fly: Fly, **overrides: object) -> FlyOptions:

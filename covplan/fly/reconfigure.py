@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from covplan.errors import CovplanError
 from covplan.fly.folder import plain
 from covplan.fly.frames import ned_to_enu
 from covplan.fly.options import FlightError
@@ -75,8 +76,12 @@ class Reconfigurer:
                 self._reconfigure(*item)
             except Exception as exc:  # the team keeps (holds) its references; recorded
                 kind, name, reason, t = item
-                msg = f"re-planning after {name} {'joined' if kind == 'join' else 'left'} " \
-                    f"failed: {type(exc).__name__}: {exc}"
+                what = f"re-planning after {name} {'joined' if kind == 'join' else 'left'}"
+                if self.fleet.abort.is_set() or self.fleet.closing.is_set():
+                    msg = f"{what} stopped: the flight ended"
+                else:  # one line: covplan's errors say what; anything else names its kind
+                    msg = f"{what} failed: " + (str(exc) if isinstance(exc, CovplanError)
+                                                else f"{type(exc).__name__}: {exc}")
                 self.fleet.events.append(f"{self.fleet.clock():.1f} s: {msg}")
                 self.fleet.reconfigurations.append({
                     "t": round(float(t), 3), "t_switch": None,

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from covplan.errors import CovplanError
 from covplan.fly.options import FlightError
 
 REPLAN_NICE = 10  # the re-planning process's niceness (lower priority than the flight)
@@ -46,9 +47,16 @@ class Replanner:
         self.lock = threading.Lock()
 
     def call(self, fn: str, *args: object, **kwargs: object) -> object:
+        """The worker's answer to fn(*args, **kwargs); FlightError (one line) when it failed,
+        or when the worker is gone (its pipe broken, reset or closed)."""
         with self.lock:
-            self.conn.send((fn, args, kwargs))
-            ok, value = self.conn.recv()
+            try:
+                self.conn.send((fn, args, kwargs))
+                ok, value = self.conn.recv()
+            except (EOFError, OSError):  # BrokenPipeError, ConnectionResetError, closed
+                code = self.proc.exitcode
+                raise FlightError("the re-planning worker process is gone" +
+                                  ("" if code is None else f" (exit code {code})")) from None
         if not ok:
             raise FlightError(str(value))
         return value
@@ -96,5 +104,8 @@ def _worker_main(conn: object, mission: object, landmarks: object, options: obje
             # the continued plan stays here: unpickling it in the flight's process would hold
             # the interpreter lock the setpoint threads need
             conn.send((True, dataclasses.replace(out, plan=None)))  # type: ignore[attr-defined]
-        except Exception as exc:  # reported to the flight, which records it
-            conn.send((False, f"{type(exc).__name__}: {exc}"))  # type: ignore[attr-defined]
+        except CovplanError as exc:  # reported to the flight, which records it
+            conn.send((False, str(exc)))  # type: ignore[attr-defined]
+        except Exception as exc:  # a bug: said in one line, with what it was
+            conn.send((False, f"the re-planner failed unexpectedly ({type(exc).__name__}: "  # type: ignore[attr-defined]
+                              f"{exc})"))

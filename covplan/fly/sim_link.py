@@ -277,7 +277,7 @@ class SimLink:
         state = MAV.MAV_STATE_ACTIVE if self.armed else (
             MAV.MAV_STATE_STANDBY if (self.ready and self.opt.standby) or not self.px4 else
             MAV.MAV_STATE_UNINIT)
-        self.conn.mav.heartbeat_send(MAV.MAV_TYPE_QUADROTOR, ap, base, self.custom_mode(), state)
+        self.conn.mav.heartbeat_send(self.opt.vehicle_type, ap, base, self.custom_mode(), state)
 
     def poll(self) -> None:
         while True:

@@ -56,7 +56,7 @@ class SimOptions:
     PX4 flavour's heartbeat says STANDBY once ready (False: UNINIT until armed, as a PX4 without
     GNSS, e.g. on motion capture, booted in Hold, whose preflight checks fail for Hold).
     battery %: the charge at boot; battery_drain %/s while armed (0.05: about 30 min of
-    flight)."""
+    flight). vehicle_type: its HEARTBEAT.type (MAV_TYPE; 2, a quadrotor)."""
 
     autopilot: str = "px4"
     ready_delay: float = 1.0
@@ -80,6 +80,7 @@ class SimOptions:
     standby: bool = True
     battery: float = 100.0
     battery_drain: float = 0.05
+    vehicle_type: int = MAV.MAV_TYPE_QUADROTOR
 
 
 @dataclass

@@ -42,6 +42,8 @@ class SetpointStream:
         every_s = int(max(1, self.opt.stream_rate))
         gimbal_every = int(max(1, round(self.opt.stream_rate / self.opt.gimbal_rate)))
         while run.phase not in ("done", "aborted") and not self.fleet.closing.is_set():
+            if time.monotonic() - nxt > self.opt.stall_time and self.fleet.go.is_set():
+                self._wait_clock()  # covplan stalled: the supervisor stops the common clock
             if k % every_s == 0:
                 run.link.gcs_heartbeat()
                 self.prep.rerequest(run)
@@ -73,8 +75,15 @@ class SetpointStream:
             if run.pitch_target is not None and k % gimbal_every == 0 and not aborting:
                 self._gimbal_send(run, run.pitch_target)
             k += 1
-            nxt += dt
+            nxt = max(nxt + dt, time.monotonic() - dt)  # after a stall: no burst to catch up
             time.sleep(max(0.0, nxt - time.monotonic()))
+
+    def _wait_clock(self, most: float = 0.2) -> None:
+        """After a stall of covplan (covplan.fly.stalls), up to ``most`` s for the supervisor
+        to move the common clock on, so that no reference is sent from the time it skipped."""
+        t0, end = self.fleet.t0, time.monotonic() + most
+        while self.fleet.t0 == t0 and time.monotonic() < end:
+            time.sleep(0.005)
 
     def _gimbal_send(self, run: VehicleRun, pitch: float) -> None:
         deg = math.degrees(pitch)

@@ -2,12 +2,15 @@
 
 Its watchdog (:meth:`Supervisor.watch`, the flight's main thread) takes the operator's
 removals, reads each vehicle's failure (left by its pilot) and decides its loss (no
-heartbeat for ``link_timeout``, a position that is not a number, a mode taken away by a
-pilot or the autopilot, a battery below the reserve) or its tracking error; it starts the
-common clock when every member is at its start. A lost vehicle leaves the team (its
-setpoints stop, it is sent to ``on_leave`` if it still listens, the others re-plan, a spare
-is called) under ``on_vehicle_loss: reconfigure``; otherwise the flight aborts, and the
-safe action sends ``on_abort`` to every vehicle that may be in the air.
+heartbeat for ``link_timeout`` while covplan listened and the other links were heard:
+covplan's own stalls are measured and logged as such, covplan.fly.stalls; a position that
+is not a number, a mode taken away by a pilot or the autopilot, a battery below the
+reserve) or its tracking error; it starts the common clock when every member is at its
+start. A lost vehicle leaves the team (its setpoints stop, it is sent to ``on_leave`` if it
+still listens, the others re-plan, a spare is called) under ``on_vehicle_loss:
+reconfigure``; otherwise the flight aborts, and the safe action sends ``on_abort`` to every
+vehicle that may be in the air. A mode the autopilot takes just after a stall of covplan
+is its failsafe (it heard no setpoints): the flight aborts, whatever on_vehicle_loss says.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy as np
 
 from covplan.fly import _mavlink as mv
 from covplan.fly.reconfigure import Reconfigurer
+from covplan.fly.stalls import StallWatch
 from covplan.fly.state import Fleet, VehicleRun
 
 MAV = mv.MAV
@@ -38,6 +42,8 @@ class Supervisor:
         self.on_status = on_status
         self._removals: SimpleQueue = SimpleQueue()
         self.refused = False  # the flight ended before arming: a vehicle was refused
+        self.stalls = StallWatch(fleet)  # covplan's own stalls (never a vehicle's loss)
+        self._failsafe: set[str] = set()  # autopilots that took over after a stall of ours
 
     def remove(self, name: str) -> None:
         """The operator takes vehicle ``name`` out of the team (thread-safe; the watchdog acts
@@ -52,6 +58,16 @@ class Supervisor:
         last_status = 0.0
         while True:
             now = time.monotonic()
+            watched = [r for r in self.fleet.runs if not r.left and r.phase != "done"
+                       and r.link.last_hb >= 0]
+            for r in watched:
+                r.link.read_late = o.stall_time
+            self.stalls.tick(now, [r.link for r in watched])
+            silent = self.stalls.all_silent(now)
+            if silent > o.silence_abort:
+                self.abort(f"every link ({len(watched)}) silent at once for {silent:.1f} s: the "
+                           "ground's network or radio, or covplan (no vehicle counted lost)")
+                return
             while not self._removals.empty():
                 name = self._removals.get()
                 run = next((r for r in self.fleet.runs if r.name == name), None)
@@ -69,7 +85,8 @@ class Supervisor:
                 if run.left or run.phase == "done":
                     continue
                 if run.role == "spare" and not run.called:
-                    if run.failure is not None or run.link.heartbeat_age() > o.link_timeout:
+                    if run.failure is not None or (self.stalls.silence(run.link, now) >
+                                                   o.link_timeout and not silent):
                         if not self.fleet.go.is_set():  # prepared with the fleet, or nobody flies
                             why = str(run.failure) if run.failure is not None else \
                                 f"spare '{run.name}' lost (no heartbeat)"
@@ -87,14 +104,15 @@ class Supervisor:
                     return
                 loss = self.loss(run)
                 if loss is not None:
-                    if self._can_leave(run):
+                    if self._can_leave(run) and run.name not in self._failsafe:
                         self._leave(run, loss[0], loss[1])
                         continue
                     run.reason = loss[3]
                     self.abort(loss[2])
                     return
                 if run.phase == "stream" and not run.error <= o.max_error \
-                        and not math.isnan(run.error):
+                        and not math.isnan(run.error) and self.stalls.recent(now) is None:
+                    # (just after a stall of ours, its heartbeat first: its failsafe, or on)
                     run.reason = f"tracking error {run.error:.2f} m"
                     self.abort(f"vehicle '{run.name}' is {run.error:.2f} m off its reference "
                                 f"(max_error {o.max_error:g} m)")
@@ -124,8 +142,9 @@ class Supervisor:
         to send it or None, the abort message of on_vehicle_loss = abort, run.reason then)."""
         o, link = self.opt, run.link
         flying = ("takeoff", "transit", "ready", "stream", "hold", "joining")
-        age = link.heartbeat_age()
-        if age > o.link_timeout:
+        now = time.monotonic()
+        age = self.stalls.silence(link, now)  # covplan's own stalls do not count
+        if age > o.link_timeout and not self.stalls.all_silent(now):
             return (f"link lost (no heartbeat for {age:.1f} s)", None,
                     f"vehicle '{run.name}' lost (no heartbeat for {age:.1f} s)",
                     f"lost: no heartbeat for {age:.1f} s")
@@ -142,6 +161,15 @@ class Supervisor:
             who = "autopilot" if link.mode in ("RTL", "LAND") else "pilot"
             low = o.battery_reserve is not None and link.battery < o.battery_reserve
             why = f"battery {link.battery:.0f}%, " if low else ""
+            stall = self.stalls.recent(now)
+            if stall is not None and not low:  # no setpoints meanwhile: its failsafe, not a loss
+                self._failsafe.add(run.name)
+                why = (f"its failsafe after covplan's stall of {stall['duration']:.1f} s: "
+                       f"{stall['what']}, ")
+                return (f"autopilot took over ({why}mode {link.mode})", None,
+                        f"vehicle '{run.name}': its autopilot took over ({why}mode "
+                        f"{link.mode}); the flight aborts{run.texts()}",
+                        f"autopilot took over ({why}mode {link.mode})")
             return (f"{who} took over ({why}mode {link.mode})", None,
                     f"vehicle '{run.name}' left {run.expect_mode} (now {link.mode})"
                     f"{run.texts()}", f"mode {link.mode} taken over {run.expect_mode}")

@@ -116,9 +116,10 @@ def test_four_px4_vehicles_ask_for_telemetry_and_fly(tmp_path):
             _when(lambda: f.vehicles["v2"].mode == "OFFBOARD" and abs(f.vehicles["v2"].v[1]) > 0.05)
             f.vehicles["v2"].intervals.clear()
 
-        threading.Thread(target=forget, daemon=True).start()
+        helper = Helper(forget)
         r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
                                 str(tmp_path / "flight")])
+        helper.check()
         assert r.exit_code == 0, r.output
         for v in f.vehicles.values():
             texts = [t for _, t in v.log]
@@ -253,12 +254,38 @@ def test_a_vehicle_that_never_answers(tmp_path):
         assert "arm requested" not in [t for _, t in f.vehicles["v0"].log]
 
 
-def _when(cond, timeout=30.0):
+def _when(cond, timeout=30.0, what=""):
     end = time.monotonic() + timeout
     while not cond():
         if time.monotonic() > end:
-            raise AssertionError("condition not reached")
+            raise AssertionError(f"condition not reached within {timeout:g} s"
+                                 f"{': ' + what if what else ''}")
         time.sleep(0.05)
+
+
+class Helper:
+    """A test's helper thread (it waits for the vehicles, then acts on them): started at
+    once; ``check()`` (call it where the test goes on from what it did) waits for it and
+    re-raises its failure there, so that a helper that died shows as its own cause."""
+
+    def __init__(self, fn, timeout: float = 180.0) -> None:
+        self.error: BaseException | None = None
+        self.timeout = timeout
+        self.thread = threading.Thread(target=self._run, args=(fn,), daemon=True,
+                                       name=f"helper-{fn.__name__}")
+        self.thread.start()
+
+    def _run(self, fn) -> None:
+        try:
+            fn()
+        except BaseException as exc:  # re-raised in the test by check()
+            self.error = exc
+
+    def check(self) -> None:
+        self.thread.join(self.timeout)
+        assert not self.thread.is_alive(), f"{self.thread.name} still running"
+        if self.error is not None:
+            raise AssertionError(f"{self.thread.name} failed: {self.error}") from self.error
 
 
 def test_heartbeat_lost_mid_flight_sends_everybody_to_on_abort(tmp_path):
@@ -269,9 +296,10 @@ def test_heartbeat_lost_mid_flight_sends_everybody_to_on_abort(tmp_path):
                               abs(v.v[1]) > 0.05 for v in f.vehicles.values()))
             f.vehicles["v1"].muted = True
 
-        threading.Thread(target=kill, daemon=True).start()
+        helper = Helper(kill)
         r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
                                 str(tmp_path / "flight")])
+        helper.check()
         assert r.exit_code == 4, r.output
         assert "vehicle 'v1' lost" in r.output
         time.sleep(0.3)
@@ -305,9 +333,10 @@ def test_an_abort_reaches_every_vehicle_before_its_offboard_loss_failsafe(tmp_pa
                               for v in f.vehicles.values()), 60)
             f.vehicles["v1"].muted = True
 
-        threading.Thread(target=kill, daemon=True).start()
+        helper = Helper(kill)
         r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
                                 str(tmp_path / "flight")])
+        helper.check()
         assert r.exit_code == 4, r.output
         assert "lost" in r.output  # v1 (or, on a stalled machine, another first)
         time.sleep(0.5)
@@ -398,9 +427,10 @@ def test_texts_from_the_vehicle_are_data(tmp_path):
                 v.statustext(f"flood {k}")
                 time.sleep(0.002)
 
-        threading.Thread(target=talk, daemon=True).start()
+        helper = Helper(talk)
         r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
                                 str(tmp_path / "flight")])
+        helper.check()
     assert r.exit_code == 0, r.output
     assert "MarkupError" not in r.output and "\x1b" not in r.output
     assert ": [/] closing [bold]nothing" in r.output
@@ -713,9 +743,10 @@ def test_a_position_that_is_not_a_number_is_a_lost_vehicle(tmp_path):
                               for v in f.vehicles.values()))
             f.vehicles["v0"].corrupt = True
 
-        threading.Thread(target=corrupt, daemon=True).start()
+        helper = Helper(corrupt)
         r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
                                 str(tmp_path / "flight")])
+        helper.check()
         assert r.exit_code == 4, r.output
         assert "vehicle 'v0' lost (its local position is not a number" in r.output
         time.sleep(0.3)

@@ -306,3 +306,44 @@ def test_a_second_fly_on_a_port_in_use_is_refused(tmp_path):
     assert r.exit_code == 2, r.output
     assert "in use by another process" in r.output and "Traceback" not in r.output
     assert not (tmp_path / "flight").exists()
+
+
+def test_a_vehicle_that_is_not_a_multirotor_is_refused_before_arming(tmp_path):
+    """The built-in fleet with a fixed wing (HEARTBEAT.type 1) beside a quadrotor: `fly
+    --dry-run`, `fly` and `upload` each refuse it, one line naming it and its type, and
+    nothing is armed or uploaded."""
+    import yaml
+    from test_fly import fleet, make_mission, make_traj
+    from typer.testing import CliRunner
+
+    from covplan.cli import app
+    from covplan.cli.sim import attach_missions
+    from covplan.io import mavitems as mi
+
+    runner = CliRunner()
+    starts = make_traj(tmp_path / "traj", 2)
+    ports = dict(zip(starts, free_udp_ports(2), strict=True))
+    mission = make_mission(tmp_path / "m.yaml", starts, ports)
+    raw = yaml.safe_load(mission.read_text())
+    raw["geo"] = {"lat": 47.397742, "lon": 8.545594, "alt": 488.0, "heading": 0.0}
+    mission.write_text(yaml.safe_dump(raw))
+    r = runner.invoke(app, ["export", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                            str(tmp_path / "export"), "--format", "qgc", "--autopilot", "px4"])
+    assert r.exit_code == 0, r.output
+    line = f"vehicle 'v1' on 'udpin:127.0.0.1:{ports['v1']}' is a fixed wing (MAV_TYPE 1); " \
+        "covplan flies multirotors"
+    with fleet(starts, ports, {"v1": {"vehicle_type": MAV.MAV_TYPE_FIXED_WING}},
+               ready_delay=0.2) as f:
+        attach_missions(f, ())
+        dry = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission),
+                                  "--dry-run"], env={"COLUMNS": "250"})
+        flown = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                    str(tmp_path / "flight")], env={"COLUMNS": "250"})
+        up = runner.invoke(app, ["upload", str(tmp_path / "export"), "-m", str(mission)],
+                           env={"COLUMNS": "250"})
+        for r in (dry, flown, up):
+            assert r.exit_code != 0 and line in " ".join(r.output.split()), r.output
+            assert "Traceback" not in r.output and "v0' on" not in r.output
+        for v in f.vehicles.values():
+            assert "arm requested" not in [t for _, t in v.log] and not v.armed
+        assert not f.vehicles["v1"].mission.items[mi.MISSION_TYPE_MISSION]

@@ -9,9 +9,9 @@ holding the new tessellation. Every fleet and process a test starts is stopped.
 from __future__ import annotations
 
 import csv
+import math
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 from cp_helpers import ROOT
-from test_fly import _when, fleet, make_traj
+from test_fly import Helper, _when, fleet, make_traj
 from typer.testing import CliRunner
 
 from covplan.cli import app
@@ -109,6 +109,16 @@ def closest_pair(f, names: list[str], t_from: float = 0.0) -> float:
     return best
 
 
+def refs_ended(f, name: str, traj) -> bool:
+    """covplan holds the simulated vehicle at its planned final pose: its references have
+    ended (the last setpoint it received is that pose, still; within 1 mm)."""
+    v = f.vehicles[name]
+    with v.lock:
+        sp, vel = v.sp_pos, v.sp_vel
+    final = enu_to_ned(traj.agents[name]["pos"][-1])
+    return sp is not None and np.linalg.norm(sp - final) < 1e-3 and np.linalg.norm(vel) < 1e-6
+
+
 def holding(f, name: str, traj) -> bool:
     """The simulated vehicle holds its planned final pose (within 5 cm, nearly still)."""
     v = f.vehicles[name]
@@ -147,15 +157,16 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     m = mission(tmp_path / "m.yaml", ports, hold=3.0)
     killed = {}
     with fleet(starts, ports, ready_delay=0.2, heading_refusals=0) as f:
-        def kill() -> None:
-            _when(lambda: streaming(f, "uav2"), timeout=60)
-            _when(lambda: all(holding(f, n, traj) for n in NAMES), timeout=30)
+        def kill() -> None:  # as soon as the references have ended: within the final hold
+            _when(lambda: streaming(f, "uav2"), 60, "uav2 streaming")
+            _when(lambda: all(refs_ended(f, n, traj) for n in NAMES), 60, "references ended")
             killed["t"] = f.vehicles["uav2"].now()
             f.vehicles["uav2"].muted = True
 
-        threading.Thread(target=kill, daemon=True).start()
+        helper = Helper(kill)
         r = runner.invoke(app, ["fly", str(paper / "traj"), "-m", str(m), "-o",
                                 str(tmp_path / "flight")], env={"COLUMNS": "200"})
+        helper.check()
         assert r.exit_code == 0, r.output
         assert "uav2 left" in r.output and "link lost" in r.output
         doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
@@ -196,19 +207,23 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
     ports = dict(zip([*NAMES, "spare1"], free_udp_ports(5), strict=True))
     m = mission(tmp_path / "m.yaml", {n: ports[n] for n in NAMES}, {"spare1": ports["spare1"]},
                 battery_reserve=20, hold=3.0)
-    per = {"uav3": {"battery": 24.0, "params": (("COM_LOW_BAT_ACT", 3.0),)}}
+    # 21%, not draining until the team holds its tessellation, then 3 %/s: under the reserve
+    # within 0.4 s, at PX4's own critical level (7%) after 4.7 s
+    per = {"uav3": {"battery": 21.0, "battery_drain": 0.0,
+                    "params": (("COM_LOW_BAT_ACT", 3.0),)}}
     with fleet(starts, ports, per, ready_delay=0.2, heading_refusals=0) as f:
         drained = {}
 
-        def drain() -> None:
-            _when(lambda: streaming(f, "uav3"), timeout=60)
-            _when(lambda: all(holding(f, n, traj) for n in NAMES), timeout=30)
+        def drain() -> None:  # as soon as the references have ended: within the final hold
+            _when(lambda: streaming(f, "uav3"), 60, "uav3 streaming")
+            _when(lambda: all(refs_ended(f, n, traj) for n in NAMES), 60, "references ended")
             drained["t"] = f.vehicles["uav3"].now()
-            f.vehicles["uav3"].battery_drain = 3.0  # %/s: below 20% within 1.5 s
+            f.vehicles["uav3"].battery_drain = 3.0  # %/s
 
-        threading.Thread(target=drain, daemon=True).start()
+        helper = Helper(drain)
         r = runner.invoke(app, ["fly", str(paper / "traj"), "-m", str(m), "-o",
                                 str(tmp_path / "flight")], env={"COLUMNS": "200"})
+        helper.check()
         assert r.exit_code == 0, r.output
         doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
         uav3 = f.vehicles["uav3"]
@@ -280,8 +295,83 @@ def test_why_a_vehicle_leaves(tmp_path):
         reason, send, abort_msg, _ = flight._loss(run)
         assert reason.startswith("link lost (no heartbeat for 2.") and send is None
         assert abort_msg.startswith("vehicle 'v0' lost (no heartbeat")  # policy abort: as before
+        # covplan did not run from 1.5 s to 0.5 s ago: its silence counts from then, 0.5 s
+        stalls = flight.supervisor.stalls
+        now = time.monotonic()
+        stalls.deaf.append((now - 1.5, now - 0.5))
+        assert stalls.silence(link, now) == pytest.approx(0.5, abs=0.05)
+        assert flight._loss(run)[0] == "position not a number"
+        link.pos_ned = np.zeros(3)
+        assert flight._loss(run) is None
+        # nor while its receive thread is overdue: that time is not its silence either
+        link._stop.set()  # its receive thread stops coming round (a real one: 1 s overdue)
+        link._thread.join(2)
+        link.read_at = now - 0.2  # from 0.3 s after the stall on, it did not listen
+        assert stalls.silence(link, now + 1.0) == pytest.approx(0.3, abs=0.05)
+        # its autopilot takes a mode just after covplan's stall: its failsafe, and the flight
+        # aborts whatever on_vehicle_loss says
+        stalls._record(now - 2.5, now - 1.5, "the process did not run", 0.0)
+        link.last_hb, link.custom_mode = time.monotonic(), mv.px4_custom_mode("RTL")
+        reason, send, abort_msg, _ = flight._loss(run)
+        assert reason == "autopilot took over (its failsafe after covplan's stall of 1.0 s: " \
+            "the process did not run, mode RTL)", reason
+        assert "the flight aborts" in abort_msg and "v0" in flight.supervisor._failsafe
     finally:
         link.close()
+
+
+def test_the_stalls_of_covplan_are_measured_not_losses(tmp_path):
+    """The watchdog's own clock: a round late by more than fly.stall_time is covplan's stall
+    (recorded, the common clock stopped for as long); two links silent at once are no loss;
+    a receive thread's gap is its own stall."""
+    from covplan.fly.stalls import covered
+
+    assert covered([(0, 2), (1, 3), (5, 6)], 0.5, 5.5) == pytest.approx(3.0)
+    assert covered([], 0, 1) == 0.0 and covered([(2, 3)], 0, 1) == 0.0
+    make_traj(tmp_path / "traj", 2)
+    traj = read_trajectories(tmp_path / "traj")
+    ports = free_udp_ports(2)
+    flight = Flight(traj, {f"v{k}": f"udpin:127.0.0.1:{p}" for k, p in enumerate(ports)},
+                    FlyOptions(link_timeout=1.5))
+    links = [VehicleLink(f"v{k}", f"udpin:127.0.0.1:{p}", 255) for k, p in enumerate(ports)]
+    try:
+        for k in links:  # only the gaps this test gives them, at the times it says
+            k._stop.set()
+            k._thread.join(2)
+            k.read_at = math.inf
+        stalls, fleet = flight.supervisor.stalls, flight.fleet
+        fleet.go.set()
+        fleet.t0 = t0 = time.monotonic() - 10.0
+        now = time.monotonic()
+        stalls.tick(now - 3.0, links)
+        stalls.tick(now, links)  # the supervisor did not run for 3 s
+        (rec,) = stalls.records
+        assert rec["duration"] == pytest.approx(3.0) and rec["what"] == "the process did not run"
+        assert rec["t"] == pytest.approx(7.0, abs=1e-3)
+        assert fleet.t0 == pytest.approx(t0 + 3.0)  # the mission clock stood still meanwhile
+        assert "covplan stalled for 3.0 s at 7.0 s" in fleet.events[-1]
+        for k in links:  # heard 4 s ago: its silence counts from the stall's end
+            k.last_hb = now - 4.0
+        assert stalls.silence(links[0], now + 1.0) == pytest.approx(1.0)
+        for k in links:  # both silent for 2 s while covplan listened: no loss, a silence
+            k.last_hb = now
+        for t in np.arange(0.1, 2.0, 0.1):  # the supervisor's rounds, on time
+            stalls.tick(now + t, links)
+        stalls.tick(now + 2.0, links)
+        assert stalls.all_silent(now + 2.0) == pytest.approx(2.0)
+        links[0].last_hb = now + 2.02
+        stalls.tick(now + 2.03, links)
+        assert stalls.all_silent(now + 2.03) == 0.0
+        assert stalls.records[-1]["what"] == "every link (2) silent at once"
+        links[1].read_gaps.append((now + 1.0, now + 1.8))  # its receive thread late 0.8 s
+        stalls.tick(now + 2.04, links)
+        assert stalls.records[-1]["what"] == "the receive thread of 'v1' did not run"
+        assert stalls.silence(links[1], now + 2.1) == pytest.approx(0.3)  # from the gap's end
+        stalls.tick(now + 2.05, links)
+        assert len(stalls.records) == 3  # each once
+    finally:
+        for k in links:
+            k.close()
 
 
 def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
