@@ -57,6 +57,7 @@ Everything a vehicle is told goes to its ``log``.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -82,6 +83,9 @@ class SimSpawn:
     p: tuple[float, float, float] = (0.0, 0.0, 0.0)
     lla: tuple[float, float, float] = DEFAULT_LLA
     opt: SimOptions | None = None
+
+
+MAX_STEP = 0.04  # s: the longest physics step (a loaded machine runs fewer, longer steps)
 
 
 class SimFleet:
@@ -128,22 +132,33 @@ class SimFleet:
         self.stop()
 
     def run(self) -> None:
+        """The physics at ``rate`` Hz on the wall clock, as a vehicle's own: a step that comes
+        late integrates the time that passed (up to MAX_STEP s, in one step), and the
+        heartbeat goes out every second of wall time, however loaded the machine is."""
         dt = 1.0 / self.opt.rate
         k = 0
-        next_t = time.monotonic()
+        next_t = last = time.monotonic()
+        beat = -math.inf
+        sim_t = 0.0
         while not self._stop.is_set():
+            now = time.monotonic()
+            step = min(max(now - last, dt), MAX_STEP)
+            last = now
+            sim_t += step
+            heartbeat = now - beat >= 1.0
+            beat = now if heartbeat else beat
             for v in self.vehicles.values():
                 v.poll()
                 v.estimator()
-                v.step(dt)
-                v.battery_step(dt)
+                v.step(step)
+                v.battery_step(step)
                 if v.mission is not None:
                     v.mission.update()
-                if k % int(self.opt.rate) == 0:
+                if heartbeat:
                     v.send_heartbeat()
                 v.send_streams()
             if k % 5 == 0:
-                self.track.append((k * dt, {n: v.p.copy() for n, v in self.vehicles.items()}))
+                self.track.append((sim_t, {n: v.p.copy() for n, v in self.vehicles.items()}))
             k += 1
             next_t += dt
             delay = next_t - time.monotonic()

@@ -12,7 +12,9 @@ told to the operator once, and never counted towards a vehicle's ``link_timeout`
 - a link's receive thread late by more than ``stall_time`` (covplan.fly.link's ``read_gaps``,
   and a round overdue now): that link's silence is counted from the gap's end;
 - every link silent at once (two or more): the ground's network or radio, or covplan; no
-  vehicle is lost for it, and the flight aborts when it lasts ``silence_abort``.
+  vehicle is lost for it (each link's silence counts again from its end: a vehicle is lost
+  when it stays silent while another is heard), and the flight aborts when it lasts
+  ``silence_abort``.
 
 During a long stall the vehicles hear no setpoints: PX4 falls into its offboard-loss failsafe
 after COM_OF_LOSS_T (commander's failsafe: COM_OBL_RC_ACT, without RC NAV_RCL_ACT, after a
@@ -29,6 +31,8 @@ from covplan.fly.link import VehicleLink
 from covplan.fly.state import Fleet
 
 AFTER = 2.5  # s after a stall in which a mode the autopilot took is its offboard-loss failsafe
+ROUND = 0.05  # s: the supervisor's own sleep between two rounds (not part of a stall)
+SLACK = 0.02  # s: the common clock is stopped this much less than the stall (never backwards)
 
 
 def covered(windows: list[tuple[float, float]], lo: float, hi: float) -> float:
@@ -50,6 +54,7 @@ class StallWatch:
         self.fleet = fleet
         self.opt = fleet.opt
         self.deaf: list[tuple[float, float]] = []  # covplan's process did not run (monotonic s)
+        self.quiet: list[tuple[float, float]] = []  # every link silent at once (monotonic s)
         self.records: list[dict] = []
         self.last_end = -math.inf  # when the latest stall ended (monotonic s)
         self.silent_since: float | None = None  # every link silent at once, from then
@@ -73,9 +78,9 @@ class StallWatch:
         o, t0 = self.opt, self.fleet.t0
         if self._last is not None and now - self._last > o.stall_time:
             self.deaf.append((self._last, now))
-            self._record(self._last, now, "the process did not run", t0)
+            self._record(self._last + ROUND, now, "the process did not run", t0)
             if self.fleet.go.is_set():  # the common clock stops: the references go on from there
-                self.fleet.t0 += now - self._last
+                self.fleet.t0 += max(0.0, now - self._last - ROUND - SLACK)
         self._last = now
         for link in links:
             for a, b in list(link.read_gaps):
@@ -89,17 +94,19 @@ class StallWatch:
         elif self.silent_since is not None:
             self._record(self.silent_since, now, f"every link ({len(links)}) silent at once",
                          t0, ours=False)
+            self.quiet.append((self.silent_since, now))
             self.silent_since = None
 
     def silence(self, link: VehicleLink, now: float | None = None) -> float:
-        """How long (s) the vehicle has sent no heartbeat while covplan listened: from its
-        last heartbeat or the end of a stall of covplan's after it (what came meanwhile may
-        have overflowed the socket: the link's clock starts again), and nothing while its
-        receive thread is overdue."""
+        """How long (s) the vehicle has sent no heartbeat while covplan listened and another
+        link was heard: from its last heartbeat, or from the end of a stall of covplan's
+        after it (what came meanwhile may have overflowed the socket: the link's clock starts
+        again) or of a time when every link was silent; nothing while its receive thread is
+        overdue."""
         now = time.monotonic() if now is None else now
         if link.last_hb < 0:
             return math.inf
-        since = max([link.last_hb, *(b for _, b in self.deaf + list(link.read_gaps))])
+        since = max([link.last_hb, *(b for _, b in self.deaf + self.quiet + list(link.read_gaps))])
         if now - link.read_at > self.opt.stall_time:  # its receive thread is overdue now
             now = link.read_at
         return max(0.0, now - since)

@@ -346,9 +346,10 @@ def test_the_stalls_of_covplan_are_measured_not_losses(tmp_path):
         stalls.tick(now - 3.0, links)
         stalls.tick(now, links)  # the supervisor did not run for 3 s
         (rec,) = stalls.records
-        assert rec["duration"] == pytest.approx(3.0) and rec["what"] == "the process did not run"
-        assert rec["t"] == pytest.approx(7.0, abs=1e-3)
-        assert fleet.t0 == pytest.approx(t0 + 3.0)  # the mission clock stood still meanwhile
+        # (less the supervisor's own sleep between two rounds)
+        assert rec["duration"] == pytest.approx(2.95) and rec["what"] == "the process did not run"
+        assert rec["t"] == pytest.approx(7.05, abs=1e-3)
+        assert fleet.t0 == pytest.approx(t0 + 2.93)  # the mission clock stood still meanwhile
         assert "covplan stalled for 3.0 s at 7.0 s" in fleet.events[-1]
         for k in links:  # heard 4 s ago: its silence counts from the stall's end
             k.last_hb = now - 4.0
@@ -363,12 +364,16 @@ def test_the_stalls_of_covplan_are_measured_not_losses(tmp_path):
         stalls.tick(now + 2.03, links)
         assert stalls.all_silent(now + 2.03) == 0.0
         assert stalls.records[-1]["what"] == "every link (2) silent at once"
+        # v1 is still silent: lost only if it stays so while v0 is heard (from now + 2.03)
+        assert stalls.silence(links[1], now + 3.0) == pytest.approx(0.97)
         links[1].read_gaps.append((now + 1.0, now + 1.8))  # its receive thread late 0.8 s
         stalls.tick(now + 2.04, links)
         assert stalls.records[-1]["what"] == "the receive thread of 'v1' did not run"
-        assert stalls.silence(links[1], now + 2.1) == pytest.approx(0.3)  # from the gap's end
+        links[1].last_hb = now + 2.5  # heard again
+        links[1].read_gaps.append((now + 2.6, now + 3.2))
+        assert stalls.silence(links[1], now + 3.5) == pytest.approx(0.3)  # from the gap's end
         stalls.tick(now + 2.05, links)
-        assert len(stalls.records) == 3  # each once
+        assert len(stalls.records) == 4  # each once
     finally:
         for k in links:
             k.close()

@@ -44,7 +44,9 @@ def test_a_stopped_ground_process_is_a_stall_and_loses_no_vehicle(tmp_path, loss
                                 stderr=subprocess.PIPE, text=True,
                                 env={**os.environ, "COLUMNS": "250"})
         try:
-            _when(lambda: all(streaming(v) for v in f.vehicles.values()), 240, "streaming")
+            _when(lambda: proc.poll() is not None or
+                  all(streaming(v) for v in f.vehicles.values()), 240, "streaming")
+            assert proc.poll() is None, proc.communicate()
             proc.send_signal(signal.SIGSTOP)
             stopped = {n: v.now() for n, v in f.vehicles.items()}
             time.sleep(STALL)
@@ -63,7 +65,7 @@ def test_a_stopped_ground_process_is_a_stall_and_loses_no_vehicle(tmp_path, loss
             assert len(during) == 0, (n, during)
             modes = [text for _, text in v.log if text.startswith("mode ")]
             if loss_t > STALL:
-                assert modes[-1] == "mode LOITER" and "mode RTL" not in modes, modes  # on_finish
+                assert modes == ["mode OFFBOARD", "mode LAND"], modes  # on_finish: land
             else:  # its own failsafe first, then covplan's on_abort (hold)
                 assert modes[-2:] == ["mode RTL", "mode LOITER"], modes
     doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
