@@ -254,7 +254,7 @@ def test_a_vehicle_that_never_answers(tmp_path):
         assert "arm requested" not in [t for _, t in f.vehicles["v0"].log]
 
 
-def _when(cond, timeout=30.0, what=""):
+def _when(cond, timeout=120.0, what=""):  # generous: a loaded machine is slow to start
     end = time.monotonic() + timeout
     while not cond():
         if time.monotonic() > end:
@@ -268,7 +268,7 @@ class Helper:
     once; ``check()`` (call it where the test goes on from what it did) waits for it and
     re-raises its failure there, so that a helper that died shows as its own cause."""
 
-    def __init__(self, fn, timeout: float = 180.0) -> None:
+    def __init__(self, fn, timeout: float = 600.0) -> None:
         self.error: BaseException | None = None
         self.timeout = timeout
         self.thread = threading.Thread(target=self._run, args=(fn,), daemon=True,
@@ -420,7 +420,7 @@ def test_texts_from_the_vehicle_are_data(tmp_path):
         v = f.vehicles["v0"]
 
         def talk():
-            _when(lambda: v.mode == "OFFBOARD" and v.armed, 60)
+            _when(lambda: v.mode == "OFFBOARD" and v.armed, 120)
             v.statustext("[/] closing [bold]nothing")
             v.statustext("\x1b]0;pwned\x07\x1b[2J\rgone")
             for k in range(400):

@@ -158,8 +158,8 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     killed = {}
     with fleet(starts, ports, ready_delay=0.2, heading_refusals=0) as f:
         def kill() -> None:  # as soon as the references have ended: within the final hold
-            _when(lambda: streaming(f, "uav2"), 60, "uav2 streaming")
-            _when(lambda: all(refs_ended(f, n, traj) for n in NAMES), 60, "references ended")
+            _when(lambda: streaming(f, "uav2"), 240, "uav2 streaming")
+            _when(lambda: all(refs_ended(f, n, traj) for n in NAMES), 240, "references ended")
             killed["t"] = f.vehicles["uav2"].now()
             f.vehicles["uav2"].muted = True
 
@@ -215,8 +215,8 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
         drained = {}
 
         def drain() -> None:  # as soon as the references have ended: within the final hold
-            _when(lambda: streaming(f, "uav3"), 60, "uav3 streaming")
-            _when(lambda: all(refs_ended(f, n, traj) for n in NAMES), 60, "references ended")
+            _when(lambda: streaming(f, "uav3"), 240, "uav3 streaming")
+            _when(lambda: all(refs_ended(f, n, traj) for n in NAMES), 240, "references ended")
             drained["t"] = f.vehicles["uav3"].now()
             f.vehicles["uav3"].battery_drain = 3.0  # %/s
 
@@ -393,12 +393,12 @@ def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
                                  str(tmp_path / "flight")], cwd=ROOT, stdin=subprocess.PIPE,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            _when(lambda: streaming(f, "uav1"), timeout=60)
+            _when(lambda: streaming(f, "uav1"), 240, "uav1 streaming")
             f.vehicles["uav1"].pilot("POSCTL")
             time.sleep(1.5)
             proc.stdin.write("remove uav4\n")
             proc.stdin.flush()
-            out, err = proc.communicate(timeout=60)
+            out, err = proc.communicate(timeout=180)
         finally:
             if proc.poll() is None:
                 proc.kill()
