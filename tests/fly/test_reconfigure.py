@@ -109,16 +109,6 @@ def closest_pair(f, names: list[str], t_from: float = 0.0) -> float:
     return best
 
 
-def refs_ended(f, name: str, traj) -> bool:
-    """covplan holds the simulated vehicle at its planned final pose: its references have
-    ended (the last setpoint it received is that pose, still; within 1 mm)."""
-    v = f.vehicles[name]
-    with v.lock:
-        sp, vel = v.sp_pos, v.sp_vel
-    final = enu_to_ned(traj.agents[name]["pos"][-1])
-    return sp is not None and np.linalg.norm(sp - final) < 1e-3 and np.linalg.norm(vel) < 1e-6
-
-
 def holding(f, name: str, traj) -> bool:
     """The simulated vehicle holds its planned final pose (within 5 cm, nearly still)."""
     v = f.vehicles[name]
@@ -157,9 +147,9 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     m = mission(tmp_path / "m.yaml", ports, hold=3.0)
     killed = {}
     with fleet(starts, ports, ready_delay=0.2, heading_refusals=0) as f:
-        def kill() -> None:  # as soon as the references have ended: within the final hold
+        def kill() -> None:
             _when(lambda: streaming(f, "uav2"), 240, "uav2 streaming")
-            _when(lambda: all(refs_ended(f, n, traj) for n in NAMES), 240, "references ended")
+            _when(lambda: all(holding(f, n, traj) for n in NAMES), 60, "all holding")
             killed["t"] = f.vehicles["uav2"].now()
             f.vehicles["uav2"].muted = True
 
@@ -207,18 +197,15 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
     ports = dict(zip([*NAMES, "spare1"], free_udp_ports(5), strict=True))
     m = mission(tmp_path / "m.yaml", {n: ports[n] for n in NAMES}, {"spare1": ports["spare1"]},
                 battery_reserve=20, hold=3.0)
-    # 21%, not draining until the team holds its tessellation, then 3 %/s: under the reserve
-    # within 0.4 s, at PX4's own critical level (7%) after 4.7 s
-    per = {"uav3": {"battery": 21.0, "battery_drain": 0.0,
-                    "params": (("COM_LOW_BAT_ACT", 3.0),)}}
+    per = {"uav3": {"battery": 24.0, "params": (("COM_LOW_BAT_ACT", 3.0),)}}
     with fleet(starts, ports, per, ready_delay=0.2, heading_refusals=0) as f:
         drained = {}
 
-        def drain() -> None:  # as soon as the references have ended: within the final hold
+        def drain() -> None:
             _when(lambda: streaming(f, "uav3"), 240, "uav3 streaming")
-            _when(lambda: all(refs_ended(f, n, traj) for n in NAMES), 240, "references ended")
+            _when(lambda: all(holding(f, n, traj) for n in NAMES), 60, "all holding")
             drained["t"] = f.vehicles["uav3"].now()
-            f.vehicles["uav3"].battery_drain = 3.0  # %/s
+            f.vehicles["uav3"].battery_drain = 3.0  # %/s: below 20% within 1.5 s
 
         helper = Helper(drain)
         r = runner.invoke(app, ["fly", str(paper / "traj"), "-m", str(m), "-o",
