@@ -66,7 +66,11 @@ class FlyOptions:
     home position; max_speed m/s: a position farther from the last than this speed allows
     (plus rest_spread m) is a fault, not a pose (covplan.fly.telemetry). signing_key: the
     fleet's key file (fly.signing_key), for a vehicle or spare named only on the command line
-    (a mission's vehicles and spares carry their own)."""
+    (a mission's vehicles and spares carry their own). stall_time s: covplan's
+    own process stalled (its supervisor's loop or a link's receive thread this late, or every
+    link silent at once): a stall, logged, never a vehicle's loss (its time does not count
+    towards link_timeout); silence_abort s: every link silent at once this long (the ground's
+    network or radio, or covplan itself) aborts the flight."""
 
     stream_rate: float = Fly.stream_rate  # the mission's fly section holds the defaults
     takeoff_altitude: float = Fly.takeoff_altitude
@@ -105,6 +109,8 @@ class FlyOptions:
     home_tolerance: float = Fly.home_tolerance
     max_speed: float = Fly.max_speed
     signing_key: Path | None = Fly.signing_key  # the fleet's, for a vehicle without a spec
+    stall_time: float = 0.5
+    silence_abort: float = 10.0
 
     @classmethod
     def from_mission(cls, fly: Fly, **overrides: object) -> FlyOptions:

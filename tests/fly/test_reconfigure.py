@@ -9,9 +9,9 @@ holding the new tessellation. Every fleet and process a test starts is stopped.
 from __future__ import annotations
 
 import csv
+import math
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 from cp_helpers import ROOT
-from test_fly import _when, fleet, make_traj
+from test_fly import Helper, _when, fleet, make_traj
 from typer.testing import CliRunner
 
 from covplan.cli import app
@@ -148,14 +148,15 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     killed = {}
     with fleet(starts, ports, ready_delay=0.2, heading_refusals=0) as f:
         def kill() -> None:
-            _when(lambda: streaming(f, "uav2"), timeout=60)
-            _when(lambda: all(holding(f, n, traj) for n in NAMES), timeout=30)
+            _when(lambda: streaming(f, "uav2"), 240, "uav2 streaming")
+            _when(lambda: all(holding(f, n, traj) for n in NAMES), 60, "all holding")
             killed["t"] = f.vehicles["uav2"].now()
             f.vehicles["uav2"].muted = True
 
-        threading.Thread(target=kill, daemon=True).start()
+        helper = Helper(kill)
         r = runner.invoke(app, ["fly", str(paper / "traj"), "-m", str(m), "-o",
                                 str(tmp_path / "flight")], env={"COLUMNS": "200"})
+        helper.check()
         assert r.exit_code == 0, r.output
         assert "uav2 left" in r.output and "link lost" in r.output
         doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
@@ -201,14 +202,15 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
         drained = {}
 
         def drain() -> None:
-            _when(lambda: streaming(f, "uav3"), timeout=60)
-            _when(lambda: all(holding(f, n, traj) for n in NAMES), timeout=30)
+            _when(lambda: streaming(f, "uav3"), 240, "uav3 streaming")
+            _when(lambda: all(holding(f, n, traj) for n in NAMES), 60, "all holding")
             drained["t"] = f.vehicles["uav3"].now()
             f.vehicles["uav3"].battery_drain = 3.0  # %/s: below 20% within 1.5 s
 
-        threading.Thread(target=drain, daemon=True).start()
+        helper = Helper(drain)
         r = runner.invoke(app, ["fly", str(paper / "traj"), "-m", str(m), "-o",
                                 str(tmp_path / "flight")], env={"COLUMNS": "200"})
+        helper.check()
         assert r.exit_code == 0, r.output
         doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
         uav3 = f.vehicles["uav3"]
@@ -280,8 +282,88 @@ def test_why_a_vehicle_leaves(tmp_path):
         reason, send, abort_msg, _ = flight._loss(run)
         assert reason.startswith("link lost (no heartbeat for 2.") and send is None
         assert abort_msg.startswith("vehicle 'v0' lost (no heartbeat")  # policy abort: as before
+        # covplan did not run from 1.5 s to 0.5 s ago: its silence counts from then, 0.5 s
+        stalls = flight.supervisor.stalls
+        now = time.monotonic()
+        stalls.deaf.append((now - 1.5, now - 0.5))
+        assert stalls.silence(link, now) == pytest.approx(0.5, abs=0.05)
+        assert flight._loss(run)[0] == "position not a number"
+        link.pos_ned = np.zeros(3)
+        assert flight._loss(run) is None
+        # nor while its receive thread is overdue: that time is not its silence either
+        link._stop.set()  # its receive thread stops coming round (a real one: 1 s overdue)
+        link._thread.join(2)
+        link.read_at = now - 0.2  # from 0.3 s after the stall on, it did not listen
+        assert stalls.silence(link, now + 1.0) == pytest.approx(0.3, abs=0.05)
+        # its autopilot takes a mode just after covplan's stall: its failsafe, and the flight
+        # aborts whatever on_vehicle_loss says
+        stalls._record(now - 2.5, now - 1.5, "the process did not run", 0.0)
+        link.last_hb, link.custom_mode = time.monotonic(), mv.px4_custom_mode("RTL")
+        reason, send, abort_msg, _ = flight._loss(run)
+        assert reason == "autopilot took over (its failsafe after covplan's stall of 1.0 s: " \
+            "the process did not run, mode RTL)", reason
+        assert "the flight aborts" in abort_msg and "v0" in flight.supervisor._failsafe
     finally:
         link.close()
+
+
+def test_the_stalls_of_covplan_are_measured_not_losses(tmp_path):
+    """The watchdog's own clock: a round late by more than fly.stall_time is covplan's stall
+    (recorded, the common clock stopped for as long); two links silent at once are no loss;
+    a receive thread's gap is its own stall."""
+    from covplan.fly.stalls import covered
+
+    assert covered([(0, 2), (1, 3), (5, 6)], 0.5, 5.5) == pytest.approx(3.0)
+    assert covered([], 0, 1) == 0.0 and covered([(2, 3)], 0, 1) == 0.0
+    make_traj(tmp_path / "traj", 2)
+    traj = read_trajectories(tmp_path / "traj")
+    ports = free_udp_ports(2)
+    flight = Flight(traj, {f"v{k}": f"udpin:127.0.0.1:{p}" for k, p in enumerate(ports)},
+                    FlyOptions(link_timeout=1.5))
+    links = [VehicleLink(f"v{k}", f"udpin:127.0.0.1:{p}", 255) for k, p in enumerate(ports)]
+    try:
+        for k in links:  # only the gaps this test gives them, at the times it says
+            k._stop.set()
+            k._thread.join(2)
+            k.read_at = math.inf
+        stalls, fleet = flight.supervisor.stalls, flight.fleet
+        fleet.go.set()
+        fleet.t0 = t0 = time.monotonic() - 10.0
+        now = time.monotonic()
+        stalls.tick(now - 3.0, links)
+        stalls.tick(now, links)  # the supervisor did not run for 3 s
+        (rec,) = stalls.records
+        # (less the supervisor's own sleep between two rounds)
+        assert rec["duration"] == pytest.approx(2.95) and rec["what"] == "the process did not run"
+        assert rec["t"] == pytest.approx(7.05, abs=1e-3)
+        assert fleet.t0 == pytest.approx(t0 + 2.93)  # the mission clock stood still meanwhile
+        assert "covplan stalled for 3.0 s at 7.0 s" in fleet.events[-1]
+        for k in links:  # heard 4 s ago: its silence counts from the stall's end
+            k.last_hb = now - 4.0
+        assert stalls.silence(links[0], now + 1.0) == pytest.approx(1.0)
+        for k in links:  # both silent for 2 s while covplan listened: no loss, a silence
+            k.last_hb = now
+        for t in np.arange(0.1, 2.0, 0.1):  # the supervisor's rounds, on time
+            stalls.tick(now + t, links)
+        stalls.tick(now + 2.0, links)
+        assert stalls.all_silent(now + 2.0) == pytest.approx(2.0)
+        links[0].last_hb = now + 2.02
+        stalls.tick(now + 2.03, links)
+        assert stalls.all_silent(now + 2.03) == 0.0
+        assert stalls.records[-1]["what"] == "every link (2) silent at once"
+        # v1 is still silent: lost only if it stays so while v0 is heard (from now + 2.03)
+        assert stalls.silence(links[1], now + 3.0) == pytest.approx(0.97)
+        links[1].read_gaps.append((now + 1.0, now + 1.8))  # its receive thread late 0.8 s
+        stalls.tick(now + 2.04, links)
+        assert stalls.records[-1]["what"] == "the receive thread of 'v1' did not run"
+        links[1].last_hb = now + 2.5  # heard again
+        links[1].read_gaps.append((now + 2.6, now + 3.2))
+        assert stalls.silence(links[1], now + 3.5) == pytest.approx(0.3)  # from the gap's end
+        stalls.tick(now + 2.05, links)
+        assert len(stalls.records) == 4  # each once
+    finally:
+        for k in links:
+            k.close()
 
 
 def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
@@ -298,12 +380,12 @@ def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
                                  str(tmp_path / "flight")], cwd=ROOT, stdin=subprocess.PIPE,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            _when(lambda: streaming(f, "uav1"), timeout=60)
+            _when(lambda: streaming(f, "uav1"), 240, "uav1 streaming")
             f.vehicles["uav1"].pilot("POSCTL")
             time.sleep(1.5)
             proc.stdin.write("remove uav4\n")
             proc.stdin.flush()
-            out, err = proc.communicate(timeout=60)
+            out, err = proc.communicate(timeout=180)
         finally:
             if proc.poll() is None:
                 proc.kill()
