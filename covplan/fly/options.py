@@ -59,7 +59,12 @@ class FlyOptions:
     vehicle out of the team and re-plans the others); on_leave: hold | land | rtl, where a
     vehicle that leaves and still listens is sent; reconfigure_lead s: the new references take
     over this long after the loss was detected; switch_margin s: a switch time closer than this
-    when the new references are ready is missed (they are retimed)."""
+    when the new references are ready is missed (they are retimed). drag 1/s: the airframe's
+    linear drag per unit mass, fed forward as drag * velocity with the acceleration (None: a
+    PX4 SIH's SIH_KDV / SIH_MASS when it has them, else 0); rejoin_time s, rejoin_accel m/s^2:
+    the offset a member has from its start when the clock starts is joined to its references
+    over at least rejoin_time, with at most rejoin_accel (fed forward, not left to the
+    autopilot as a step)."""
 
     stream_rate: float = Fly.stream_rate  # the mission's fly section holds the defaults
     takeoff_altitude: float = Fly.takeoff_altitude
@@ -93,6 +98,9 @@ class FlyOptions:
     on_leave: str = Fly.on_leave
     reconfigure_lead: float = Fly.reconfigure_lead
     switch_margin: float = 0.1
+    drag: float | None = None
+    rejoin_time: float = 1.0
+    rejoin_accel: float = 1.0
 
     @classmethod
     def from_mission(cls, fly: Fly, **overrides: object) -> FlyOptions:

@@ -24,12 +24,14 @@ from covplan.fly.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_t
 from covplan.fly.options import Abort, FlightError
 from covplan.fly.prepare import Preparation
 from covplan.fly.state import Fleet, VehicleRun, hold_ref
+from covplan.fly.stream import FF_PARAMS
 
 if TYPE_CHECKING:
     from covplan.fly.reconfigure import Reconfigurer
 
 MAV = mv.MAV
 RETRY_RESULTS = (MAV.MAV_RESULT_TEMPORARILY_REJECTED, MAV.MAV_RESULT_FAILED)
+REGAIN = 0.8  # a ready member that drifted out of start_tolerance is ready again within this share of it
 
 
 class Pilot:
@@ -57,6 +59,7 @@ class Pilot:
         o = self.opt
         link = run.link
         self.prep.prepare(run, o.ready_timeout)
+        self._read_ff(run)
         run.prepared = True
         run.phase = "waiting for the fleet"  # nobody arms before every vehicle has a position
         self._wait_fleet()
@@ -72,13 +75,27 @@ class Pilot:
         self._take_off(run, here, np.array([here[0], here[1], climb_z]), yaw0, start_pitch)
         self._transit(run, start_ned, float(start_yaw))
         run.phase = "ready"
+        # ready only while within the tolerance: the go is given (the clock starts) when
+        # every member is within it at once
         while not self.fleet.go.is_set():
             if self.fleet.abort.is_set():
                 raise Abort()
+            d = float(np.linalg.norm(link.pos_ned - start_ned))
+            run.start_distance = d
+            if d >= o.start_tolerance and run.phase == "ready":
+                run.phase = "transit"
+            elif d < o.start_tolerance * REGAIN and run.phase == "transit":
+                run.phase = "ready"
             time.sleep(0.01)
         # its references end early: it leaves mid-mission (a planned leave)
         run.ends_early = float(run.ref["t"][-1]) < self.fleet.end - 1e-6
         self._follow(run)
+
+    def _read_ff(self, run: VehicleRun) -> None:
+        """PX4: the parameters the stream's feed-forward needs (a vehicle without them, e.g.
+        not SIH, simply has no answer for those)."""
+        if run.link.autopilot == "px4":
+            run.link.read_params(list(FF_PARAMS), 1.0)
 
     def _wait_fleet(self) -> None:
         """Until every vehicle is prepared; none arms if one was refused (the supervisor
@@ -220,6 +237,7 @@ class Pilot:
         hold there and join the team (a join reconfiguration), then fly as a member."""
         o, link = self.opt, run.link
         self.prep.prepare(run, o.ready_timeout)
+        self._read_ff(run)
         run.prepared = True
         run.status = "spare"
         run.phase = "spare"

@@ -1,6 +1,7 @@
 """The simulated vehicle (covplan.fly.sim): its options, its state and the vehicle model,
-a multirotor's motion under each autopilot flavour's position controller (PX4's cascade, or
-ArduPilot's stiff PD with bounded acceleration and speed), its modes' targets and the gimbal's
+a multirotor's motion under each autopilot flavour's position controller (PX4's cascade, on
+an airframe with SIH's first-order drag, or ArduPilot's stiff PD with bounded acceleration and
+speed), its modes' targets and the gimbal's
 pitch. Its MAVLink side is covplan.fly.sim_link, its autopilot's own behaviour
 covplan.fly.sim_autopilot (both mixins of :class:`SimVehicle`).
 """
@@ -29,6 +30,8 @@ PX4_PARAMS = {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN
               "MPC_TILTMAX_AIR": 45.0, "MC_YAWRATE_MAX": 200.0, "MPC_XY_P": 0.95,
               "MPC_Z_P": 1.0, "MPC_XY_VEL_P_ACC": 1.8, "MPC_Z_VEL_P_ACC": 4.0,
               "MPC_XY_VEL_I_ACC": 0.4, "MPC_Z_VEL_I_ACC": 2.0, "MC_YAW_P": 2.8,
+              "MPC_XY_VEL_D_ACC": 0.2, "MPC_Z_VEL_D_ACC": 0.0, "MPC_VELD_LP": 5.0,
+              "SIH_KDV": 1.0, "SIH_MASS": 1.0,
               "COM_OF_LOSS_T": 1.0, "BAT_LOW_THR": 0.15, "BAT_CRIT_THR": 0.07,
               "BAT_EMERGEN_THR": 0.05, "COM_LOW_BAT_ACT": 0.0}
 ARDU_PARAMS = {"WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0,
@@ -151,6 +154,8 @@ class SimVehicle(SimLink, SimAutopilot):
         self.lock = threading.Lock()
         self.acc = np.zeros(3)  # the PX4 flavour's produced acceleration (lagging its setpoint)
         self.vel_int = np.zeros(3)
+        self.vel_dot = np.zeros(3)  # the PX4 flavour's low-passed velocity derivative
+        self.v_prev = np.zeros(3)
         self.yaw_speed = 0.0
         self.intervals: dict[int, float] = dict(PX4_UNASKED) if (o.unasked and self.px4) else {}
         self.due: dict[int, float] = {}
@@ -254,12 +259,16 @@ class SimVehicle(SimLink, SimAutopilot):
 
     def _px4_control(self, goal: np.ndarray, vff: np.ndarray, aff: np.ndarray,
                      dt: float) -> np.ndarray:
-        """PX4's PositionControl: P on position plus the velocity feed-forward, limited; PID on
-        velocity plus the acceleration feed-forward, tilt-limited (mc_pos_control)."""
+        """PX4's PositionControl (PositionControl.cpp): P on position plus the velocity
+        feed-forward, limited; PID on velocity (D on the low-passed measured acceleration,
+        MPC_VELD_LP) plus the acceleration feed-forward, tilt-limited; the thrust's
+        acceleration lags by ``lag`` and the airframe has SIH's first-order drag (SIH_KDV /
+        SIH_MASS). Returns the vehicle's acceleration (m/s^2, NED)."""
         pr = self.params
         kp = np.array([pr["MPC_XY_P"], pr["MPC_XY_P"], pr["MPC_Z_P"]])
         kv = np.array([pr["MPC_XY_VEL_P_ACC"], pr["MPC_XY_VEL_P_ACC"], pr["MPC_Z_VEL_P_ACC"]])
         ki = np.array([pr["MPC_XY_VEL_I_ACC"], pr["MPC_XY_VEL_I_ACC"], pr["MPC_Z_VEL_I_ACC"]])
+        kd = np.array([pr["MPC_XY_VEL_D_ACC"], pr["MPC_XY_VEL_D_ACC"], pr["MPC_Z_VEL_D_ACC"]])
         vel_p = kp * (goal - self.p)
         vel_sp = vel_p + vff
         # the position correction first, then as much of the feed-forward as the limit allows
@@ -275,7 +284,10 @@ class SimVehicle(SimLink, SimAutopilot):
                 vel_sp[:2] = pxy + min(max(s, 0.0), 1.0) * f
         vel_sp[2] = float(np.clip(vel_sp[2], -pr["MPC_Z_VEL_MAX_UP"], pr["MPC_Z_VEL_MAX_DN"]))
         err = vel_sp - self.v
-        acc_sp = kv * err + self.vel_int + aff
+        w = 2 * math.pi * pr["MPC_VELD_LP"] * dt
+        self.vel_dot += ((self.v - self.v_prev) / dt - self.vel_dot) * (w / (1 + w))
+        self.v_prev = self.v.copy()
+        acc_sp = kv * err + self.vel_int - kd * self.vel_dot + aff
         amax = G * math.tan(math.radians(pr["MPC_TILTMAX_AIR"]))
         n = np.linalg.norm(acc_sp[:2])
         if n > amax:
@@ -284,7 +296,9 @@ class SimVehicle(SimLink, SimAutopilot):
             self.vel_int += ki * err * dt
         acc_sp[2] = float(np.clip(acc_sp[2], -G, G))
         self.acc += (acc_sp - self.acc) * min(1.0, dt / max(self.opt.lag, 1e-6))
-        return self.acc
+        mass = pr["SIH_MASS"]
+        drag = pr["SIH_KDV"] / mass if mass > 0 else 0.0
+        return self.acc - drag * self.v
 
     def step(self, dt: float) -> None:
         if self.gimbal is not None:
@@ -294,6 +308,8 @@ class SimVehicle(SimLink, SimAutopilot):
         if not self.armed:
             self.v[:] = 0.0
             self.acc[:] = 0.0
+            self.vel_dot[:] = 0.0
+            self.v_prev[:] = 0.0
             return
         if goal is None:  # landing: descend at land speed
             a = 3.0 * (np.array([0.0, 0.0, o.land_speed]) - self.v)

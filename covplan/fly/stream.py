@@ -5,7 +5,21 @@ Each tick it sends what the vehicle is to do now (``run.target``, set by its pil
 stream and hold phases the references in force on the common clock), the gimbal's pitch
 (at ``gimbal_rate``), a GCS heartbeat and the re-requests of silent telemetry (at 1 Hz), and
 logs the references against the measured pose (flight.csv's rows, the tracking error the
-supervisor watches). When the flight aborts, a vehicle that was being streamed to gets a hold
+supervisor watches: each position heard against the references at the time it was heard).
+
+What is sent makes up for what PX4's position controller does with it (PositionControl.cpp,
+mc_pos_control): it holds each setpoint until the next one (time_boot_ms is ignored,
+mavlink_receiver.cpp stamps it on arrival), so the references are taken half a stream period
+ahead; its velocity loop subtracts MPC_XY_VEL_D_ACC / MPC_Z_VEL_D_ACC times the measured
+acceleration, and the airframe's drag (SIH: SIH_KDV / SIH_MASS, first order) is not in the
+references at all, so the acceleration fed forward is (1 + kd) a + drag v (:func:`feed_forward`;
+without it the velocity loop's integrator alone takes the drag up, over ~5 s, and the vehicle
+trails its references by about drag v / (MPC_XY_P MPC_XY_VEL_P_ACC)). The offset a member still
+has from its start when the clock starts is fed forward too (:func:`rejoin`): the setpoints
+begin where it is and join its references smoothly, position, velocity and acceleration,
+rather than leaving PX4 a step to take up.
+
+When the flight aborts, a vehicle that was being streamed to gets a hold
 where it is now, at the same rate, until its on_abort mode change is acknowledged (the
 supervisor's safe action sends them all at once): no autopilot falls into its own
 offboard-loss failsafe (PX4's COM_OF_LOSS_T, 1 s by default) before the abort arrives.
@@ -15,16 +29,74 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from covplan.fly import _mavlink as mv
 from covplan.fly.frames import wrap_pi, yaw_ned_to_enu
 from covplan.fly.prepare import Preparation
-from covplan.fly.state import Fleet, VehicleRun
+from covplan.fly.state import Fleet, VehicleRun, ref_at
 
 MAV = mv.MAV
 STALE_POSITION = 0.5  # s: a local position older than this is not tracked against
+# PX4's parameters the feed-forward reads (pilot.py reads them before arming)
+FF_PARAMS = ("MPC_XY_VEL_D_ACC", "MPC_Z_VEL_D_ACC", "SIH_KDV", "SIH_MASS")
+
+
+@dataclass(frozen=True)
+class FeedForward:
+    """What the acceleration feed-forward makes up for: drag 1/s, the airframe's linear drag
+    per unit mass (acceleration = -drag * velocity); kd_xy, kd_z s (MPC_XY_VEL_D_ACC,
+    MPC_Z_VEL_D_ACC: the velocity loop's D gain on the measured acceleration)."""
+
+    drag: float = 0.0
+    kd_xy: float = 0.0
+    kd_z: float = 0.0
+
+
+def feed_forward_of(autopilot: str, params: dict[str, float], drag: float | None) -> FeedForward:
+    """The feed-forward of a vehicle from its parameters: PX4's D gains; the drag given
+    (fly drag option), else SIH's SIH_KDV / SIH_MASS when the vehicle has them, else 0."""
+    if autopilot != "px4":
+        return FeedForward(0.0 if drag is None else drag)
+    if drag is None:
+        kdv, mass = params.get("SIH_KDV"), params.get("SIH_MASS")
+        ok = kdv is not None and mass is not None and math.isfinite(kdv) and \
+            math.isfinite(mass) and mass > 0 and kdv >= 0
+        drag = float(kdv) / float(mass) if ok else 0.0  # type: ignore[arg-type]
+    kd = [params.get(n, 0.0) for n in FF_PARAMS[:2]]
+    kd = [float(k) if math.isfinite(k) and k >= 0 else 0.0 for k in kd]
+    return FeedForward(float(drag), kd[0], kd[1])
+
+
+def feed_forward(v: np.ndarray, a: np.ndarray, ff: FeedForward) -> np.ndarray:
+    """The acceleration to send (m/s^2, any frame whose z is vertical, shape (3,)) for the
+    reference velocity v (m/s) and acceleration a (m/s^2): (1 + kd) a + drag v."""
+    kd = np.array([ff.kd_xy, ff.kd_xy, ff.kd_z])
+    return (1.0 + kd) * np.asarray(a, dtype=float) + ff.drag * np.asarray(v, dtype=float)
+
+
+def rejoin(offset: np.ndarray, s: float, duration: float) -> tuple[np.ndarray, np.ndarray,
+                                                                      np.ndarray]:
+    """Position, velocity and acceleration (m, m/s, m/s^2, shape (3,) each, the offset's
+    frame) added to the references s seconds into a rejoin of ``duration`` s that starts
+    ``offset`` m off them: a quintic from offset to 0, still at both ends."""
+    off = np.asarray(offset, dtype=float)
+    if duration <= 0 or s >= duration:
+        return np.zeros(3), np.zeros(3), np.zeros(3)
+    u = max(s, 0.0) / duration
+    sig = 10 * u**3 - 15 * u**4 + 6 * u**5
+    dsig = (30 * u**2 - 60 * u**3 + 30 * u**4) / duration
+    ddsig = (60 * u - 180 * u**2 + 120 * u**3) / duration**2
+    return off * (1.0 - sig), -off * dsig, -off * ddsig
+
+
+def rejoin_time(offset: np.ndarray, shortest: float, accel: float) -> float:
+    """The rejoin's duration (s): at least ``shortest``, long enough that its acceleration
+    stays within ``accel`` m/s^2 (a quintic's peak is 5.77 |offset| / T^2)."""
+    d = float(np.linalg.norm(offset))
+    return max(shortest, math.sqrt(10 / math.sqrt(3) * d / accel) if accel > 0 else 0.0)
 
 
 class SetpointStream:
@@ -34,6 +106,10 @@ class SetpointStream:
         self.fleet = fleet
         self.opt = fleet.opt
         self.prep = prep
+        self.ff: dict[str, FeedForward] = {}
+        self._heard: dict[str, float] = {}  # when the position of each run's last row came
+        # a member's rejoin: (offset m world ENU, mission time it starts s, duration s)
+        self.rejoins: dict[str, tuple[np.ndarray, float, float]] = {}
 
     def run(self, run: VehicleRun) -> None:
         dt = 1.0 / self.opt.stream_rate
@@ -49,22 +125,7 @@ class SetpointStream:
             if aborting and run.abort_hold is None and run.target is not None:
                 run.abort_hold = abort_hold(run)
             if run.phase in ("stream", "hold") and not aborting:
-                tm = time.monotonic() - self.fleet.t0
-                p, v, yaw, a, w, pitch = run.reference(tm, self.fleet.traj.rate)
-                run.target = run.to_ned(p, v, yaw, a if self.opt.accel_ff else None, w)
-                run.aim(pitch)
-                meas = run.position_enu()
-                heard = run.link.seen.get(mv.MSG_LOCAL_POSITION_NED, -np.inf)
-                if meas is not None and time.monotonic() - heard > STALE_POSITION:
-                    meas = None  # not heard lately (a dying link): no error, no row
-                    run.error = float("nan")
-                if meas is not None:
-                    run.error = float(np.linalg.norm(meas - p))
-                    if run.phase == "stream":
-                        run.errors.append(run.error)
-                    yaw_m = float(wrap_pi(run.frame.yaw_to_world(yaw_ned_to_enu(run.link.yaw_ned))))
-                    run.rows.append((round(tm, 4), *p, float(wrap_pi(yaw)), pitch, *meas, yaw_m,
-                                     run.link.gimbal_pitch))
+                self._stream_tick(run, time.monotonic() - self.fleet.t0 + 0.5 * dt)
             send = run.target if not aborting else \
                 (None if run.abort_answered else run.abort_hold)
             if send is not None:
@@ -75,6 +136,47 @@ class SetpointStream:
             k += 1
             nxt += dt
             time.sleep(max(0.0, nxt - time.monotonic()))
+
+    def _stream_tick(self, run: VehicleRun, ts: float) -> None:
+        """The setpoint for mission time ts (s: half a stream period ahead, as PX4 holds it
+        until the next one), and the row of the position last heard."""
+        rate = self.fleet.traj.rate
+        p, v, yaw, a, w, pitch = run.reference(ts, rate)
+        ff = self.ff.get(run.name)
+        if ff is None:
+            ff = self.ff[run.name] = feed_forward_of(run.link.autopilot, run.link.params,
+                                                     self.opt.drag)
+        rj = self.rejoins.get(run.name)
+        if rj is None and ts >= 0 and run.phase == "stream" and run.role == "member" and \
+                run.switches == 0:
+            meas = run.position_enu()
+            off = np.zeros(3) if meas is None or not np.all(np.isfinite(meas)) else meas - p
+            rj = self.rejoins[run.name] = (off, ts, rejoin_time(off, self.opt.rejoin_time,
+                                                                self.opt.rejoin_accel))
+        if rj is not None and ts - rj[1] < rj[2]:
+            dp, dv, da = rejoin(rj[0], ts - rj[1], rj[2])
+            p, v, a = p + dp, v + dv, a + da
+        a_ff = feed_forward(v, a, ff) if self.opt.accel_ff else None
+        run.target = run.to_ned(p, v, yaw, a_ff, w)
+        run.aim(pitch)
+        heard = run.link.seen.get(mv.MSG_LOCAL_POSITION_NED, -np.inf)
+        meas = run.position_enu()
+        if meas is None:
+            return
+        if time.monotonic() - heard > STALE_POSITION:
+            run.error = float("nan")  # not heard lately (a dying link): no error, no row
+            return
+        if heard == self._heard.get(run.name):
+            return  # nothing new heard since the last row
+        self._heard[run.name] = heard
+        tm = heard - self.fleet.t0  # the references when it was heard
+        p_m, _, yaw_r, _, _, pitch_r = ref_at(run.ref, tm, rate)
+        run.error = float(np.linalg.norm(meas - p_m))
+        if run.phase == "stream":
+            run.errors.append(run.error)
+        yaw_m = float(wrap_pi(run.frame.yaw_to_world(yaw_ned_to_enu(run.link.yaw_ned))))
+        run.rows.append((round(tm, 4), *p_m, float(wrap_pi(yaw_r)), pitch_r, *meas, yaw_m,
+                         run.link.gimbal_pitch))
 
     def _gimbal_send(self, run: VehicleRun, pitch: float) -> None:
         deg = math.degrees(pitch)

@@ -1,0 +1,110 @@
+"""Tracking on PX4: what the stream feeds forward (covplan.fly.stream) against the built-in
+PX4 flavour's controller (covplan.fly.sim_vehicle: PX4's PositionControl on SIH's airframe,
+first-order drag included), driven step by step without a link."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from covplan.fly.sim_vehicle import PX4_PARAMS, SimOptions, SimVehicle
+from covplan.fly.stream import FeedForward, feed_forward, feed_forward_of, rejoin, rejoin_time
+
+
+def trapezoid(t: float, speed: float = 0.5, accel: float = 1.0, span: float = 6.0) -> tuple[
+        float, float, float]:
+    """Position (m), velocity (m/s), acceleration (m/s^2) along a line at time t (s): from
+    rest to ``speed`` at ``accel``, on, and back to rest at ``span``."""
+    ta = speed / accel
+    length = speed * (span - ta)
+    if t <= 0:
+        return 0.0, 0.0, 0.0
+    if t < ta:
+        return 0.5 * accel * t * t, accel * t, accel
+    if t < span - ta:
+        return 0.5 * accel * ta * ta + speed * (t - ta), speed, 0.0
+    if t < span:
+        r = span - t
+        return length - 0.5 * accel * r * r, accel * r, -accel
+    return length, 0.0, 0.0
+
+
+def line_error(ff: FeedForward, dt: float = 0.01, params: tuple = ()) -> tuple[float, float]:
+    """The built-in PX4 vehicle in OFFBOARD following :func:`trapezoid` along +x (NED north),
+    position, velocity and the acceleration through ``ff`` fed forward, for 9 s: the largest
+    along-track error (m) and the error 3 s after the references stopped."""
+    v = SimVehicle("t", 1, "127.0.0.1:9", SimOptions(params=params))
+    try:
+        v.armed, v.mode = True, "OFFBOARD"
+        v.p[:] = (0.0, 0.0, -1.5)
+        errors = []
+        for k in range(int(9.0 / dt)):
+            x, vx, ax = trapezoid(k * dt)
+            vel = np.array([vx, 0.0, 0.0])
+            with v.lock:
+                v.sp_pos = np.array([x, 0.0, -1.5])
+                v.sp_vel = vel
+                v.sp_acc = feed_forward(vel, np.array([ax, 0.0, 0.0]), ff)
+                v.sp_yaw, v.sp_time = 0.0, v.now()
+            v.step(dt)
+            errors.append(x - v.p[0])
+        return float(np.abs(errors).max()), float(np.linalg.norm(v.p - v.sp_pos))
+    finally:
+        v.conn.close()
+
+
+def test_the_built_in_px4_trails_as_sih_does_and_the_drag_fed_forward_removes_it():
+    # SIH's drag (SIH_KDV 1 N/(m/s), SIH_MASS 1 kg) at 0.5 m/s is 0.5 m/s^2 that only the
+    # velocity integrator takes up (over ~5 s): ~0.2 m behind, and as far ahead once stopped,
+    # as PX4 SITL SIH was (issue 27)
+    lag, final = line_error(FeedForward())
+    assert 0.15 < lag < 0.3 and final > 0.1, (lag, final)
+    ff = feed_forward_of("px4", PX4_PARAMS, None)
+    assert ff == FeedForward(1.0, 0.2, 0.0)
+    lag_ff, final_ff = line_error(ff)
+    assert lag_ff < 0.03 and final_ff < 0.01, (lag_ff, final_ff)
+    # the D gain alone does not do it; the drag alone nearly does
+    assert line_error(FeedForward(0.0, 0.2, 0.0))[0] > 0.15
+    assert lag_ff < line_error(FeedForward(1.0, 0.0, 0.0))[0] < 0.06
+    # an airframe without SIH's parameters: the drag is the option's, else none
+    assert feed_forward_of("px4", {"MPC_XY_VEL_D_ACC": 0.2}, None) == FeedForward(0.0, 0.2, 0.0)
+    assert feed_forward_of("px4", {}, 0.7) == FeedForward(0.7, 0.0, 0.0)
+    assert feed_forward_of("ardupilot", PX4_PARAMS, None) == FeedForward()
+    # twice the drag: more lag without it, none with it
+    lag2, _ = line_error(FeedForward(), params=(("SIH_KDV", 2.0),))
+    assert lag2 > 1.5 * lag, (lag2, lag)
+    ff2 = feed_forward_of("px4", {**PX4_PARAMS, "SIH_KDV": 2.0}, None)
+    assert line_error(ff2, params=(("SIH_KDV", 2.0),))[0] < 0.03
+
+
+def test_feed_forward_scales_the_acceleration_by_the_d_gain_and_adds_the_drag():
+    ff = FeedForward(drag=0.5, kd_xy=0.2, kd_z=0.1)
+    out = feed_forward(np.array([1.0, -2.0, 0.4]), np.array([1.0, 1.0, 1.0]), ff)
+    assert np.allclose(out, [1.2 + 0.5, 1.2 - 1.0, 1.1 + 0.2])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-0.6, 0.6), min_size=3, max_size=3),
+       st.floats(0.2, 3.0), st.floats(0.2, 3.0))
+def test_a_rejoin_starts_at_the_offset_ends_on_the_references_and_is_consistent(off, shortest,
+                                                                                 accel):
+    off = np.array(off)
+    dur = rejoin_time(off, shortest, accel)
+    assert dur >= shortest
+    dp, dv, da = rejoin(off, 0.0, dur)
+    assert np.allclose(dp, off) and np.allclose(dv, 0) and np.allclose(da, 0)
+    for s in (dur, dur + 1.0):
+        assert all(np.allclose(x, 0) for x in rejoin(off, s, dur))
+    ts = np.linspace(0, dur, 401)
+    P, V, A = (np.array([rejoin(off, t, dur)[i] for t in ts]) for i in range(3))
+    h = ts[1] - ts[0]
+    assert np.allclose(np.gradient(P, h, axis=0), V, atol=1e-3 * (1 + np.abs(off).max()))
+    assert np.allclose(np.gradient(V, h, axis=0)[2:-2], A[2:-2],
+                       atol=1e-2 * (1 + np.abs(off).max()))
+    assert np.linalg.norm(A, axis=1).max() <= accel * (1 + 1e-3) + 1e-9
+    speeds = np.linalg.norm(V, axis=1)
+    assert speeds.max() <= 1.875 * np.linalg.norm(off) / dur + 1e-9
+    assert math.isclose(float(np.linalg.norm(P[-1])), 0.0, abs_tol=1e-9)
