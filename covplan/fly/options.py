@@ -45,8 +45,9 @@ class FlyOptions:
     hold s at the final poses; on_abort / on_finish: hold | land | rtl; connect_timeout s
     for the first heartbeat; ready_timeout s for the estimator's local position; arm_timeout s
     to get a vehicle armed and off the ground once it has a position; ack_timeout s per
-    command; transit_speed m/s to the trajectory start; start_tolerance m and still_speed m/s:
-    the start is reached within this distance and below this speed for still_time s;
+    command; transit_speed m/s, transit_accel m/s^2: at most, to the trajectory start;
+    start_tolerance m and still_speed m/s: the start is reached within this distance and
+    below this speed for still_time s;
     start_timeout s beyond the planned transit time; finish_timeout s to wait for the final
     action; accel_ff: send the acceleration feed-forward (type_mask 0) besides position,
     velocity, yaw and yaw rate (448); gcs_sysid / gcs_compid: our ids; max_transit m: a start
@@ -83,6 +84,7 @@ class FlyOptions:
     arm_timeout: float = 60.0
     ack_timeout: float = 1.0
     transit_speed: float = 1.0
+    transit_accel: float = 1.0
     still_time: float = 1.0
     finish_timeout: float = 30.0
     accel_ff: bool = True

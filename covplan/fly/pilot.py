@@ -13,6 +13,7 @@ left on its run for the supervisor, and it returns when the supervisor aborts th
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -24,7 +25,7 @@ from covplan.fly.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_t
 from covplan.fly.options import Abort, FlightError
 from covplan.fly.prepare import Preparation
 from covplan.fly.state import Fleet, VehicleRun, hold_ref
-from covplan.fly.stream import FF_PARAMS
+from covplan.fly.stream import FF_PARAMS, feed_forward, feed_forward_of, rejoin
 
 if TYPE_CHECKING:
     from covplan.fly.reconfigure import Reconfigurer
@@ -137,14 +138,20 @@ class Pilot:
                    o.arm_timeout, f"the climb to {ground_ned[2] - climb[2]:.1f} m", run)
 
     def _transit(self, run: VehicleRun, start_ned: np.ndarray, start_yaw: float) -> None:
-        """To the start at transit_speed; done when within start_tolerance and slower than
-        still_speed for still_time, else a clear error after the planned time + start_timeout."""
+        """To the start along a quintic, at most transit_speed and transit_accel, position,
+        velocity and acceleration fed forward (the stream's feed-forward: PX4's integrator
+        is not left charged with the drag, which would carry an offset into the stream); done
+        when within start_tolerance and slower than still_speed for still_time, else a clear
+        error after the planned time + start_timeout."""
         o, link = self.opt, run.link
         run.phase = "transit"
         a = link.pos_ned.copy()
         dist = float(np.linalg.norm(start_ned - a))
         t_go = time.monotonic()
-        dur = dist / o.transit_speed
+        # a quintic's peak speed is 1.875 dist / T and its peak acceleration 5.77 dist / T^2
+        dur = max(1.875 * dist / o.transit_speed, math.sqrt(10 / math.sqrt(3) * dist /
+                                                            o.transit_accel))
+        ff = feed_forward_of(link.autopilot, link.params, o.drag)
         yaw_start = float(yaw_enu_to_ned(run.frame.yaw_to_local(start_yaw)))
         still_since: float | None = None
         while True:
@@ -152,8 +159,9 @@ class Pilot:
                 raise Abort()
             now = time.monotonic()
             s = 1.0 if dur <= 0 else min(1.0, (now - t_go) / dur)
-            vel = np.zeros(3) if s >= 1.0 or dist == 0 else (start_ned - a) / dur
-            run.target = (a + s * (start_ned - a), vel, yaw_start, None, 0.0)
+            dp, dv, da = rejoin(a - start_ned, now - t_go, dur)
+            acc = feed_forward(dv, da, ff) if o.accel_ff else None
+            run.target = (start_ned + dp, dv, yaw_start, acc, 0.0)
             d = float(np.linalg.norm(link.pos_ned - start_ned))
             run.start_distance = d
             if s >= 1.0 and d < o.start_tolerance and \
