@@ -5,7 +5,8 @@ Each tick it sends what the vehicle is to do now (``run.target``, set by its pil
 stream and hold phases the references in force on the common clock), the gimbal's pitch
 (at ``gimbal_rate``), a GCS heartbeat and the re-requests of silent telemetry (at 1 Hz), and
 logs the references against the measured pose (flight.csv's rows, the tracking error the
-supervisor watches: each position heard against the references at the time it was heard).
+supervisor watches: each position reported against the references at the time it was
+measured, LOCAL_POSITION_NED's time_boot_ms on the ground's clock, :class:`PositionClock`).
 
 What is sent makes up for what PX4's position controller does with it (PositionControl.cpp,
 mc_pos_control): it holds each setpoint until the next one (time_boot_ms is ignored,
@@ -34,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from covplan.fly import _mavlink as mv
-from covplan.fly.frames import wrap_pi, yaw_ned_to_enu
+from covplan.fly.frames import ned_to_enu, wrap_pi, yaw_ned_to_enu
 from covplan.fly.prepare import Preparation
 from covplan.fly.state import Fleet, VehicleRun, ref_at
 
@@ -53,6 +54,32 @@ class FeedForward:
     drag: float = 0.0
     kd_xy: float = 0.0
     kd_z: float = 0.0
+
+
+class PositionClock:
+    """A vehicle's LOCAL_POSITION_NED on the ground's clock (a listener of its link): each
+    position with the time it was measured (monotonic s), its time_boot_ms plus the clocks'
+    offset, taken as the smallest (receive time - time_boot_ms) seen, i.e. the least delayed
+    message; a vehicle clock that goes back (a reboot) starts the offset again, one that
+    does not advance (an autopilot that sends 0) gives the receive time."""
+
+    def __init__(self) -> None:
+        self.offset = math.inf
+        self.boot = -math.inf
+        self.sample: tuple[float, np.ndarray] | None = None  # (s, local NED m)
+
+    def feed(self, msg: object, now: float | None = None) -> None:
+        if msg.get_type() != "LOCAL_POSITION_NED":  # type: ignore[attr-defined]
+            return
+        now = time.monotonic() if now is None else now
+        boot = float(msg.time_boot_ms) / 1000.0  # type: ignore[attr-defined]
+        p = np.array([msg.x, msg.y, msg.z], dtype=float)  # type: ignore[attr-defined]
+        if boot < self.boot:
+            self.offset = math.inf
+        fresh = boot > self.boot
+        self.boot = boot
+        self.offset = min(self.offset, now - boot)
+        self.sample = (boot + self.offset if fresh else now, p)
 
 
 def feed_forward_of(autopilot: str, params: dict[str, float], drag: float | None) -> FeedForward:
@@ -108,10 +135,13 @@ class SetpointStream:
         self.prep = prep
         self.ff: dict[str, FeedForward] = {}
         self._heard: dict[str, float] = {}  # when the position of each run's last row came
+        self.clocks: dict[str, PositionClock] = {}
         # a member's rejoin: (offset m world ENU, mission time it starts s, duration s)
         self.rejoins: dict[str, tuple[np.ndarray, float, float]] = {}
 
     def run(self, run: VehicleRun) -> None:
+        clock = self.clocks[run.name] = PositionClock()
+        run.link.listeners.append(clock.feed)
         dt = 1.0 / self.opt.stream_rate
         k = 0
         nxt = time.monotonic()
@@ -160,16 +190,19 @@ class SetpointStream:
         run.target = run.to_ned(p, v, yaw, a_ff, w)
         run.aim(pitch)
         heard = run.link.seen.get(mv.MSG_LOCAL_POSITION_NED, -np.inf)
-        meas = run.position_enu()
-        if meas is None:
+        clock = self.clocks.get(run.name)
+        sample = None if clock is None else clock.sample
+        if sample is None:
             return
         if time.monotonic() - heard > STALE_POSITION:
             run.error = float("nan")  # not heard lately (a dying link): no error, no row
             return
-        if heard == self._heard.get(run.name):
-            return  # nothing new heard since the last row
-        self._heard[run.name] = heard
-        tm = heard - self.fleet.t0  # the references when it was heard
+        measured, p_ned = sample
+        if measured == self._heard.get(run.name):
+            return  # nothing new since the last row
+        self._heard[run.name] = measured
+        meas = run.frame.to_world(ned_to_enu(p_ned))
+        tm = measured - self.fleet.t0  # the references when it was measured
         p_m, _, yaw_r, _, _, pitch_r = ref_at(run.ref, tm, rate)
         run.error = float(np.linalg.norm(meas - p_m))
         if run.phase == "stream":

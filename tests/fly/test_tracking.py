@@ -11,7 +11,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from covplan.fly.sim_vehicle import PX4_PARAMS, SimOptions, SimVehicle
-from covplan.fly.stream import FeedForward, feed_forward, feed_forward_of, rejoin, rejoin_time
+from covplan.fly.stream import (
+    FeedForward,
+    PositionClock,
+    feed_forward,
+    feed_forward_of,
+    rejoin,
+    rejoin_time,
+)
 
 
 def trapezoid(t: float, speed: float = 0.5, accel: float = 1.0, span: float = 6.0) -> tuple[
@@ -108,3 +115,28 @@ def test_a_rejoin_starts_at_the_offset_ends_on_the_references_and_is_consistent(
     speeds = np.linalg.norm(V, axis=1)
     assert speeds.max() <= 1.875 * np.linalg.norm(off) / dur + 1e-9
     assert math.isclose(float(np.linalg.norm(P[-1])), 0.0, abs_tol=1e-9)
+
+
+class _Pos:
+    """A LOCAL_POSITION_NED as the link hands it to its listeners."""
+
+    def __init__(self, boot_ms: int, x: float) -> None:
+        self.time_boot_ms, self.x, self.y, self.z = boot_ms, x, 0.0, -1.0
+
+    def get_type(self) -> str:
+        return "LOCAL_POSITION_NED"
+
+
+def test_positions_are_timed_by_the_vehicle_clock_through_the_least_delayed_message():
+    c = PositionClock()
+    c.feed(_Pos(1000, 0.0), now=50.030)  # 30 ms late
+    assert c.sample is not None and abs(c.sample[0] - 50.030) < 1e-9
+    c.feed(_Pos(1020, 0.1), now=50.025)  # 10 ms less late: the offset is 49.005 s from now on
+    c.feed(_Pos(1040, 0.2), now=50.300)  # 255 ms late (a stalled receiver): measured at 50.045
+    assert abs(c.sample[0] - 50.045) < 1e-9 and c.sample[1][0] == 0.2
+    c.feed(_Pos(1040, 0.3), now=50.310)  # a clock that does not advance: its receive time
+    assert abs(c.sample[0] - 50.310) < 1e-9
+    c.feed(_Pos(10, 0.4), now=60.0)  # the vehicle rebooted: a new offset
+    assert abs(c.sample[0] - 60.0) < 1e-9
+    c.feed(object.__new__(type("Att", (), {"get_type": lambda self: "ATTITUDE"})))
+    assert c.sample[1][0] == 0.4
