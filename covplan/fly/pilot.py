@@ -159,8 +159,9 @@ class Pilot:
                 raise Abort()
             now = time.monotonic()
             s = 1.0 if dur <= 0 else min(1.0, (now - t_go) / dur)
-            dp, dv, da = rejoin(a - start_ned, now - t_go, dur)
-            acc = feed_forward(dv, da, ff) if o.accel_ff else None
+            dp, dv, _ = rejoin(a - start_ned, now - t_go, dur)
+            _, dv_l, da_l = rejoin(a - start_ned, now - t_go + ff.lead, dur)
+            acc = feed_forward(dv_l, da_l, ff) if o.accel_ff else None
             run.target = (start_ned + dp, dv, yaw_start, acc, 0.0)
             d = float(np.linalg.norm(link.pos_ned - start_ned))
             run.start_distance = d

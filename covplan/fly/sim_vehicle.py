@@ -55,7 +55,8 @@ class SimOptions:
     unasked: PX4 flavour streams at PX4's default GCS-link rates before being asked.
     intervals: SET_MESSAGE_INTERVAL supported (else UNSUPPORTED). gimbal: v2 | mount | none
     (None: v2); gimbal_pitch deg (min, max); gimbal_rate deg/s. lag s: the PX4 flavour's
-    attitude-loop time constant. params: overrides of the autopilot's parameters. standby: the
+    attitude-loop time constant (it reports MC_ROLL_P and MC_PITCH_P 1 / lag). params:
+    overrides of the autopilot's parameters. standby: the
     PX4 flavour's heartbeat says STANDBY once ready (False: UNINIT until armed, as a PX4 without
     GNSS, e.g. on motion capture, booted in Hold, whose preflight checks fail for Hold).
     battery %: the charge at boot; battery_drain %/s while armed (0.05: about 30 min of
@@ -132,7 +133,9 @@ class SimVehicle(SimLink, SimAutopilot):
         self.rest_z = (-0.42 if self.px4 else 0.0) if o.rest_z is None else o.rest_z
         self.refusals = 1 if o.heading_refusals is None else o.heading_refusals
         self.origin_delay = o.ready_delay / 2 if o.origin_delay is None else o.origin_delay
-        self.params = {**(PX4_PARAMS if self.px4 else ARDU_PARAMS), **dict(o.params)}
+        # the PX4 flavour's attitude loop: a P loop of gain 1 / lag
+        att = {"MC_ROLL_P": 1.0 / o.lag, "MC_PITCH_P": 1.0 / o.lag} if self.px4 else {}
+        self.params = {**(PX4_PARAMS if self.px4 else ARDU_PARAMS), **att, **dict(o.params)}
         kind = o.gimbal or "v2"
         self.gimbal = None if kind == "none" else Gimbal(
             kind, math.radians(o.gimbal_pitch[0]), math.radians(o.gimbal_pitch[1]),

@@ -15,7 +15,9 @@ ahead; its velocity loop subtracts MPC_XY_VEL_D_ACC / MPC_Z_VEL_D_ACC times the 
 acceleration, and the airframe's drag (SIH: SIH_KDV / SIH_MASS, first order) is not in the
 references at all, so the acceleration fed forward is (1 + kd) a + drag v (:func:`feed_forward`;
 without it the velocity loop's integrator alone takes the drag up, over ~5 s, and the vehicle
-trails its references by about drag v / (MPC_XY_P MPC_XY_VEL_P_ACC)). The offset a member still
+trails its references by about drag v / (MPC_XY_P MPC_XY_VEL_P_ACC)), taken 1 / MC_ROLL_P
+ahead: the thrust's direction follows the acceleration through the attitude loop, a P loop
+on the angle (MC_ROLL_P 4: 0.25 s late). The offset a member still
 has from its start when the clock starts is fed forward too (:func:`rejoin`): the setpoints
 begin where it is and join its references smoothly, position, velocity and acceleration,
 rather than leaving PX4 a step to take up.
@@ -41,19 +43,24 @@ from covplan.fly.state import Fleet, VehicleRun, ref_at
 
 MAV = mv.MAV
 STALE_POSITION = 0.5  # s: a local position older than this is not tracked against
+MAX_LEAD = 0.5  # s: the acceleration's lead at most (an attitude P gain of 2 or less)
 # PX4's parameters the feed-forward reads (pilot.py reads them before arming)
-FF_PARAMS = ("MPC_XY_VEL_D_ACC", "MPC_Z_VEL_D_ACC", "SIH_KDV", "SIH_MASS")
+FF_PARAMS = ("MPC_XY_VEL_D_ACC", "MPC_Z_VEL_D_ACC", "SIH_KDV", "SIH_MASS", "MC_ROLL_P",
+             "MC_PITCH_P")
 
 
 @dataclass(frozen=True)
 class FeedForward:
     """What the acceleration feed-forward makes up for: drag 1/s, the airframe's linear drag
     per unit mass (acceleration = -drag * velocity); kd_xy, kd_z s (MPC_XY_VEL_D_ACC,
-    MPC_Z_VEL_D_ACC: the velocity loop's D gain on the measured acceleration)."""
+    MPC_Z_VEL_D_ACC: the velocity loop's D gain on the measured acceleration); lead s: the
+    acceleration is the references' this much ahead, as the thrust's direction follows it
+    through the attitude loop (1 / MC_ROLL_P, MC_PITCH_P: a P loop on the angle)."""
 
     drag: float = 0.0
     kd_xy: float = 0.0
     kd_z: float = 0.0
+    lead: float = 0.0
 
 
 class PositionClock:
@@ -94,7 +101,10 @@ def feed_forward_of(autopilot: str, params: dict[str, float], drag: float | None
         drag = float(kdv) / float(mass) if ok else 0.0  # type: ignore[arg-type]
     kd = [params.get(n, 0.0) for n in FF_PARAMS[:2]]
     kd = [float(k) if math.isfinite(k) and k >= 0 else 0.0 for k in kd]
-    return FeedForward(float(drag), kd[0], kd[1])
+    gains = [float(params[n]) for n in FF_PARAMS[4:] if n in params]
+    gains = [g for g in gains if math.isfinite(g) and g > 0]
+    lead = 1.0 / (sum(gains) / len(gains)) if gains else 0.0
+    return FeedForward(float(drag), kd[0], kd[1], min(lead, MAX_LEAD))
 
 
 def feed_forward(v: np.ndarray, a: np.ndarray, ff: FeedForward) -> np.ndarray:
@@ -171,7 +181,7 @@ class SetpointStream:
         """The setpoint for mission time ts (s: half a stream period ahead, as PX4 holds it
         until the next one), and the row of the position last heard."""
         rate = self.fleet.traj.rate
-        p, v, yaw, a, w, pitch = run.reference(ts, rate)
+        p, v, yaw, _, w, pitch = run.reference(ts, rate)
         ff = self.ff.get(run.name)
         if ff is None:
             ff = self.ff[run.name] = feed_forward_of(run.link.autopilot, run.link.params,
@@ -183,10 +193,15 @@ class SetpointStream:
             off = np.zeros(3) if meas is None or not np.all(np.isfinite(meas)) else meas - p
             rj = self.rejoins[run.name] = (off, ts, rejoin_time(off, self.opt.rejoin_time,
                                                                 self.opt.rejoin_accel))
+        # the acceleration (and the drag's velocity) ff.lead ahead
+        _, v_l, _, a_l, _, _ = ref_at(run.ref, ts + ff.lead, rate)
         if rj is not None and ts - rj[1] < rj[2]:
             dp, dv, da = rejoin(rj[0], ts - rj[1], rj[2])
-            p, v, a = p + dp, v + dv, a + da
-        a_ff = feed_forward(v, a, ff) if self.opt.accel_ff else None
+            p, v = p + dp, v + dv
+        if rj is not None and ts + ff.lead - rj[1] < rj[2]:
+            _, dv, da = rejoin(rj[0], ts + ff.lead - rj[1], rj[2])
+            v_l, a_l = v_l + dv, a_l + da
+        a_ff = feed_forward(v_l, a_l, ff) if self.opt.accel_ff else None
         run.target = run.to_ned(p, v, yaw, a_ff, w)
         run.aim(pitch)
         heard = run.link.seen.get(mv.MSG_LOCAL_POSITION_NED, -np.inf)
