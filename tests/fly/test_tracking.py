@@ -39,26 +39,30 @@ def trapezoid(t: float, speed: float = 0.5, accel: float = 1.0, span: float = 6.
     return length, 0.0, 0.0
 
 
-def line_error(ff: FeedForward, dt: float = 0.01, params: tuple = ()) -> tuple[float, float]:
+def line_error(ff: FeedForward, dt: float = 0.01, params: tuple = (),
+               lag: float = 0.08) -> tuple[float, float, float]:
     """The built-in PX4 vehicle in OFFBOARD following :func:`trapezoid` along +x (NED north),
-    position, velocity and the acceleration through ``ff`` fed forward, for 9 s: the largest
-    along-track error (m) and the error 3 s after the references stopped."""
-    v = SimVehicle("t", 1, "127.0.0.1:9", SimOptions(params=params))
+    position, velocity and the acceleration through ``ff`` (ff.lead ahead) fed forward, for
+    9 s: the largest along-track error (m), the error 3 s after the references stopped and
+    the largest error from the start of the deceleration on."""
+    v = SimVehicle("t", 1, "127.0.0.1:9", SimOptions(params=params, lag=lag))
     try:
         v.armed, v.mode = True, "OFFBOARD"
         v.p[:] = (0.0, 0.0, -1.5)
         errors = []
         for k in range(int(9.0 / dt)):
-            x, vx, ax = trapezoid(k * dt)
-            vel = np.array([vx, 0.0, 0.0])
+            x, vx, _ = trapezoid(k * dt)
+            _, vx_l, ax_l = trapezoid(k * dt + ff.lead)
             with v.lock:
                 v.sp_pos = np.array([x, 0.0, -1.5])
-                v.sp_vel = vel
-                v.sp_acc = feed_forward(vel, np.array([ax, 0.0, 0.0]), ff)
+                v.sp_vel = np.array([vx, 0.0, 0.0])
+                v.sp_acc = feed_forward(np.array([vx_l, 0.0, 0.0]), np.array([ax_l, 0.0, 0.0]),
+                                        ff)
                 v.sp_yaw, v.sp_time = 0.0, v.now()
             v.step(dt)
             errors.append(x - v.p[0])
-        return float(np.abs(errors).max()), float(np.linalg.norm(v.p - v.sp_pos))
+        e = np.abs(errors)
+        return float(e.max()), float(np.linalg.norm(v.p - v.sp_pos)), float(e[550:].max())
     finally:
         v.conn.close()
 
@@ -67,11 +71,11 @@ def test_the_built_in_px4_trails_as_sih_does_and_the_drag_fed_forward_removes_it
     # SIH's drag (SIH_KDV 1 N/(m/s), SIH_MASS 1 kg) at 0.5 m/s is 0.5 m/s^2 that only the
     # velocity integrator takes up (over ~5 s): ~0.2 m behind, and as far ahead once stopped,
     # as PX4 SITL SIH was (issue 27)
-    lag, final = line_error(FeedForward())
+    lag, final, _ = line_error(FeedForward())
     assert 0.15 < lag < 0.3 and final > 0.1, (lag, final)
     ff = feed_forward_of("px4", PX4_PARAMS, None)
     assert ff == FeedForward(1.0, 0.2, 0.0)
-    lag_ff, final_ff = line_error(ff)
+    lag_ff, final_ff, _ = line_error(ff)
     assert lag_ff < 0.03 and final_ff < 0.01, (lag_ff, final_ff)
     # the D gain alone does not do it; the drag alone nearly does
     assert line_error(FeedForward(0.0, 0.2, 0.0))[0] > 0.15
@@ -80,8 +84,21 @@ def test_the_built_in_px4_trails_as_sih_does_and_the_drag_fed_forward_removes_it
     assert feed_forward_of("px4", {"MPC_XY_VEL_D_ACC": 0.2}, None) == FeedForward(0.0, 0.2, 0.0)
     assert feed_forward_of("px4", {}, 0.7) == FeedForward(0.7, 0.0, 0.0)
     assert feed_forward_of("ardupilot", PX4_PARAMS, None) == FeedForward()
+    # PX4's attitude loop (SIH: MC_ROLL_P = MC_PITCH_P = 4): the acceleration 0.25 s ahead;
+    # with the built-in vehicle's attitude 0.25 s late too, the lead halves the error of the
+    # deceleration and the stop (where the acceleration changes while it moves; the first
+    # acceleration from rest cannot be led)
+    assert feed_forward_of("px4", {"MC_ROLL_P": 4.0, "MC_PITCH_P": 4.0}, None).lead == 0.25
+    late, _, late_stop = line_error(ff, lag=0.25)
+    sim = SimVehicle("t", 1, "127.0.0.1:9", SimOptions(lag=0.25))
+    sim.conn.close()
+    assert sim.params["MC_ROLL_P"] == 4.0
+    ff_lead = feed_forward_of("px4", sim.params, None)
+    assert ff_lead == FeedForward(1.0, 0.2, 0.0, 0.25)
+    led, _, led_stop = line_error(ff_lead, lag=0.25)
+    assert led_stop < 0.6 * late_stop and led < 0.1, (led, late, led_stop, late_stop)
     # twice the drag: more lag without it, none with it
-    lag2, _ = line_error(FeedForward(), params=(("SIH_KDV", 2.0),))
+    lag2, _, _ = line_error(FeedForward(), params=(("SIH_KDV", 2.0),))
     assert lag2 > 1.5 * lag, (lag2, lag)
     ff2 = feed_forward_of("px4", {**PX4_PARAMS, "SIH_KDV": 2.0}, None)
     assert line_error(ff2, params=(("SIH_KDV", 2.0),))[0] < 0.03
