@@ -46,8 +46,9 @@ class FlyOptions:
     hold s at the final poses; on_abort / on_finish: hold | land | rtl; connect_timeout s
     for the first heartbeat; ready_timeout s for the estimator's local position; arm_timeout s
     to get a vehicle armed and off the ground once it has a position; ack_timeout s per
-    command; transit_speed m/s to the trajectory start; start_tolerance m and still_speed m/s:
-    the start is reached within this distance and below this speed for still_time s;
+    command; transit_speed m/s, transit_accel m/s^2: at most, to the trajectory start;
+    start_tolerance m and still_speed m/s: the start is reached within this distance and
+    below this speed for still_time s;
     start_timeout s beyond the planned transit time; finish_timeout s to wait for the final
     action; accel_ff: send the acceleration feed-forward (type_mask 0) besides position,
     velocity, yaw and yaw rate (448); gcs_sysid / gcs_compid: our ids; max_transit m: a start
@@ -70,7 +71,12 @@ class FlyOptions:
     own process stalled (its supervisor's loop or a link's receive thread this late, or every
     link silent at once): a stall, logged, never a vehicle's loss (its time does not count
     towards link_timeout); silence_abort s: every link silent at once this long (the ground's
-    network or radio, or covplan itself) aborts the flight."""
+    network or radio, or covplan itself) aborts the flight. drag 1/s: the airframe's
+    linear drag per unit mass, fed forward as drag * velocity with the acceleration (None: a
+    PX4 SIH's SIH_KDV / SIH_MASS when it has them, else 0); rejoin_time s, rejoin_accel m/s^2:
+    the offset a member has from its start when the clock starts is joined to its references
+    over at least rejoin_time, with at most rejoin_accel (fed forward, not left to the
+    autopilot as a step)."""
 
     stream_rate: float = Fly.stream_rate  # the mission's fly section holds the defaults
     takeoff_altitude: float = Fly.takeoff_altitude
@@ -89,6 +95,7 @@ class FlyOptions:
     arm_timeout: float = 60.0
     ack_timeout: float = 1.0
     transit_speed: float = 1.0
+    transit_accel: float = 1.0
     still_time: float = 1.0
     finish_timeout: float = 30.0
     accel_ff: bool = True
@@ -111,6 +118,9 @@ class FlyOptions:
     signing_key: Path | None = Fly.signing_key  # the fleet's, for a vehicle without a spec
     stall_time: float = 0.5
     silence_abort: float = 10.0
+    drag: float | None = None
+    rejoin_time: float = 1.0
+    rejoin_accel: float = 1.0
 
     @classmethod
     def from_mission(cls, fly: Fly, **overrides: object) -> FlyOptions:

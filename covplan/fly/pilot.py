@@ -13,6 +13,7 @@ left on its run for the supervisor, and it returns when the supervisor aborts th
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -24,12 +25,14 @@ from covplan.fly.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_t
 from covplan.fly.options import Abort, FlightError
 from covplan.fly.prepare import Preparation
 from covplan.fly.state import Fleet, VehicleRun, hold_ref
+from covplan.fly.stream import FF_PARAMS, feed_forward, feed_forward_of, rejoin
 
 if TYPE_CHECKING:
     from covplan.fly.reconfigure import Reconfigurer
 
 MAV = mv.MAV
 RETRY_RESULTS = (MAV.MAV_RESULT_TEMPORARILY_REJECTED, MAV.MAV_RESULT_FAILED)
+REGAIN = 0.8  # a ready member that drifted out of start_tolerance is ready again within this share of it
 
 
 class Pilot:
@@ -57,6 +60,7 @@ class Pilot:
         o = self.opt
         link = run.link
         self.prep.prepare(run, o.ready_timeout)
+        self._read_ff(run)
         run.prepared = True
         run.phase = "waiting for the fleet"  # nobody arms before every vehicle has a position
         self._wait_fleet()
@@ -72,13 +76,27 @@ class Pilot:
         self._take_off(run, here, np.array([here[0], here[1], climb_z]), yaw0, start_pitch)
         self._transit(run, start_ned, float(start_yaw))
         run.phase = "ready"
+        # ready only while within the tolerance: the go is given (the clock starts) when
+        # every member is within it at once
         while not self.fleet.go.is_set():
             if self.fleet.abort.is_set():
                 raise Abort()
+            d = float(np.linalg.norm(link.pos_ned - start_ned))
+            run.start_distance = d
+            if d >= o.start_tolerance and run.phase == "ready":
+                run.phase = "transit"
+            elif d < o.start_tolerance * REGAIN and run.phase == "transit":
+                run.phase = "ready"
             time.sleep(0.01)
         # its references end early: it leaves mid-mission (a planned leave)
         run.ends_early = float(run.ref["t"][-1]) < self.fleet.end - 1e-6
         self._follow(run)
+
+    def _read_ff(self, run: VehicleRun) -> None:
+        """PX4: the parameters the stream's feed-forward needs (a vehicle without them, e.g.
+        not SIH, simply has no answer for those)."""
+        if run.link.autopilot == "px4":
+            run.link.read_params(list(FF_PARAMS), 1.0)
 
     def _wait_fleet(self) -> None:
         """Until every vehicle is prepared; none arms if one was refused (the supervisor
@@ -120,14 +138,20 @@ class Pilot:
                    o.arm_timeout, f"the climb to {ground_ned[2] - climb[2]:.1f} m", run)
 
     def _transit(self, run: VehicleRun, start_ned: np.ndarray, start_yaw: float) -> None:
-        """To the start at transit_speed; done when within start_tolerance and slower than
-        still_speed for still_time, else a clear error after the planned time + start_timeout."""
+        """To the start along a quintic, at most transit_speed and transit_accel, position,
+        velocity and acceleration fed forward (the stream's feed-forward: PX4's integrator
+        is not left charged with the drag, which would carry an offset into the stream); done
+        when within start_tolerance and slower than still_speed for still_time, else a clear
+        error after the planned time + start_timeout."""
         o, link = self.opt, run.link
         run.phase = "transit"
         a = link.pos_ned.copy()
         dist = float(np.linalg.norm(start_ned - a))
         t_go = time.monotonic()
-        dur = dist / o.transit_speed
+        # a quintic's peak speed is 1.875 dist / T and its peak acceleration 5.77 dist / T^2
+        dur = max(1.875 * dist / o.transit_speed, math.sqrt(10 / math.sqrt(3) * dist /
+                                                            o.transit_accel))
+        ff = feed_forward_of(link.autopilot, link.params, o.drag)
         yaw_start = float(yaw_enu_to_ned(run.frame.yaw_to_local(start_yaw)))
         still_since: float | None = None
         while True:
@@ -135,8 +159,10 @@ class Pilot:
                 raise Abort()
             now = time.monotonic()
             s = 1.0 if dur <= 0 else min(1.0, (now - t_go) / dur)
-            vel = np.zeros(3) if s >= 1.0 or dist == 0 else (start_ned - a) / dur
-            run.target = (a + s * (start_ned - a), vel, yaw_start, None, 0.0)
+            dp, dv, _ = rejoin(a - start_ned, now - t_go, dur)
+            _, dv_l, da_l = rejoin(a - start_ned, now - t_go + ff.lead, dur)
+            acc = feed_forward(dv_l, da_l, ff) if o.accel_ff else None
+            run.target = (start_ned + dp, dv, yaw_start, acc, 0.0)
             d = float(np.linalg.norm(link.pos_ned - start_ned))
             run.start_distance = d
             if s >= 1.0 and d < o.start_tolerance and \
@@ -220,6 +246,7 @@ class Pilot:
         hold there and join the team (a join reconfiguration), then fly as a member."""
         o, link = self.opt, run.link
         self.prep.prepare(run, o.ready_timeout)
+        self._read_ff(run)
         run.prepared = True
         run.status = "spare"
         run.phase = "spare"
