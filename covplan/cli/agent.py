@@ -52,8 +52,6 @@ def agent_cmd(
     mission: Mission,
     name: Annotated[str, typer.Option("--name", help="This agent's name in the mission.",
                                       show_default=False)],
-    vehicle: Annotated[str | None, typer.Option(
-        help="MAVLink connection of this agent's own vehicle (not yet: see the README).")] = None,
     landmarks: Landmarks = None,
     listen: Listen = None,
     connect: Connect = None,
@@ -86,12 +84,8 @@ def agent_cmd(
     with errors():
         from covplan.agent.agent import Agent, AgentOptions
         from covplan.cli.extract import load_landmarks_for
-        from covplan.errors import InputError
         from covplan.mission import load_mission
 
-        if vehicle is not None:
-            raise InputError("--vehicle: flying from covplan agent is not built yet; run "
-                             "without --vehicle (see the README)")
         m = load_mission(mission)
         lm, _src = load_landmarks_for(m, landmarks)
         opt = AgentOptions(time_scale=time_scale, duration=duration,

@@ -52,13 +52,14 @@ def test_plan_off_a_terminal_writes_whole_lines_with_progress(tmp_path, fast_lin
 
 def test_log_file_has_the_same_lines_with_times(tmp_path, fast_lines):
     log = tmp_path / "plan.log"
-    r = runner.invoke(app, ["plan", "-m", MISSION, "-o", str(tmp_path / "p"), "--duration", "5",
+    # 30 s of simulated time, as above: a 5 s plan on warm kernels can end before a line
+    r = runner.invoke(app, ["plan", "-m", MISSION, "-o", str(tmp_path / "p"), "--duration", "30",
                             "--log", str(log)])
     assert r.exit_code == 0, r.output
     lines = log.read_text().splitlines()
     assert lines and all(re.match(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ ", line) for line in lines)
     assert any("total Cov" in line for line in lines)
-    assert any(re.search(r"plan .*Cov", line) for line in lines)
+    assert any(re.search(r"plan .*Cov", line) for line in lines), lines
     assert log.read_text().endswith("\n")
     cli_app.LOG.file.close()
     cli_app.LOG.file = cli_app.LOG.console = None
