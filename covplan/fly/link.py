@@ -309,9 +309,10 @@ class VehicleLink:
             self._nonfinite(kind)  # never stored, nor seen, nor passed on
             return
         self.seen[msg.get_msgId()] = time.monotonic()
+        if not _store(self, kind, msg):
+            return  # a position refused as a jump: no listener sees it either
         for listen in self.listeners:
             listen(msg)
-        _store(self, kind, msg)
 
     def _nonfinite(self, kind: str) -> None:
         n = self.nonfinite.get(kind, 0)
@@ -451,13 +452,15 @@ def _unheard(link: VehicleLink, timeout: float) -> FlightError:
                        f"{timeout:g} s (is it powered and is the connection right?)")
 
 
-def _store(link: VehicleLink, kind: str, msg: Any) -> None:
-    """Keep what ``fly`` watches of one message of the pinned vehicle."""
+def _store(link: VehicleLink, kind: str, msg: Any) -> bool:
+    """Keep what ``fly`` watches of one message of the pinned vehicle; False for a position
+    refused as a jump (covplan.fly.telemetry), which the listeners must not see either."""
     if kind == "LOCAL_POSITION_NED":
         p = link.gate.admit(np.array([msg.x, msg.y, msg.z], dtype=float), time.monotonic())
-        if p is not None:  # None: a jump, a fault (covplan.fly.telemetry)
-            link.pos_ned = p
-            link.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        if p is None:  # a jump, a fault
+            return False
+        link.pos_ned = p
+        link.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
     elif kind == "ATTITUDE":
         link.yaw_ned = float(msg.yaw)
     elif kind == "EXTENDED_SYS_STATE":
@@ -501,3 +504,4 @@ def _store(link: VehicleLink, kind: str, msg: Any) -> None:
         with link.ack_cv:
             link.acks[int(msg.command)] = (int(msg.result), time.monotonic())
             link.ack_cv.notify_all()
+    return True

@@ -226,13 +226,15 @@ class SetpointStream:
             return  # nothing new since the last row
         self._heard[run.name] = measured
         meas = run.frame.to_world(ned_to_enu(p_ned))
-        tm = measured - self.fleet.t0  # the references when it was measured
+        tm = round(measured - self.fleet.t0, 4)  # the references when it was measured
+        if run.rows and tm <= run.rows[-1][0]:
+            return  # measured while the mission clock stood still (a stall): no mission time
         p_m, _, yaw_r, _, _, pitch_r = ref_at(run.ref, tm, rate)
         run.error = float(np.linalg.norm(meas - p_m))
         if run.phase == "stream":
             run.errors.append(run.error)
         yaw_m = float(wrap_pi(run.frame.yaw_to_world(yaw_ned_to_enu(run.link.yaw_ned))))
-        run.rows.append((round(tm, 4), *p_m, float(wrap_pi(yaw_r)), pitch_r, *meas, yaw_m,
+        run.rows.append((tm, *p_m, float(wrap_pi(yaw_r)), pitch_r, *meas, yaw_m,
                          run.link.gimbal_pitch))
 
     def _gimbal_send(self, run: VehicleRun, pitch: float) -> None:
