@@ -86,6 +86,12 @@ PI0 = 1.0 / 16.0  # as covplan.plan.model.PI0
 # often than (15) does; 24 halvings of a 4 cm step reach 2.4 nm, below the certificate's
 # smallest probe (PROBES), so it comes to rest on the kink instead of short of it.
 CAMERA_HALVINGS = 24
+# A camera agent's next step starts at the scale its last one was accepted at, and doubles
+# back after this many steps accepted at the first try (advance, ``start_scale``). Where the
+# footprint is stiff (an edge of the view, the band or the incidence) the unsaturated step
+# k_v dt |grad| overshoots; without the memory every other step would be tried at full scale,
+# rejected, and halved to the same pose: an extra pass over the agent's landmarks each time.
+CAMERA_GROW_AFTER = 8
 
 
 @njit(cache=True, inline="always")
@@ -103,6 +109,35 @@ def _smooth(t):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
+def _cam_tail(Fc, dFc, c, e, d, idist, D, iD, mid, bhi, binv, ioff, iinv,
+              kap):  # pragma: no cover - compiled
+    """What the circular and the rectangular camera footprints share, given the view factor
+    F_c and dFc = dF_c/dc at one landmark (c, e, d, 1/d as in _cam_one): f / A, b_c, b_e, the
+    radial k_r of df/dp / A, and kk = s F_b F_i (the weight of F_c's other derivatives).
+    README, model notes: s = 1 - kappa g dG/dPi; the 6 of S' = 6 (t - t^2) is in dFc and
+    here."""
+    dm = d - mid
+    Fb, Sb = _smooth(bhi - abs(dm) * binv)
+    Fi, Si = _smooth(e * iinv + ioff)
+    Pci = Fc * Fi
+    Pi = Pci * Fb
+    x = (d - D) * iD
+    ax = abs(x)
+    am = min(ax, 1.0)
+    g = 2.0 - c - e + am * (ax - 0.5 * am)  # (1 - c) + (1 - e) + Huber((d - D) / D)
+    q = max(0.0, 1.0 - Pi * (1.0 / PI0))
+    kG = kap * q * q
+    s = 1.0 + (2.0 / PI0) * kap * g * q
+    sb = s * Fb
+    kk = sb * Fi
+    bc = kk * dFc + kG
+    be = sb * Fc * (6.0 * Si * iinv) + kG
+    bd = -(6.0 * s * Pci * Sb * binv) * np.sign(dm) - kG * max(-1.0, min(1.0, x)) * iD
+    k_r = (bc * c + be * e) * idist - bd
+    return Pi - kG * g, bc, be, k_r, kk
+
+
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def _cam_one(px, py, pz, ux, uy, uz, D, iD, mid, bhi, binv, coff, cinv, ioff, iinv, kap,
              lx, ly, lz, vx, vy, vz):  # pragma: no cover - compiled
     """The camera footprint of one landmark (covplan.plan.model._camera) divided by its scale
@@ -116,25 +151,9 @@ def _cam_one(px, py, pz, ux, uy, uz, D, iD, mid, bhi, binv, coff, cinv, ioff, ii
     hx, hy, hz = rx * idist, ry * idist, rz * idist
     c = ux * hx + uy * hy + uz * hz
     e = vx * hx + vy * hy + vz * hz
-    dm = d - mid
     Fc, Sc = _smooth(c * cinv + coff)
-    Fb, Sb = _smooth(bhi - abs(dm) * binv)
-    Fi, Si = _smooth(e * iinv + ioff)
-    Pci = Fc * Fi
-    Pi = Pci * Fb
-    x = (d - D) * iD
-    ax = abs(x)
-    am = min(ax, 1.0)
-    g = 2.0 - c - e + am * (ax - 0.5 * am)  # (1 - c) + (1 - e) + Huber((d - D) / D)
-    q = max(0.0, 1.0 - Pi * (1.0 / PI0))
-    kG = kap * q * q
-    s = 6.0 + (12.0 / PI0) * kap * g * q  # 6 (1 - kappa g dG/dPi): the 6 of dS/dt
-    f = Pi - kG * g
-    sb = s * Fb
-    bc = sb * Fi * (Sc * cinv) + kG
-    be = sb * Fc * (Si * iinv) + kG
-    bd = -(s * Pci * Sb * binv) * np.sign(dm) - kG * max(-1.0, min(1.0, x)) * iD
-    k_r = (bc * c + be * e) * idist - bd
+    f, bc, be, k_r, _ = _cam_tail(Fc, 6.0 * Sc * cinv, c, e, d, idist, D, iD, mid, bhi, binv,
+                                  ioff, iinv, kap)
     k_v = -be * idist
     return f, -bc * idist, k_v * vx + k_r * hx, k_v * vy + k_r * hy, k_v * vz + k_r * hz, \
         bc * hx, bc * hy, bc * hz
@@ -214,27 +233,10 @@ def _rect_one(px, py, pz, ux, uy, uz, erx, ery, eux, euy, euz, h, FP, i, lx, ly,
     Sc = (o1 + o2) * sh + (o3 + o4) * sv  # dF/dc
     dFx = (o2 - o1) * ch
     dFy = (o4 - o3) * cv
-    dm = d - mid
-    Fb, Sb = _smooth(bhi - abs(dm) * binv)
-    Fi, Si = _smooth(e * iinv + ioff)
-    Pci = Fc * Fi
-    Pi = Pci * Fb
-    xx = (d - D) * iD
-    ax = abs(xx)
-    am = min(ax, 1.0)
-    g = 2.0 - c - e + am * (ax - 0.5 * am)
-    q = max(0.0, 1.0 - Pi * (1.0 / PI0))
-    kG = kap * q * q
-    s = 1.0 + (2.0 / PI0) * kap * g * q
-    f = Pi - kG * g
-    sb = s * Fb
-    bc = sb * Fi * Sc + kG
-    be = sb * Fc * (6.0 * Si * iinv) + kG
-    bd = -(6.0 * s * Pci * Sb * binv) * np.sign(dm) - kG * max(-1.0, min(1.0, xx)) * iD
-    k_r = (bc * c + be * e) * idist - bd
+    f, bc, be, k_r, kk = _cam_tail(Fc, Sc, c, e, d, idist, D, iD, mid, bhi, binv, ioff, iinv,
+                                   kap)
     k_u = -bc * idist
     k_v = -be * idist
-    kk = sb * Fi  # s Fb Fi: the weight of the axes' part
     grx = kk * (dFx * erx + dFy * eux)
     gry = kk * (dFx * ery + dFy * euy)
     grz = kk * dFy * euz
@@ -525,7 +527,8 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             vmax, wmax, kv, kw, dt, lo, hi, has_bounds, pmin, pmax,
             step0, max_steps, last_ex, min_iv_steps, max_iv_steps, speed_below,
             cache, cache_valid, speed, turn,
-            rec_every, rec_step, rec_P, rec_U, rec_cov, max_halvings, hold):  # pragma: no cover
+            rec_every, rec_step, rec_P, rec_U, rec_cov, max_halvings, hold, start_scale,
+            streak):  # pragma: no cover
     """Integrate the saturated gradient ascent of every agent for up to ``max_steps``.
 
     Each agent's step is accepted only if its own cov does not decrease (others at their
@@ -544,6 +547,12 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     other agent within rho + vmax dt so no collision term) and fail again, so it is skipped
     until its cache is dropped (its landmarks changed) or another agent comes that close:
     the path is bitwise the same, near convergence at a fraction of the passes.
+
+    start_scale (N,) float and streak (N,) int, kept across calls (so the path does not
+    depend on how the run is cut into calls): a camera agent's step starts at start_scale
+    (the scale of its last accepted step, doubled back towards 1 after CAMERA_GROW_AFTER
+    steps accepted at the first try; reset to 1 when its cache is dropped). Agents with
+    (15) always start at 1 (their paths are as before).
 
     Returns (steps done, stop reason, trig (N,) bool, records written).
     """
@@ -605,6 +614,8 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                 continue
             if need[i]:
                 hold[i] = False
+                start_scale[i] = 1.0
+                streak[i] = 0
             if hold[i] and _alone(i, P, present, rho, rho + vmax * dt):
                 continue
             c = float(count[i])
@@ -631,7 +642,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             dU[i, 0], dU[i, 1], dU[i, 2] = wx, wy, wz
             if sp > 1e-15 or w > 1e-15:
                 pending[i] = True
-                scale[i] = 1.0
+                scale[i] = start_scale[i]
                 tries[i] = 0
         for i in range(n):
             for c3 in range(3):
@@ -689,6 +700,15 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                         stat[i, c4] = stat_c[i, c4]
                     pending[i] = False
                     hold[i] = False
+                    if _is_camera(FP, i) and not alone_turn[i]:
+                        if tries[i] > 0:
+                            start_scale[i] = scale[i]
+                            streak[i] = 0
+                        else:
+                            streak[i] += 1
+                            if streak[i] >= CAMERA_GROW_AFTER:
+                                start_scale[i] = min(1.0, 2.0 * start_scale[i])
+                                streak[i] = 0
                 else:
                     scale[i] *= 0.5
                     tries[i] += 1

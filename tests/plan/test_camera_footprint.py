@@ -324,3 +324,41 @@ def test_line_of_sight_with_the_camera_footprint():
     assert r.converged, r.reason
     d = np.linalg.norm(P - r.positions[1], axis=1)
     assert ((d >= 1.0) & (d <= 3.0)).all()  # the band [0.5 D, 1.5 D]
+
+
+def test_a_camera_agents_step_memory_does_not_depend_on_call_length(monkeypatch):
+    """A camera agent's first trial scale (advance's start_scale) is kept across kernel
+    calls: the plan is the same bit for bit with calls of one step, and the memory is used
+    (some agent starts a step below the full scale)."""
+    import covplan.plan.planner as pl
+
+    rng = np.random.default_rng(0)  # a tower (radius 10 m) seen from 6 m out, D = 5 m
+    th, z = rng.uniform(0, 2 * np.pi, 4000), rng.uniform(0, 40, 4000)
+    n = np.column_stack([np.cos(th), np.sin(th), np.zeros(4000)])
+    lm = Landmarks(np.column_stack([10 * n[:, :2], z]), n)
+    a = 2 * np.pi * np.arange(4) / 4 + 0.3
+    starts = [((16 * np.cos(a[k]), 16 * np.sin(a[k]), 5 + 10 * k), (-np.cos(a[k]),
+                                                                  -np.sin(a[k]), 0))
+              for k in range(4)]
+    m = _mission(starts, {"duration": 6.0, "dt": 0.02, "max_speed": 2.0,
+                          "exchange": {"min_interval": 0.5, "max_interval": 1.0}},
+                 footprint={"model": "camera", "D": 5.0}, rho=0.5)
+    original = kernels.advance
+    lowest = []
+
+    def advance(*args):
+        out = original(*args)
+        lowest.append(float(args[-2].min()))
+        return out
+
+    monkeypatch.setattr(kernels, "advance", advance)
+    runs = []
+    for seconds in (pl.CALL_SECONDS, 1e-9):
+        monkeypatch.setattr(pl, "CALL_SECONDS", seconds)
+        runs.append(plan(m, lm))
+    assert min(lowest) < 1.0
+    a, b = runs
+    assert a.steps == b.steps
+    assert np.array_equal(a.path_P, b.path_P)
+    assert np.array_equal(a.path_U, b.path_U)
+    assert np.array_equal(a.owner, b.owner)
