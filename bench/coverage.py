@@ -14,7 +14,9 @@ against the structure's mesh): the share of landmarks seen by their owner and by
 whether the plan was certified, the median stand-off of the agents from their landmarks, and
 the sum of (15) over every landmark at its owner's final pose (the paper's measure, so the
 two footprints' plans are compared on the same number: what the camera footprint costs in
-Cov terms).
+Cov terms). A second table sets the two plans of each fleet size side by side on both
+measures: the sum of (15) and the sum of the camera footprint (of the camera mission), each
+at the owners' final poses without the collision term.
 
 Set cover: candidate viewpoints at D out along the normals of --candidates landmarks (evenly
 spread), looking back along the inward normal (pitch clamped to the camera's limits), kept
@@ -45,7 +47,7 @@ from covplan.extract.extract import extract  # noqa: E402
 from covplan.io.landmarks import Landmarks  # noqa: E402
 from covplan.mission import Agent, Mission, load_mission  # noqa: E402
 from covplan.plan.model import FootprintParams, footprint  # noqa: E402
-from covplan.plan.planner import PlanResult, plan, warm_up  # noqa: E402
+from covplan.plan.planner import PlanResult, footprint_params, plan, warm_up  # noqa: E402
 from covplan.report.audit import audit_camera, camera_directions, seen_mask  # noqa: E402
 from covplan.sweep.sweep import (  # noqa: E402
     audit_surface,
@@ -60,6 +62,11 @@ SHARES = (0.5, 0.75, 0.9, 0.95)
 def paper_sum(r: PlanResult, m: Mission, lm: Landmarks) -> float:
     """sum over landmarks of (15) at the owner's final pose (no collision term)."""
     fp = FootprintParams(m.footprint.D, m.footprint.alpha, m.footprint.beta, m.footprint.gamma)
+    return footprint_sum(r, fp, lm)
+
+
+def footprint_sum(r: PlanResult, fp: FootprintParams, lm: Landmarks) -> float:
+    """sum over landmarks of the footprint fp at the owner's final pose (no collision term)."""
     tot = 0.0
     for i in range(len(r.names)):
         sel = r.owner == i
@@ -69,21 +76,41 @@ def paper_sum(r: PlanResult, m: Mission, lm: Landmarks) -> float:
     return tot
 
 
-def audit_row(label: str, m: Mission, lm: Landmarks, surface, r: PlanResult, wall: float
-              ) -> dict:
+def audit_row(label: str, m: Mission, lm: Landmarks, surface, r: PlanResult, wall: float,
+              cam_fp: FootprintParams | None = None) -> dict:
     by_owner, by_any = seen_shares(r, m, lm, surface)
     med = [float(np.median(np.linalg.norm(lm.positions[r.owner == i] - r.positions[i], axis=1)))
            for i in range(len(r.names)) if (r.owner == i).any()]
     return {"label": label, "agents": len(r.names), "owner": by_owner.mean(),
             "any": by_any.mean(), "certified": r.converged, "t_end": r.t_end, "wall": wall,
-            "standoff": float(np.median(med)), "cov": r.total, "paper_sum": paper_sum(r, m, lm)}
+            "standoff": float(np.median(med)), "cov": r.total, "paper_sum": paper_sum(r, m, lm),
+            "cam_sum": np.nan if cam_fp is None else footprint_sum(r, cam_fp, lm)}
 
 
-def run(m: Mission, lm: Landmarks, surface, label: str, duration: float | None, seed: int
-        ) -> dict:
+def run(m: Mission, lm: Landmarks, surface, label: str, duration: float | None, seed: int,
+        cam_fp: FootprintParams | None = None) -> dict:
     t = time.perf_counter()
     r = plan(m, lm, seed=seed, duration=duration)
-    return audit_row(label, m, lm, surface, r, time.perf_counter() - t)
+    return audit_row(label, m, lm, surface, r, time.perf_counter() - t, cam_fp)
+
+
+def cost_table(rows: list[dict]) -> None:
+    """The paper-footprint and camera-footprint plans of each fleet size on both measures."""
+    by = {(r["label"], r["agents"]): r for r in rows}
+    sizes = sorted({n for (lab, n) in by if ("paper", n) in by and ("camera", n) in by})
+    if not sizes:
+        return
+    print()
+    print("what the camera footprint costs in Cov terms (sums at the owners' final poses, no "
+          "collision term; 'camera' = the camera mission's footprint):")
+    print("| agents | sum of (15), paper plan | sum of (15), camera plan | camera plan vs "
+          "paper plan on (15) | camera footprint, paper plan | camera footprint, camera plan |")
+    print("|---|---|---|---|---|---|")
+    for n in sizes:
+        p, c = by["paper", n], by["camera", n]
+        print(f"| {n} | {p['paper_sum']:.5g} | {c['paper_sum']:.5g} | "
+              f"{100 * (c['paper_sum'] - p['paper_sum']) / abs(p['paper_sum']):+.1f} % | "
+              f"{p['cam_sum']:.5g} | {c['cam_sum']:.5g} |", flush=True)
 
 
 def set_cover(m: Mission, lm: Landmarks, surface, candidates: int
@@ -161,11 +188,16 @@ def main() -> None:
               f"{audit_camera(m.camera, m.footprint.D)}, pitch {m.camera.pitch}, exchange "
               f"{m.planner.exchange.partner} min_gain {m.planner.exchange.min_gain:g}")
     print(f"{len(lm)} landmarks, ring starts seed {a.seed}; whole plan wall times")
+    cams = [m for m in missions if m.footprint.model == "camera"]
+    cam_fp = footprint_params(cams[-1].footprint, cams[-1].camera) if cams else None
     header()
+    rows = []
     for m in missions:
         for n in counts:
             fm = fleet_mission(m, lm, n, m.footprint.D, a.seed, True)
-            row(run(fm, lm, surface, m.footprint.model, a.duration, a.seed))
+            rows.append(run(fm, lm, surface, m.footprint.model, a.duration, a.seed, cam_fp))
+            row(rows[-1])
+    cost_table(rows)
     print()
     t = time.perf_counter()
     views, shares = set_cover(base, lm, surface, a.candidates)
@@ -183,7 +215,7 @@ def main() -> None:
     header()
     for m in missions:
         row(run(cover_start(m, views[:need[2]]), lm, surface, m.footprint.model, a.duration,
-                a.seed))
+                a.seed, cam_fp))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Benchmark `covplan plan`: every figure of issue 12 beside its goal, in one run.
 
-    python bench/plan.py [--quick] [--long SECONDS] [--only acdbe] [--b-runs N] [--rr-reference]
+    python bench/plan.py [--quick] [--long SECONDS] [--only acdbef] [--b-runs N] [--rr-reference]
+                         [--against KERNELS.py]
 
 (a) missions/paper_sim.yaml to convergence: wall time (goal < 0.1 s).
 (b) 100,000 landmarks x 16 agents (a tower, bench/ring) to convergence (limit 1500 s) with the
@@ -17,7 +18,10 @@
 (e) scaling 10^3 .. 10^6 landmarks x 4 agents, and a straightforward numpy step beside it.
 (f) (c) with the camera footprint (``footprint.model: camera``) beside the paper's, runs
     alternating in the same process: integration throughput of each, median of 3, and the
-    ratio (goal >= 0.7).
+    ratio (goal >= 0.7); then the landmark sums alone (kernels.eval_blocks, one thread) of
+    the paper, circular camera and rectangular camera footprints, and with --against FILE
+    the same of another copy of covplan/plan/kernels.py (e.g. `git show
+    main:covplan/plan/kernels.py > /tmp/k.py`), alternating in the same run.
 --only runs some parts (each quiet measurement stays under 10 minutes). Figures only:
 nothing is asserted. Compiled kernels are loaded before timing. Other
 processes on a shared machine change absolute figures: compare ratios within one run.
@@ -175,6 +179,8 @@ def main() -> None:
     ap.add_argument("--b-runs", type=int, default=1, help="runs of (b) (the median is printed)")
     ap.add_argument("--rr-reference", action="store_true",
                     help="(b): also run the round-robin schedule (min_gain 0) as a reference")
+    ap.add_argument("--against", type=Path, default=None,
+                    help="(f): also time the kernels of this copy of covplan/plan/kernels.py")
     args = ap.parse_args()
     only = set(args.only)
     print(f"uptime: {os.popen('uptime').read().strip()}")
@@ -199,7 +205,7 @@ def main() -> None:
     if "e" in only:
         _part_e(args)
     if "f" in only:
-        _part_f(runs, steps)
+        _part_f(runs, steps, args.against)
     print(f"uptime: {os.popen('uptime').read().strip()}")
 
 
@@ -239,27 +245,38 @@ def _part_d(integ_c: float, wall_a: float, runs: int, steps: int) -> None:
 
 
 
-def _part_f(runs: int, steps: int) -> None:
+def _part_f(runs: int, steps: int, against: Path | None = None) -> None:
     vals: dict[str, list[float]] = {"paper": [], "camera": []}
     for _ in range(runs):
         for model in vals:
             vals[model].append(integration(100_000, 16, steps, model)[0])
     med = {k: float(np.median(v)) for k, v in vals.items()}
-    kern = _kernel_only(runs)
-    print(f"(f) integration, 100k x 16, {steps} steps, alternating: paper {med['paper']:.1f} M/s "
-          f"({' '.join(f'{v:.0f}' for v in vals['paper'])}), camera {med['camera']:.1f} M/s "
-          f"({' '.join(f'{v:.0f}' for v in vals['camera'])}): camera / paper = "
-          f"{med['camera'] / med['paper']:.2f} (goal >= 0.7)")
-    print(f"    the landmark sums alone (kernels.eval_blocks, 1e5 landmarks of 16 agents, "
-          f"CPU time, one thread): paper {kern['paper']:.0f} M/s, camera {kern['camera']:.0f} "
-          f"M/s: {kern['camera'] / kern['paper']:.2f}")
+    print(f"(f) integration (the whole advance loop), 100k x 16, {steps} steps, alternating: "
+          f"paper {med['paper']:.1f} M/s ({' '.join(f'{v:.0f}' for v in vals['paper'])}), "
+          f"camera {med['camera']:.1f} M/s ({' '.join(f'{v:.0f}' for v in vals['camera'])}): "
+          f"camera / paper = {med['camera'] / med['paper']:.2f}, median of {runs} (goal >= 0.7)")
+    kern = _kernel_only(runs, against)
+    print("    the landmark sums alone (kernels.eval_blocks, 1e5 landmarks of 16 agents, CPU "
+          "time, one thread, best of runs x 5 alternating batches):")
+    for what, k in kern.items():
+        print(f"    {what}: " + ", ".join(f"{f} {v:.0f} M/s" for f, v in k.items())
+              + f"; camera / paper {k['camera'] / k['paper']:.2f}")
 
 
-def _kernel_only(runs: int) -> dict[str, float]:
+def _kernel_only(runs: int, against: Path | None = None) -> dict[str, dict[str, float]]:
     """M landmarks/s of kernels.eval_blocks per footprint (best of runs x 5 alternating
-    batches, process CPU time, one thread: the per-landmark cost without the integrator)."""
+    batches, process CPU time, one thread: the per-landmark cost without the integrator),
+    for this checkout's kernels and, with ``against``, another copy of the module."""
+    import importlib.util
+
     from covplan.plan import _numba, kernels
 
+    mods = {"this checkout": kernels}
+    if against is not None:
+        spec = importlib.util.spec_from_file_location("kernels_against", against)
+        assert spec is not None and spec.loader is not None
+        mods[str(against)] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mods[str(against)])
     lm = tower_landmarks(100_000)
     n = 16
     owner = np.arange(len(lm)) * n // len(lm)
@@ -275,23 +292,26 @@ def _kernel_only(runs: int) -> dict[str, float]:
             be.append(min(st + kernels.BLOCK, idx[-1] + 1))
     blocks = (np.array(ba), np.array(bs), np.array(be), np.ones(n, dtype=np.bool_))
     fps = {"paper": FootprintParams(5.0),
-           "camera": FootprintParams(5.0, model="camera", near=2.5, far=7.5, transition=0.5)}
+           "camera": FootprintParams(5.0, model="camera", near=2.5, far=7.5, transition=0.5),
+           "rectangular camera": FootprintParams(5.0, model="camera", near=2.5, far=7.5,
+                                                 transition=0.5, fov_v_deg=60.0)}
     args = {k: (P, U, np.tile(f.as_array(), (n, 1)), lm.positions, lm.view_directions, *blocks)
             for k, f in fps.items()}
     before = _numba.get_num_threads()
     _numba.set_num_threads(1)
-    best = dict.fromkeys(fps, np.inf)
+    best = {(w, k): np.inf for w in mods for k in fps}
     try:
         for _ in range(runs * 5):
-            for k, a in args.items():
-                kernels.eval_blocks(*a)
-                t = time.process_time()
-                for _ in range(5):
-                    kernels.eval_blocks(*a)
-                best[k] = min(best[k], time.process_time() - t)
+            for w, mod in mods.items():
+                for k, a in args.items():
+                    mod.eval_blocks(*a)
+                    t = time.process_time()
+                    for _ in range(5):
+                        mod.eval_blocks(*a)
+                    best[w, k] = min(best[w, k], time.process_time() - t)
     finally:
         _numba.set_num_threads(before)
-    return {k: 5 * len(lm) / v / 1e6 for k, v in best.items()}
+    return {w: {k: 5 * len(lm) / best[w, k] / 1e6 for k in fps} for w in mods}
 
 
 def _part_b(args: argparse.Namespace) -> None:
