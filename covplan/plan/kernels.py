@@ -86,12 +86,6 @@ PI0 = 1.0 / 16.0  # as covplan.plan.model.PI0
 # often than (15) does; 24 halvings of a 4 cm step reach 2.4 nm, below the certificate's
 # smallest probe (PROBES), so it comes to rest on the kink instead of short of it.
 CAMERA_HALVINGS = 24
-# A camera agent's next step starts at the scale its last one was accepted at, and doubles
-# back after this many steps accepted at the first try (advance, ``start_scale``). Where the
-# footprint is stiff (an edge of the view, the band or the incidence) the unsaturated step
-# k_v dt |grad| overshoots; without the memory every other step would be tried at full scale,
-# rejected, and halved to the same pose: an extra pass over the agent's landmarks each time.
-CAMERA_GROW_AFTER = 8
 
 
 @njit(cache=True, inline="always")
@@ -527,8 +521,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             vmax, wmax, kv, kw, dt, lo, hi, has_bounds, pmin, pmax,
             step0, max_steps, last_ex, min_iv_steps, max_iv_steps, speed_below,
             cache, cache_valid, speed, turn,
-            rec_every, rec_step, rec_P, rec_U, rec_cov, max_halvings, hold, start_scale,
-            streak):  # pragma: no cover
+            rec_every, rec_step, rec_P, rec_U, rec_cov, max_halvings, hold):  # pragma: no cover
     """Integrate the saturated gradient ascent of every agent for up to ``max_steps``.
 
     Each agent's step is accepted only if its own cov does not decrease (others at their
@@ -547,12 +540,6 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     other agent within rho + vmax dt so no collision term) and fail again, so it is skipped
     until its cache is dropped (its landmarks changed) or another agent comes that close:
     the path is bitwise the same, near convergence at a fraction of the passes.
-
-    start_scale (N,) float and streak (N,) int, kept across calls (so the path does not
-    depend on how the run is cut into calls): a camera agent's step starts at start_scale
-    (the scale of its last accepted step, doubled back towards 1 after CAMERA_GROW_AFTER
-    steps accepted at the first try; reset to 1 when its cache is dropped). Agents with
-    (15) always start at 1 (their paths are as before).
 
     Returns (steps done, stop reason, trig (N,) bool, records written).
     """
@@ -614,8 +601,6 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                 continue
             if need[i]:
                 hold[i] = False
-                start_scale[i] = 1.0
-                streak[i] = 0
             if hold[i] and _alone(i, P, present, rho, rho + vmax * dt):
                 continue
             c = float(count[i])
@@ -642,7 +627,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
             dU[i, 0], dU[i, 1], dU[i, 2] = wx, wy, wz
             if sp > 1e-15 or w > 1e-15:
                 pending[i] = True
-                scale[i] = start_scale[i]
+                scale[i] = 1.0
                 tries[i] = 0
         for i in range(n):
             for c3 in range(3):
@@ -700,15 +685,6 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                         stat[i, c4] = stat_c[i, c4]
                     pending[i] = False
                     hold[i] = False
-                    if _is_camera(FP, i) and not alone_turn[i]:
-                        if tries[i] > 0:
-                            start_scale[i] = scale[i]
-                            streak[i] = 0
-                        else:
-                            streak[i] += 1
-                            if streak[i] >= CAMERA_GROW_AFTER:
-                                start_scale[i] = min(1.0, 2.0 * start_scale[i])
-                                streak[i] = 0
                 else:
                     scale[i] *= 0.5
                     tries[i] += 1

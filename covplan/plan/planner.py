@@ -232,8 +232,6 @@ class _State:
         self.cache = np.zeros((n, 7))
         self.cache_valid = np.zeros(n, dtype=np.bool_)
         self.hold = np.zeros(n, dtype=np.bool_)  # last trial failed at every halving (advance)
-        self.start_scale = np.ones(n)  # a camera agent's first trial scale (advance)
-        self.streak = np.zeros(n, dtype=np.int64)  # its first-try acceptances since (advance)
         self._phi_key = b""
         self._phi = np.zeros(n)
         self.speed = np.full(n, np.inf)
@@ -580,7 +578,7 @@ def _plan(mission: Mission, landmarks: Landmarks, seed: int | None, duration: fl
                 S[4], S[5], pl.max_speed, pl.max_turn_rate, pl.gain_v, pl.gain_w, dt, lo, hi,
                 has_bounds, st.pmin, st.pmax, step, n_call, st.last_ex, min_iv, max_iv,
                 ex.speed_below, st.cache, st.cache_valid, st.speed, st.turn, record_every, rec_step, rec_P,
-                rec_U, rec_cov, MAX_HALVINGS, st.hold, st.start_scale, st.streak)
+                rec_U, rec_cov, MAX_HALVINGS, st.hold)
             pacer.done(done, time.perf_counter() - t_mark)
             clock["integrate"] += time.perf_counter() - t_mark
             t_mark = time.perf_counter()
