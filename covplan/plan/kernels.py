@@ -103,6 +103,35 @@ def _smooth(t):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
+def _cam_tail(Fc, dFc, c, e, d, idist, D, iD, mid, bhi, binv, ioff, iinv,
+              kap):  # pragma: no cover - compiled
+    """What the circular and the rectangular camera footprints share, given the view factor
+    F_c and dFc = dF_c/dc at one landmark (c, e, d, 1/d as in _cam_one): f / A, b_c, b_e, the
+    radial k_r of df/dp / A, and kk = s F_b F_i (the weight of F_c's other derivatives).
+    README, model notes: s = 1 - kappa g dG/dPi; the 6 of S' = 6 (t - t^2) is in dFc and
+    here."""
+    dm = d - mid
+    Fb, Sb = _smooth(bhi - abs(dm) * binv)
+    Fi, Si = _smooth(e * iinv + ioff)
+    Pci = Fc * Fi
+    Pi = Pci * Fb
+    x = (d - D) * iD
+    ax = abs(x)
+    am = min(ax, 1.0)
+    g = 2.0 - c - e + am * (ax - 0.5 * am)  # (1 - c) + (1 - e) + Huber((d - D) / D)
+    q = max(0.0, 1.0 - Pi * (1.0 / PI0))
+    kG = kap * q * q
+    s = 1.0 + (2.0 / PI0) * kap * g * q
+    sb = s * Fb
+    kk = sb * Fi
+    bc = kk * dFc + kG
+    be = sb * Fc * (6.0 * Si * iinv) + kG
+    bd = -(6.0 * s * Pci * Sb * binv) * np.sign(dm) - kG * max(-1.0, min(1.0, x)) * iD
+    k_r = (bc * c + be * e) * idist - bd
+    return Pi - kG * g, bc, be, k_r, kk
+
+
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def _cam_one(px, py, pz, ux, uy, uz, D, iD, mid, bhi, binv, coff, cinv, ioff, iinv, kap,
              lx, ly, lz, vx, vy, vz):  # pragma: no cover - compiled
     """The camera footprint of one landmark (covplan.plan.model._camera) divided by its scale
@@ -116,25 +145,9 @@ def _cam_one(px, py, pz, ux, uy, uz, D, iD, mid, bhi, binv, coff, cinv, ioff, ii
     hx, hy, hz = rx * idist, ry * idist, rz * idist
     c = ux * hx + uy * hy + uz * hz
     e = vx * hx + vy * hy + vz * hz
-    dm = d - mid
     Fc, Sc = _smooth(c * cinv + coff)
-    Fb, Sb = _smooth(bhi - abs(dm) * binv)
-    Fi, Si = _smooth(e * iinv + ioff)
-    Pci = Fc * Fi
-    Pi = Pci * Fb
-    x = (d - D) * iD
-    ax = abs(x)
-    am = min(ax, 1.0)
-    g = 2.0 - c - e + am * (ax - 0.5 * am)  # (1 - c) + (1 - e) + Huber((d - D) / D)
-    q = max(0.0, 1.0 - Pi * (1.0 / PI0))
-    kG = kap * q * q
-    s = 6.0 + (12.0 / PI0) * kap * g * q  # 6 (1 - kappa g dG/dPi): the 6 of dS/dt
-    f = Pi - kG * g
-    sb = s * Fb
-    bc = sb * Fi * (Sc * cinv) + kG
-    be = sb * Fc * (Si * iinv) + kG
-    bd = -(s * Pci * Sb * binv) * np.sign(dm) - kG * max(-1.0, min(1.0, x)) * iD
-    k_r = (bc * c + be * e) * idist - bd
+    f, bc, be, k_r, _ = _cam_tail(Fc, 6.0 * Sc * cinv, c, e, d, idist, D, iD, mid, bhi, binv,
+                                  ioff, iinv, kap)
     k_v = -be * idist
     return f, -bc * idist, k_v * vx + k_r * hx, k_v * vy + k_r * hy, k_v * vz + k_r * hz, \
         bc * hx, bc * hy, bc * hz
@@ -214,27 +227,10 @@ def _rect_one(px, py, pz, ux, uy, uz, erx, ery, eux, euy, euz, h, FP, i, lx, ly,
     Sc = (o1 + o2) * sh + (o3 + o4) * sv  # dF/dc
     dFx = (o2 - o1) * ch
     dFy = (o4 - o3) * cv
-    dm = d - mid
-    Fb, Sb = _smooth(bhi - abs(dm) * binv)
-    Fi, Si = _smooth(e * iinv + ioff)
-    Pci = Fc * Fi
-    Pi = Pci * Fb
-    xx = (d - D) * iD
-    ax = abs(xx)
-    am = min(ax, 1.0)
-    g = 2.0 - c - e + am * (ax - 0.5 * am)
-    q = max(0.0, 1.0 - Pi * (1.0 / PI0))
-    kG = kap * q * q
-    s = 1.0 + (2.0 / PI0) * kap * g * q
-    f = Pi - kG * g
-    sb = s * Fb
-    bc = sb * Fi * Sc + kG
-    be = sb * Fc * (6.0 * Si * iinv) + kG
-    bd = -(6.0 * s * Pci * Sb * binv) * np.sign(dm) - kG * max(-1.0, min(1.0, xx)) * iD
-    k_r = (bc * c + be * e) * idist - bd
+    f, bc, be, k_r, kk = _cam_tail(Fc, Sc, c, e, d, idist, D, iD, mid, bhi, binv, ioff, iinv,
+                                   kap)
     k_u = -bc * idist
     k_v = -be * idist
-    kk = sb * Fi  # s Fb Fi: the weight of the axes' part
     grx = kk * (dFx * erx + dFy * eux)
     gry = kk * (dFx * ery + dFy * euy)
     grz = kk * dFy * euz
