@@ -122,6 +122,7 @@ FLY_LEVELS = {
     "_mavlink": 0, "frames": 0,  # pymavlink behind one module; frame conversions
     "signing": 0,  # MAVLink 2 signing: keys, the check, the timestamps kept
     "telemetry": 0,  # the positions that are poses (jumps), the rest pose
+    "link_store": 1,  # what a link keeps of each message
     "options": 1, "replan": 1,  # the options and errors; the re-planning core (numerical)
     # the simulated fleet: the vehicle's MAVLink side, its autopilot's behaviour, the mission
     # transfers; the vehicle model, the mission executor; the fleet

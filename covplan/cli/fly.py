@@ -68,7 +68,9 @@ class Signals:
         import signal
 
         for sig, old in self._old.items():
-            signal.signal(sig, old)  # type: ignore[arg-type]
+            # after a signal, a late second one (sent at once, delivered after the folder was
+            # written) must not kill the process before it exits with the first one's code
+            signal.signal(sig, signal.SIG_IGN if self.got is not None else old)  # type: ignore[arg-type]
 
     def what(self, signum: int) -> str:
         import signal

@@ -11,19 +11,23 @@ from covplan.cli._app import app, deprecated, err, errors, out
 from covplan.errors import InputError
 
 
-def free_udp_ports(n: int) -> list[int]:
-    """n distinct free UDP ports on 127.0.0.1, chosen by the OS."""
+def free_ports(n: int, tcp: bool = False) -> list[int]:
+    """n distinct free UDP (or, with ``tcp``, TCP) ports on 127.0.0.1, chosen by the OS."""
     import socket
 
     socks, ports = [], []
     for _ in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM if tcp else socket.SOCK_DGRAM)
         s.bind(("127.0.0.1", 0))
         socks.append(s)
         ports.append(s.getsockname()[1])
     for s in socks:
         s.close()
     return ports
+
+
+def free_udp_ports(n: int) -> list[int]:
+    return free_ports(n)
 
 
 def sim_vehicles(names: list[str], starts: dict[str, tuple], ports: list[int],

@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -15,20 +14,14 @@ from pathlib import Path
 
 from cp_helpers import ROOT
 
+from covplan.cli.sim import free_ports
+
 PAPER = ROOT / "missions" / "paper_sim.yaml"
 NAMES = ["uav1", "uav2", "uav3", "uav4"]
 
 
 def free_tcp_ports(n: int) -> list[int]:
-    socks, ports = [], []
-    for _ in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-        ports.append(s.getsockname()[1])
-    for s in socks:
-        s.close()
-    return ports
+    return free_ports(n, tcp=True)
 
 
 def endpoint(port: int) -> str:
