@@ -35,9 +35,12 @@ from covplan.smooth.folder import read_trajectories
 runner = CliRunner()
 PAPER = ROOT / "missions" / "paper_sim.yaml"
 RATE = 50.0  # Hz, fly.stream_rate of these flights
-# the longest setpoint gap allowed: 3 stream periods, plus the simulator's own step (it reads
-# its socket once per physics step, 100 Hz: that is when it timestamps a setpoint)
-GAP = 3 / RATE + 1 / 100.0
+# the longest setpoint gap allowed while the team re-plans: 0.25 s. A stream that waited on
+# the re-planning (seconds of wall time) would show a gap of seconds; PX4 leaves offboard
+# after COM_OF_LOSS_T = 1 s without setpoints. Three stream periods (70 ms with the
+# simulator's 10 ms step) were seen exceeded by scheduler jitter alone on a shared 2-core
+# machine (73 and 85 ms in a fresh-clone CI run, no re-planning in the stream's thread).
+GAP = 0.25
 NAMES = ["uav1", "uav2", "uav3", "uav4"]
 
 
@@ -161,7 +164,7 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
         assert "uav2 left" in r.output and "link lost" in r.output
         doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
         team = ["uav1", "uav3", "uav4"]
-        for n in team:  # the setpoints never stopped for more than 3 periods
+        for n in team:  # the setpoints never waited on the re-planning
             v = f.vehicles[n]
             assert max_gap(v, killed["t"], _end_time(v)) <= GAP, n
         assert closest_pair(f, team) >= 0.5 - 1e-3
