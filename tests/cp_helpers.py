@@ -94,3 +94,23 @@ def sigint_default() -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def write_las(path: Path, pts: np.ndarray, crs: object = None, scale: float = 0.01) -> None:
+    """A LAS 1.4 file (point format 6, class 6 "building") of pts (N, 3), on a fixed creation
+    date so that it is byte-identical on a rerun; crs anything pyproj takes, or None."""
+    import datetime
+
+    import laspy
+    import pyproj
+
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.scales = np.array([scale] * 3)
+    header.offsets = np.floor(pts.min(axis=0))
+    header.creation_date = datetime.date(2026, 1, 1)
+    if crs is not None:
+        header.add_crs(pyproj.CRS.from_user_input(crs))
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = pts[:, 0], pts[:, 1], pts[:, 2]
+    las.classification = np.full(len(pts), 6, dtype=np.uint8)
+    las.write(str(path))

@@ -5,7 +5,6 @@ metres, the factor recorded, shown by --stats and used back by geo: from-structu
 
 from __future__ import annotations
 
-import datetime
 import uuid
 from pathlib import Path
 
@@ -14,7 +13,7 @@ import numpy as np
 import pye57
 import pyproj
 import pytest
-from cp_helpers import ROOT
+from cp_helpers import ROOT, write_las
 from cp_helpers import make_examples as mx
 from pye57 import libe57
 from typer.testing import CliRunner
@@ -42,19 +41,6 @@ def _building(size: np.ndarray, seed: int = 0) -> np.ndarray:
     return mx.scan(v, f, 30_000, 0.002 * size.max() / 60, seed)
 
 
-def _write_las(path: Path, pts: np.ndarray, crs=None, scale: float = 0.01) -> None:  # type: ignore[no-untyped-def]
-    header = laspy.LasHeader(point_format=6, version="1.4")
-    header.scales = np.array([scale] * 3)
-    header.offsets = np.floor(pts.min(axis=0))
-    header.creation_date = datetime.date(2026, 1, 1)
-    if crs is not None:
-        header.add_crs(pyproj.CRS.from_user_input(crs))
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = pts[:, 0], pts[:, 1], pts[:, 2]
-    las.classification = np.full(len(pts), 6, dtype=np.uint8)
-    las.write(str(path))
-
-
 def _extent(r) -> np.ndarray:  # type: ignore[no-untyped-def]
     return r.bbox_max - r.bbox_min
 
@@ -73,7 +59,7 @@ def test_las_in_feet_is_extracted_to_its_size_in_metres(tmp_path, crs, fh, fv, n
     size_file = SIZE_FT * np.array([1, 1, fh / fv])  # heights in their own unit
     pts = _building(size_file) + NEBRASKA_FT
     path = tmp_path / "scan.las"
-    _write_las(path, pts, crs)
+    write_las(path, pts, crs)
     r = extract(path, ExtractOptions(voxel=0.5, k=10))
     assert r.units.name == name and r.units.source == "crs"
     assert r.units.horizontal == pytest.approx(fh, rel=1e-12)
@@ -199,7 +185,7 @@ def test_structure_units_overrides_and_fills_in(tmp_path):
     assert r.units.source == "structure.units"
     np.testing.assert_allclose(_extent(r), SIZE_FT * FT, atol=0.05)
     las = tmp_path / "m.las"
-    _write_las(las, pts, "EPSG:6880")
+    write_las(las, pts, "EPSG:6880")
     r = extract(las, ExtractOptions(voxel=0.5, k=10, units="m"))  # the user knows better
     np.testing.assert_allclose(_extent(r), SIZE_FT, atol=0.05)
     # a mesh, through a mission

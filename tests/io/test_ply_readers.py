@@ -6,18 +6,17 @@ plyfile and by covplan's own reader."""
 
 from __future__ import annotations
 
-import datetime
 import json
 import subprocess
 import sys
 from pathlib import Path
 
-import laspy
 import numpy as np
 import plyfile
 import pyproj
 import pytest
 from cp_helpers import make_examples as mx
+from cp_helpers import write_las
 from pyproj.crs import CompoundCRS
 from typer.testing import CliRunner
 
@@ -42,16 +41,7 @@ SITE = np.array([512345.0, 5412345.0, 231.0])  # m
 def _las(path: Path, crs: pyproj.CRS | str | None) -> None:
     v, f = mx.prism(np.array([[0, 0], [6, 0], [6, 4], [0, 4]], float), 0.0, 3.0)
     pts = mx.scan(v, f, 6000, 0.003, 0) + SITE
-    header = laspy.LasHeader(point_format=6, version="1.4")
-    header.scales = np.array([0.001, 0.001, 0.001])
-    header.offsets = np.floor(pts.min(axis=0))
-    header.creation_date = datetime.date(2026, 1, 1)
-    if crs is not None:
-        header.add_crs(pyproj.CRS.from_user_input(crs))
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = pts[:, 0], pts[:, 1], pts[:, 2]
-    las.classification = np.full(len(pts), 6, dtype=np.uint8)
-    las.write(str(path))
+    write_las(path, pts, crs, scale=0.001)
 
 
 _O3D = """

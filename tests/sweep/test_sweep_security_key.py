@@ -3,11 +3,15 @@ when --security is not given (issue 28 item 5)."""
 
 from __future__ import annotations
 
-import socket
-
 import pytest
 import yaml
-from test_sweep_tls import MISSION, SWEEP_ARGS, one_line, pki  # noqa: F401 (the fixture)
+from test_sweep_tls import (  # noqa: F401 (the fixtures)
+    MISSION,
+    SWEEP_ARGS,
+    no_connections,
+    one_line,
+    pki,
+)
 from typer.testing import CliRunner
 
 from covplan.cli import app
@@ -25,19 +29,6 @@ def mission_with(folder, security: str | None):
     p = folder / "m.yaml"
     p.write_text(yaml.safe_dump(raw, sort_keys=False))
     return p
-
-
-@pytest.fixture
-def no_connections(monkeypatch) -> list[object]:
-    tried: list[object] = []
-
-    def refuse(self, address, *_a):  # type: ignore[no-untyped-def]
-        tried.append(address)
-        raise ConnectionRefusedError(111, "no connections in this test")
-
-    monkeypatch.setattr(socket.socket, "connect", refuse)
-    monkeypatch.setattr(socket.socket, "connect_ex", refuse)
-    return tried
 
 
 def test_the_missions_security_file_is_the_default_of_security(pki, tmp_path):  # noqa: F811
@@ -58,7 +49,7 @@ def test_the_missions_security_file_is_the_default_of_security(pki, tmp_path):  
 
 
 def test_a_bad_security_file_named_by_the_mission_is_one_line(pki, tmp_path,  # noqa: F811
-                                                              no_connections):
+                                                              no_connections):  # noqa: F811
     (tmp_path / "sec.yaml").write_text(f"ca: {pki}/ca.pem\ncert: {pki}/client.pem\n")
     mission = mission_with(tmp_path, "sec.yaml")
     line = one_line(runner.invoke(app, ["sweep", str(mission), "-o", str(tmp_path / "s"),
