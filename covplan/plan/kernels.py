@@ -299,6 +299,36 @@ def _eval_block(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out):  # pra
         _eval_block_paper(k, P, U, FP, LP, LV, blk_agent, blk_start, blk_end, out)
 
 
+_PINNED: list[bool] = []
+
+
+def pin_footprints() -> None:
+    """Load (or compile) the three footprint block kernels on their own before any kernel
+    that calls them, once per process; planner._State calls it.
+
+    Why: every kernel that calls _eval_block carries its own copy of _eval_block_paper,
+    _eval_block_cam and _eval_block_rect (numba links callees into the caller), and a copy
+    optimised inside a caller is not bitwise the copy compiled on its own (fastmath lets
+    LLVM's second pass over it reassociate and contract differently). The copies share one
+    symbol, and the JIT linker binds every call to the first definition loaded into the
+    process. So without this, a process that compiles the kernels (a cold cache: the
+    callees are compiled, on their own, first) got other numbers than one that loads them
+    from the cache (only the callers' copies): on u_building's 32-agent camera plan 90.5 %
+    seen against 92.3 %. Loaded first, the stand-alone copies win in every process,
+    compiled or cached, whatever kernel runs first."""
+    if _PINNED:
+        return
+    from numba import types as nt
+
+    a2 = nt.Array(nt.float64, 2, "C")
+    a1 = nt.Array(nt.int64, 1, "C")
+    sig = (nt.int64, a2, a2, a2, a2, a2, a1, a1, a1, a2)  # as _eval_block is called
+    for d in (_eval_block_paper, _eval_block_cam, _eval_block_rect):
+        if hasattr(d, "compile"):  # not when numba's JIT is off (NUMBA_DISABLE_JIT)
+            d.compile(sig)
+    _PINNED.append(True)
+
+
 @njit(cache=True, inline="always", fastmath=FASTMATH)
 def _eval_inline(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, active, out):  # pragma: no cover
     """Block sums, inlined into a parallel caller: threads only over enough work.

@@ -191,6 +191,7 @@ class _State:
 
     def __init__(self, mission: Mission, lm: Landmarks, seed: int,
                  sight: Sight | None = None) -> None:
+        kernels.pin_footprints()  # the same numbers compiled or cached (see there)
         joins = [e.join for e in mission.events if e.join is not None]
         self.source = mission.source
         self.specs: list[Agent] = list(mission.agents) + joins  # type: ignore[arg-type]
