@@ -13,8 +13,11 @@ Landmarks: LP (M, 3) m, LV (M, 3) view directions (-normals), both stored in own
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
+from covplan.plan import _numba
 from covplan.plan._numba import njit, prange
 
 BLOCK = 1024
@@ -315,7 +318,8 @@ def pin_footprints() -> None:
     callees are compiled, on their own, first) got other numbers than one that loads them
     from the cache (only the callers' copies): on u_building's 32-agent camera plan 90.5 %
     seen against 92.3 %. Loaded first, the stand-alone copies win in every process,
-    compiled or cached, whatever kernel runs first."""
+    compiled or cached, whatever kernel runs first. (At import too when they are cached,
+    which costs a load, not a compile: see the end of this module.)"""
     if _PINNED:
         return
     from numba import types as nt
@@ -921,3 +925,11 @@ def partner_gains(P, U, FP, phi_agent, cand, LP, LV, idx, need):  # pragma: no c
                 s += v
         out[j] = s
     return out
+
+
+# A process that loads a caller from the cache before it builds a planner state (report's
+# cov curve, a test) must also see the stand-alone footprint kernels first: load them now
+# when they are cached. On a cold cache the first caller compiled compiles them first anyway.
+if _numba.cache_is_warm(sys.modules[__name__], ("_eval_block_paper", "_eval_block_cam",
+                                                "_eval_block_rect")):
+    pin_footprints()
