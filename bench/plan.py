@@ -18,8 +18,10 @@
 (e) scaling 10^3 .. 10^6 landmarks x 4 agents, and a straightforward numpy step beside it.
 (f) (c) with the camera footprint (``footprint.model: camera``) beside the paper's, runs
     alternating in the same process: integration throughput of each, median of 3, and the
-    ratio (goal >= 0.7); then the landmark sums alone (kernels.eval_blocks, one thread) of
-    the paper, circular camera and rectangular camera footprints, and with --against FILE
+    ratio (goal >= 0.7). Both count the same: landmarks x planner steps (one dt of the whole
+    team, whatever its halvings and retries cost) / wall seconds inside kernels.advance;
+    then the landmark sums alone (kernels.eval_blocks, one thread) of the paper, circular
+    camera and rectangular camera footprints, and with --against FILE
     the same of another copy of covplan/plan/kernels.py (e.g. `git show
     main:covplan/plan/kernels.py > /tmp/k.py`), alternating in the same run.
 --only runs some parts (each quiet measurement stays under 10 minutes). Figures only:
