@@ -40,7 +40,11 @@ class AgentOptions:
     before starting without the missing (their landmarks taken as a departed agent's).
     duration: simulated s after which the agent stops (None: planner.duration).
     exit_certified: stop once the team has been certified for ``linger`` wall s.
-    prefix: the Zenoh key prefix of the team (default covplan/<mission name>)."""
+    prefix: the Zenoh key prefix of the team (default covplan/<mission name>). ready: with
+    a vehicle, whether it is ready to follow the plan (in the air at its start): the team
+    integrates only once every member says so (None: no vehicle, ready at once). record: keep
+    this agent's planned path (``path``) for its vehicle's references; max_chunk: steps
+    integrated at most between two path records."""
 
     time_scale: float = 1.0
     pose_period: float = 0.05
@@ -54,6 +58,9 @@ class AgentOptions:
     linger: float = 0.5
     prefix: str | None = None
     bus: BusOptions = field(default_factory=BusOptions)
+    ready: Callable[[], bool] | None = None
+    record: bool = False
+    max_chunk: int = 200
 
 
 def prefix_of(mission: Mission, prefix: str | None) -> str:
@@ -80,6 +87,7 @@ class Agent:
                  say: Callable[[str], None] = lambda s: None) -> None:
         self.mission, self.opt, self.say = mission, opt, say
         self.model = AgentModel(mission, lm, name)
+        self.lm = lm
         self.names = self.model.names
         self.me = self.model.me
         self.n = len(self.names)
@@ -105,6 +113,19 @@ class Agent:
         self.cert_valid = False  # self.cert holds for the current landmarks and pose
         self.cert_wall = 0.0
         self.certified_since: float | None = None
+        #: set once every mission agent was heard (the vehicle may take off)
+        self.heard = threading.Event()
+        self.failure: BaseException | None = None  # what ended run() with an error
+        #: this agent's planned path as integrated: (t s, position m ENU, unit direction)
+        self.path: list[tuple[float, np.ndarray, np.ndarray]] = []
+        if opt.record:
+            self._record()
+        self.bye = False  # it ends on purpose (its peers need not count it silent)
+        self.lost_since: float | None = None
+
+    def _record(self) -> None:
+        m = self.model
+        self.path.append((m.t, m.P[m.me].copy(), m.U[m.me].copy()))
 
     # -- keys
     def key(self, who: int | str, what: str) -> str:
@@ -237,7 +258,8 @@ class Agent:
                  "w": w if np.isfinite(w) else None, "still": m.still(), "quiet": m.quiet(),
                  "stationary": st, "gap_ok": gap_ok, "gap": gap, "cert": self._self_certified(),
                  "digest": digest(self.reg), "exchanges": self.exchanges, "moved": self.moved,
-                 "claimed": self.claimed, "done": self.done}
+                 "claimed": self.claimed, "done": self.done, "bye": self.bye,
+                 "ready": self.ready_now()}
         assert self.bus is not None
         self.bus.put(self.key(self.me, "pose"), pack(h))
 
@@ -366,15 +388,67 @@ class Agent:
                 return
             time.sleep(0.05)
 
+    def ready_now(self) -> bool:
+        return self.opt.ready is None or bool(self.opt.ready())
+
+    def wait_ready(self) -> None:
+        """Until this agent's vehicle and every present peer's is ready to follow the plan
+        (agents without a vehicle are ready at once)."""
+        while not self.stop.is_set():
+            self.publish_pose()
+            with self.lock:
+                peers = all(p.status.get("ready", True) for k, p in enumerate(self.peers)
+                            if p.alive and k != self.me)
+            if peers and self.ready_now():
+                return
+            time.sleep(0.05)
+
+    def warm(self) -> None:
+        """Load the compiled kernels once on a model of its own, before the vehicle takes off:
+        the first calls hold the interpreter for seconds (numba loading its cache), and no
+        setpoint would go out meanwhile (PX4 leaves offboard after 1 s without one)."""
+        w = AgentModel(self.mission, self.lm, self.names[self.me])
+        w.advance(1)
+        w.certificate()
+        w.partner()
+        if len(w.mine):
+            w.accept(w.mine[:1], w.vis(w.me, w.mine[:1]))
+            w.claimants(w.mine[:1])
+        w.still()
+        w.quiet()
+        w.cov()
+
+    def lost_team(self) -> bool:
+        """This agent cannot hear its team: every peer it had is gone, at least one of them
+        without saying so (died, or silent past the lease: a partition, a radio)."""
+        with self.lock:
+            others = [p for k, p in enumerate(self.peers) if k != self.me]
+            if not others or any(p.alive for p in others):
+                return False
+            return any(p.gone_at is not None and not (p.status.get("done") or
+                                                      p.status.get("bye")) for p in others)
+
     def run(self) -> str:
-        """Run until stopped; returns why it stopped."""
-        self.start()
+        """Run until stopped; returns why it stopped (an error is also left in failure)."""
         try:
+            self.start()
             self.wait_team()
+            if self.opt.ready is not None:
+                self.warm()
+            self.heard.set()
+            self.wait_ready()
             self._loop()
+        except BaseException as exc:
+            self.failure = exc
+            raise
         finally:
-            assert self.bus is not None
-            self.bus.close()
+            self.bye = True
+            if self.bus is not None:
+                if not self.failure:
+                    for _ in range(2):  # say goodbye: not a silent loss
+                        self.publish_pose()
+                        time.sleep(self.opt.pose_period)
+                self.bus.close()
         return self.stop_reason
 
     def _loop(self) -> None:
@@ -389,7 +463,9 @@ class Agent:
             due = False
             if m.step < target:
                 with self.lock:
-                    _done, due = m.advance(min(target - m.step, 200))
+                    _done, due = m.advance(min(target - m.step, opt.max_chunk))
+                    if opt.record:
+                        self._record()
             if due:
                 self.exchange()
             self.claim()

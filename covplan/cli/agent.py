@@ -8,7 +8,8 @@ from typing import Annotated
 
 import typer
 
-from covplan.cli._app import app, err, errors, out
+from covplan.cli._app import Force, app, check_output_folder, err, errors, out
+from covplan.errors import InputError
 
 Mission = Annotated[Path, typer.Option("-m", "--mission", help="Mission YAML.",
                                        show_default=False)]
@@ -32,6 +33,24 @@ Loss = Annotated[float, typer.Option(help="Fault injector: probability that a me
                                      min=0.0, max=1.0)]
 Delay = Annotated[float, typer.Option(help="Fault injector: s added to every message sent.",
                                       min=0.0)]
+
+
+def vehicle_connection(m, name: str, vehicle: str | None) -> str:  # type: ignore[no-untyped-def]
+    """The connection of agent ``name``'s vehicle: --vehicle NAME=CONNECTION (NAME must be
+    the agent's), else the mission's fly.vehicles.NAME.connection."""
+    if vehicle is not None:
+        from covplan.cli.fly import parse_vehicle_overrides
+
+        (vname, conn), = parse_vehicle_overrides([vehicle]).items()
+        if vname != name:
+            raise InputError(f"--vehicle: {vehicle!r} names {vname!r}; this agent is {name!r} "
+                             f"(expected --vehicle {name}=CONNECTION)")
+        return conn
+    spec = m.fly.vehicles.get(name)
+    if spec is None or not spec.connection:
+        raise InputError(f"{m.source}: fly.vehicles.{name}.connection: none for agent "
+                         f"'{name}'; give --vehicle {name}=CONNECTION")
+    return spec.connection
 
 
 def bus_options(listen, connect, user, password, credentials, lease, loss=0.0, delay=0.0,  # type: ignore[no-untyped-def]
@@ -74,9 +93,25 @@ def agent_cmd(
     loss: Loss = 0.0,
     delay: Delay = 0.0,
     fault_seed: Annotated[int, typer.Option(help="Seed of the fault injector.")] = 0,
+    vehicle: Annotated[str | None, typer.Option(
+        "--vehicle", help="NAME=CONNECTION, overriding the mission: fly this agent's vehicle "
+        "(NAME: the agent's --name).")] = None,
+    fly: Annotated[bool, typer.Option(
+        "--fly", help="Fly this agent's vehicle on the mission's fly.vehicles.NAME.connection "
+        "(implied by --vehicle).")] = False,
+    output: Annotated[Path | None, typer.Option(
+        "-o", "--output", help="Flight folder to write; required with --vehicle / --fly.")]
+    = None,
+    force: Force = False,
 ) -> None:
     """Run one agent of the team: its own pose, landmarks and control law (the planner's
     kernels), exchanges with its peers over Zenoh (request/reply), membership by liveliness.
+
+    With --vehicle (or --fly) it also flies its own vehicle through covplan's fly code: it
+    takes off once the team is heard, flies to its start and holds; the team plans once
+    every vehicle is there, and each vehicle follows its agent's planned path as it is
+    planned (within smooth.speed, accel, yaw_rate), with fly's safety rules. An agent that
+    cannot hear its team lands its vehicle.
 
     Example:  covplan agent -m missions/paper_sim.yaml --name uav1 --listen tcp/127.0.0.1:7447
     --connect tcp/127.0.0.1:7448
@@ -87,15 +122,29 @@ def agent_cmd(
         from covplan.mission import load_mission
 
         m = load_mission(mission)
+        conn = None
+        if vehicle is not None or fly:
+            conn = vehicle_connection(m, name, vehicle)
+            if output is None:
+                raise InputError("agent: -o FLIGHT_DIR is required with --vehicle / --fly")
+            check_output_folder(output, "flight", [mission, landmarks], force)
         lm, _src = load_landmarks_for(m, landmarks)
+        holder: list = []
         opt = AgentOptions(time_scale=time_scale, duration=duration,
                            exit_certified=exit_certified, start_timeout=start_timeout,
                            prefix=prefix, bus=bus_options(listen, connect, user, password,
                                                           credentials, lease, loss, delay,
-                                                          fault_seed))
+                                                          fault_seed),
+                           ready=(lambda: holder[0].ready()) if conn else None,
+                           record=conn is not None, max_chunk=20 if conn else 200)
         t0 = time.monotonic()
         a = Agent(m, lm, name, opt, say=lambda s: err.print(
             f"{name} [{time.monotonic() - t0:.2f} s, t={a.model.t:.2f}]: {s}", soft_wrap=True))
+        if conn is not None:
+            from covplan.cli.agent_fly import fly_agent
+
+            fly_agent(a, m, conn, holder, output, [mission, landmarks], force)
+            return
         t_run = time.monotonic()
         try:
             why = a.run()

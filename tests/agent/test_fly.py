@@ -1,0 +1,136 @@
+"""Agents that fly: four `covplan agent --vehicle` processes, each streaming to its own vehicle
+of the built-in fleet over real UDP (PX4 flavour), over real Zenoh on loopback. One run (the
+agents are slow to start) serves three checks: the vehicles reach their converged poses; a
+killed agent's vehicle falls to its autopilot's offboard-loss failsafe; the last agent, whose
+peers are all gone, lands its own vehicle."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+import yaml
+from agent_helpers import NAMES, agent_args, endpoint, free_tcp_ports, log, processes, watch_until
+
+from covplan.agent._zenoh import BusOptions
+from covplan.agent.watch import Observer, WatchOptions
+from covplan.cli.sim import free_udp_ports, sim_vehicles
+from covplan.fly.sim import SimFleet, SimOptions
+
+LEASE = 1.0
+
+
+def enu(v) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """A simulated vehicle's true position in the world (its NED frame shares the world's
+    origin: the mission has no geo and no origin)."""
+    return np.array([v.p[1], v.p[0], -v.p[2]])
+
+
+@pytest.fixture(scope="module")
+def flown(paper, tmp_path_factory):
+    """The run: fly, wait for the team's certificate and the vehicles at their poses, SIGKILL
+    uav4, then uav2 and uav3; what was seen at each step."""
+    m, lm, lm_path, _ref = paper
+    tmp = tmp_path_factory.mktemp("agents_fly")
+    udp = free_udp_ports(4)
+    starts = {a.name: tuple(a.position) for a in m.agents}
+    fleet = SimFleet(sim_vehicles(NAMES, starts, udp, {}, None, None), SimOptions()).start()
+    ports = free_tcp_ports(5)
+    team = ports[:4]
+    cmds = [agent_args(n, lm_path, ports[k], team, "--time-scale", "10", "--duration", "5000",
+                       "--lease", str(LEASE), "--vehicle", f"{n}=udpin:127.0.0.1:{udp[k]}",
+                       "-o", str(tmp / f"flight_{n}")) for k, n in enumerate(NAMES)]
+    obs = Observer(m, lm, WatchOptions(grace=LEASE + 1.0, bus=BusOptions(
+        listen=(endpoint(ports[4]),), connect=tuple(endpoint(p) for p in team), lease=LEASE)))
+    obs.start()
+    seen: dict = {"logs": tmp / "logs", "tmp": tmp}
+    try:
+        with processes(cmds, tmp / "logs") as procs:
+            seen["certified"] = watch_until(obs, time.monotonic() + 240, procs=procs)
+            end = time.monotonic() + 60
+            gaps = [np.inf] * 4
+            while time.monotonic() < end and seen["certified"]:  # the vehicles get there
+                obs.sample()
+                rows = obs.table()
+                gaps = [float(np.linalg.norm(enu(fleet.vehicles[n]) - np.array(rows[k]["p"])))
+                        for k, n in enumerate(NAMES)]
+                if max(gaps) < 0.1:
+                    break
+                time.sleep(0.2)
+            seen["gaps"] = gaps
+            seen["flying"] = [p.poll() is None for p in procs]
+            v4 = fleet.vehicles["uav4"]
+            seen["uav4_mode_before"] = v4.mode
+            os.killpg(procs[3].pid, signal.SIGKILL)
+            killed = time.monotonic()
+            while time.monotonic() - killed < 5 and v4.mode != "RTL":
+                time.sleep(0.05)
+            seen["uav4_failsafe_after"] = time.monotonic() - killed
+            seen["uav4_mode"] = v4.mode
+            time.sleep(1.0)  # the survivors take its landmarks and go on
+            for k in (1, 2):
+                os.killpg(procs[k].pid, signal.SIGKILL)
+            seen["uav1_rc"] = procs[0].wait(timeout=60)
+            v1 = fleet.vehicles["uav1"]
+            seen["uav1_mode"] = v1.mode
+            landed = time.monotonic()
+            while time.monotonic() - landed < 20 and v1.armed:
+                time.sleep(0.1)
+            seen["uav1_armed"] = v1.armed
+            seen["uav1_z"] = float(-v1.p[2])
+            seen["uav4_z"] = float(-v4.p[2])
+    finally:
+        obs.close()
+        fleet.stop()
+    return seen
+
+
+def test_four_agents_fly_to_their_converged_poses(flown):
+    assert flown["certified"], [log(flown["logs"], k) for k in range(4)]
+    assert all(flown["flying"]), [log(flown["logs"], k) for k in range(4)]
+    # each vehicle within 0.1 m of the pose its agent certified (the vehicle's true position)
+    assert max(flown["gaps"]) < 0.1, flown["gaps"]
+
+
+def test_a_killed_agents_vehicle_falls_to_its_offboard_loss_failsafe(flown):
+    assert flown["uav4_mode_before"] == "OFFBOARD"
+    # PX4: COM_OF_LOSS_T (1 s) without setpoints, then its offboard-loss action (RTL here)
+    assert flown["uav4_mode"] == "RTL", flown["uav4_mode"]
+    assert 0.9 <= flown["uav4_failsafe_after"] < 3.0, flown["uav4_failsafe_after"]
+
+
+def test_an_agent_that_cannot_hear_its_team_lands_its_vehicle(flown):
+    text = log(flown["logs"], 0)
+    assert "cannot hear the team" in text and "sent LAND (ACCEPTED)" in text, text
+    assert flown["uav1_rc"] == 4, text  # the flight did not complete: one line says why
+    assert "Traceback" not in text
+    assert flown["uav1_mode"] == "LAND" and not flown["uav1_armed"], flown
+    assert flown["uav1_z"] < 0.05
+    doc = yaml.safe_load((flown["tmp"] / "flight_uav1" / "flight.yaml").read_text())
+    (v,) = doc["vehicles"]
+    assert v["status"] == "left" and "cannot hear the team" in v["reason"], v
+    assert v["max_error"] < 1.0
+    rows = (flown["tmp"] / "flight_uav1" / "flight.csv").read_text().splitlines()
+    assert len(rows) > 100  # the log of the references against the measured poses
+
+
+def test_agent_vehicle_options_are_checked_before_anything_flies(paper, tmp_path):
+    from agent_helpers import PAPER
+    from typer.testing import CliRunner
+
+    from covplan.cli import app
+
+    _m, _lm, lm_path, _r = paper
+    base = ["agent", "-m", str(PAPER), "--landmarks", str(lm_path), "--name", "uav1",
+            "--start-timeout", "0"]
+    r = CliRunner().invoke(app, [*base, "--vehicle", "uav2=udpin:127.0.0.1:9", "-o",
+                                 str(tmp_path / "f")])
+    assert r.exit_code != 0 and "--vehicle uav1=CONNECTION" in r.output, r.output
+    r = CliRunner().invoke(app, [*base, "--vehicle", "uav1=udpin:127.0.0.1:9"])
+    assert r.exit_code != 0 and "-o FLIGHT_DIR is required" in r.output, r.output
+    r = CliRunner().invoke(app, [*base, "--vehicle", "nonsense"])
+    assert r.exit_code != 0 and "NAME=CONNECTION" in r.output, r.output
+    assert "Traceback" not in r.output and not (tmp_path / "f").exists()
