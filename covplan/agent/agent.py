@@ -32,9 +32,10 @@ class AgentOptions:
     """Tunables of one agent process.
 
     time_scale: simulated s per wall s of the integration (1: real time, as flown; tests
-    run faster). pose_period, set_period: wall s between publications of the pose and of the
-    registers (the registers also on every change). reply_timeout: s an offer waits for its
-    reply; retries: repeats of an unanswered offer (the same exchange id, answered alike).
+    run faster). pose_period, set_period: wall s between publications of the pose and of all
+    the registers (on every change of its own, the registers that changed: a delta).
+    reply_timeout: s an offer waits for its reply; retries: repeats of an unanswered offer
+    (the same exchange id, answered alike).
     settle: s after a peer's token goes before the survivors take its landmarks (the last
     registers in flight arrive meanwhile). start_timeout: s to wait for the mission's agents
     before starting without the missing (their landmarks taken as a departed agent's).
@@ -48,7 +49,7 @@ class AgentOptions:
 
     time_scale: float = 1.0
     pose_period: float = 0.05
-    set_period: float = 0.5
+    set_period: float = 1.0
     reply_timeout: float = 0.5
     retries: int = 2
     settle: float = 0.2
@@ -93,6 +94,7 @@ class Agent:
         self.n = len(self.names)
         self.pfx = prefix_of(mission, opt.prefix)
         self.reg = ledger.initial(self.model.initial_owner)
+        self.published = self.reg.copy()  # the registers as of the last set message
         self.lock = threading.RLock()
         self.peers = [Peer() for _ in self.names]
         self.peers[self.me].alive = True
@@ -142,13 +144,6 @@ class Agent:
             self.cert_valid = False
             self.dirty = True
 
-    def _merge(self, other: np.ndarray) -> None:
-        if other.shape != self.reg.shape:
-            return
-        if ledger.merge(self.reg, other).any():
-            self.dirty = True
-            self._sync_mine()
-
     # -- incoming
     def on_pose(self, key: str, data: bytes) -> None:
         try:
@@ -165,18 +160,21 @@ class Agent:
 
     def on_set(self, key: str, data: bytes) -> None:
         try:
-            h, (reg,) = unpack(data)
+            h, full, idx, vals = ledger.read_set(data, len(self.reg))
             k = int(h["i"])
         except (WireError, KeyError, ValueError, TypeError):
             return
         if k == self.me or not 0 <= k < self.n:
             return
         with self.lock:
-            self.peers[k].heard_set = True
-            self._merge(reg)
-            served = int(h.get("acks", {}).get(str(self.me), -1))
-            for x in [x for x in self.doubt if x <= served]:
-                del self.doubt[x]
+            if full:
+                self.peers[k].heard_set = True
+            if ledger.merge_at(self.reg, idx, vals).any():
+                self._sync_mine()
+            if full:  # only a full state says everything the peer wrote for what it acks
+                served = int(h.get("acks", {}).get(str(self.me), -1))
+                for x in [x for x in self.doubt if x <= served]:
+                    del self.doubt[x]
 
     def on_alive(self, key: str, alive: bool) -> None:
         name = key.rsplit("/", 1)[-1]
@@ -237,14 +235,18 @@ class Agent:
         return rep
 
     # -- outgoing
-    def _set_message(self) -> bytes:
+    def _set_message(self, full: bool = False) -> bytes:
+        """The registers that changed since the last message (a delta), or all of them
+        (full: every set_period s; a lost delta heals there). Lock held."""
         self.dirty = False
-        return pack({"i": self.me, "acks": {str(k): v for k, v in self.acks.items()},
-                     "t": self.model.t}, self.reg)
+        h = {"i": self.me, "acks": {str(k): v for k, v in self.acks.items()}, "t": self.model.t}
+        msg = ledger.set_message(h, self.reg, None if full else self.published)
+        np.copyto(self.published, self.reg)
+        return msg
 
-    def publish_set(self) -> None:
+    def publish_set(self, full: bool = False) -> None:
         with self.lock:
-            msg = self._set_message()
+            msg = self._set_message(full)
         assert self.bus is not None
         self.bus.put(self.key(self.me, "set"), msg)
 
@@ -482,9 +484,11 @@ class Agent:
             if now >= next_pose:
                 self.publish_pose()
                 next_pose = now + opt.pose_period
-            if self.dirty or now >= next_set:
-                self.publish_set()
+            if now >= next_set:
+                self.publish_set(full=True)
                 next_set = now + opt.set_period
+            elif self.dirty:
+                self.publish_set()
             if self.team_certified():
                 if self.certified_since is None:
                     self.certified_since = now

@@ -15,6 +15,7 @@ Pure numpy; no transport.
 from __future__ import annotations
 
 import json
+import zlib
 
 import numpy as np
 
@@ -75,3 +76,43 @@ def unpack(data: bytes) -> tuple[dict, list[np.ndarray]]:
     if at != len(data):
         raise WireError("not a covplan message: trailing bytes")
     return h, out
+
+
+def merge_at(reg: np.ndarray, idx: np.ndarray, vals: np.ndarray) -> np.ndarray:
+    """Merge registers vals of landmarks idx (unique) into reg in place (the larger per
+    landmark); returns the (K,) bool changed. merge_at(reg, arange(M), other) is merge."""
+    changed = vals > reg[idx]
+    reg[idx[changed]] = vals[changed]
+    return changed
+
+
+def set_message(header: dict, reg: np.ndarray, since: np.ndarray | None) -> bytes:
+    """A set message: every register (since None: a full state, zlib-compressed) or those that
+    differ from ``since`` (a delta: landmark indices int32, registers int64)."""
+    if since is None:
+        z = np.frombuffer(zlib.compress(np.ascontiguousarray(reg, dtype="<i8").tobytes(), 1),
+                          dtype=np.uint8)
+        return pack({**header, "full": True}, z)
+    idx = np.flatnonzero(reg != since)
+    return pack({**header, "full": False}, idx.astype("<i4"), reg[idx].astype("<i8"))
+
+
+def read_set(data: bytes, m: int) -> tuple[dict, bool, np.ndarray, np.ndarray]:
+    """(header, full, landmark indices, registers) of a set message for m landmarks; WireError
+    for anything else."""
+    h, arrays = unpack(data)
+    try:
+        if h.get("full") is True and len(arrays) == 1:
+            raw = zlib.decompress(arrays[0].tobytes())
+            if len(raw) != 8 * m:
+                raise WireError(f"a full state of {len(raw) // 8} registers; expected {m}")
+            return h, True, np.arange(m), np.frombuffer(raw, dtype="<i8").astype(np.int64)
+        if h.get("full") is False and len(arrays) == 2:
+            idx, vals = arrays[0].astype(np.int64), arrays[1].astype(np.int64)
+            if len(idx) != len(vals) or (len(idx) and (idx.min() < 0 or idx.max() >= m)) or \
+                    len(np.unique(idx)) != len(idx):
+                raise WireError("a delta with bad landmark indices")
+            return h, False, idx, vals
+    except zlib.error as exc:
+        raise WireError(f"not a covplan set message: {exc}") from None
+    raise WireError("not a covplan set message")

@@ -109,21 +109,25 @@ class Observer:
 
     def on_set(self, key: str, data: bytes) -> None:
         try:
-            h, (reg,) = unpack(data)
+            h, full, idx, vals = ledger.read_set(data, len(self.reg))
         except (WireError, ValueError):
             return
         k = self._who(h)
-        if k is None or reg.shape != self.reg.shape:
+        if k is None:
             return
         with self.lock:
-            self.members[k].reg = reg
-            before = ledger.holder(self.reg)
-            ch = ledger.merge(self.reg, reg)
+            mb = self.members[k]
+            if full:
+                mb.reg = vals.copy()
+            elif mb.reg is not None:  # its own registers only grow: a delta is their new values
+                ledger.merge_at(mb.reg, idx, vals)
+            before = ledger.holder(self.reg[idx])
+            ch = ledger.merge_at(self.reg, idx, vals)
             if ch.any():
-                after = ledger.holder(self.reg)
+                after = ledger.holder(self.reg[idx])
                 moved = np.flatnonzero(ch & (before != after))
-                self.changes += [OwnerChange(self.t, int(l_), self.names[int(before[l_])],
-                                             self.names[int(after[l_])]) for l_ in moved]
+                self.changes += [OwnerChange(self.t, int(idx[q]), self.names[int(before[q])],
+                                             self.names[int(after[q])]) for q in moved]
 
     def on_exchange(self, key: str, data: bytes) -> None:
         try:

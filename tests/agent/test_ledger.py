@@ -51,3 +51,41 @@ def test_messages_round_trip_and_garbage_is_refused():
     for bad in (b"", b"no header", b'{"_arrays": [["<i8", 3]]}\n12', pack({}) + b"x"):
         with pytest.raises(WireError):
             unpack(bad)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(st.tuples(st.integers(0, 5), st.integers(0, 3)), max_size=4),
+                min_size=1, max_size=8), st.lists(st.booleans(), min_size=8, max_size=8))
+def test_deltas_lost_in_any_number_heal_at_the_next_full_state(writes, heard):
+    """A writer's registers only grow; it sends a delta after each change. A receiver that
+    hears any subset of the deltas never holds a register the writer did not write, and once
+    it hears a full state it holds exactly the writer's registers."""
+    reg = ledger.initial(np.array([0, 1, 2, 0, 1, 2]))
+    published = reg.copy()
+    mine = reg.copy()
+    for step, changes in enumerate(writes):
+        for lm, to in changes:
+            reg[lm] = max(reg[lm], int(ledger.handed(reg[[lm]], to)[0]))
+        msg = ledger.set_message({"i": 0}, reg, published)
+        published = reg.copy()
+        if heard[step % len(heard)]:
+            _h, full, idx, vals = ledger.read_set(msg, 6)
+            assert not full
+            ledger.merge_at(mine, idx, vals)
+        assert (mine <= reg).all()  # nothing the writer does not hold
+    _h, full, idx, vals = ledger.read_set(ledger.set_message({"i": 0}, reg, None), 6)
+    assert full
+    ledger.merge_at(mine, idx, vals)
+    assert np.array_equal(mine, reg)
+
+
+def test_set_messages_that_are_not_covplans_are_refused():
+    reg = ledger.initial(np.arange(4) % 2)
+    for bad in (pack({"full": True}, np.frombuffer(b"not zlib", np.uint8)),
+                ledger.set_message({}, reg, None).replace(b'"full":true', b'"full":1'),
+                pack({"full": False}, np.array([7], dtype="<i4"), np.array([1], dtype="<i8")),
+                pack({"full": False}, np.array([1, 1], dtype="<i4"), np.array([1, 2], dtype="<i8"))):
+        with pytest.raises(WireError):
+            ledger.read_set(bad, 4)
+    with pytest.raises(WireError):  # a full state of another size
+        ledger.read_set(ledger.set_message({}, reg, None), 5)
