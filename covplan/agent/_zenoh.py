@@ -2,7 +2,8 @@
 :class:`Bus` (put / subscribe, request / reply, liveliness tokens) and nothing else of the
 library. Peer mode with explicit endpoints (no broker, no multicast scouting), optional
 user/password authentication, and a fault injector (loss, delay) on everything this process
-sends and every reply it receives, for tests and benches."""
+sends and every reply it receives, and partitions (on command, :meth:`Bus.partition`), for
+tests and benches."""
 
 from __future__ import annotations
 
@@ -38,7 +39,10 @@ class BusOptions:
     endpoints of peers it connects to (retried until they are up). user/password: Zenoh's
     user/password authentication, checked against ``dictionary`` (a file of ``user:password``
     lines; every member must hold the same one); None: open. lease: s, the transport lease,
-    after which a silent peer (and its liveliness token) is dropped. faults: the injector."""
+    after which a silent peer (and its liveliness token) is dropped. faults: the injector.
+    name: this process's name in the team (sent with every message, so that a partition can
+    cut it off; None: the ground, never cut off). fault_key: the key on which this process
+    takes partition commands (None: it takes none)."""
 
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
@@ -47,6 +51,8 @@ class BusOptions:
     dictionary: Path | None = None
     lease: float = 3.0
     faults: Faults = field(default_factory=Faults)
+    name: str | None = None
+    fault_key: str | None = None
 
 
 def _config(opt: BusOptions):  # type: ignore[no-untyped-def]
@@ -89,6 +95,14 @@ class Bus:
         #: messages and bytes this process sent (puts, requests, replies)
         self.sent_messages = 0
         self.sent_bytes = 0
+        self._me = (opt.name or "").encode() or None
+        # the partition: names cut off until the monotonic time; liveliness as really heard
+        self._cut: frozenset[str] = frozenset()
+        self._cut_until = 0.0
+        self._tokens: dict[str, bool] = {}
+        self._alive_handlers: list[Callable[[str, bool], None]] = []
+        if opt.fault_key:
+            self._keep.append(self.session.declare_subscriber(opt.fault_key, self._on_fault))
 
     # -- the fault injector
     def _lost(self) -> bool:
@@ -114,10 +128,62 @@ class Bus:
 
     def _put_now(self, key: str, payload: bytes) -> None:
         with contextlib.suppress(Exception):  # a put after close (a delayed one): dropped
-            self.session.put(key, payload)
+            self.session.put(key, payload, attachment=self._me)
+
+    # -- the partition
+    def cut_off(self, name: str | None) -> bool:
+        """A message from (or a reply of) ``name`` is dropped now: a partition between us."""
+        return name is not None and name in self._cut and time.monotonic() < self._cut_until
+
+    @staticmethod
+    def _origin(att) -> str | None:  # type: ignore[no-untyped-def]
+        return None if att is None else att.to_bytes().decode(errors="replace")
+
+    def partition(self, groups: list[list[str]], duration: float) -> None:
+        """Cut this process off from every name outside its own group for ``duration`` s: all
+        that comes from them is dropped, and their liveliness tokens go after the lease (as
+        a real partition's would), and come back at the end if still there. A process in no
+        group (the ground) is not cut off."""
+        mine = next((set(g) for g in groups if self.opt.name in g), None)
+        if mine is None:
+            return
+        with self._lock:
+            self._cut = frozenset(n for g in groups for n in g if n not in mine)
+            self._cut_until = time.monotonic() + duration
+            cut = self._cut
+        if duration > self.opt.lease:
+            threading.Timer(self.opt.lease, self._tell, (cut, False)).start()
+        threading.Timer(duration, self._tell, (cut, None)).start()
+
+    def _tell(self, names: frozenset[str], alive: bool | None) -> None:
+        """The tokens of names to the liveliness handlers: gone (alive False), or as they
+        really are now (None: at the partition's end)."""
+        with self._lock:
+            keys = [(k, on if alive is None else alive) for k, on in self._tokens.items()
+                    if k.rsplit("/", 1)[-1] in names and (on or alive is None)]
+            handlers = list(self._alive_handlers)
+        for k, on in keys:
+            for h in handlers:
+                with contextlib.suppress(Exception):  # a handler after close
+                    h(k, on)
+
+    def _on_fault(self, s) -> None:  # type: ignore[no-untyped-def]
+        try:
+            cmd = json.loads(s.payload.to_bytes())
+            groups = [[str(n) for n in g] for g in cmd["groups"]]
+            duration = float(cmd["duration"])
+        except (ValueError, KeyError, TypeError):
+            return
+        self.partition(groups, duration)
+
+    def command_partition(self, key: str, groups: list[list[str]], duration: float) -> None:
+        """Tell every process taking fault commands on ``key`` to start this partition."""
+        self.session.put(key, json.dumps({"groups": groups, "duration": duration}))
 
     def subscribe(self, key: str, handler: Callable[[str, bytes], None]) -> None:
         def cb(s) -> None:  # type: ignore[no-untyped-def]
+            if self.cut_off(self._origin(s.attachment)):
+                return
             handler(str(s.key_expr), s.payload.to_bytes())
 
         self._keep.append(self.session.declare_subscriber(key, cb))
@@ -126,12 +192,14 @@ class Bus:
     def serve(self, key: str, handler: Callable[[str, bytes], bytes | None]) -> None:
         """A queryable on key: handler(key, request) -> reply (None: no reply)."""
         def cb(q) -> None:  # type: ignore[no-untyped-def]
+            if self.cut_off(self._origin(q.attachment)):
+                return  # never heard: the request times out
             req = q.payload.to_bytes() if q.payload is not None else b""
             rep = handler(str(q.key_expr), req)
             if rep is not None:
                 self._count(len(rep))
                 if not self._lost():
-                    q.reply(q.key_expr, rep)
+                    q.reply(q.key_expr, rep, attachment=self._me)
 
         self._keep.append(self.session.declare_queryable(key, cb))
 
@@ -148,10 +216,10 @@ class Bus:
 
         try:
             replies = self.session.get(key, payload=payload, timeout=timeout,
-                                       target=zenoh.QueryTarget.ALL)
+                                       target=zenoh.QueryTarget.ALL, attachment=self._me)
             for r in replies:
                 if r.ok is not None:
-                    if self._lost():
+                    if self._lost() or self.cut_off(self._origin(r.ok.attachment)):
                         continue
                     return r.ok.payload.to_bytes()
         except zenoh.ZError:
@@ -168,8 +236,15 @@ class Bus:
         def cb(s) -> None:  # type: ignore[no-untyped-def]
             import zenoh
 
-            handler(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)
+            k, alive = str(s.key_expr), s.kind == zenoh.SampleKind.PUT
+            with self._lock:
+                self._tokens[k] = alive
+            if self.cut_off(k.rsplit("/", 1)[-1]):
+                return  # told as it is then at the partition's end
+            handler(k, alive)
 
+        with self._lock:
+            self._alive_handlers.append(handler)
         self._keep.append(self.session.liveliness().declare_subscriber(key, cb, history=True))
 
     def close(self) -> None:

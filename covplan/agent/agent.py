@@ -10,6 +10,7 @@ each answer the other).
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 import zlib
@@ -45,7 +46,8 @@ class AgentOptions:
     a vehicle, whether it is ready to follow the plan (in the air at its start): the team
     integrates only once every member says so (None: no vehicle, ready at once). record: keep
     this agent's planned path (``path``) for its vehicle's references; max_chunk: steps
-    integrated at most between two path records."""
+    integrated at most between two path records. fault_control: take the fault injector's
+    partition commands (key <prefix>/faults; tests and benches)."""
 
     time_scale: float = 1.0
     pose_period: float = 0.05
@@ -60,6 +62,7 @@ class AgentOptions:
     prefix: str | None = None
     bus: BusOptions = field(default_factory=BusOptions)
     ready: Callable[[], bool] | None = None
+    fault_control: bool = False
     record: bool = False
     max_chunk: int = 200
 
@@ -353,7 +356,9 @@ class Agent:
 
     # -- the loop
     def start(self) -> None:
-        bus = self.bus = Bus(self.opt.bus)
+        bus = self.bus = Bus(dataclasses.replace(
+            self.opt.bus, name=self.names[self.me],
+            fault_key=f"{self.pfx}/faults" if self.opt.fault_control else None))
         bus.subscribe(f"{self.pfx}/*/pose", self.on_pose)
         bus.subscribe(f"{self.pfx}/*/set", self.on_set)
         bus.subscribe(f"{self.pfx}/command", self.on_command)

@@ -159,6 +159,18 @@ class Observer:
         assert self.bus is not None
         self.bus.put(f"{self.pfx}/command", pack({"cmd": cmd, "name": name}))
 
+    def partition(self, groups: list[list[str]], duration: float) -> None:
+        """The fault injector: split the team (agents run with fault control) into groups
+        that cannot hear each other for ``duration`` s; the ground still hears everyone."""
+        unknown = [n for g in groups for n in g if n not in self.names]
+        if unknown:
+            raise ValueError(f"partition: no agent {', '.join(unknown)}")
+        assert self.bus is not None
+        self.bus.command_partition(f"{self.pfx}/faults", groups, duration)
+        with self.lock:
+            self.events.append(f"partition {' | '.join(','.join(g) for g in groups)} for "
+                               f"{duration:g} s")
+
     # -- samples
     def sample(self) -> Sample:
         now = time.monotonic()

@@ -93,6 +93,9 @@ def agent_cmd(
     loss: Loss = 0.0,
     delay: Delay = 0.0,
     fault_seed: Annotated[int, typer.Option(help="Seed of the fault injector.")] = 0,
+    fault_control: Annotated[bool, typer.Option(
+        "--fault-control", help="Fault injector: take partition commands from the ground "
+        "(covplan watch's `partition`; tests and benches).")] = False,
     vehicle: Annotated[str | None, typer.Option(
         "--vehicle", help="NAME=CONNECTION, overriding the mission: fly this agent's vehicle "
         "(NAME: the agent's --name).")] = None,
@@ -136,6 +139,7 @@ def agent_cmd(
                                                           credentials, lease, loss, delay,
                                                           fault_seed),
                            ready=(lambda: holder[0].ready()) if conn else None,
+                           fault_control=fault_control,
                            record=conn is not None, max_chunk=20 if conn else 200)
         t0 = time.monotonic()
         a = Agent(m, lm, name, opt, say=lambda s: err.print(

@@ -79,7 +79,8 @@ def watch_cmd(
     force: Force = False,
 ) -> None:
     """Observe a `covplan agent` team over Zenoh: the live table (poses, coverage, owners,
-    exchanges, certificate state); operator commands on stdin: `remove NAME`, `abort`, `stop`.
+    exchanges, certificate state); operator commands on stdin: `remove NAME`, `abort`, `stop`
+    (and, for agents run with --fault-control, `partition uav1,uav2 uav3,uav4 SECONDS`).
     Ends at the team's certificate (or abort, timeout), writing a plan folder of what was
     observed plus ownership.csv (the ownership check of every sample).
 
@@ -110,14 +111,21 @@ def watch_cmd(
                 if words[0] == "remove" and len(words) == 2 and words[1] in obs.names:
                     obs.command("remove", words[1])
                     err.print(f"remove {words[1]} sent")
+                elif words[0] == "partition" and len(words) >= 4:
+                    try:
+                        groups = [w.split(",") for w in words[1:-1]]
+                        obs.partition(groups, float(words[-1]))
+                        err.print(f"partition {' | '.join(words[1:-1])} for {words[-1]} s sent")
+                    except ValueError as exc:
+                        err.print(f"{exc}; expected partition NAMES NAMES... SECONDS")
                 elif words[0] in ("abort", "stop") and len(words) == 1:
                     obs.command(words[0])
                     reason[0] = f"{words[0]} by the operator"
                     done.set()
                     return
                 else:
-                    err.print(f"unknown command {line.strip()!r}; expected remove NAME, abort "
-                              "or stop")
+                    err.print(f"unknown command {line.strip()!r}; expected remove NAME, abort, "
+                              "stop or partition NAMES NAMES... SECONDS")
 
         threading.Thread(target=commands, daemon=True).start()
         t0 = time.monotonic()

@@ -87,3 +87,62 @@ def test_ten_percent_loss_and_50_ms_delay_still_certify(paper, tmp_path):
         assert counts.sum() == len(lm) and (counts > 0).all()
     finally:
         obs.close()
+
+
+def test_a_partition_each_side_covers_everything_and_the_team_recertifies_after(paper, tmp_path):
+    """The team split in two (uav1, uav2 | uav3, uav4) for 6 s after it certified: by the
+    ledger's rule each landmark keeps one holder (the largest register), but each side, past
+    the lease, takes the other side's landmarks (it cannot tell a partition from deaths), so
+    that every landmark is held on both sides; once it heals, the larger registers win, every
+    landmark has one holder again and the team re-certifies."""
+    m, lm, lm_path, _ref = paper
+    ports = free_tcp_ports(5)
+    team = ports[:4]
+    cmds = [agent_args(n, lm_path, ports[k], team, "--time-scale", "10", "--duration", "5000",
+                       "--lease", str(LEASE), "--fault-control") for k, n in enumerate(NAMES)]
+    obs = observer(m, lm, ports[4], team)
+    sides = ([0, 1], [2, 3])
+    cut_for = 6.0
+    try:
+        with processes(cmds, tmp_path / "logs") as procs:
+            assert watch_until(obs, time.monotonic() + 240, procs=procs), \
+                [log(tmp_path / "logs", k) for k in range(4)]
+            obs.partition([["uav1", "uav2"], ["uav3", "uav4"]], cut_for)
+            cut = time.monotonic()
+            both = []  # (s since the cut, landmarks held by no one on side 0, on side 1, on both)
+            while time.monotonic() - cut < cut_for - 0.3:
+                obs.sample()
+                with obs.lock:
+                    regs = [None if mb.reg is None else mb.reg.copy() for mb in obs.members]
+                held = [np.zeros(len(lm), bool), np.zeros(len(lm), bool)]
+                for s, side in enumerate(sides):
+                    for k in side:
+                        held[s] |= ledger.holder(regs[k]) == k
+                both.append((time.monotonic() - cut, int((~held[0]).sum()),
+                             int((~held[1]).sum()), int((held[0] & held[1]).sum())))
+                time.sleep(0.2)
+            healed = time.monotonic()
+            obs.certified_since = None
+            again = False
+            while time.monotonic() - healed < 120 and not again:
+                obs.sample()
+                again = time.monotonic() - healed > 2.0 and obs.team_certified()
+                time.sleep(0.1)
+            obs.command("stop")
+            for k, p in enumerate(procs):
+                assert p.wait(timeout=60) == 0, log(tmp_path / "logs", k)
+        logs = [log(tmp_path / "logs", k) for k in range(4)]
+        # after the lease, settle and the 1 s fallback: each side holds every landmark itself
+        late = [b for b in both if b[0] > LEASE + 0.2 + 1.0 + 1.0]
+        assert late, both
+        assert all(b[1] == 0 and b[2] == 0 for b in late), late
+        assert max(b[3] for b in late) > 0, late  # ... so some are held on both sides
+        assert all("took" in x for x in logs), logs
+        assert again, logs  # re-certified after the heal
+        res = obs.result("test")
+        assert res.converged, res.reason
+        assert obs.samples[-1].doubles == 0  # one holder per landmark again, in every belief
+        assert all(s.dead_held == 0 for s in obs.samples)
+        assert np.bincount(res.owner, minlength=4).sum() == len(lm)
+    finally:
+        obs.close()
