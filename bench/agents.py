@@ -125,8 +125,17 @@ def main() -> None:
         mission = d / "ring.yaml"
         mission.write_text(yaml.safe_dump(raw))
         names = [x["name"] for x in raw["agents"]]
-        plans = [run_plan(mission, d / "plan") for _ in range(a.runs)]
-        teams = [run_team(mission, names, d / "watch", a.time_scale) for _ in range(a.runs)]
+        plans, teams = [], []
+        for k in range(a.runs):  # alternated, each figure printed as it comes
+            plans.append(run_plan(mission, d / "plan"))
+            print(f"run {k + 1}: covplan plan {plans[-1][0]:.1f} s, total Cov {plans[-1][1]:.6g}",
+                  flush=True)
+            teams.append(run_team(mission, names, d / "watch", a.time_scale))
+            t = teams[-1]
+            r = np.array(t[3]) if t[3] else np.zeros((1, 2))
+            print(f"run {k + 1}: covplan agent x{a.agents} {t[0]:.1f} s, certified {t[2]}, "
+                  f"total Cov {t[1]:.6g}, per agent {np.median(r[:, 0]):.1f} msg/s "
+                  f"{np.median(r[:, 1]) / 1e3:.1f} kB/s", flush=True)
     pw = float(np.median([w for w, _ in plans]))
     tw = float(np.median([w for w, *_ in teams]))
     print(f"{a.agents} agents, {a.landmarks} landmarks, median of {a.runs} (whole process):")

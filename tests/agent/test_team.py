@@ -69,7 +69,8 @@ def test_watch_takes_operator_commands_and_writes_nothing_without_a_team(paper, 
     (port,) = free_tcp_ports(1)
     r = CliRunner().invoke(app, ["watch", "-m", str(PAPER), "--landmarks", str(lm_path),
                                  "-o", str(tmp_path / "w"), "--listen", endpoint(port)],
-                           input="dance\nabort\n")
+                           input="dance\npartition uav1 uav9 5\nabort\n")
     assert r.exit_code != 0
+    assert "partition: no agent uav9" in r.output, r.output
     assert "unknown command 'dance'" in r.output and "no agent of paper-sim was heard" in r.output
     assert not (tmp_path / "w").exists()
