@@ -36,7 +36,8 @@ from plan import ring_raw, tower_landmarks  # noqa: E402
 from covplan.io.landmarks import write_landmarks  # noqa: E402
 
 COVPLAN = [sys.executable, "-m", "covplan.cli"]
-SENT = re.compile(r"sent (\d+) messages, (\d+) bytes in ([\d.]+) s")
+SENT = re.compile(r"sent (\d+) messages, (\d+) bytes in ([\d.]+) s \(([^)]*)\)")
+KIND = re.compile(r"(\w+) (\d+) (\d+)")
 
 
 def free_ports(n: int) -> list[int]:
@@ -68,7 +69,7 @@ def run_plan(mission: Path, out: Path) -> tuple[float, float]:
 
 
 def run_team(mission: Path, names: list[str], out: Path, scale: float
-             ) -> tuple[float, float, bool, list[tuple[float, float]]]:
+             ) -> tuple[float, float, bool, list[tuple[float, float]], dict[str, list]]:
     ports = free_ports(len(names) + 1)
     eps = [a for p in ports[:-1] for a in ("--connect", f"tcp/127.0.0.1:{p}")]
     logs = []
@@ -96,6 +97,7 @@ def run_team(mission: Path, names: list[str], out: Path, scale: float
                 p.kill()
                 p.wait()
     rates = []
+    kinds: dict[str, list] = {}
     for f in logs:
         f.seek(0)
         text = f.read().decode(errors="replace")
@@ -104,9 +106,14 @@ def run_team(mission: Path, names: list[str], out: Path, scale: float
         if mt:
             msgs, byts, secs = int(mt[1]), int(mt[2]), float(mt[3])
             rates.append((msgs / secs, byts / secs))
+            for k, n, b in KIND.findall(mt[4]):
+                c = kinds.setdefault(k, [0, 0, 0.0])
+                c[0] += int(n)
+                c[1] += int(b)
+                c[2] += secs
     doc = yaml.safe_load((out / "plan.yaml").read_text())
     return wall, float(doc["total_cov"]), bool(doc["converged"]) and "certified" in w.stdout, \
-        rates
+        rates, kinds
 
 
 def main() -> None:
@@ -136,6 +143,9 @@ def main() -> None:
             print(f"run {k + 1}: covplan agent x{a.agents} {t[0]:.1f} s, certified {t[2]}, "
                   f"total Cov {t[1]:.6g}, per agent {np.median(r[:, 0]):.1f} msg/s "
                   f"{np.median(r[:, 1]) / 1e3:.1f} kB/s", flush=True)
+            print("  by kind, per agent per wall s: " + "; ".join(
+                f"{kind} {c[0] / c[2]:.1f} msg/s {c[1] / c[2] / 1e3:.2f} kB/s"
+                for kind, c in sorted(t[4].items())), flush=True)
     pw = float(np.median([w for w, _ in plans]))
     tw = float(np.median([w for w, *_ in teams]))
     print(f"{a.agents} agents, {a.landmarks} landmarks, median of {a.runs} (whole process):")

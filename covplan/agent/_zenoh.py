@@ -95,6 +95,8 @@ class Bus:
         #: messages and bytes this process sent (puts, requests, replies)
         self.sent_messages = 0
         self.sent_bytes = 0
+        #: the same by kind: the key's last segment (pose, set, ...), request, reply
+        self.sent_by_kind: dict[str, list[int]] = {}
         self._me = (opt.name or "").encode() or None
         # the partition: names cut off until the monotonic time; liveliness as really heard
         self._cut: frozenset[str] = frozenset()
@@ -111,14 +113,17 @@ class Bus:
         with self._lock:
             return self._rng.random() < self.opt.faults.loss
 
-    def _count(self, n: int) -> None:
+    def _count(self, n: int, kind: str) -> None:
         with self._lock:
             self.sent_messages += 1
             self.sent_bytes += n
+            c = self.sent_by_kind.setdefault(kind, [0, 0])
+            c[0] += 1
+            c[1] += n
 
     # -- publish / subscribe
     def put(self, key: str, payload: bytes) -> None:
-        self._count(len(payload))
+        self._count(len(payload), key.rsplit("/", 1)[-1])
         if self._lost():
             return
         if self.opt.faults.delay > 0:
@@ -197,7 +202,7 @@ class Bus:
             req = q.payload.to_bytes() if q.payload is not None else b""
             rep = handler(str(q.key_expr), req)
             if rep is not None:
-                self._count(len(rep))
+                self._count(len(rep), "reply")
                 if not self._lost():
                     q.reply(q.key_expr, rep, attachment=self._me)
 
@@ -206,7 +211,7 @@ class Bus:
     def request(self, key: str, payload: bytes, timeout: float) -> bytes | None:
         """One request to the queryable on key; its reply, or None if none came in time
         (lost either way, or nobody serves key)."""
-        self._count(len(payload))
+        self._count(len(payload), "request")
         if self._lost():
             time.sleep(timeout)
             return None

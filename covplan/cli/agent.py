@@ -159,4 +159,6 @@ def agent_cmd(
         out.print(f"{name}: {why or 'stopped'}; t={mo.t:.2f} s, {len(mo.mine)} landmarks, "
                   f"cov {mo.cov():.6g}, {a.exchanges} exchanges opened moved {a.moved}, "
                   f"took {a.claimed} of departed agents; sent {a.bus.sent_messages} messages, "
-                  f"{a.bus.sent_bytes} bytes in {wall:.2f} s")
+                  f"{a.bus.sent_bytes} bytes in {wall:.2f} s ("
+                  + ", ".join(f"{k} {c[0]} {c[1]}" for k, c in sorted(a.bus.sent_by_kind.items()))
+                  + ")")
