@@ -66,7 +66,7 @@ def flown(paper, tmp_path_factory):
             seen["uav4_mode_before"] = v4.mode
             os.killpg(procs[3].pid, signal.SIGKILL)
             killed = time.monotonic()
-            while time.monotonic() - killed < 5 and v4.mode != "RTL":
+            while time.monotonic() - killed < 5 and v4.mode == "OFFBOARD":
                 time.sleep(0.05)
             seen["uav4_failsafe_after"] = time.monotonic() - killed
             seen["uav4_mode"] = v4.mode
@@ -97,8 +97,9 @@ def test_four_agents_fly_to_their_converged_poses(flown):
 
 def test_a_killed_agents_vehicle_falls_to_its_offboard_loss_failsafe(flown):
     assert flown["uav4_mode_before"] == "OFFBOARD"
-    # PX4: COM_OF_LOSS_T (1 s) without setpoints, then its offboard-loss action (RTL here)
-    assert flown["uav4_mode"] == "RTL", flown["uav4_mode"]
+    # PX4: COM_OF_LOSS_T (1 s) without setpoints, then its offboard-loss action (the built-in
+    # fleet returns; PX4's framework without RC would hold: see the README)
+    assert flown["uav4_mode"] in ("RTL", "LOITER", "LAND"), flown["uav4_mode"]
     assert 0.9 <= flown["uav4_failsafe_after"] < 3.0, flown["uav4_failsafe_after"]
 
 
