@@ -17,7 +17,7 @@ The agent and its flight, each told of the other's end:
 - the ground's ``abort``, or the agent's integration fails: the flight aborts (``fly.on_abort``);
 - the agent cannot hear its team (every peer gone, one of them silently: dead, or silent past
   the liveliness timeout): the vehicle lands where it is (LAND), at once — see the README;
-- the flight ends (completed, or aborted: its watchdog) : the agent leaves the team (its
+- the flight ends (completed, or aborted: its watchdog): the agent leaves the team (its
   landmarks go to the others by the departure rule).
 
 If the agent process itself dies, nothing streams any more and the autopilot's own
@@ -27,7 +27,6 @@ guided timeout stops it, FS_GCS_ENABLE lands it), see the README.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import threading
 import time
@@ -239,7 +238,3 @@ class AgentFlight:
             run.violations = bad
             run.warnings.append(f"vehicle '{self.name}': the references may ask more than its "
                                 f"position controller allows: {'; '.join(bad)}")
-
-
-def with_fly(opt: AgentFlyOptions, **fly: object) -> AgentFlyOptions:
-    return dataclasses.replace(opt, fly=dataclasses.replace(opt.fly, **fly))  # type: ignore[arg-type]

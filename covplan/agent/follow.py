@@ -71,11 +71,6 @@ class PathFollower:
         """m: the generalised arc length of the path known so far."""
         return float(self.S[-1])
 
-    @property
-    def end(self) -> tuple[np.ndarray, np.ndarray]:
-        """The last planned pose (m ENU, unit)."""
-        return self.P[-1], self.U[-1]
-
     def extend(self, P: np.ndarray, U: np.ndarray) -> None:
         P = np.atleast_2d(np.asarray(P, dtype=float))
         U = np.atleast_2d(np.asarray(U, dtype=float))
