@@ -97,3 +97,41 @@ def watch_until(obs, deadline: float, on_sample=None, procs=()) -> bool:  # type
             return True
         time.sleep(0.1)
     return False
+
+
+def partition_run(obs, lm_count: int, sides: tuple[list[int], list[int]], cut_for: float,
+                  heal_within: float = 120.0) -> tuple[list[tuple[float, int, int, int]], bool]:  # type: ignore[no-untyped-def]
+    """Split the team (agents run with --fault-control) into the two sides for cut_for s;
+    every 0.2 s meanwhile: (s since the cut, landmarks held by no agent of side 0 in its own
+    registers, the same for side 1, landmarks held on both sides). Then whether the team
+    re-certified within heal_within s of the heal."""
+    import time
+
+    import numpy as np
+
+    from covplan.agent import ledger
+
+    names = [[obs.names[k] for k in side] for side in sides]
+    obs.partition(names, cut_for)
+    cut = time.monotonic()
+    both = []
+    while time.monotonic() - cut < cut_for - 0.3:
+        obs.sample()
+        with obs.lock:
+            regs = [None if mb.reg is None else mb.reg.copy() for mb in obs.members]
+        held = [np.zeros(lm_count, bool), np.zeros(lm_count, bool)]
+        for s, side in enumerate(sides):
+            for k in side:
+                if regs[k] is not None:
+                    held[s] |= ledger.holder(regs[k]) == k
+        both.append((time.monotonic() - cut, int((~held[0]).sum()), int((~held[1]).sum()),
+                     int((held[0] & held[1]).sum())))
+        time.sleep(0.2)
+    healed = time.monotonic()
+    obs.certified_since = None
+    while time.monotonic() - healed < heal_within:
+        obs.sample()
+        if time.monotonic() - healed > 2.0 and obs.team_certified():
+            return both, True
+        time.sleep(0.1)
+    return both, False

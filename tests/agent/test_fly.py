@@ -1,8 +1,9 @@
 """Agents that fly: four `covplan agent --vehicle` processes, each streaming to its own vehicle
 of the built-in fleet over real UDP (PX4 flavour), over real Zenoh on loopback. One run (the
-agents are slow to start) serves three checks: the vehicles reach their converged poses; a
-killed agent's vehicle falls to its autopilot's offboard-loss failsafe; the last agent, whose
-peers are all gone, lands its own vehicle."""
+agents are slow to start) serves four checks: the vehicles reach their converged poses; a
+partition of the team (the fault injector's) and its heal; a killed agent's vehicle falls to
+its autopilot's offboard-loss failsafe; the last agent, whose peers are all gone, lands its
+own vehicle."""
 
 from __future__ import annotations
 
@@ -13,7 +14,16 @@ import time
 import numpy as np
 import pytest
 import yaml
-from agent_helpers import NAMES, agent_args, endpoint, free_tcp_ports, log, processes, watch_until
+from agent_helpers import (
+    NAMES,
+    agent_args,
+    endpoint,
+    free_tcp_ports,
+    log,
+    partition_run,
+    processes,
+    watch_until,
+)
 
 from covplan.agent._zenoh import BusOptions
 from covplan.agent.watch import Observer, WatchOptions
@@ -21,6 +31,7 @@ from covplan.cli.sim import free_udp_ports, sim_vehicles
 from covplan.fly.sim import SimFleet, SimOptions
 
 LEASE = 1.0
+CUT_FOR = 6.0  # s: the partition
 
 
 def enu(v) -> np.ndarray:  # type: ignore[no-untyped-def]
@@ -42,7 +53,8 @@ def flown(paper, tmp_path_factory):
     team = ports[:4]
     cmds = [agent_args(n, lm_path, ports[k], team, "--time-scale", "10", "--duration", "5000",
                        "--lease", str(LEASE), "--vehicle", f"{n}=udpin:127.0.0.1:{udp[k]}",
-                       "-o", str(tmp / f"flight_{n}")) for k, n in enumerate(NAMES)]
+                       "-o", str(tmp / f"flight_{n}"), "--fault-control")
+            for k, n in enumerate(NAMES)]
     obs = Observer(m, lm, WatchOptions(grace=LEASE + 1.0, bus=BusOptions(
         listen=(endpoint(ports[4]),), connect=tuple(endpoint(p) for p in team), lease=LEASE)))
     obs.start()
@@ -62,6 +74,12 @@ def flown(paper, tmp_path_factory):
                 time.sleep(0.2)
             seen["gaps"] = gaps
             seen["flying"] = [p.poll() is None for p in procs]
+            if seen["certified"]:  # uav1, uav2 | uav3, uav4, in flight
+                seen["partition"], seen["recertified"] = partition_run(
+                    obs, len(lm), ([0, 1], [2, 3]), CUT_FOR)
+                seen["after"] = obs.result("test")
+                seen["doubles"] = obs.samples[-1].doubles
+                seen["flying_after"] = [p.poll() is None for p in procs]
             v4 = fleet.vehicles["uav4"]
             seen["uav4_mode_before"] = v4.mode
             os.killpg(procs[3].pid, signal.SIGKILL)
@@ -93,6 +111,26 @@ def test_four_agents_fly_to_their_converged_poses(flown):
     assert all(flown["flying"]), [log(flown["logs"], k) for k in range(4)]
     # each vehicle within 0.1 m of the pose its agent certified (the vehicle's true position)
     assert max(flown["gaps"]) < 0.1, flown["gaps"]
+
+
+def test_a_partition_each_side_covers_everything_and_the_team_recertifies_after(flown):
+    """By the ledger's rule each landmark keeps one holder (the largest register); but each
+    side, past the lease, takes the other side's landmarks (it cannot tell a partition from
+    deaths), so every landmark is held on both sides; once it heals the larger registers win,
+    every landmark has one holder in every belief again and the team re-certifies."""
+    assert flown["certified"]
+    both = flown["partition"]
+    late = [b for b in both if b[0] > LEASE + 0.2 + 1.0 + 1.0]  # lease, settle, fallback
+    assert late, both
+    assert all(b[1] == 0 and b[2] == 0 for b in late), late
+    assert max(b[3] for b in late) > 0, late  # ... so some are held on both sides
+    texts = [log(flown["logs"], k) for k in range(4)]
+    assert all("took" in x for x in texts), texts
+    assert flown["recertified"], texts
+    res = flown["after"]
+    assert res.converged, res.reason
+    assert flown["doubles"] == 0
+    assert all(flown["flying_after"]), texts  # each side still had a peer: nobody landed
 
 
 def test_a_killed_agents_vehicle_falls_to_its_offboard_loss_failsafe(flown):
