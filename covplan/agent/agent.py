@@ -126,7 +126,6 @@ class Agent:
         if opt.record:
             self._record()
         self.bye = False  # it ends on purpose (its peers need not count it silent)
-        self.lost_since: float | None = None
 
     def _record(self) -> None:
         m = self.model

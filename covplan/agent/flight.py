@@ -106,7 +106,6 @@ class AgentFlight:
                              mission.geo, bounds, on_status=on_status)
         self.follower = PathFollower(p0, u0, opt.follow)
         self.tree = m.st.lp_tree if opt.clearance > 0 else None
-        self._taken = 0  # path records taken into the follower
         self.ending = ""  # why the agent ended on purpose: fly to the path's end, then finish
         self.ended = threading.Event()  # the flight has returned
         self.action = ""  # what this process did to its vehicle, for the summary
@@ -146,9 +145,9 @@ class AgentFlight:
             if run is not None and run.prepared and not warned:
                 warned = True
                 self._limits(run)
-            with agent.lock:
-                new = agent.path[self._taken:]
-                self._taken += len(new)
+            with agent.lock:  # taken out of the agent's record (a long flight: no growth)
+                new = list(agent.path)
+                agent.path.clear()
             if new:
                 self.follower.extend(np.array([p for _, p, _ in new]),
                                      np.array([u for _, _, u in new]))

@@ -33,7 +33,9 @@ class FollowOptions:
     """speed m/s, accel m/s^2, yaw_rate rad/s: the limits of the references (the mission's
     ``smooth`` section); rate Hz of the reference samples; horizon s of references computed
     ahead of the clock (a follower that stalls longer leaves the vehicle holding at the last
-    one, still); keep s of past references kept (the flight log's rows look them up)."""
+    one, still); keep s of past references kept (the flight log's rows look them up);
+    min_step m: planned poses closer than this (generalised arc) to the last one kept are
+    skipped (an agent creeping within grad_tol at its converged pose adds nothing)."""
 
     speed: float = 0.5
     accel: float = 1.0
@@ -41,6 +43,7 @@ class FollowOptions:
     rate: float = 50.0
     horizon: float = 1.0
     keep: float = 1.0
+    min_step: float = 1e-3
 
 
 class PathFollower:
@@ -81,7 +84,7 @@ class PathFollower:
             d = float(np.linalg.norm(p - last_p))
             th = math.acos(max(-1.0, min(1.0, float(u @ last_u))))
             ds = d + self.r * th
-            if ds < 1e-9:
+            if ds < self.opt.min_step:
                 continue
             last_p, last_u, last_s = p, u, last_s + ds
             keep_p.append(p)
@@ -130,6 +133,10 @@ class PathFollower:
             if first:  # forget what lies further back than keep
                 del self.t[:first], self.s[:first], self.v[:first], self.a[:first]
         self._chase(t, t + o.horizon)
+        # the path behind the references kept is never needed again: dropped (bounded memory)
+        k0 = int(np.searchsorted(self.S, self.s[0], side="right")) - 1
+        if k0 > 0:
+            self.P, self.U, self.S = self.P[k0:], self.U[k0:], self.S[k0:]
         t_arr = np.array(self.t)
         s, v, a = np.array(self.s), np.array(self.v), np.array(self.a)
         pos, tan, U = self._at(s)

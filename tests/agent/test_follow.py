@@ -41,7 +41,8 @@ def test_references_follow_the_path_within_the_limits(steps, every):
                 seen[key] = pp
         t += 0.1
     w = f.window(t)
-    assert np.linalg.norm(w["pos"][-1] - P[-1]) < 1e-9  # it ended where the path ends, still
+    # it ended where the path ends (to min_step: smaller moves are skipped), still
+    assert np.linalg.norm(w["pos"][-1] - P[-1]) <= 2 * OPT.min_step
     assert np.allclose(w["vel"][-1], 0.0)
     times = np.array(sorted(seen))
     pos = np.array([seen[x] for x in sorted(seen)])
@@ -52,7 +53,7 @@ def test_references_follow_the_path_within_the_limits(steps, every):
     poly = np.vstack([np.zeros(3), P])
     for q in pos[::25]:
         d = min(_seg_dist(q, poly[i], poly[i + 1]) for i in range(len(poly) - 1))
-        assert d < 1e-6, d
+        assert d <= 2 * OPT.min_step, d
 
 
 def _seg_dist(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
