@@ -10,6 +10,7 @@ each answer the other).
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 import zlib
@@ -32,19 +33,25 @@ class AgentOptions:
     """Tunables of one agent process.
 
     time_scale: simulated s per wall s of the integration (1: real time, as flown; tests
-    run faster). pose_period, set_period: wall s between publications of the pose and of the
-    registers (the registers also on every change). reply_timeout: s an offer waits for its
-    reply; retries: repeats of an unanswered offer (the same exchange id, answered alike).
+    run faster). pose_period, set_period: wall s between publications of the pose and of all
+    the registers (on every change of its own, the registers that changed: a delta).
+    reply_timeout: s an offer waits for its reply; retries: repeats of an unanswered offer
+    (the same exchange id, answered alike).
     settle: s after a peer's token goes before the survivors take its landmarks (the last
     registers in flight arrive meanwhile). start_timeout: s to wait for the mission's agents
     before starting without the missing (their landmarks taken as a departed agent's).
     duration: simulated s after which the agent stops (None: planner.duration).
     exit_certified: stop once the team has been certified for ``linger`` wall s.
-    prefix: the Zenoh key prefix of the team (default covplan/<mission name>)."""
+    prefix: the Zenoh key prefix of the team (default covplan/<mission name>). ready: with
+    a vehicle, whether it is ready to follow the plan (in the air at its start): the team
+    integrates only once every member says so (None: no vehicle, ready at once). record: keep
+    this agent's planned path (``path``) for its vehicle's references; max_chunk: steps
+    integrated at most between two path records. fault_control: take the fault injector's
+    partition commands (key <prefix>/faults; tests and benches)."""
 
     time_scale: float = 1.0
     pose_period: float = 0.05
-    set_period: float = 0.5
+    set_period: float = 1.0
     reply_timeout: float = 0.5
     retries: int = 2
     settle: float = 0.2
@@ -54,6 +61,10 @@ class AgentOptions:
     linger: float = 0.5
     prefix: str | None = None
     bus: BusOptions = field(default_factory=BusOptions)
+    ready: Callable[[], bool] | None = None
+    fault_control: bool = False
+    record: bool = False
+    max_chunk: int = 200
 
 
 def prefix_of(mission: Mission, prefix: str | None) -> str:
@@ -80,11 +91,13 @@ class Agent:
                  say: Callable[[str], None] = lambda s: None) -> None:
         self.mission, self.opt, self.say = mission, opt, say
         self.model = AgentModel(mission, lm, name)
+        self.lm = lm
         self.names = self.model.names
         self.me = self.model.me
         self.n = len(self.names)
         self.pfx = prefix_of(mission, opt.prefix)
         self.reg = ledger.initial(self.model.initial_owner)
+        self.published = self.reg.copy()  # the registers as of the last set message
         self.lock = threading.RLock()
         self.peers = [Peer() for _ in self.names]
         self.peers[self.me].alive = True
@@ -105,6 +118,18 @@ class Agent:
         self.cert_valid = False  # self.cert holds for the current landmarks and pose
         self.cert_wall = 0.0
         self.certified_since: float | None = None
+        #: set once every mission agent was heard (the vehicle may take off)
+        self.heard = threading.Event()
+        self.failure: BaseException | None = None  # what ended run() with an error
+        #: this agent's planned path as integrated: (t s, position m ENU, unit direction)
+        self.path: list[tuple[float, np.ndarray, np.ndarray]] = []
+        if opt.record:
+            self._record()
+        self.bye = False  # it ends on purpose (its peers need not count it silent)
+
+    def _record(self) -> None:
+        m = self.model
+        self.path.append((m.t, m.P[m.me].copy(), m.U[m.me].copy()))
 
     # -- keys
     def key(self, who: int | str, what: str) -> str:
@@ -120,13 +145,6 @@ class Agent:
             self.model.st.quiet[self.me] = False
             self.cert_valid = False
             self.dirty = True
-
-    def _merge(self, other: np.ndarray) -> None:
-        if other.shape != self.reg.shape:
-            return
-        if ledger.merge(self.reg, other).any():
-            self.dirty = True
-            self._sync_mine()
 
     # -- incoming
     def on_pose(self, key: str, data: bytes) -> None:
@@ -144,18 +162,21 @@ class Agent:
 
     def on_set(self, key: str, data: bytes) -> None:
         try:
-            h, (reg,) = unpack(data)
+            h, full, idx, vals = ledger.read_set(data, len(self.reg))
             k = int(h["i"])
         except (WireError, KeyError, ValueError, TypeError):
             return
         if k == self.me or not 0 <= k < self.n:
             return
         with self.lock:
-            self.peers[k].heard_set = True
-            self._merge(reg)
-            served = int(h.get("acks", {}).get(str(self.me), -1))
-            for x in [x for x in self.doubt if x <= served]:
-                del self.doubt[x]
+            if full:
+                self.peers[k].heard_set = True
+            if ledger.merge_at(self.reg, idx, vals).any():
+                self._sync_mine()
+            if full:  # only a full state says everything the peer wrote for what it acks
+                served = int(h.get("acks", {}).get(str(self.me), -1))
+                for x in [x for x in self.doubt if x <= served]:
+                    del self.doubt[x]
 
     def on_alive(self, key: str, alive: bool) -> None:
         name = key.rsplit("/", 1)[-1]
@@ -216,14 +237,18 @@ class Agent:
         return rep
 
     # -- outgoing
-    def _set_message(self) -> bytes:
+    def _set_message(self, full: bool = False) -> bytes:
+        """The registers that changed since the last message (a delta), or all of them
+        (full: every set_period s; a lost delta heals there). Lock held."""
         self.dirty = False
-        return pack({"i": self.me, "acks": {str(k): v for k, v in self.acks.items()},
-                     "t": self.model.t}, self.reg)
+        h = {"i": self.me, "acks": {str(k): v for k, v in self.acks.items()}, "t": self.model.t}
+        msg = ledger.set_message(h, self.reg, None if full else self.published)
+        np.copyto(self.published, self.reg)
+        return msg
 
-    def publish_set(self) -> None:
+    def publish_set(self, full: bool = False) -> None:
         with self.lock:
-            msg = self._set_message()
+            msg = self._set_message(full)
         assert self.bus is not None
         self.bus.put(self.key(self.me, "set"), msg)
 
@@ -237,7 +262,8 @@ class Agent:
                  "w": w if np.isfinite(w) else None, "still": m.still(), "quiet": m.quiet(),
                  "stationary": st, "gap_ok": gap_ok, "gap": gap, "cert": self._self_certified(),
                  "digest": digest(self.reg), "exchanges": self.exchanges, "moved": self.moved,
-                 "claimed": self.claimed, "done": self.done}
+                 "claimed": self.claimed, "done": self.done, "bye": self.bye,
+                 "ready": self.ready_now()}
         assert self.bus is not None
         self.bus.put(self.key(self.me, "pose"), pack(h))
 
@@ -329,7 +355,9 @@ class Agent:
 
     # -- the loop
     def start(self) -> None:
-        bus = self.bus = Bus(self.opt.bus)
+        bus = self.bus = Bus(dataclasses.replace(
+            self.opt.bus, name=self.names[self.me],
+            fault_key=f"{self.pfx}/faults" if self.opt.fault_control else None))
         bus.subscribe(f"{self.pfx}/*/pose", self.on_pose)
         bus.subscribe(f"{self.pfx}/*/set", self.on_set)
         bus.subscribe(f"{self.pfx}/command", self.on_command)
@@ -366,15 +394,67 @@ class Agent:
                 return
             time.sleep(0.05)
 
+    def ready_now(self) -> bool:
+        return self.opt.ready is None or bool(self.opt.ready())
+
+    def wait_ready(self) -> None:
+        """Until this agent's vehicle and every present peer's is ready to follow the plan
+        (agents without a vehicle are ready at once)."""
+        while not self.stop.is_set():
+            self.publish_pose()
+            with self.lock:
+                peers = all(p.status.get("ready", True) for k, p in enumerate(self.peers)
+                            if p.alive and k != self.me)
+            if peers and self.ready_now():
+                return
+            time.sleep(0.05)
+
+    def warm(self) -> None:
+        """Load the compiled kernels once on a model of its own, before the vehicle takes off:
+        the first calls hold the interpreter for seconds (numba loading its cache), and no
+        setpoint would go out meanwhile (PX4 leaves offboard after 1 s without one)."""
+        w = AgentModel(self.mission, self.lm, self.names[self.me])
+        w.advance(1)
+        w.certificate()
+        w.partner()
+        if len(w.mine):
+            w.accept(w.mine[:1], w.vis(w.me, w.mine[:1]))
+            w.claimants(w.mine[:1])
+        w.still()
+        w.quiet()
+        w.cov()
+
+    def lost_team(self) -> bool:
+        """This agent cannot hear its team: every peer it had is gone, at least one of them
+        without saying so (died, or silent past the lease: a partition, a radio)."""
+        with self.lock:
+            others = [p for k, p in enumerate(self.peers) if k != self.me]
+            if not others or any(p.alive for p in others):
+                return False
+            return any(p.gone_at is not None and not (p.status.get("done") or
+                                                      p.status.get("bye")) for p in others)
+
     def run(self) -> str:
-        """Run until stopped; returns why it stopped."""
-        self.start()
+        """Run until stopped; returns why it stopped (an error is also left in failure)."""
         try:
+            self.start()
             self.wait_team()
+            if self.opt.ready is not None:
+                self.warm()
+            self.heard.set()
+            self.wait_ready()
             self._loop()
+        except BaseException as exc:
+            self.failure = exc
+            raise
         finally:
-            assert self.bus is not None
-            self.bus.close()
+            self.bye = True
+            if self.bus is not None:
+                if not self.failure:
+                    for _ in range(2):  # say goodbye: not a silent loss
+                        self.publish_pose()
+                        time.sleep(self.opt.pose_period)
+                self.bus.close()
         return self.stop_reason
 
     def _loop(self) -> None:
@@ -389,7 +469,9 @@ class Agent:
             due = False
             if m.step < target:
                 with self.lock:
-                    _done, due = m.advance(min(target - m.step, 200))
+                    _done, due = m.advance(min(target - m.step, opt.max_chunk))
+                    if opt.record:
+                        self._record()
             if due:
                 self.exchange()
             self.claim()
@@ -406,9 +488,11 @@ class Agent:
             if now >= next_pose:
                 self.publish_pose()
                 next_pose = now + opt.pose_period
-            if self.dirty or now >= next_set:
-                self.publish_set()
+            if now >= next_set:
+                self.publish_set(full=True)
                 next_set = now + opt.set_period
+            elif self.dirty:
+                self.publish_set()
             if self.team_certified():
                 if self.certified_since is None:
                     self.certified_since = now

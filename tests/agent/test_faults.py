@@ -87,3 +87,4 @@ def test_ten_percent_loss_and_50_ms_delay_still_certify(paper, tmp_path):
         assert counts.sum() == len(lm) and (counts > 0).all()
     finally:
         obs.close()
+
