@@ -49,12 +49,14 @@ def upload_cmd(
         results = upload_fleet(export_dir, conns, max_transit=m.fly.max_transit,
                                airborne=airborne, keys=vehicle_keys(m.fly, plans))
         t = Table(title=f"covplan upload {export_dir}", title_justify="left")
-        for col in ("vehicle", "autopilot", "mission items", "fence items", "fence altitude",
-                    "resent", "read back"):
+        for col in ("vehicle", "autopilot", "mission items", "heights", "fence items",
+                    "fence altitude", "resent", "read back"):
             t.add_column(col)
         for r in results:
             resent = sum(s.resent + s.duplicates for s in (r.mission, r.fence) if s is not None)
             t.add_row(r.name, r.autopilot, "" if r.mission is None else str(r.mission.items),
+                      "" if r.mission is None else ("above home" if r.ground is None else
+                                                    f"on {r.ground:.2f} m AMSL"),
                       "" if r.fence is None else str(r.fence.items),
                       "" if r.fence_alt is None else f"{r.fence_alt[0]} {r.fence_alt[1]:g} m",
                       str(resent),

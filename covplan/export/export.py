@@ -30,6 +30,10 @@ FORMATS = ("qgc", "mission", "kml", "geojson")
 FENCE_ALT_PARAM = {"px4": "GF_MAX_VER_DIST", "ardupilot": "FENCE_ALT_MAX"}
 ALTITUDE_FRAME = ("MAV_FRAME_GLOBAL_RELATIVE_ALT: m above home, the launch point on the ground "
                   "(world z = 0)")
+PX4_GROUND = ("the files are MAV_FRAME_GLOBAL_RELATIVE_ALT (m above home, the launch point on the "
+              "ground, world z = 0); covplan upload writes them MAV_FRAME_GLOBAL: the vehicle's "
+              "own ground altitude (GLOBAL_POSITION_INT, m AMSL) plus the height, because PX4 "
+              "moves its home altitude for 120 s after takeoff")
 
 
 @dataclass
@@ -106,7 +110,7 @@ def _manifest(traj: Trajectories, m: Mission, opt: ExportOptions, formats: tuple
     fence = None
     if vms and len(vms[0].fence):
         fence = {"polygon": [[float(a), float(b)] for a, b in vms[0].fence],
-                 "alt_max": vms[0].fence_alt_max,
+                 "alt_max": vms[0].fence_alt_max, "margin": opt.fence_margin,
                  "alt_max_parameter": FENCE_ALT_PARAM[opt.autopilot]}
     doc = {
         "covplan": __version__,
@@ -115,11 +119,15 @@ def _manifest(traj: Trajectories, m: Mission, opt: ExportOptions, formats: tuple
         "formats": list(formats),
         "qgc_format": qgc.QGC_VERSION,
         "autopilot": opt.autopilot,
-        "altitude_frame": ALTITUDE_FRAME,
+        "altitude_frame": PX4_GROUND if (opt.autopilot == "px4"
+                                         and opt.px4_altitude == "ground") else ALTITUDE_FRAME,
+        "px4_altitude": opt.px4_altitude if opt.autopilot == "px4" else None,
         "geo": {"lat": geo.lat, "lon": geo.lon, "alt": geo.alt, "heading": geo.heading},
         "options": {"tolerance": opt.tolerance, "yaw_tolerance": opt.yaw_tolerance,
                     "speed": opt.speed, "acceptance_radius": opt.acceptance_radius,
                     "capture": opt.capture, "stagger": opt.stagger,
+                    "fence_margin": opt.fence_margin, "px4_altitude": opt.px4_altitude,
+                    "px4_heading_height": opt.px4_heading_height,
                     "takeoff_altitude": opt.takeoff_altitude, "hold": opt.hold,
                     "on_finish": opt.on_finish},
         "vehicles": vehicles,

@@ -21,8 +21,30 @@ hold time, NAV_LAND reads back with param 4 = 1), so a read-back compares equal.
 
 Altitudes are MAV_FRAME_GLOBAL_RELATIVE_ALT: metres above the home position, which is where the
 vehicle arms. The world frame's z = 0 is the ground the vehicles launch from, so a waypoint's
-altitude is its world z. Not AMSL: a GNSS altitude is off by metres, which near a structure
-matters more than the few centimetres of a barometric climb from home.
+altitude is its world z. Not the mission's AMSL: a GNSS altitude is off by metres, which near a
+structure matters more than the few centimetres of a barometric climb from home.
+
+But PX4 moves its home altitude, for 120 s after takeoff, whenever its GPS altitude and its
+baro / GPS-velocity altitude disagree by more than 1 m (commander/HomePosition.cpp:369-403,
+HomePosition.hpp:57-58), and it turns a relative item into AMSL with the home of the moment:
+the setpoint when the item starts (navigator/mission_block.cpp:627, :845-858), the "reached"
+test on every cycle (:169-205). So ``covplan upload`` writes a PX4 mission's heights AMSL
+(``px4_altitude: ground``): the vehicle's own ground altitude (its GLOBAL_POSITION_INT, the
+estimate the navigator compares with) plus the height, which no home correction moves.
+
+The fence's altitude limit is the planner's box top plus ``fence_margin``: PX4 tests
+``altitude - home.alt < GF_MAX_VER_DIST`` (navigator/geofence.cpp:366-376, the current
+altitude with the default GF_PREDICT 0, navigator_main.cpp:1004-1011) against that moving
+home, so a limit at the box's top trips when home drops a metre under a vehicle flying
+inside the box ("Geofence: exceeding maximum altitude above Home", then Hold: GF_ACTION 2).
+
+And PX4 flies a mission's headings only with a heading "good for control" (FlightTaskAuto.cpp:
+470-477: otherwise no yaw setpoint and a zero yaw rate), which its EKF grants 1 s after the
+in-flight magnetometer alignment (ekf.h:247-256), and that alignment waits until the vehicle
+is more than 1.5 m above the ground (ekf2 mag_control.cpp:370-386). A mission flown lower
+(frost_lab's 0.6-1.0 m) keeps the heading it armed with, whatever its items say. So a PX4
+takeoff climbs to at least ``px4_heading_height`` (2 m, within the planner's box) and waits
+there PX4_ALIGN_HOLD s (the stagger wait, made at least that long).
 
 Arrays: positions (N, 3) m, world frame; yaw rad from the world +x axis counter-clockwise;
 headings deg clockwise from true north; lla (N, 3) deg, deg, m AMSL.
@@ -41,6 +63,7 @@ from covplan.io.geo import Geo, world_to_lla
 from covplan.io.mavitems import MavItem
 from covplan.mission import Export, Mission
 
+PX4_ALIGN_HOLD = 1.5  # s at the top of a PX4 takeoff: the in-flight alignment's 1 s and a margin
 NO_GEO = ("has no geo anchor: add `geo: {lat: <deg>, lon: <deg>, alt: <m AMSL>, heading: <deg of "
           "the world +x axis from north, default 90>}` to the mission to put its world frame on "
           "Earth")
@@ -53,7 +76,10 @@ class ExportOptions:
     vehicle's mean speed along its trajectory). acceptance_radius: m. capture: a camera capture
     at the final pose. stagger: s, vehicle k starts k * stagger later. takeoff_altitude: m,
     climb to at least this. hold: s at the final pose. on_finish: hold | land | rtl.
-    land_speed: m/s and check_dt: s, of the separation check's model of the flight."""
+    land_speed: m/s and check_dt: s, of the separation check's model of the flight.
+    fence_margin: m, the altitude fence above the planner's box top. px4_altitude: ground |
+    relative, how ``covplan upload`` writes PX4 heights. px4_heading_height: m, the PX4
+    takeoff's least height, held PX4_ALIGN_HOLD s (0: off). See the module docstring."""
 
     autopilot: str = Export.autopilot  # the mission's export section holds the defaults
     tolerance: float = Export.tolerance
@@ -62,6 +88,9 @@ class ExportOptions:
     acceptance_radius: float = Export.acceptance_radius
     capture: bool = Export.capture
     stagger: float = Export.stagger
+    fence_margin: float = Export.fence_margin
+    px4_altitude: str = Export.px4_altitude
+    px4_heading_height: float = Export.px4_heading_height
     takeoff_altitude: float = 1.0
     hold: float = 5.0
     on_finish: str = "land"
@@ -73,7 +102,9 @@ class ExportOptions:
         e, f = m.export, m.fly
         base = dict(autopilot=e.autopilot, tolerance=e.tolerance, yaw_tolerance=e.yaw_tolerance,
                     speed=e.speed, acceptance_radius=e.acceptance_radius, capture=e.capture,
-                    stagger=e.stagger, takeoff_altitude=f.takeoff_altitude, hold=f.hold,
+                    stagger=e.stagger, fence_margin=e.fence_margin,
+                    px4_altitude=e.px4_altitude, px4_heading_height=e.px4_heading_height,
+                    takeoff_altitude=f.takeoff_altitude, hold=f.hold,
                     on_finish=f.on_finish)
         base.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**base)  # type: ignore[arg-type]
@@ -192,8 +223,9 @@ def _ardupilot_seconds(s: float) -> float:
 
 
 def _legs(home: np.ndarray, wp: np.ndarray, yaw: np.ndarray, pitch: np.ndarray, speed: float,
-          delay: float, opt: ExportOptions) -> list[Leg]:
-    top = (float(home[0]), float(home[1]), float(max(opt.takeoff_altitude, wp[0, 2])))
+          delay: float, opt: ExportOptions, climb: float = 0.0) -> list[Leg]:
+    """climb: m, the least takeoff height (PX4's heading alignment; 0: none)."""
+    top = (float(home[0]), float(home[1]), float(max(opt.takeoff_altitude, wp[0, 2], climb)))
     legs = [Leg("takeoff", top, float(yaw[0]), float(pitch[0]), speed=speed)]
     whole = opt.autopilot == "ardupilot"  # whole-second holds (see ``_ardupilot_seconds``)
     if delay > 0:
@@ -264,7 +296,9 @@ def items_for(legs: list[Leg], geo: Geo, autopilot: str, acceptance_radius: floa
 # --------------------------------------------------------------------------- per vehicle
 
 
-def _fence(m: Mission) -> tuple[np.ndarray, float | None]:
+def _fence(m: Mission, margin: float) -> tuple[np.ndarray, float | None]:
+    """The keep-in polygon (the box's footprint) and the altitude limit: the box's top plus
+    ``margin`` m (the autopilots measure it from a home that moves: see the module docstring)."""
     b = m.planner.bounds
     if b is None or m.geo is None:
         return np.zeros((0, 2)), None
@@ -275,7 +309,7 @@ def _fence(m: Mission) -> tuple[np.ndarray, float | None]:
     x, y = lla[:, 1], lla[:, 0]
     if 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)) > 0:
         lla = lla[::-1]
-    return np.round(lla, 7), float(z1)
+    return np.round(lla, 7), round(float(z1) + margin, 6)
 
 
 def vehicle_mission(name: str, agent: dict[str, np.ndarray], m: Mission, opt: ExportOptions,
@@ -305,11 +339,17 @@ def vehicle_mission(name: str, agent: dict[str, np.ndarray], m: Mission, opt: Ex
     delay = round(depart + delay, 3)
     if opt.autopilot == "ardupilot":
         delay = _ardupilot_seconds(delay)
+    climb = 0.0
+    if opt.autopilot == "px4" and opt.px4_heading_height > 0:
+        b = m.planner.bounds
+        climb = opt.px4_heading_height if b is None else min(opt.px4_heading_height,
+                                                             float(b.max[2]))
+        delay = max(delay, PX4_ALIGN_HOLD)
     home = np.array([wp[0, 0], wp[0, 1], 0.0])
     home_lla = tuple(float(v) for v in world_to_lla(home[None], geo)[0])
     home_lla = (round(home_lla[0], 7), round(home_lla[1], 7), round(home_lla[2], 3))
-    legs = _legs(home, wp, wy, wpt, speed, delay, opt)
-    fence, alt_max = _fence(m)
+    legs = _legs(home, wp, wy, wpt, speed, delay, opt, climb)
+    fence, alt_max = _fence(m, opt.fence_margin)
     return VehicleMission(name, opt.autopilot, home, home_lla, wp, wy, wpt, speed, delay, legs,  # type: ignore[arg-type]
                           items_for(legs, geo, opt.autopilot, opt.acceptance_radius), fence,
                           alt_max, float(wy[-1]), float(wpt[-1]), depart)

@@ -9,6 +9,11 @@ download mission and fence and compare them item by item with what that autopilo
 each item, at the precision it keeps it (:func:`covplan.io.mavitems.kept`). Nothing is flown, and the fence's
 action (GF_ACTION, FENCE_ENABLE / FENCE_TYPE) is left as the vehicle has it.
 
+A PX4 export with ``px4_altitude: ground`` (the default) has its heights put on the vehicle's
+own ground altitude first: the median of its GLOBAL_POSITION_INT.alt at rest plus each height,
+in MAV_FRAME_GLOBAL (see :mod:`covplan.export.items` for why: PX4 moves its home altitude for
+120 s after takeoff). ``fly --auto`` checks that ground again before arming.
+
 Refused before anything is sent (as ``fly`` refuses before arming): a vehicle that is not
 landed (EXTENDED_SYS_STATE) or armed, unless its ``airborne_start``; a plan whose home (its
 first start) is farther than ``fly.max_transit`` from the vehicle's home (HOME_POSITION, when
@@ -29,7 +34,14 @@ from covplan.errors import InputError
 from covplan.export.qgc import PlanFile, read_plan
 from covplan.fly import _mavlink as mv
 from covplan.fly.link import VehicleLink
-from covplan.fly.mission_protocol import MissionClient, ProtocolOptions, TransferStats, compare
+from covplan.fly.mission_protocol import (
+    MissionClient,
+    ProtocolOptions,
+    TransferStats,
+    compare,
+    ground_altitude,
+    on_ground,
+)
 from covplan.fly.options import FlightError
 from covplan.io import mavitems as mi
 from covplan.io.mavitems import MavItem
@@ -50,6 +62,7 @@ class VehicleUpload:
     fence_alt: tuple[str, float] | None = None  # the altitude parameter and the value it reads
     statustexts: list[str] = field(default_factory=list)
     refused: list[str] = field(default_factory=list)  # why nothing was sent (refusals)
+    ground: float | None = None  # m AMSL the heights were put on (px4_altitude: ground)
 
     @property
     def ok(self) -> bool:
@@ -114,7 +127,7 @@ def refusals(name: str, link: VehicleLink, plan: PlanFile, max_transit: float | 
 def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
          opt: ProtocolOptions, connect_timeout: float, gcs_sysid: int,
          max_transit: float | None = None, airborne_ok: bool = False,
-         key: Path | None = None) -> None:
+         key: Path | None = None, amsl: bool = False) -> None:
     link = None
     try:
         link = VehicleLink(res.name, res.connection, gcs_sysid, signing_key=key)
@@ -134,6 +147,9 @@ def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
             raise InputError("refused: " + "; ".join(refused))
         client = MissionClient(link, gcs_sysid, opt)
         items = mission_items(plan)
+        if amsl:  # PX4 moves its home altitude after takeoff (export/items.py's docstring)
+            res.ground = ground_altitude(link, timeout=connect_timeout)
+            items = on_ground(items, res.ground)
         res.mission = client.upload(items, mi.MISSION_TYPE_MISSION)
         fence = plan.fence_items()
         res.fence = client.upload(fence, mi.MISSION_TYPE_FENCE)
@@ -171,6 +187,7 @@ def upload_fleet(folder: Path, connections: dict[str, str], opt: ProtocolOptions
     fence = doc.get("fence") or {}
     alt = (str(fence["alt_max_parameter"]), float(fence["alt_max"])) \
         if fence.get("alt_max") is not None else None
+    amsl = doc.get("autopilot") == "px4" and doc.get("px4_altitude") == "ground"
     missing = [n for n in plans if n not in connections]
     if missing:
         raise InputError(f"no connection for vehicle(s) {', '.join(missing)}: give "
@@ -180,7 +197,8 @@ def upload_fleet(folder: Path, connections: dict[str, str], opt: ProtocolOptions
                                                    opt or ProtocolOptions(), connect_timeout,
                                                    gcs_sysid, max_transit,
                                                    r.name in airborne,
-                                                   (keys or {}).get(r.name)), daemon=True)
+                                                   (keys or {}).get(r.name), amsl),
+                                 daemon=True)
                for r in results]
     for t in threads:
         t.start()

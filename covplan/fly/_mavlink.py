@@ -59,6 +59,7 @@ MSG_ESTIMATOR_STATUS = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS  # PX4's EKF solution
 MSG_EKF_STATUS_REPORT = MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT  # ArduPilot's EKF flags
 MSG_BATTERY_STATUS = MAV.MAVLINK_MSG_ID_BATTERY_STATUS  # battery_remaining %, per battery
 MSG_SYS_STATUS = MAV.MAVLINK_MSG_ID_SYS_STATUS  # battery_remaining % of the main battery
+MSG_GLOBAL_POSITION_INT = MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT  # the estimate's alt, mm AMSL
 # the estimator flags (ESTIMATOR_STATUS_FLAGS, EKF_STATUS_FLAGS: same bits) that make a local
 # position usable, and those that make it unusable
 EKF_USABLE = 1 | 2 | 4 | 8 | 32  # attitude, horizontal and vertical velocity, rel. pos, height
@@ -72,7 +73,7 @@ MSG_NAMES = {MSG_LOCAL_POSITION_NED: "LOCAL_POSITION_NED", MSG_ATTITUDE: "ATTITU
              MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: "GIMBAL_DEVICE_ATTITUDE_STATUS",
              MSG_MOUNT_STATUS: "MOUNT_STATUS", MSG_ESTIMATOR_STATUS: "ESTIMATOR_STATUS",
              MSG_EKF_STATUS_REPORT: "EKF_STATUS_REPORT", MSG_BATTERY_STATUS: "BATTERY_STATUS",
-             MSG_SYS_STATUS: "SYS_STATUS"}
+             MSG_SYS_STATUS: "SYS_STATUS", MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT"}
 # REQUEST_DATA_STREAM groups (ArduPilot, GCS_MAVLink_Parameters.cpp): the group that carries a
 # message, for vehicles that answer SET_MESSAGE_INTERVAL UNSUPPORTED or not at all.
 DATA_STREAM_OF = {MSG_LOCAL_POSITION_NED: MAV.MAV_DATA_STREAM_POSITION,

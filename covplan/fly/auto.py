@@ -1,7 +1,9 @@
 """``covplan fly --auto``: fly the missions already uploaded to the vehicles, not a stream.
 
 Per vehicle, in parallel: wait for its heartbeat, download its mission (it must have one),
-then PX4: MISSION mode (custom main 4, sub 4), and when every vehicle is ready, arm: PX4 flies
+then PX4: a mission whose heights are AMSL (``export.px4_altitude: ground``) is refused when the
+vehicle's ground altitude moved by more than ``fly.ground_tolerance`` since the upload;
+MISSION mode (custom main 4, sub 4), and when every vehicle is ready, arm: PX4 flies
 its mission when armed in MISSION. ArduPilot Copter: GUIDED, and when every vehicle is ready,
 arm (ArduPilot does not arm in AUTO), AUTO (mode 3), MAV_CMD_MISSION_START. The autopilot
 flies the mission on its own; we follow MISSION_CURRENT / MISSION_ITEM_REACHED and log the
@@ -22,7 +24,7 @@ import numpy as np
 
 from covplan.fly import _mavlink as mv
 from covplan.fly.fly import Flight
-from covplan.fly.mission_protocol import MissionClient, MissionError
+from covplan.fly.mission_protocol import MissionClient, MissionError, ground_altitude
 from covplan.fly.options import Abort, FlightError, FlyOptions
 from covplan.fly.pilot import Pilot
 from covplan.fly.state import VehicleRun
@@ -56,6 +58,7 @@ class AutoPilot(Pilot):
         waypoints = [k for k in navs if items[k].command == mi.NAV_WAYPOINT]
         hold_seq = waypoints[-1] if waypoints else navs[-1]
         hold = float(items[hold_seq].params[0]) if waypoints else 0.0
+        self._check_ground(run, items[hold_seq])
         ends_on_ground = any(items[k].command in (mi.NAV_LAND, mi.NAV_RETURN_TO_LAUNCH)
                              for k in navs if k > hold_seq)
         deadline = time.monotonic() + o.arm_timeout
@@ -111,6 +114,25 @@ class AutoPilot(Pilot):
                        "landing and disarm", run)
         run.status = "completed"
         run.phase = "done"
+
+
+    def _check_ground(self, run: VehicleRun, final: mi.MavItem) -> None:
+        """A mission uploaded with AMSL heights (``export.px4_altitude: ground``) was put on the
+        vehicle's ground altitude of then: refuse to arm when the vehicle's estimate of it has
+        moved by more than ``fly.ground_tolerance`` since (every height would be off by as
+        much). The ground of then is the final hold's altitude less its reference height."""
+        if final.frame not in (mi.FRAME_GLOBAL, mi.FRAME_GLOBAL_INT):
+            return
+        then = float(final.z) - float(run.ref["pos"][-1][2])
+        try:
+            now = ground_altitude(run.link, timeout=self.opt.connect_timeout)
+        except MissionError as exc:
+            raise FlightError(str(exc)) from None
+        if abs(now - then) > self.opt.ground_tolerance:
+            raise FlightError(f"vehicle '{run.name}': its ground altitude is {now:.2f} m AMSL, "
+                              f"{now - then:+.2f} m from the {then:.2f} m its mission's heights "
+                              f"were uploaded on (fly.ground_tolerance "
+                              f"{self.opt.ground_tolerance:g} m): upload again")
 
 
 class AutoFlight(Flight):

@@ -21,7 +21,7 @@ from __future__ import annotations
 import queue
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from covplan.errors import CovplanError
@@ -241,6 +241,41 @@ class MissionClient:
     def _texts(self) -> str:
         t = self.link.statustexts[-2:]
         return f" (autopilot says: {' | '.join(t)})" if t else ""
+
+
+def ground_altitude(link: Any, samples: int = 10, timeout: float = 5.0) -> float:
+    """m AMSL: the vehicle's own altitude estimate where it rests, the median of ``samples``
+    GLOBAL_POSITION_INT.alt (asked for at 10 Hz). That is the altitude PX4's navigator compares
+    a mission item's AMSL altitude with (``vehicle_global_position.alt``,
+    navigator/mission_block.cpp:169-180). MissionError when fewer than half come within
+    ``timeout`` s."""
+    got: list[float] = []
+
+    def listen(msg: Any) -> None:
+        if msg.get_type() == "GLOBAL_POSITION_INT":
+            got.append(float(msg.alt) * 1e-3)
+
+    link.listeners.append(listen)
+    try:
+        end = time.monotonic() + timeout
+        link.request_interval(mv.MSG_GLOBAL_POSITION_INT, 10.0, min(1.0, timeout))
+        while len(got) < samples and time.monotonic() < end:
+            time.sleep(0.02)
+    finally:
+        link.listeners.remove(listen)
+    if len(got) < max(1, samples // 2):
+        raise MissionError(f"vehicle '{link.name}': {len(got)} GLOBAL_POSITION_INT (its altitude "
+                           f"AMSL) within {timeout:g} s, {max(1, samples // 2)} needed")
+    got.sort()
+    return got[len(got) // 2]
+
+
+def on_ground(items: list[MavItem], ground: float) -> list[MavItem]:
+    """The items with every height above home (MAV_FRAME_GLOBAL_RELATIVE_ALT) made AMSL
+    (MAV_FRAME_GLOBAL): ``ground`` m plus the height, rounded to the mm."""
+    rel = (mi.FRAME_GLOBAL_RELATIVE_ALT, mi.FRAME_GLOBAL_RELATIVE_ALT_INT)
+    return [replace(it, frame=mi.FRAME_GLOBAL, z=round(ground + it.z, 3))
+            if it.frame in rel else it for it in items]
 
 
 def compare(sent: list[MavItem], got: list[MavItem], skip_home: bool, autopilot: str = "px4",

@@ -173,6 +173,8 @@ class SimLink:
             return self.home_set
         if mid in (mv.MSG_BATTERY_STATUS, mv.MSG_SYS_STATUS):
             return True
+        if mid == mv.MSG_GLOBAL_POSITION_INT:
+            return self.origin_set
         if mid == mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS:
             return self.gimbal is not None and self.gimbal.kind == "v2"
         if mid == mv.MSG_MOUNT_STATUS:
@@ -249,6 +251,16 @@ class SimLink:
             m.home_position_send(int(round(lat * 1e7)), int(round(lon * 1e7)),
                                  int(round((alt - h[2]) * 1000)), *map(float, h),
                                  [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+        elif mid == mv.MSG_GLOBAL_POSITION_INT:
+            # the estimate on Earth: the physics frame's ground is at lla (z = 0, NED)
+            n, e, d = map(float, self.p)
+            lat, lon, alt = self.lla
+            lat_e = lat + math.degrees(n / 6378137.0)
+            lon_e = lon + math.degrees(e / (6378137.0 * math.cos(math.radians(lat))))
+            m.global_position_int_send(ms, int(round(lat_e * 1e7)), int(round(lon_e * 1e7)),
+                                       int(round((alt - d) * 1000)),
+                                       int(round((self.home[2] - d) * 1000)),
+                                       *(int(round(c * 100)) for c in self.v), 65535)
         elif mid == mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS and self.gimbal is not None:
             q = [math.cos(self.gimbal.pitch / 2), 0.0, math.sin(self.gimbal.pitch / 2), 0.0]
             m.gimbal_device_attitude_status_send(0, 0, ms, 0, q, 0.0, 0.0, 0.0, 0)

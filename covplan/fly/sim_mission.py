@@ -32,6 +32,19 @@ a point moving at the leg speed (with that velocity as feed-forward).
 PARAM_SET of the fence altitude limit (PX4 GF_MAX_VER_DIST, ArduPilot FENCE_ALT_MAX) is
 answered with PARAM_VALUE; other parameters are ignored, as an autopilot ignores unknown names.
 
+PX4's home altitude and its fence (``home_jumps``): for 120 s after takeoff PX4 moves its home
+altitude when GPS and baro altitude disagree by more than 1 m (commander/HomePosition.cpp:
+369-403, HomePosition.hpp:57-58); here each (t, dz) puts home dz m above where it was at
+takeoff, t s after takeoff (within those 120 s). A relative item's target takes the home of
+the moment it starts (navigator/mission_block.cpp:627, :845-858) and follows every later move
+(mission_base.cpp:1460-1484), its "reached" test too (mission_block.cpp:169-205); an AMSL
+item's neither. With GF_MAX_VER_DIST > 0 a vehicle
+whose height above home reaches it says "Geofence: exceeding maximum altitude above Home"
+and holds (navigator/geofence.cpp:366-376, GF_PREDICT 0 and GF_ACTION 2 by default).
+And PX4 flies a mission's headings only 1 s after the vehicle first was 1.5 m above the ground
+(its heading aligned in flight: ekf2 mag_control.cpp:370-386, ekf.h:247-256,
+FlightTaskAuto.cpp:470-477); until then it keeps its heading and no waypoint waits for one.
+
 Fault injection: ``drop_items`` lists mission seq numbers whose MISSION_ITEM_INT the vehicle
 loses the first time it arrives, ``ignore_counts`` how many MISSION_COUNTs it loses (a lossy
 link).
@@ -63,7 +76,9 @@ class SimMissionOptions:
     ignore_counts: how many MISSION_COUNTs are lost before one arrives.
     acceptance_radius: m, when an item gives none (PX4 NAV_ACC_RAD / ArduPilot WPNAV_RADIUS
     stand-in). speed: m/s of the legs until a DO_CHANGE_SPEED. takeoff_speed: m/s.
-    yaw_acceptance: deg, PX4's heading condition for reaching a waypoint (MIS_YAW_ERR)."""
+    yaw_acceptance: deg, PX4's heading condition for reaching a waypoint (MIS_YAW_ERR).
+    home_jumps: PX4's home altitude corrections, (t s after takeoff, dz m above the home at
+    takeoff) each (see the module docstring)."""
 
     drop_items: tuple[int, ...] = ()
     ignore_counts: int = 0
@@ -71,6 +86,13 @@ class SimMissionOptions:
     speed: float = 1.0
     takeoff_speed: float = 1.0
     yaw_acceptance: float = 12.0
+    home_jumps: tuple[tuple[float, float], ...] = ()
+
+
+HOME_CORRECTION_WINDOW = 120.0  # s after takeoff (HomePosition.hpp:58)
+RELATIVE = (mi.FRAME_GLOBAL_RELATIVE_ALT, mi.FRAME_GLOBAL_RELATIVE_ALT_INT)
+MAG_ALIGN_HEIGHT = 1.5  # m above the ground: PX4's in-flight heading alignment (mag_control.cpp)
+NAV_MC_ALT_RAD = 0.8  # m, PX4's default multicopter altitude acceptance (navigator_params.c)
 
 
 class SimMission(MissionModes, MissionTransfer):
@@ -97,6 +119,11 @@ class SimMission(MissionModes, MissionTransfer):
         self.settable = {"GF_MAX_VER_DIST"} if self.px4 else {"FENCE_ALT_MAX"}
         self._reset_run()
         self._last_current_sent = -1e9
+        self.takeoff_t: float | None = None  # when it left the ground (the home correction)
+        self.home_z0 = 0.0  # NED z of home at takeoff
+        self.jumps_done = 0
+        self.fence_breached = False
+        self.aligned_at: float | None = None  # PX4: when its heading was aligned in flight
 
     # ------------------------------------------------------------------ helpers
     def _reset_run(self) -> None:
@@ -115,7 +142,8 @@ class SimMission(MissionModes, MissionTransfer):
             getattr(self.v.conn.mav, name)(*args)
 
     def ned_of(self, it: MavItem) -> np.ndarray:
-        """The local NED point of a global item (relative altitudes above this vehicle's home)."""
+        """The local NED point of a global item (relative altitudes above this vehicle's home
+        of the moment)."""
         enu = lla_to_world(np.array([[it.x, it.y, self.origin.alt]]), self.origin)[0]
         if it.frame in (mi.FRAME_GLOBAL_RELATIVE_ALT, mi.FRAME_GLOBAL_RELATIVE_ALT_INT):
             up = -float(self.v.home[2]) + it.z
@@ -232,7 +260,7 @@ class SimMission(MissionModes, MissionTransfer):
         radius = it.params[1] if (self.px4 and it.command == mi.NAV_WAYPOINT
                                   and it.params[1] > 0) else self.opt.acceptance_radius
         hold = float(it.params[0]) if it.command == mi.NAV_WAYPOINT else 0.0
-        self.leg = {"seq": i, "a": p, "b": target, "s": 0.0, "speed": max(speed, 0.05),
+        self.leg = {"seq": i, "item": it, "a": p, "b": target, "s": 0.0, "speed": max(speed, 0.05),
                     "radius": radius, "hold": hold, "arrived": None, "land": land,
                     "descending": False, "t": v.now(), "yaw_check": self.px4 and math.isfinite(
                         it.params[3]) and it.command == mi.NAV_WAYPOINT}
@@ -257,12 +285,12 @@ class SimMission(MissionModes, MissionTransfer):
                 return v.hold_at, zero, zero, None
         leg = self.leg
         if leg is None:
-            return v.hold_at if self.done else v.p.copy(), zero, zero, self.yaw_t
+            return v.hold_at if self.done else v.p.copy(), zero, zero, self._yaw()
         now = v.now()
         dt = now - leg["t"]
         leg["t"] = now
         if leg["descending"]:
-            return None, zero, zero, self.yaw_t  # the physics descends and disarms on ground
+            return None, zero, zero, self._yaw()  # the physics descends and disarms on ground
         a, b = leg["a"], leg["b"]
         d = b - a
         L = float(np.linalg.norm(d))
@@ -271,8 +299,19 @@ class SimMission(MissionModes, MissionTransfer):
         carrot = a + leg["s"] * u
         vff = u * leg["speed"] if leg["s"] < L else zero
         if leg["arrived"] is None:
-            close = float(np.linalg.norm(v.p - b)) <= leg["radius"] and leg["s"] >= L
-            if close and leg["yaw_check"] and self.yaw_t is not None:
+            # reached against the item as of now: a relative altitude on today's home
+            at = b.copy()
+            if self.px4 and not leg["land"]:
+                at[2] = self.ned_of(leg["item"])[2]
+            if self.px4 and leg["item"].command == mi.NAV_TAKEOFF:
+                # a multicopter's takeoff: its altitude only, above the item's less
+                # min(NAV_MC_ALT_RAD, half the takeoff height) (mission_block.cpp:182-205)
+                height = float(v.home[2] - at[2])
+                acc = min(NAV_MC_ALT_RAD, height / 2) if height > 0 else NAV_MC_ALT_RAD
+                close = float(v.p[2]) < float(at[2]) + acc
+            else:
+                close = float(np.linalg.norm(v.p - at)) <= leg["radius"] and leg["s"] >= L
+            if close and leg["yaw_check"] and self._yaw() is not None:
                 close = abs(float(wrap_pi(self.yaw_t - v.yaw))) <= math.radians(
                     self.opt.yaw_acceptance)
             if close:
@@ -282,7 +321,7 @@ class SimMission(MissionModes, MissionTransfer):
                 if leg["land"]:
                     leg["descending"] = True
                     v.note(f"landing at item {leg['seq']}")
-                    return None, zero, zero, self.yaw_t
+                    return None, zero, zero, self._yaw()
         elif now - leg["arrived"] >= leg["hold"]:
             if not self.px4:  # ArduPilot Copter: once the delay is over (verify_nav_wp,
                 self._send("mission_item_reached_send", leg["seq"])  # mode_auto.cpp:2230-2254)
@@ -293,10 +332,59 @@ class SimMission(MissionModes, MissionTransfer):
                 while nxt < len(items) and not self._is_nav(items[nxt]):
                     nxt += 1
             self._advance(nxt)
-        return carrot, vff, zero, self.yaw_t
+        return carrot, vff, zero, self._yaw()
+
+    def _yaw(self) -> float | None:
+        """The heading the mission asks for now: PX4 flies it only with a heading good for
+        control (FlightTaskAuto.cpp:470-477), 1 s after its in-flight alignment above 1.5 m
+        (ekf.h:247-256, mag_control.cpp:370-386); before, it keeps the heading it has."""
+        if self.px4 and (self.aligned_at is None or self.v.now() - self.aligned_at < 1.0):
+            return None
+        return self.yaw_t
 
     # ------------------------------------------------------------------ periodic
+    def _home_and_fence(self) -> None:
+        """PX4's heading alignment in flight, its home altitude correction after takeoff and
+        its altitude fence."""
+        v = self.v
+        if not v.armed:
+            self.takeoff_t, self.jumps_done, self.fence_breached = None, 0, False
+            self.aligned_at = None
+            return
+        t = v.now()
+        if self.aligned_at is None and -float(v.p[2]) > MAG_ALIGN_HEIGHT:
+            self.aligned_at = t
+            v.note("heading aligned in flight")
+        if self.takeoff_t is None:
+            if v.landed:
+                return
+            self.takeoff_t, self.home_z0 = t, float(v.home[2])
+        since = t - self.takeoff_t
+        jumps = self.opt.home_jumps
+        while self.jumps_done < len(jumps) and jumps[self.jumps_done][0] <= since:
+            if since < HOME_CORRECTION_WINDOW:
+                moved = self.home_z0 - jumps[self.jumps_done][1] - float(v.home[2])
+                v.home[2] += moved
+                v.note(f"home altitude {jumps[self.jumps_done][1]:+g} m")
+                leg = self.leg
+                if leg is not None and leg["item"].frame in RELATIVE:
+                    # the current setpoint follows a relative item's new altitude
+                    # (MissionBase::updateMissionAltAfterHomeChanged, mission_base.cpp:1460-1484)
+                    leg["a"][2] += moved
+                    leg["b"][2] += moved
+            self.jumps_done += 1
+        limit = float(self.params.get("GF_MAX_VER_DIST", 0.0))
+        above = float(v.home[2] - v.p[2])
+        if limit > 0 and above >= limit and not self.fence_breached:
+            self.fence_breached = True
+            v.statustext("Geofence: exceeding maximum altitude above Home")
+            v.enter("LOITER")  # GF_ACTION 2: Hold
+        elif above < limit:
+            self.fence_breached = False
+
     def update(self) -> None:
+        if self.px4:
+            self._home_and_fence()
         now = self._now()
         rx = self.rx
         if rx is not None:

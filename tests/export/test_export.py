@@ -166,8 +166,9 @@ def test_every_format_written_and_read_back(smoothed, tmp_path, autopilot):
         bounds = yaml.safe_load(mission.read_text())["planner"]["bounds"]
         np.testing.assert_allclose(box[:, :2].min(axis=0), bounds["min"][:2], atol=0.02)
         np.testing.assert_allclose(box[:, :2].max(axis=0), bounds["max"][:2], atol=0.02)
-    assert man["fence"]["alt_max"] == yaml.safe_load(mission.read_text())["planner"]["bounds"][
-        "max"][2]
+    # its altitude limit: the box's top plus export.fence_margin (2 m by default)
+    top = yaml.safe_load(mission.read_text())["planner"]["bounds"]["max"][2]
+    assert man["fence"]["alt_max"] == top + 2.0 and man["fence"]["margin"] == 2.0
     check_geojson(out / "fleet.geojson", traj.names)
     check_kml(out / "fleet.kml", traj.names)
 
@@ -291,7 +292,8 @@ def test_the_timing_caveat_warns_with_pair_and_place_and_stagger_restores_rho(tm
     0.35 m < rho 0.5 m. The warning names the pair, the time and the place; the stagger it
     suggests restores rho."""
     traj = crossing(tmp_path / "traj")
-    mission = geo_copy("paper_sim", tmp_path)
+    # without PX4's heading climb (test_px4_home.py), so the legs are the trajectory's own
+    mission = geo_copy("paper_sim", tmp_path, export={"px4_heading_height": 0})
     r = runner.invoke(app, ["export", str(traj), "-m", str(mission), "-o", str(tmp_path / "x"),
                             "--speed", "0.5"], env={"COLUMNS": "300"})
     assert r.exit_code == 0, r.output

@@ -17,6 +17,7 @@ from covplan.cli import app
 from covplan.cli.sim import attach_missions, free_udp_ports, sim_vehicles
 from covplan.export.qgc import read_plan
 from covplan.export.upload import mission_items
+from covplan.fly.mission_protocol import on_ground
 from covplan.fly.sim import SimFleet, SimOptions, SimSpawn
 from covplan.io import mavitems as mi
 from covplan.io.geo import Geo
@@ -75,13 +76,17 @@ def test_upload_with_a_lost_item_retried_and_read_back(smoothed, tmp_path, autop
             stored = v.mission.items[mi.MISSION_TYPE_MISSION]
             want = mission_items(plan)
             assert len(stored) == len(want)
+            if autopilot == "px4":  # its heights on the vehicle's own ground, AMSL
+                ground = round(v.lla[2], 3)
+                assert f"on {ground:.2f} m AMSL" in r.output
+                want = on_ground(want, ground)
             # stored as that autopilot keeps it (ArduPilot: home first, altitudes in cm, ...)
             assert all(mi.differences(mi.kept(a, autopilot), b) == []
                        for a, b in zip(want, stored, strict=True))
             fence = v.mission.items[mi.MISSION_TYPE_FENCE]
             assert [(round(x.x, 7), round(x.y, 7)) for x in fence] == \
                 [tuple(p) for p in plan.fences[0]]
-            alt = load_mission(m).planner.bounds.max[2]  # the keep-in box's top
+            alt = load_mission(m).planner.bounds.max[2] + 2.0  # the box's top + fence_margin
             param = "GF_MAX_VER_DIST" if autopilot == "px4" else "FENCE_ALT_MAX"
             assert v.mission.params[param] == alt and f"{param} {alt:g} m" in r.output
             if autopilot == "ardupilot":
