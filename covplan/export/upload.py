@@ -39,8 +39,8 @@ from covplan.fly.mission_protocol import (
     ProtocolOptions,
     TransferStats,
     compare,
-    ground_altitude,
     on_ground,
+    vehicle_ground,
 )
 from covplan.fly.options import FlightError
 from covplan.io import mavitems as mi
@@ -148,7 +148,7 @@ def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
         client = MissionClient(link, gcs_sysid, opt)
         items = mission_items(plan)
         if amsl:  # PX4 moves its home altitude after takeoff (export/items.py's docstring)
-            res.ground = ground_altitude(link, timeout=connect_timeout)
+            res.ground = vehicle_ground(link, timeout=connect_timeout)
             items = on_ground(items, res.ground)
         res.mission = client.upload(items, mi.MISSION_TYPE_MISSION)
         fence = plan.fence_items()

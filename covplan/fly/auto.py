@@ -24,7 +24,7 @@ import numpy as np
 
 from covplan.fly import _mavlink as mv
 from covplan.fly.fly import Flight
-from covplan.fly.mission_protocol import MissionClient, MissionError, ground_altitude
+from covplan.fly.mission_protocol import MissionClient, MissionError, vehicle_ground
 from covplan.fly.options import Abort, FlightError, FlyOptions
 from covplan.fly.pilot import Pilot
 from covplan.fly.state import VehicleRun
@@ -125,7 +125,7 @@ class AutoPilot(Pilot):
             return
         then = float(final.z) - float(run.ref["pos"][-1][2])
         try:
-            now = ground_altitude(run.link, timeout=self.opt.connect_timeout)
+            now = vehicle_ground(run.link, timeout=self.opt.connect_timeout)
         except MissionError as exc:
             raise FlightError(str(exc)) from None
         if abs(now - then) > self.opt.ground_tolerance:

@@ -270,6 +270,21 @@ def ground_altitude(link: Any, samples: int = 10, timeout: float = 5.0) -> float
     return got[len(got) // 2]
 
 
+def vehicle_ground(link: Any, timeout: float = 5.0) -> float:
+    """m AMSL of the ground the vehicle stands on: :func:`ground_altitude` at rest; for a
+    vehicle in the air (armed, or EXTENDED_SYS_STATE not on the ground: an ``airborne_start``)
+    the altitude of its home (HOME_POSITION), where it took off."""
+    flying = link.armed or link.landed_state in (MAV.MAV_LANDED_STATE_IN_AIR,
+                                                 MAV.MAV_LANDED_STATE_TAKEOFF,
+                                                 MAV.MAV_LANDED_STATE_LANDING)
+    if not flying:
+        return ground_altitude(link, timeout=timeout)
+    if link.home_lla is None:
+        raise MissionError(f"vehicle '{link.name}': in the air without a HOME_POSITION: no "
+                           "ground to put the heights on (export with px4_altitude: relative)")
+    return float(link.home_lla[2])
+
+
 def on_ground(items: list[MavItem], ground: float) -> list[MavItem]:
     """The items with every height above home (MAV_FRAME_GLOBAL_RELATIVE_ALT) made AMSL
     (MAV_FRAME_GLOBAL): ``ground`` m plus the height, rounded to the mm."""

@@ -8,8 +8,10 @@ through the same jumps. Every test picks free ports and stops every fleet it sta
 from __future__ import annotations
 
 import math
+import time
 from contextlib import contextmanager
 
+import numpy as np
 import pytest
 import yaml
 from test_upload import with_vehicles
@@ -181,3 +183,26 @@ def test_fly_auto_refuses_a_vehicle_whose_ground_moved_since_the_upload(smoothed
         assert f"vehicle '{names[0]}': its ground altitude is" in r.output
         assert "+1.00 m from the" in r.output and "upload again" in r.output
         assert not any(x.armed for x in f.vehicles.values())
+
+
+@frost
+def test_an_airborne_start_puts_the_heights_on_its_home(smoothed, tmp_path):
+    """A vehicle already flying (fly.vehicles.<name>.airborne_start) is not at rest: its
+    GLOBAL_POSITION_INT is 3 m up, so the heights go on the altitude of its home."""
+    names, ports, m = exported(smoothed, tmp_path)
+    raw = yaml.safe_load(m.read_text())
+    raw["fly"]["vehicles"][names[1]]["airborne_start"] = True
+    m.write_text(yaml.safe_dump(raw, sort_keys=False))
+    with px4_fleet(m, names, ports, jumps=()) as f:
+        v = f.vehicles[names[1]]
+        time.sleep(1.0)  # the estimator ready, the home set on the ground
+        with v.lock:
+            v.p = v.p + np.array([0.0, 0.0, -3.0])
+            v.armed, v.mode = True, "LOITER"
+            v.hold_at = v.p.copy()
+        r = runner.invoke(app, ["upload", str(tmp_path / "export"), "-m", str(m)],
+                          env={"COLUMNS": "200"})
+        assert r.exit_code == 0, r.output
+        assert r.output.count(f"on {v.lla[2]:.2f} m AMSL") == len(names), r.output
+        nav = [it for it in v.mission.items[mi.MISSION_TYPE_MISSION] if it.is_global]
+        assert abs(nav[0].z - v.lla[2] - 2.0) < 2e-3
