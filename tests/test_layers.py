@@ -127,6 +127,7 @@ FLY_LEVELS = {
     # the simulated fleet: the vehicle's MAVLink side, its autopilot's behaviour, the mission
     # transfers; the vehicle model, the mission executor; the fleet
     "sim_link": 1, "sim_autopilot": 1, "sim_mission_transfer": 1, "sim_mission_modes": 1,
+    "sim_mission_px4": 1,
     "sim_vehicle": 2, "sim_mission": 2, "sim": 3,
     "link": 2, "replan_worker": 2,  # a vehicle's MAVLink session; the re-planning process
     "state": 3, "mission_protocol": 3,  # what the parts share; the mission protocol
