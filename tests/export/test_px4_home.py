@@ -64,7 +64,8 @@ def px4_fleet(mission_path, names, ports, jumps=JUMPS):
 
 
 def heights(f, name):
-    return [-float(p[name][2]) for _, p in f.track]
+    """m, the vehicle's heights along the fleet's track (a copy: the fleet appends to it)."""
+    return [-float(p[name][2]) for _, p in list(f.track)]
 
 
 @frost
