@@ -115,11 +115,37 @@ def configure_cache(module_dirs: Iterable[Path] | None = None, user_dir: str | N
     return CACHE_MODE
 
 
-def njit(*args, **kwargs):  # type: ignore[no-untyped-def]
-    """numba.njit, without ``cache`` when configure_cache found no place for one."""
+def njit(**kwargs):  # type: ignore[no-untyped-def]
+    """numba.njit, without ``cache`` when configure_cache found no place for one, and one
+    specialisation per argument types: a constant argument in a kernel's call to another
+    (``_f_row(FP, 0, ...)``) compiles the callee for its plain type, not once more for the
+    literal (numba's default), which cost the first run about 3 s of compiling. Kernels
+    inlined into their callers (``inline="always"``) are typed in place and left alone."""
     if CACHE_MODE == "none":
         kwargs.pop("cache", None)
-    return numba.njit(*args, **kwargs)
+
+    def decorate(func):  # type: ignore[no-untyped-def]
+        d = numba.njit(**kwargs)(func)
+        if kwargs.get("inline") != "always":
+            _plain_types(d)
+        return d
+
+    return decorate
+
+
+def _plain_types(d: Any) -> None:
+    """Make the dispatcher ``d`` compile every signature for the argument types without
+    their literal values (numba.core.types.unliteral)."""
+    from numba.core import types as nbtypes
+
+    compile_sig = d.compile
+
+    def compile(sig):  # type: ignore[no-untyped-def]
+        if isinstance(sig, tuple):
+            sig = tuple(nbtypes.unliteral(t) for t in sig)
+        return compile_sig(sig)
+
+    d.compile = compile
 
 
 configure_cache()
@@ -213,6 +239,14 @@ def shares(module: object, count: int) -> list[list[str]]:
         out[k].append(name)
         held[k] |= closure[name]
         load[k] += add[k]
+    # a root that calls a kernel another share also compiles goes last in its share, so
+    # that it finds that kernel in the cache rather than compiling it a second time at once
+    # (agent_sum calls _eval_block, which advance, in the other share, compiles first)
+    # (a kernel inlined into its callers is typed in each: it is not compiled on its own)
+    alone = {n for n, d in ds.items() if d.targetoptions.get("inline") != "always"}
+    for k, names in enumerate(out):
+        others = set().union(*(h for j, h in enumerate(held) if j != k)) & alone
+        names.sort(key=lambda n: bool(closure[n] & others))
     return out
 
 

@@ -747,7 +747,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     return steps, STOP_DONE, trig, n_rec
 
 
-@njit(cache=True, inline="always", fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH)
 def _f_row(FP, i, px, py, pz, ux, uy, uz, lx, ly, lz, vx, vy, vz):  # pragma: no cover
     """f of agent i's footprint (row i of FP: (15) or the camera's) for one landmark."""
     if _is_rect(FP, i):
