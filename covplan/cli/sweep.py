@@ -13,6 +13,7 @@ from covplan.cli._app import (
     Force,
     MissionArgument,
     MissionOption,
+    _Lines,
     app,
     check_output_folder,
     deprecated,
@@ -57,8 +58,14 @@ def parse_floats(text: str, option: str) -> tuple[float, ...]:
 
 
 def run_progress(title: str):  # type: ignore[no-untyped-def]
-    """A rich bar on stderr counting finished runs, and off a terminal (or into the --log)
-    a line at most every 5 s as runs finish; returns (bar, done callback)."""
+    """A rich bar on stderr counting finished runs; off a terminal (or into the --log) the
+    same on a timer: a line every few seconds (cli._app._Lines: after FIRST_LINE s, then
+    every EVERY s) with what the bar shows (the share done, finished of total runs, the time
+    left at the pace so far, the elapsed time), whether or not a run finished meanwhile,
+    and one when the last run finishes. Returns (bar, done callback); the timer runs while
+    the bar is entered."""
+    import contextlib
+
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -69,21 +76,44 @@ def run_progress(title: str):  # type: ignore[no-untyped-def]
         TimeRemainingColumn,
     )
 
-    bar = Progress(SpinnerColumn(), TextColumn(f"[bold]{title}"), BarColumn(),
-                   MofNCompleteColumn(), TextColumn("runs"), TimeElapsedColumn(),
-                   TimeRemainingColumn(), console=err, transient=True)
-    task = bar.add_task(title, total=None)
+    progress = Progress(SpinnerColumn(), TextColumn(f"[bold]{title}"), BarColumn(),
+                        MofNCompleteColumn(), TextColumn("runs"), TimeElapsedColumn(),
+                        TimeRemainingColumn(), console=err, transient=True)
+    task = progress.add_task(title, total=None)
+    lines = _Lines(title, None) if plain_lines() else None
     t0 = time.monotonic()
-    last = [t0]
 
     def done(finished: int, total: int) -> None:
-        bar.update(task, completed=finished, total=total)
-        now = time.monotonic()
-        if plain_lines() and (finished == total or now - last[0] >= 5.0):  # off a terminal
-            last[0] = now
-            say(f"{title}: {finished} of {total} runs [{now - t0:.0f} s]")
+        progress.update(task, completed=finished, total=total)
+        if lines is None:
+            return
+        lines.total = total
+        lines.update(_runs_text(finished, total, time.monotonic() - t0), finished)
+        if finished == total:
+            say(lines.line())
 
-    return bar, done
+    @contextlib.contextmanager
+    def bar():  # type: ignore[no-untyped-def]
+        if lines is not None:
+            lines.thread.start()
+        try:
+            with progress:
+                yield
+        finally:
+            if lines is not None:
+                lines.stop.set()
+                lines.thread.join()
+
+    return bar(), done
+
+
+def _runs_text(finished: int, total: int, elapsed: float) -> str:
+    """``3 of 40 runs, about 25 s left`` (the time left at the pace so far; none before the
+    first run has finished)."""
+    text = f"{finished} of {total} runs"
+    if 0 < finished < total:
+        text += f", about {elapsed * (total - finished) / finished:.0f} s left"
+    return text
 
 
 @app.command("sweep")

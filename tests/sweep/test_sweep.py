@@ -10,6 +10,7 @@ import contextlib
 import csv
 import dataclasses
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -24,6 +25,7 @@ import yaml
 from cp_helpers import ROOT, sigint_default
 from typer.testing import CliRunner
 
+from covplan.cli import _app as cli_app
 from covplan.cli import app
 from covplan.mission import load_mission
 from covplan.plan.folder import read_plan
@@ -60,10 +62,31 @@ def mission_file(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def local_sweep(mission_file, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("local") / "sweep"
-    r = runner.invoke(app, ["sweep", str(mission_file), "-o", str(out), *SWEEP_ARGS,
-                            "--workers", "2"])
+    with pytest.MonkeyPatch.context() as mp:  # progress lines off a terminal, every 50 ms
+        mp.setattr(cli_app._Lines, "FIRST_LINE", 0.0)
+        mp.setattr(cli_app._Lines, "EVERY", 0.05)
+        r = runner.invoke(app, ["sweep", str(mission_file), "-o", str(out), *SWEEP_ARGS,
+                                "--workers", "2"])
     assert r.exit_code == 0, r.output
+    (out.parent / "output.txt").write_text(r.output)
     return out
+
+
+def test_sweep_off_a_terminal_prints_progress_on_a_timer(local_sweep):
+    """CliRunner is no terminal: between the cluster line and the summary the sweep prints
+    a progress line on the timer (more lines than runs: not only when one finishes) with
+    what the bar shows, and a last one when every run has finished."""
+    text = (local_sweep.parent / "output.txt").read_text()
+    lines = text.splitlines()
+    first = next(k for k, line in enumerate(lines) if line.startswith("sweep: "))
+    progress = [line for line in lines[first + 1:] if re.match(r"sweep +\d+% ", line)]
+    assert len(progress) > 8, text  # 8 runs
+    for line in progress:
+        assert re.fullmatch(r"sweep +\d+% \d of 8 runs(, about \d+ s left)? \[\d+ s\]", line), line
+    counts = [int(re.search(r"(\d) of 8", line).group(1)) for line in progress]
+    assert counts == sorted(counts) and counts[-1] == 8 and "100% 8 of 8 runs" in progress[-1]
+    assert len(progress) > len(set(counts))  # a count repeated: lines between two runs
+    assert text.endswith("\n") and "…" not in text
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
