@@ -226,7 +226,6 @@ def test_a_flight_with_a_leave_and_a_join_shows_its_segments(paper, tmp_path):
     coverage at the end meets the last record's Cov after (the flight ends at a
     tessellation)."""
     from covplan.fly.replan import MemberState, ReplanOptions, reconfigure
-    from covplan.io.folders import fmt
     from covplan.mission import load_mission
     from covplan.plan.folder import read_plan
     from covplan.report.segments import read_reconfigurations, team_coverage
@@ -238,53 +237,23 @@ def test_a_flight_with_a_leave_and_a_join_shows_its_segments(paper, tmp_path):
     tr = read_trajectories(paper / "traj")
     rate = tr.rate
 
-    def st(name, R, tm):
-        k = min(int(round((tm - R["t"][0]) * rate)), len(R["t"]) - 1)
-        moving = k < len(R["t"]) - 1
-        y, p = float(R["yaw"][k]), float(R["pitch"][k])
-        u = np.array([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), np.sin(p)])
-        v = R["vel"][k] if moving else np.zeros(3)
-        return MemberState(name, R["pos"][k], v, u, R["pos"][k], v, R["acc"][k], y,
-                           float(R["yaw_rate"][k]) if moving else 0.0, p)
-
     refs = dict(tr.agents)
     owners = {n: np.flatnonzero(plan.owner == i) for i, n in enumerate(plan.names)}
-    r1 = reconfigure(m, lm, owners, [st(n, refs[n], 5.0) for n in plan.names], ["uav2"], [],
+    r1 = reconfigure(m, lm, owners, [_state(n, refs[n], 5.0, rate) for n in plan.names], ["uav2"], [],
                      4.5, 5.0, rate, ReplanOptions(), reason="link lost")
     flown = {n: [(refs[n], 0.0, 4.5 if n == "uav2" else 5.0)] for n in plan.names}
     t_join = float(r1.references["uav1"]["t"][-1]) + 1.0
     here = np.array([0.0, -2.6, 1.2])
     spare = MemberState("spare1", here, np.zeros(3), np.array([0.0, 1.0, 0.0]), here,
                         np.zeros(3), np.zeros(3), float(np.pi / 2))
-    r2 = reconfigure(m, lm, r1.owners, [st(n, r1.references[n], t_join) for n in r1.names],
+    r2 = reconfigure(m, lm, r1.owners, [_state(n, r1.references[n], t_join, rate) for n in r1.names],
                      [], [spare], t_join - 0.5, t_join, rate, ReplanOptions(), reason="spare")
     for n in r1.names:
         flown[n].append((r1.references[n], 5.0, t_join))
     for n in r2.names:
         R = r2.references[n]
         flown.setdefault(n, []).append((R, t_join, float(R["t"][-1]) + 2.0))
-    lines = ["agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"]
-    for n, parts in flown.items():
-        for R, a, b in parts:
-            for tm in np.arange(a, b - 1e-9, 0.1):
-                k = min(max(int(round((tm - R["t"][0]) * rate)), 0), len(R["t"]) - 1)
-                p, y, pi = R["pos"][k], R["yaw"][k], R["pitch"][k]
-                lines.append(",".join([n, f"{tm:.4f}", *(fmt(x) for x in (*p, y, pi, *p, y)),
-                                       ""]))
-    recs = [{"t": r.t, "t_switch": r.t_switch, "left": list(r.left), "joined": list(r.joined),
-             "reason": r.reason, "replan_wall_s": round(r.wall_s, 3),
-             "certificate": r.certificate, "cov_before": r.cov_before,
-             "cov_after": r.cov_after, "min_separation": r.min_separation,
-             "team": list(r.names)} for r in (r1, r2)]
-    fl = tmp_path / "flight"
-    fl.mkdir()
-    (fl / "flight.csv").write_text("\n".join(lines) + "\n")
-    doc = {"trajectories": "traj", "outcome": "completed",
-           "vehicles": [{"name": n} for n in flown], "reconfigurations": recs}
-    traj = tmp_path / "traj"  # the flight folder's sibling, as fly writes them
-    shutil.copytree(paper / "traj", traj)
-    (fl / "flight.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
-    shutil.copytree(paper / "plan", tmp_path / "plan")
+    fl = _flight_folder(paper, tmp_path, flown, (r1, r2), rate)
     out = tmp_path / "report"
     res = runner.invoke(app, ["report", str(fl), "-m", str(ROOT / "missions/paper_sim.yaml"),
                               "-o", str(out)])
@@ -309,6 +278,86 @@ def test_a_flight_with_a_leave_and_a_join_shows_its_segments(paper, tmp_path):
     before, after = total[np.searchsorted(t, 4.5) - 1], total[np.searchsorted(t, 4.5) + 1]
     assert after < before  # uav2's landmarks went to members that see them worse
     assert abs(total[-1] - r2.cov_after) <= 1e-3 * abs(r2.cov_after)
+
+
+def test_a_re_planning_in_flight_that_was_not_certified_is_amber(paper, tmp_path):
+    """The certificate verdict's amber case: the plan is certified, but the re-planning
+    after uav2's loss (a real one, capped at 0.2 s of planner time, so not a tessellation)
+    was not; the report says so in its panel, report.html and audit.yaml, naming when."""
+    from covplan.fly.replan import ReplanOptions, reconfigure
+    from covplan.mission import load_mission
+    from covplan.plan.folder import read_plan
+    from covplan.smooth.folder import read_trajectories
+
+    m = load_mission(ROOT / "missions/paper_sim.yaml")
+    plan = read_plan(paper / "plan")
+    tr = read_trajectories(paper / "traj")
+    refs = dict(tr.agents)
+    owners = {n: np.flatnonzero(plan.owner == i) for i, n in enumerate(plan.names)}
+    r = reconfigure(m, plan.landmarks, owners,
+                    [_state(n, refs[n], 5.0, tr.rate) for n in plan.names], ["uav2"], [],
+                    4.5, 5.0, tr.rate, ReplanOptions(duration=0.2), reason="link lost")
+    assert r.certificate["passed"] is False  # the record as fly writes it
+    flown = {n: [(refs[n], 0.0, 4.5 if n == "uav2" else 5.0)] for n in plan.names}
+    for n in r.names:
+        flown[n].append((r.references[n], 5.0, float(r.references[n]["t"][-1]) + 1.0))
+    fl = _flight_folder(paper, tmp_path, flown, [r], tr.rate)
+    out = tmp_path / "report"
+    res = runner.invoke(app, ["report", str(fl), "-m", str(ROOT / "missions/paper_sim.yaml"),
+                              "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    v = next(v for v in yaml.safe_load((out / "audit.yaml").read_text())["verdicts"]
+             if v["what"] == "certificate")
+    assert v["verdict"] == "amber", v
+    assert v["summary"] == "passed for the plan; re-planning in flight not certified at t = 4.5 s"
+    line = next(x for x in res.output.splitlines() if "Certificate" in x)
+    assert "AMBER" in line and v["summary"] in line
+    html = (out / "report.html").read_text()
+    assert v["summary"] in html
+
+
+def _state(name, R, tm, rate):  # type: ignore[no-untyped-def]
+    """A member's state at tm on its references R, as the fly loop hands it to reconfigure."""
+    from covplan.fly.replan import MemberState
+
+    k = min(int(round((tm - R["t"][0]) * rate)), len(R["t"]) - 1)
+    moving = k < len(R["t"]) - 1
+    y, p = float(R["yaw"][k]), float(R["pitch"][k])
+    u = np.array([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), np.sin(p)])
+    v = R["vel"][k] if moving else np.zeros(3)
+    return MemberState(name, R["pos"][k], v, u, R["pos"][k], v, R["acc"][k], y,
+                       float(R["yaw_rate"][k]) if moving else 0.0, p)
+
+
+def _flight_folder(paper, tmp_path, flown, recs, rate):  # type: ignore[no-untyped-def]
+    """A flight folder as `covplan fly` writes it with on_vehicle_loss: reconfigure, flown
+    poses = references: flight.csv from ``flown`` {name: [(references, from s, to s)]},
+    flight.yaml's reconfigurations from the records ``recs`` (covplan.fly.replan's
+    Reconfiguration), and the plan and traj folders beside it. Returns the flight folder."""
+    from covplan.io.folders import fmt
+
+    lines = ["agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"]
+    for n, parts in flown.items():
+        for R, a, b in parts:
+            for tm in np.arange(a, b - 1e-9, 0.1):
+                k = min(max(int(round((tm - R["t"][0]) * rate)), 0), len(R["t"]) - 1)
+                p, y, pi = R["pos"][k], R["yaw"][k], R["pitch"][k]
+                lines.append(",".join([n, f"{tm:.4f}", *(fmt(x) for x in (*p, y, pi, *p, y)),
+                                       ""]))
+    docs = [{"t": r.t, "t_switch": r.t_switch, "left": list(r.left), "joined": list(r.joined),
+             "reason": r.reason, "replan_wall_s": round(r.wall_s, 3),
+             "certificate": r.certificate, "cov_before": r.cov_before,
+             "cov_after": r.cov_after, "min_separation": r.min_separation,
+             "team": list(r.names)} for r in recs]
+    fl = tmp_path / "flight"
+    fl.mkdir()
+    (fl / "flight.csv").write_text("\n".join(lines) + "\n")
+    doc = {"trajectories": "traj", "outcome": "completed",
+           "vehicles": [{"name": n} for n in flown], "reconfigurations": docs}
+    shutil.copytree(paper / "traj", tmp_path / "traj")  # the flight folder's siblings
+    (fl / "flight.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    shutil.copytree(paper / "plan", tmp_path / "plan")
+    return fl
 
 
 def _mission_text(agents: str, rho: float = 0.5, duration: float = 2.0) -> str:
