@@ -54,7 +54,7 @@ def export_cmd(
     not the TOPPRA clock): every place it falls below rho is reported, with a --stagger that
     restores it.
 
-    Example:  covplan export traj -m missions/pier.yaml -o export
+    Example:  covplan export pier/traj -m missions/pier.yaml -o pier/export
     """
     from covplan.errors import InputError
     from covplan.export.export import export_fleet, parse_formats, place

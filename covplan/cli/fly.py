@@ -513,7 +513,7 @@ def fly_cmd(
     reconfigure a vehicle that is lost, low on battery, taken by its pilot or removed (type
     `remove NAME` and Enter while flying) leaves the team and the others re-plan.
 
-    Example:  covplan fly traj -m missions/paper_sim.yaml -o flight
+    Example:  covplan fly traj -m missions/paper_sim.yaml -o flight --dry-run
     """
     with errors():
         if output is None and not dry_run:

@@ -70,7 +70,7 @@ def plan_cmd(
     With --starts K the plan is the best of K runs; plan.yaml's `starts` lists every run's
     Cov and the one kept.
 
-    Example:  covplan plan -m missions/paper_sim.yaml -o plan --starts 2
+    Example:  covplan plan -m missions/paper_sim.yaml -o plan
     """
     with errors():
         mission = pick_mission(mission_arg, mission_opt)

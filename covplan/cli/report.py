@@ -30,7 +30,7 @@ def report_cmd(
     with its thresholds; then footprint (Fig. 1), snapshots (Fig. 2), coverage (Fig. 3),
     trajectories (Fig. 7), flight_coverage (Fig. 8), report.html, audit.yaml and unseen.ply.
 
-    Example:  covplan report out -m missions/paper_sim.yaml -o out/report
+    Example:  covplan report out -m missions/frost_lab.yaml -o out/report
     """
     from covplan.io.folders import atomic_folder
     from covplan.mission import load_mission

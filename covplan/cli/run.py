@@ -59,7 +59,7 @@ def run_cmd(
     not certified is a warning (recorded in traj/smooth.yaml), or with --strict stops the
     run before smoothing (exit 3).
 
-    Example:  covplan run -m missions/paper_sim.yaml -o out --sim
+    Example:  covplan run -m missions/frost_lab.yaml -o out --sim
     """
     with errors():
         from covplan.io.folders import staged_folder

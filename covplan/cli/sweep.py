@@ -157,7 +157,7 @@ def sweep_cmd(
     sweep.yaml, sweep.png and best/<n>/ (the best plan of each fleet size, with its
     mission.yaml) into the sweep folder. Ctrl-C keeps the finished runs.
 
-    Example:  covplan sweep -m missions/u_building.yaml -o sweep --agents 4:12:2 --standoff 4,5 --seed-count 4
+    Example:  covplan sweep -m missions/paper_sim.yaml -o sweep --agents 2:3 --seed-count 2 --duration 20
     """
     from covplan.mission import load_mission
     from covplan.sweep.folder import write_sweep

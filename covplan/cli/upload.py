@@ -26,7 +26,8 @@ def upload_cmd(
     with retries and timeouts, for the mission and the fence (MAV_MISSION_TYPE_FENCE). Then
     `covplan fly --auto` starts them, or QGroundControl does.
 
-    Example:  covplan upload export -m missions/pier.yaml
+    Example:  covplan upload pier/export -m missions/pier.yaml --vehicle p1=udpin:127.0.0.1:14560 \
+--vehicle p2=udpin:127.0.0.1:14561 --vehicle p3=udpin:127.0.0.1:14562
     """
     from covplan.cli.fly import parse_vehicle_overrides
     from covplan.errors import InputError

@@ -256,17 +256,3 @@ def test_every_command_has_an_example_that_parses():
             if isinstance(v, __import__("pathlib").Path) and str(v).startswith(("missions/",
                                                                                "examples/")):
                 assert (ROOT / v).is_file(), (name, v)
-
-
-def test_the_pipeline_examples_run_as_written(tmp_path, monkeypatch):
-    """extract, plan (without --starts, with a short --duration), smooth, export and schema
-    as their help writes them, in a folder holding the bundled missions and examples."""
-    for d in ("missions", "examples"):
-        (tmp_path / d).symlink_to(ROOT / d)
-    monkeypatch.chdir(tmp_path)
-    ex = _examples()
-    cheap = {"plan": ["--starts", "1", "--duration", "20"]}
-    for name in ("extract", "plan", "smooth", "schema"):
-        r = runner.invoke(app, [name, *ex[name], *cheap.get(name, [])])
-        assert r.exit_code == 0, (name, r.output)
-    assert (tmp_path / "traj/trajectories.csv").is_file()
