@@ -158,14 +158,18 @@ def max_threads() -> int:
 
 # -- compiling ahead: the first run's kernels, compiled in parallel processes --------------
 
-#: CPU seconds the planner's kernels take to compile once on one idle core (measured by
-#: bench/first_run.py on the 2-core reference machine); the first run's message scales it
-COMPILE_SECONDS = 40.0
+#: CPU seconds the planner's kernels take to compile once on one idle core, and the share of
+#: that work in compile_ahead's larger part (advance with the block kernels it calls: its
+#: process ends last); measured on the 2-core reference machine by
+#: ``python bench/first_run.py --compile``
+COMPILE_SECONDS = 36.0
+LARGEST_SHARE = 0.6
 
 
 def compile_estimate(processes: int) -> float:
-    """The wall seconds compile_ahead(processes) should take here: COMPILE_SECONDS shared
-    by the processes, slowed by what else runs (the load average), to 5 s."""
+    """The wall seconds compile_ahead(processes) should take here: the largest share of
+    COMPILE_SECONDS (all of it in one process), slowed by what else runs (the load
+    average), to 5 s."""
     cores = os.cpu_count() or 1
     try:
         busy = os.getloadavg()[0]
@@ -173,7 +177,8 @@ def compile_estimate(processes: int) -> float:
         busy = 0.0
     share = max(1, min(processes, cores))
     slow = max(1.0, (busy + share) / cores)
-    return max(5.0, 5.0 * round(COMPILE_SECONDS / share * slow / 5.0))
+    part = 1.0 if share == 1 else max(LARGEST_SHARE, 1.0 / share)
+    return max(5.0, 5.0 * round(COMPILE_SECONDS * part * slow / 5.0))
 
 
 def _dispatchers(module: object) -> dict[str, Any]:
