@@ -231,7 +231,8 @@ def shares(module: object, count: int) -> list[list[str]]:
     """The root kernels of ``module`` dealt into ``count`` shares of about equal compile
     work. The work of a root: the bytecode of it and of every kernel it calls (inlined or
     not: each compiles in the process that first needs it), less what its share already
-    compiles; the costliest root first, each to the share it leaves least loaded."""
+    compiles; the costliest root first, each to the share it leaves least loaded. Within a
+    share, the roots that need a kernel another share compiles come last (see waits)."""
     ds = _dispatchers(module)
     size = {n: len(d.py_func.__code__.co_code) for n, d in ds.items()}
     closure = {n: _closure(ds, n) for n in root_kernels(module)}
@@ -244,15 +245,21 @@ def shares(module: object, count: int) -> list[list[str]]:
         out[k].append(name)
         held[k] |= closure[name]
         load[k] += add[k]
-    # a root that calls a kernel another share also compiles goes last in its share, so
-    # that it finds that kernel in the cache rather than compiling it a second time at once
-    # (agent_sum calls _eval_block, which advance, in the other share, compiles first)
-    # (a kernel inlined into its callers is typed in each: it is not compiled on its own)
-    alone = {n for n, d in ds.items() if d.targetoptions.get("inline") != "always"}
     for k, names in enumerate(out):
-        others = set().union(*(h for j, h in enumerate(held) if j != k)) & alone
-        names.sort(key=lambda n: bool(closure[n] & others))
+        names.sort(key=lambda n: bool(waits(module, out, k, n)))
     return out
+
+
+def waits(module: object, dealt: list[list[str]], index: int, name: str) -> set[str]:
+    """The kernels that root ``name`` of share ``index`` calls and a share before it also
+    compiles (not inlined: a kernel inlined into its callers is typed in each, not compiled
+    on its own): _compile_share compiles ``name`` once those are in the cache, so that they
+    are compiled once, not in two processes at the same time (agent_sum calls _eval_block,
+    which advance, in share 0, compiles with the three footprints' block kernels)."""
+    ds = _dispatchers(module)
+    alone = {n for n, d in ds.items() if d.targetoptions.get("inline") != "always"}
+    before = set().union(*(_closure(ds, r) for j in range(index) for r in dealt[j]))
+    return _closure(ds, name) & before & alone
 
 
 def _python_kernels(module: object, compiled: set[str]) -> types.ModuleType:
@@ -270,11 +277,13 @@ def _python_kernels(module: object, compiled: set[str]) -> types.ModuleType:
     return proxy
 
 
-def _compile_share(index: int, count: int) -> None:
+def _compile_share(index: int, count: int, timeout: float = 120.0) -> None:
     """A compile_ahead process: the planner's warm-up with only share ``index`` of
-    ``count`` of the root kernels compiled (and cached); the parent stops it by closing
-    stdin."""
+    ``count`` of the root kernels compiled (and cached), in two rounds: first the roots that
+    need nothing an earlier share compiles, then, once that is in the cache (or after
+    ``timeout`` s), the others. The parent stops it by closing stdin."""
     import threading
+    import time
 
     from covplan.plan import kernels, planner
 
@@ -283,9 +292,20 @@ def _compile_share(index: int, count: int) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True).start()
-    mine = shares(kernels, count)[index]
-    planner.kernels = _python_kernels(kernels, set(mine))  # type: ignore[attr-defined]
-    planner.warm_up()
+    dealt = shares(kernels, count)
+    mine = dealt[index]
+    need = {n: waits(kernels, dealt, index, n) for n in mine}
+    first = {n for n in mine if not need[n]}
+    if first:
+        planner.kernels = _python_kernels(kernels, first)  # type: ignore[attr-defined]
+        planner.warm_up()
+    later = set().union(*need.values())
+    if later:
+        t_end = time.monotonic() + (timeout if CACHE_MODE != "none" else 0.0)
+        while not cache_is_warm(kernels, sorted(later)) and time.monotonic() < t_end:
+            time.sleep(0.2)
+        planner.kernels = _python_kernels(kernels, set(mine))  # type: ignore[attr-defined]
+        planner.warm_up()
 
 
 def compile_ahead(processes: int) -> None:
