@@ -162,7 +162,7 @@ def max_threads() -> int:
 #: that work in compile_ahead's larger part (advance with the block kernels it calls: its
 #: process ends last); measured on the 2-core reference machine by
 #: ``python bench/first_run.py --compile``
-COMPILE_SECONDS = 36.0
+COMPILE_SECONDS = 37.0
 LARGEST_SHARE = 0.6
 
 
