@@ -133,6 +133,23 @@ def njit(**kwargs):  # type: ignore[no-untyped-def]
     return decorate
 
 
+class InlineInto:
+    """An ``inline=`` cost model for :func:`njit`: the kernel's IR is inlined into the named
+    callers only; every other caller calls it compiled once. (Inlining types and lowers the
+    kernel again in each caller; a caller whose numbers depend on the inlining, as
+    footprint_values' do on _f_row's through loop-invariant hoisting under fastmath, keeps
+    it, so that its results stay bitwise those of the inlined code.)"""
+
+    def __init__(self, *callers: str) -> None:
+        self.callers = frozenset(callers)
+
+    def __call__(self, expr: Any, caller_ir: Any, callee_ir: Any) -> bool:
+        return caller_ir.func_id.func_name in self.callers
+
+    def __repr__(self) -> str:
+        return f"InlineInto({', '.join(sorted(self.callers))})"
+
+
 def _plain_types(d: Any) -> None:
     """Make the dispatcher ``d`` compile every signature for the argument types without
     their literal values (numba.core.types.unliteral)."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from covplan.plan._numba import njit, prange
+from covplan.plan._numba import InlineInto, njit, prange
 
 BLOCK = 1024
 PARALLEL_MIN_LANDMARKS = 4096  # below this, starting threads costs more than it saves
@@ -747,7 +747,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     return steps, STOP_DONE, trig, n_rec
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, inline=InlineInto("footprint_values", "partner_gains"), fastmath=FASTMATH)
 def _f_row(FP, i, px, py, pz, ux, uy, uz, lx, ly, lz, vx, vy, vz):  # pragma: no cover
     """f of agent i's footprint (row i of FP: (15) or the camera's) for one landmark."""
     if _is_rect(FP, i):

@@ -66,3 +66,30 @@ def test_the_estimate_scales_with_the_share_and_the_load(monkeypatch):
     monkeypatch.setattr(_numba.os, "getloadavg", lambda: (4.0, 0.0, 0.0))  # 3 times as slow
     assert _numba.compile_estimate(2) == 5 * round(3 * _numba.COMPILE_SECONDS *
                                                    _numba.LARGEST_SHARE / 5)
+
+
+@_numba.njit(inline=_numba.InlineInto("_into_here"))
+def _bump(x):  # pragma: no cover - compiled
+    return x + 1.0
+
+
+@_numba.njit()
+def _into_here(x):  # pragma: no cover - compiled
+    return _bump(x)
+
+
+@_numba.njit()
+def _called_here(x):  # pragma: no cover - compiled
+    return _bump(x)
+
+
+def test_a_kernel_is_inlined_into_the_named_callers_only():
+    """_f_row is inlined into footprint_values and partner_gains (their numbers stay those
+    of the inlined code) and compiled once for the others."""
+    assert _into_here(1.0) == 2.0
+    assert _bump.signatures == []  # inlined: nothing compiled on its own
+    assert _called_here(1.0) == 2.0
+    assert len(_bump.signatures) == 1
+    opt = kernels._f_row.targetoptions["inline"]
+    assert isinstance(opt, _numba.InlineInto)
+    assert opt.callers == {"footprint_values", "partner_gains"}
