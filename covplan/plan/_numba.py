@@ -115,11 +115,54 @@ def configure_cache(module_dirs: Iterable[Path] | None = None, user_dir: str | N
     return CACHE_MODE
 
 
-def njit(*args, **kwargs):  # type: ignore[no-untyped-def]
-    """numba.njit, without ``cache`` when configure_cache found no place for one."""
+def njit(**kwargs):  # type: ignore[no-untyped-def]
+    """numba.njit, without ``cache`` when configure_cache found no place for one, and one
+    specialisation per argument types: a constant argument in a kernel's call to another
+    (``_f_row(FP, 0, ...)``) compiles the callee for its plain type, not once more for the
+    literal (numba's default), which cost the first run about 3 s of compiling. Kernels
+    inlined into their callers (``inline="always"``) are typed in place and left alone."""
     if CACHE_MODE == "none":
         kwargs.pop("cache", None)
-    return numba.njit(*args, **kwargs)
+
+    def decorate(func):  # type: ignore[no-untyped-def]
+        d = numba.njit(**kwargs)(func)
+        if kwargs.get("inline") != "always":
+            _plain_types(d)
+        return d
+
+    return decorate
+
+
+class InlineInto:
+    """An ``inline=`` cost model for :func:`njit`: the kernel's IR is inlined into the named
+    callers only; every other caller calls it compiled once. (Inlining types and lowers the
+    kernel again in each caller; a caller whose numbers depend on the inlining, as
+    footprint_values' do on _f_row's through loop-invariant hoisting under fastmath, keeps
+    it, so that its results stay bitwise those of the inlined code.)"""
+
+    def __init__(self, *callers: str) -> None:
+        self.callers = frozenset(callers)
+
+    def __call__(self, expr: Any, caller_ir: Any, callee_ir: Any) -> bool:
+        return caller_ir.func_id.func_name in self.callers
+
+    def __repr__(self) -> str:
+        return f"InlineInto({', '.join(sorted(self.callers))})"
+
+
+def _plain_types(d: Any) -> None:
+    """Make the dispatcher ``d`` compile every signature for the argument types without
+    their literal values (numba.core.types.unliteral)."""
+    from numba.core import types as nbtypes
+
+    compile_sig = d.compile
+
+    def compile(sig):  # type: ignore[no-untyped-def]
+        if isinstance(sig, tuple):
+            sig = tuple(nbtypes.unliteral(t) for t in sig)
+        return compile_sig(sig)
+
+    d.compile = compile
 
 
 configure_cache()
@@ -132,14 +175,18 @@ def max_threads() -> int:
 
 # -- compiling ahead: the first run's kernels, compiled in parallel processes --------------
 
-#: CPU seconds the planner's kernels take to compile once on one idle core (measured by
-#: bench/first_run.py on the 2-core reference machine); the first run's message scales it
-COMPILE_SECONDS = 40.0
+#: CPU seconds the planner's kernels take to compile once on one idle core, and the share of
+#: that work in compile_ahead's larger part (advance with the block kernels it calls: its
+#: process ends last); measured on the 2-core reference machine by
+#: ``python bench/first_run.py --compile``
+COMPILE_SECONDS = 37.0
+LARGEST_SHARE = 0.6
 
 
 def compile_estimate(processes: int) -> float:
-    """The wall seconds compile_ahead(processes) should take here: COMPILE_SECONDS shared
-    by the processes, slowed by what else runs (the load average), to 5 s."""
+    """The wall seconds compile_ahead(processes) should take here: the largest share of
+    COMPILE_SECONDS (all of it in one process), slowed by what else runs (the load
+    average), to 5 s."""
     cores = os.cpu_count() or 1
     try:
         busy = os.getloadavg()[0]
@@ -147,7 +194,8 @@ def compile_estimate(processes: int) -> float:
         busy = 0.0
     share = max(1, min(processes, cores))
     slow = max(1.0, (busy + share) / cores)
-    return max(5.0, 5.0 * round(COMPILE_SECONDS / share * slow / 5.0))
+    part = 1.0 if share == 1 else max(LARGEST_SHARE, 1.0 / share)
+    return max(5.0, 5.0 * round(COMPILE_SECONDS * part * slow / 5.0))
 
 
 def _dispatchers(module: object) -> dict[str, Any]:
@@ -200,7 +248,8 @@ def shares(module: object, count: int) -> list[list[str]]:
     """The root kernels of ``module`` dealt into ``count`` shares of about equal compile
     work. The work of a root: the bytecode of it and of every kernel it calls (inlined or
     not: each compiles in the process that first needs it), less what its share already
-    compiles; the costliest root first, each to the share it leaves least loaded."""
+    compiles; the costliest root first, each to the share it leaves least loaded. Within a
+    share, the roots that need a kernel another share compiles come last (see waits)."""
     ds = _dispatchers(module)
     size = {n: len(d.py_func.__code__.co_code) for n, d in ds.items()}
     closure = {n: _closure(ds, n) for n in root_kernels(module)}
@@ -213,7 +262,21 @@ def shares(module: object, count: int) -> list[list[str]]:
         out[k].append(name)
         held[k] |= closure[name]
         load[k] += add[k]
+    for k, names in enumerate(out):
+        names.sort(key=lambda n: bool(waits(module, out, k, n)))
     return out
+
+
+def waits(module: object, dealt: list[list[str]], index: int, name: str) -> set[str]:
+    """The kernels that root ``name`` of share ``index`` calls and a share before it also
+    compiles (not inlined: a kernel inlined into its callers is typed in each, not compiled
+    on its own): _compile_share compiles ``name`` once those are in the cache, so that they
+    are compiled once, not in two processes at the same time (agent_sum calls _eval_block,
+    which advance, in share 0, compiles with the three footprints' block kernels)."""
+    ds = _dispatchers(module)
+    alone = {n for n, d in ds.items() if d.targetoptions.get("inline") != "always"}
+    before = set().union(*(_closure(ds, r) for j in range(index) for r in dealt[j]))
+    return _closure(ds, name) & before & alone
 
 
 def _python_kernels(module: object, compiled: set[str]) -> types.ModuleType:
@@ -231,11 +294,13 @@ def _python_kernels(module: object, compiled: set[str]) -> types.ModuleType:
     return proxy
 
 
-def _compile_share(index: int, count: int) -> None:
+def _compile_share(index: int, count: int, timeout: float = 120.0) -> None:
     """A compile_ahead process: the planner's warm-up with only share ``index`` of
-    ``count`` of the root kernels compiled (and cached); the parent stops it by closing
-    stdin."""
+    ``count`` of the root kernels compiled (and cached), in two rounds: first the roots that
+    need nothing an earlier share compiles, then, once that is in the cache (or after
+    ``timeout`` s), the others. The parent stops it by closing stdin."""
     import threading
+    import time
 
     from covplan.plan import kernels, planner
 
@@ -244,9 +309,20 @@ def _compile_share(index: int, count: int) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True).start()
-    mine = shares(kernels, count)[index]
-    planner.kernels = _python_kernels(kernels, set(mine))  # type: ignore[attr-defined]
-    planner.warm_up()
+    dealt = shares(kernels, count)
+    mine = dealt[index]
+    need = {n: waits(kernels, dealt, index, n) for n in mine}
+    first = {n for n in mine if not need[n]}
+    if first:
+        planner.kernels = _python_kernels(kernels, first)  # type: ignore[attr-defined]
+        planner.warm_up()
+    later = set().union(*need.values())
+    if later:
+        t_end = time.monotonic() + (timeout if CACHE_MODE != "none" else 0.0)
+        while not cache_is_warm(kernels, sorted(later)) and time.monotonic() < t_end:
+            time.sleep(0.2)
+        planner.kernels = _python_kernels(kernels, set(mine))  # type: ignore[attr-defined]
+        planner.warm_up()
 
 
 def compile_ahead(processes: int) -> None:
