@@ -60,8 +60,11 @@ class FlyOptions:
     battery_reserve %, a mode taken or an operator's removal ends the flight, or takes the
     vehicle out of the team and re-plans the others); on_leave: hold | land | rtl, where a
     vehicle that leaves and still listens is sent; reconfigure_lead s: the new references take
-    over this long after the loss was detected; switch_margin s: a switch time closer than this
-    when the new references are ready is missed (they are retimed). rest_time s: a landed
+    over this long after the loss was detected at the earliest (later when the re-planning
+    takes longer: the team holds meanwhile); stop_accel m/s^2: on a team change the team stops
+    along its references (covplan.fly.pause) adding at most this much acceleration, and holds
+    still there until its new references; switch_margin s: a change of references is handed
+    out at least this long ahead of its time. rest_time s: a landed
     vehicle's rest pose is the median of this long of its positions, refused when they spread
     beyond rest_spread m around it or it lies more than home_tolerance m above or below the
     home position; max_speed m/s: a position farther from the last than this speed allows
@@ -111,6 +114,7 @@ class FlyOptions:
     on_leave: str = Fly.on_leave
     reconfigure_lead: float = Fly.reconfigure_lead
     switch_margin: float = 0.1
+    stop_accel: float = 1.0
     rest_time: float = Fly.rest_time
     rest_spread: float = Fly.rest_spread
     home_tolerance: float = Fly.home_tolerance

@@ -1,13 +1,22 @@
 """The team's reconfiguration in flight: when a vehicle leaves (the supervisor) or a spare
-joins (its pilot), re-plan the team in the worker process (covplan.fly.replan_worker) while
-everybody streams what it has, retime the new references when their switch time was missed,
-check them (separation, keep-in box, numbers), then hand them out on the common clock; each
-change is recorded for flight.yaml, also when it fails (the team then keeps, and holds, its
-references).
+joins (its pilot), the team stops along its references (covplan.fly.pause: one time map for
+every member, so no pair comes closer than its certified references did) and holds still
+there, streaming, while the worker process (covplan.fly.replan_worker) re-plans from the
+stop; the new references, which start still at the stop, are checked (separation, keep-in
+box, numbers) and handed out on the common clock, from the planned switch time or, when the
+re-planning ended later, from then (shifted: a still start fits any time). A re-planning
+that was late never makes the references jump ahead. Each change is recorded for
+flight.yaml, also when it fails: the team then speeds up again along the references it
+stopped from, shifted by the pause.
+
+What the autopilots do meanwhile: they fly the hold setpoints streamed (PX4 stays in
+Offboard while setpoints come within COM_OF_LOSS_T; ArduPilot's GUIDED holds its last
+target anyway), as they would a pause an operator asked for.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import queue
 import threading
@@ -19,6 +28,7 @@ from covplan.errors import CovplanError
 from covplan.fly.folder import plain
 from covplan.fly.frames import ned_to_enu
 from covplan.fly.options import FlightError
+from covplan.fly.pause import grid, paused, shifted, stop_time, then
 from covplan.fly.replan_worker import ReplanContext, Replanner
 from covplan.fly.state import Fleet, VehicleRun, ref_at
 from covplan.io.folders import sig
@@ -110,37 +120,79 @@ class Reconfigurer:
                            np.array(p, dtype=float), np.array(v, dtype=float),
                            np.array(a, dtype=float), float(yaw), float(w), float(pitch))
 
+    def _stop(self, team: list[str], t: float) -> tuple[float, float, dict[str, dict]]:
+        """The team stops along its references (covplan.fly.pause, one time map for all) from
+        the next switch time on: (t_b s, the stop's duration s, the references in force each
+        member stopped from, by name), its pending references handed out."""
+        o, rate = self.opt, self.fleet.traj.rate
+        by = {r.name: r for r in self.fleet.runs}
+        with self.fleet.lock:
+            runs = [by[n] for n in team if not by[n].left]
+            t_b = max(t, self.fleet.clock()) + o.switch_margin
+            t_b = max([t_b, *(r.pending[0] for r in runs if r.pending is not None)])
+            src = {}
+            for r in runs:
+                pend = r.pending
+                src[r.name] = pend[1] if pend is not None and pend[0] <= t_b + 1e-9 else r.ref
+            T = stop_time(list(src.values()), t_b, o.stop_accel, 2.0 / rate)
+            for r in runs:
+                r.pending = (t_b, paused(src[r.name], t_b, T, rate))
+        return t_b, T, src
+
+    def _resume(self, stop: tuple[float, float, dict[str, dict]]) -> None:
+        """A re-planning that failed: the team speeds up again along the references it stopped
+        from (the same time map), shifted by the pause; the flight's end with them."""
+        t_b, T, src = stop
+        rate = self.fleet.traj.rate
+        by = {r.name: r for r in self.fleet.runs}
+        with self.fleet.lock:
+            t_go = max(t_b + T, self.fleet.clock() + self.opt.switch_margin)
+            for n, refs in src.items():
+                run = by[n]
+                if not run.left:
+                    run.pending = (t_b, paused(refs, t_b, T, rate, t_go))
+            self.fleet.end += t_go - t_b
+
     def _reconfigure(self, kind: str, name: str, reason: str, t: float) -> None:
-        """One team change: re-plan (worker process) while everybody streams what it has,
-        retime when the switch time was missed, check, then hand out the new references."""
+        """One team change: the team stops along its references (it holds there, streaming,
+        for as long as the re-planning takes), the worker process re-plans from the stop,
+        the new references (still at the stop at their start) are checked and handed out
+        on the common clock, from t + reconfigure_lead at the earliest, later when the
+        re-planning ended later (they are shifted: starting still, they fit any time)."""
         o, rate = self.opt, self.fleet.traj.rate
         by = {r.name: r for r in self.fleet.runs}
         assert self.replanner is not None and self.replan is not None
-        t_switch = max(t, self.fleet.clock()) + o.reconfigure_lead
         with self.fleet.lock:  # every member before the change (owners' keys), leavers included
             team = [n for n in self.owners if n in by]
         if kind == "join" and by[name].left:
             return
-        states = [self._state(by[n], t_switch) for n in team]
-        joined = [self._state(by[name], t_switch)] if kind == "join" else []
-        # the leaver of this event, and any member lost meanwhile whose own event is queued
-        left = [name] if kind == "leave" else []
-        owners = {n: np.asarray(v) for n, v in self.owners.items()}
         wall = time.monotonic()
-        r = self.replanner.call("reconfigure", owners, states, left, joined, t, t_switch, rate,
-                                reason=reason)
-        retimed = 0
-        while self.fleet.clock() > r.t_switch - o.switch_margin and retimed < 3:
-            t2 = self.fleet.clock() + max(o.switch_margin * 2, 0.2)
-            r = self.replanner.call("retime", r, [self._state(by[n], t2) for n in r.names],
-                                    t2, rate)
-            retimed += 1
+        stop = self._stop(team, t)
+        t_still = stop[0] + stop[1]
+        # on the stop's sample times (the references' rows stay evenly spaced)
+        t_switch = grid(max(t + o.reconfigure_lead, t_still), stop[0], rate)
+        try:
+            states = [self._state(by[n], t_switch) for n in team]
+            joined = [self._state(by[name], t_switch)] if kind == "join" else []
+            # the leaver of this event, and any member lost meanwhile whose own event is queued
+            left = [name] if kind == "leave" else []
+            owners = {n: np.asarray(v) for n, v in self.owners.items()}
+            r = self.replanner.call("reconfigure", owners, states, left, joined, t, t_switch,
+                                    rate, reason=reason)
+        except BaseException:
+            self._resume(stop)
+            raise
+        late = grid(max(0.0, self.fleet.clock() + o.switch_margin - r.t_switch), 0.0, rate)
+        if late > 0:  # the team held at its stop meanwhile: its new references start later
+            r = dataclasses.replace(r, t_switch=r.t_switch + late, references={
+                n: shifted(refs, late) for n, refs in r.references.items()})
         wall = time.monotonic() - wall
         problem = self._check(r)
         rec = {"t": round(float(r.t), 3), "t_switch": round(float(r.t_switch), 3),
+               "t_stop": round(float(t_still), 3), "held_s": round(float(late), 3),
                "left": list(r.left), "joined": list(r.joined), "reason": r.reason or reason,
                "replan_wall_s": round(float(r.wall_s), 3), "wall_s": round(wall, 3),
-               "retimed": retimed, "certificate": plain(r.certificate),
+               "certificate": plain(r.certificate),
                "cov_before": sig(r.cov_before, 6), "cov_after": sig(r.cov_after, 6),
                "min_separation": sig(r.min_separation, 4), "team": list(r.names),
                "converged": bool(r.converged), "applied": not problem,
@@ -148,6 +200,7 @@ class Reconfigurer:
                                         "direction": [sig(x, 6) for x in s.direction]}
                                for s in joined}}
         if problem:
+            self._resume(stop)
             rec["error"] = problem
             self.fleet.reconfigurations.append(rec)
             self.fleet.events.append(f"{self.fleet.clock():.1f} s: new references refused: "
@@ -159,7 +212,12 @@ class Reconfigurer:
                 run = by.get(n)
                 if run is None or run.left:
                     continue
-                run.pending = (float(r.t_switch), {k: np.asarray(v) for k, v in refs.items()})
+                refs = {k: np.asarray(v) for k, v in refs.items()}
+                if n in stop[2]:  # its stop, held until the switch, then the new references
+                    run.pending = (stop[0], then(paused(stop[2][n], stop[0], stop[1], rate),
+                                                 refs, rate))
+                else:
+                    run.pending = (float(r.t_switch), refs)
                 run.ends_early = False
                 if run.role == "spare" and n not in self.fleet.team:
                     self.fleet.team.append(n)

@@ -85,7 +85,8 @@ class SimSpawn:
     opt: SimOptions | None = None
 
 
-MAX_STEP = 0.04  # s: the longest physics step (a loaded machine runs fewer, longer steps)
+MAX_STEP = 0.01  # s: the longest physics step (a late round is integrated in steps of this)
+CATCH_UP = 2.0  # s: a round later than this integrates only this much (the fleet stood still)
 
 
 class SimFleet:
@@ -132,9 +133,12 @@ class SimFleet:
         self.stop()
 
     def run(self) -> None:
-        """The physics at ``rate`` Hz on the wall clock, as a vehicle's own: a step that comes
-        late integrates the time that passed (up to MAX_STEP s, in one step), and the
-        heartbeat goes out every second of wall time, however loaded the machine is."""
+        """The physics at ``rate`` Hz on the wall clock, as a vehicle's own: a round that comes
+        late (the test's process starved of CPU) integrates all the time that passed, in steps
+        of at most MAX_STEP s (up to CATCH_UP s), under the setpoints it last read, as a real
+        vehicle flies on while its ground station is slow; it never flies in slow motion
+        behind the wall clock the references are timed on. The heartbeat goes out every
+        second of wall time, however loaded the machine is."""
         dt = 1.0 / self.opt.rate
         k = 0
         next_t = last = time.monotonic()
@@ -142,16 +146,19 @@ class SimFleet:
         sim_t = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
-            step = min(max(now - last, dt), MAX_STEP)
+            span = min(max(now - last, dt), CATCH_UP)
+            n = max(1, math.ceil(span / MAX_STEP - 1e-9))
+            step = span / n
             last = now
-            sim_t += step
+            sim_t += span
             heartbeat = now - beat >= 1.0
             beat = now if heartbeat else beat
             for v in self.vehicles.values():
                 v.poll()
                 v.estimator()
-                v.step(step)
-                v.battery_step(step)
+                for _ in range(n):
+                    v.step(step)
+                v.battery_step(span)
                 if v.mission is not None:
                     v.mission.update()
                 if heartbeat:

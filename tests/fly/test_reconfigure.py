@@ -140,10 +140,25 @@ def flight_rows(folder: Path) -> dict[str, np.ndarray]:
             {r["agent"] for r in rows}}
 
 
-def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tmp_path):
+def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tmp_path,
+                                                                      monkeypatch):
     """uav2's link dies while the team surveys from the plan's tessellation: the other three
     re-plan from there, switch on the common clock without a setpoint gap, keep rho, and hold
-    a certified tessellation whose Cov is the offline planner's with the same leave."""
+    a certified tessellation whose Cov is the offline planner's with the same leave. The
+    re-planning takes 4 s more than it does (a loaded ground station): the team holds still
+    at its stop meanwhile and its new references start from there, later (never a jump
+    ahead along them: every member's tracking error stays small)."""
+    from covplan.fly.replan_worker import Replanner
+
+    slow = Replanner.call
+
+    def call(self, fn, *args, **kwargs):
+        out = slow(self, fn, *args, **kwargs)
+        if fn == "reconfigure":
+            time.sleep(4.0)
+        return out
+
+    monkeypatch.setattr(Replanner, "call", call)
     traj = read_trajectories(paper / "traj")
     starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
     ports = dict(zip(NAMES, free_udp_ports(4), strict=True))
@@ -173,6 +188,9 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     assert rec["left"] == ["uav2"] and rec["joined"] == [] and rec["applied"], rec
     assert rec["reason"].startswith("link lost") and rec["team"] == team
     assert rec["t_switch"] > rec["t"] and rec["converged"] and rec["certificate"]["passed"]
+    # it held at its stop until the late re-planning, then switched from there
+    assert rec["held_s"] >= 2.0 and rec["t_switch"] >= rec["t"] + 4.0, rec
+    assert rec["t_stop"] <= rec["t"] + 1.5 and rec["wall_s"] >= 4.0, rec
     t_end = yaml.safe_load((paper / "plan" / "plan.yaml").read_text())["t_end"]
     want = offline_cov(paper, [{"t": t_end + 1.0, "leave": "uav2"}])
     assert abs(rec["cov_after"] - want) <= 0.01 * abs(want), (rec["cov_after"], want)
@@ -180,6 +198,7 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     assert by["uav2"]["status"] == "left" and by["uav2"]["left_at"] == pytest.approx(rec["t"])
     for n in team:
         assert by[n]["status"] == "completed" and by[n]["final_error"] < 0.15, by[n]
+        assert by[n]["max_error"] < 0.3, by[n]
     rows = flight_rows(tmp_path / "flight")
     assert rows["uav2"].max() <= by["uav2"]["left_at"] + 0.05  # no rows after it left
     assert all(rows[n].max() > rec["t_switch"] for n in team)

@@ -168,3 +168,71 @@ def test_inconsistent_input_is_one_clear_error(flown):
     close = dataclasses.replace(states[0], name="spare", position=states[0].position + 0.1)
     with pytest.raises(InputError, match="would join"):
         reconfigure(m, lm, own, states, [], [close], 0.0, 0.0, RATE, ReplanOptions())
+
+
+def _refs(a) -> dict[str, np.ndarray]:
+    """An agent trajectory as the fly loop's reference columns (mission clock)."""
+    return {"t": np.asarray(a.t, dtype=float), "pos": a.position, "vel": a.velocity,
+            "acc": a.acceleration, "yaw": a.yaw, "yaw_rate": a.yaw_rate, "pitch": a.pitch}
+
+
+def _closest(sets: list[dict[str, np.ndarray]]) -> float:
+    n = min(len(s["t"]) for s in sets)
+    P = np.stack([s["pos"][:n] for s in sets], axis=1)
+    return min(float(np.linalg.norm(P[:, i] - P[:, j], axis=1).min())
+               for i in range(len(sets)) for j in range(i + 1, len(sets)))
+
+
+def test_the_team_stops_along_its_references_on_one_time_map_and_goes_on(flown):
+    """The pause a team change starts with (covplan.fly.pause): from the moving references
+    (position and velocity continuous) to still poses on them, within the added acceleration,
+    every member on one time map (no pair closer than over the same stretch of their
+    references); resumed, the references go on shifted by the pause; new references that
+    start later are joined on one evenly sampled set."""
+    from covplan.fly.pause import grid, paused, stop_time, then
+    from covplan.fly.state import ref_at
+
+    _, _, _, trajs = flown
+    src = [_refs(a) for a in trajs.values()]
+    t_b, accel = 5.0, 0.5
+    assert min(float(np.linalg.norm(ref_at(s, t_b, RATE)[1])) for s in src) > 0.05  # moving
+    T = stop_time(src, t_b, accel, 0.01)
+    assert T > 0.05
+    stops = [paused(s, t_b, T, RATE) for s in src]
+    for s, b in zip(src, stops, strict=True):
+        np.testing.assert_allclose(b["pos"][0], ref_at(s, t_b, RATE)[0], atol=1e-9)
+        np.testing.assert_allclose(b["vel"][0], ref_at(s, t_b, RATE)[1], atol=1e-9)
+        assert np.all(b["vel"][-1] == 0) and b["yaw_rate"][-1] == 0
+        np.testing.assert_allclose(b["pos"][-1], [np.interp(t_b + T / 2, s["t"], s["pos"][:, i])
+                                                  for i in range(3)], atol=1e-9)
+        # the velocity is the positions' own, and the slowing down adds at most accel
+        fd = np.diff(b["pos"], axis=0) * RATE
+        np.testing.assert_allclose(fd, (b["vel"][1:] + b["vel"][:-1]) / 2, atol=0.02)
+        added = np.linalg.norm(np.diff(b["vel"], axis=0) * RATE, axis=1).max()
+        assert added <= float(np.linalg.norm(s["acc"], axis=1).max()) + accel + 0.05
+        # yaw continuous (the references' own branch)
+        assert np.abs(np.diff(b["yaw"])).max() < 0.1
+    window = [{"t": s["t"][k], "pos": s["pos"][k]} for s in src
+              for k in [(s["t"] >= t_b - 1e-9) & (s["t"] <= t_b + T + 1e-9)]]
+    assert _closest(stops) >= _closest(window) - 1e-9
+    # resumed 3 s after the stop: the references again, 3 s + T later
+    t_go = t_b + T + 3.0
+    for s in src:
+        go = paused(s, t_b, T, RATE, t_go)
+        assert np.abs(np.diff(go["t"]) - 1 / RATE).max() < 1e-9
+        for w in (t_go + T + 0.5, t_go + T + 2.0):
+            p, v = ref_at(go, w, RATE)[:2]
+            q = [np.interp(w - (t_go - t_b), s["t"], s["pos"][:, i]) for i in range(3)]
+            np.testing.assert_allclose(p, q, atol=0.01)  # (ref_at: the nearest sample)
+        # still from the stop to t_go
+        mid = (go["t"] > t_b + T) & (go["t"] < t_go)
+        assert mid.any() and np.all(go["vel"][mid] == 0)
+    # new references from a later switch, after the stop held
+    t_sw = grid(t_b + T + 1.234, t_b, RATE)
+    assert t_sw >= t_b + T + 1.234 and abs((t_sw - t_b) * RATE - round((t_sw - t_b) * RATE)) < 1e-6
+    new = {**{c: np.repeat(stops[0][c][-1:], 50, axis=0) for c in stops[0]},
+           "t": t_sw + np.arange(50) / RATE}
+    j = then(stops[0], new, RATE)
+    assert np.abs(np.diff(j["t"]) - 1 / RATE).max() < 1e-9 and j["t"][0] == t_b
+    assert np.abs(j["pos"][len(stops[0]["t"]):] - stops[0]["pos"][-1]).max() < 1e-12
+    assert np.all(j["vel"][len(stops[0]["t"]) - 1:] == 0)
