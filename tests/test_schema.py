@@ -103,6 +103,7 @@ NOT_EXPRESSIBLE = {
     "agents[1].name: duplicate agent name 'a'": "a name unique across the list's items",
     "agents[1].position: agents 'a' and 'b' start": "a separation between starts",
     "footprint.beta: expected alpha > beta": "a comparison of two keys",
+    "fly.stall_time: expected less than fly.link_timeout (2 s": "a comparison of two keys",
     "footprint.beta: expected a finite number": "NaN: JSON has no NaN and the bounds let it by",
     "planner.dt: expected a finite number": "infinity: JSON has none and the bounds let it by",
     "events[0].leave: no agent 'zz'": "a name that refers to the team",
@@ -221,13 +222,14 @@ FULL = {
             "hold": 5, "on_abort": "hold", "on_finish": "land",
             "vehicles": {"a": {"connection": "udpin:0.0.0.0:14540", "origin": [0, 0, 0],
                                "gimbal": "auto", "ground": "auto", "airborne_start": False,
-                               "autopilot": "px4", "signing_key": "a.key"}},
+                               "autopilot": "px4", "signing_key": "a.key", "drag": 0.5}},
             "signing_key": "fleet.key",
             "ready_timeout": 120, "start_tolerance": 0.1, "start_timeout": 30, "capture": False,
             "ground_tolerance": 0.5, "still_speed": 0.1, "on_vehicle_loss": "abort",
             "battery_reserve": 20, "on_leave": "land", "reconfigure_lead": 1.5,
             "spares": {"s1": {"connection": "udpin:0.0.0.0:14541"}}, "max_transit": 100,
-            "rest_time": 2, "rest_spread": 0.25, "home_tolerance": 1, "max_speed": 20},
+            "rest_time": 2, "rest_spread": 0.25, "home_tolerance": 1, "max_speed": 20,
+            "drag": 1.0, "stall_time": 0.5, "silence_abort": 10},
     "obstacles": [[8, 8, 8]],
     "geo": {"lat": 47.5, "lon": 8.5, "alt": 400, "heading": 90},
     "export": {"autopilot": "px4", "tolerance": 0.1, "yaw_tolerance": 10, "speed": 1,
@@ -247,7 +249,8 @@ CROSS_FIELD = ("expected alpha > beta", "expected max_interval >= min_interval",
                "wider than 4 transitions", "expected half the field of view",
                "expected transition_deg below camera.max_incidence_deg",
                "expected a ground sampling distance reached beyond range min",
-               "expected a field of view below 180 deg with gsd_mm")
+               "expected a field of view below 180 deg with gsd_mm",
+               "expected less than fly.link_timeout")
 
 
 def _deref(s: dict[str, Any]) -> tuple[dict[str, Any], str | None]:

@@ -120,9 +120,9 @@ class FlyOptions:
     home_tolerance: float = Fly.home_tolerance
     max_speed: float = Fly.max_speed
     signing_key: Path | None = Fly.signing_key  # the fleet's, for a vehicle without a spec
-    stall_time: float = 0.5
-    silence_abort: float = 10.0
-    drag: float | None = None
+    stall_time: float = Fly.stall_time
+    silence_abort: float = Fly.silence_abort
+    drag: float | None = Fly.drag  # the fleet's; a vehicle's own wins (stream.drag_of)
     rejoin_time: float = 1.0
     rejoin_accel: float = 1.0
 

@@ -25,7 +25,7 @@ from covplan.fly.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_t
 from covplan.fly.options import Abort, FlightError
 from covplan.fly.prepare import Preparation
 from covplan.fly.state import Fleet, VehicleRun, hold_ref
-from covplan.fly.stream import FF_PARAMS, feed_forward, feed_forward_of, rejoin
+from covplan.fly.stream import FF_PARAMS, drag_of, feed_forward, feed_forward_of, rejoin
 
 if TYPE_CHECKING:
     from covplan.fly.reconfigure import Reconfigurer
@@ -151,7 +151,7 @@ class Pilot:
         # a quintic's peak speed is 1.875 dist / T and its peak acceleration 5.77 dist / T^2
         dur = max(1.875 * dist / o.transit_speed, math.sqrt(10 / math.sqrt(3) * dist /
                                                             o.transit_accel))
-        ff = feed_forward_of(link.autopilot, link.params, o.drag)
+        ff = feed_forward_of(link.autopilot, link.params, drag_of(run, o.drag))
         yaw_start = float(yaw_enu_to_ned(run.frame.yaw_to_local(start_yaw)))
         still_since: float | None = None
         while True:

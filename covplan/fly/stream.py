@@ -107,6 +107,13 @@ def feed_forward_of(autopilot: str, params: dict[str, float], drag: float | None
     return FeedForward(float(drag), kd[0], kd[1], min(lead, MAX_LEAD))
 
 
+def drag_of(run: VehicleRun, drag: float | None) -> float | None:
+    """The drag (1/s) to feed forward for run: its vehicle's own (fly.vehicles.NAME.drag),
+    else the fleet's ``drag`` (fly.drag; None: from the vehicle's parameters)."""
+    own = getattr(run.spec, "drag", None)
+    return drag if own is None else float(own)
+
+
 def feed_forward(v: np.ndarray, a: np.ndarray, ff: FeedForward) -> np.ndarray:
     """The acceleration to send (m/s^2, any frame whose z is vertical, shape (3,)) for the
     reference velocity v (m/s) and acceleration a (m/s^2): (1 + kd) a + drag v."""
@@ -194,7 +201,7 @@ class SetpointStream:
         ff = self.ff.get(run.name)
         if ff is None:
             ff = self.ff[run.name] = feed_forward_of(run.link.autopilot, run.link.params,
-                                                     self.opt.drag)
+                                                     drag_of(run, self.opt.drag))
         rj = self.rejoins.get(run.name)
         if rj is None and ts >= 0 and run.phase == "stream" and run.role == "member" and \
                 run.switches == 0:

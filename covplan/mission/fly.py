@@ -43,6 +43,8 @@ class Vehicle:
         "a file holding the vehicle's 32-byte MAVLink 2 signing key (raw or 64 hex digits; "
         "relative to the mission file): everything sent is signed, only what is signed with "
         "it is admitted (null: fly.signing_key)", None, schema={"type": "string", "minLength": 1})
+    drag: float | None = key("1/s, this airframe's linear drag per unit mass, fed forward as "
+                             "drag * velocity (null: fly.drag)", None, ge=0)
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,14 @@ class Fly:
     rest_time s: a landed vehicle's rest pose (its frame's ground) is the median of this long
     of positions, refused when they spread beyond rest_spread m or its height differs from
     the home position's by more than home_tolerance m; max_speed m/s: a position farther from
-    the last one than this speed allows (plus rest_spread m) is a fault, not a pose."""
+    the last one than this speed allows (plus rest_spread m) is a fault, not a pose.
+
+    drag 1/s: the airframes' linear drag per unit mass (acceleration = -drag * velocity), fed
+    forward with the acceleration (None: a PX4 SIH's SIH_KDV / SIH_MASS when the vehicle has
+    them, else 0; a vehicle's own drag wins). stall_time s: covplan's own process or a link's
+    receive thread this late, or every link silent at once, is a stall of covplan (logged,
+    never a vehicle's loss; less than link_timeout); silence_abort s: every link silent at
+    once this long aborts the flight."""
 
     stream_rate: float = key("Hz, rate of the setpoints sent to each vehicle", 50.0, gt=0)
     takeoff_altitude: float = key("m, height of the takeoff", 1.0, gt=0)
@@ -117,6 +126,15 @@ class Fly:
                                 "refused", 1.0, gt=0)
     max_speed: float = key("m/s, a position farther from the last one than this speed allows "
                            "(plus rest_spread) is a fault, not a pose", 20.0, gt=0)
+    # the feed-forward and covplan's own stalls (covplan.fly.stream, covplan.fly.stalls)
+    drag: float | None = key("1/s, the airframes' linear drag per unit mass, fed forward as "
+                             "drag * velocity (null: a PX4 SIH's SIH_KDV / SIH_MASS, else 0)",
+                             None, ge=0)
+    stall_time: float = key("s, covplan's process or a link's receive thread this late, or "
+                            "every link silent at once, is covplan's stall, never a vehicle's "
+                            "loss (less than link_timeout)", 0.5, gt=0)
+    silence_abort: float = key("s, every link silent at once this long aborts the flight",
+                               10.0, gt=0)
 
 
 def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
@@ -126,7 +144,8 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
                            "start_tolerance", "start_timeout", "capture", "ground_tolerance",
                            "still_speed", "on_vehicle_loss", "battery_reserve", "on_leave",
                            "reconfigure_lead", "spares", "max_transit", "signing_key",
-                           "rest_time", "rest_spread", "home_tolerance", "max_speed"))
+                           "rest_time", "rest_spread", "home_tolerance", "max_speed", "drag",
+                           "stall_time", "silence_abort"))
     fleet_key = v.path(d["signing_key"], "fly.signing_key") \
         if d.get("signing_key") is not None else None
     vd = v.mapping(d.get("vehicles"), "fly.vehicles", tuple(sorted(names)))
@@ -148,10 +167,16 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         if nm in names:
             raise v.fail(sw, f"'{nm}' is already an agent of the mission")
         spares[nm] = _parse_vehicle(v, spec, sw, fleet_key)
+    link_timeout = v.number(d, "link_timeout", w, 2.0, lo=0.0, lo_open=True)
+    stall_time = v.number(d, "stall_time", w, 0.5, lo=0.0, lo_open=True)
+    if stall_time >= link_timeout:
+        raise v.fail("fly.stall_time", f"expected less than fly.link_timeout ({link_timeout:g} "
+                     f"s: a stall must be told from a loss before the loss counts), got "
+                     f"{stall_time:g}")
     return Fly(
         v.number(d, "stream_rate", w, 50.0, lo=0.0, lo_open=True),
         v.number(d, "takeoff_altitude", w, 1.0, lo=0.0, lo_open=True),
-        v.number(d, "link_timeout", w, 2.0, lo=0.0, lo_open=True),
+        link_timeout,
         v.number(d, "max_error", w, 1.0, lo=0.0, lo_open=True),
         v.number(d, "hold", w, 5.0, lo=0.0),
         v.choice(d, "on_abort", w, "hold", SAFE_ACTIONS),
@@ -172,12 +197,15 @@ def _parse_fly(v: _V, raw: Any, names: set[str]) -> Fly:
         v.number(d, "rest_time", w, 2.0, lo=0.0, lo_open=True),
         v.number(d, "rest_spread", w, 0.25, lo=0.0, lo_open=True),
         v.number(d, "home_tolerance", w, 1.0, lo=0.0, lo_open=True),
-        v.number(d, "max_speed", w, 20.0, lo=0.0, lo_open=True))
+        v.number(d, "max_speed", w, 20.0, lo=0.0, lo_open=True),
+        v.number(d, "drag", w, None, lo=0.0, optional=True),
+        stall_time,
+        v.number(d, "silence_abort", w, 10.0, lo=0.0, lo_open=True))
 
 
 def _parse_vehicle(v: _V, spec: Any, sw: str, fleet_key: Path | None = None) -> Vehicle:
     sd = v.mapping(spec, sw, ("connection", "origin", "gimbal", "ground", "airborne_start",
-                              "autopilot", "signing_key"), required=("connection",))
+                              "autopilot", "signing_key", "drag"), required=("connection",))
     origin = v.vector(sd["origin"], f"{sw}.origin") if sd.get("origin") is not None else None
     own = v.path(sd["signing_key"], f"{sw}.signing_key") \
         if sd.get("signing_key") is not None else None
@@ -186,6 +214,7 @@ def _parse_vehicle(v: _V, spec: Any, sw: str, fleet_key: Path | None = None) -> 
                   v.choice(sd, "ground", sw, "auto", GROUNDS),
                   v.boolean(sd, "airborne_start", sw, False),
                   None if sd.get("autopilot") is None else
-                  v.choice(sd, "autopilot", sw, "px4", AUTOPILOTS))
+                  v.choice(sd, "autopilot", sw, "px4", AUTOPILOTS),
+                  drag=v.number(sd, "drag", sw, None, lo=0.0, optional=True))
     key_file = own or fleet_key
     return veh if key_file is None else replace(veh, signing_key=key_file)

@@ -157,3 +157,28 @@ def test_positions_are_timed_by_the_vehicle_clock_through_the_least_delayed_mess
     assert abs(c.sample[0] - 60.0) < 1e-9
     c.feed(object.__new__(type("Att", (), {"get_type": lambda self: "ATTITUDE"})))
     assert c.sample[1][0] == 0.4
+
+
+def test_the_drag_and_the_stall_thresholds_are_mission_keys(tmp_path):
+    """fly.drag (the fleet's), fly.vehicles.NAME.drag (its own, which wins), fly.stall_time
+    and fly.silence_abort reach the flight's options and the feed-forward."""
+    import yaml
+
+    from covplan.fly.options import FlyOptions
+    from covplan.fly.state import VehicleRun
+    from covplan.fly.stream import drag_of
+    from covplan.mission import load_mission
+
+    raw = {"agents": [{"name": "a", "position": [0, 0, 1]}, {"name": "b", "position": [3, 0, 1]}],
+           "fly": {"drag": 0.4, "stall_time": 0.3, "silence_abort": 6,
+                   "vehicles": {"a": {"connection": "udpin:127.0.0.1:14540", "drag": 1.2},
+                                "b": {"connection": "udpin:127.0.0.1:14541"}}}}
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(raw))
+    m = load_mission(tmp_path / "m.yaml")
+    opt = FlyOptions.from_mission(m.fly)
+    assert (opt.drag, opt.stall_time, opt.silence_abort) == (0.4, 0.3, 6.0)
+    runs = {n: VehicleRun(n, None, m.fly.vehicles[n], {}) for n in ("a", "b")}  # type: ignore[arg-type]
+    assert drag_of(runs["a"], opt.drag) == 1.2 and drag_of(runs["b"], opt.drag) == 0.4
+    assert feed_forward_of("px4", PX4_PARAMS, drag_of(runs["a"], opt.drag)).drag == 1.2
+    assert FlyOptions().stall_time == 0.5 and FlyOptions().silence_abort == 10.0
+    assert FlyOptions().drag is None  # SIH's own from its parameters
