@@ -27,10 +27,13 @@ listed in the README, "Simulated fleet"):
   limited by MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_UP/DN,
   acceleration by the tilt limit MPC_TILTMAX_AIR, yaw P with MC_YAWRATE_MAX, first-order lag
   of the attitude loop). OFFBOARD is taken without a setpoint stream only while disarmed (and
-  arming in it is then refused), and left (to RTL, as PX4 SITL without RC does) when the
-  stream stops for COM_OF_LOSS_T = 1 s. ArduPilot flavour: position targets are ignored
-  outside GUIDED and while landed (take off with MAV_CMD_NAV_TAKEOFF); with no target for 3 s
-  the vehicle holds; its controller is a stiff PD with bounded acceleration and speed.
+  arming in it is then refused), and left for COM_OBL_RC_ACT's action (NAV_RCL_ACT's without
+  RC: RTL by default) at once when the stream stops for COM_OF_LOSS_T = 1 s, back to
+  OFFBOARD when it resumes (commander's failsafe; SimAutopilot.offboard_failsafe has the
+  source lines). ArduPilot flavour: position targets are ignored outside GUIDED and while
+  landed (take off with MAV_CMD_NAV_TAKEOFF); in GUIDED the target moves on with its velocity
+  and acceleration, and after GUID_TIMEOUT (3 s) without one the vehicle holds where it got;
+  its controller is a stiff PD with bounded acceleration and speed.
 - A gimbal (``gimbal``: v2 | mount | none) with pitch limits and a rate limit:
   gimbal manager v2 (GIMBAL_MANAGER_INFORMATION on request, MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
   MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW; PX4 DENIES it unless the sender took primary control;

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from covplan.fly import _mavlink as mv
 
 MAV = mv.MAV
@@ -18,8 +20,73 @@ MAV = mv.MAV
 ARDU_BATT_ACTIONS = {1: "LAND", 2: "RTL", 3: "RTL", 4: "LAND", 7: "LAND"}
 
 
+# PX4's offboard-loss actions (commander failsafe.cpp:280-326, fromOffboardLossActParam, and
+# 43-83, fromNavDllOrRclActParam) as the modes this fleet has: COM_OBL_RC_ACT 0-2 (position,
+# altitude, stabilized: they need RC, so without RC NAV_RCL_ACT's, failsafe.cpp:664-677),
+# 3 Return, 4 Land, 5 Hold, 6 Terminate and 7 Disarm (both: the motors stop)
+PX4_OBL_ACTIONS = {3: "RTL", 4: "LAND", 5: "LOITER", 6: "DISARM", 7: "DISARM"}
+PX4_RCL_ACTIONS = {1: "LOITER", 2: "RTL", 3: "LAND", 5: "DISARM", 6: "DISARM"}
+
+
 class SimAutopilot:
     """How a SimVehicle's autopilot (``px4`` or not: ArduPilot) answers and acts."""
+
+    def offboard_failsafe(self, t: float) -> bool:
+        """PX4's offboard loss, as its commander has it (a mode fallback of the failsafe
+        framework). True when it changed the mode now. The stream's silence for COM_OF_LOSS_T
+        (offboardCheck.cpp:45-66) is offboard_control_signal_lost; the fallback takes
+        COM_OBL_RC_ACT's action at once (failsafe.cpp:636-641 registers it with
+        UserTakeoverAllowed::Always, and only an Auto takeover starts COM_FAIL_ACT_T's Hold
+        delay, framework.cpp:351-355), "Failsafe activated" (framework.cpp:292-295); without RC
+        position, altitude and stabilized give way to NAV_RCL_ACT's (default 2: Return). The
+        fallback is cleared when the condition clears (ClearCondition::WhenConditionClears,
+        framework.h:198, framework.cpp:376-406) and the user's intended mode, still Offboard
+        (failsafe.cpp:707-718), comes back: a stream that resumes takes the vehicle back into
+        OFFBOARD. Any mode change of its own (a command, a pilot) ends that."""
+        lost = t - self.sp_time > self.params["COM_OF_LOSS_T"]
+        if self.failsafe is not None:
+            if self.mode != self.failsafe:  # left it otherwise (its battery failsafe, landed)
+                self.failsafe = None
+            elif not lost and self.armed:  # the stream is back: the user's mode again
+                self.failsafe = None
+                self.enter("OFFBOARD")
+                return True
+            return False
+        if self.mode != "OFFBOARD" or not lost or not self.armed:
+            return False
+        act = int(self.params["COM_OBL_RC_ACT"])
+        mode = PX4_OBL_ACTIONS.get(act) if act in PX4_OBL_ACTIONS else \
+            PX4_RCL_ACTIONS.get(int(self.params["NAV_RCL_ACT"]), "RTL")
+        self.statustext("Failsafe activated")
+        self.note(f"offboard lost: {mode}")
+        if mode == "DISARM":
+            self.armed = False
+            self.note("disarmed (offboard-loss failsafe)")
+            return True
+        self.enter(mode)
+        self.failsafe = mode
+        return True
+
+    def guided_target(self, t: float) -> tuple:
+        """ArduCopter's GUIDED position-velocity-acceleration target (mode_guided.cpp
+        posvelaccel_control_run, 884-937): each cycle the position controller moves the target
+        on by its velocity and acceleration (AC_PosControl.cpp:628-636,
+        update_pos_vel_accel_xy), and after GUID_TIMEOUT s without an update (3 s,
+        Parameters.cpp:982-988) it zeroes the velocity and acceleration targets
+        (mode_guided.cpp:896-904): the vehicle stops and holds where its target got. No mode
+        change, no failsafe."""
+        with self.lock:
+            p, v, a = self.sp_pos.copy(), self.sp_vel.copy(), self.sp_acc.copy()
+            yaw, rate = self.sp_yaw, self.sp_yaw_rate
+        tau = min(max(t - self.sp_time, 0.0), self.params["GUID_TIMEOUT"])
+        goal = p + v * tau + 0.5 * a * tau * tau
+        if t - self.sp_time > self.params["GUID_TIMEOUT"]:
+            if not self.guided_stopped:
+                self.guided_stopped = True
+                self.note(f"no target for {self.params['GUID_TIMEOUT']:g} s: holding")
+            return goal, np.zeros(3), np.zeros(3), yaw, 0.0
+        self.guided_stopped = False
+        return goal, v + a * tau, a, yaw, rate
 
     def estimator(self) -> None:
         t = self.now()
@@ -101,6 +168,7 @@ class SimAutopilot:
             # the true pose when a mode was first entered: local NED x, y, z (m), yaw (rad)
             self.at_mode.setdefault(name, (*self.local, self.yaw))
         self.mode = name
+        self.failsafe = None  # a mode taken: no offboard-loss fallback to clear any more
         self.hold_at = self.p.copy()
         self.rtl_stage = 0
         if name == "GUIDED":

@@ -32,12 +32,14 @@ PX4_PARAMS = {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN
               "MPC_XY_VEL_I_ACC": 0.4, "MPC_Z_VEL_I_ACC": 2.0, "MC_YAW_P": 2.8,
               "MPC_XY_VEL_D_ACC": 0.2, "MPC_Z_VEL_D_ACC": 0.0, "MPC_VELD_LP": 5.0,
               "SIH_KDV": 1.0, "SIH_MASS": 1.0,
-              "COM_OF_LOSS_T": 1.0, "BAT_LOW_THR": 0.15, "BAT_CRIT_THR": 0.07,
+              "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "NAV_RCL_ACT": 2.0,
+              "BAT_LOW_THR": 0.15, "BAT_CRIT_THR": 0.07,
               "BAT_EMERGEN_THR": 0.05, "COM_LOW_BAT_ACT": 0.0}
 ARDU_PARAMS = {"WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0,
                "WPNAV_ACCEL": 250.0, "WPNAV_ACCEL_Z": 100.0, "MNT1_PITCH_MIN": -90.0,
                "MNT1_PITCH_MAX": 20.0, "BATT_CAPACITY": 3300.0, "BATT_LOW_MAH": 0.0,
-               "BATT_CRT_MAH": 0.0, "BATT_FS_LOW_ACT": 0.0, "BATT_FS_CRT_ACT": 0.0}
+               "BATT_CRT_MAH": 0.0, "BATT_FS_LOW_ACT": 0.0, "BATT_FS_CRT_ACT": 0.0,
+               "GUID_TIMEOUT": 3.0}
 # PX4's default rates on a normal (GCS) link, mavlink_main.cpp MAVLINK_MODE_NORMAL (Hz)
 PX4_UNASKED = {mv.MSG_LOCAL_POSITION_NED: 1.0, mv.MSG_ATTITUDE: 15.0,
                mv.MSG_EXTENDED_SYS_STATE: 1.0, mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: 5.0,
@@ -170,6 +172,8 @@ class SimVehicle(SimLink, SimAutopilot):
         self.gcs_seen = -1e9
         self.settling = 0.3 if self.px4 else 0.0
         self.at_mode: dict[str, tuple[float, float, float, float]] = {}
+        self.failsafe: str | None = None  # PX4: the mode its offboard-loss fallback took
+        self.guided_stopped = False  # ArduPilot: GUID_TIMEOUT passed without a target
         self.mission: Any = None  # covplan.fly.sim_mission.attach: mission protocol and AUTO
         self.battery = float(o.battery)  # % remaining
         self.battery_drain = float(o.battery_drain)  # %/s while armed
@@ -214,12 +218,9 @@ class SimVehicle(SimLink, SimAutopilot):
         mode = self.mode
         if self.mission is not None and mode in ("MISSION", "AUTO"):
             return self.mission.goal()
+        if self.px4 and self.offboard_failsafe(t):
+            return self.goal()
         if self.px4 and mode == "OFFBOARD":
-            if t - self.sp_time > self.params["COM_OF_LOSS_T"]:
-                # COM_OBL_RC_ACT 0 (position mode) needs RC; without it PX4 SITL returns
-                self.statustext("Failsafe activated: offboard signal lost, returning")
-                self.enter("RTL")
-                return self.goal()
             with self.lock:
                 return (self.sp_pos, self.sp_vel.copy(), self.sp_acc.copy(), self.sp_yaw,
                         self.sp_yaw_rate)
@@ -230,15 +231,9 @@ class SimVehicle(SimLink, SimAutopilot):
                     self.takeoff_alt = None
                     self.hold_at = goal
                 return goal, zero, zero, None, 0.0
-            if self.sp_pos is None or t - self.sp_time > 3.0:
-                if self.sp_pos is not None:
-                    self.hold_at = self.p.copy()
-                    self.sp_pos = None
-                    self.note("no target for 3 s: holding")
+            if self.sp_pos is None:
                 return self.hold_at, zero, zero, None, 0.0
-            with self.lock:
-                return (self.sp_pos, self.sp_vel.copy(), self.sp_acc.copy(), self.sp_yaw,
-                        self.sp_yaw_rate)
+            return self.guided_target(t)
         if mode == "TAKEOFF":
             goal = np.array([self.hold_at[0], self.hold_at[1], -(self.takeoff_alt or 2.5)])
             if abs(self.p[2] - goal[2]) < 0.05:

@@ -17,9 +17,11 @@ told to the operator once, and never counted towards a vehicle's ``link_timeout`
   ``silence_abort``.
 
 During a long stall the vehicles hear no setpoints: PX4 falls into its offboard-loss failsafe
-after COM_OF_LOSS_T (commander's failsafe: COM_OBL_RC_ACT, without RC NAV_RCL_ACT, after a
-COM_FAIL_ACT_T hold), ArduPilot holds in GUIDED. Such a mode change seen after a stall is the
-autopilot's failsafe, not the vehicle's loss: the supervisor says so and aborts the flight.
+after COM_OF_LOSS_T (commander's failsafe: COM_OBL_RC_ACT's action at once, without RC
+NAV_RCL_ACT's, and back to Offboard when the setpoints return; covplan.fly.sim_autopilot
+has the source lines), ArduPilot holds in GUIDED after GUID_TIMEOUT. Such a mode change seen
+after a stall is the autopilot's failsafe, not the vehicle's loss: the supervisor says so and
+aborts the flight.
 """
 
 from __future__ import annotations
@@ -98,15 +100,17 @@ class StallWatch:
             self.silent_since = None
 
     def silence(self, link: VehicleLink, now: float | None = None) -> float:
-        """How long (s) the vehicle has sent no heartbeat while covplan listened and another
-        link was heard: from its last heartbeat, or from the end of a stall of covplan's
-        after it (what came meanwhile may have overflowed the socket: the link's clock starts
-        again) or of a time when every link was silent; nothing while its receive thread is
-        overdue."""
+        """How long (s) nothing has come from the vehicle while covplan listened and another
+        link was heard: from the last message of the pinned vehicle (its 1 Hz heartbeat, or
+        any of its telemetry: a link whose positions arrive is alive, however late a loaded
+        autopilot's heartbeat), or from the end of a stall of covplan's after it (what came
+        meanwhile may have overflowed the socket: the link's clock starts again) or of a time
+        when every link was silent; nothing while its receive thread is overdue."""
         now = time.monotonic() if now is None else now
         if link.last_hb < 0:
             return math.inf
-        since = max([link.last_hb, *(b for _, b in self.deaf + self.quiet + list(link.read_gaps))])
+        heard = max([link.last_hb, *list(link.seen.values())])
+        since = max([heard, *(b for _, b in self.deaf + self.quiet + list(link.read_gaps))])
         if now - link.read_at > self.opt.stall_time:  # its receive thread is overdue now
             now = link.read_at
         return max(0.0, now - since)

@@ -1,8 +1,8 @@
 """The fleet's supervisor: the one place that decides about the flight as a whole.
 
 Its watchdog (:meth:`Supervisor.watch`, the flight's main thread) takes the operator's
-removals, reads each vehicle's failure (left by its pilot) and decides its loss (no
-heartbeat for ``link_timeout`` while covplan listened and the other links were heard:
+removals, reads each vehicle's failure (left by its pilot) and decides its loss
+(nothing heard for ``link_timeout`` while covplan listened and the other links were heard:
 covplan's own stalls are measured and logged as such, covplan.fly.stalls; a position that
 is not a number, a mode taken away by a pilot or the autopilot, a battery below the
 reserve) or its tracking error; it starts the common clock when every member is at its
@@ -89,7 +89,7 @@ class Supervisor:
                                                    o.link_timeout and not silent):
                         if not self.fleet.go.is_set():  # prepared with the fleet, or nobody flies
                             why = str(run.failure) if run.failure is not None else \
-                                f"spare '{run.name}' lost (no heartbeat)"
+                                f"spare '{run.name}' lost (nothing heard)"
                             run.reason = why
                             self.abort(why)
                             return
@@ -145,9 +145,9 @@ class Supervisor:
         now = time.monotonic()
         age = self.stalls.silence(link, now)  # covplan's own stalls do not count
         if age > o.link_timeout and not self.stalls.all_silent(now):
-            return (f"link lost (no heartbeat for {age:.1f} s)", None,
-                    f"vehicle '{run.name}' lost (no heartbeat for {age:.1f} s)",
-                    f"lost: no heartbeat for {age:.1f} s")
+            return (f"link lost (nothing heard for {age:.1f} s)", None,
+                    f"vehicle '{run.name}' lost (nothing heard for {age:.1f} s)",
+                    f"lost: nothing heard for {age:.1f} s")
         p = link.pos_ned
         if p is not None and not np.all(np.isfinite(p)) and run.phase in flying + ("arming",
                                                                                     "finish"):

@@ -58,7 +58,7 @@ class Fly:
     and the rest height that passes without a warning; still_speed m/s: "nearly still" at the
     start (a GPS-estimated vehicle hovers with 0.1-0.3 m/s of estimator wander).
 
-    on_vehicle_loss: abort | reconfigure: what a lost vehicle (no heartbeat, a battery below
+    on_vehicle_loss: abort | reconfigure: what a lost vehicle (nothing heard, a battery below
     the reserve, its mode taken, removed by the operator) does to the flight: abort sends every
     vehicle to on_abort (as before); reconfigure takes it out of the team and re-plans the
     others from where they are (covplan.fly.replan). battery_reserve: percent of the battery

@@ -302,8 +302,12 @@ def test_why_a_vehicle_leaves(tmp_path):
         assert flight._loss(run)[:2] == ("position not a number", "land")
         link.last_hb = time.monotonic() - 2.0
         reason, send, abort_msg, _ = flight._loss(run)
-        assert reason.startswith("link lost (no heartbeat for 2.") and send is None
-        assert abort_msg.startswith("vehicle 'v0' lost (no heartbeat")  # policy abort: as before
+        assert reason.startswith("link lost (nothing heard for 2.") and send is None
+        assert abort_msg.startswith("vehicle 'v0' lost (nothing heard")  # policy abort: as before
+        # any message of the vehicle is a life sign, not only its 1 Hz heartbeat
+        link.seen[mv.MSG_LOCAL_POSITION_NED] = time.monotonic() - 0.2
+        assert flight._loss(run)[0] == "position not a number"  # (set above), not lost
+        link.seen.clear()
         # covplan did not run from 1.5 s to 0.5 s ago: its silence counts from then, 0.5 s
         stalls = flight.supervisor.stalls
         now = time.monotonic()
