@@ -41,45 +41,43 @@ class Interrupted(KeyboardInterrupt):
 
 @dataclass(frozen=True)
 class FlyOptions:
-    """stream_rate Hz; takeoff_altitude m (climb to at least this); link_timeout s (no
-    heartbeat for this long: the vehicle is lost); max_error m (tracking error that aborts);
-    hold s at the final poses; on_abort / on_finish: hold | land | rtl; connect_timeout s
-    for the first heartbeat; ready_timeout s for the estimator's local position; arm_timeout s
-    to get a vehicle armed and off the ground once it has a position; ack_timeout s per
-    command; transit_speed m/s, transit_accel m/s^2: at most, to the trajectory start;
-    start_tolerance m and still_speed m/s: the start is reached within this distance and
-    below this speed for still_time s;
-    start_timeout s beyond the planned transit time; finish_timeout s to wait for the final
-    action; accel_ff: send the acceleration feed-forward (type_mask 0) besides position,
-    velocity, yaw and yaw rate (448); gcs_sysid / gcs_compid: our ids; max_transit m: a start
-    farther than this from the vehicle is "not reachable" (dry run); telemetry_rate Hz of the
-    attitude and local position asked for; gimbal_rate Hz of the gimbal commands; capture:
-    trigger each camera once during the hold; ground_tolerance m; dry_wait s the dry run waits
-    for positions; rerequest_after s: a stream silent this long (heartbeat alive) is asked for
-    again. on_vehicle_loss: abort | reconfigure (a lost vehicle, a battery below
-    battery_reserve %, a mode taken or an operator's removal ends the flight, or takes the
-    vehicle out of the team and re-plans the others); on_leave: hold | land | rtl, where a
-    vehicle that leaves and still listens is sent; reconfigure_lead s: the new references take
-    over this long after the loss was detected at the earliest (later when the re-planning
-    takes longer: the team holds meanwhile); stop_accel m/s^2: on a team change the team stops
-    along its references (covplan.fly.pause) adding at most this much acceleration, and holds
-    still there until its new references; switch_margin s: a change of references is handed
-    out at least this long ahead of its time. rest_time s: a landed
+    """stream_rate Hz; takeoff_altitude m (climb to at least this); link_timeout s (nothing of the
+    vehicle heard for this long, heartbeat or telemetry: it is lost); max_error m (tracking
+    error that aborts); hold s at the final poses; on_abort / on_finish: hold | land | rtl;
+    connect_timeout s for the first heartbeat; ready_timeout s for the estimator's local
+    position; arm_timeout s to get a vehicle armed and off the ground once it has a position;
+    ack_timeout s per command; transit_speed m/s, transit_accel m/s^2: at most, to the
+    trajectory start; start_tolerance m and still_speed m/s: the start is reached within this
+    distance and below this speed for still_time s; start_timeout s beyond the planned transit
+    time; finish_timeout s to wait for the final action; accel_ff: send the acceleration
+    feed-forward (type_mask 0) besides position, velocity, yaw and yaw rate (448); gcs_sysid /
+    gcs_compid: our ids; max_transit m: a start farther than this from the vehicle is "not
+    reachable" (dry run); telemetry_rate Hz of the attitude and local position asked for;
+    gimbal_rate Hz of the gimbal commands; capture: trigger each camera once during the hold;
+    ground_tolerance m; dry_wait s the dry run waits for positions; rerequest_after s: a stream
+    silent this long (heartbeat alive) is asked for again. on_vehicle_loss: abort | reconfigure
+    (a lost vehicle, a battery below battery_reserve %, a mode taken or an operator's removal
+    ends the flight, or takes the vehicle out of the team and re-plans the others); on_leave:
+    hold | land | rtl, where a vehicle that leaves and still listens is sent; reconfigure_lead
+    s: the new references take over this long after the loss was detected at the earliest (later
+    when the re-planning takes longer: the team holds meanwhile); stop_accel m/s^2: on a team
+    change the team stops along its references (covplan.fly.pause) adding at most this much
+    acceleration, and holds still there until its new references; switch_margin s: a change of
+    references is handed out at least this long ahead of its time. rest_time s: a landed
     vehicle's rest pose is the median of this long of its positions, refused when they spread
-    beyond rest_spread m around it or it lies more than home_tolerance m above or below the
-    home position; max_speed m/s: a position farther from the last than this speed allows
-    (plus rest_spread m) is a fault, not a pose (covplan.fly.telemetry). signing_key: the
-    fleet's key file (fly.signing_key), for a vehicle or spare named only on the command line
-    (a mission's vehicles and spares carry their own). stall_time s: covplan's
-    own process stalled (its supervisor's loop or a link's receive thread this late, or every
-    link silent at once): a stall, logged, never a vehicle's loss (its time does not count
-    towards link_timeout); silence_abort s: every link silent at once this long (the ground's
-    network or radio, or covplan itself) aborts the flight. drag 1/s: the airframe's
-    linear drag per unit mass, fed forward as drag * velocity with the acceleration (None: a
-    PX4 SIH's SIH_KDV / SIH_MASS when it has them, else 0); rejoin_time s, rejoin_accel m/s^2:
-    the offset a member has from its start when the clock starts is joined to its references
-    over at least rejoin_time, with at most rejoin_accel (fed forward, not left to the
-    autopilot as a step)."""
+    beyond rest_spread m around it or it lies more than home_tolerance m above or below the home
+    position; max_speed m/s: a position farther from the last than this speed allows (plus
+    rest_spread m) is a fault, not a pose (covplan.fly.telemetry). signing_key: the fleet's key
+    file (fly.signing_key), for a vehicle or spare named only on the command line (a mission's
+    vehicles and spares carry their own). stall_time s: covplan's own process stalled (its
+    supervisor's loop or a link's receive thread this late, or every link silent at once): a
+    stall, logged, never a vehicle's loss (its time does not count towards link_timeout);
+    silence_abort s: every link silent at once this long (the ground's network or radio, or
+    covplan itself) aborts the flight. drag 1/s: the airframe's linear drag per unit mass, fed
+    forward as drag * velocity with the acceleration (None: a PX4 SIH's SIH_KDV / SIH_MASS when
+    it has them, else 0); rejoin_time s, rejoin_accel m/s^2: the offset a member has from its
+    start when the clock starts is joined to its references over at least rejoin_time, with at
+    most rejoin_accel (fed forward, not left to the autopilot as a step)."""
 
     stream_rate: float = Fly.stream_rate  # the mission's fly section holds the defaults
     takeoff_altitude: float = Fly.takeoff_altitude
