@@ -236,3 +236,130 @@ def test_the_team_stops_along_its_references_on_one_time_map_and_goes_on(flown):
     assert np.abs(np.diff(j["t"]) - 1 / RATE).max() < 1e-9 and j["t"][0] == t_b
     assert np.abs(j["pos"][len(stops[0]["t"]):] - stops[0]["pos"][-1]).max() < 1e-12
     assert np.all(j["vel"][len(stops[0]["t"]) - 1:] == 0)
+
+
+def _team(tmp_path, n: int = 3):
+    """A fleet of n streaming members on straight references (test_fly.make_traj, 4 m in x
+    over 4 s), the mission clock at 1 s (all moving), and its Reconfigurer."""
+    import time
+    from types import SimpleNamespace
+
+    from test_fly import make_traj
+
+    from covplan.fly.options import FlyOptions
+    from covplan.fly.reconfigure import Reconfigurer
+    from covplan.fly.state import Fleet, VehicleRun
+    from covplan.smooth.folder import read_trajectories
+
+    make_traj(tmp_path / "traj", n, length=4.0)
+    traj = read_trajectories(tmp_path / "traj")
+    fleet = Fleet(traj, FlyOptions(reconfigure_lead=0.5), None, None)
+    fleet.t0 = time.monotonic() - 1.0
+    fleet.go.set()
+    for name in traj.names:
+        link = SimpleNamespace(vel_ned=np.zeros(3))
+        fleet.runs.append(VehicleRun(name, link, None, traj.agents[name], phase="stream"))  # type: ignore[arg-type]
+    reconf = Reconfigurer(fleet, None)
+    reconf.replan = object()  # type: ignore[assignment]
+    reconf.owners = {name: np.array([k]) for k, name in enumerate(traj.names)}
+    return fleet, reconf, traj
+
+
+def test_a_late_re_planning_starts_the_new_references_from_the_stop_when_ready(tmp_path):
+    """The re-planning takes 1.5 s, past its switch time (detection + 0.5 s lead): the team
+    stopped along its references meanwhile, and the new references (still at the stop at
+    their start) begin when they are ready, joined to the stop without a jump; never in the
+    past (no jump ahead along them)."""
+    import time
+
+    from covplan.fly.replan import Reconfiguration
+    from covplan.fly.state import ref_at
+
+    fleet, reconf, traj = _team(tmp_path)
+    rate = traj.rate
+    asked = {}
+
+    class Slow:
+        def call(self, fn, owners, states, left, joined, t, t_switch, rate_, reason=""):
+            time.sleep(1.5)
+            asked.update(t_switch=t_switch, states={s.name: s for s in states})
+            refs = {}
+            for s in states:  # 2 s of climbing 1 m from the stop, then holding
+                k = np.arange(int(2 * rate_) + 1)
+                u = k / k[-1]
+                z = 1.0 * (10 * u**3 - 15 * u**4 + 6 * u**5)
+                pos = np.asarray(s.ref_position) + np.outer(z, [0.0, 0.0, 1.0])
+                vel = np.gradient(pos, 1 / rate_, axis=0)
+                refs[s.name] = {"t": t_switch + k / rate_, "pos": pos, "vel": vel,
+                                "acc": np.gradient(vel, 1 / rate_, axis=0),
+                                "yaw": np.full(len(k), s.ref_yaw), "yaw_rate": np.zeros(len(k)),
+                                "pitch": np.full(len(k), float(s.ref_pitch))}
+            names = tuple(n for n in refs if n not in left)
+            return Reconfiguration(t, t_switch, tuple(left), (), reason, names,
+                                   {n: refs[n] for n in names},
+                                   {n: owners[n] for n in names}, {"passed": True}, -1.0, -1.0,
+                                   1.5, 2.9, True, None, None, 0.5)  # type: ignore[arg-type]
+
+    reconf.replanner = Slow()  # type: ignore[assignment]
+    reconf._check = lambda r: ""  # type: ignore[method-assign]
+    by = {r.name: r for r in fleet.runs}
+    by["v1"].left = True
+    t = fleet.clock()
+    reconf._reconfigure("leave", "v1", "link lost", t)
+    (rec,) = fleet.reconfigurations
+    assert rec["applied"] and rec["held_s"] > 0.5 and rec["t_stop"] < t + 1.0, rec
+    assert rec["t_switch"] >= t + 1.5 and rec["t_switch"] > fleet.clock() - 0.05, rec
+    for name in ("v0", "v2"):
+        run = by[name]
+        t_b, refs = run.pending
+        assert t_b <= rec["t_stop"] and np.abs(np.diff(refs["t"]) - 1 / rate).max() < 1e-9
+        s = asked["states"][name]
+        assert np.all(s.ref_velocity == 0)  # the re-planning started from the stop, still
+        # from the old references at t_b, to the stop, still until the switch, then the new
+        old = ref_at(traj.agents[name], t_b, rate)  # (its nearest sample)
+        np.testing.assert_allclose(refs["pos"][0], old[0], atol=0.01)
+        np.testing.assert_allclose(refs["vel"][0], old[1], atol=0.05)
+        assert np.linalg.norm(old[1]) > 0.1  # it was moving
+        held = (refs["t"] > rec["t_stop"] + 1e-6) & (refs["t"] < rec["t_switch"] - 1e-6)
+        assert held.any() and np.all(refs["vel"][held] == 0)
+        np.testing.assert_allclose(ref_at(refs, rec["t_switch"], rate)[0], s.ref_position,
+                                   atol=1e-9)
+        step = np.linalg.norm(np.diff(refs["pos"], axis=0), axis=1).max()
+        assert step < 1.0 / rate + 1e-6, step  # no jump anywhere (at most 1 m/s)
+        assert abs(float(refs["t"][-1]) - (rec["t_switch"] + 2.0)) < 1e-3  # (rounded in rec)
+    assert by["v1"].pending is None  # the leaver is not stopped, nor given references
+    assert fleet.end == pytest.approx(rec["t_switch"] + 2.0, abs=1e-3)
+
+
+def test_a_failed_re_planning_resumes_the_old_references_shifted_by_the_pause(tmp_path):
+    """The re-planning fails: the team, stopped along its references, speeds up again along
+    them from where it stopped, shifted by the pause; the flight's end with them."""
+    import time
+
+    from covplan.fly.options import FlightError
+    from covplan.fly.state import ref_at
+
+    fleet, reconf, traj = _team(tmp_path)
+    rate = traj.rate
+    end = fleet.end
+
+    class Fails:
+        def call(self, *args, **kwargs):
+            time.sleep(0.8)
+            raise FlightError("the re-planning worker process is gone (exit code -9)")
+
+    reconf.replanner = Fails()  # type: ignore[assignment]
+    t = fleet.clock()
+    with pytest.raises(FlightError, match="worker process is gone"):
+        reconf._reconfigure("leave", "v2", "link lost", t)
+    shift = fleet.end - end
+    assert shift > 0.8
+    for name in ("v0", "v1"):
+        t_b, refs = fleet.runs[int(name[1])].pending
+        np.testing.assert_allclose(refs["pos"][0], ref_at(traj.agents[name], t_b, rate)[0],
+                                   atol=0.01)
+        w = end - 0.5 + shift  # late on the old references, shifted
+        np.testing.assert_allclose(ref_at(refs, w, rate)[0],
+                                   ref_at(traj.agents[name], w - shift, rate)[0], atol=0.02)
+        step = np.linalg.norm(np.diff(refs["pos"], axis=0), axis=1).max()
+        assert step < 1.5 / rate, step
