@@ -48,6 +48,7 @@ class Reconfigurer:
         self.pending = 0
         self.queue: queue.Queue = queue.Queue()
         self._thread: threading.Thread | None = None
+        self._early: dict[str, bool] = {}  # the stopped members' planned leaves (ends_early)
 
     @property
     def busy(self) -> bool:
@@ -135,8 +136,10 @@ class Reconfigurer:
                 pend = r.pending
                 src[r.name] = pend[1] if pend is not None and pend[0] <= t_b + 1e-9 else r.ref
             T = stop_time(list(src.values()), t_b, o.stop_accel, 2.0 / rate)
+            self._early = {r.name: r.ends_early for r in runs}
             for r in runs:
                 r.pending = (t_b, paused(src[r.name], t_b, T, rate))
+                r.ends_early = False  # a planned leave waits for the outcome (resume restores it)
         return t_b, T, src
 
     def _resume(self, stop: tuple[float, float, dict[str, dict]]) -> None:
@@ -151,6 +154,7 @@ class Reconfigurer:
                 run = by[n]
                 if not run.left:
                     run.pending = (t_b, paused(refs, t_b, T, rate, t_go))
+                    run.ends_early = self._early.get(n, False)
             self.fleet.end += t_go - t_b
 
     def _reconfigure(self, kind: str, name: str, reason: str, t: float) -> None:
