@@ -124,6 +124,7 @@ FLY_LEVELS = {
     "telemetry": 0,  # the positions that are poses (jumps), the rest pose
     "link_store": 1,  # what a link keeps of each message
     "options": 1, "replan": 1,  # the options and errors; the re-planning core (numerical)
+    "pause": 0,  # the team's pause while it re-plans: one time map on its references (numpy)
     # the simulated fleet: the vehicle's MAVLink side, its autopilot's behaviour, the mission
     # transfers; the vehicle model, the mission executor; the fleet
     "sim_link": 1, "sim_autopilot": 1, "sim_mission_transfer": 1, "sim_mission_modes": 1,
