@@ -119,6 +119,20 @@ class StallWatch:
         """s every link has been silent at once (0 when not)."""
         return 0.0 if self.silent_since is None else now - self.silent_since
 
+    def starving(self, now: float, least: float) -> dict | None:
+        """The stall just before now (within AFTER s, or going on) that kept the setpoints
+        from the vehicles for at least ``least`` s (an autopilot's offboard-loss time): covplan's
+        process not running, or every link silent. A receive thread's gap never is: the
+        setpoint streams ran meanwhile."""
+        if self.silent_since is not None:
+            d = now - self.silent_since
+            return {"duration": d, "what": "every link silent"} if d >= least else None
+        for rec in reversed(self.records):
+            if rec["what"].startswith("the receive thread"):
+                continue
+            return rec if now - self.last_end <= AFTER and rec["duration"] >= least else None
+        return None
+
     def recent(self, now: float) -> dict | None:
         """The stall just before now (within AFTER s, or going on), if any."""
         if self.silent_since is not None:

@@ -44,9 +44,10 @@ from covplan.fly.state import Fleet, VehicleRun, ref_at
 MAV = mv.MAV
 STALE_POSITION = 0.5  # s: a local position older than this is not tracked against
 MAX_LEAD = 0.5  # s: the acceleration's lead at most (an attitude P gain of 2 or less)
-# PX4's parameters the feed-forward reads (pilot.py reads them before arming)
+# PX4's parameters read before arming (pilot.py): the feed-forward's, and COM_OF_LOSS_T (its
+# offboard-loss time: a stall of covplan shorter than that is not the cause of its failsafe)
 FF_PARAMS = ("MPC_XY_VEL_D_ACC", "MPC_Z_VEL_D_ACC", "SIH_KDV", "SIH_MASS", "MC_ROLL_P",
-             "MC_PITCH_P")
+             "MC_PITCH_P", "COM_OF_LOSS_T")
 
 
 @dataclass(frozen=True)
@@ -99,9 +100,9 @@ def feed_forward_of(autopilot: str, params: dict[str, float], drag: float | None
         ok = kdv is not None and mass is not None and math.isfinite(kdv) and \
             math.isfinite(mass) and mass > 0 and kdv >= 0
         drag = float(kdv) / float(mass) if ok else 0.0  # type: ignore[arg-type]
-    kd = [params.get(n, 0.0) for n in FF_PARAMS[:2]]
+    kd = [params.get(n, 0.0) for n in ("MPC_XY_VEL_D_ACC", "MPC_Z_VEL_D_ACC")]
     kd = [float(k) if math.isfinite(k) and k >= 0 else 0.0 for k in kd]
-    gains = [float(params[n]) for n in FF_PARAMS[4:] if n in params]
+    gains = [float(params[n]) for n in ("MC_ROLL_P", "MC_PITCH_P") if n in params]
     gains = [g for g in gains if math.isfinite(g) and g > 0]
     lead = 1.0 / (sum(gains) / len(gains)) if gains else 0.0
     return FeedForward(float(drag), kd[0], kd[1], min(lead, MAX_LEAD))

@@ -161,7 +161,10 @@ class Supervisor:
             who = "autopilot" if link.mode in ("RTL", "LAND") else "pilot"
             low = o.battery_reserve is not None and link.battery < o.battery_reserve
             why = f"battery {link.battery:.0f}%, " if low else ""
-            stall = self.stalls.recent(now)
+            # PX4's offboard loss needs COM_OF_LOSS_T without setpoints (1 s by default);
+            # ArduPilot's GUIDED changes no mode on a timeout, its GCS failsafe: any stall
+            least = link.params.get("COM_OF_LOSS_T", 1.0) if link.autopilot == "px4" else 0.0
+            stall = self.stalls.starving(now, float(least) * 0.9)
             if stall is not None and not low:  # no setpoints meanwhile: its failsafe, not a loss
                 self._failsafe.add(run.name)
                 why = (f"its failsafe after covplan's stall of {stall['duration']:.1f} s: "

@@ -321,9 +321,19 @@ def test_why_a_vehicle_leaves(tmp_path):
         link._thread.join(2)
         link.read_at = now - 0.2  # from 0.3 s after the stall on, it did not listen
         assert stalls.silence(link, now + 1.0) == pytest.approx(0.3, abs=0.05)
-        # its autopilot takes a mode just after covplan's stall: its failsafe, and the flight
-        # aborts whatever on_vehicle_loss says
+        # a pilot's switch just after another link's receive thread was late, or after a stall
+        # shorter than its COM_OF_LOSS_T: the streams ran, or not long enough for PX4's
+        # offboard loss; the pilot's, as ever
+        link.last_hb, link.custom_mode = time.monotonic(), mv.px4_custom_mode("POSCTL")
+        stalls._record(now - 2.0, now - 1.4, "the receive thread of 'v9' did not run", 0.0)
+        assert flight._loss(run)[0] == "pilot took over (mode POSCTL)"
+        link.params["COM_OF_LOSS_T"] = 2.0
         stalls._record(now - 2.5, now - 1.5, "the process did not run", 0.0)
+        assert flight._loss(run)[0] == "pilot took over (mode POSCTL)"
+        assert "v0" not in flight.supervisor._failsafe
+        # its autopilot takes a mode just after covplan's stall (as long as its
+        # COM_OF_LOSS_T): its failsafe, and the flight aborts whatever on_vehicle_loss says
+        link.params["COM_OF_LOSS_T"] = 1.0
         link.last_hb, link.custom_mode = time.monotonic(), mv.px4_custom_mode("RTL")
         reason, send, abort_msg, _ = flight._loss(run)
         assert reason == "autopilot took over (its failsafe after covplan's stall of 1.0 s: " \

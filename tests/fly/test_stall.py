@@ -70,10 +70,11 @@ def test_a_stopped_ground_process_is_a_stall_and_loses_no_vehicle(tmp_path, loss
             if loss_t > STALL:
                 assert modes == ["mode OFFBOARD", "mode LAND"], modes  # on_finish: land
             else:  # its own failsafe first, then covplan's on_abort (hold)
-                # (PX4 returns to Offboard when the setpoints come back, then covplan aborts)
+                # (PX4 returns to Offboard whenever the setpoints come back, and takes its
+                # failsafe again on a later gap of a loaded machine; then covplan aborts)
                 i = modes.index("mode RTL")
-                assert modes[-1] == "mode LOITER", modes
-                assert set(modes[i + 1:-1]) <= {"mode OFFBOARD"}, modes
+                assert modes[:i] == ["mode OFFBOARD"] and modes[-1] == "mode LOITER", modes
+                assert set(modes[i + 1:-1]) <= {"mode OFFBOARD", "mode RTL"}, v.log[-25:]
     doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
     (stall,) = [s for s in doc["stalls"] if s["duration"] > 1.0]
     assert stall["what"] == "the process did not run", stall
