@@ -51,7 +51,8 @@ listed in the README, "Simulated fleet"):
   RTL, 4 SmartRTL or Land, 7 Brake or Land; 0 = none, the default).
 - A pilot's mode switch (``pilot``): the vehicle leaves OFFBOARD / GUIDED for the pilot's mode.
 
-Every SET_POSITION_TARGET_LOCAL_NED a vehicle receives is timed (``sp_rx``) and the fleet
+Every SET_POSITION_TARGET_LOCAL_NED a vehicle receives is timed (``sp_rx``; ``sp_sent``: its
+time_boot_ms, the sender's monotonic clock on this host) and the fleet
 keeps the true positions (``track``), so that tests can measure setpoint gaps and separation
 where the vehicles are.
 
@@ -89,7 +90,11 @@ class SimSpawn:
 
 
 MAX_STEP = 0.01  # s: the longest physics step (a late round is integrated in steps of this)
-CATCH_UP = 2.0  # s: a round later than this integrates only this much (the fleet stood still)
+# s: a round later than this integrates only this much: the process the fleet runs in stood
+# still (in the tests the flight's setpoint streams run in it too), and its vehicles with it,
+# rather than flying on for long under setpoints that a ground station in the same frozen
+# process could not send
+CATCH_UP = 0.25
 
 
 class SimFleet:
@@ -139,8 +144,8 @@ class SimFleet:
         """The physics at ``rate`` Hz on the wall clock, as a vehicle's own: a round that comes
         late (the test's process starved of CPU) integrates all the time that passed, in steps
         of at most MAX_STEP s (up to CATCH_UP s), under the setpoints it last read, as a real
-        vehicle flies on while its ground station is slow; it never flies in slow motion
-        behind the wall clock the references are timed on. The heartbeat goes out every
+        vehicle flies on while its ground station is slow: a few late rounds never leave it
+        flying in slow motion behind the wall clock the references are timed on. The heartbeat goes out every
         second of wall time, however loaded the machine is."""
         dt = 1.0 / self.opt.rate
         k = 0

@@ -91,6 +91,7 @@ class SimLink:
         mask = int(msg.type_mask)
         t = self.now()
         self.sp_rx.append(t)
+        self.sp_sent.append(float(msg.time_boot_ms) / 1000.0 - self.booted)
         if not self.px4 and (self.mode != "GUIDED" or self.landed or not self.armed):
             return  # ArduPilot ignores position targets outside GUIDED and while landed
         if int(msg.coordinate_frame) != MAV.MAV_FRAME_LOCAL_NED:

@@ -181,6 +181,10 @@ class SimVehicle(SimLink, SimAutopilot):
         self.battery_level_at_arming = 0
         # when each SET_POSITION_TARGET_LOCAL_NED arrived (s; the last 20 min at 50 Hz)
         self.sp_rx: deque[float] = deque(maxlen=60000)
+        # when each was sent (s, this vehicle's clock): its time_boot_ms, which covplan stamps
+        # with its monotonic clock (the same host's as this fleet's in tests), so that a test
+        # tells the ground's stream from this simulator's own late rounds
+        self.sp_sent: deque[float] = deque(maxlen=60000)
 
     @property
     def landed(self) -> bool:

@@ -91,11 +91,13 @@ def streaming(f, name: str) -> bool:
 
 
 def max_gap(v, t_from: float, t_to: float) -> float:
-    """The longest time (s) between two setpoints vehicle v received in [t_from, t_to] (its
-    own clock)."""
-    rx = np.array([t for t in list(v.sp_rx) if t_from <= t <= t_to])
-    assert len(rx) > 10, (v.name, t_from, t_to)
-    return float(np.diff(rx).max())
+    """The longest time (s) between two setpoints covplan sent vehicle v in [t_from, t_to]
+    (its own clock): their time_boot_ms, covplan's monotonic clock, which the simulator
+    shares (sp_sent), so that a late round of the simulator's own thread on a loaded machine
+    (its receive times, sp_rx) is not taken for a gap in the stream."""
+    sent = np.array([t for t in list(v.sp_sent) if t_from <= t <= t_to])
+    assert len(sent) > 10, (v.name, t_from, t_to)
+    return float(np.diff(np.sort(sent)).max())
 
 
 def closest_pair(f, names: list[str], t_from: float = 0.0) -> float:
