@@ -27,10 +27,13 @@ listed in the README, "Simulated fleet"):
   limited by MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_UP/DN,
   acceleration by the tilt limit MPC_TILTMAX_AIR, yaw P with MC_YAWRATE_MAX, first-order lag
   of the attitude loop). OFFBOARD is taken without a setpoint stream only while disarmed (and
-  arming in it is then refused), and left (to RTL, as PX4 SITL without RC does) when the
-  stream stops for COM_OF_LOSS_T = 1 s. ArduPilot flavour: position targets are ignored
-  outside GUIDED and while landed (take off with MAV_CMD_NAV_TAKEOFF); with no target for 3 s
-  the vehicle holds; its controller is a stiff PD with bounded acceleration and speed.
+  arming in it is then refused), and left for COM_OBL_RC_ACT's action (NAV_RCL_ACT's without
+  RC: RTL by default) at once when the stream stops for COM_OF_LOSS_T = 1 s, back to
+  OFFBOARD when it resumes (commander's failsafe; SimAutopilot.offboard_failsafe has the
+  source lines). ArduPilot flavour: position targets are ignored outside GUIDED and while
+  landed (take off with MAV_CMD_NAV_TAKEOFF); in GUIDED the target moves on with its velocity
+  and acceleration, and after GUID_TIMEOUT (3 s) without one the vehicle holds where it got;
+  its controller is a stiff PD with bounded acceleration and speed.
 - A gimbal (``gimbal``: v2 | mount | none) with pitch limits and a rate limit:
   gimbal manager v2 (GIMBAL_MANAGER_INFORMATION on request, MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
   MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW; PX4 DENIES it unless the sender took primary control;
@@ -48,7 +51,8 @@ listed in the README, "Simulated fleet"):
   RTL, 4 SmartRTL or Land, 7 Brake or Land; 0 = none, the default).
 - A pilot's mode switch (``pilot``): the vehicle leaves OFFBOARD / GUIDED for the pilot's mode.
 
-Every SET_POSITION_TARGET_LOCAL_NED a vehicle receives is timed (``sp_rx``) and the fleet
+Every SET_POSITION_TARGET_LOCAL_NED a vehicle receives is timed (``sp_rx``; ``sp_sent``: its
+time_boot_ms, the sender's monotonic clock on this host) and the fleet
 keeps the true positions (``track``), so that tests can measure setpoint gaps and separation
 where the vehicles are.
 
@@ -85,7 +89,12 @@ class SimSpawn:
     opt: SimOptions | None = None
 
 
-MAX_STEP = 0.04  # s: the longest physics step (a loaded machine runs fewer, longer steps)
+MAX_STEP = 0.01  # s: the longest physics step (a late round is integrated in steps of this)
+# s: a round later than this integrates only this much: the process the fleet runs in stood
+# still (in the tests the flight's setpoint streams run in it too), and its vehicles with it,
+# rather than flying on for long under setpoints that a ground station in the same frozen
+# process could not send
+CATCH_UP = 0.25
 
 
 class SimFleet:
@@ -132,9 +141,12 @@ class SimFleet:
         self.stop()
 
     def run(self) -> None:
-        """The physics at ``rate`` Hz on the wall clock, as a vehicle's own: a step that comes
-        late integrates the time that passed (up to MAX_STEP s, in one step), and the
-        heartbeat goes out every second of wall time, however loaded the machine is."""
+        """The physics at ``rate`` Hz on the wall clock, as a vehicle's own: a round that comes
+        late (the test's process starved of CPU) integrates all the time that passed, in steps
+        of at most MAX_STEP s (up to CATCH_UP s), under the setpoints it last read, as a real
+        vehicle flies on while its ground station is slow: a few late rounds never leave it
+        flying in slow motion behind the wall clock the references are timed on. The heartbeat goes out every
+        second of wall time, however loaded the machine is."""
         dt = 1.0 / self.opt.rate
         k = 0
         next_t = last = time.monotonic()
@@ -142,16 +154,19 @@ class SimFleet:
         sim_t = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
-            step = min(max(now - last, dt), MAX_STEP)
+            span = min(max(now - last, dt), CATCH_UP)
+            n = max(1, math.ceil(span / MAX_STEP - 1e-9))
+            step = span / n
             last = now
-            sim_t += step
+            sim_t += span
             heartbeat = now - beat >= 1.0
             beat = now if heartbeat else beat
             for v in self.vehicles.values():
                 v.poll()
                 v.estimator()
-                v.step(step)
-                v.battery_step(step)
+                for _ in range(n):
+                    v.step(step)
+                v.battery_step(span)
                 if v.mission is not None:
                     v.mission.update()
                 if heartbeat:

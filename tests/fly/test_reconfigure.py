@@ -91,11 +91,13 @@ def streaming(f, name: str) -> bool:
 
 
 def max_gap(v, t_from: float, t_to: float) -> float:
-    """The longest time (s) between two setpoints vehicle v received in [t_from, t_to] (its
-    own clock)."""
-    rx = np.array([t for t in list(v.sp_rx) if t_from <= t <= t_to])
-    assert len(rx) > 10, (v.name, t_from, t_to)
-    return float(np.diff(rx).max())
+    """The longest time (s) between two setpoints covplan sent vehicle v in [t_from, t_to]
+    (its own clock): their time_boot_ms, covplan's monotonic clock, which the simulator
+    shares (sp_sent), so that a late round of the simulator's own thread on a loaded machine
+    (its receive times, sp_rx) is not taken for a gap in the stream."""
+    sent = np.array([t for t in list(v.sp_sent) if t_from <= t <= t_to])
+    assert len(sent) > 10, (v.name, t_from, t_to)
+    return float(np.diff(np.sort(sent)).max())
 
 
 def closest_pair(f, names: list[str], t_from: float = 0.0) -> float:
@@ -140,10 +142,25 @@ def flight_rows(folder: Path) -> dict[str, np.ndarray]:
             {r["agent"] for r in rows}}
 
 
-def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tmp_path):
+def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tmp_path,
+                                                                      monkeypatch):
     """uav2's link dies while the team surveys from the plan's tessellation: the other three
     re-plan from there, switch on the common clock without a setpoint gap, keep rho, and hold
-    a certified tessellation whose Cov is the offline planner's with the same leave."""
+    a certified tessellation whose Cov is the offline planner's with the same leave. The
+    re-planning takes 4 s more than it does (a loaded ground station): the team holds still
+    at its stop meanwhile and its new references start from there, later (never a jump
+    ahead along them: every member's tracking error stays small)."""
+    from covplan.fly.replan_worker import Replanner
+
+    slow = Replanner.call
+
+    def call(self, fn, *args, **kwargs):
+        out = slow(self, fn, *args, **kwargs)
+        if fn == "reconfigure":
+            time.sleep(4.0)
+        return out
+
+    monkeypatch.setattr(Replanner, "call", call)
     traj = read_trajectories(paper / "traj")
     starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
     ports = dict(zip(NAMES, free_udp_ports(4), strict=True))
@@ -173,6 +190,9 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     assert rec["left"] == ["uav2"] and rec["joined"] == [] and rec["applied"], rec
     assert rec["reason"].startswith("link lost") and rec["team"] == team
     assert rec["t_switch"] > rec["t"] and rec["converged"] and rec["certificate"]["passed"]
+    # it held at its stop until the late re-planning, then switched from there
+    assert rec["held_s"] >= 2.0 and rec["t_switch"] >= rec["t"] + 4.0, rec
+    assert rec["t_stop"] <= rec["t"] + 1.5 and rec["wall_s"] >= 4.0, rec
     t_end = yaml.safe_load((paper / "plan" / "plan.yaml").read_text())["t_end"]
     want = offline_cov(paper, [{"t": t_end + 1.0, "leave": "uav2"}])
     assert abs(rec["cov_after"] - want) <= 0.01 * abs(want), (rec["cov_after"], want)
@@ -180,6 +200,7 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
     assert by["uav2"]["status"] == "left" and by["uav2"]["left_at"] == pytest.approx(rec["t"])
     for n in team:
         assert by[n]["status"] == "completed" and by[n]["final_error"] < 0.15, by[n]
+        assert by[n]["max_error"] < 0.3, by[n]
     rows = flight_rows(tmp_path / "flight")
     assert rows["uav2"].max() <= by["uav2"]["left_at"] + 0.05  # no rows after it left
     assert all(rows[n].max() > rec["t_switch"] for n in team)
@@ -283,8 +304,12 @@ def test_why_a_vehicle_leaves(tmp_path):
         assert flight._loss(run)[:2] == ("position not a number", "land")
         link.last_hb = time.monotonic() - 2.0
         reason, send, abort_msg, _ = flight._loss(run)
-        assert reason.startswith("link lost (no heartbeat for 2.") and send is None
-        assert abort_msg.startswith("vehicle 'v0' lost (no heartbeat")  # policy abort: as before
+        assert reason.startswith("link lost (nothing heard for 2.") and send is None
+        assert abort_msg.startswith("vehicle 'v0' lost (nothing heard")  # policy abort: as before
+        # any message of the vehicle is a life sign, not only its 1 Hz heartbeat
+        link.seen[mv.MSG_LOCAL_POSITION_NED] = time.monotonic() - 0.2
+        assert flight._loss(run)[0] == "position not a number"  # (set above), not lost
+        link.seen.clear()
         # covplan did not run from 1.5 s to 0.5 s ago: its silence counts from then, 0.5 s
         stalls = flight.supervisor.stalls
         now = time.monotonic()
@@ -298,9 +323,19 @@ def test_why_a_vehicle_leaves(tmp_path):
         link._thread.join(2)
         link.read_at = now - 0.2  # from 0.3 s after the stall on, it did not listen
         assert stalls.silence(link, now + 1.0) == pytest.approx(0.3, abs=0.05)
-        # its autopilot takes a mode just after covplan's stall: its failsafe, and the flight
-        # aborts whatever on_vehicle_loss says
+        # a pilot's switch just after another link's receive thread was late, or after a stall
+        # shorter than its COM_OF_LOSS_T: the streams ran, or not long enough for PX4's
+        # offboard loss; the pilot's, as ever
+        link.last_hb, link.custom_mode = time.monotonic(), mv.px4_custom_mode("POSCTL")
+        stalls._record(now - 2.0, now - 1.4, "the receive thread of 'v9' did not run", 0.0)
+        assert flight._loss(run)[0] == "pilot took over (mode POSCTL)"
+        link.params["COM_OF_LOSS_T"] = 2.0
         stalls._record(now - 2.5, now - 1.5, "the process did not run", 0.0)
+        assert flight._loss(run)[0] == "pilot took over (mode POSCTL)"
+        assert "v0" not in flight.supervisor._failsafe
+        # its autopilot takes a mode just after covplan's stall (as long as its
+        # COM_OF_LOSS_T): its failsafe, and the flight aborts whatever on_vehicle_loss says
+        link.params["COM_OF_LOSS_T"] = 1.0
         link.last_hb, link.custom_mode = time.monotonic(), mv.px4_custom_mode("RTL")
         reason, send, abort_msg, _ = flight._loss(run)
         assert reason == "autopilot took over (its failsafe after covplan's stall of 1.0 s: " \
