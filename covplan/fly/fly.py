@@ -29,7 +29,7 @@ A vehicle whose references end before the others' (an agent that leaves mid-miss
 references begin.
 
 A watchdog ends the flight for everybody (``on_abort`` to every vehicle) on a lost vehicle
-(no heartbeat for ``link_timeout`` while covplan listened and the others' links were heard: a
+(nothing heard from it for ``link_timeout`` while covplan listened and the others' links were heard: a
 stall of covplan itself is recorded as one, covplan.fly.stalls; or a position that is not a
 number), a tracking error over
 ``max_error``, a mode taken away (by a pilot's RC switch, or the autopilot's own failsafe), a

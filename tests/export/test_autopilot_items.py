@@ -10,6 +10,7 @@ import threading
 import time
 from contextlib import contextmanager
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -82,8 +83,10 @@ def test_kept_is_what_it_keeps(z, ap):
     if ap == "px4":
         assert twice == once
     else:
-        assert abs(once.z) <= abs(z) + 1e-4 and abs(z - once.z) < 0.01 + 1e-4
-        assert twice.params == once.params and abs(twice.z - once.z) < 0.01 + 1e-4
+        # z goes back as MISSION_ITEM_INT's float32: one float32 step (4.9e-4 m at 4 km) on top
+        tol = 1e-4 + float(np.spacing(np.float32(abs(z))))
+        assert abs(once.z) <= abs(z) + tol and abs(z - once.z) < 0.01 + tol
+        assert twice.params == once.params and abs(twice.z - once.z) < 0.01 + tol
 
 
 # ---------------------------------------------------------------------- the flavours over UDP
