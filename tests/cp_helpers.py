@@ -114,3 +114,21 @@ def write_las(path: Path, pts: np.ndarray, crs: object = None, scale: float = 0.
     las.x, las.y, las.z = pts[:, 0], pts[:, 1], pts[:, 2]
     las.classification = np.full(len(pts), 6, dtype=np.uint8)
     las.write(str(path))
+
+
+def help_examples() -> dict[str, list[str]]:
+    """Each command's ``Example:`` line from its help, as the words after ``covplan NAME``."""
+    import shlex
+
+    import typer
+
+    from covplan.cli import app
+
+    found = {}
+    for name, command in typer.main.get_command(app).commands.items():
+        for line in (command.help or "").splitlines():
+            if line.strip().startswith("Example:"):
+                words = shlex.split(line.split("Example:", 1)[1].split(">")[0])
+                assert words[:2] == ["covplan", name], line
+                found[name] = words[2:]
+    return found

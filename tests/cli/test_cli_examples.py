@@ -24,27 +24,13 @@ import threading
 import time
 from pathlib import Path
 
-import typer
-from cp_helpers import ROOT
+from cp_helpers import ROOT, help_examples
 from typer.testing import CliRunner
 
 from covplan.cli import app
 
 runner = CliRunner()
 PORT = re.compile(r"127\.0\.0\.1:(\d+)")
-
-
-def examples() -> dict[str, list[str]]:
-    """Each command's ``Example:`` line from its help, as words after ``covplan NAME``."""
-    group = typer.main.get_command(app)
-    found = {}
-    for name, command in group.commands.items():
-        for line in (command.help or "").splitlines():
-            if line.strip().startswith("Example:"):
-                words = shlex.split(line.split("Example:", 1)[1].split(">")[0])
-                assert words[:2] == ["covplan", name], line
-                found[name] = words[2:]
-    return found
 
 
 def free_block(n: int) -> int:
@@ -139,7 +125,8 @@ def invoke(name: str, words: list[str]) -> str:
 def test_every_example_runs_as_written(tmp_path, monkeypatch):
     ports = workspace(tmp_path)
     monkeypatch.chdir(tmp_path)
-    ex = {name: shlex.split(ports.sub(shlex.join(words))) for name, words in examples().items()}
+    ex = {name: shlex.split(ports.sub(shlex.join(words)))
+          for name, words in help_examples().items()}
     assert set(ex) >= {"extract", "plan", "smooth", "schema", "sim", "fly", "export", "upload",
                        "sweep", "run", "report"}
 

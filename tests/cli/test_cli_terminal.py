@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import math
 import re
-import shlex
 from types import SimpleNamespace
 
 import pytest
 import typer
-from cp_helpers import ROOT
+from cp_helpers import ROOT, help_examples
 from rich.console import Console
 from typer.testing import CliRunner
 
@@ -231,25 +230,13 @@ def test_nearest_is_one_name_or_none():
 
 # -- the examples in the help run as written -----------------------------------------------
 
-def _examples() -> dict[str, list[str]]:
-    _, commands = _commands()
-    found = {}
-    for name, command in commands.items():
-        for line in (command.help or "").splitlines():
-            if line.strip().startswith("Example:"):
-                words = shlex.split(line.split("Example:", 1)[1].split(">")[0])
-                assert words[:2] == ["covplan", name], line
-                found[name] = words[2:]
-    return found
-
-
 def test_every_command_has_an_example_that_parses():
     group, commands = _commands()
-    examples = _examples()
+    examples = help_examples()
     assert set(examples) >= {"extract", "plan", "smooth", "fly", "run", "report", "sweep",
                              "export", "upload", "sim", "schema"}
     for name, args in examples.items():
-        command = commands[name]
+        command = group.commands[name]
         ctx = command.make_context(name, list(args), parent=group.make_context("covplan", [name]))
         for p in command.params:  # every file the example names is bundled
             v = ctx.params.get(p.name)
