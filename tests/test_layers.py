@@ -221,3 +221,12 @@ def test_the_single_places_of_the_flight():
                     node.func.value.attr == "abort":
                 setters.add(path.stem)
     assert setters == {"supervisor"}
+
+
+def test_no_two_test_files_share_a_name():
+    """pytest imports test files by their base name (rootdir, no __init__.py): a second
+    tests/*/test_x.py shadows the first, and every ``from test_x import ...`` then fails."""
+    seen: dict[str, list[str]] = {}
+    for p in sorted((ROOT / "tests").rglob("test_*.py")):
+        seen.setdefault(p.name, []).append(str(p.relative_to(ROOT)))
+    assert {k: v for k, v in seen.items() if len(v) > 1} == {}
