@@ -115,11 +115,14 @@ def closest_pair(f, names: list[str], t_from: float = 0.0) -> float:
 
 
 def holding(f, name: str, traj) -> bool:
-    """The simulated vehicle holds its planned final pose (within 5 cm, nearly still)."""
+    """The simulated vehicle holds at its planned final pose: within 15 cm, slower than
+    0.1 m/s. Not 5 cm: on a loaded machine (a fresh-clone CI run, three workers on two cores)
+    a vehicle stopped 9 cm past its final pose and took the whole 3 s hold to come back to
+    5 cm, so four at once within 5 cm never happened and the kill never came."""
     v = f.vehicles[name]
     final = enu_to_ned(traj.agents[name]["pos"][-1])
-    return v.mode == "OFFBOARD" and np.linalg.norm(v.p - final) < 0.05 and \
-        np.linalg.norm(v.v) < 0.05
+    return v.mode == "OFFBOARD" and np.linalg.norm(v.p - final) < 0.15 and \
+        np.linalg.norm(v.v) < 0.1
 
 
 def offline_cov(paper: Path, events: list[dict]) -> float:
