@@ -61,7 +61,7 @@ def mission(folder: Path, name: str = "m.yaml", **changes) -> Path:
     return p
 
 
-#: A progress line, printed off a terminal every few seconds by a long step (cli._app._Lines).
+#: A progress line, printed off a terminal every few seconds by a long step (cli._app.StageLines).
 PROGRESS = re.compile(r".* \[\d+ s\]$")
 
 

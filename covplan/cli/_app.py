@@ -181,7 +181,7 @@ def errors() -> Iterator[None]:
 Update = Callable[..., None]  # update(text, completed=None): a progress display's update
 
 
-class _Lines:
+class StageLines:
     """Progress off a terminal: rich draws nothing there, so a thread prints the current
     stage as one line on stderr, FIRST_LINE s after the start and then every EVERY s (a
     step that ends sooner prints nothing)."""
@@ -219,8 +219,8 @@ def progress_bar(title: str, total: float | None = None) -> Iterator[Update]:
     """A progress display on stderr; yields ``update(text, completed=None)``.
 
     On a terminal: a rich bar (with ``total``) or spinner. Elsewhere (a pipe, a log file, a
-    CI job): stage lines from a background thread (see _Lines); both with --log."""
-    lines = _Lines(title, total) if plain_lines() else None
+    CI job): stage lines from a background thread (see StageLines); both with --log."""
+    lines = StageLines(title, total) if plain_lines() else None
     if lines is not None:
         lines.thread.start()
     try:
@@ -233,7 +233,7 @@ def progress_bar(title: str, total: float | None = None) -> Iterator[Update]:
 
 
 @contextlib.contextmanager
-def _bar(title: str, total: float | None, lines: _Lines | None) -> Iterator[Update]:
+def _bar(title: str, total: float | None, lines: StageLines | None) -> Iterator[Update]:
     if err.is_terminal:
         cols = [SpinnerColumn(), TextColumn(f"[bold]{title}")]
         if total:

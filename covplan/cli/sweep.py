@@ -13,7 +13,7 @@ from covplan.cli._app import (
     Force,
     MissionArgument,
     MissionOption,
-    _Lines,
+    StageLines,
     app,
     check_output_folder,
     deprecated,
@@ -59,7 +59,7 @@ def parse_floats(text: str, option: str) -> tuple[float, ...]:
 
 def run_progress(title: str):  # type: ignore[no-untyped-def]
     """A rich bar on stderr counting finished runs; off a terminal (or into the --log) the
-    same on a timer: a line every few seconds (cli._app._Lines: after FIRST_LINE s, then
+    same on a timer: a line every few seconds (cli._app.StageLines: after FIRST_LINE s, then
     every EVERY s) with what the bar shows (the share done, finished of total runs, the time
     left at the pace so far, the elapsed time), whether or not a run finished meanwhile,
     and one when the last run finishes. Returns (bar, done callback); the timer runs while
@@ -80,7 +80,7 @@ def run_progress(title: str):  # type: ignore[no-untyped-def]
                         MofNCompleteColumn(), TextColumn("runs"), TimeElapsedColumn(),
                         TimeRemainingColumn(), console=err, transient=True)
     task = progress.add_task(title, total=None)
-    lines = _Lines(title, None) if plain_lines() else None
+    lines = StageLines(title, None) if plain_lines() else None
     t0 = time.monotonic()
 
     def done(finished: int, total: int) -> None:

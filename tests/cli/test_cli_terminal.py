@@ -31,8 +31,8 @@ def _commands():
 
 @pytest.fixture
 def fast_lines(monkeypatch):
-    monkeypatch.setattr(cli_app._Lines, "FIRST_LINE", 0.0)
-    monkeypatch.setattr(cli_app._Lines, "EVERY", 0.02)
+    monkeypatch.setattr(cli_app.StageLines, "FIRST_LINE", 0.0)
+    monkeypatch.setattr(cli_app.StageLines, "EVERY", 0.02)
 
 
 def test_plan_off_a_terminal_writes_whole_lines_with_progress(tmp_path, fast_lines):

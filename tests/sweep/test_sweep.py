@@ -63,8 +63,8 @@ def mission_file(tmp_path_factory) -> Path:
 def local_sweep(mission_file, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("local") / "sweep"
     with pytest.MonkeyPatch.context() as mp:  # progress lines off a terminal, every 50 ms
-        mp.setattr(cli_app._Lines, "FIRST_LINE", 0.0)
-        mp.setattr(cli_app._Lines, "EVERY", 0.05)
+        mp.setattr(cli_app.StageLines, "FIRST_LINE", 0.0)
+        mp.setattr(cli_app.StageLines, "EVERY", 0.05)
         r = runner.invoke(app, ["sweep", str(mission_file), "-o", str(out), *SWEEP_ARGS,
                                 "--workers", "2"])
     assert r.exit_code == 0, r.output
