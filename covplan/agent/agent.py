@@ -21,7 +21,7 @@ import numpy as np
 
 from covplan.agent import ledger
 from covplan.agent._zenoh import Bus, BusOptions
-from covplan.agent.ledger import WireError, pack, unpack
+from covplan.agent.ledger import WireError, pack, sender, unpack
 from covplan.errors import CovplanError, InputError
 from covplan.io.landmarks import Landmarks
 from covplan.mission import Mission
@@ -126,6 +126,11 @@ class Agent:
         if opt.record:
             self._record()
         self.bye = False  # it ends on purpose (its peers need not count it silent)
+        #: wall time (time.monotonic()) the team began to integrate (every vehicle ready)
+        self.started: float | None = None
+        #: called once the loop has ended, before the goodbye (the bus still open): an agent
+        #: that flies sends its flight's last state there (covplan.agent.flight)
+        self.before_bye: Callable[[], None] | None = None
 
     def _record(self) -> None:
         m = self.model
@@ -150,10 +155,10 @@ class Agent:
     def on_pose(self, key: str, data: bytes) -> None:
         try:
             h, _ = unpack(data)
-            k = int(h["i"])
-        except (WireError, KeyError, ValueError, TypeError):
+        except WireError:
             return
-        if k == self.me or not 0 <= k < self.n:
+        k = sender(h, self.n)
+        if k is None or k == self.me:
             return
         with self.lock:
             self.model.set_pose(k, np.asarray(h["p"], float), np.asarray(h["u"], float))
@@ -163,10 +168,10 @@ class Agent:
     def on_set(self, key: str, data: bytes) -> None:
         try:
             h, full, idx, vals = ledger.read_set(data, len(self.reg))
-            k = int(h["i"])
-        except (WireError, KeyError, ValueError, TypeError):
+        except (WireError, ValueError):
             return
-        if k == self.me or not 0 <= k < self.n:
+        k = sender(h, self.n)
+        if k is None or k == self.me:
             return
         with self.lock:
             if full:
@@ -443,6 +448,7 @@ class Agent:
                 self.warm()
             self.heard.set()
             self.wait_ready()
+            self.started = time.monotonic()
             self._loop()
         except BaseException as exc:
             self.failure = exc
@@ -450,6 +456,11 @@ class Agent:
         finally:
             self.bye = True
             if self.bus is not None:
+                if self.before_bye is not None:
+                    try:
+                        self.before_bye()
+                    except Exception as exc:  # noqa: BLE001 - the goodbye goes out anyway
+                        self.say(f"sending the flight's last state failed: {exc}")
                 if not self.failure:
                     for _ in range(2):  # say goodbye: not a silent loss
                         self.publish_pose()

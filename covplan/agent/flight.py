@@ -37,6 +37,8 @@ import numpy as np
 
 from covplan.agent.agent import Agent
 from covplan.agent.follow import FollowOptions, PathFollower
+from covplan.agent.ledger import pack
+from covplan.agent.record import ROW
 from covplan.errors import InputError
 from covplan.fly import _mavlink as mv
 from covplan.fly.fly import Flight, FlyOptions, limit_violations, trajectory_demands
@@ -55,12 +57,20 @@ class AgentFlyOptions:
     mission's fly section; on_vehicle_loss is always abort: the team's own protocol re-plans);
     clearance m: a planned pose closer than this to a landmark aborts the flight (the
     mission's collision.rho when collision.structure is on, else 0: off); period s between
-    two updates of the references."""
+    two updates of the references. flight_period s between two flight messages (the flight
+    log's rows since the last one, the phase and status: what ``covplan watch`` records);
+    vehicle_period s between two of them that also carry the vehicle's record (flight.yaml's
+    fields). end_wait s the agent, ended on purpose, still waits for its vehicle to finish
+    (fly to the path's end, hold, fly.on_finish) before it leaves the team, so that the
+    flight's last state is sent."""
 
     follow: FollowOptions = field(default_factory=FollowOptions)
     fly: FlyOptions = field(default_factory=FlyOptions)
     clearance: float = 0.0
     period: float = 0.05
+    flight_period: float = 0.25
+    vehicle_period: float = 1.0
+    end_wait: float = 120.0
 
 
 def fly_options(mission: Mission, **overrides: object) -> AgentFlyOptions:
@@ -109,6 +119,12 @@ class AgentFlight:
         self.ending = ""  # why the agent ended on purpose: fly to the path's end, then finish
         self.ended = threading.Event()  # the flight has returned
         self.action = ""  # what this process did to its vehicle, for the summary
+        self.team_t0: float | None = None  # s of this flight's clock when the team began
+        self._sent = 0  # flight log rows sent so far
+        self._vehicle_at = -math.inf  # when the vehicle's record was last sent (monotonic s)
+        self._send_lock = threading.Lock()
+        self._final = False
+        agent.before_bye = self._before_bye
 
     @property
     def run(self) -> VehicleRun | None:
@@ -164,7 +180,60 @@ class AgentFlight:
                 if self.ending and fleet.end >= FOREVER and self.follower.caught_up():
                     fleet.end = fleet.clock()  # hold fly.hold s, then fly.on_finish
             self._agent_state(run)
+            if agent.started is not None and self.team_t0 is None and fleet.go.is_set():
+                self.team_t0 = agent.started - fleet.t0
+            if run is not None and time.monotonic() - self._last_sent >= self.opt.flight_period:
+                self.send_flight()
             time.sleep(self.opt.period)
+
+    # -- what the ground hears of the flight (covplan watch records it)
+    _last_sent = -math.inf
+
+    def flight_message(self, run: VehicleRun, final: bool) -> bytes:
+        """The flight log's rows since the last message (t s of this flight's clock: the
+        watch shifts them by ``t0`` to the team's clock) with the phase and status; every
+        vehicle_period s (and in the last one) the vehicle's record as flight.yaml has it."""
+        rows = run.rows[self._sent:]
+        self._sent += len(rows)
+        a = np.array([[np.nan if x is None else float(x) for x in r] for r in rows],
+                     dtype=np.float64).reshape(-1, ROW)
+        h: dict = {"i": self.agent.me, "t0": self.team_t0, "phase": run.phase,
+                   "status": run.status, "reason": run.reason or None,
+                   "left_at": run.left_at, "final": final}
+        now = time.monotonic()
+        if final or now - self._vehicle_at >= self.opt.vehicle_period:
+            self._vehicle_at = now
+            h["vehicle"] = vehicle_record(run)
+        return pack(h, a.ravel())
+
+    def send_flight(self, final: bool = False) -> None:
+        run, bus = self.run, self.agent.bus
+        if run is None or bus is None:
+            return
+        with self._send_lock:
+            if self._final:
+                return
+            self._final = final
+            self._last_sent = time.monotonic()
+            msg = self.flight_message(run, final)
+        bus.put(self.agent.key(self.agent.me, "flight"), msg)
+
+    def _before_bye(self) -> None:
+        """The agent has ended: wait for its flight to end (end_wait s at most when the agent
+        ended on purpose and the vehicle flies on to the path's end; 5 s otherwise, an abort
+        being answered), its pose still going out; then the flight's last state. A vehicle
+        that left (removed, or the team lost) has its last state already."""
+        agent, run = self.agent, self.run
+        purpose = bool(self.ending) or not (agent.stop_reason.startswith("abort") or
+                                            agent.failure is not None)
+        end = time.monotonic() + (self.opt.end_wait if purpose else 5.0)
+        while run is not None and not run.left and not self.ended.is_set() and \
+                time.monotonic() < end:
+            agent.publish_pose()
+            self.ended.wait(agent.opt.pose_period)
+        if self.ended.is_set():
+            time.sleep(2 * self.opt.period)  # the monitor's last pass
+        self.send_flight(final=self.ended.is_set() or run is None or run.left)
 
     def _agent_state(self, run: VehicleRun | None) -> None:
         """What the agent's state asks of the flight."""
@@ -237,3 +306,37 @@ class AgentFlight:
             run.violations = bad
             run.warnings.append(f"vehicle '{self.name}': the references may ask more than its "
                                 f"position controller allows: {'; '.join(bad)}")
+
+
+def _plain(x: object) -> object:
+    """A JSON value of a record (numpy scalars and arrays as plain numbers and lists)."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(float(x)) else None
+    return x
+
+
+def vehicle_record(run: VehicleRun) -> dict:
+    """What flight.yaml records of a vehicle (covplan.fly.folder.flight_files' inputs), as
+    sent to the ground: the watch rebuilds the vehicle's run from it."""
+    link, fc = run.link, run.frame_choice
+    return _plain({
+        "name": run.name, "role": run.role, "connection": link.conn_str,
+        "autopilot": link.autopilot, "battery": link.battery,
+        "joined_at": run.joined_at, "final_error": run.final_error,
+        "frame": None if fc is None else {
+            "source": fc.source, "origin": list(fc.frame.origin), "yaw": fc.frame.yaw,
+            "ground_offset": fc.ground_offset},
+        "rest_ned": None if run.rest_ned is None else list(run.rest_ned),
+        "gimbal": run.gimbal, "gimbal_limits": run.gimbal_limits, "clamped": run.clamped,
+        "final_pitch_error": run.final_pitch_error, "captures": list(run.captures),
+        "fallback": list(run.fallback), "rerequests": run.rerequests,
+        "position_faults": link.gate.faults, "signing_refused": dict(link.signing_refused),
+        "warnings": list(run.warnings), "statustexts": list(link.statustexts)})

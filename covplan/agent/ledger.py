@@ -62,6 +62,13 @@ def pack(header: dict, *arrays: np.ndarray) -> bytes:
         np.ascontiguousarray(a).tobytes() for a in arrays)
 
 
+def sender(h: dict, n: int) -> int | None:
+    """The team index a message's header names as its sender ("i"), or None when it names
+    none of the team's n agents (a message not to be taken)."""
+    k = h.get("i")
+    return k if isinstance(k, int) and not isinstance(k, bool) and 0 <= k < n else None
+
+
 def unpack(data: bytes) -> tuple[dict, list[np.ndarray]]:
     try:
         cut = data.index(b"\n")

@@ -1,7 +1,9 @@
 """The ground side of ``covplan agent`` teams (``covplan watch``): it only observes and
 commands. It hears every agent's pose and registers over Zenoh, merges the registers as
 the agents do (so its owner of each landmark is the team's), checks the ownership at every
-sample, and ends with a plan folder of what it saw (``covplan report`` reads it)."""
+sample, and ends with a plan folder of what it saw (``covplan report`` reads it). Of agents
+that fly it hears their flight messages too, and ends with the flight folder of ``covplan
+fly`` beside that plan folder (:mod:`covplan.agent.record`)."""
 
 from __future__ import annotations
 
@@ -14,7 +16,8 @@ import numpy as np
 from covplan.agent import ledger
 from covplan.agent._zenoh import Bus, BusOptions
 from covplan.agent.agent import digest, prefix_of
-from covplan.agent.ledger import WireError, pack, unpack
+from covplan.agent.ledger import WireError, pack, sender, unpack
+from covplan.agent.record import ROW, Heard
 from covplan.io.landmarks import Landmarks
 from covplan.mission import Mission
 from covplan.plan.local import AgentModel, observed_result
@@ -43,6 +46,7 @@ class Member:
     status: dict = field(default_factory=dict)
     reg: np.ndarray | None = None
     pose_at: float = 0.0
+    flight: Heard | None = None  # what was heard of its vehicle's flight (agents that fly)
 
 
 @dataclass(frozen=True)
@@ -85,6 +89,7 @@ class Observer:
         bus.subscribe(f"{self.pfx}/*/pose", self.on_pose)
         bus.subscribe(f"{self.pfx}/*/set", self.on_set)
         bus.subscribe(f"{self.pfx}/*/exchange", self.on_exchange)
+        bus.subscribe(f"{self.pfx}/*/flight", self.on_flight)
         bus.watch_liveliness(f"{self.pfx}/alive/*", self.on_alive)
 
     def close(self) -> None:
@@ -92,8 +97,7 @@ class Observer:
             self.bus.close()
 
     def _who(self, h: dict) -> int | None:
-        k = h.get("i")
-        return k if isinstance(k, int) and 0 <= k < self.n else None
+        return sender(h, self.n)
 
     def on_pose(self, key: str, data: bytes) -> None:
         try:
@@ -141,6 +145,36 @@ class Observer:
         with self.lock:
             self.exchanges.append(ExchangeRecord(float(h.get("t", 0.0)), self.names[k],
                                                  self.names[j], int(h.get("moved", 0))))
+
+    def on_flight(self, key: str, data: bytes) -> None:
+        """A flying agent's flight message: its log's rows since the last, phase, status."""
+        try:
+            h, arrays = unpack(data)
+        except WireError:
+            return
+        k = self._who(h)
+        if k is None or len(arrays) != 1 or arrays[0].dtype != np.float64 or \
+                arrays[0].size % ROW:
+            return
+        with self.lock:
+            mb = self.members[k]
+            if mb.flight is None:
+                mb.flight = Heard()
+            mb.flight.add(h, arrays[0].reshape(-1, ROW))
+
+    def flew(self) -> bool:
+        """Some agent flies a vehicle (its flight messages were heard)."""
+        with self.lock:
+            return any(m.flight is not None for m in self.members)
+
+    def flight_runs(self, end_reason: str) -> list:
+        """The runs of the vehicles heard (covplan.fly.state.VehicleRun), in mission order."""
+        from covplan.agent.record import vehicle_run
+
+        with self.lock:
+            return [vehicle_run(self.names[k], m.flight, m.alive, bool(m.status.get("bye")),
+                                end_reason)
+                    for k, m in enumerate(self.members) if m.flight is not None]
 
     def on_alive(self, key: str, alive: bool) -> None:
         name = key.rsplit("/", 1)[-1]

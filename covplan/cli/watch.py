@@ -57,9 +57,11 @@ def _table(obs, smp):  # type: ignore[no-untyped-def]
 @app.command("watch")
 def watch_cmd(
     mission: Mission,
-    output: Annotated[Path, typer.Option("-o", "--output", help="Folder to write (a plan "
-                                         "folder of what was observed: covplan report reads "
-                                         "it).")] = Path("watch"),
+    output: Annotated[Path, typer.Option(
+        "-o", "--output", help="Folder to write. Agents that fly (their flight messages "
+        "heard): covplan fly's flight folder, with the plan folder OUTPUT-plan and the "
+        "references flown OUTPUT-traj beside it (covplan report OUTPUT reads all three). "
+        "Agents that only plan: a plan folder of what was observed.")] = Path("watch"),
     landmarks: Landmarks = None,
     listen: Listen = None,
     connect: Connect = None,
@@ -81,20 +83,30 @@ def watch_cmd(
     """Observe a `covplan agent` team over Zenoh: the live table (poses, coverage, owners,
     exchanges, certificate state); operator commands on stdin: `remove NAME`, `abort`, `stop`
     (and, for agents run with --fault-control, `partition uav1,uav2 uav3,uav4 SECONDS`).
-    Ends at the team's certificate (or abort, timeout), writing a plan folder of what was
-    observed plus ownership.csv (the ownership check of every sample).
+    Ends at the team's certificate (or abort, timeout, every agent gone). Writes, when the
+    agents fly vehicles: OUTPUT, the flight folder covplan fly writes (flight.csv, flight.yaml,
+    from the agents' flight messages), OUTPUT-plan (the plan folder of what was observed,
+    with ownership.csv: the ownership check of every sample) and OUTPUT-traj (the references
+    the agents streamed); when they only plan: OUTPUT, that plan folder.
 
     Example:  covplan watch -m missions/paper_sim.yaml -o out/watch --connect tcp/127.0.0.1:7447
     """
     with errors():
+        from covplan.agent.record import sibling_names
         from covplan.agent.watch import Observer, WatchOptions
         from covplan.cli.extract import load_landmarks_for
-        from covplan.io.folders import write_folder
+        from covplan.io.folders import folder_kind, write_folder
         from covplan.mission import load_mission
         from covplan.plan.folder import plan_files
 
         m = load_mission(mission)
-        check_output_folder(output, "plan", [mission, landmarks], force)
+        inputs = [mission, landmarks]
+        # what OUTPUT becomes is known at the end (agents that fly, or only plan): either kind
+        had = folder_kind(output) if output.is_dir() else None
+        check_output_folder(output, had if had in ("plan", "flight") else "flight", inputs, force)
+        beside = sibling_names(output)
+        for path, kind in zip(beside, ("plan", "traj"), strict=True):
+            check_output_folder(path, kind, inputs, force)
         lm, source = load_landmarks_for(m, landmarks)
         bus = bus_options(listen, connect, user, password, credentials, lease)
         obs = Observer(m, lm, WatchOptions(prefix=prefix, grace=lease + 1.2, bus=bus))
@@ -176,8 +188,26 @@ def watch_cmd(
         res = obs.result(reason[0])
         files = plan_files(res, lm, m.name, m.source, source)
         files["ownership.csv"] = obs.ownership_csv()
-        write_folder(output, files, "plan", [mission, landmarks], force)
+        runs: list = []
+        if obs.flew():
+            from covplan.agent.flight import fly_options
+            from covplan.agent.record import flight_folders
+
+            fo = fly_options(m)
+            starts = {n: (obs.start_P[k], obs.start_U[k]) for k, n in enumerate(obs.names)}
+            runs = obs.flight_runs(reason[0])
+            folders = flight_folders(runs, starts, output, files, fo.fly, fo.follow.speed,
+                                     fo.follow.accel, fo.follow.yaw_rate, reason[0])
+        else:
+            folders = [(output, files, "plan")]
+        for path, content, kind in folders:  # the flight folder, naming the others, last
+            # OUTPUT was checked above as either kind: a plan folder may become a flight one
+            write_folder(path, content, kind, inputs,
+                         force or (path == output and had in ("plan", "flight")))
         worst = max(s.dead_held for s in obs.samples)
+        what = (f"flight folder {output} (plan {folders[0][0]}, references {folders[1][0]}: "
+                f"{', '.join(r.name + ' ' + r.status for r in runs)})"
+                if len(folders) > 1 else f"plan folder {output}")
         out.print(f"{reason[0]}; {'certified' if res.converged else 'not certified'} "
                   f"({res.reason}); total Cov {res.total:.6g}; {len(obs.samples)} samples, "
-                  f"most landmarks held by no one {worst}; written to {output}")
+                  f"most landmarks held by no one {worst}; written to {what}", soft_wrap=True)

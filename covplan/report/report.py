@@ -162,11 +162,15 @@ def load_inputs(path: Path) -> Inputs:
 def check_same_run(plan: PlanData, traj: Trajectories) -> None:
     """Refuse a trajectory folder that was not smoothed from this plan: its agents must be the
     plan's, each starting and ending where its plan path does (to 1 mm; smooth keeps both
-    poses exactly)."""
+    poses exactly). The references ``covplan watch`` heard agents fly (smooth.yaml's source:
+    watch) trail the plan live and may have been heard from late or until an agent died:
+    only their agents are checked."""
     extra = [n for n in traj.names if n not in plan.names]
     if extra:
         raise InputError(f"{traj.folder}: agent '{extra[0]}' is not in the plan {plan.folder}; "
                          "expected the trajectories smoothed from that plan")
+    if traj.doc.get("source") == "watch":
+        return
     for n in traj.names:
         if n in plan.paths:
             for k, what in ((0, "starts"), (-1, "ends")):

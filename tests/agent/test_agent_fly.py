@@ -16,7 +16,9 @@ import pytest
 import yaml
 from agent_helpers import (
     NAMES,
+    PAPER,
     agent_args,
+    covplan_cmd,
     endpoint,
     free_tcp_ports,
     log,
@@ -49,12 +51,18 @@ def flown(paper, tmp_path_factory):
     udp = free_udp_ports(4)
     starts = {a.name: tuple(a.position) for a in m.agents}
     fleet = SimFleet(sim_vehicles(NAMES, starts, udp, {}, None, None), SimOptions()).start()
-    ports = free_tcp_ports(5)
+    ports = free_tcp_ports(6)
     team = ports[:4]
     cmds = [agent_args(n, lm_path, ports[k], team, "--time-scale", "10", "--duration", "5000",
                        "--lease", str(LEASE), "--vehicle", f"{n}=udpin:127.0.0.1:{udp[k]}",
                        "-o", str(tmp / f"flight_{n}"), "--fault-control")
             for k, n in enumerate(NAMES)]
+    # the ground's recorder, its own process: it ends once every agent has gone
+    cmds.append(covplan_cmd("watch", "-m", str(PAPER), "--landmarks", str(lm_path), "--listen",
+                            endpoint(ports[5]), *[a for p in team for a in ("--connect",
+                                                                           endpoint(p))],
+                            "--lease", str(LEASE), "--keep-watching", "--timeout", "400",
+                            "-o", str(tmp / "watch")))
     obs = Observer(m, lm, WatchOptions(grace=LEASE + 1.0, bus=BusOptions(
         listen=(endpoint(ports[4]),), connect=tuple(endpoint(p) for p in team), lease=LEASE)))
     obs.start()
@@ -73,13 +81,13 @@ def flown(paper, tmp_path_factory):
                     break
                 time.sleep(0.2)
             seen["gaps"] = gaps
-            seen["flying"] = [p.poll() is None for p in procs]
+            seen["flying"] = [p.poll() is None for p in procs[:4]]
             if seen["certified"]:  # uav1, uav2 | uav3, uav4, in flight
                 seen["partition"], seen["recertified"] = partition_run(
                     obs, len(lm), ([0, 1], [2, 3]), CUT_FOR)
                 seen["after"] = obs.result("test")
                 seen["doubles"] = obs.samples[-1].doubles
-                seen["flying_after"] = [p.poll() is None for p in procs]
+                seen["flying_after"] = [p.poll() is None for p in procs[:4]]
             v4 = fleet.vehicles["uav4"]
             seen["uav4_mode_before"] = v4.mode
             os.killpg(procs[3].pid, signal.SIGKILL)
@@ -100,6 +108,7 @@ def flown(paper, tmp_path_factory):
             seen["uav1_armed"] = v1.armed
             seen["uav1_z"] = float(-v1.p[2])
             seen["uav4_z"] = float(-v4.p[2])
+            seen["watch_rc"] = procs[4].wait(timeout=30)
     finally:
         obs.close()
         fleet.stop()
@@ -154,6 +163,64 @@ def test_an_agent_that_cannot_hear_its_team_lands_its_vehicle(flown):
     assert v["max_error"] < 1.0
     rows = (flown["tmp"] / "flight_uav1" / "flight.csv").read_text().splitlines()
     assert len(rows) > 100  # the log of the references against the measured poses
+
+
+def flight_csv(folder) -> dict[str, np.ndarray]:  # type: ignore[no-untyped-def]
+    lines = (folder / "flight.csv").read_text().splitlines()
+    assert lines[0] == "agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"
+    rows: dict[str, list] = {}
+    for ln in lines[1:]:
+        f = ln.split(",")
+        rows.setdefault(f[0], []).append([float(x) if x else np.nan for x in f[1:]])
+    return {n: np.array(r) for n, r in rows.items()}
+
+
+def test_the_watch_records_the_flight_as_fly_does_and_report_reads_it(flown, tmp_path):
+    """`covplan watch -o FLIGHT_DIR` of agents that fly: fly's flight folder (fly's own
+    writer), from the agents' flight messages, with the plan and the references beside it;
+    `covplan report` reads the three."""
+    from typer.testing import CliRunner
+
+    from covplan.cli import app
+
+    tmp = flown["tmp"]
+    text = log(flown["logs"], 4)
+    assert flown["watch_rc"] == 0, text
+    assert "every agent left" in text and "flight folder" in text, text
+    watch = tmp / "watch"
+    assert (tmp / "watch-plan" / "plan.yaml").exists() and \
+        (tmp / "watch-traj" / "smooth.yaml").exists()
+    doc = yaml.safe_load((watch / "flight.yaml").read_text())
+    own = yaml.safe_load((tmp / "flight_uav1" / "flight.yaml").read_text())
+    assert list(doc) == list(own) and doc["trajectories"] == "watch-traj"
+    veh = {v["name"]: v for v in doc["vehicles"]}
+    assert list(veh) == NAMES
+    assert all(list(v) == list(own["vehicles"][0]) for v in veh.values())
+    # the agent that landed its vehicle sent its last state: what its own folder says
+    assert veh["uav1"]["status"] == own["vehicles"][0]["status"] == "left"
+    assert veh["uav1"]["reason"] == own["vehicles"][0]["reason"]
+    assert veh["uav1"]["connection"] == own["vehicles"][0]["connection"]
+    # the killed ones went silent: left, at their last row heard, as fly records a loss
+    for n in ("uav2", "uav3", "uav4"):
+        assert veh[n]["status"] == "left" and "went silent" in veh[n]["reason"], veh[n]
+    assert doc["outcome"] == "aborted"
+    rows, mine = flight_csv(watch), flight_csv(tmp / "flight_uav1")
+    assert sorted(rows) == NAMES and all(len(r) > 100 for r in rows.values())
+    for n in ("uav2", "uav3", "uav4"):
+        assert abs(veh[n]["left_at"] - rows[n][-1, 0]) < 1e-3
+    # uav4 was killed first: its rows end before the others'
+    assert rows["uav4"][-1, 0] < rows["uav2"][-1, 0] - 0.5
+    # uav1's measured poses as heard are its own log's (its last row: the same pose), on the
+    # team's clock (its own shifted by when the team began)
+    assert np.allclose(rows["uav1"][-1, 6:9], mine["uav1"][-1, 6:9], atol=1e-5)
+    shift = mine["uav1"][-1, 0] - rows["uav1"][-1, 0]
+    assert shift > 0 and np.allclose(rows["uav1"][:, 0] + shift,
+                                     mine["uav1"][-len(rows["uav1"]):, 0], atol=2e-4)
+    r = CliRunner().invoke(app, ["report", str(watch), "-m", str(PAPER), "-o",
+                                 str(tmp_path / "report"), "--no-html"])
+    assert r.exit_code == 0, r.output
+    audit = yaml.safe_load((tmp_path / "report" / "audit.yaml").read_text())
+    assert f"flight {watch}" in audit["inputs"], audit["inputs"]
 
 
 def test_agent_vehicle_options_are_checked_before_anything_flies(paper, tmp_path):
