@@ -455,6 +455,8 @@ class Agent:
             raise
         finally:
             self.bye = True
+            self.stop.set()  # also when the loop ended by itself (certified, duration): its
+            # flight (covplan.agent.flight) takes that as the agent's end on purpose
             if self.bus is not None:
                 if self.before_bye is not None:
                     try:

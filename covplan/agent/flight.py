@@ -121,6 +121,7 @@ class AgentFlight:
         self.action = ""  # what this process did to its vehicle, for the summary
         self.team_t0: float | None = None  # s of this flight's clock when the team began
         self._sent = 0  # flight log rows sent so far
+        self._sent_errors = 0  # tracking errors sent so far
         self._vehicle_at = -math.inf  # when the vehicle's record was last sent (monotonic s)
         self._send_lock = threading.Lock()
         self._final = False
@@ -195,6 +196,8 @@ class AgentFlight:
         vehicle_period s (and in the last one) the vehicle's record as flight.yaml has it."""
         rows = run.rows[self._sent:]
         self._sent += len(rows)
+        errors = run.errors[self._sent_errors:]  # the tracking errors fly keeps (streaming)
+        self._sent_errors += len(errors)
         a = np.array([[np.nan if x is None else float(x) for x in r] for r in rows],
                      dtype=np.float64).reshape(-1, ROW)
         h: dict = {"i": self.agent.me, "t0": self.team_t0, "phase": run.phase,
@@ -204,7 +207,7 @@ class AgentFlight:
         if final or now - self._vehicle_at >= self.opt.vehicle_period:
             self._vehicle_at = now
             h["vehicle"] = vehicle_record(run)
-        return pack(h, a.ravel())
+        return pack(h, a.ravel(), np.array(errors, dtype=np.float64))
 
     def send_flight(self, final: bool = False) -> None:
         run, bus = self.run, self.agent.bus

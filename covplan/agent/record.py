@@ -36,18 +36,21 @@ ROW = 11  # values per flight.csv row after the vehicle's name (t first)
 @dataclass
 class Heard:
     """What the watch heard of one agent's flight: the flight log's rows (each (ROW,) in the
-    agent's flight clock, s), the last header (phase, status, reason, left_at, final, t0) and
-    the vehicle's last record."""
+    agent's flight clock, s), the tracking errors fly kept of them (m), the last header
+    (phase, status, reason, left_at, final, t0) and the vehicle's last record."""
 
     rows: list[np.ndarray] = field(default_factory=list)
+    errors: list[np.ndarray] = field(default_factory=list)  # fly's tracking errors, m
     header: dict = field(default_factory=dict)
     vehicle: dict = field(default_factory=dict)
     t0: float | None = None  # s of the agent's flight clock when the team began
     final: bool = False
 
-    def add(self, h: dict, rows: np.ndarray) -> None:
+    def add(self, h: dict, rows: np.ndarray, errors: np.ndarray | None = None) -> None:
         if self.final:
             return
+        if errors is not None and len(errors):
+            self.errors.append(errors)
         self.header = h
         if isinstance(h.get("t0"), (int, float)):
             self.t0 = float(h["t0"])
@@ -101,8 +104,8 @@ def vehicle_run(name: str, heard: Heard, alive: bool, bye: bool, end_reason: str
     run = VehicleRun(name, link, None, {})  # type: ignore[arg-type]  # the link as heard
     rows = team_rows(heard)
     run.rows = [tuple(float(x) for x in r) for r in rows]
-    if len(rows):
-        err = np.linalg.norm(rows[:, 6:9] - rows[:, 1:4], axis=1)
+    if heard.errors:
+        err = np.concatenate(heard.errors)
         run.errors = [float(e) for e in err[np.isfinite(err)]]
     t0 = heard.t0 or 0.0
     run.role = str(v.get("role") or "member")

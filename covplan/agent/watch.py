@@ -153,14 +153,14 @@ class Observer:
         except WireError:
             return
         k = self._who(h)
-        if k is None or len(arrays) != 1 or arrays[0].dtype != np.float64 or \
+        if k is None or len(arrays) != 2 or any(a.dtype != np.float64 for a in arrays) or \
                 arrays[0].size % ROW:
             return
         with self.lock:
             mb = self.members[k]
             if mb.flight is None:
                 mb.flight = Heard()
-            mb.flight.add(h, arrays[0].reshape(-1, ROW))
+            mb.flight.add(h, arrays[0].reshape(-1, ROW), arrays[1])
 
     def flew(self) -> bool:
         """Some agent flies a vehicle (its flight messages were heard)."""

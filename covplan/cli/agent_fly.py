@@ -32,6 +32,7 @@ def fly_agent(agent, mission, conn: str, holder: list, output: Path,  # type: ig
             agent.run()
 
     th = threading.Thread(target=body, daemon=True, name="agent")
+    t_start = time.monotonic()
     with Signals() as sig:
         try:
             th.start()
@@ -57,11 +58,18 @@ def fly_agent(agent, mission, conn: str, holder: list, output: Path,  # type: ig
         res.reason = f"vehicle '{name}' left the flight: {run.reason}"
     write_folder(output, flight_files(res, fopt.fly, "traj"), "flight", inputs, force)
     mo = agent.model
+    bus = agent.bus
     err_max = max(run.errors) if run is not None and run.errors else float("nan")
     out.print(f"{name}: {agent.stop_reason or 'stopped'}; t={mo.t:.2f} s, {len(mo.mine)} "
               f"landmarks, cov {mo.cov():.6g}; vehicle {run.status if run else '-'}"
               f"{' (' + run.reason + ')' if run is not None and run.reason else ''}, max "
-              f"tracking error {err_max:.3f} m; flight folder {output}")
+              f"tracking error {err_max:.3f} m; flight folder {output}", soft_wrap=True)
+    if bus is not None:
+        wall = time.monotonic() - t_start
+        out.print(f"{name}: sent {bus.sent_messages} messages, {bus.sent_bytes} bytes in "
+                  f"{wall:.2f} s ("
+                  + ", ".join(f"{k} {c[0]} {c[1]}" for k, c in sorted(bus.sent_by_kind.items()))
+                  + ")", soft_wrap=True)
     for e in af.flight.events:
         err.print(f"{name}: {e}")
     if agent.failure is not None and not isinstance(agent.failure, KeyboardInterrupt):

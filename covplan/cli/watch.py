@@ -83,7 +83,8 @@ def watch_cmd(
     """Observe a `covplan agent` team over Zenoh: the live table (poses, coverage, owners,
     exchanges, certificate state); operator commands on stdin: `remove NAME`, `abort`, `stop`
     (and, for agents run with --fault-control, `partition uav1,uav2 uav3,uav4 SECONDS`).
-    Ends at the team's certificate (or abort, timeout, every agent gone). Writes, when the
+    Ends at the team's certificate (agents that fly: once every agent has left after it, so
+    that their flights' ends are recorded), or abort, timeout, every agent gone. Writes, when the
     agents fly vehicles: OUTPUT, the flight folder covplan fly writes (flight.csv, flight.yaml,
     from the agents' flight messages), OUTPUT-plan (the plan folder of what was observed,
     with ownership.csv: the ownership check of every sample) and OUTPUT-traj (the references
@@ -114,6 +115,7 @@ def watch_cmd(
         said: list[str] = []
         done = threading.Event()
         reason = ["timeout"]
+        ended = [""]  # why the watch is to end once every agent has left (agents that fly)
 
         def commands() -> None:
             for line in sys.stdin:
@@ -133,8 +135,12 @@ def watch_cmd(
                 elif words[0] in ("abort", "stop") and len(words) == 1:
                     obs.command(words[0])
                     reason[0] = f"{words[0]} by the operator"
-                    done.set()
-                    return
+                    if not obs.flew():
+                        done.set()
+                        return
+                    ended[0] = reason[0]  # agents that fly: until their flights have ended
+                    err.print(f"{words[0]} sent; watching until every agent has left (its "
+                              "vehicle's flight ended; Ctrl-C to end now)")
                 else:
                     err.print(f"unknown command {line.strip()!r}; expected remove NAME, abort, "
                               "stop or partition NAMES NAMES... SECONDS")
@@ -162,15 +168,24 @@ def watch_cmd(
                 elif now >= next_line:
                     out.print(_render(obs, smp), soft_wrap=True)
                     next_line = now + 1.0
-                if not keep_watching and obs.team_certified():
-                    reason[0] = f"team certified at t={smp.t:.2f} s"
+                if not keep_watching and not ended[0] and obs.team_certified():
+                    ended[0] = f"team certified at t={smp.t:.2f} s"
+                    reason[0] = ended[0]
                     if stop_agents:
                         obs.command("stop")
-                    break
+                    if not obs.flew():
+                        break
+                    # agents that fly: their flights' ends are recorded too
+                    err.print(f"{ended[0]}; watching until every agent has left (its "
+                              "vehicle's flight ended)" + ("" if stop_agents else
+                                                            ": stop them with `stop`"))
                 if obs.all_gone():
-                    reason[0] = f"every agent left by t={smp.t:.2f} s"
+                    reason[0] = (f"{ended[0]}; " if ended[0] else "") + \
+                        f"every agent left by t={smp.t:.2f} s"
                     break
                 if timeout is not None and now - t0 > timeout:
+                    reason[0] = (f"{ended[0]}; " if ended[0] else "") + \
+                        f"timeout ({timeout:g} s)"
                     break
                 time.sleep(obs.opt.sample_period)
         except KeyboardInterrupt:

@@ -1,9 +1,10 @@
 """Agents that fly: four `covplan agent --vehicle` processes, each streaming to its own vehicle
-of the built-in fleet over real UDP (PX4 flavour), over real Zenoh on loopback. One run (the
-agents are slow to start) serves four checks: the vehicles reach their converged poses; a
-partition of the team (the fault injector's) and its heal; a killed agent's vehicle falls to
-its autopilot's offboard-loss failsafe; the last agent, whose peers are all gone, lands its
-own vehicle."""
+of the built-in fleet over real UDP (three PX4-flavoured, one ArduPilot-flavoured), over real
+Zenoh on loopback, and `covplan watch` recording it. One run (the agents are slow to start)
+serves five checks: the vehicles reach their converged poses; a partition of the team (the
+fault injector's) and its heal; a killed agent's vehicle falls to its autopilot's
+offboard-loss failsafe; the last agent, whose peers are all gone, lands its own vehicle; the
+watch's flight folder is fly's, and `covplan report` reads it."""
 
 from __future__ import annotations
 
@@ -50,7 +51,10 @@ def flown(paper, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("agents_fly")
     udp = free_udp_ports(4)
     starts = {a.name: tuple(a.position) for a in m.agents}
-    fleet = SimFleet(sim_vehicles(NAMES, starts, udp, {}, None, None), SimOptions()).start()
+    # uav3 flies the ArduPilot flavour (GUIDED), the others PX4's (OFFBOARD)
+    fleet = SimFleet(sim_vehicles(NAMES, starts, udp, {}, None, None,
+                                  options={"uav3": SimOptions(autopilot="ardupilot")}),
+                     SimOptions()).start()
     ports = free_tcp_ports(6)
     team = ports[:4]
     cmds = [agent_args(n, lm_path, ports[k], team, "--time-scale", "10", "--duration", "5000",
@@ -90,6 +94,7 @@ def flown(paper, tmp_path_factory):
                 seen["flying_after"] = [p.poll() is None for p in procs[:4]]
             v4 = fleet.vehicles["uav4"]
             seen["uav4_mode_before"] = v4.mode
+            seen["uav3_mode_before"] = fleet.vehicles["uav3"].mode
             os.killpg(procs[3].pid, signal.SIGKILL)
             killed = time.monotonic()
             while time.monotonic() - killed < 5 and v4.mode == "OFFBOARD":
@@ -120,6 +125,7 @@ def test_four_agents_fly_to_their_converged_poses(flown):
     assert all(flown["flying"]), [log(flown["logs"], k) for k in range(4)]
     # each vehicle within 0.1 m of the pose its agent certified (the vehicle's true position)
     assert max(flown["gaps"]) < 0.1, flown["gaps"]
+    assert flown["uav3_mode_before"] == "GUIDED"  # ArduPilot's flavour, flown the same way
 
 
 def test_a_partition_each_side_covers_everything_and_the_team_recertifies_after(flown):
@@ -195,11 +201,15 @@ def test_the_watch_records_the_flight_as_fly_does_and_report_reads_it(flown, tmp
     assert list(doc) == list(own) and doc["trajectories"] == "watch-traj"
     veh = {v["name"]: v for v in doc["vehicles"]}
     assert list(veh) == NAMES
+    assert [veh[n]["autopilot"] for n in NAMES] == ["px4", "px4", "ardupilot", "px4"]
     assert all(list(v) == list(own["vehicles"][0]) for v in veh.values())
     # the agent that landed its vehicle sent its last state: what its own folder says
     assert veh["uav1"]["status"] == own["vehicles"][0]["status"] == "left"
     assert veh["uav1"]["reason"] == own["vehicles"][0]["reason"]
     assert veh["uav1"]["connection"] == own["vehicles"][0]["connection"]
+    # fly's tracking errors, as heard (a lost message would leave some out, never add any)
+    assert 0.5 * own["vehicles"][0]["max_error"] <= veh["uav1"]["max_error"] <= \
+        own["vehicles"][0]["max_error"]
     # the killed ones went silent: left, at their last row heard, as fly records a loss
     for n in ("uav2", "uav3", "uav4"):
         assert veh[n]["status"] == "left" and "went silent" in veh[n]["reason"], veh[n]
@@ -216,8 +226,9 @@ def test_the_watch_records_the_flight_as_fly_does_and_report_reads_it(flown, tmp
     shift = mine["uav1"][-1, 0] - rows["uav1"][-1, 0]
     assert shift > 0 and np.allclose(rows["uav1"][:, 0] + shift,
                                      mine["uav1"][-len(rows["uav1"]):, 0], atol=2e-4)
-    r = CliRunner().invoke(app, ["report", str(watch), "-m", str(PAPER), "-o",
-                                 str(tmp_path / "report"), "--no-html"])
+    # (without the mission: its structure's surface would cost seconds, and is not the point)
+    r = CliRunner().invoke(app, ["report", str(watch), "-o", str(tmp_path / "report"),
+                                 "--no-html"])
     assert r.exit_code == 0, r.output
     audit = yaml.safe_load((tmp_path / "report" / "audit.yaml").read_text())
     assert f"flight {watch}" in audit["inputs"], audit["inputs"]

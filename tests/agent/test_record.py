@@ -38,7 +38,8 @@ def test_the_watch_writes_flys_folder_with_gaps_and_silent_agents_and_report_loa
     p1 = start["uav1"]
     h1.add({"i": 0, "t0": 5.0, "status": "flying", "vehicle": vehicle},
            rows(5.0 + np.array([0.5]), p1))
-    h1.add({"i": 0, "t0": 5.0, "status": "flying"}, rows(5.0 + np.array([0.0, 0.25, 0.5]), p1))
+    h1.add({"i": 0, "t0": 5.0, "status": "flying"}, rows(5.0 + np.array([0.0, 0.25, 0.5]), p1),
+           np.array([0.01, 0.03, 0.02]))  # fly's tracking errors of these rows
     h1.add({"i": 0, "t0": 5.0, "status": "completed", "final": True, "vehicle": vehicle},
            rows(5.0 + np.array([1.0, 1.5]), p1))
     h1.add({"i": 0, "t0": 5.0, "status": "flying"}, rows(np.array([9.0]), p1))  # after final
@@ -63,7 +64,9 @@ def test_the_watch_writes_flys_folder_with_gaps_and_silent_agents_and_report_loa
     doc = yaml.safe_load((out / "flight.yaml").read_text())
     assert doc["outcome"] == "aborted" and "1 of 2 vehicles completed" in doc["reason"]
     assert [v["status"] for v in doc["vehicles"]] == ["completed", "left"]
-    assert doc["vehicles"][0]["max_error"] == 0.01 and doc["vehicles"][0]["autopilot"] == "px4"
+    assert doc["vehicles"][0]["max_error"] == 0.03 and doc["vehicles"][0]["mean_error"] == 0.02
+    assert doc["vehicles"][1]["max_error"] is None  # no error heard
+    assert doc["vehicles"][0]["autopilot"] == "px4"
     lines = (out / "flight.csv").read_text().splitlines()
     assert lines[0] == "agent,t,x_ref,y_ref,z_ref,yaw_ref,pitch_ref,x,y,z,yaw,pitch"
     assert [ln.split(",")[1] for ln in lines[1:6]] == ["0.0000", "0.2500", "0.5000", "1.0000",

@@ -41,6 +41,8 @@ def test_four_agents_certify_within_one_percent_of_plan(paper, tmp_path):
     assert doc["converged"] is True, doc["reason"]  # Definition 4 re-checked on the last poses
     assert abs(doc["total_cov"] - ref.total) <= 0.01 * abs(ref.total), (doc["total_cov"], ref.total)
     pd = read_plan(tmp_path / "watch")  # a plan folder: covplan report reads it
+    # agents that only plan: no flight folder, nothing beside it
+    assert not (tmp_path / "watch-plan").exists() and not (tmp_path / "watch-traj").exists()
     assert np.bincount(pd.owner, minlength=4).sum() == len(lm)
     own = np.loadtxt(tmp_path / "watch" / "ownership.csv", delimiter=",", skiprows=1, ndmin=2)
     assert len(own) > 10 and (own[:, 3] == 0).all()  # never a landmark held by no one
@@ -54,6 +56,13 @@ def test_watch_refuses_a_bad_output_before_listening(paper, tmp_path):
     r = CliRunner().invoke(app, ["watch", "-m", str(PAPER), "--landmarks", str(lm_path),
                                  "-o", str(tmp_path / "x")])
     assert r.exit_code != 0 and "x" in r.output and "Traceback" not in r.output
+    # the folders written beside a flight folder are checked before anything runs too
+    (tmp_path / "w-traj").mkdir()
+    (tmp_path / "w-traj" / "notes.txt").write_text("mine")
+    r = CliRunner().invoke(app, ["watch", "-m", str(PAPER), "--landmarks", str(lm_path),
+                                 "-o", str(tmp_path / "w")])
+    assert r.exit_code != 0 and "w-traj: not empty and not a covplan folder" in r.output, r.output
+    assert "Traceback" not in r.output and not (tmp_path / "w").exists()
 
 
 def test_an_agent_not_in_the_mission_is_one_line(paper):
