@@ -18,17 +18,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import yaml
 
-from covplan import __version__
-from covplan.fly.folder import FlightResult, flight_files
-from covplan.fly.options import FlyOptions
-from covplan.fly.state import FrameChoice, VehicleRun
-from covplan.io.folders import fmt, sig
-from covplan.io.geo import LocalFrame
-from covplan.smooth.folder import COLUMNS
+if TYPE_CHECKING:  # fly's modules are imported where used: the watch starts without them
+    from covplan.fly.folder import FlightResult
+    from covplan.fly.options import FlyOptions
+    from covplan.fly.state import VehicleRun
 
 ROW = 11  # values per flight.csv row after the vehicle's name (t first)
 
@@ -97,6 +94,9 @@ def team_rows(heard: Heard) -> np.ndarray:
 
 def vehicle_run(name: str, heard: Heard, alive: bool, bye: bool, end_reason: str) -> VehicleRun:
     """The vehicle's run (what fly's writer reads) from what was heard."""
+    from covplan.fly.state import FrameChoice, VehicleRun
+    from covplan.io.geo import LocalFrame
+
     v, h = heard.vehicle, heard.header
     link = HeardLink(str(v.get("connection") or ""), str(v.get("autopilot") or ""),
                      _num(v.get("battery")), _Gate(int(v.get("position_faults") or 0)),
@@ -149,6 +149,8 @@ def vehicle_run(name: str, heard: Heard, alive: bool, bye: bool, end_reason: str
 
 
 def flight_result(runs: list[VehicleRun], rate: float, end_reason: str) -> FlightResult:
+    from covplan.fly.folder import FlightResult
+
     done = [r for r in runs if r.status == "completed"]
     completed = bool(runs) and len(done) == len(runs)
     other = next((r for r in runs if r.status != "completed"), None)
@@ -167,6 +169,12 @@ def traj_files(runs: list[VehicleRun], starts: dict[str, tuple[np.ndarray, np.nd
     with no row heard holds its start at t = 0. smooth.yaml says ``source: watch`` (report
     then checks the agents against the plan's, not the endpoints: live references trail the
     plan)."""
+    import yaml
+
+    from covplan import __version__
+    from covplan.io.folders import fmt, sig
+    from covplan.smooth.folder import COLUMNS
+
     lines = [",".join(COLUMNS)]
     agents = []
     for run in runs:
@@ -212,6 +220,8 @@ def flight_folders(runs: list[VehicleRun], starts: dict[str, tuple[np.ndarray, n
                    ) -> list[tuple[Path, dict, str]]:
     """The three folders to write, in order (plan, trajectories, flight: the flight folder,
     which names the others, last): (path, files, kind)."""
+    from covplan.fly.folder import flight_files
+
     plan_dir, traj_dir = sibling_names(output)
     rate = float(fly.stream_rate)
     traj = traj_files(runs, starts, plan_dir.name, speed, accel, yaw_rate, rate)
