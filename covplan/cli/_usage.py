@@ -38,7 +38,7 @@ METAVARS: dict[str, str] = {
 OUTPUTS: dict[str, str] = {
     "extract": "LANDMARKS.ply", "plan": "PLAN_DIR", "smooth": "TRAJ_DIR", "fly": "FLIGHT_DIR",
     "run": "OUT", "report": "REPORT_DIR", "sweep": "SWEEP_DIR", "export": "EXPORT_DIR",
-    "watch": "PLAN_DIR", "agent": "FLIGHT_DIR",
+    "watch": "FLIGHT_DIR|PLAN_DIR", "agent": "FLIGHT_DIR",
 }
 
 #: options whose placeholder depends on the command

@@ -103,7 +103,9 @@ def agent_cmd(
         "--fly", help="Fly this agent's vehicle on the mission's fly.vehicles.NAME.connection "
         "(implied by --vehicle).")] = False,
     output: Annotated[Path | None, typer.Option(
-        "-o", "--output", help="Flight folder to write; required with --vehicle / --fly.")]
+        "-o", "--output", help="Flight folder of this agent's vehicle to write; required "
+        "with --vehicle / --fly. The team's flight folder, which covplan report reads, is "
+        "covplan watch -o FLIGHT_DIR's.")]
     = None,
     force: Force = False,
 ) -> None:
