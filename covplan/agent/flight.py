@@ -123,6 +123,7 @@ class AgentFlight:
         self._sent = 0  # flight log rows sent so far
         self._sent_errors = 0  # tracking errors sent so far
         self._vehicle_at = -math.inf  # when the vehicle's record was last sent (monotonic s)
+        self._last_sent = -math.inf  # when the last flight message went (monotonic s)
         self._send_lock = threading.Lock()
         self._final = False
         agent.before_bye = self._before_bye
@@ -188,8 +189,6 @@ class AgentFlight:
             time.sleep(self.opt.period)
 
     # -- what the ground hears of the flight (covplan watch records it)
-    _last_sent = -math.inf
-
     def flight_message(self, run: VehicleRun, final: bool) -> bytes:
         """The flight log's rows since the last message (t s of this flight's clock: the
         watch shifts them by ``t0`` to the team's clock) with the phase and status; every
