@@ -89,6 +89,16 @@ PI0 = 1.0 / 16.0  # as covplan.plan.model.PI0
 # often than (15) does; 24 halvings of a 4 cm step reach 2.4 nm, below the certificate's
 # smallest probe (PROBES), so it comes to rest on the kink instead of short of it.
 CAMERA_HALVINGS = 24
+# advance's cache (N, CACHE_COLS): the landmark sums at the current pose (columns 0..6: f,
+# df/dp, df/du), then a camera agent's turn-step memory (TURN_COLS, all 0 = none): the
+# halvings k of its turn scale 2^-k (7), its last turn rate (8..10, rad/s; 0 after a step
+# that failed at every halving) and the halvings of the turn it last took (11, k plus that
+# step's halvings).
+CACHE_COLS = 12
+# The most halvings of a camera agent's turn scale (1/1024 of the full turn): it doubles back
+# within 10 steps that continue their turn.
+CAMERA_TURN_HALVINGS = 10.0
+TURN_COLS = slice(7, 12)
 
 
 @njit(cache=True, inline="always")
@@ -595,6 +605,7 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     Pc = P.copy()
     Uc = U.copy()
     scale = np.ones(n)
+    tscale = np.ones(n)  # a camera agent's turn scale this step (2^-cache[i, 7])
     pending = np.zeros(n, dtype=np.bool_)
     failed = np.zeros(n, dtype=np.bool_)
     tries = np.zeros(n, dtype=np.int64)
@@ -659,6 +670,20 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                 wx, wy, wz = wx * wmax / w, wy * wmax / w, wz * wmax / w
             vel[i, 0], vel[i, 1], vel[i, 2] = vx, vy, vz
             dU[i, 0], dU[i, 1], dU[i, 2] = wx, wy, wz
+            if _is_camera(FP, i):
+                # The turn scale 2^-k (README, model notes: integration): a turn that reverses
+                # the last one overshot the maximum along its way, so the next starts at half
+                # the scale that last turn was taken at; one that continues it stopped short,
+                # so the scale doubles back towards 1.
+                kh = cache[i, 7]
+                dd = wx * cache[i, 8] + wy * cache[i, 9] + wz * cache[i, 10]
+                if dd < 0.0:
+                    kh = min(cache[i, 11] + 1.0, CAMERA_TURN_HALVINGS)
+                elif dd > 0.0:
+                    kh = max(kh - 1.0, 0.0)
+                cache[i, 7] = kh
+                cache[i, 8], cache[i, 9], cache[i, 10] = wx, wy, wz
+                tscale[i] = 0.5 ** kh
             if sp > 1e-15 or w > 1e-15:
                 pending[i] = True
                 scale[i] = 1.0
@@ -684,6 +709,8 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                 w = np.sqrt(dU[i, 0] ** 2 + dU[i, 1] ** 2 + dU[i, 2] ** 2)
                 if w > 0.0:
                     th = w * s
+                    if _is_camera(FP, i):
+                        th *= tscale[i]
                     ct, st = np.cos(th), np.sin(th)
                     for c3 in range(3):
                         Uc[i, c3] = ct * U[i, c3] + st * dU[i, c3] / w
@@ -719,6 +746,8 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                         stat[i, c4] = stat_c[i, c4]
                     pending[i] = False
                     hold[i] = False
+                    if _is_camera(FP, i):  # the halvings of the turn just taken
+                        cache[i, 11] = cache[i, 7] + tries[i]
                 else:
                     scale[i] *= 0.5
                     tries[i] += 1
@@ -739,6 +768,8 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
                         else:
                             pending[i] = False
                             failed[i] = True
+                            if cam:  # no turn taken: the next trial is this one again
+                                cache[i, 8] = cache[i, 9] = cache[i, 10] = 0.0
         for i in range(n):
             if pending[i] or failed[i]:  # every halving failed: the agent holds
                 hold[i] = True

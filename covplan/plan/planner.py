@@ -230,7 +230,7 @@ class _State:
         self.cycle: list[set[int]] = [set() for _ in range(n)]  # partners met this cycle
         self.changes: list[OwnerChange] = []
         self.owner = np.zeros(len(lm), dtype=np.int64)
-        self.cache = np.zeros((n, 7))
+        self.cache = np.zeros((n, kernels.CACHE_COLS))  # advance's: sums, turn memory
         self.cache_valid = np.zeros(n, dtype=np.bool_)
         self.hold = np.zeros(n, dtype=np.bool_)  # last trial failed at every halving (advance)
         self._phi_key = b""
@@ -290,7 +290,7 @@ class _State:
                 s = int(self.starts[i])
                 f, gp, gu = kernels.agent_sum(self.P[i], self.U[i], self.FP[i],
                                               self.LPs[s:s + c], self.LVs[s:s + c])
-                self.cache[i] = [f, *gp, *gu]
+                self.cache[i, :7] = [f, *gp, *gu]
                 self.cache_valid[i] = True
             out[i] = self.cache[i, 0] + c * phis[i]
         return out
@@ -350,9 +350,11 @@ class _State:
         if changed is None:
             self.cache_valid[:] = False
             self.hold[:] = False
+            self.cache[:, kernels.TURN_COLS] = 0.0
         else:
             self.cache_valid[changed] = False
             self.hold[changed] = False
+            self.cache[changed, kernels.TURN_COLS] = 0.0  # new landmarks: a fresh turn scale
 
     def reachable(self, i: int, rng_limit: float | None) -> list[int]:
         out = []

@@ -324,3 +324,45 @@ def test_line_of_sight_with_the_camera_footprint():
     assert r.converged, r.reason
     d = np.linalg.norm(P - r.positions[1], axis=1)
     assert ((d >= 1.0) & (d <= 3.0)).all()  # the band [0.5 D, 1.5 D]
+
+
+def test_a_camera_agents_turn_memory_does_not_depend_on_call_length(monkeypatch):
+    """A camera agent's turn scale (advance's cache columns kernels.TURN_COLS) is kept across
+    kernel calls: the plan is the same bit for bit with calls of a single step, the memory is
+    used (some agent turns below the full scale), and a paper agent beside it never uses
+    it."""
+    import covplan.plan.planner as pl
+
+    rng = np.random.default_rng(0)  # a tower (radius 10 m) seen from 6 m out, D = 5 m
+    th, z = rng.uniform(0, 2 * np.pi, 4000), rng.uniform(0, 40, 4000)
+    n = np.column_stack([np.cos(th), np.sin(th), np.zeros(4000)])
+    lm = Landmarks(np.column_stack([10 * n[:, :2], z]), n)
+    a = 2 * np.pi * np.arange(4) / 4 + 0.3
+    raw = {"name": "t", "footprint": {"model": "camera", "D": 5.0}, "collision": {"rho": 0.5},
+           "agents": [{"name": f"a{k}", "position": [16 * np.cos(a[k]), 16 * np.sin(a[k]),
+                                                     5 + 10 * k],
+                       "direction": [-np.cos(a[k]), -np.sin(a[k]), 0.0]} for k in range(4)],
+           "planner": {"duration": 6.0, "dt": 0.02, "max_speed": 2.0,
+                       "exchange": {"min_interval": 0.5, "max_interval": 1.0}}}
+    raw["agents"][3]["footprint"] = {"model": "paper"}
+    m = parse_mission(raw, Path("/virtual/t.yaml"))
+    original = kernels.advance
+    at = kernels.advance.py_func.__code__.co_varnames.index("cache")
+    halvings = []
+
+    def advance(*args):
+        out = original(*args)
+        halvings.append(args[at][:, 7].copy())
+        return out
+
+    monkeypatch.setattr(kernels, "advance", advance)
+    runs = []
+    for seconds in (pl.CALL_SECONDS, 1e-9):
+        monkeypatch.setattr(pl, "CALL_SECONDS", seconds)
+        runs.append(plan(m, lm))
+    h = np.array(halvings)
+    assert h[:, :3].max() > 0 and (h[:, 3] == 0).all()
+    a, b = runs
+    assert a.steps == b.steps
+    assert np.array_equal(a.path_P, b.path_P) and np.array_equal(a.path_U, b.path_U)
+    assert np.array_equal(a.owner, b.owner)
