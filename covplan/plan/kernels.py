@@ -585,6 +585,20 @@ def advance(P, U, FP, LP, LV, blk_agent, blk_start, blk_end, count, present,
     until its cache is dropped (its landmarks changed) or another agent comes that close:
     the path is bitwise the same, near convergence at a fraction of the passes.
 
+    cache (N, CACHE_COLS), kept across calls: columns 0..6 the landmark sums at the current
+    pose (valid where cache_valid), columns TURN_COLS a camera agent's turn memory: its turn
+    is scaled by 2^-k (k = column 7; its position step is not). A turn that reverses the
+    agent's last one (the dot product of the two turn rates < 0: that turn passed the
+    maximum along its way) sets k to the halvings of that last turn (its k plus its step's
+    halvings, column 11) + 1, at most CAMERA_TURN_HALVINGS; one that continues it lowers k by
+    1 (to 0). Without it the camera footprint's steep view edges made every other unsaturated
+    turn overshoot (k_w dt times their curvature above 2), so the step was refused and halved:
+    1.43 landmark passes per step on the 1e5-landmark tower, 1.00 with it (README, model
+    notes: integration). After a step that failed at every halving the last turn rate is 0
+    (no turn taken), so the next trial is the same numbers again and ``hold`` stays exact.
+    The caller zeroes TURN_COLS when an agent's landmarks change. Agents with (15) never use
+    it (their paths are as before).
+
     Returns (steps done, stop reason, trig (N,) bool, records written).
     """
     # Every buffer is allocated once: in a parallel function numba turns array expressions
