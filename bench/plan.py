@@ -23,7 +23,9 @@
     then the landmark sums alone (kernels.eval_blocks, one thread) of the paper, circular
     camera and rectangular camera footprints, and with --against FILE
     the same of another copy of covplan/plan/kernels.py (e.g. `git show
-    main:covplan/plan/kernels.py > /tmp/k.py`), alternating in the same run.
+    main:covplan/plan/kernels.py > /tmp/k.py`), alternating in the same run. On a loaded
+    machine NUMBA_NUM_THREADS=1 gives the steadier ratio (no thread waits at the per-step
+    barrier for a core another process holds).
 --only runs some parts (each quiet measurement stays under 10 minutes). Figures only:
 nothing is asserted. Compiled kernels are loaded before timing. Other
 processes on a shared machine change absolute figures: compare ratios within one run.
