@@ -9,8 +9,11 @@ arm (ArduPilot does not arm in AUTO), AUTO (mode 3), MAV_CMD_MISSION_START. The 
 flies the mission on its own; we follow MISSION_CURRENT / MISSION_ITEM_REACHED and log the
 measured poses against the smoothed references on the common clock (informative only: a
 mission follows waypoints at a speed, not that clock, so no tracking-error abort). The final
-error is taken when the mission leaves its last waypoint's hold (or when that hold ends, for a
-mission without a land or RTL item). The flight's supervisor (covplan.fly.supervisor) still
+pose is where the vehicle held its last waypoint: the per-axis median of its measured position
+(LOCAL_POSITION_NED, the autopilot's own estimate: the only position covplan has) over that
+waypoint's hold (:func:`final_pose`), which ends when the autopilot reports the item reached
+or makes the next one current; the final error is that pose's distance from the last
+reference. The flight's supervisor (covplan.fly.supervisor) still
 sends everybody to ``on_abort`` on a lost vehicle, a mode taken away, a refusal or Ctrl-C.
 """
 
@@ -32,6 +35,32 @@ from covplan.io import mavitems as mi
 
 MAV = mv.MAV
 MISSION_TIMEOUT = 900.0  # s, the longest a mission may take before we give up waiting
+
+
+def final_pose(t: np.ndarray, pos: np.ndarray, t_end: float, hold: float) -> np.ndarray | None:
+    """Where a vehicle held its final waypoint: the per-axis median of ``pos`` (shape (n, 3),
+    m, world ENU) over the samples whose time ``t`` (shape (n,), s, any one clock) is within
+    the hold, ``t_end - hold <= t <= t_end``; for a hold of 0 s (or no sample in it) the last
+    sample at or before ``t_end``; None without one.
+
+    Both autopilots report a waypoint reached when its hold is over, not on arrival: PX4
+    counts the hold (param 1) from the moment the vehicle comes within the item's acceptance
+    radius (param 2) and NAV_MC_ALT_RAD (navigator/mission_block.cpp:373-380, :418-427), and
+    only then returns "reached" (:505), publishes seq_reached and goes on to the next item
+    (mission_base.cpp:336-346, :585-590, mavlink_mission.cpp:524-531); ArduCopter reports it
+    once the delay is over (mode_auto.cpp:2230-2254). So the hold is the ``hold`` s before the
+    report. A median, not the last sample: an estimate that wanders about the hold point (PX4
+    on stock SIH: 0.15-0.8 m, from its EKF's velocity error) is judged by where it held, not by
+    the one instant the next item began."""
+    t = np.asarray(t, dtype=float)
+    pos = np.asarray(pos, dtype=float).reshape(-1, 3)
+    before = t <= t_end
+    if not before.any():
+        return None
+    inside = before & (t >= t_end - hold)
+    if hold <= 0 or not inside.any():
+        return pos[np.flatnonzero(before)[-1]].copy()
+    return np.median(pos[inside], axis=0)
 
 
 class AutoPilot(Pilot):
@@ -79,19 +108,19 @@ class AutoPilot(Pilot):
         run.phase = "stream"  # logged against the references, as a stream would be
 
         flown = [False]
-
-        # when the final hold ends: PX4 reports a waypoint reached on arrival and then holds
-        # param1 s (navigator/mission_block.cpp); ArduPilot Copter reports it once its delay is
-        # over (ArduCopter/mode_auto.cpp:2230-2254 verify_nav_wp, then AP_Mission's
-        # MISSION_ITEM_REACHED)
-        wait_after_reached = hold if px4 else 0.0
+        samples: list[tuple[float, np.ndarray]] = []  # (monotonic s, world ENU m) in flight
+        ends = [math.nan]  # monotonic s: when the final hold ended
 
         def past_hold() -> bool:
             flown[0] = flown[0] or link.landed_state == MAV.MAV_LANDED_STATE_IN_AIR
-            t = client.reached_at.get(hold_seq)
-            if t is not None and time.monotonic() - t >= wait_after_reached:
-                return True
-            if client.current > hold_seq:
+            now = time.monotonic()
+            meas = run.position_enu()
+            if meas is not None and client.current >= hold_seq:
+                samples.append((now, meas))
+            # the final hold is over once the autopilot reports its item reached (both do so
+            # at the end of the hold: see final_pose) or makes a later item current
+            if hold_seq in client.reached_at or client.current > hold_seq:
+                ends[0] = min(client.reached_at.get(hold_seq, now), now)
                 return True
             if flown[0] and link.landed_state == MAV.MAV_LANDED_STATE_ON_GROUND \
                     and not link.armed:
@@ -103,9 +132,11 @@ class AutoPilot(Pilot):
             return False
         self._wait(past_hold, MISSION_TIMEOUT,
                    f"the mission past its final hold (item {hold_seq})", run)
-        meas = run.position_enu()
-        if meas is not None:
-            run.final_error = float(np.linalg.norm(meas - run.ref["pos"][-1]))
+        if samples:
+            ts = np.array([s[0] for s in samples])
+            pose = final_pose(ts, np.array([s[1] for s in samples]), ends[0], hold)
+            if pose is not None:
+                run.final_error = float(np.linalg.norm(pose - run.ref["pos"][-1]))
         run.phase = "finish"
         run.expect_mode = ""
         run.mode_seen = False

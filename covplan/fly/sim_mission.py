@@ -21,10 +21,12 @@ Flight: PX4 flies the mission from item 0 when it is armed in MISSION (main 4, s
 refuses to arm in AUTO (mode 3) and starts from item 1 on MAV_CMD_MISSION_START once armed (in
 GUIDED, then AUTO). A waypoint is reached within its acceptance radius (PX4: param 2, and the
 heading within 12 deg of param 4), then held for param 1 s; MISSION_CURRENT is sent on every
-change and at 1 Hz, MISSION_ITEM_REACHED on reaching (PX4) or once the hold is over (ArduPilot
-Copter: ArduCopter/mode_auto.cpp:2230-2254). PX4 runs a DO item when it reaches it;
-ArduPilot runs the DO items after a nav item when that nav item starts. DO_CHANGE_SPEED sets
-the leg speed, CONDITION_YAW (ArduPilot) the heading, DO_GIMBAL_MANAGER_PITCHYAW /
+change and at 1 Hz, MISSION_ITEM_REACHED once the hold is over, with the next item made current
+(PX4: the hold is part of "reached", navigator/mission_block.cpp:418-427 and :505, then
+mission_base.cpp:336-346; ArduPilot Copter: ArduCopter/mode_auto.cpp:2230-2254). PX4 runs a
+DO item when it reaches it; ArduPilot runs the DO items after a nav item when that nav item
+starts. DO_CHANGE_SPEED sets the leg speed, CONDITION_YAW (ArduPilot) the heading,
+DO_GIMBAL_MANAGER_PITCHYAW /
 DO_MOUNT_CONTROL the camera pitch, IMAGE_START_CAPTURE takes a picture (logged); NAV_LAND flies
 over its point and descends, NAV_RETURN_TO_LAUNCH enters RTL. The vehicle follows each leg as
 a point moving at the leg speed (with that velocity as feed-forward).
@@ -309,15 +311,18 @@ class SimMission(MissionModes, MissionTransfer, Px4Navigator):
                     self.opt.yaw_acceptance)
             if close:
                 leg["arrived"] = now
-                if self.px4 or leg["land"]:  # PX4: on arrival, then the hold
+                if leg["land"]:
                     self._send("mission_item_reached_send", leg["seq"])
                 if leg["land"]:
                     leg["descending"] = True
                     v.note(f"landing at item {leg['seq']}")
                     return None, zero, zero, self._yaw()
         elif now - leg["arrived"] >= leg["hold"]:
-            if not self.px4:  # ArduPilot Copter: once the delay is over (verify_nav_wp,
-                self._send("mission_item_reached_send", leg["seq"])  # mode_auto.cpp:2230-2254)
+            # both report a waypoint reached once its hold is over and go on to the next item:
+            # PX4's "reached" includes the time inside (navigator/mission_block.cpp:418-427,
+            # :505) and only then sets seq_reached and advances (mission_base.cpp:336-346);
+            # ArduPilot Copter's verify_nav_wp waits out the delay (mode_auto.cpp:2230-2254)
+            self._send("mission_item_reached_send", leg["seq"])
             v.hold_at = b.copy()
             nxt = leg["seq"] + 1
             items = self.items[mi.MISSION_TYPE_MISSION]

@@ -239,9 +239,11 @@ def test_ardupilot_flavour_refuses_a_nan_param_as_ardupilot_does():
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_a_held_waypoint_is_reported_reached_as_each_autopilot_does(autopilot):
-    """PX4 reports MISSION_ITEM_REACHED on arrival and then holds param1 s; ArduPilot Copter
-    reports it once the delay is over (ArduCopter/mode_auto.cpp:2230-2254): the next item
-    becomes current right after ArduPilot's report, a hold after PX4's."""
+    """Both autopilots report MISSION_ITEM_REACHED once the hold (param1) is over, with the next
+    item made current at once: PX4's "reached" includes the time inside
+    (navigator/mission_block.cpp:418-427, :505) and only then sets seq_reached and advances
+    (mission_base.cpp:336-346); ArduPilot Copter's verify_nav_wp waits out the delay
+    (ArduCopter/mode_auto.cpp:2230-2254). The hold is the ``hold`` s before the report."""
     home = [MavItem(mi.NAV_WAYPOINT, mi.FRAME_GLOBAL, (0.0,) * 4, LAT, LON, 488.0)]
     hold = 2.0
     items = (home if autopilot == "ardupilot" else []) + [
@@ -271,9 +273,9 @@ def test_a_held_waypoint_is_reported_reached_as_each_autopilot_does(autopilot):
         while held + 1 not in current_at and time.monotonic() < end:
             time.sleep(0.05)
     reached = c.reached_at.get(held)
-    assert reached is not None and held + 1 in current_at, (c.reached_at, current_at)
-    gap = current_at[held + 1] - reached
-    if px4:
-        assert gap >= hold - 0.1, gap
-    else:
-        assert gap < 0.5, gap
+    assert reached is not None and held in current_at and held + 1 in current_at, \
+        (c.reached_at, current_at)
+    assert abs(current_at[held + 1] - reached) < 0.5, (current_at, reached)
+    # the report comes a hold after the item became current (and the vehicle was there: the
+    # waypoint is 0 m from the takeoff's point)
+    assert reached - current_at[held] >= hold - 0.1, (current_at, reached)
