@@ -19,6 +19,7 @@ sends everybody to ``on_abort`` on a lost vehicle, a mode taken away, a refusal 
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import time
@@ -108,15 +109,18 @@ class AutoPilot(Pilot):
         run.phase = "stream"  # logged against the references, as a stream would be
 
         flown = [False]
-        samples: list[tuple[float, np.ndarray]] = []  # (monotonic s, world ENU m) in flight
+        # (monotonic s, world ENU m): the measured positions of the last hold + 1 s
+        samples: collections.deque[tuple[float, np.ndarray]] = collections.deque()
         ends = [math.nan]  # monotonic s: when the final hold ended
 
         def past_hold() -> bool:
             flown[0] = flown[0] or link.landed_state == MAV.MAV_LANDED_STATE_IN_AIR
             now = time.monotonic()
             meas = run.position_enu()
-            if meas is not None and client.current >= hold_seq:
+            if meas is not None:
                 samples.append((now, meas))
+                while samples[0][0] < now - hold - 1.0:
+                    samples.popleft()
             # the final hold is over once the autopilot reports its item reached (both do so
             # at the end of the hold: see final_pose) or makes a later item current
             if hold_seq in client.reached_at or client.current > hold_seq:
