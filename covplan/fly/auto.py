@@ -10,11 +10,11 @@ flies the mission on its own; we follow MISSION_CURRENT / MISSION_ITEM_REACHED a
 measured poses against the smoothed references on the common clock (informative only: a
 mission follows waypoints at a speed, not that clock, so no tracking-error abort). The final
 pose is where the vehicle held its last waypoint: the per-axis median of its measured position
-(LOCAL_POSITION_NED, the autopilot's own estimate: the only position covplan has) over that
-waypoint's hold (:func:`final_pose`), which ends when the autopilot reports the item reached
-or makes the next one current; the final error is that pose's distance from the last
-reference. The flight's supervisor (covplan.fly.supervisor) still
-sends everybody to ``on_abort`` on a lost vehicle, a mode taken away, a refusal or Ctrl-C.
+(LOCAL_POSITION_NED, the autopilot's own estimate: the only position covplan has) over the
+second half of that waypoint's hold (:func:`final_pose`), which ends when the autopilot
+reports the item reached or makes the next one current; the final error is that pose's
+distance from the last reference. The flight's supervisor (covplan.fly.supervisor) still sends
+everybody to ``on_abort`` on a lost vehicle, a mode taken away, a refusal or Ctrl-C.
 """
 
 from __future__ import annotations
@@ -38,27 +38,34 @@ MAV = mv.MAV
 MISSION_TIMEOUT = 900.0  # s, the longest a mission may take before we give up waiting
 
 
+SETTLED_SHARE = 0.5  # the share of the final hold, at its end, that the final pose is taken over
+
+
 def final_pose(t: np.ndarray, pos: np.ndarray, t_end: float, hold: float) -> np.ndarray | None:
     """Where a vehicle held its final waypoint: the per-axis median of ``pos`` (shape (n, 3),
     m, world ENU) over the samples whose time ``t`` (shape (n,), s, any one clock) is within
-    the hold, ``t_end - hold <= t <= t_end``; for a hold of 0 s (or no sample in it) the last
-    sample at or before ``t_end``; None without one.
+    the hold's settled end, ``t_end - SETTLED_SHARE * hold <= t <= t_end``; for a hold of 0 s
+    (or no sample in it) the last sample at or before ``t_end``; None without one.
 
     Both autopilots report a waypoint reached when its hold is over, not on arrival: PX4
     counts the hold (param 1) from the moment the vehicle comes within the item's acceptance
-    radius (param 2) and NAV_MC_ALT_RAD (navigator/mission_block.cpp:373-380, :418-427), and
-    only then returns "reached" (:505), publishes seq_reached and goes on to the next item
-    (mission_base.cpp:336-346, :585-590, mavlink_mission.cpp:524-531); ArduCopter reports it
-    once the delay is over (mode_auto.cpp:2230-2254). So the hold is the ``hold`` s before the
-    report. A median, not the last sample: an estimate that wanders about the hold point (PX4
-    on stock SIH: 0.15-0.8 m, from its EKF's velocity error) is judged by where it held, not by
-    the one instant the next item began."""
+    radius (param 2), within NAV_MC_ALT_RAD in height and at its heading
+    (navigator/mission_block.cpp:373-427), and only then returns "reached" (:505), publishes
+    seq_reached and goes on to the next item (mission_base.cpp:336-346, :585-590,
+    mavlink_mission.cpp:524-531); ArduCopter reports it once the delay is over
+    (mode_auto.cpp:2230-2254). So the hold is the ``hold`` s before the report. Its first part
+    is still the arrival: PX4 starts it 0.3 m out (the exported radius) while its own smoothed
+    setpoint still creeps in (low-noise SIH: trajectory_setpoint 0.24 m from the waypoint when
+    the hold began, 0.01 m at its end), hence only the hold's last ``SETTLED_SHARE``. A median,
+    not the last sample: an estimate that wanders about the hold point (PX4 on stock SIH:
+    0.15-0.8 m, from its EKF's velocity error) is judged by where it held, not by the one
+    instant the next item began."""
     t = np.asarray(t, dtype=float)
     pos = np.asarray(pos, dtype=float).reshape(-1, 3)
     before = t <= t_end
     if not before.any():
         return None
-    inside = before & (t >= t_end - hold)
+    inside = before & (t >= t_end - SETTLED_SHARE * hold)
     if hold <= 0 or not inside.any():
         return pos[np.flatnonzero(before)[-1]].copy()
     return np.median(pos[inside], axis=0)
