@@ -234,7 +234,7 @@ FULL = {
     "geo": {"lat": 47.5, "lon": 8.5, "alt": 400, "heading": 90},
     "export": {"autopilot": "px4", "tolerance": 0.1, "yaw_tolerance": 10, "speed": 1,
                "acceptance_radius": 0.3, "capture": False, "stagger": 0, "fence_margin": 2,
-               "px4_altitude": "ground", "px4_heading_height": 2},
+               "px4_altitude": "ground", "px4_heading_height": 2, "px4_alt_acceptance": 0.3},
     "sweep": {"security": "cluster/client.yaml"},
 }
 LAYOUT = {"agents": {"count": 3, "layout": "ring", "standoff": 3.0, "altitude": [0, 5],

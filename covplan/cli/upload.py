@@ -51,7 +51,7 @@ def upload_cmd(
                                airborne=airborne, keys=vehicle_keys(m.fly, plans))
         t = Table(title=f"covplan upload {export_dir}", title_justify="left")
         for col in ("vehicle", "autopilot", "mission items", "heights", "fence items",
-                    "fence altitude", "resent", "read back"):
+                    "fence altitude", "parameters", "resent", "read back"):
             t.add_column(col)
         for r in results:
             resent = sum(s.resent + s.duplicates for s in (r.mission, r.fence) if s is not None)
@@ -60,6 +60,7 @@ def upload_cmd(
                                                     f"on {r.ground:.2f} m AMSL"),
                       "" if r.fence is None else str(r.fence.items),
                       "" if r.fence_alt is None else f"{r.fence_alt[0]} {r.fence_alt[1]:g} m",
+                      " ".join(f"{k} {v:g}" for k, v in r.params.items()),
                       str(resent),
                       "[green]identical[/]" if r.ok else "[red]failed[/]")
         out.print(t)

@@ -19,7 +19,14 @@ import yaml
 from covplan import __version__
 from covplan.errors import InputError
 from covplan.export import maps, qgc
-from covplan.export.items import NO_GEO, ExportOptions, VehicleMission, heading_deg, vehicle_mission
+from covplan.export.items import (
+    NO_GEO,
+    ExportOptions,
+    VehicleMission,
+    heading_deg,
+    px4_alt_acceptance,
+    vehicle_mission,
+)
 from covplan.export.timing import Separation, check, suggest_stagger
 from covplan.io.folders import sig
 from covplan.io.geo import world_to_lla
@@ -128,10 +135,14 @@ def _manifest(traj: Trajectories, m: Mission, opt: ExportOptions, formats: tuple
                     "capture": opt.capture, "stagger": opt.stagger,
                     "fence_margin": opt.fence_margin, "px4_altitude": opt.px4_altitude,
                     "px4_heading_height": opt.px4_heading_height,
+                    "px4_alt_acceptance": opt.px4_alt_acceptance,
                     "takeoff_altitude": opt.takeoff_altitude, "hold": opt.hold,
                     "on_finish": opt.on_finish},
         "vehicles": vehicles,
         "fence": fence,
+        # what covplan upload sets beside the fence (items.px4_alt_acceptance)
+        "parameters": {"NAV_MC_ALT_RAD": px4_alt_acceptance(opt)} if opt.autopilot == "px4"
+        else {},
         "separation": {
             "model": "straight legs at each mission's speed from a common start (plus stagger)",
             "min": sig(sep.min_distance, 6) if math.isfinite(sep.min_distance) else None,

@@ -46,6 +46,16 @@ is more than 1.5 m above the ground (ekf2 mag_control.cpp:370-386). A mission fl
 takeoff climbs to at least ``px4_heading_height`` (2 m, within the planner's box) and waits
 there PX4_ALIGN_HOLD s (the stagger wait, made at least that long).
 
+PX4 accepts a multicopter waypoint within its acceptance radius across (param 2) and within
+``NAV_MC_ALT_RAD`` in height (navigator/mission_block.cpp:373), and plans to cross the
+waypoint's altitude at sqrt(accel * NAV_MC_ALT_RAD * tan(alpha/2)) when the next one is at
+another height (lib/motion_planning/PositionSmoothing.cpp:107-140, TrajMath.hpp:87-93,
+FlightTaskAuto.cpp:690). Its default 0.8 m (navigator_params.c:104-115, least 0.05 m) is as
+large as a small mission's whole height range, so ``covplan upload`` sets it to
+:func:`px4_alt_acceptance`: ``px4_alt_acceptance`` when given, else the mission's own
+``acceptance_radius`` (the same reach in height as across; PX4's vertical hold is the tighter
+of the two), never above PX4's default nor below its least value.
+
 Arrays: positions (N, 3) m, world frame; yaw rad from the world +x axis counter-clockwise;
 headings deg clockwise from true north; lla (N, 3) deg, deg, m AMSL.
 """
@@ -63,6 +73,8 @@ from covplan.io.geo import Geo, world_to_lla
 from covplan.io.mavitems import MavItem
 from covplan.mission import Export, Mission
 
+NAV_MC_ALT_RAD_DEFAULT = 0.8  # m, PX4's default (navigator_params.c:115)
+NAV_MC_ALT_RAD_MIN = 0.05  # m, its @min (navigator_params.c:109)
 PX4_ALIGN_HOLD = 1.5  # s at the top of a PX4 takeoff: the in-flight alignment's 1 s and a margin
 NO_GEO = ("has no geo anchor: add `geo: {lat: <deg>, lon: <deg>, alt: <m AMSL>, heading: <deg of "
           "the world +x axis from north, default 90>}` to the mission to put its world frame on "
@@ -79,7 +91,9 @@ class ExportOptions:
     land_speed: m/s and check_dt: s, of the separation check's model of the flight.
     fence_margin: m, the altitude fence above the planner's box top. px4_altitude: ground |
     relative, how ``covplan upload`` writes PX4 heights. px4_heading_height: m, the PX4
-    takeoff's least height, held PX4_ALIGN_HOLD s (0: off). See the module docstring."""
+    takeoff's least height, held PX4_ALIGN_HOLD s (0: off). px4_alt_acceptance: m, PX4's
+    NAV_MC_ALT_RAD for upload (None: :func:`px4_alt_acceptance` derives it). See the module
+    docstring."""
 
     autopilot: str = Export.autopilot  # the mission's export section holds the defaults
     tolerance: float = Export.tolerance
@@ -91,6 +105,7 @@ class ExportOptions:
     fence_margin: float = Export.fence_margin
     px4_altitude: str = Export.px4_altitude
     px4_heading_height: float = Export.px4_heading_height
+    px4_alt_acceptance: float | None = Export.px4_alt_acceptance
     takeoff_altitude: float = 1.0
     hold: float = 5.0
     on_finish: str = "land"
@@ -104,10 +119,20 @@ class ExportOptions:
                     speed=e.speed, acceptance_radius=e.acceptance_radius, capture=e.capture,
                     stagger=e.stagger, fence_margin=e.fence_margin,
                     px4_altitude=e.px4_altitude, px4_heading_height=e.px4_heading_height,
+                    px4_alt_acceptance=e.px4_alt_acceptance,
                     takeoff_altitude=f.takeoff_altitude, hold=f.hold,
                     on_finish=f.on_finish)
         base.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**base)  # type: ignore[arg-type]
+
+
+def px4_alt_acceptance(opt: ExportOptions) -> float:
+    """m, the NAV_MC_ALT_RAD ``covplan upload`` sets on a PX4 vehicle: the option when given,
+    else the acceptance radius within [NAV_MC_ALT_RAD_MIN, NAV_MC_ALT_RAD_DEFAULT] (module
+    docstring)."""
+    if opt.px4_alt_acceptance is not None:
+        return float(opt.px4_alt_acceptance)
+    return round(min(max(opt.acceptance_radius, NAV_MC_ALT_RAD_MIN), NAV_MC_ALT_RAD_DEFAULT), 3)
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,9 @@ For each vehicle of an export folder (its ``<name>.plan``), in parallel: connect
 heartbeat, check the autopilot is the one the plan was exported for, upload the mission
 (ArduPilot: the plan's home as seq 0, as QGroundControl does) and the keep-in fence
 (MAV_MISSION_TYPE_FENCE) with the mission protocol, set the fence's altitude limit (PX4
-GF_MAX_VER_DIST, ArduPilot FENCE_ALT_MAX: PARAM_SET, checked by the PARAM_VALUE it brings),
+GF_MAX_VER_DIST, ArduPilot FENCE_ALT_MAX: PARAM_SET, checked by the PARAM_VALUE it brings)
+and the export's other ``parameters`` the same way (PX4: NAV_MC_ALT_RAD, the waypoints'
+vertical acceptance, see :mod:`covplan.export.items`),
 download mission and fence and compare them item by item with what that autopilot keeps of
 each item, at the precision it keeps it (:func:`covplan.io.mavitems.kept`). Nothing is flown, and the fence's
 action (GF_ACTION, FENCE_ENABLE / FENCE_TYPE) is left as the vehicle has it.
@@ -63,6 +65,7 @@ class VehicleUpload:
     statustexts: list[str] = field(default_factory=list)
     refused: list[str] = field(default_factory=list)  # why nothing was sent (refusals)
     ground: float | None = None  # m AMSL the heights were put on (px4_altitude: ground)
+    params: dict[str, float] = field(default_factory=dict)  # the others set: what they read
 
     @property
     def ok(self) -> bool:
@@ -75,6 +78,7 @@ def read_export(folder: Path) -> tuple[dict, dict[str, PlanFile]]:
     if not man.exists():
         raise InputError(f"{folder}: not an export folder (export.yaml is missing)")
     doc = yaml.safe_load(man.read_text())
+    export_parameters(folder, doc)  # refused before anything is sent
     plans = {}
     for v in doc.get("vehicles", []):
         p = folder / f"{v['name']}.plan"
@@ -83,6 +87,20 @@ def read_export(folder: Path) -> tuple[dict, dict[str, PlanFile]]:
                              "qgc)")
         plans[v["name"]] = read_plan(p)
     return doc, plans
+
+
+def export_parameters(folder: Path, doc: dict) -> dict[str, float]:
+    """The export's ``parameters`` (name: value), checked: a mapping of names to numbers."""
+    raw = doc.get("parameters") or {}
+    where = f"{Path(folder) / 'export.yaml'}: parameters"
+    if not isinstance(raw, dict):
+        raise InputError(f"{where}: expected a mapping of parameter names to numbers")
+    out = {}
+    for k, v in raw.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"{where}.{k}: expected a finite number, got {v!r}")
+        out[str(k)] = float(v)
+    return out
 
 
 def mission_items(plan: PlanFile) -> list[MavItem]:
@@ -127,7 +145,8 @@ def refusals(name: str, link: VehicleLink, plan: PlanFile, max_transit: float | 
 def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
          opt: ProtocolOptions, connect_timeout: float, gcs_sysid: int,
          max_transit: float | None = None, airborne_ok: bool = False,
-         key: Path | None = None, amsl: bool = False) -> None:
+         key: Path | None = None, amsl: bool = False,
+         params: dict[str, float] | None = None) -> None:
     link = None
     try:
         link = VehicleLink(res.name, res.connection, gcs_sysid, signing_key=key)
@@ -158,6 +177,11 @@ def _one(res: VehicleUpload, plan: PlanFile, alt: tuple[str, float] | None,
             if abs(got - alt[1]) > 1e-3:
                 res.differences.append(f"{alt[0]} reads {got:g}, {alt[1]:g} was set")
             res.fence_alt = (alt[0], got)
+        for name, value in (params or {}).items():
+            got = client.set_param(name, value)
+            if abs(got - value) > 1e-3:
+                res.differences.append(f"{name} reads {got:g}, {value:g} was set")
+            res.params[name] = got
         ap = plan.autopilot
         res.differences += compare(items, client.download(mi.MISSION_TYPE_MISSION),
                                    ap == "ardupilot", ap, mi.MISSION_TYPE_MISSION)
@@ -188,6 +212,7 @@ def upload_fleet(folder: Path, connections: dict[str, str], opt: ProtocolOptions
     alt = (str(fence["alt_max_parameter"]), float(fence["alt_max"])) \
         if fence.get("alt_max") is not None else None
     amsl = doc.get("autopilot") == "px4" and doc.get("px4_altitude") == "ground"
+    params = export_parameters(folder, doc)
     missing = [n for n in plans if n not in connections]
     if missing:
         raise InputError(f"no connection for vehicle(s) {', '.join(missing)}: give "
@@ -197,7 +222,7 @@ def upload_fleet(folder: Path, connections: dict[str, str], opt: ProtocolOptions
                                                    opt or ProtocolOptions(), connect_timeout,
                                                    gcs_sysid, max_transit,
                                                    r.name in airborne,
-                                                   (keys or {}).get(r.name), amsl),
+                                                   (keys or {}).get(r.name), amsl, params),
                                  daemon=True)
                for r in results]
     for t in threads:

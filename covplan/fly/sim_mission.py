@@ -20,8 +20,11 @@ seq, out of range answered with MISSION_COUNT and INVALID_SEQUENCE; refused whil
 Flight: PX4 flies the mission from item 0 when it is armed in MISSION (main 4, sub 4); ArduPilot
 refuses to arm in AUTO (mode 3) and starts from item 1 on MAV_CMD_MISSION_START once armed (in
 GUIDED, then AUTO). A waypoint is reached within its acceptance radius (PX4: param 2, and the
-heading within 12 deg of param 4), then held for param 1 s; MISSION_CURRENT is sent on every
-change and at 1 Hz, MISSION_ITEM_REACHED once the hold is over, with the next item made current
+heading within 12 deg of param 4), then held for param 1 s; PX4 sends MISSION_CURRENT on every
+change and at 1 Hz; ArduCopter only at the rate asked (MAV_CMD_SET_MESSAGE_INTERVAL, or
+REQUEST_DATA_STREAM EXTENDED_STATUS, the group that carries it: GCS_MAVLink_Parameters.cpp:
+239-248, default rate 0 on Copter, :59-69). MISSION_ITEM_REACHED is sent once the hold is
+over, with the next item made current
 (PX4: the hold is part of "reached", navigator/mission_block.cpp:418-427 and :505, then
 mission_base.cpp:336-346; ArduPilot Copter: ArduCopter/mode_auto.cpp:2230-2254). PX4 runs a
 DO item when it reaches it; ArduPilot runs the DO items after a nav item when that nav item
@@ -31,8 +34,12 @@ DO_MOUNT_CONTROL the camera pitch, IMAGE_START_CAPTURE takes a picture (logged);
 over its point and descends, NAV_RETURN_TO_LAUNCH enters RTL. The vehicle follows each leg as
 a point moving at the leg speed (with that velocity as feed-forward).
 
-PARAM_SET of the fence altitude limit (PX4 GF_MAX_VER_DIST, ArduPilot FENCE_ALT_MAX) is
-answered with PARAM_VALUE; other parameters are ignored, as an autopilot ignores unknown names.
+PARAM_SET of the fence altitude limit (PX4 GF_MAX_VER_DIST, ArduPilot FENCE_ALT_MAX) and of
+PX4's NAV_MC_ALT_RAD (default 0.8 m) is answered with PARAM_VALUE; other parameters are
+ignored, as an autopilot ignores unknown names. A PX4 waypoint is reached within its param 2
+across and within NAV_MC_ALT_RAD in height (navigator/mission_block.cpp:373), a PX4 takeoff
+above its altitude less min(NAV_MC_ALT_RAD, half its height) (:182-205); an ArduPilot waypoint
+within its radius in 3D.
 
 PX4's home altitude and its fence (``home_jumps``): for 120 s after takeoff PX4 moves its home
 altitude when GPS and baro altitude disagree by more than 1 m (commander/HomePosition.cpp:
@@ -115,9 +122,13 @@ class SimMission(MissionModes, MissionTransfer, Px4Navigator):
         self.params = v.params
         self.params.setdefault("GF_MAX_VER_DIST" if self.px4 else "FENCE_ALT_MAX",
                                0.0 if self.px4 else 100.0)
-        self.settable = {"GF_MAX_VER_DIST"} if self.px4 else {"FENCE_ALT_MAX"}
+        if self.px4:  # and the waypoints' vertical acceptance (navigator_params.c:115)
+            self.params.setdefault("NAV_MC_ALT_RAD", NAV_MC_ALT_RAD)
+        self.settable = {"GF_MAX_VER_DIST", "NAV_MC_ALT_RAD"} if self.px4 else {"FENCE_ALT_MAX"}
         self._reset_run()
         self._last_current_sent = -1e9
+        # Hz of MISSION_CURRENT: PX4 1 Hz and on every change; ArduPilot only when asked
+        self.current_hz = 1.0 if self.px4 else 0.0
         self._px4_state()
 
     # ------------------------------------------------------------------ helpers
@@ -172,6 +183,15 @@ class SimMission(MissionModes, MissionTransfer, Px4Navigator):
             self.v.note(f"param {name} = {msg.param_value:g}")
             self._send("param_value_send", name.encode(), self.params[name],
                        MAV.MAV_PARAM_TYPE_REAL32, len(self.params), list(self.params).index(name))
+        elif kind == "COMMAND_LONG" and not self.px4 \
+                and int(msg.command) == MAV.MAV_CMD_SET_MESSAGE_INTERVAL \
+                and int(msg.param1) == MAV.MAVLINK_MSG_ID_MISSION_CURRENT:
+            self.v.ack(int(msg.command), self._current_interval(float(msg.param2),
+                                                                float(msg.param3)))
+        elif kind == "REQUEST_DATA_STREAM" and not self.px4 and int(msg.req_stream_id) in (
+                MAV.MAV_DATA_STREAM_EXTENDED_STATUS, MAV.MAV_DATA_STREAM_ALL):
+            self.current_hz = float(msg.req_message_rate) if msg.start_stop else 0.0
+            return False  # the vehicle's own streams of that group too
         elif kind == "COMMAND_LONG":
             return self._command(msg)
         elif kind == "SET_MODE":
@@ -236,7 +256,8 @@ class SimMission(MissionModes, MissionTransfer, Px4Navigator):
         it = self.items[mi.MISSION_TYPE_MISSION][i]
         v = self.v
         self.seq = i
-        self._send_current()
+        if self.px4:  # on every change; ArduPilot only at its stream rate
+            self._send_current()
         p = v.p.copy()
         if it.command == mi.NAV_RETURN_TO_LAUNCH:
             v.enter("RTL")
@@ -259,6 +280,21 @@ class SimMission(MissionModes, MissionTransfer, Px4Navigator):
                     "radius": radius, "hold": hold, "arrived": None, "land": land,
                     "descending": False, "t": v.now(), "yaw_check": self.px4 and math.isfinite(
                         it.params[3]) and it.command == mi.NAV_WAYPOINT}
+
+    def alt_acceptance(self) -> float:
+        """m, PX4's multicopter altitude acceptance: NAV_MC_ALT_RAD as set
+        (Navigator::get_altitude_acceptance_radius, navigator_main.cpp:1155-1186)."""
+        return float(self.params.get("NAV_MC_ALT_RAD", NAV_MC_ALT_RAD))
+
+    def _current_interval(self, interval_us: float, param3: float) -> int:
+        """ArduPilot's SET_MESSAGE_INTERVAL for MISSION_CURRENT (GCS_Common.cpp:3159-3213):
+        param3 set or a negative interval other than -1 DENIED; -1 stops it, 0 is its
+        default (none on Copter)."""
+        if param3 != 0 or (interval_us < 0 and interval_us != -1):
+            return MAV.MAV_RESULT_DENIED
+        self.current_hz = 0.0 if interval_us in (0, -1) else 1e6 / max(interval_us, 1000.0)
+        self.v.note(f"interval MISSION_CURRENT {self.current_hz:g} Hz")
+        return MAV.MAV_RESULT_ACCEPTED
 
     def _send_current(self) -> None:
         n = len(self.items[mi.MISSION_TYPE_MISSION])
@@ -302,8 +338,14 @@ class SimMission(MissionModes, MissionTransfer, Px4Navigator):
                 # a multicopter's takeoff: its altitude only, above the item's less
                 # min(NAV_MC_ALT_RAD, half the takeoff height) (mission_block.cpp:182-205)
                 height = float(v.home[2] - at[2])
-                acc = min(NAV_MC_ALT_RAD, height / 2) if height > 0 else NAV_MC_ALT_RAD
+                alt_rad = self.alt_acceptance()
+                acc = min(alt_rad, height / 2) if height > 0 else alt_rad
                 close = float(v.p[2]) < float(at[2]) + acc
+            elif self.px4:
+                # across within param 2, in height within NAV_MC_ALT_RAD (mission_block.cpp:373)
+                close = (float(np.linalg.norm((v.p - at)[:2])) <= leg["radius"]
+                         and abs(float(v.p[2] - at[2])) <= self.alt_acceptance()
+                         and leg["s"] >= L)
             else:
                 close = float(np.linalg.norm(v.p - at)) <= leg["radius"] and leg["s"] >= L
             if close and leg["yaw_check"] and self._yaw() is not None:
@@ -351,7 +393,8 @@ class SimMission(MissionModes, MissionTransfer, Px4Navigator):
                 self._ask(rx)
         if self.tx is not None and now - self.tx["t_recv"] > 5.0:
             self.tx = None
-        if self.has_mission() and now - self._last_current_sent >= 1.0:
+        if self.has_mission() and self.current_hz > 0 \
+                and now - self._last_current_sent >= 1.0 / self.current_hz:
             self._send_current()
 
 

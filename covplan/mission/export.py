@@ -32,6 +32,10 @@ class Export:
         px4_heading_height: m, a PX4 mission's takeoff climbs at least this high (within the
         box) and waits there 1.5 s: PX4 flies a mission's headings only once its heading is
         aligned in flight, above 1.5 m; 0 = no such climb.
+        px4_alt_acceptance: m, PX4's NAV_MC_ALT_RAD that ``covplan upload`` sets: a waypoint
+        is reached within this in height (and acceptance_radius across); None = the
+        acceptance_radius, within PX4's 0.05-0.8 m (0.8 is PX4's default, far larger than
+        a small mission's height steps; see the README's ``--auto`` section).
     """
 
     autopilot: str = key("the firmware the missions are written for", "px4", enum=AUTOPILOTS)
@@ -54,13 +58,17 @@ class Export:
                                     "box) and waits 1.5 s, so that PX4 aligns its heading in "
                                     "flight and flies the mission's headings; 0: no such climb",
                                     2.0, ge=0)
+    px4_alt_acceptance: float | None = key(
+        "m, PX4's NAV_MC_ALT_RAD that upload sets: a waypoint counts as reached within this "
+        "in height (null: acceptance_radius, within PX4's default 0.8 and its least 0.05)",
+        None, ge=0.05, le=200)
 
 
 def _parse_export(v: _V, raw: Any) -> Export:
     w = "export"
     d = v.mapping(raw, w, ("autopilot", "tolerance", "yaw_tolerance", "speed", "acceptance_radius",
                            "capture", "stagger", "fence_margin", "px4_altitude",
-                           "px4_heading_height"))
+                           "px4_heading_height", "px4_alt_acceptance"))
     return Export(v.choice(d, "autopilot", w, "px4", AUTOPILOTS),
                   v.number(d, "tolerance", w, 0.1, lo=0.0, lo_open=True),
                   v.number(d, "yaw_tolerance", w, 10.0, lo=0.0, lo_open=True, hi=180.0),
@@ -70,4 +78,5 @@ def _parse_export(v: _V, raw: Any) -> Export:
                   v.number(d, "stagger", w, 0.0, lo=0.0),
                   v.number(d, "fence_margin", w, 2.0, lo=0.0),
                   v.choice(d, "px4_altitude", w, "ground", PX4_ALTITUDES),
-                  v.number(d, "px4_heading_height", w, 2.0, lo=0.0))
+                  v.number(d, "px4_heading_height", w, 2.0, lo=0.0),
+                  v.number(d, "px4_alt_acceptance", w, None, lo=0.05, hi=200.0, optional=True))

@@ -258,6 +258,9 @@ def test_a_held_waypoint_is_reported_reached_as_each_autopilot_does(autopilot):
                               if m.get_type() == "MISSION_CURRENT" else None)
         px4 = autopilot == "px4"
         if not px4:
+            # ArduCopter streams MISSION_CURRENT only when asked (as fly --auto asks)
+            assert link.request_interval(MAV.MAVLINK_MSG_ID_MISSION_CURRENT, 20.0, 2.0) == \
+                MAV.MAV_RESULT_ACCEPTED
             link.command(MAV.MAV_CMD_DO_SET_MODE, mv.mode_command_params(autopilot, "GUIDED"), 2)
         else:
             link.command(MAV.MAV_CMD_DO_SET_MODE, mode_params("MISSION"), 2.0)

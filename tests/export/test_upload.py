@@ -167,6 +167,8 @@ def test_an_uploaded_mission_flown_to_its_final_poses(smoothed, tmp_path):
             log = [t for _, t in v.log]
             assert "mission started" in log and "landed and disarmed" in log, log
             assert not v.armed
+            if autopilot == "ardupilot":  # it streams MISSION_CURRENT only when asked
+                assert "interval MISSION_CURRENT 2 Hz" in log and v.mission.current_hz == 2.0
     doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
     assert doc["outcome"] == "completed"
     for v in doc["vehicles"]:
