@@ -9,13 +9,17 @@ arm (ArduPilot does not arm in AUTO), AUTO (mode 3), MAV_CMD_MISSION_START. The 
 flies the mission on its own; we follow MISSION_CURRENT / MISSION_ITEM_REACHED and log the
 measured poses against the smoothed references on the common clock (informative only: a
 mission follows waypoints at a speed, not that clock, so no tracking-error abort). The final
-error is taken when the mission leaves its last waypoint's hold (or when that hold ends, for a
-mission without a land or RTL item). The flight's supervisor (covplan.fly.supervisor) still
-sends everybody to ``on_abort`` on a lost vehicle, a mode taken away, a refusal or Ctrl-C.
+pose is where the vehicle held its last waypoint: the per-axis median of its measured position
+(LOCAL_POSITION_NED, the autopilot's own estimate: the only position covplan has) over the
+second half of that waypoint's hold (:func:`final_pose`), which ends when the autopilot
+reports the item reached or makes the next one current; the final error is that pose's
+distance from the last reference. The flight's supervisor (covplan.fly.supervisor) still sends
+everybody to ``on_abort`` on a lost vehicle, a mode taken away, a refusal or Ctrl-C.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import time
@@ -31,7 +35,42 @@ from covplan.fly.state import VehicleRun
 from covplan.io import mavitems as mi
 
 MAV = mv.MAV
+MSG_MISSION_CURRENT = MAV.MAVLINK_MSG_ID_MISSION_CURRENT
+MISSION_CURRENT_HZ = 2.0  # asked of ArduPilot, which streams it only when asked
 MISSION_TIMEOUT = 900.0  # s, the longest a mission may take before we give up waiting
+
+
+SETTLED_SHARE = 0.5  # the share of the final hold, at its end, that the final pose is taken over
+
+
+def final_pose(t: np.ndarray, pos: np.ndarray, t_end: float, hold: float) -> np.ndarray | None:
+    """Where a vehicle held its final waypoint: the per-axis median of ``pos`` (shape (n, 3),
+    m, world ENU) over the samples whose time ``t`` (shape (n,), s, any one clock) is within
+    the hold's settled end, ``t_end - SETTLED_SHARE * hold <= t <= t_end``; for a hold of 0 s
+    (or no sample in it) the last sample at or before ``t_end``; None without one.
+
+    Both autopilots report a waypoint reached when its hold is over, not on arrival: PX4
+    counts the hold (param 1) from the moment the vehicle comes within the item's acceptance
+    radius (param 2), within NAV_MC_ALT_RAD in height and at its heading
+    (navigator/mission_block.cpp:373-427), and only then returns "reached" (:505), publishes
+    seq_reached and goes on to the next item (mission_base.cpp:336-346, :585-590,
+    mavlink_mission.cpp:524-531); ArduCopter reports it once the delay is over
+    (mode_auto.cpp:2230-2254). So the hold is the ``hold`` s before the report. Its first part
+    is still the arrival: PX4 starts it 0.3 m out (the exported radius) while its own smoothed
+    setpoint still creeps in (low-noise SIH: trajectory_setpoint 0.24 m from the waypoint when
+    the hold began, 0.01 m at its end), hence only the hold's last ``SETTLED_SHARE``. A median,
+    not the last sample: an estimate that wanders about the hold point (PX4 on stock SIH:
+    0.15-0.8 m, from its EKF's velocity error) is judged by where it held, not by the one
+    instant the next item began."""
+    t = np.asarray(t, dtype=float)
+    pos = np.asarray(pos, dtype=float).reshape(-1, 3)
+    before = t <= t_end
+    if not before.any():
+        return None
+    inside = before & (t >= t_end - SETTLED_SHARE * hold)
+    if hold <= 0 or not inside.any():
+        return pos[np.flatnonzero(before)[-1]].copy()
+    return np.median(pos[inside], axis=0)
 
 
 class AutoPilot(Pilot):
@@ -41,6 +80,8 @@ class AutoPilot(Pilot):
         o = self.opt
         link = run.link
         self.prep.prepare(run, o.ready_timeout)  # telemetry, estimator, frame (as Flight does)
+        if link.autopilot == "ardupilot":
+            self._ask_mission_current(run)
         run.prepared = True
         self._wait_fleet()  # nobody arms before every vehicle is prepared, or if one is refused
         run.gimbal = "none"  # the mission's own gimbal items aim the camera, not a stream
@@ -79,19 +120,22 @@ class AutoPilot(Pilot):
         run.phase = "stream"  # logged against the references, as a stream would be
 
         flown = [False]
-
-        # when the final hold ends: PX4 reports a waypoint reached on arrival and then holds
-        # param1 s (navigator/mission_block.cpp); ArduPilot Copter reports it once its delay is
-        # over (ArduCopter/mode_auto.cpp:2230-2254 verify_nav_wp, then AP_Mission's
-        # MISSION_ITEM_REACHED)
-        wait_after_reached = hold if px4 else 0.0
+        # (monotonic s, world ENU m): the measured positions of the last hold + 1 s
+        samples: collections.deque[tuple[float, np.ndarray]] = collections.deque()
+        ends = [math.nan]  # monotonic s: when the final hold ended
 
         def past_hold() -> bool:
             flown[0] = flown[0] or link.landed_state == MAV.MAV_LANDED_STATE_IN_AIR
-            t = client.reached_at.get(hold_seq)
-            if t is not None and time.monotonic() - t >= wait_after_reached:
-                return True
-            if client.current > hold_seq:
+            now = time.monotonic()
+            meas = run.position_enu()
+            if meas is not None:
+                samples.append((now, meas))
+                while samples[0][0] < now - hold - 1.0:
+                    samples.popleft()
+            # the final hold is over once the autopilot reports its item reached (both do so
+            # at the end of the hold: see final_pose) or makes a later item current
+            if hold_seq in client.reached_at or client.current > hold_seq:
+                ends[0] = min(client.reached_at.get(hold_seq, now), now)
                 return True
             if flown[0] and link.landed_state == MAV.MAV_LANDED_STATE_ON_GROUND \
                     and not link.armed:
@@ -103,9 +147,11 @@ class AutoPilot(Pilot):
             return False
         self._wait(past_hold, MISSION_TIMEOUT,
                    f"the mission past its final hold (item {hold_seq})", run)
-        meas = run.position_enu()
-        if meas is not None:
-            run.final_error = float(np.linalg.norm(meas - run.ref["pos"][-1]))
+        if samples:
+            ts = np.array([s[0] for s in samples])
+            pose = final_pose(ts, np.array([s[1] for s in samples]), ends[0], hold)
+            if pose is not None:
+                run.final_error = float(np.linalg.norm(pose - run.ref["pos"][-1]))
         run.phase = "finish"
         run.expect_mode = ""
         run.mode_seen = False
@@ -115,6 +161,22 @@ class AutoPilot(Pilot):
         run.status = "completed"
         run.phase = "done"
 
+
+    def _ask_mission_current(self, run: VehicleRun) -> None:
+        """ArduCopter sends MISSION_CURRENT only as part of its EXTENDED_STATUS stream group
+        (GCS_MAVLink_Parameters.cpp:239-248), whose default rate on a Copter is 0
+        (:59-69), and as the answer to MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT
+        (GCS_Common.cpp:755-765, :4957); so ask for it with MAV_CMD_SET_MESSAGE_INTERVAL
+        (GCS_Common.cpp:3159-3213, ACCEPTED), as fly asks for its telemetry, and where that is
+        UNSUPPORTED or unanswered with REQUEST_DATA_STREAM EXTENDED_STATUS."""
+        link, o = run.link, self.opt
+        res = link.request_interval(MSG_MISSION_CURRENT, MISSION_CURRENT_HZ, o.ack_timeout)
+        if res is None:  # UDP may drop a command: once more before falling back
+            res = link.request_interval(MSG_MISSION_CURRENT, MISSION_CURRENT_HZ, o.ack_timeout)
+        if res == MAV.MAV_RESULT_ACCEPTED:
+            run.requested[MSG_MISSION_CURRENT] = MISSION_CURRENT_HZ  # asked again if it stops
+        else:
+            link.request_data_stream(MAV.MAV_DATA_STREAM_EXTENDED_STATUS, MISSION_CURRENT_HZ)
 
     def _check_ground(self, run: VehicleRun, final: mi.MavItem) -> None:
         """A mission uploaded with AMSL heights (``export.px4_altitude: ground``) was put on the
