@@ -26,8 +26,11 @@ aborts the flight.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 import time
+from collections.abc import Iterator
 
 from covplan.fly.link import VehicleLink
 from covplan.fly.state import Fleet
@@ -35,6 +38,24 @@ from covplan.fly.state import Fleet
 AFTER = 2.5  # s after a stall in which a mode the autopilot took is its offboard-loss failsafe
 ROUND = 0.05  # s: the supervisor's own sleep between two rounds (not part of a stall)
 SLACK = 0.02  # s: the common clock is stopped this much less than the stall (never backwards)
+
+
+@contextlib.contextmanager
+def frozen_heap() -> Iterator[None]:
+    """The flight's threads never wait on a full garbage collection of what was alive before
+    it (the interpreter, numpy, numba's compiler objects, open3d, the plan; a test runner's
+    own heap): that is collected once, before anything is connected, and frozen (the
+    collector's permanent generation) until the flight ends. A full collection walks every
+    tracked object with the interpreter lock held: 0.2 s of CPU in a process that planned
+    first, 0.9 s of wall time at a load of 9 on two cores, which no setpoint stream, receive
+    thread or watchdog survives (PX4 leaves Offboard after COM_OF_LOSS_T, 1 s). Objects the
+    flight makes are collected as usual."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def covered(windows: list[tuple[float, float]], lo: float, hi: float) -> float:

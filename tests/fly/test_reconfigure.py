@@ -9,6 +9,7 @@ holding the new tessellation. Every fleet and process a test starts is stopped.
 from __future__ import annotations
 
 import csv
+import gc
 import math
 import subprocess
 import sys
@@ -42,6 +43,12 @@ RATE = 50.0  # Hz, fly.stream_rate of these flights
 # machine (73 and 85 ms in a fresh-clone CI run, no re-planning in the stream's thread).
 GAP = 0.25
 NAMES = ["uav1", "uav2", "uav3", "uav4"]
+# s, fly.hold of the flights that lose a vehicle while the team holds the plan's final
+# tessellation: the loss (link_timeout 1.5 s, or the battery's 1.3 s below the reserve) must
+# come before the hold ends. Not 3 s: at a load of 12 on two cores the four were all within
+# 15 cm of their final poses only 2.4 s into the hold, and the others had finished when uav2
+# was found lost (no reconfiguration at all)
+HOLD = 6.0
 
 
 # paper_sim's references twice as fast as the mission's smooth section (1 m/s, 2 m/s^2, at
@@ -164,10 +171,19 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
         return out
 
     monkeypatch.setattr(Replanner, "call", call)
+    from covplan.fly.supervisor import Supervisor
+
+    watch, frozen = Supervisor.watch, []
+
+    def watched(self, pilots):  # what the heap holds while the flight is watched
+        frozen.append(gc.get_freeze_count())
+        return watch(self, pilots)
+
+    monkeypatch.setattr(Supervisor, "watch", watched)
     traj = read_trajectories(paper / "traj")
     starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
     ports = dict(zip(NAMES, free_udp_ports(4), strict=True))
-    m = mission(tmp_path / "m.yaml", ports, hold=3.0)
+    m = mission(tmp_path / "m.yaml", ports, hold=HOLD)
     killed = {}
     with fleet(starts, ports, ready_delay=0.2, heading_refusals=0) as f:
         def kill() -> None:
@@ -182,6 +198,9 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
         helper.check()
         assert r.exit_code == 0, r.output
         assert "uav2 left" in r.output and "link lost" in r.output
+        # the test runner's heap (numba's, open3d's: the plan above) frozen while it flew,
+        # and given back to the collector after
+        assert frozen[0] > 10000 and gc.get_freeze_count() == 0, frozen
         doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
         team = ["uav1", "uav3", "uav4"]
         for n in team:  # the setpoints never waited on the re-planning
@@ -223,7 +242,7 @@ def test_a_low_battery_lands_and_a_spare_joins(paper, tmp_path):
     starts["spare1"] = (-3.5, 0.0, 0.0)  # on the ground where nobody flies
     ports = dict(zip([*NAMES, "spare1"], free_udp_ports(5), strict=True))
     m = mission(tmp_path / "m.yaml", {n: ports[n] for n in NAMES}, {"spare1": ports["spare1"]},
-                battery_reserve=20, hold=3.0)
+                battery_reserve=20, hold=HOLD)
     per = {"uav3": {"battery": 24.0, "params": (("COM_LOW_BAT_ACT", 3.0),)}}
     with fleet(starts, ports, per, ready_delay=0.2, heading_refusals=0) as f:
         drained = {}
@@ -371,13 +390,15 @@ def test_the_stalls_of_covplan_are_measured_not_losses(tmp_path):
         fleet.go.set()
         fleet.t0 = t0 = time.monotonic() - 10.0
         now = time.monotonic()
-        stalls.tick(now - 3.0, links)
-        stalls.tick(now, links)  # the supervisor did not run for 3 s
+        # (3.03 s: no figure of the message on a rounding edge, 2.95 s was "2.9" or "3.0"
+        # depending on the clock's last bits)
+        stalls.tick(now - 3.03, links)
+        stalls.tick(now, links)  # the supervisor did not run for 3.03 s
         (rec,) = stalls.records
         # (less the supervisor's own sleep between two rounds)
-        assert rec["duration"] == pytest.approx(2.95) and rec["what"] == "the process did not run"
-        assert rec["t"] == pytest.approx(7.05, abs=1e-3)
-        assert fleet.t0 == pytest.approx(t0 + 2.93)  # the mission clock stood still meanwhile
+        assert rec["duration"] == pytest.approx(2.98) and rec["what"] == "the process did not run"
+        assert rec["t"] == pytest.approx(7.02, abs=1e-3)
+        assert fleet.t0 == pytest.approx(t0 + 2.96)  # the mission clock stood still meanwhile
         assert "covplan stalled for 3.0 s at 7.0 s" in fleet.events[-1]
         for k in links:  # heard 4 s ago: its silence counts from the stall's end
             k.last_hb = now - 4.0
@@ -405,6 +426,25 @@ def test_the_stalls_of_covplan_are_measured_not_losses(tmp_path):
     finally:
         for k in links:
             k.close()
+
+
+def test_what_was_alive_before_the_flight_is_frozen_while_it_flies():
+    """No full garbage collection walks the heap the flight found (covplan.fly.stalls.
+    frozen_heap): it is frozen while the flight runs, the flight's own objects are not, and
+    everything is the collector's again after (also when the flight raises)."""
+    from covplan.fly.stalls import frozen_heap
+
+    def tracked(x) -> bool:
+        return any(o is x for o in gc.get_objects())
+
+    before = [[1], [2]]
+    with frozen_heap():
+        during = [[3]]
+        assert gc.get_freeze_count() > 0 and not tracked(before) and tracked(during)
+    assert gc.get_freeze_count() == 0 and tracked(before) and tracked(during)
+    with pytest.raises(RuntimeError), frozen_heap():
+        raise RuntimeError("the flight failed")
+    assert gc.get_freeze_count() == 0 and tracked(before)
 
 
 def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
