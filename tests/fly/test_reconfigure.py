@@ -430,21 +430,22 @@ def test_the_stalls_of_covplan_are_measured_not_losses(tmp_path):
 
 def test_what_was_alive_before_the_flight_is_frozen_while_it_flies():
     """No full garbage collection walks the heap the flight found (covplan.fly.stalls.
-    frozen_heap): it is frozen while the flight runs, the flight's own objects are not, and
-    everything is the collector's again after (also when the flight raises)."""
+    frozen_heap): it is frozen while the flight runs, what the flight makes is not (it is
+    collected as usual), and everything is the collector's again after (also when the flight
+    raises). (Counts only: walking gc.get_objects() would itself hold the lock for a second.)"""
     from covplan.fly.stalls import frozen_heap
 
-    def tracked(x) -> bool:
-        return any(o is x for o in gc.get_objects())
-
-    before = [[1], [2]]
+    assert gc.get_freeze_count() == 0
     with frozen_heap():
-        during = [[3]]
-        assert gc.get_freeze_count() > 0 and not tracked(before) and tracked(during)
-    assert gc.get_freeze_count() == 0 and tracked(before) and tracked(during)
+        frozen = gc.get_freeze_count()
+        made = [[k] for k in range(1000)]  # the flight's own objects
+        assert frozen > 1000 and gc.get_freeze_count() == frozen and gc.is_tracked(made[0])
+        gc.collect()  # a full collection meanwhile leaves the frozen ones where they are
+        assert gc.get_freeze_count() == frozen
+    assert gc.get_freeze_count() == 0
     with pytest.raises(RuntimeError), frozen_heap():
         raise RuntimeError("the flight failed")
-    assert gc.get_freeze_count() == 0 and tracked(before)
+    assert gc.get_freeze_count() == 0
 
 
 def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
