@@ -438,10 +438,11 @@ def test_what_was_alive_before_the_flight_is_frozen_while_it_flies():
     assert gc.get_freeze_count() == 0
     with frozen_heap():
         frozen = gc.get_freeze_count()
-        made = [[k] for k in range(1000)]  # the flight's own objects
-        assert frozen > 1000 and gc.get_freeze_count() == frozen and gc.is_tracked(made[0])
+        made = [[k] for k in range(1000)]  # the flight's own objects: not frozen
+        # (a frozen object may still be freed by its reference count: fewer, never more)
+        assert frozen > 1000 and gc.get_freeze_count() <= frozen and gc.is_tracked(made[0])
         gc.collect()  # a full collection meanwhile leaves the frozen ones where they are
-        assert gc.get_freeze_count() == frozen
+        assert frozen - 100 < gc.get_freeze_count() <= frozen
     assert gc.get_freeze_count() == 0
     with pytest.raises(RuntimeError), frozen_heap():
         raise RuntimeError("the flight failed")
