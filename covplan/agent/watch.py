@@ -96,17 +96,21 @@ class Observer:
         if self.bus is not None:
             self.bus.close()
 
-    def _who(self, h: dict) -> int | None:
-        return sender(h, self.n)
+    def _heard(self, data: bytes) -> tuple[int, dict, list[np.ndarray]] | None:
+        """A peer's message decoded, with its sender's index; None for a message that does not
+        decode or whose sender is not one of the team's agents."""
+        try:
+            h, arrays = unpack(data)
+        except WireError:
+            return None
+        k = sender(h, self.n)
+        return None if k is None else (k, h, arrays)
 
     def on_pose(self, key: str, data: bytes) -> None:
-        try:
-            h, _ = unpack(data)
-        except WireError:
+        got = self._heard(data)
+        if got is None:
             return
-        k = self._who(h)
-        if k is None:
-            return
+        k, h, _ = got
         with self.lock:
             self.members[k].status = h
             self.members[k].pose_at = time.monotonic()
@@ -116,7 +120,7 @@ class Observer:
             h, full, idx, vals = ledger.read_set(data, len(self.reg))
         except (WireError, ValueError):
             return
-        k = self._who(h)
+        k = sender(h, self.n)
         if k is None:
             return
         with self.lock:
@@ -134,13 +138,12 @@ class Observer:
                                              self.names[int(after[q])]) for q in moved]
 
     def on_exchange(self, key: str, data: bytes) -> None:
-        try:
-            h, _ = unpack(data)
-        except WireError:
+        got = self._heard(data)
+        if got is None:
             return
-        k = self._who(h)
+        k, h, _ = got
         j = h.get("j")
-        if k is None or not isinstance(j, int) or not 0 <= j < self.n:
+        if not isinstance(j, int) or not 0 <= j < self.n:
             return
         with self.lock:
             self.exchanges.append(ExchangeRecord(float(h.get("t", 0.0)), self.names[k],
@@ -148,12 +151,11 @@ class Observer:
 
     def on_flight(self, key: str, data: bytes) -> None:
         """A flying agent's flight message: its log's rows since the last, phase, status."""
-        try:
-            h, arrays = unpack(data)
-        except WireError:
+        got = self._heard(data)
+        if got is None:
             return
-        k = self._who(h)
-        if k is None or len(arrays) != 2 or any(a.dtype != np.float64 for a in arrays) or \
+        k, h, arrays = got
+        if len(arrays) != 2 or any(a.dtype != np.float64 for a in arrays) or \
                 arrays[0].size % ROW:
             return
         with self.lock:
