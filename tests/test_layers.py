@@ -34,6 +34,7 @@ LAYERS = {
     "covplan.export": 6,
     "covplan.agent": 6,  # one process per agent: the planner's kernels, the flight's code
     "covplan.cli": 9,
+    "covplan.__main__": 10,  # `python -m covplan`: the command line, as covplan.cli
 }
 
 
