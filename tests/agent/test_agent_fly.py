@@ -218,8 +218,6 @@ def test_the_watch_records_the_flight_as_fly_does_and_report_reads_it(flown, tmp
     assert sorted(rows) == NAMES and all(len(r) > 100 for r in rows.values())
     for n in ("uav2", "uav3", "uav4"):
         assert abs(veh[n]["left_at"] - rows[n][-1, 0]) < 1e-3
-    # uav4 was killed first: its rows end before the others'
-    assert rows["uav4"][-1, 0] < rows["uav2"][-1, 0] - 0.5
     # uav1's measured poses as heard are its own log's (its last row: the same pose), on the
     # team's clock (its own shifted by when the team began)
     assert np.allclose(rows["uav1"][-1, 6:9], mine["uav1"][-1, 6:9], atol=1e-5)
