@@ -59,6 +59,7 @@ MSG_ESTIMATOR_STATUS = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS  # PX4's EKF solution
 MSG_EKF_STATUS_REPORT = MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT  # ArduPilot's EKF flags
 MSG_BATTERY_STATUS = MAV.MAVLINK_MSG_ID_BATTERY_STATUS  # battery_remaining %, per battery
 MSG_SYS_STATUS = MAV.MAVLINK_MSG_ID_SYS_STATUS  # battery_remaining % of the main battery
+MSG_MISSION_CURRENT = MAV.MAVLINK_MSG_ID_MISSION_CURRENT  # the mission item being flown
 MSG_GLOBAL_POSITION_INT = MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT  # the estimate's alt, mm AMSL
 # the estimator flags (ESTIMATOR_STATUS_FLAGS, EKF_STATUS_FLAGS: same bits) that make a local
 # position usable, and those that make it unusable
@@ -81,7 +82,8 @@ DATA_STREAM_OF = {MSG_LOCAL_POSITION_NED: MAV.MAV_DATA_STREAM_POSITION,
                   MSG_GIMBAL_DEVICE_ATTITUDE_STATUS: MAV.MAV_DATA_STREAM_EXTRA3,
                   MSG_MOUNT_STATUS: MAV.MAV_DATA_STREAM_EXTRA3,
                   MSG_BATTERY_STATUS: MAV.MAV_DATA_STREAM_EXTRA3,
-                  MSG_SYS_STATUS: MAV.MAV_DATA_STREAM_EXTENDED_STATUS}
+                  MSG_SYS_STATUS: MAV.MAV_DATA_STREAM_EXTENDED_STATUS,
+                  MSG_MISSION_CURRENT: MAV.MAV_DATA_STREAM_EXTENDED_STATUS}
 
 # The limits of each autopilot's position control that a trajectory must respect, by name:
 # (parameter, meaning, scale to SI). PX4 in offboard: MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN bound

@@ -35,7 +35,6 @@ from covplan.fly.state import VehicleRun
 from covplan.io import mavitems as mi
 
 MAV = mv.MAV
-MSG_MISSION_CURRENT = MAV.MAVLINK_MSG_ID_MISSION_CURRENT
 MISSION_CURRENT_HZ = 2.0  # asked of ArduPilot, which streams it only when asked
 MISSION_TIMEOUT = 900.0  # s, the longest a mission may take before we give up waiting
 
@@ -166,17 +165,10 @@ class AutoPilot(Pilot):
         """ArduCopter sends MISSION_CURRENT only as part of its EXTENDED_STATUS stream group
         (GCS_MAVLink_Parameters.cpp:239-248), whose default rate on a Copter is 0
         (:59-69), and as the answer to MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT
-        (GCS_Common.cpp:755-765, :4957); so ask for it with MAV_CMD_SET_MESSAGE_INTERVAL
-        (GCS_Common.cpp:3159-3213, ACCEPTED), as fly asks for its telemetry, and where that is
-        UNSUPPORTED or unanswered with REQUEST_DATA_STREAM EXTENDED_STATUS."""
-        link, o = run.link, self.opt
-        res = link.request_interval(MSG_MISSION_CURRENT, MISSION_CURRENT_HZ, o.ack_timeout)
-        if res is None:  # UDP may drop a command: once more before falling back
-            res = link.request_interval(MSG_MISSION_CURRENT, MISSION_CURRENT_HZ, o.ack_timeout)
-        if res == MAV.MAV_RESULT_ACCEPTED:
-            run.requested[MSG_MISSION_CURRENT] = MISSION_CURRENT_HZ  # asked again if it stops
-        else:
-            link.request_data_stream(MAV.MAV_DATA_STREAM_EXTENDED_STATUS, MISSION_CURRENT_HZ)
+        (GCS_Common.cpp:755-765, :4957); so ask for it as fly asks for its telemetry
+        (MAV_CMD_SET_MESSAGE_INTERVAL, GCS_Common.cpp:3159-3213, else REQUEST_DATA_STREAM
+        EXTENDED_STATUS)."""
+        self.prep.request(run, {mv.MSG_MISSION_CURRENT: MISSION_CURRENT_HZ})
 
     def _check_ground(self, run: VehicleRun, final: mi.MavItem) -> None:
         """A mission uploaded with AMSL heights (``export.px4_altitude: ground``) was put on the

@@ -220,6 +220,18 @@ class Preparation:
         spec = run.spec
         if link.autopilot == "ardupilot" and spec is not None and spec.gimbal == "mount":
             wanted[mv.MSG_MOUNT_STATUS] = wanted.pop(mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS)
+        self.request(run, wanted)
+        if link.autopilot == "ardupilot" and run.fallback:
+            # home and origin have no stream group: ask for them once
+            for mid in (mv.MSG_GPS_GLOBAL_ORIGIN, mv.MSG_HOME_POSITION):
+                link.command_nowait(MAV.MAV_CMD_REQUEST_MESSAGE, (float(mid),))
+
+    def request(self, run: VehicleRun, wanted: dict[int, float]) -> None:
+        """Ask for each message id at its rate (Hz) with SET_MESSAGE_INTERVAL (twice, since UDP
+        may drop a command); where the vehicle answers UNSUPPORTED or not at all, with
+        REQUEST_DATA_STREAM for the message's stream group. Every message asked for is in
+        ``run.requested``, so :meth:`rerequest` asks again if it stops."""
+        link, o = run.link, self.opt
         streams: dict[int, float] = {}
         for mid, hz in wanted.items():
             res = link.request_interval(mid, hz, o.ack_timeout)
@@ -234,10 +246,6 @@ class Preparation:
                 run.fallback.append(mv.MSG_NAMES[mid])
         for s, hz in streams.items():
             link.request_data_stream(s, hz)
-        if link.autopilot == "ardupilot" and run.fallback:
-            # home and origin have no stream group: ask for them once
-            for mid in (mv.MSG_GPS_GLOBAL_ORIGIN, mv.MSG_HOME_POSITION):
-                link.command_nowait(MAV.MAV_CMD_REQUEST_MESSAGE, (float(mid),))
 
     def rerequest(self, run: VehicleRun) -> None:
         """Ask again for a stream that stopped while the heartbeat goes on."""
