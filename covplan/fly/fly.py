@@ -58,7 +58,7 @@ from covplan.fly.prepare import (
 )
 from covplan.fly.reconfigure import Reconfigurer
 from covplan.fly.replan_worker import ReplanContext, Replanner
-from covplan.fly.stalls import frozen_heap
+from covplan.fly.stalls import frozen_heap, unscanned_memory
 from covplan.fly.state import Fleet, FrameChoice, VehicleRun, hold_ref, ref_at
 from covplan.fly.stream import SetpointStream
 from covplan.fly.supervisor import Supervisor
@@ -224,8 +224,9 @@ class Flight:
         """Fly: connect, a setpoint stream and a pilot thread per vehicle, supervised until
         every pilot returns or the flight aborts (then the safe action); everything closed.
         What was alive before is frozen meanwhile: no full garbage collection of it holds
-        every thread up (covplan.fly.stalls.frozen_heap)."""
-        with frozen_heap():
+        every thread up (covplan.fly.stalls.frozen_heap), and no kernel thread holds the
+        process's memory map (covplan.fly.stalls.unscanned_memory)."""
+        with unscanned_memory(), frozen_heap():
             return self._run()
 
     def _run(self) -> FlightResult:

@@ -70,6 +70,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from covplan.fly.sim_vehicle import DEFAULT_LLA, Gimbal, SimOptions, SimVehicle
+from covplan.fly.stalls import unscanned_memory
 
 __all__ = ["DEFAULT_LLA", "Gimbal", "SimFleet", "SimOptions", "SimSpawn", "SimVehicle"]
 
@@ -146,7 +147,12 @@ class SimFleet:
         of at most MAX_STEP s (up to CATCH_UP s), under the setpoints it last read, as a real
         vehicle flies on while its ground station is slow: a few late rounds never leave it
         flying in slow motion behind the wall clock the references are timed on. The heartbeat goes out every
-        second of wall time, however loaded the machine is."""
+        second of wall time, however loaded the machine is. No kernel thread holds the
+        process's memory map meanwhile (covplan.fly.stalls.unscanned_memory)."""
+        with unscanned_memory():
+            self._run()
+
+    def _run(self) -> None:
         dt = 1.0 / self.opt.rate
         k = 0
         next_t = last = time.monotonic()

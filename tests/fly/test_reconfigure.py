@@ -171,12 +171,14 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
         return out
 
     monkeypatch.setattr(Replanner, "call", call)
+    from covplan.fly.stalls import huge_pages_off
     from covplan.fly.supervisor import Supervisor
 
-    watch, frozen = Supervisor.watch, []
+    watch, frozen, thp_off = Supervisor.watch, [], []
 
     def watched(self, pilots):  # what the heap holds while the flight is watched
         frozen.append(gc.get_freeze_count())
+        thp_off.append(huge_pages_off())
         return watch(self, pilots)
 
     monkeypatch.setattr(Supervisor, "watch", watched)
@@ -201,6 +203,7 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
         # the test runner's heap (numba's, open3d's: the plan above) frozen while it flew,
         # and given back to the collector after
         assert frozen[0] > 10000 and gc.get_freeze_count() == 0, frozen
+        assert thp_off == [True]  # khugepaged kept off the process's memory map meanwhile
         doc = yaml.safe_load((tmp_path / "flight" / "flight.yaml").read_text())
         team = ["uav1", "uav3", "uav4"]
         for n in team:  # the setpoints never waited on the re-planning
@@ -449,6 +452,41 @@ def test_what_was_alive_before_the_flight_is_frozen_while_it_flies():
     assert gc.get_freeze_count() == 0
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(2) is Linux's")
+def test_no_huge_page_scan_holds_the_memory_map_while_a_flight_or_fleet_runs():
+    """covplan.fly.stalls.unscanned_memory: transparent huge pages are off for the process
+    (so khugepaged never holds its memory map) from the first user's start to the last one's
+    end, whatever the order they end in, also when one raises; the processes it starts (the
+    re-planning worker) inherit it; a process that had them off keeps them off."""
+    from covplan.fly.stalls import PR_SET_THP_DISABLE, _prctl, huge_pages_off, unscanned_memory
+
+    def child() -> str:
+        out = subprocess.run([sys.executable, "-c", "print(open('/proc/self/status').read())"],
+                             capture_output=True, text=True, check=True).stdout
+        return out.split("THP_enabled:")[1].split()[0]
+
+    assert not huge_pages_off() and child() == "1"
+    a, b = unscanned_memory(), unscanned_memory()
+    a.__enter__()
+    assert huge_pages_off() and child() == "0"
+    b.__enter__()
+    a.__exit__(None, None, None)  # the fleet stops before the flight ends: still off
+    assert huge_pages_off()
+    b.__exit__(None, None, None)
+    assert not huge_pages_off()
+    with pytest.raises(RuntimeError), unscanned_memory():
+        assert huge_pages_off()
+        raise RuntimeError("the flight failed")
+    assert not huge_pages_off()
+    assert _prctl(PR_SET_THP_DISABLE, 1) == 0  # set by whoever started us
+    try:
+        with unscanned_memory():
+            pass
+        assert huge_pages_off()
+    finally:
+        _prctl(PR_SET_THP_DISABLE, 0)
+
+
 def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
     """`covplan fly` in its own process: uav1's pilot flips to POSCTL mid-flight (it is left to
     the pilot: no more setpoints, no LAND), then the operator types `remove uav4` (it is sent
@@ -457,13 +495,25 @@ def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
     starts = {n: tuple(float(x) for x in a["pos"][0]) for n, a in traj.agents.items()}
     ports = dict(zip(NAMES, free_udp_ports(4), strict=True))
     m = mission(tmp_path / "m.yaml", ports)
+
+    def thp_as_the_system_has_it() -> None:  # not inherited from this process's fleet
+        if sys.platform.startswith("linux"):
+            from covplan.fly.stalls import PR_SET_THP_DISABLE, _prctl
+
+            _prctl(PR_SET_THP_DISABLE, 0)
+
     with fleet(starts, ports, ready_delay=0.2, heading_refusals=0) as f:
         proc = subprocess.Popen([sys.executable, "-m", "covplan.cli", "fly",
                                  str(paper / "traj"), "-m", str(m), "-o",
                                  str(tmp_path / "flight")], cwd=ROOT, stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=thp_as_the_system_has_it)
         try:
             _when(lambda: streaming(f, "uav1"), 240, "uav1 streaming")
+            # the flying process keeps khugepaged off its memory map (stalls.unscanned_memory)
+            status = Path(f"/proc/{proc.pid}/status")
+            if status.exists():
+                assert "THP_enabled:\t0" in status.read_text()
             f.vehicles["uav1"].pilot("POSCTL")
             time.sleep(1.5)
             proc.stdin.write("remove uav4\n")
