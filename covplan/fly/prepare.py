@@ -381,8 +381,14 @@ class Preparation:
             lo, hi = (link.params.get(n) for n in mv.MOUNT_PITCH_PARAMS)
             if lo is not None and hi is not None:
                 run.gimbal_limits = (math.radians(lo), math.radians(hi))
-            if mv.MSG_MOUNT_STATUS not in run.requested and \
+            # an older ArduPilot's mount reports MOUNT_STATUS instead; one that took the
+            # interval of GIMBAL_DEVICE_ATTITUDE_STATUS has no MOUNT_STATUS any more and
+            # would answer DENIED with "No ap_message for mavlink id (158)" in the
+            # operator's view (GCS_Common.cpp, set_message_interval)
+            device = mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS in run.requested and \
+                mv.MSG_NAMES[mv.MSG_GIMBAL_DEVICE_ATTITUDE_STATUS] not in run.fallback
+            if mv.MSG_MOUNT_STATUS not in run.requested and not device and \
                     link.request_interval(mv.MSG_MOUNT_STATUS, 10.0, self.opt.ack_timeout) == \
-                    MAV.MAV_RESULT_ACCEPTED:  # an older mount reports MOUNT_STATUS instead
+                    MAV.MAV_RESULT_ACCEPTED:
                 run.requested[mv.MSG_MOUNT_STATUS] = 10.0
 

@@ -192,6 +192,10 @@ class SimLink:
         if not self.opt.intervals:
             return MAV.MAV_RESULT_UNSUPPORTED
         bad = MAV.MAV_RESULT_FAILED if self.px4 else MAV.MAV_RESULT_DENIED
+        if not self.px4 and param3 == 0 and not self.known(mid):
+            # ArduPilot's SITL says so (GCS_Common.cpp, set_message_interval; a board only
+            # answers DENIED)
+            self.statustext(f"No ap_message for mavlink id ({mid})", MAV.MAV_SEVERITY_INFO)
         if param3 != 0 or not self.known(mid) or (interval_us < 0 and interval_us != -1):
             return bad
         if interval_us == -1:

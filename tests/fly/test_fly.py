@@ -223,6 +223,23 @@ def test_dry_run_arms_nothing(tmp_path):
         assert all("armed" not in [t for _, t in v.log] for v in f.vehicles.values())
 
 
+def test_an_ardupilot_without_a_mount_is_not_asked_for_mount_status(tmp_path):
+    """ArduCopter SITL with no mount: no gimbal manager answers, so fly takes the mount path;
+    it took GIMBAL_DEVICE_ATTITUDE_STATUS's interval, so fly does not also ask for
+    MOUNT_STATUS, which today's ArduPilot no longer has (DENIED, and SITL's "No ap_message for
+    mavlink id (158)" in the operator's view, seen on ArduCopter SITL)."""
+    starts, ports, mission = setup(tmp_path, 1)
+    with fleet(starts, ports, {"v0": {"gimbal": "none"}}, autopilot="ardupilot",
+               ready_delay=1.0):
+        r = runner.invoke(app, ["fly", str(tmp_path / "traj"), "-m", str(mission), "-o",
+                                str(tmp_path / "flight")], env={"COLUMNS": "200"})
+        assert r.exit_code == 0, r.output
+        assert "No ap_message" not in r.output
+    doc = check_completed(tmp_path, 1)
+    assert doc["vehicles"][0]["gimbal"] == "mount"
+    assert not [t for t in doc["vehicles"][0]["statustexts"] if "No ap_message" in t]
+
+
 def test_arming_refused_for_a_while_then_accepted(tmp_path):
     starts, ports, mission = setup(tmp_path, 1)
     with fleet(starts, ports, autopilot="ardupilot", ready_delay=3.0):
