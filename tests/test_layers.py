@@ -126,6 +126,7 @@ FLY_LEVELS = {
     "link_store": 1,  # what a link keeps of each message
     "options": 1, "replan": 1,  # the options and errors; the re-planning core (numerical)
     "pause": 0,  # the team's pause while it re-plans: one time map on its references (numpy)
+    "memory": 0,  # the flying process's memory map kept from khugepaged (both ends)
     # the simulated fleet: the vehicle's MAVLink side, its autopilot's behaviour, the mission
     # transfers; the vehicle model, the mission executor; the fleet
     "sim_link": 1, "sim_autopilot": 1, "sim_mission_transfer": 1, "sim_mission_modes": 1,
@@ -177,13 +178,14 @@ def test_no_fly_module_imports_its_level_or_above():
 
 def test_the_simulated_fleet_and_the_flight_know_nothing_of_each_other():
     """The built-in fleet speaks MAVLink as a vehicle would, built on _mavlink, frames and
-    signing (the protocol's own signing, shared by both ends) only; the flight never reaches
+    signing (the protocol's own signing, shared by both ends) and memory (the process's memory
+    map kept from khugepaged, by whichever end runs first) only; the flight never reaches
     into it (tests and `covplan sim` put them together)."""
     bad = []
     for path in sorted((PACKAGE / "fly").glob("*.py")):
         sim_side = path.stem.startswith("sim")
         for line, other in fly_imports(path):
-            if other in ("_mavlink", "frames", "signing"):
+            if other in ("_mavlink", "frames", "signing", "memory"):
                 continue
             if other.startswith("sim") != sim_side:
                 bad.append(f"{path.relative_to(ROOT)}:{line} imports covplan.fly.{other}")

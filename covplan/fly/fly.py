@@ -46,6 +46,7 @@ import numpy as np
 
 from covplan.fly.folder import FlightResult, dry_report, frame_doc
 from covplan.fly.link import VehicleLink, signing_key_of
+from covplan.fly.memory import unscanned_memory
 from covplan.fly.options import Abort, FlightError, FlyOptions
 from covplan.fly.pilot import Pilot
 from covplan.fly.prepare import (
@@ -58,7 +59,7 @@ from covplan.fly.prepare import (
 )
 from covplan.fly.reconfigure import Reconfigurer
 from covplan.fly.replan_worker import ReplanContext, Replanner
-from covplan.fly.stalls import frozen_heap, unscanned_memory
+from covplan.fly.stalls import frozen_heap
 from covplan.fly.state import Fleet, FrameChoice, VehicleRun, hold_ref, ref_at
 from covplan.fly.stream import SetpointStream
 from covplan.fly.supervisor import Supervisor
@@ -225,7 +226,7 @@ class Flight:
         every pilot returns or the flight aborts (then the safe action); everything closed.
         What was alive before is frozen meanwhile: no full garbage collection of it holds
         every thread up (covplan.fly.stalls.frozen_heap), and no kernel thread holds the
-        process's memory map (covplan.fly.stalls.unscanned_memory)."""
+        process's memory map (covplan.fly.memory.unscanned_memory)."""
         with unscanned_memory(), frozen_heap():
             return self._run()
 

@@ -69,8 +69,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from covplan.fly.memory import unscanned_memory
 from covplan.fly.sim_vehicle import DEFAULT_LLA, Gimbal, SimOptions, SimVehicle
-from covplan.fly.stalls import unscanned_memory
 
 __all__ = ["DEFAULT_LLA", "Gimbal", "SimFleet", "SimOptions", "SimSpawn", "SimVehicle"]
 
@@ -148,7 +148,7 @@ class SimFleet:
         vehicle flies on while its ground station is slow: a few late rounds never leave it
         flying in slow motion behind the wall clock the references are timed on. The heartbeat goes out every
         second of wall time, however loaded the machine is. No kernel thread holds the
-        process's memory map meanwhile (covplan.fly.stalls.unscanned_memory)."""
+        process's memory map meanwhile (covplan.fly.memory.unscanned_memory)."""
         with unscanned_memory():
             self._run()
 

@@ -171,7 +171,7 @@ def test_a_vehicle_killed_mid_flight_leaves_and_the_others_reconfigure(paper, tm
         return out
 
     monkeypatch.setattr(Replanner, "call", call)
-    from covplan.fly.stalls import huge_pages_off
+    from covplan.fly.memory import huge_pages_off
     from covplan.fly.supervisor import Supervisor
 
     watch, frozen, thp_off = Supervisor.watch, [], []
@@ -454,11 +454,11 @@ def test_what_was_alive_before_the_flight_is_frozen_while_it_flies():
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(2) is Linux's")
 def test_no_huge_page_scan_holds_the_memory_map_while_a_flight_or_fleet_runs():
-    """covplan.fly.stalls.unscanned_memory: transparent huge pages are off for the process
+    """covplan.fly.memory.unscanned_memory: transparent huge pages are off for the process
     (so khugepaged never holds its memory map) from the first user's start to the last one's
     end, whatever the order they end in, also when one raises; the processes it starts (the
     re-planning worker) inherit it; a process that had them off keeps them off."""
-    from covplan.fly.stalls import PR_SET_THP_DISABLE, _prctl, huge_pages_off, unscanned_memory
+    from covplan.fly.memory import PR_SET_THP_DISABLE, _prctl, huge_pages_off, unscanned_memory
 
     def child() -> str:
         out = subprocess.run([sys.executable, "-c", "print(open('/proc/self/status').read())"],
@@ -498,7 +498,7 @@ def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
 
     def thp_as_the_system_has_it() -> None:  # not inherited from this process's fleet
         if sys.platform.startswith("linux"):
-            from covplan.fly.stalls import PR_SET_THP_DISABLE, _prctl
+            from covplan.fly.memory import PR_SET_THP_DISABLE, _prctl
 
             _prctl(PR_SET_THP_DISABLE, 0)
 
@@ -510,7 +510,7 @@ def test_a_pilot_takes_one_and_the_operator_removes_another(paper, tmp_path):
                                 preexec_fn=thp_as_the_system_has_it)
         try:
             _when(lambda: streaming(f, "uav1"), 240, "uav1 streaming")
-            # the flying process keeps khugepaged off its memory map (stalls.unscanned_memory)
+            # the flying process keeps khugepaged off its memory map (memory.unscanned_memory)
             status = Path(f"/proc/{proc.pid}/status")
             if status.exists():
                 assert "THP_enabled:\t0" in status.read_text()
