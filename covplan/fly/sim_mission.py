@@ -355,7 +355,6 @@ class SimMission(MissionModes, MissionTransfer, Px4Navigator):
                 leg["arrived"] = now
                 if leg["land"]:
                     self._send("mission_item_reached_send", leg["seq"])
-                if leg["land"]:
                     leg["descending"] = True
                     v.note(f"landing at item {leg['seq']}")
                     return None, zero, zero, self._yaw()
