@@ -42,7 +42,7 @@ from covplan.agent.record import ROW
 from covplan.errors import InputError
 from covplan.fly import _mavlink as mv
 from covplan.fly.fly import Flight, FlyOptions, limit_violations, trajectory_demands
-from covplan.fly.folder import FlightResult
+from covplan.fly.folder import FlightResult, plain
 from covplan.fly.state import VehicleRun
 from covplan.mission import Mission
 from covplan.smooth.folder import Trajectories
@@ -310,26 +310,11 @@ class AgentFlight:
                                 f"position controller allows: {'; '.join(bad)}")
 
 
-def _plain(x: object) -> object:
-    """A JSON value of a record (numpy scalars and arrays as plain numbers and lists)."""
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple, np.ndarray)):
-        return [_plain(v) for v in x]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(float(x)) else None
-    return x
-
-
 def vehicle_record(run: VehicleRun) -> dict:
     """What flight.yaml records of a vehicle (covplan.fly.folder.flight_files' inputs), as
     sent to the ground: the watch rebuilds the vehicle's run from it."""
     link, fc = run.link, run.frame_choice
-    return _plain({
+    return plain({
         "name": run.name, "role": run.role, "connection": link.conn_str,
         "autopilot": link.autopilot, "battery": link.battery,
         "joined_at": run.joined_at, "final_error": run.final_error,
@@ -341,4 +326,4 @@ def vehicle_record(run: VehicleRun) -> dict:
         "final_pitch_error": run.final_pitch_error, "captures": list(run.captures),
         "fallback": list(run.fallback), "rerequests": run.rerequests,
         "position_faults": link.gate.faults, "signing_refused": dict(link.signing_refused),
-        "warnings": list(run.warnings), "statustexts": list(link.statustexts)})
+        "warnings": list(run.warnings), "statustexts": list(link.statustexts)}, digits=None)

@@ -52,20 +52,23 @@ class FlightResult:
     stalls: list[dict] = field(default_factory=list)  # covplan's own (covplan.fly.stalls)
 
 
-def plain(x: object) -> object:
-    """numpy scalars and arrays inside a record as plain YAML values."""
+def plain(x: object, digits: int | None = 6) -> object:
+    """numpy scalars and arrays inside a record as plain YAML (or JSON) values; floats to
+    ``digits`` significant digits (None: as they are), a non-finite one as None."""
     if isinstance(x, dict):
-        return {str(k): plain(v) for k, v in x.items()}
+        return {str(k): plain(v, digits) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [plain(v) for v in x]
+        return [plain(v, digits) for v in x]
     if isinstance(x, np.ndarray):
-        return plain(x.tolist())
+        return plain(x.tolist(), digits)
     if isinstance(x, (np.bool_, bool)):
         return bool(x)
     if isinstance(x, (np.integer,)):
         return int(x)
     if isinstance(x, (float, np.floating)):
-        return float(sig(float(x), 6)) if math.isfinite(float(x)) else None
+        if not math.isfinite(float(x)):
+            return None
+        return float(x) if digits is None else float(sig(float(x), digits))
     return x
 
 
